@@ -30,11 +30,9 @@ impl FrameServer {
         let (server, publisher) = StreamServer::start(
             StreamOptions::new(addr, session.side.name()),
             Arc::new(Stats::new()),
-        )?;
-        eprintln!(
-            "imupose: serving the live stream on {}",
-            server.local_addr()
-        );
+        )
+        .context("--serve")?;
+        tracing::info!("serving the live stream on {}", server.local_addr());
         Ok(FrameServer {
             server: Some(server),
             publisher,

@@ -26,8 +26,10 @@ enum Command {
     Evaluate(cmd::evaluate::Args),
     /// The daemon: sensors -> 200 Hz pipeline -> live TCP stream and recordings.
     Run(cmd::run::Args),
-    /// Validate a daemon config file and exit.
+    /// Validate a daemon config (or a session file) and exit.
     CheckConfig(cmd::check_config::Args),
+    /// Write a commented daemon config and session file to start from.
+    Init(cmd::init::Args),
     /// Emulate a 3-Space sensor (or a wireless dongle) behind a pseudo-terminal.
     Emulate(cmd::emulate::Args),
     /// Show the live joint angles of a running daemon.
@@ -40,6 +42,8 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
+    // The daemon's log (`RUST_LOG`, journald under systemd): see `imupose::logging`.
+    imupose::logging::init();
     let result = match cli.command {
         Command::Replay(a) => cmd::replay::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
@@ -47,6 +51,7 @@ fn main() {
         Command::Evaluate(a) => cmd::evaluate::run(a),
         Command::Run(a) => cmd::run::run(a),
         Command::CheckConfig(a) => cmd::check_config::run(a),
+        Command::Init(a) => cmd::init::run(a),
         Command::Emulate(a) => cmd::emulate::run(a),
         Command::Watch(a) => cmd::watch::run(a),
         Command::Sensitivity(a) => cmd::sensitivity::run(a),

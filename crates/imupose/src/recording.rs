@@ -1,5 +1,11 @@
 //! Raw recordings in the contract's CSV (interfaces.md §2) and joint-angle CSV files
-//! (§4). Readers report the file, line and column of any fault in one line.
+//! (§4): the one home of both formats. Readers report the file, line and column of any
+//! fault in one line. The daemon's recorder (`daemon::recorder`) writes its rows and its
+//! comment header with [`push_raw_row`] and [`push_header`]; it adds only the thread, the
+//! file handling and the durability rules.
+//!
+//! Numbers are written with a fixed number of decimals and never as `-0.0…`: a value that
+//! rounds to zero is written `0.0…`.
 
 use std::io::Write;
 use std::path::Path;
@@ -24,6 +30,65 @@ const HEADER: [&str; 8] = [
 
 /// Header line of the raw CSV.
 pub const RAW_HEADER: &str = "time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z";
+/// Comment line opening the session file embedded in a live recording's header.
+pub const SESSION_BEGIN: &str = "# --- session file begin ---";
+/// Comment line closing the embedded session file.
+pub const SESSION_END: &str = "# --- session file end ---";
+
+/// Appends a live recording's comment header and the CSV header line to `buf`:
+/// `# imupose recording …`, `# started_utc: …`, one `# ` line per line of `comments`, the
+/// session text between [`SESSION_BEGIN`] and [`SESSION_END`] when given, then
+/// [`RAW_HEADER`].
+pub fn push_header(
+    buf: &mut String,
+    started_utc: &str,
+    comments: &[String],
+    session_text: Option<&str>,
+) {
+    use std::fmt::Write as _;
+    buf.push_str("# imupose recording (interfaces.md §2 CSV)\n");
+    let _ = writeln!(buf, "# started_utc: {started_utc}");
+    for c in comments {
+        for l in c.lines() {
+            let _ = writeln!(buf, "# {l}");
+        }
+    }
+    if let Some(s) = session_text {
+        buf.push_str(SESSION_BEGIN);
+        buf.push('\n');
+        for l in s.lines() {
+            let _ = writeln!(buf, "# {l}");
+        }
+        buf.push_str(SESSION_END);
+        buf.push('\n');
+    }
+    buf.push_str(RAW_HEADER);
+    buf.push('\n');
+}
+
+/// The session text embedded in a recording's comment header (between [`SESSION_BEGIN`]
+/// and [`SESSION_END`]), if any.
+pub fn embedded_session(recording_text: &str) -> Option<String> {
+    let mut out = String::new();
+    let mut inside = false;
+    for line in recording_text.lines() {
+        if !line.starts_with('#') {
+            break;
+        }
+        if line == SESSION_BEGIN {
+            inside = true;
+        } else if line == SESSION_END {
+            return inside.then_some(out);
+        } else if inside {
+            let l = line
+                .strip_prefix("# ")
+                .unwrap_or(line.strip_prefix('#').unwrap_or(line));
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    None
+}
 
 impl Recording {
     /// Reads a recording CSV.
@@ -105,8 +170,11 @@ impl Recording {
             writeln!(w, "#{c}")?;
         }
         writeln!(w, "{RAW_HEADER}")?;
+        let mut line = Vec::with_capacity(96);
         for s in &self.samples {
-            write_row(&mut w, s)?;
+            line.clear();
+            push_raw_row(&mut line, s);
+            w.write_all(&line)?;
         }
         w.flush()
             .with_context(|| format!("{}: write failed", path.display()))?;
@@ -114,13 +182,21 @@ impl Recording {
     }
 }
 
-/// Writes one raw CSV row.
-pub fn write_row(w: &mut impl Write, s: &ImuSample) -> std::io::Result<()> {
-    writeln!(
-        w,
-        "{:.6},{},{:.6},{:.6},{:.6},{:.5},{:.5},{:.5}",
-        s.time_s, s.sensor, s.gyro[0], s.gyro[1], s.gyro[2], s.accel[0], s.accel[1], s.accel[2]
-    )
+/// Appends one raw CSV row (with its `\n`) to `buf`: time (s) and gyro (rad/s) with 6
+/// decimals, accelerometer (m/s²) with 5. Allocates nothing once `buf` has grown.
+pub fn push_raw_row(buf: &mut Vec<u8>, s: &ImuSample) {
+    push_fixed(buf, s.time_s, 6);
+    buf.push(b',');
+    buf.extend_from_slice(s.sensor.name().as_bytes());
+    for g in s.gyro {
+        buf.push(b',');
+        push_fixed(buf, g, 6);
+    }
+    for a in s.accel {
+        buf.push(b',');
+        push_fixed(buf, a, 5);
+    }
+    buf.push(b'\n');
 }
 
 /// Column (1-based) and message of a bad row.
@@ -174,8 +250,10 @@ pub struct AngleWriter<W: Write> {
 }
 
 /// Appends `v` with exactly `decimals` (≤ 9) digits after the point, as `format!("{v:.N}")`
-/// would for finite values of moderate size, without the formatting machinery (the replay
-/// writer's hot path). Non-finite or huge values fall back to `format!`.
+/// would for finite values of moderate size, except that a value rounding to zero is
+/// written without a sign (`0.0000`, never `-0.0000`); without the formatting machinery
+/// and without allocating (the replay writer's and the recorder's hot path). Non-finite or
+/// huge values fall back to `format!`.
 pub fn push_fixed(buf: &mut Vec<u8>, v: f64, decimals: u32) {
     let scale = 10f64.powi(decimals as i32);
     let scaled = (v * scale).round();
@@ -186,27 +264,20 @@ pub fn push_fixed(buf: &mut Vec<u8>, v: f64, decimals: u32) {
     let n = scaled as i64;
     if n < 0 {
         buf.push(b'-');
-    } else if v.is_sign_negative() && n == 0 {
-        // format! keeps the sign of a negative value that rounds to zero
-        buf.push(b'-');
     }
     let n = n.unsigned_abs();
     let p = 10u64.pow(decimals);
     let (int, frac) = (n / p, n % p);
-    let mut tmp = itoa_u64(int);
-    buf.append(&mut tmp);
+    push_digits(buf, int, 1);
     if decimals > 0 {
         buf.push(b'.');
-        let digits = itoa_u64(frac);
-        for _ in digits.len()..decimals as usize {
-            buf.push(b'0');
-        }
-        buf.extend_from_slice(&digits);
+        push_digits(buf, frac, decimals as usize);
     }
 }
 
-fn itoa_u64(mut n: u64) -> Vec<u8> {
-    let mut d = [0u8; 20];
+/// Appends the decimal digits of `n`, left-padded with zeros to at least `width`.
+fn push_digits(buf: &mut Vec<u8>, mut n: u64, width: usize) {
+    let mut d = [b'0'; 20];
     let mut i = d.len();
     loop {
         i -= 1;
@@ -216,7 +287,8 @@ fn itoa_u64(mut n: u64) -> Vec<u8> {
             break;
         }
     }
-    d[i..].to_vec()
+    let start = i.min(d.len() - width.min(d.len()));
+    buf.extend_from_slice(&d[start..]);
 }
 
 impl<W: Write> AngleWriter<W> {
@@ -435,6 +507,76 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn no_negative_zero() {
+        for v in [-0.0, -0.00004, -1e-12, -0.000049] {
+            let mut b = Vec::new();
+            push_fixed(&mut b, v, 4);
+            assert_eq!(b, b"0.0000", "{v}");
+        }
+        let mut b = Vec::new();
+        push_fixed(&mut b, -0.00005, 4);
+        assert_eq!(b, b"-0.0001");
+        let mut row = Vec::new();
+        push_raw_row(
+            &mut row,
+            &ImuSample {
+                sensor: SensorId::Thigh,
+                time_s: 1.5,
+                gyro: [-1e-9, 0.25, -0.0],
+                accel: [-0.000001, 9.80665, -3.0],
+            },
+        );
+        assert_eq!(
+            String::from_utf8(row).unwrap(),
+            "1.500000,thigh,0.000000,0.250000,0.000000,0.00000,9.80665,-3.00000\n"
+        );
+        let mut out = AngleWriter::new(Vec::new()).unwrap();
+        let f = JointFrame {
+            seq: 0,
+            time_s: -0.0001,
+            angles_deg: [-0.00001, -0.0, 0.0, 1.0, -2.5, -0.00004, -0.00006],
+            velocities_deg_s: [0.0; 7],
+            accelerations_deg_s2: [0.0; 7],
+            sensor_fresh: [true; 3],
+            joint_fresh: [true; 3],
+            settled: true,
+        };
+        out.write(&f).unwrap();
+        let text = String::from_utf8(out.finish().unwrap()).unwrap();
+        let row = text.lines().nth(1).unwrap();
+        assert_eq!(
+            row,
+            "0.000,0.0000,0.0000,0.0000,1.0000,-2.5000,0.0000,-0.0001"
+        );
+        assert!(!text.contains("-0.0000"), "{text}");
+    }
+
+    #[test]
+    fn header_embeds_the_session_and_reads_it_back() {
+        let mut h = String::new();
+        let session = "[subject]\nheight = 1.7\n";
+        push_header(
+            &mut h,
+            "2026-12-14T03:21:42Z",
+            &["config: /x.toml".to_string()],
+            Some(session),
+        );
+        assert!(h.starts_with("# imupose recording"), "{h}");
+        assert!(h.contains("# config: /x.toml\n"), "{h}");
+        assert!(h.ends_with(&format!("{RAW_HEADER}\n")), "{h}");
+        assert_eq!(embedded_session(&h).as_deref(), Some(session));
+        let rec = Recording::parse_csv(
+            &format!(
+                "{h}0.0,tibia,0,0,0,0,0,9.8\n0.0,thigh,0,0,0,0,0,9.8\n0.0,back,0,0,0,0,0,9.8\n"
+            ),
+            Path::new("r.csv"),
+        )
+        .unwrap();
+        assert_eq!(rec.samples.len(), 3);
+        assert_eq!(embedded_session("time_s,sensor\n"), None);
     }
 
     #[test]

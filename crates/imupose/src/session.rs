@@ -4,12 +4,14 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result};
 use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
 use imupose_model::calibration::SensorCalibration;
 use imupose_model::kinematics::{LegModel, Side, quat_to_matrix};
 use nalgebra::{Matrix3, Vector3};
 use serde::Deserialize;
+
+use crate::tomlfile::{self, KeySpec};
 
 #[derive(Deserialize, Debug, Clone, Default)]
 #[serde(deny_unknown_fields)]
@@ -99,34 +101,154 @@ pub struct Session {
     pub table_orientation: [f64; 4],
 }
 
-/// A one-line TOML parse error naming the file and the line.
+/// True when `text` is TOML with the tables of a session file (`[subject]`, a
+/// `[calibration]` table, `[sensors.tibia|thigh|back]`) and none of the daemon config's
+/// keys: what `check-config` and `run --config` use to say "this is a session file".
+pub fn looks_like_session(text: &str) -> bool {
+    let Ok(t) = text.parse::<toml::Table>() else {
+        return false;
+    };
+    let config_keys = [
+        "session", "serve", "record", "sensor", "dongle", "replay", "tuning",
+    ];
+    if config_keys.iter().any(|k| t.contains_key(*k)) {
+        return false;
+    }
+    t.get("subject").is_some_and(toml::Value::is_table)
+        || t.get("calibration").is_some_and(toml::Value::is_table)
+        || t.get("sensors")
+            .and_then(toml::Value::as_table)
+            .is_some_and(|s| {
+                ["tibia", "thigh", "back"]
+                    .iter()
+                    .any(|k| s.contains_key(*k))
+            })
+}
+
+/// What each key of a session file expects, in plain words (for error messages).
+pub const SESSION_KEYS: &[KeySpec] = &[
+    KeySpec {
+        key: "subject",
+        expect: "a [subject] table",
+    },
+    KeySpec {
+        key: "subject.height",
+        expect: "the subject's height in metres, 0.5 to 2.6 (e.g. height = 1.72)",
+    },
+    KeySpec {
+        key: "subject.sex",
+        expect: "\"female\" or \"male\" (selects the anthropometric table)",
+    },
+    KeySpec {
+        key: "subject.leg",
+        expect: "\"right\" or \"left\" (the leg that wears the sensors)",
+    },
+    KeySpec {
+        key: "subject.tibia_length",
+        expect: "a length in metres (e.g. 0.42)",
+    },
+    KeySpec {
+        key: "subject.thigh_length",
+        expect: "a length in metres (e.g. 0.42)",
+    },
+    KeySpec {
+        key: "subject.pelvic_width",
+        expect: "a length in metres (e.g. 0.25)",
+    },
+    KeySpec {
+        key: "subject.pelvic_depth",
+        expect: "a length in metres (e.g. 0.15)",
+    },
+    KeySpec {
+        key: "subject.leg_length",
+        expect: "a length in metres (e.g. 0.9)",
+    },
+    KeySpec {
+        key: "subject.calf_circumference",
+        expect: "a length in metres (e.g. 0.36)",
+    },
+    KeySpec {
+        key: "subject.thigh_circumference",
+        expect: "a length in metres (e.g. 0.52)",
+    },
+    KeySpec {
+        key: "subject.tibia_sensor_to_knee",
+        expect: "a length in metres (e.g. 0.1)",
+    },
+    KeySpec {
+        key: "subject.thigh_sensor_to_knee",
+        expect: "a length in metres (e.g. 0.15)",
+    },
+    KeySpec {
+        key: "subject.knee_offset",
+        expect: "two offsets [anterior, left] in metres, each under 0.2 (e.g. [0.0, 0.0])",
+    },
+    KeySpec {
+        key: "subject.hip_offset",
+        expect: "two offsets [anterior, left] in metres, each under 0.2 (e.g. [0.0, 0.0])",
+    },
+    KeySpec {
+        key: "subject.knee_axis",
+        expect: "a unit vector [x, y, z] within 45° of +y (e.g. [0.0, 1.0, 0.0])",
+    },
+    KeySpec {
+        key: "sensors",
+        expect: "[sensors.tibia], [sensors.thigh] or [sensors.back] tables",
+    },
+    KeySpec {
+        key: "sensors.*",
+        expect: "a table with orientation and/or position",
+    },
+    KeySpec {
+        key: "sensors.*.orientation",
+        expect: "a unit quaternion [w, x, y, z] (sensor frame into segment frame)",
+    },
+    KeySpec {
+        key: "sensors.*.position",
+        expect: "three numbers [x, y, z] in metres, each within 1 m",
+    },
+    KeySpec {
+        key: "calibration",
+        expect: "a [calibration] table",
+    },
+    KeySpec {
+        key: "calibration.table_orientation",
+        expect: "a unit quaternion [w, x, y, z] (the calibration table's pose)",
+    },
+];
+
+/// A one-line TOML parse error naming the file, the line and the key, in plain words
+/// (for TOML files without a key table of their own, e.g. tuning files).
 pub fn toml_error(text: &str, path: &Path, e: &toml::de::Error) -> anyhow::Error {
-    let line = e.span().map(|s| line_of(text, s.start)).unwrap_or(0);
-    anyhow!(
-        "{}:{line}: {}",
-        path.display(),
-        e.message().replace('\n', " ")
-    )
+    tomlfile::parse_error(path, text, e, &[]).into()
 }
 
 /// 1-based line of a byte offset.
 pub fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())]
-        .bytes()
-        .filter(|&b| b == b'\n')
-        .count()
-        + 1
+    tomlfile::line_col(text, offset).0
+}
+
+fn err_at(
+    path: &Path,
+    text: &str,
+    span: std::ops::Range<usize>,
+    key: &str,
+    msg: String,
+) -> anyhow::Error {
+    tomlfile::error_at(path, text, span, key, msg).into()
 }
 
 fn check_quat(path: &Path, text: &str, key: &str, q: &toml::Spanned<[f64; 4]>) -> Result<[f64; 4]> {
     let v = *q.get_ref();
     let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
     if !v.iter().all(|x| x.is_finite()) || (n - 1.0).abs() > 1e-3 {
-        bail!(
-            "{}:{}: {key} must be a unit quaternion [w, x, y, z] (norm {n:.6})",
-            path.display(),
-            line_of(text, q.span().start)
-        );
+        return Err(err_at(
+            path,
+            text,
+            q.span(),
+            key,
+            format!("expected a unit quaternion [w, x, y, z] (norm 1), found norm {n:.6}"),
+        ));
     }
     Ok(v.map(|x| x / n))
 }
@@ -141,29 +263,41 @@ impl Session {
 
     /// Parses and validates session text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Session> {
-        let raw: RawSession = toml::from_str(text).map_err(|e| toml_error(text, path, &e))?;
+        let raw: RawSession = toml::from_str(text)
+            .map_err(|e| tomlfile::parse_error(path, text, &e, SESSION_KEYS))?;
         let subject = raw.subject.unwrap_or_default();
-        let p = path.display();
-        let height = subject
-            .height
-            .as_ref()
-            .ok_or_else(|| anyhow!("{p}: [subject] height is required (metres)"))?;
+        let at = |span: std::ops::Range<usize>, key: &str, msg: String| {
+            err_at(path, text, span, key, msg)
+        };
+        let Some(height) = subject.height.as_ref() else {
+            return Err(tomlfile::TomlError {
+                file: path.to_path_buf(),
+                line_col: None,
+                key: Some("subject.height".into()),
+                message: "the required key is missing: expected [subject] with height = the subject's height in metres (e.g. 1.72)".into(),
+            }
+            .into());
+        };
         let h = *height.get_ref();
         if !(h.is_finite() && (0.5..=2.6).contains(&h)) {
-            bail!(
-                "{p}:{}: subject.height = {h} is out of range (0.5 to 2.6 m)",
-                line_of(text, height.span().start)
-            );
+            return Err(at(
+                height.span(),
+                "subject.height",
+                format!("expected a height in metres, 0.5 to 2.6, found {h} (out of range)"),
+            ));
         }
         let sex = match subject.sex.as_ref() {
             None => Sex::Female,
             Some(s) => match s.get_ref().as_str() {
                 "female" => Sex::Female,
                 "male" => Sex::Male,
-                other => bail!(
-                    "{p}:{}: subject.sex = {other:?}: expected \"female\" or \"male\"",
-                    line_of(text, s.span().start)
-                ),
+                other => {
+                    return Err(at(
+                        s.span(),
+                        "subject.sex",
+                        format!("expected \"female\" or \"male\", found {other:?}"),
+                    ));
+                }
             },
         };
         let side = match subject.leg.as_ref() {
@@ -171,27 +305,35 @@ impl Session {
             Some(s) => match s.get_ref().as_str() {
                 "right" => Side::Right,
                 "left" => Side::Left,
-                other => bail!(
-                    "{p}:{}: subject.leg = {other:?}: expected \"right\" or \"left\"",
-                    line_of(text, s.span().start)
-                ),
+                other => {
+                    return Err(at(
+                        s.span(),
+                        "subject.leg",
+                        format!("expected \"right\" or \"left\", found {other:?}"),
+                    ));
+                }
             },
         };
         let mut m = BodyMeasures::from_height(h, sex);
-        let measured =
-            |key: &str, value: &Option<toml::Spanned<f64>>, slot: &mut f64| -> Result<()> {
-                if let Some(v) = value {
-                    let x = *v.get_ref();
-                    if !(x.is_finite() && x > 0.0 && x < 2.0) {
-                        bail!(
-                            "{p}:{}: subject.{key} = {x} is out of range (0 to 2 m)",
-                            line_of(text, v.span().start)
-                        );
-                    }
-                    *slot = x;
+        let measured = |key: &str,
+                        value: &Option<toml::Spanned<f64>>,
+                        slot: &mut f64|
+         -> Result<()> {
+            if let Some(v) = value {
+                let x = *v.get_ref();
+                if !(x.is_finite() && x > 0.0 && x < 2.0) {
+                    return Err(at(
+                        v.span(),
+                        &format!("subject.{key}"),
+                        format!(
+                            "expected a length in metres, above 0 and under 2, found {x} (out of range)"
+                        ),
+                    ));
                 }
-                Ok(())
-            };
+                *slot = x;
+            }
+            Ok(())
+        };
         measured("tibia_length", &subject.tibia_length, &mut m.tibia_length)?;
         measured("thigh_length", &subject.thigh_length, &mut m.thigh_length)?;
         measured("pelvic_width", &subject.pelvic_width, &mut m.pelvic_width)?;
@@ -223,10 +365,11 @@ impl Session {
                 Some(s) if s.get_ref().iter().all(|x| x.is_finite() && x.abs() < 0.2) => {
                     Ok(*s.get_ref())
                 }
-                Some(s) => bail!(
-                    "{p}:{}: subject.{key} must be two finite offsets under 0.2 m",
-                    line_of(text, s.span().start)
-                ),
+                Some(s) => Err(at(
+                    s.span(),
+                    &format!("subject.{key}"),
+                    "expected two offsets [anterior, left] in metres, each under 0.2 (out of range)".into(),
+                )),
             }
         };
         let knee_offset = offset(&subject.knee_offset, "knee_offset")?;
@@ -237,10 +380,11 @@ impl Session {
                 let a = Vector3::from(*v.get_ref());
                 let n = a.norm();
                 if !(a.iter().all(|x| x.is_finite()) && (n - 1.0).abs() < 0.01 && a.y / n > 0.7) {
-                    bail!(
-                        "{p}:{}: subject.knee_axis must be a unit vector within 45° of +y (medio-lateral)",
-                        line_of(text, v.span().start)
-                    );
+                    return Err(at(
+                        v.span(),
+                        "subject.knee_axis",
+                        "expected a unit vector [x, y, z] within 45° of +y (medio-lateral), e.g. [0.0, 1.0, 0.0]".into(),
+                    ));
                 }
                 Some((a / n).into())
             }
@@ -267,10 +411,11 @@ impl Session {
             if let Some(pos) = &pl.position {
                 let v = *pos.get_ref();
                 if !v.iter().all(|x| x.is_finite() && x.abs() < 1.0) {
-                    bail!(
-                        "{p}:{}: sensors.{name}.position must be finite and within 1 m",
-                        line_of(text, pos.span().start)
-                    );
+                    return Err(at(
+                        pos.span(),
+                        &format!("sensors.{name}.position"),
+                        "expected three numbers [x, y, z] in metres, each within 1 m (out of range)".into(),
+                    ));
                 }
                 placements[k].position = Some(v);
             }
@@ -357,7 +502,11 @@ mod tests {
                 "s.toml:3",
                 "heigth",
             ),
-            ("[subject]\nheight = \"tall\"\n", "s.toml:2", "string"),
+            (
+                "[subject]\nheight = \"tall\"\n",
+                "s.toml:2",
+                "expected the subject's height in metres, 0.5 to 2.6 (e.g. height = 1.72), found the text \"tall\"",
+            ),
             ("[subject]\nheight = -1.7\n", "s.toml:2", "height"),
             (
                 "[subject]\nheight = 1.7\n[sensors.thigh]\norientation = [1.0, 1.0, 0.0, 0.0]\n",
@@ -372,7 +521,7 @@ mod tests {
             (
                 "[subject]\nsex = \"male\"\n",
                 "s.toml",
-                "height is required",
+                "key `subject.height`: the required key is missing",
             ),
             ("[subject]\nheight = nan\n", "s.toml:2", "out of range"),
             ("[sensors.knee]\n", "s.toml:1", "knee"),

@@ -1,4 +1,5 @@
-//! The generated static command table equals `shared/docs/threespace-command-table.json`.
+//! The generated static command table equals `shared/docs/threespace-command-table.json`
+//! (vendored as `tests/data/threespace-command-table.json`).
 
 use imupose_threespace::codec::DeviceClass;
 
@@ -6,7 +7,7 @@ use imupose_threespace::codec::DeviceClass;
 fn static_table_matches_the_json_for_every_class() {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/docs/threespace-command-table.json"
+        "/tests/data/threespace-command-table.json"
     );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();

@@ -1,4 +1,5 @@
-//! Every vector of `shared/docs/threespace-test-vectors.json` (bytes produced and parsed by
+//! Every vector of `shared/docs/threespace-test-vectors.json` (vendored as
+//! `tests/data/threespace-test-vectors.json`; bytes produced and parsed by
 //! the vendor's own library) reproduced byte for byte by the codec, and decoded back.
 
 use imupose_threespace::codec::{
@@ -16,7 +17,7 @@ struct Vector {
 fn vectors() -> BTreeMap<String, Vector> {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/docs/threespace-test-vectors.json"
+        "/tests/data/threespace-test-vectors.json"
     );
     let text = std::fs::read_to_string(path).expect("read test vectors");
     let v: serde_json::Value = serde_json::from_str(&text).expect("vectors json");

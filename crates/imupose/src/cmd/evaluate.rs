@@ -27,13 +27,13 @@ pub struct Args {
     /// Soft-tissue artefact, degrees at 90° knee flexion.
     #[arg(long, default_value_t = 0.0)]
     pub soft_tissue_deg: f64,
-    /// EvalOptions: do not remove gyro biases measured during still windows.
+    /// Ablation: do not remove gyro biases measured during still windows.
     #[arg(long)]
     pub no_bias: bool,
-    /// EvalOptions: do not align the tilt of nominal or calibrated sensors at quiet standing.
+    /// Ablation: do not align the tilt of nominal or calibrated sensors at quiet standing.
     #[arg(long)]
     pub no_tilt: bool,
-    /// EvalOptions: do not identify the knee axis to set the tibia and thigh headings.
+    /// Ablation: do not identify the knee axis to set the tibia and thigh headings.
     #[arg(long)]
     pub no_knee_axis: bool,
     /// Ablation: keep the ideal knee hinge instead of the identified axis in the calibration

@@ -4,6 +4,7 @@ pub mod check_config;
 pub mod compare;
 pub mod emulate;
 pub mod evaluate;
+pub mod init;
 pub mod replay;
 pub mod run;
 pub mod sensitivity;

@@ -41,9 +41,10 @@ pub struct Args {
     #[arg(long, default_value_t = 2000)]
     pub budget: usize,
     /// Evaluations of the budget kept for a Nelder–Mead polish from the best point the
-    /// differential evolution found (0: none).
-    #[arg(long, default_value_t = 200)]
-    pub polish: usize,
+    /// differential evolution found (0: none) [default: 200, or half of --budget when
+    /// that is less].
+    #[arg(long)]
+    pub polish: Option<usize>,
     /// Differential-evolution population size.
     #[arg(long, default_value_t = 20)]
     pub population: usize,
@@ -60,6 +61,19 @@ pub struct Args {
     /// Start point and "before" reference: a tuning file (default: the built-in tuning).
     #[arg(long)]
     pub start: Option<PathBuf>,
+}
+
+/// The Nelder–Mead polish's share of `budget` evaluations: `--polish` when given (it
+/// must leave at least one evaluation to the differential evolution), else 200, or half
+/// of the budget when that is less (so that `--budget 20` alone works).
+fn polish_evals(budget: usize, polish: Option<usize>) -> Result<usize> {
+    match polish {
+        Some(p) if p >= budget => bail!(
+            "tune: --polish {p} must be below --budget {budget} (the differential evolution needs at least one evaluation)"
+        ),
+        Some(p) => Ok(p),
+        None => Ok(200.min(budget / 2)),
+    }
 }
 
 fn row(label: &str, v: &[f64; 7]) -> String {
@@ -79,13 +93,7 @@ pub fn run(args: Args) -> Result<()> {
     if args.budget == 0 {
         bail!("tune: --budget must be at least 1");
     }
-    if args.polish >= args.budget {
-        bail!(
-            "tune: --polish {} must be below --budget {}",
-            args.polish,
-            args.budget
-        );
-    }
+    let polish = polish_evals(args.budget, args.polish)?;
     if !(args.tol.is_finite() && args.tol >= 0.0) {
         bail!("tune: --tol must be finite and ≥ 0");
     }
@@ -155,7 +163,7 @@ pub fn run(args: Args) -> Result<()> {
     let before_hold = holdout.as_ref().map(|h| h.per_angle(&start_tuning));
 
     let opts = DeOptions {
-        budget: args.budget - args.polish,
+        budget: args.budget - polish,
         population: args.population,
         seed: args.seed,
         tol: args.tol,
@@ -185,7 +193,7 @@ pub fn run(args: Args) -> Result<()> {
         },
     );
     let mut polish_note = String::new();
-    if args.polish > 0 {
+    if polish > 0 {
         let de = (res.evaluations, res.f);
         let mut done = res.evaluations;
         let mut best = res.f;
@@ -195,7 +203,7 @@ pub fn run(args: Args) -> Result<()> {
             &res.x,
             res.f,
             0.05,
-            args.polish,
+            polish,
             |points| {
                 let tunings: Vec<Tuning> = points
                     .iter()
@@ -307,4 +315,20 @@ pub fn run(args: Args) -> Result<()> {
     }
     println!("wrote {}", args.out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::polish_evals;
+
+    #[test]
+    fn a_small_budget_alone_works_and_an_explicit_polish_is_checked() {
+        assert_eq!(polish_evals(2000, None).unwrap(), 200);
+        assert_eq!(polish_evals(400, None).unwrap(), 200);
+        assert_eq!(polish_evals(20, None).unwrap(), 10);
+        assert_eq!(polish_evals(1, None).unwrap(), 0);
+        assert_eq!(polish_evals(20, Some(0)).unwrap(), 0);
+        let e = polish_evals(20, Some(20)).unwrap_err().to_string();
+        assert!(e.contains("--polish 20 must be below --budget 20"), "{e}");
+    }
 }

@@ -317,6 +317,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             match outcome {
                 Ok(Outcome::Quit) => return anyhow::Ok(()),
                 Ok(Outcome::Reconnect(why)) => {
+                    if !args.plain {
+                        // The table ends mid-line ("(Ctrl-C quits)"): end it first, so
+                        // that the message starts a line of its own.
+                        let _ = writeln!(out);
+                        let _ = out.flush();
+                    }
                     eprintln!("imupose watch: {}: {why}; reconnecting", args.addr);
                     waiting_said = false;
                 }

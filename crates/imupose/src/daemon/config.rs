@@ -42,13 +42,14 @@
 //! Every error names the file, the line and column, and the key at fault, on one line.
 
 use std::collections::BTreeMap;
-use std::fmt;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
 use imupose_pipeline::types::SensorId;
 use serde::Deserialize;
 use toml::Spanned;
+
+use crate::tomlfile::{self, KeySpec};
 
 /// Where `imupose run` looks for its config when `--config` is not given.
 pub const SYSTEM_CONFIG: &str = "/etc/imupose/imupose.toml";
@@ -59,33 +60,140 @@ pub const DEFAULT_RECORD_DIR: &str = "/var/lib/imupose";
 /// Highest logical id a 3-Space wireless dongle pairs.
 pub const MAX_LOGICAL_ID: i64 = 14;
 
-/// A config error: file, 1-based line and column (when known), key (when known), message.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ConfigError {
-    /// The config file.
-    pub file: PathBuf,
-    /// 1-based line and column of the fault, when it has a place in the file.
-    pub line_col: Option<(usize, usize)>,
-    /// Dotted key path at fault (`serve.tcp`, `sensor[1].name`), when known.
-    pub key: Option<String>,
-    /// What is wrong.
-    pub message: String,
-}
+/// A config error: file, 1-based line and column (when known), key (when known), and
+/// what is wrong and expected, in plain words (the TOML helper shared with the session
+/// file).
+pub use crate::tomlfile::TomlError as ConfigError;
+pub use crate::tomlfile::line_col;
 
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.file.display())?;
-        if let Some((l, c)) = self.line_col {
-            write!(f, ":{l}:{c}")?;
-        }
-        if let Some(k) = &self.key {
-            write!(f, ": key `{k}`")?;
-        }
-        write!(f, ": {}", self.message)
-    }
-}
-
-impl std::error::Error for ConfigError {}
+/// Every key of the daemon config and what it expects, in plain words (error messages
+/// quote it). A new key: one line here, one field in its `Raw…` struct below.
+pub const CONFIG_KEYS: &[KeySpec] = &[
+    KeySpec {
+        key: "session",
+        expect: "the session file's path in double quotes (e.g. session = \"session.toml\")",
+    },
+    KeySpec {
+        key: "calibration",
+        expect: "the calibration recording's path (CSV) in double quotes",
+    },
+    KeySpec {
+        key: "tuning",
+        expect: "the tuning file's path in double quotes (as written by imupose tune)",
+    },
+    KeySpec {
+        key: "serve",
+        expect: "a [serve] table",
+    },
+    KeySpec {
+        key: "serve.tcp",
+        expect: "an address IP:PORT in double quotes (e.g. \"127.0.0.1:7600\")",
+    },
+    KeySpec {
+        key: "serve.max_clients",
+        expect: "a whole number of clients, 1 to 10000",
+    },
+    KeySpec {
+        key: "serve.buffer_s",
+        expect: "a number of seconds, above 0 and at most 60 (e.g. 2.0)",
+    },
+    KeySpec {
+        key: "serve.client_timeout_s",
+        expect: "a number of seconds above 0 (e.g. 10.0)",
+    },
+    KeySpec {
+        key: "serve.status_interval_s",
+        expect: "a number of seconds above 0 (e.g. 1.0)",
+    },
+    KeySpec {
+        key: "serve.send_buffer_bytes",
+        expect: "a whole number of bytes, 1024 to 1073741824",
+    },
+    KeySpec {
+        key: "record",
+        expect: "a [record] table",
+    },
+    KeySpec {
+        key: "record.enabled",
+        expect: "true or false",
+    },
+    KeySpec {
+        key: "record.dir",
+        expect: "a directory path in double quotes (e.g. \"/var/lib/imupose\")",
+    },
+    KeySpec {
+        key: "record.flush_interval_s",
+        expect: "a number of seconds above 0 (at most 0.5 is used)",
+    },
+    KeySpec {
+        key: "record.sync_interval_s",
+        expect: "a number of seconds above 0 (e.g. 5.0)",
+    },
+    KeySpec {
+        key: "record.queue_samples",
+        expect: "a whole number of samples, 64 to 16777216",
+    },
+    KeySpec {
+        key: "sensors",
+        expect: "a [sensors] table",
+    },
+    KeySpec {
+        key: "sensors.stream_interval_us",
+        expect: "a whole number of microseconds, 1000 to 1000000 (5000 = 200 Hz)",
+    },
+    KeySpec {
+        key: "sensors.stale_after_s",
+        expect: "a number of seconds above 0 (e.g. 0.25)",
+    },
+    KeySpec {
+        key: "sensor",
+        expect: "[[sensor]] tables, one per wired sensor",
+    },
+    KeySpec {
+        key: "sensor.name",
+        expect: "\"tibia\", \"thigh\" or \"back\"",
+    },
+    KeySpec {
+        key: "sensor.port",
+        expect: "the serial port's path in double quotes (e.g. \"/dev/imu/tibia\")",
+    },
+    KeySpec {
+        key: "sensor.serial",
+        expect: "the sensor's serial number in hex, in double quotes (e.g. \"0001A2B3\")",
+    },
+    KeySpec {
+        key: "dongle",
+        expect: "[[dongle]] tables, one per wireless dongle",
+    },
+    KeySpec {
+        key: "dongle.port",
+        expect: "the dongle's serial port path in double quotes (e.g. \"/dev/imu/dongle\")",
+    },
+    KeySpec {
+        key: "dongle.sensors",
+        expect: "the logical ids of the paired sensors, e.g. { tibia = 0, thigh = 1, back = 2 }",
+    },
+    KeySpec {
+        key: "dongle.sensors.*",
+        expect: "a logical id, a whole number 0 to 14",
+    },
+    KeySpec {
+        key: "replay",
+        expect: "a [replay] table",
+    },
+    KeySpec {
+        key: "replay.recording",
+        expect: "the recording's path (CSV) in double quotes",
+    },
+    KeySpec {
+        key: "replay.realtime",
+        expect: "true or false",
+    },
+    KeySpec {
+        key: "replay.loop",
+        expect: "true or false",
+    },
+];
 
 /// The whole daemon configuration, validated, with every path absolute or as given
 /// when absolute, and every default filled in.
@@ -107,6 +215,10 @@ pub struct Config {
     pub sensors: SensorsConfig,
     /// Where samples come from.
     pub source: Source,
+    /// What is not wrong but will not work yet: serial ports that do not exist (a sensor
+    /// may be plugged in later), a recording directory that does not exist or is not a
+    /// directory. `check-config` prints them; `run` logs them.
+    pub warnings: Vec<ConfigError>,
 }
 
 /// `[serve]`: the live TCP stream.
@@ -273,58 +385,6 @@ struct RawReplay {
 
 // ---------------------------------------------------------------------------------------
 
-/// 1-based line and column of byte offset `pos` in `text`.
-pub fn line_col(text: &str, pos: usize) -> (usize, usize) {
-    let pos = pos.min(text.len());
-    let before = &text[..pos];
-    let line = before.matches('\n').count() + 1;
-    let col = before.rfind('\n').map_or(pos, |i| pos - i - 1) + 1;
-    (line, col)
-}
-
-/// The dotted key whose line holds byte `pos`: the table header in force plus the key
-/// before `=` on that line (or the key that starts at `pos`).
-fn key_at(text: &str, pos: usize) -> Option<String> {
-    let pos = pos.min(text.len());
-    let line_start = text[..pos].rfind('\n').map_or(0, |i| i + 1);
-    let line_end = text[pos..].find('\n').map_or(text.len(), |i| pos + i);
-    let line = &text[line_start..line_end];
-    let trimmed = line.trim();
-    let header = |l: &str| -> Option<String> {
-        let l = l.trim();
-        if l.starts_with('[') {
-            let inner = l.trim_start_matches('[');
-            let end = inner.find(']')?;
-            Some(inner[..end].trim().to_string())
-        } else {
-            None
-        }
-    };
-    if let Some(h) = header(trimmed) {
-        return Some(h);
-    }
-    let key = match line.find('=') {
-        Some(eq) if line_start + eq >= pos || !line[..eq].trim().is_empty() => {
-            line[..eq].trim().trim_matches('"').to_string()
-        }
-        _ => {
-            let rest = &text[pos..line_end];
-            rest.split(|c: char| c.is_whitespace() || c == '=')
-                .next()?
-                .to_string()
-        }
-    };
-    if key.is_empty() {
-        return None;
-    }
-    // The table header in force.
-    let table = text[..line_start].lines().rev().find_map(header);
-    Some(match table {
-        Some(t) if !t.is_empty() => format!("{t}.{key}"),
-        _ => key,
-    })
-}
-
 struct Ctx<'a> {
     file: &'a Path,
     text: &'a str,
@@ -338,12 +398,7 @@ impl Ctx<'_> {
         key: &str,
         msg: impl Into<String>,
     ) -> ConfigError {
-        ConfigError {
-            file: self.file.to_path_buf(),
-            line_col: Some(line_col(self.text, span.start)),
-            key: Some(key.to_string()),
-            message: msg.into(),
-        }
+        tomlfile::error_at(self.file, self.text, span, key, msg)
     }
 
     fn resolve(&self, p: &str) -> PathBuf {
@@ -362,7 +417,11 @@ impl Ctx<'_> {
         must_exist: bool,
     ) -> Result<PathBuf, ConfigError> {
         if s.get_ref().trim().is_empty() {
-            return Err(self.err_at(s.span(), key, "empty path"));
+            return Err(self.err_at(
+                s.span(),
+                key,
+                "expected a file path in double quotes, found an empty text",
+            ));
         }
         let p = self.resolve(s.get_ref());
         if must_exist && !p.is_file() {
@@ -383,7 +442,7 @@ impl Ctx<'_> {
             Some(s) => Err(self.err_at(
                 s.span(),
                 key,
-                format!("must be a positive number, got {}", s.get_ref()),
+                format!("expected a number above 0, found {}", s.get_ref()),
             )),
         }
     }
@@ -402,7 +461,10 @@ impl Ctx<'_> {
             Some(s) => Err(self.err_at(
                 s.span(),
                 key,
-                format!("must be in {lo}..={hi}, got {}", s.get_ref()),
+                format!(
+                    "expected a whole number from {lo} to {hi}, found {}",
+                    s.get_ref()
+                ),
             )),
         }
     }
@@ -442,19 +504,21 @@ impl Config {
             dir,
         };
 
-        let raw: RawConfig = toml::from_str(text).map_err(|e| {
-            let span = e.span();
-            let mut msg = e.message().trim().replace('\n', " ");
-            if msg.is_empty() {
-                msg = "invalid TOML".into();
-            }
-            ConfigError {
+        if crate::session::looks_like_session(text) {
+            return Err(ConfigError {
                 file: path.to_path_buf(),
-                line_col: span.clone().map(|s| line_col(text, s.start)),
-                key: span.and_then(|s| key_at(text, s.start)),
-                message: msg,
-            }
-        })?;
+                line_col: None,
+                key: None,
+                message: format!(
+                    "this is a session file (interfaces.md §3: [subject], [sensors.*], [calibration]), not a daemon config; a daemon config names it with session = \"{}\" (`imupose init --out DIR` writes both)",
+                    path.file_name()
+                        .map(|n| n.to_string_lossy())
+                        .unwrap_or_default()
+                ),
+            });
+        }
+        let raw: RawConfig =
+            toml::from_str(text).map_err(|e| tomlfile::parse_error(path, text, &e, CONFIG_KEYS))?;
 
         let session = match &raw.session {
             Some(s) => cx.path(s, "session", true)?,
@@ -641,7 +705,7 @@ impl Config {
                         return Err(cx.err_at(
                             lid.span(),
                             &key,
-                            format!("logical id must be in 0..={MAX_LOGICAL_ID}, got {v}"),
+                            format!("expected a logical id from 0 to {MAX_LOGICAL_ID}, found {v}"),
                         ));
                     }
                     if let Some((other, _)) = ids.iter().find(|(_, l)| i64::from(*l) == v) {
@@ -737,7 +801,60 @@ impl Config {
             stale_after_s: cx.positive(&rn.stale_after_s, "sensors.stale_after_s", 0.25)?,
         };
 
+        // What exists on this machine: warnings, not errors.
+        let mut warnings = Vec::new();
+        for (i, s) in raw.sensor.iter().enumerate() {
+            let s = s.get_ref();
+            if !Path::new(s.port.get_ref()).exists() {
+                warnings.push(cx.err_at(
+                    s.port.span(),
+                    &format!("sensor[{i}].port"),
+                    format!(
+                        "warning: {} does not exist (sensor unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
+                        s.port.get_ref()
+                    ),
+                ));
+            }
+        }
+        for (i, d) in raw.dongle.iter().enumerate() {
+            let d = d.get_ref();
+            if !Path::new(d.port.get_ref()).exists() {
+                warnings.push(cx.err_at(
+                    d.port.span(),
+                    &format!("dongle[{i}].port"),
+                    format!(
+                        "warning: {} does not exist (dongle unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
+                        d.port.get_ref()
+                    ),
+                ));
+            }
+        }
+        if record.enabled {
+            let problem = if !record.dir.exists() {
+                Some(
+                    "does not exist; the daemon will try to create it (under systemd, StateDirectory= does)",
+                )
+            } else if !record.dir.is_dir() {
+                Some("is not a directory; recording will be disabled")
+            } else {
+                None
+            };
+            if let Some(p) = problem {
+                let msg = format!("warning: recording directory {} {p}", record.dir.display());
+                warnings.push(match &rr.dir {
+                    Some(d) => cx.err_at(d.span(), "record.dir", msg),
+                    None => ConfigError {
+                        file: path.to_path_buf(),
+                        line_col: None,
+                        key: Some("record.dir".into()),
+                        message: format!("{msg} (the default: set [record] dir to choose another)"),
+                    },
+                });
+            }
+        }
+
         Ok(Config {
+            warnings,
             path: path.to_path_buf(),
             session,
             calibration,
@@ -932,7 +1049,7 @@ mod tests {
             "{base}sensors = {{ tibia = 0, thigh = 1, back = 15 }}\n"
         ))
         .unwrap_err();
-        assert!(e.message.contains("0..=14"), "{e}");
+        assert!(e.message.contains("from 0 to 14, found 15"), "{e}");
     }
 
     #[test]

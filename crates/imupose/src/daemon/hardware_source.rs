@@ -111,8 +111,8 @@ impl SampleSink for RingSink {
                 }
                 self.connected_once[k] = true;
                 let lid = lid.map(|l| format!(", logical id {l}")).unwrap_or_default();
-                eprintln!(
-                    "imupose: {role}: connected on {} ({device_type} {serial:08X}{lid}, firmware {firmware})",
+                tracing::info!(
+                    "{role}: connected on {} ({device_type} {serial:08X}{lid}, firmware {firmware})",
                     self.port
                 );
                 return;
@@ -156,7 +156,7 @@ impl SampleSink for RingSink {
             DriverEvent::SensorResumed { role } => format!("{role}: streaming again"),
             DriverEvent::ClockReset { role, reason } => format!("{role}: clock reset ({reason})"),
         };
-        eprintln!("imupose: {msg}");
+        tracing::warn!("{msg}");
         self.ctx.warner.warn(&msg);
     }
 }

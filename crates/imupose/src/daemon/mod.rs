@@ -25,6 +25,7 @@ use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use anyhow::Context as _;
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 
 use config::Config;
@@ -130,10 +131,11 @@ impl Daemon {
         }
         let notifier = Arc::new(Notifier::from_env());
         let opts = StreamOptions::from_config(config, &parts.leg);
-        let (server, publisher) = StreamServer::start(opts, stats.clone())?;
+        let (server, publisher) = StreamServer::start(opts, stats.clone())
+            .with_context(|| format!("{}: key `serve.tcp`", config.path.display()))?;
         let warner = server.warner();
-        eprintln!(
-            "imupose: live stream on {} ({})",
+        tracing::info!(
+            "live stream on {} ({})",
             server.local_addr(),
             parts.source.describe()
         );
@@ -161,13 +163,13 @@ impl Daemon {
             };
             let w = warner.clone();
             let warn = Box::new(move |m: &str| {
-                eprintln!("imupose: warning: {m}");
+                tracing::warn!("{m}");
                 w.warn(m);
             });
             match Recorder::start(&config.record.dir, ropts, stats.clone(), warn) {
                 Ok((r, tx)) => {
-                    eprintln!(
-                        "imupose: recording to {}",
+                    tracing::info!(
+                        "recording to {}",
                         r.path()
                             .map(|p| p.display().to_string())
                             .unwrap_or_default()
@@ -177,7 +179,7 @@ impl Daemon {
                 }
                 Err(e) => {
                     let m = format!("recording disabled: {e:#}");
-                    eprintln!("imupose: warning: {m}");
+                    tracing::warn!("{m}");
                     warner.warn(&m);
                 }
             }
@@ -257,7 +259,7 @@ impl Daemon {
                 _ = server.source_ended() => "end of source",
             })
         })?;
-        eprintln!("imupose: {why}: shutting down");
+        tracing::info!("{why}: shutting down");
         let estimator_ok = self.shutdown();
         // A source only ends by itself for a non-looping replay; an estimator thread that
         // died is a failure (non-zero exit, so that systemd restarts the daemon).
@@ -285,8 +287,8 @@ impl Daemon {
         if let Some(r) = self.recorder.take()
             && let Some(p) = r.finish()
         {
-            eprintln!(
-                "imupose: recording {} closed ({} samples, {} lost)",
+            tracing::info!(
+                "recording {} closed ({} samples, {} lost)",
                 p.display(),
                 self.stats.record_written.load(Relaxed),
                 self.stats.record_dropped.load(Relaxed)

@@ -25,7 +25,7 @@
 //! ```
 
 use std::fs::{File, OpenOptions};
-use std::io::{self, Write as _};
+use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
@@ -35,12 +35,11 @@ use imupose_pipeline::types::ImuSample;
 
 use super::stats::Stats;
 
-/// The CSV header row of interfaces.md §2.
-pub const CSV_HEADER: &str = "time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z";
-/// Comment line opening the embedded session file.
-pub const SESSION_BEGIN: &str = "# --- session file begin ---";
-/// Comment line closing the embedded session file.
-pub const SESSION_END: &str = "# --- session file end ---";
+// The file format (rows, header, embedded session) lives in `crate::recording`.
+pub use crate::recording::{
+    RAW_HEADER as CSV_HEADER, SESSION_BEGIN, SESSION_END, embedded_session,
+    push_raw_row as write_row,
+};
 
 /// Where recorded bytes go. [`File`] in production; tests inject faults.
 pub trait RecordSink: Send {
@@ -144,67 +143,15 @@ pub fn utc_string(unix_s: u64, sep: char) -> String {
     )
 }
 
-/// The session text embedded in a recording's comment header, if any.
-pub fn embedded_session(recording_text: &str) -> Option<String> {
-    let mut out = String::new();
-    let mut inside = false;
-    for line in recording_text.lines() {
-        if !line.starts_with('#') {
-            break;
-        }
-        if line == SESSION_BEGIN {
-            inside = true;
-        } else if line == SESSION_END {
-            return inside.then_some(out);
-        } else if inside {
-            let l = line
-                .strip_prefix("# ")
-                .unwrap_or(line.strip_prefix('#').unwrap_or(line));
-            out.push_str(l);
-            out.push('\n');
-        }
-    }
-    None
-}
-
 fn header(opts: &RecorderOptions, started_utc: &str) -> String {
-    let mut h = String::from("# imupose recording (interfaces.md §2 CSV)\n");
-    h.push_str(&format!("# started_utc: {started_utc}\n"));
-    for c in &opts.comments {
-        for l in c.lines() {
-            h.push_str(&format!("# {l}\n"));
-        }
-    }
-    if let Some(s) = &opts.session_text {
-        h.push_str(SESSION_BEGIN);
-        h.push('\n');
-        for l in s.lines() {
-            h.push_str(&format!("# {l}\n"));
-        }
-        h.push_str(SESSION_END);
-        h.push('\n');
-    }
-    h.push_str(CSV_HEADER);
-    h.push('\n');
-    h
-}
-
-/// Appends one CSV row for `s` (with its `\n`).
-pub fn write_row(buf: &mut Vec<u8>, s: &ImuSample) {
-    let g = s.gyro;
-    let a = s.accel;
-    let _ = writeln!(
-        buf,
-        "{:.6},{},{:.6},{:.6},{:.6},{:.5},{:.5},{:.5}",
-        s.time_s,
-        s.sensor.name(),
-        g[0],
-        g[1],
-        g[2],
-        a[0],
-        a[1],
-        a[2]
+    let mut h = String::new();
+    crate::recording::push_header(
+        &mut h,
+        started_utc,
+        &opts.comments,
+        opts.session_text.as_deref(),
     );
+    h
 }
 
 impl Recorder {
@@ -405,7 +352,7 @@ impl Writer {
                 if off > 0
                     && let Err(e2) = self.sink.truncate(self.committed)
                 {
-                    eprintln!("imupose: recording: cannot truncate after a failed write: {e2}");
+                    tracing::error!("recording: cannot truncate after a failed write: {e2}");
                 }
                 self.stats.record_dropped.fetch_add(rows, Relaxed);
                 let what = if e.raw_os_error() == Some(28) {

@@ -190,13 +190,11 @@ impl StreamServer {
         stats: Arc<Stats>,
     ) -> anyhow::Result<(StreamServer, FramePublisher)> {
         let std_listener = std::net::TcpListener::bind(opts.addr)
-            .with_context(|| format!("cannot listen on {} ([serve] tcp)", opts.addr))?;
+            .with_context(|| format!("cannot listen on {}", opts.addr))?;
         std_listener.set_nonblocking(true)?;
         let local_addr = std_listener.local_addr()?;
         if !local_addr.ip().is_loopback() {
-            eprintln!(
-                "imupose: warning: live stream on {local_addr} is reachable from the network"
-            );
+            tracing::warn!("live stream on {local_addr} is reachable from the network");
         }
         let (ptx, prx) = rtrb::RingBuffer::new(RING_FRAMES);
         let (wake_tx, wake_rx) = std::os::unix::net::UnixDatagram::pair()
@@ -224,7 +222,7 @@ impl StreamServer {
                 {
                     Ok(rt) => rt,
                     Err(e) => {
-                        eprintln!("imupose: error: cannot start the network runtime: {e}");
+                        tracing::error!("cannot start the network runtime: {e}");
                         return;
                     }
                 };
@@ -232,14 +230,14 @@ impl StreamServer {
                     let listener = match TcpListener::from_std(std_listener) {
                         Ok(l) => l,
                         Err(e) => {
-                            eprintln!("imupose: error: listener: {e}");
+                            tracing::error!("listener: {e}");
                             return;
                         }
                     };
                     let wake = match tokio::net::UnixDatagram::from_std(wake_rx) {
                         Ok(w) => w,
                         Err(e) => {
-                            eprintln!("imupose: error: wake-up socket: {e}");
+                            tracing::error!("wake-up socket: {e}");
                             return;
                         }
                     };
@@ -361,21 +359,49 @@ pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
 
 /// The `hello` line for a client that receives every `decimation`-th step.
 pub fn hello_line(leg: &str, decimation: u32) -> String {
-    let v = serde_json::json!({
-        "type": "hello",
-        "schema": SCHEMA,
-        "rate_hz": f64::from(BASE_RATE_HZ) / f64::from(decimation),
-        "base_rate_hz": BASE_RATE_HZ,
-        "decimation": decimation,
-        "leg": leg,
-        "angles": ANGLE_NAMES,
-        "velocities": ANGLE_NAMES,
-        "sensors": SensorId::ALL.map(SensorId::name),
-        "joints": JOINT_NAMES,
-        "units": {"angles": "deg", "velocities": "deg/s", "time": "s"},
-        "server": concat!("imupose ", env!("CARGO_PKG_VERSION")),
-    });
-    format!("{v}\n")
+    // A struct, not `json!`: its fields are sent in this order (docs/stream.md), where a
+    // `json!` map would sort them.
+    #[derive(serde::Serialize)]
+    struct Hello<'a> {
+        #[serde(rename = "type")]
+        kind: &'static str,
+        schema: u32,
+        rate_hz: f64,
+        base_rate_hz: u32,
+        decimation: u32,
+        leg: &'a str,
+        angles: [&'static str; 7],
+        velocities: [&'static str; 7],
+        sensors: [&'static str; 3],
+        joints: [&'static str; 3],
+        units: Units,
+        server: &'static str,
+    }
+    #[derive(serde::Serialize)]
+    struct Units {
+        angles: &'static str,
+        velocities: &'static str,
+        time: &'static str,
+    }
+    let v = Hello {
+        kind: "hello",
+        schema: SCHEMA,
+        rate_hz: f64::from(BASE_RATE_HZ) / f64::from(decimation),
+        base_rate_hz: BASE_RATE_HZ,
+        decimation,
+        leg,
+        angles: ANGLE_NAMES,
+        velocities: ANGLE_NAMES,
+        sensors: SensorId::ALL.map(SensorId::name),
+        joints: JOINT_NAMES,
+        units: Units {
+            angles: "deg",
+            velocities: "deg/s",
+            time: "s",
+        },
+        server: concat!("imupose ", env!("CARGO_PKG_VERSION")),
+    };
+    format!("{}\n", serde_json::to_string(&v).expect("hello serialises"))
 }
 
 /// The divisor of 200 nearest to `requested_hz` (ties go to the higher rate), returned
@@ -598,14 +624,14 @@ async fn accept_loop(shared: Arc<Shared>, listener: TcpListener) {
                     let sh = shared.clone();
                     tokio::spawn(async move {
                         if let Err(e) = client(sh.clone(), sock, rx).await {
-                            eprintln!("imupose: client {peer}: {e}");
+                            tracing::info!("client {peer}: {e}");
                         }
                         sh.stats.clients.fetch_sub(1, Relaxed);
                     });
                 }
                 Err(e) => {
                     // EMFILE and friends: back off instead of spinning.
-                    eprintln!("imupose: accept: {e}");
+                    tracing::warn!("accept: {e}");
                     tokio::time::sleep(Duration::from_millis(100)).await;
                 }
             }

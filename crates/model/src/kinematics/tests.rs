@@ -5,10 +5,10 @@ use rand::{RngExt, SeedableRng, rngs::StdRng};
 fn golden() -> serde_json::Value {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/docs/kinematics-golden.json"
+        "/tests/data/kinematics-golden.json"
     );
-    let text =
-        std::fs::read_to_string(path).expect("shared/docs/kinematics-golden.json beside the repo");
+    let text = std::fs::read_to_string(path)
+        .expect("crates/model/tests/data/kinematics-golden.json (vendored from shared/docs)");
     serde_json::from_str(&text).unwrap()
 }
 

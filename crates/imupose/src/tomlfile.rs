@@ -1,0 +1,547 @@
+//! TOML diagnostics shared by the daemon config (`daemon::config`) and the session file
+//! (`session`): one error type naming the file, the line and column, the key and what is
+//! expected, in plain words; the parser's own wording (`invalid type: string "yes",
+//! expected a boolean`, `expected i64`, `string values must be quoted`) is translated.
+//!
+//! Each file kind lists its keys once, with what each expects, in a [`KeySpec`] table;
+//! a new key is one more line there.
+
+use std::fmt;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+/// A fault in a TOML file: file, 1-based line and column (when known), dotted key (when
+/// known), and what is wrong or expected, in plain words. Displayed on one line as
+/// `FILE:LINE:COL: key `KEY`: MESSAGE`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TomlError {
+    /// The file.
+    pub file: PathBuf,
+    /// 1-based line and column of the fault, when it has a place in the file.
+    pub line_col: Option<(usize, usize)>,
+    /// Dotted key path at fault (`serve.tcp`, `sensor[1].name`), when known.
+    pub key: Option<String>,
+    /// What is wrong, and what is expected.
+    pub message: String,
+}
+
+impl fmt::Display for TomlError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some((l, c)) = self.line_col {
+            write!(f, ":{l}:{c}")?;
+        }
+        if let Some(k) = &self.key {
+            write!(f, ": key `{k}`")?;
+        }
+        write!(f, ": {}", self.message)
+    }
+}
+
+impl std::error::Error for TomlError {}
+
+/// One key of a file kind and what it expects, in plain words (`"a number of seconds,
+/// above 0"`). `key` is dotted; `*` matches any one segment (`sensors.*.orientation`);
+/// array-of-tables indices are left out (`sensor.port` matches `sensor[2].port`).
+#[derive(Debug, Clone, Copy)]
+pub struct KeySpec {
+    /// Dotted key pattern.
+    pub key: &'static str,
+    /// What a valid value looks like.
+    pub expect: &'static str,
+}
+
+/// What `key` (dotted, indices allowed) expects according to `keys`.
+pub fn expectation(keys: &[KeySpec], key: &str) -> Option<&'static str> {
+    let norm = strip_indices(key);
+    let segs: Vec<&str> = norm.split('.').collect();
+    keys.iter()
+        .find(|k| {
+            let pat: Vec<&str> = k.key.split('.').collect();
+            pat.len() == segs.len() && pat.iter().zip(&segs).all(|(p, s)| *p == "*" || p == s)
+        })
+        .map(|k| k.expect)
+}
+
+fn strip_indices(key: &str) -> String {
+    let mut out = String::with_capacity(key.len());
+    let mut depth = 0;
+    for c in key.chars() {
+        match c {
+            '[' => depth += 1,
+            ']' => depth -= 1,
+            _ if depth == 0 => out.push(c),
+            _ => {}
+        }
+    }
+    out
+}
+
+/// 1-based line and column of byte offset `pos` in `text`.
+pub fn line_col(text: &str, pos: usize) -> (usize, usize) {
+    let mut pos = pos.min(text.len());
+    while !text.is_char_boundary(pos) {
+        pos -= 1;
+    }
+    let before = &text[..pos];
+    let line = before.matches('\n').count() + 1;
+    let col = before[before.rfind('\n').map_or(0, |i| i + 1)..]
+        .chars()
+        .count()
+        + 1;
+    (line, col)
+}
+
+/// A table header line (`[serve]`, `[[sensor]]`): its name and whether it is an array
+/// of tables.
+fn header(line: &str) -> Option<(String, bool)> {
+    let l = line.trim();
+    if !l.starts_with('[') {
+        return None;
+    }
+    let array = l.starts_with("[[");
+    let inner = l.trim_start_matches('[');
+    let end = inner.find(']')?;
+    Some((inner[..end].trim().to_string(), array))
+}
+
+/// The table in force at byte `line_start` (the last header before it), with the index of
+/// an array of tables (`sensor[1]`).
+fn table_at(text: &str, line_start: usize) -> Option<String> {
+    let before = &text[..line_start];
+    let (name, array) = before.lines().rev().find_map(header)?;
+    if !array {
+        return Some(name);
+    }
+    let n = before
+        .lines()
+        .filter_map(header)
+        .filter(|(h, a)| *a && *h == name)
+        .count();
+    Some(format!("{name}[{}]", n.saturating_sub(1)))
+}
+
+/// The dotted key whose line holds byte `pos`: the table in force plus the key before `=`
+/// on that line (or the key that starts at `pos`); a header line gives its table.
+pub fn key_at(text: &str, pos: usize) -> Option<String> {
+    let mut pos = pos.min(text.len());
+    while !text.is_char_boundary(pos) {
+        pos -= 1;
+    }
+    let line_start = text[..pos].rfind('\n').map_or(0, |i| i + 1);
+    let line_end = text[pos..].find('\n').map_or(text.len(), |i| pos + i);
+    let line = &text[line_start..line_end];
+    if header(line).is_some() {
+        return table_at(text, (line_end + 1).min(text.len()));
+    }
+    let key = match line.find('=') {
+        Some(eq) if !line[..eq].trim().is_empty() => {
+            let mut k = line[..eq].trim().trim_matches('"').to_string();
+            // Inside an inline table (`sensors = { tibia = 0, thigh = "1" }`): its key too.
+            let upto = &line[..pos - line_start];
+            if let Some(brace) = upto.rfind('{')
+                && upto[brace..].rfind('}').is_none()
+            {
+                let inner = &upto[brace + 1..];
+                let item = inner.rsplit(',').next().unwrap_or(inner);
+                if let Some((name, _)) = item.split_once('=') {
+                    let name = name.trim().trim_matches('"');
+                    if !name.is_empty() {
+                        k = format!("{k}.{name}");
+                    }
+                }
+            }
+            k
+        }
+        _ => {
+            let rest = &text[pos..line_end];
+            rest.split(|c: char| c.is_whitespace() || c == '=')
+                .next()?
+                .to_string()
+        }
+    };
+    if key.is_empty() || key.starts_with('#') {
+        return None;
+    }
+    Some(match table_at(text, line_start) {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key,
+    })
+}
+
+/// An error at byte range `span` of `text`.
+pub fn error_at(
+    file: &Path,
+    text: &str,
+    span: Range<usize>,
+    key: &str,
+    message: impl Into<String>,
+) -> TomlError {
+    TomlError {
+        file: file.to_path_buf(),
+        line_col: Some(line_col(text, span.start)),
+        key: Some(key.to_string()),
+        message: message.into(),
+    }
+}
+
+/// The parser's (toml + serde) error, placed and put in plain words. `keys` says what each
+/// key expects.
+pub fn parse_error(file: &Path, text: &str, e: &toml::de::Error, keys: &[KeySpec]) -> TomlError {
+    let span = e.span();
+    let raw = e.message().trim().replace('\n', " ");
+    let mut key = span.clone().and_then(|s| key_at(text, s.start));
+    let line_col = span.clone().map(|s| line_col(text, s.start));
+    // A missing key is reported on its table: name the key itself.
+    if let Some(field) = between(&raw, "missing field `", "`") {
+        let full = match &key {
+            Some(t) => format!("{t}.{field}"),
+            None => field.to_string(),
+        };
+        key = Some(full);
+    }
+    let expect = key.as_deref().and_then(|k| expectation(keys, k));
+    let message = plain_message(&raw, expect, key.as_deref());
+    TomlError {
+        file: file.to_path_buf(),
+        line_col,
+        key,
+        message,
+    }
+}
+
+fn between<'a>(s: &'a str, open: &str, close: &str) -> Option<&'a str> {
+    let i = s.find(open)? + open.len();
+    let j = s[i..].find(close)? + i;
+    Some(&s[i..j])
+}
+
+/// `found` of serde's `invalid type: FOUND, expected ...` in plain words.
+fn plain_found(found: &str) -> String {
+    let f = found.trim();
+    if let Some(v) = f.strip_prefix("string ") {
+        format!("the text {v}")
+    } else if let Some(v) = f.strip_prefix("integer ") {
+        format!("the whole number {}", v.trim_matches('`'))
+    } else if let Some(v) = f.strip_prefix("floating point ") {
+        format!("the number {}", v.trim_matches('`'))
+    } else if let Some(v) = f.strip_prefix("boolean ") {
+        v.trim_matches('`').to_string()
+    } else if f == "map" {
+        "a table".to_string()
+    } else if f == "sequence" {
+        "a list".to_string()
+    } else {
+        f.to_string()
+    }
+}
+
+/// serde's name of an expected type in plain words.
+fn plain_expected(exp: &str) -> String {
+    let e = exp.trim();
+    match e {
+        "a boolean" => "true or false".into(),
+        "a string" | "literal string" => "text in double quotes".into(),
+        "i8" | "i16" | "i32" | "i64" | "u8" | "u16" | "u32" | "u64" | "usize" | "isize" => {
+            "a whole number".into()
+        }
+        "f32" | "f64" => "a number".into(),
+        "a sequence" => "a list in brackets, e.g. [1.0, 0.0]".into(),
+        "a map" | "struct" => "a table".into(),
+        _ if e.starts_with("struct ") || e.starts_with("a map") => "a table".into(),
+        _ if e.starts_with("an array of length ") => {
+            format!(
+                "a list of {} numbers",
+                e.trim_start_matches("an array of length ")
+            )
+        }
+        _ => e.trim_matches('`').to_string(),
+    }
+}
+
+fn list_of_fields(s: &str) -> String {
+    s.split(", ")
+        .map(|f| f.trim().trim_matches('`'))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The whole message in plain words; `expect` (from the key table) wins over the parser's
+/// own idea of what was expected.
+fn plain_message(raw: &str, expect: Option<&str>, key: Option<&str>) -> String {
+    let want = |fallback: String| match expect {
+        Some(x) => x.to_string(),
+        None => fallback,
+    };
+    if let Some(rest) = raw.strip_prefix("invalid type: ") {
+        let (found, exp) = rest.split_once(", expected ").unwrap_or((rest, ""));
+        return format!(
+            "expected {}, found {}",
+            want(plain_expected(exp)),
+            plain_found(found)
+        );
+    }
+    if let Some(rest) = raw.strip_prefix("invalid value: ") {
+        let (found, exp) = rest.split_once(", expected ").unwrap_or((rest, ""));
+        return format!(
+            "expected {}, found {}",
+            want(plain_expected(exp)),
+            plain_found(found)
+        );
+    }
+    if let Some(rest) = raw.strip_prefix("invalid length ") {
+        let (n, exp) = rest.split_once(", expected ").unwrap_or((rest, ""));
+        return format!(
+            "expected {}, found a list of {n} values",
+            want(plain_expected(exp))
+        );
+    }
+    if let Some(rest) = raw.strip_prefix("unknown field `") {
+        let (name, tail) = rest.split_once('`').unwrap_or((rest, ""));
+        let known = if let Some(list) = tail.strip_prefix(", expected one of ") {
+            format!("; the keys here are {}", list_of_fields(list))
+        } else if let Some(one) = tail.strip_prefix(", expected ") {
+            format!("; the only key here is {}", list_of_fields(one))
+        } else if tail.contains("there are no fields") {
+            "; this table takes no keys".to_string()
+        } else {
+            String::new()
+        };
+        return format!("unknown key `{name}` (misspelt, or not a key of this file){known}");
+    }
+    if let Some(field) = between(raw, "missing field `", "`") {
+        return match expect {
+            Some(x) => format!("the required key `{field}` is missing: expected {x}"),
+            None => format!("the required key `{field}` is missing"),
+        };
+    }
+    if raw.contains("duplicate key") {
+        return "this key is given twice".into();
+    }
+    let expected = expect
+        .map(|x| format!(": expected {x}"))
+        .unwrap_or_default();
+    if raw.contains("string values must be quoted")
+        || raw.contains("expected literal string")
+        || raw.starts_with("invalid float")
+        || raw.starts_with("invalid integer")
+        || raw.starts_with("invalid number")
+        || raw.starts_with("invalid boolean")
+    {
+        return format!(
+            "not a value TOML understands (text goes in double quotes, numbers are written 1.5, switches true or false){expected}"
+        );
+    }
+    if raw.contains("unclosed inline table") {
+        return "a `{` is not closed by `}` on this line".into();
+    }
+    if raw.contains("unclosed table") || raw.contains("unclosed array") {
+        return "a `[` is not closed by `]` on this line".into();
+    }
+    if raw.contains("basic string")
+        || raw.contains("literal string")
+        || raw.contains("unterminated")
+    {
+        return "a text value is not closed by its double quote on this line".into();
+    }
+    if raw.contains("keys cannot be empty") {
+        return "a key name is missing before `=`".into();
+    }
+    if raw.contains("expected `=`") || raw.contains("expected `.`, `=`") {
+        return "expected `key = value` on this line".into();
+    }
+    if raw.contains("expected newline") || raw.contains("unexpected key or value") {
+        return "one `key = value` per line: something follows the value on this line".into();
+    }
+    if key.is_some()
+        && let Some(x) = expect
+    {
+        return format!("not valid here: expected {x}");
+    }
+    let raw = raw.trim_end_matches('.').to_string();
+    if raw.is_empty() {
+        "not valid TOML here (see https://toml.io)".into()
+    } else {
+        format!("not valid TOML here ({raw})")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const KEYS: &[KeySpec] = &[
+        KeySpec {
+            key: "a.flag",
+            expect: "true or false",
+        },
+        KeySpec {
+            key: "a.n",
+            expect: "a whole number of things, 1 to 9",
+        },
+        KeySpec {
+            key: "a.name",
+            expect: "a name in double quotes",
+        },
+        KeySpec {
+            key: "s.port",
+            expect: "a port path in double quotes",
+        },
+        KeySpec {
+            key: "t.*.q",
+            expect: "four numbers",
+        },
+    ];
+
+    #[derive(serde::Deserialize, Debug)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct Raw {
+        a: Option<A>,
+        #[serde(default)]
+        s: Vec<S>,
+        t: Option<std::collections::BTreeMap<String, T>>,
+    }
+    #[derive(serde::Deserialize, Debug)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct A {
+        flag: Option<bool>,
+        n: Option<i64>,
+        name: Option<String>,
+    }
+    #[derive(serde::Deserialize, Debug)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct S {
+        port: String,
+    }
+    #[derive(serde::Deserialize, Debug)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct T {
+        q: [f64; 4],
+    }
+
+    fn err(text: &str) -> TomlError {
+        let e = toml::from_str::<Raw>(text).unwrap_err();
+        parse_error(Path::new("f.toml"), text, &e, KEYS)
+    }
+
+    #[test]
+    fn errors_name_line_key_and_expectation_in_plain_words() {
+        let cases: &[(&str, usize, &str, &str)] = &[
+            (
+                "[a]\nflag = \"yes\"\n",
+                2,
+                "a.flag",
+                "expected true or false, found the text \"yes\"",
+            ),
+            (
+                "[a]\nn = 3.5\n",
+                2,
+                "a.n",
+                "expected a whole number of things, 1 to 9, found the number 3.5",
+            ),
+            ("[a]\nname = bob\n", 2, "a.name", "double quotes"),
+            (
+                "[a]\nflag = true\nnmae = 1\n",
+                3,
+                "a.nmae",
+                "unknown key `nmae`",
+            ),
+            (
+                "[[s]]\nport = \"/dev/a\"\n[[s]]\nport = 7\n",
+                4,
+                "s[1].port",
+                "expected a port path in double quotes, found the whole number 7",
+            ),
+            (
+                "[[s]]\n",
+                1,
+                "s[0].port",
+                "the required key `port` is missing: expected a port path",
+            ),
+            (
+                "[t.x]\nq = [1.0, 0.0]\n",
+                2,
+                "t.x.q",
+                "expected four numbers, found a list of 2 values",
+            ),
+            ("[a]\nflag = true\nflag = false\n", 3, "a.flag", "twice"),
+            (
+                "[a]\nname = 127.0.0.1:7600\n",
+                2,
+                "a.name",
+                "text goes in double quotes",
+            ),
+            (
+                "[a]\nname = \"x\n",
+                2,
+                "a.name",
+                "not closed by its double quote",
+            ),
+            ("[a]\nflag = tru\n", 2, "a.flag", "expected true or false"),
+            (
+                "[a]\nname = \"x\" y\n",
+                2,
+                "a.name",
+                "one `key = value` per line",
+            ),
+        ];
+        for (text, line, key, words) in cases {
+            let e = err(text);
+            let shown = e.to_string();
+            assert_eq!(e.line_col.map(|l| l.0), Some(*line), "{text:?} -> {shown}");
+            assert_eq!(e.key.as_deref(), Some(*key), "{text:?} -> {shown}");
+            assert!(shown.contains(words), "{text:?} -> {shown}");
+            assert!(shown.starts_with(&format!("f.toml:{line}:")), "{shown}");
+            for raw in [
+                "invalid type",
+                "expected i64",
+                "literal string",
+                "expected a boolean",
+                "missing field",
+                "unknown field",
+            ] {
+                assert!(
+                    !shown.contains(raw),
+                    "{text:?} -> {shown}: parser wording `{raw}`"
+                );
+            }
+            assert!(!shown.contains('\n'), "{shown}");
+        }
+    }
+
+    #[test]
+    fn key_at_and_line_col() {
+        let t = "x = 1\n[serve]\ntcp = 2\n[[sensor]]\nname = 1\n[[sensor]]\nname = 2\n";
+        assert_eq!(key_at(t, 0).as_deref(), Some("x"));
+        assert_eq!(
+            key_at(t, t.find("tcp").unwrap()).as_deref(),
+            Some("serve.tcp")
+        );
+        assert_eq!(
+            key_at(t, t.rfind("name").unwrap()).as_deref(),
+            Some("sensor[1].name")
+        );
+        assert_eq!(
+            key_at(t, t.find("name").unwrap()).as_deref(),
+            Some("sensor[0].name")
+        );
+        let inline = "[[d]]\nids = { tibia = 0, thigh = \"1\" }\n";
+        assert_eq!(
+            key_at(inline, inline.find("\"1").unwrap()).as_deref(),
+            Some("d[0].ids.thigh")
+        );
+        assert_eq!(line_col("ab\ncd", 0), (1, 1));
+        assert_eq!(line_col("ab\ncd", 4), (2, 2));
+        assert_eq!(line_col("é\nµx", 5), (2, 2));
+        assert_eq!(expectation(KEYS, "t.tibia.q"), Some("four numbers"));
+        assert_eq!(
+            expectation(KEYS, "s[3].port"),
+            Some("a port path in double quotes")
+        );
+        assert_eq!(expectation(KEYS, "t.q"), None);
+    }
+}
