@@ -58,7 +58,10 @@ impl DaemonProc {
             .arg(config)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(Stdio::piped());
+            .stderr(Stdio::piped())
+            // The address comes from the info-level log line; a developer's RUST_LOG must
+            // not hide it (tests may still pass their own RUST_LOG in `env`).
+            .env("RUST_LOG", "info");
         for (k, v) in env {
             cmd.env(k, v);
         }
