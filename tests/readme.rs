@@ -91,7 +91,15 @@ fn classify(cmd: &str) -> Option<Kind> {
     let w = words(cmd);
     let w: Vec<&str> = w.iter().map(String::as_str).collect();
     let imupose_args: Option<Vec<String>> = match w.as_slice() {
-        ["cargo", "run", "--release", "-p", "imupose", "--", rest @ ..] => Some(rest),
+        [
+            "cargo",
+            "run",
+            "--release",
+            "-p",
+            "imupose",
+            "--",
+            rest @ ..,
+        ] => Some(rest),
         ["target/release/imupose", rest @ ..] | ["imupose", rest @ ..] => Some(rest),
         _ => None,
     }
@@ -131,7 +139,11 @@ fn every_readme_command_is_covered() {
     // The first command is the daemon on the demo config, as the README says.
     assert_eq!(
         k[0],
-        Kind::Daemon(vec!["run".into(), "--config".into(), "config/replay.toml".into()])
+        Kind::Daemon(vec![
+            "run".into(),
+            "--config".into(),
+            "config/replay.toml".into()
+        ])
     );
 }
 
@@ -244,7 +256,12 @@ fn run_watch(args: &[String], addr: SocketAddr) {
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             match lines.recv_timeout(left) {
-                Ok(l) if l.contains("knee_flexion") && seen.iter().any(|s: &String| s.contains("deg/s")) => break,
+                Ok(l)
+                    if l.contains("knee_flexion")
+                        && seen.iter().any(|s: &String| s.contains("deg/s")) =>
+                {
+                    break;
+                }
                 Ok(l) => seen.push(l),
                 Err(_) => {
                     let _ = child.kill();
@@ -274,7 +291,12 @@ fn run_bash(script: &str, addr: SocketAddr) {
         .unwrap();
     let st = wait_exit(&mut child, Duration::from_secs(20), &script);
     let mut out = String::new();
-    child.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
     assert!(st.success(), "{script}: {st:?} {out}");
     let lines: Vec<&str> = out.lines().collect();
     assert_eq!(lines.len(), 3, "{out}");
@@ -313,7 +335,11 @@ fn the_first_command_serves_the_demo_and_the_watch_commands_show_it() {
         .arg(repo_root().join(&args[config_arg]))
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     let mut daemon = DaemonProc::spawn(&config, &[]);
     let addr = daemon.addr;
@@ -337,7 +363,12 @@ fn the_first_command_serves_the_demo_and_the_watch_commands_show_it() {
     // Still serving; SIGINT stops it cleanly (what Ctrl-C does).
     daemon.signal("INT");
     let (code, took) = daemon.wait_exit(Duration::from_secs(5));
-    assert_eq!(code, Some(0), "exit after SIGINT ({took:?}): {:?}", daemon.drain_log());
+    assert_eq!(
+        code,
+        Some(0),
+        "exit after SIGINT ({took:?}): {:?}",
+        daemon.drain_log()
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -363,7 +394,10 @@ fn the_imupose_commands_run_in_a_fresh_directory() {
         ran.push(args[0].clone());
     }
     for verb in ["init", "check-config", "replay"] {
-        assert!(ran.iter().any(|v| v == verb), "{verb} not in the README: {ran:?}");
+        assert!(
+            ran.iter().any(|v| v == verb),
+            "{verb} not in the README: {ran:?}"
+        );
     }
     // What they wrote: the config and session of `init`, the angles of `replay`.
     assert!(dir.join("my-setup/imupose.toml").is_file());
@@ -389,23 +423,31 @@ fn the_cargo_commands_name_what_exists() {
                 seen[1] = true;
                 // `cargo install --path DIR` installs DIR's binaries: the package
                 // `imupose`, whose src/main.rs is the `imupose` binary.
-                let manifest = std::fs::read_to_string(repo_root().join(&dir).join("Cargo.toml"))
-                    .unwrap();
+                let manifest =
+                    std::fs::read_to_string(repo_root().join(&dir).join("Cargo.toml")).unwrap();
                 assert!(manifest.contains("name = \"imupose\""), "{manifest}");
-                assert!(!manifest.contains("[[bin]]"), "the binary keeps the package name");
+                assert!(
+                    !manifest.contains("[[bin]]"),
+                    "the binary keeps the package name"
+                );
                 assert!(repo_root().join(&dir).join("src/main.rs").is_file());
                 assert!(imupose_bin().ends_with("imupose"));
             }
             Kind::CargoBench(pkg, name) => {
                 seen[2] = true;
-                let crate_dir = ["crates/model", "crates/threespace", "crates/pipeline", "crates/imupose"]
-                    .iter()
-                    .map(|d| repo_root().join(d))
-                    .find(|d| {
-                        std::fs::read_to_string(d.join("Cargo.toml"))
-                            .is_ok_and(|m| m.contains(&format!("name = \"{pkg}\"")))
-                    })
-                    .unwrap_or_else(|| panic!("no package {pkg}"));
+                let crate_dir = [
+                    "crates/model",
+                    "crates/threespace",
+                    "crates/pipeline",
+                    "crates/imupose",
+                ]
+                .iter()
+                .map(|d| repo_root().join(d))
+                .find(|d| {
+                    std::fs::read_to_string(d.join("Cargo.toml"))
+                        .is_ok_and(|m| m.contains(&format!("name = \"{pkg}\"")))
+                })
+                .unwrap_or_else(|| panic!("no package {pkg}"));
                 let manifest = std::fs::read_to_string(crate_dir.join("Cargo.toml")).unwrap();
                 assert!(
                     manifest.contains(&format!("[[bench]]\nname = \"{name}\"")),
