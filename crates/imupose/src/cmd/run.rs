@@ -23,6 +23,9 @@ pub struct Args {
 /// Runs the verb: serves until SIGTERM/SIGINT (exit 0), or until a non-looping replay ends.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let config = Config::load(&args.config)?;
+    for w in &config.warnings {
+        tracing::warn!("{w}");
+    }
     let session = Session::load(&config.session)?;
     let calibration = match &config.calibration {
         Some(p) => Some(
