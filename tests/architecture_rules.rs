@@ -78,7 +78,11 @@ fn dependencies(manifest: &Path) -> Vec<String> {
 fn the_model_crate_does_no_io() {
     let root = repo_root().join("crates/model");
     let bad = offending(&root.join("src"), &IO);
-    assert!(bad.is_empty(), "I/O in the model crate:\n{}", bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "I/O in the model crate:\n{}",
+        bad.join("\n")
+    );
     let deps = dependencies(&root.join("Cargo.toml"));
     for d in &deps {
         assert!(
@@ -92,7 +96,11 @@ fn the_model_crate_does_no_io() {
 fn the_pipeline_crate_does_no_io() {
     let root = repo_root().join("crates/pipeline");
     let bad = offending(&root.join("src"), &IO);
-    assert!(bad.is_empty(), "I/O in the pipeline crate:\n{}", bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "I/O in the pipeline crate:\n{}",
+        bad.join("\n")
+    );
 }
 
 #[test]
@@ -112,7 +120,11 @@ fn the_codec_knows_no_ports() {
             "crate::emulator",
         ],
     );
-    assert!(bad.is_empty(), "the codec touches ports:\n{}", bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "the codec touches ports:\n{}",
+        bad.join("\n")
+    );
 }
 
 #[test]
@@ -127,7 +139,11 @@ fn the_scanner_sees_what_it_looks_for() {
     )
     .unwrap();
     assert!(offending(&dir, &IO).is_empty());
-    std::fs::write(dir.join("b.rs"), "fn g() { let _ = std::fs::read(\"x\"); }\n").unwrap();
+    std::fs::write(
+        dir.join("b.rs"),
+        "fn g() { let _ = std::fs::read(\"x\"); }\n",
+    )
+    .unwrap();
     let bad = offending(&dir, &IO);
     std::fs::remove_dir_all(&dir).ok();
     assert_eq!(bad.len(), 1, "{bad:?}");

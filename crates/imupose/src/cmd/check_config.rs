@@ -35,7 +35,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
     })?;
     for w in &config.warnings {
-        eprintln!("{w}");
+        eprintln!("imupose: warning: {w}");
     }
     println!("{}", config.summary());
     Ok(())

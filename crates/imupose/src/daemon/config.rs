@@ -810,7 +810,7 @@ impl Config {
                     s.port.span(),
                     &format!("sensor[{i}].port"),
                     format!(
-                        "warning: {} does not exist (sensor unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
+                        "{} does not exist (sensor unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
                         s.port.get_ref()
                     ),
                 ));
@@ -823,7 +823,7 @@ impl Config {
                     d.port.span(),
                     &format!("dongle[{i}].port"),
                     format!(
-                        "warning: {} does not exist (dongle unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
+                        "{} does not exist (dongle unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
                         d.port.get_ref()
                     ),
                 ));
@@ -840,7 +840,7 @@ impl Config {
                 None
             };
             if let Some(p) = problem {
-                let msg = format!("warning: recording directory {} {p}", record.dir.display());
+                let msg = format!("recording directory {} {p}", record.dir.display());
                 warnings.push(match &rr.dir {
                     Some(d) => cx.err_at(d.span(), "record.dir", msg),
                     None => ConfigError {
