@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use imupose_e2e::pty::{EmulatorProcess, TempDir};
 use imupose_threespace::driver::{
-    ChannelSink, Driver, DriverConfig, DriverEvent, DriverSample, SampleSink, SensorRole,
+    ChannelSink, Driver, DriverConfig, DriverEvent, DriverSample, SampleSink, SensorId,
     WiredSensor, channel,
 };
 
@@ -86,7 +86,7 @@ fn reader_thread_does_not_allocate_per_sample() {
     let h = Driver::start_with(
         DriverConfig {
             wired: vec![WiredSensor {
-                role: SensorRole::Tibia,
+                role: SensorId::Tibia,
                 port: link.clone(),
                 serial: None,
             }],
@@ -103,7 +103,7 @@ fn reader_thread_does_not_allocate_per_sample() {
     )
     .expect("driver");
     std::thread::sleep(Duration::from_millis(2500));
-    let c = h.counters(SensorRole::Tibia).unwrap();
+    let c = h.counters(SensorId::Tibia).unwrap();
     h.stop(); // joins the reader thread, which drops the probe
     drop(emu);
     let rows = out.lock().unwrap().clone();

@@ -6,14 +6,14 @@ use std::time::{Duration, Instant};
 
 use imupose_e2e::pty::{EmulatorProcess, Recorder, SentFrame, TempDir, read_sent_log};
 use imupose_threespace::driver::{
-    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorMatch, SensorRole,
+    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorMatch, SensorId,
     WiredSensor,
 };
 
 /// Unplug at ~1.2 s, replug at ~2.2 s (the emulator repeats the cycle: unplugged again at
 /// ~3.4 s). Checks that every sensor's loss is reported within 250 ms of its last sample and
 /// that each streams again after the replug, with real frames of the new session.
-fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorRole]) {
+fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorId]) {
     let dir = TempDir::new(tag);
     let link = dir.join("port");
     let log = dir.join("sent.csv");
@@ -72,7 +72,7 @@ fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorR
             since < Duration::from_millis(250),
             "{role}: noticed after {since:?}"
         );
-        let mine: Vec<_> = r.samples.iter().filter(|s| s.sensor == role).collect();
+        let mine: Vec<_> = r.samples.iter().filter(|s| s.sample.sensor == role).collect();
         let last_before = mine
             .iter()
             .filter(|s| s.arrival <= t_disc)
@@ -113,7 +113,7 @@ fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorR
         // Host time never goes backwards across the reconnect.
         assert!(
             mine.windows(2)
-                .all(|w| w[1].host_time_s >= w[0].host_time_s)
+                .all(|w| w[1].sample.time_s >= w[0].sample.time_s)
         );
     }
 }
@@ -125,13 +125,13 @@ fn unplug_is_noticed_and_the_sensor_comes_back() {
         &["--sensors", "thigh"],
         DriverConfig {
             wired: vec![WiredSensor {
-                role: SensorRole::Thigh,
+                role: SensorId::Thigh,
                 port: "set-by-replug_case".into(),
                 serial: None,
             }],
             ..Default::default()
         },
-        &[SensorRole::Thigh],
+        &[SensorId::Thigh],
     );
 }
 
@@ -143,7 +143,7 @@ fn unplugged_dongle_comes_back_with_all_sensors() {
         DriverConfig {
             dongles: vec![DongleConfig {
                 port: "set-by-replug_case".into(),
-                sensors: SensorRole::ALL
+                sensors: SensorId::ALL
                     .iter()
                     .enumerate()
                     .map(|(i, &role)| DongleSensor {
@@ -154,7 +154,7 @@ fn unplugged_dongle_comes_back_with_all_sensors() {
             }],
             ..Default::default()
         },
-        &SensorRole::ALL,
+        &SensorId::ALL,
     );
 }
 
@@ -169,16 +169,16 @@ fn check_alignment(tag: &str, r: &imupose_e2e::pty::Recorded, sent: &[SentFrame]
     // host_time_s − wall_s per sample: a constant (the epochs' difference plus the minimum
     // transport delay) when the mapping is right, so its spread across the three sensors
     // is how far apart simultaneous samples land.
-    let mut resid: Vec<(SensorRole, f64, f64)> = Vec::new();
+    let mut resid: Vec<(SensorId, f64, f64)> = Vec::new();
     for s in &r.samples {
         let f = idx
-            .get(&(s.sensor.as_str().to_string(), s.sensor_time_us as u32))
+            .get(&(s.sample.sensor.as_str().to_string(), s.sensor_time_us as u32))
             .expect("every sample was sent");
-        resid.push((s.sensor, f.wall_s, s.host_time_s - f.wall_s));
+        resid.push((s.sample.sensor, f.wall_s, s.sample.time_s - f.wall_s));
     }
     let first_wall = resid.iter().map(|x| x.1).fold(f64::INFINITY, f64::min);
     let settled: Vec<_> = resid.iter().filter(|x| x.1 >= first_wall + 1.5).collect();
-    let mut per: HashMap<SensorRole, (f64, f64, usize)> = HashMap::new();
+    let mut per: HashMap<SensorId, (f64, f64, usize)> = HashMap::new();
     for (role, _, d) in &settled {
         let e = per
             .entry(*role)
@@ -220,14 +220,14 @@ fn check_alignment(tag: &str, r: &imupose_e2e::pty::Recorded, sent: &[SentFrame]
 /// that is not fitted at all, not an error of a few tens of ppm.
 fn check_drift(
     tag: &str,
-    counters: &[(SensorRole, imupose_threespace::driver::CounterSnapshot)],
+    counters: &[(SensorId, imupose_threespace::driver::CounterSnapshot)],
     tol_ppm: f64,
 ) {
     for (role, c) in counters {
         let want = match role {
-            SensorRole::Tibia => -100.0,
-            SensorRole::Thigh => 100.0,
-            SensorRole::Back => 0.0,
+            SensorId::Tibia => -100.0,
+            SensorId::Thigh => 100.0,
+            SensorId::Back => 0.0,
         };
         eprintln!(
             "{tag} {role}: estimated drift {:+.1} ppm (true {want:+.0}), settled {}",
@@ -270,7 +270,7 @@ fn drifting_clocks_align_within_1ms() {
         DriverConfig {
             dongles: vec![DongleConfig {
                 port: link.clone(),
-                sensors: SensorRole::ALL
+                sensors: SensorId::ALL
                     .iter()
                     .enumerate()
                     .map(|(i, &role)| DongleSensor {
@@ -301,7 +301,7 @@ fn drifting_clocks_on_three_ports_align_within_1ms() {
     let mut emus = Vec::new();
     let mut logs = Vec::new();
     let mut wired = Vec::new();
-    for (role, ppm) in SensorRole::ALL.into_iter().zip(["100", "-100", "0"]) {
+    for (role, ppm) in SensorId::ALL.into_iter().zip(["100", "-100", "0"]) {
         let link = dir.join(role.as_str());
         let log = dir.join(&format!("sent-{role}.csv"));
         emus.push(
@@ -372,9 +372,9 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
     let rec = Recorder::default();
     let serial = |role| match role {
         // The emulator's serial numbers (crates/imupose/src/cmd/emulate.rs).
-        SensorRole::Tibia => 0x1000_0A01,
-        SensorRole::Thigh => 0x1000_0A02,
-        SensorRole::Back => 0x1000_0A03,
+        SensorId::Tibia => 0x1000_0A01,
+        SensorId::Thigh => 0x1000_0A02,
+        SensorId::Back => 0x1000_0A03,
     };
     let h = Driver::start(
         DriverConfig {
@@ -382,15 +382,15 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
                 port: link.clone(),
                 sensors: vec![
                     DongleSensor {
-                        role: SensorRole::Tibia,
-                        matcher: SensorMatch::Serial(serial(SensorRole::Tibia)),
+                        role: SensorId::Tibia,
+                        matcher: SensorMatch::Serial(serial(SensorId::Tibia)),
                     },
                     DongleSensor {
-                        role: SensorRole::Thigh,
-                        matcher: SensorMatch::Serial(serial(SensorRole::Thigh)),
+                        role: SensorId::Thigh,
+                        matcher: SensorMatch::Serial(serial(SensorId::Thigh)),
                     },
                     DongleSensor {
-                        role: SensorRole::Back,
+                        role: SensorId::Back,
                         matcher: SensorMatch::LogicalId(2),
                     },
                 ],
@@ -409,7 +409,7 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
     for (_, e) in &r.events {
         eprintln!("{e:?}");
     }
-    let lid_of = |role: SensorRole| {
+    let lid_of = |role: SensorId| {
         r.events.iter().find_map(|(_, e)| match e {
             DriverEvent::Connected {
                 role: r,
@@ -423,12 +423,12 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
             _ => None,
         })
     };
-    assert_eq!(lid_of(SensorRole::Thigh), Some(0));
-    assert_eq!(lid_of(SensorRole::Tibia), Some(1));
+    assert_eq!(lid_of(SensorId::Thigh), Some(0));
+    assert_eq!(lid_of(SensorId::Tibia), Some(1));
     assert!(r.events.iter().any(|(_, e)| matches!(
         e,
         DriverEvent::SensorMissing {
-            role: SensorRole::Back,
+            role: SensorId::Back,
             lid: Some(2),
             ..
         }
@@ -437,17 +437,17 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
         .iter()
         .map(|f| ((f.sensor.clone(), f.timestamp_us), f))
         .collect();
-    for role in [SensorRole::Tibia, SensorRole::Thigh] {
-        let mine: Vec<_> = r.samples.iter().filter(|s| s.sensor == role).collect();
+    for role in [SensorId::Tibia, SensorId::Thigh] {
+        let mine: Vec<_> = r.samples.iter().filter(|s| s.sample.sensor == role).collect();
         assert!(mine.len() >= 200, "{role}: {} samples", mine.len());
         for s in mine {
             let f = idx
                 .get(&(role.as_str().to_string(), s.sensor_time_us as u32))
                 .expect("sent by this sensor");
-            assert_eq!(Some(s.gyro_rad_s[0] as f32), f.gyro.map(|g| g[0]));
+            assert_eq!(Some(s.sample.gyro[0] as f32), f.gyro.map(|g| g[0]));
         }
     }
-    assert!(r.samples.iter().all(|s| s.sensor != SensorRole::Back));
+    assert!(r.samples.iter().all(|s| s.sample.sensor != SensorId::Back));
     assert!(
         !r.events.iter().any(|(_, e)| matches!(
             e,
@@ -456,7 +456,7 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
         "the missing sensor never streamed, the others never stopped"
     );
     for (role, c) in counters {
-        assert_eq!(c.streaming, role != SensorRole::Back, "{role}: {c:?}");
+        assert_eq!(c.streaming, role != SensorId::Back, "{role}: {c:?}");
         assert_eq!(c.reconnects, 0, "{role}: {c:?}");
     }
 }
@@ -476,14 +476,14 @@ fn wrong_device_kind_is_refused_and_retried() {
     let h = Driver::start(
         DriverConfig {
             wired: vec![WiredSensor {
-                role: SensorRole::Tibia,
+                role: SensorId::Tibia,
                 port: dongle_link.clone(),
                 serial: None,
             }],
             dongles: vec![DongleConfig {
                 port: wired_link.clone(),
                 sensors: vec![DongleSensor {
-                    role: SensorRole::Back,
+                    role: SensorId::Back,
                     matcher: SensorMatch::LogicalId(0),
                 }],
             }],

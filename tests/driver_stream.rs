@@ -9,7 +9,7 @@ use std::time::Duration;
 use imupose_e2e::pty::{EmulatorProcess, Recorded, Recorder, SentFrame, TempDir, read_sent_log};
 use imupose_threespace::driver::{
     DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, DriverSample, STANDARD_GRAVITY,
-    SensorMatch, SensorRole, WiredSensor,
+    SensorMatch, SensorId, WiredSensor,
 };
 
 const STREAM_S: f64 = 3.0;
@@ -27,8 +27,8 @@ fn index(sent: &[SentFrame]) -> HashMap<(String, u32), Vec<&SentFrame>> {
 
 /// The sample's values as the f32 the emulator encoded (gyro rad/s, accel g).
 fn wire_values(s: &DriverSample) -> [f32; 6] {
-    let g = |i: usize| s.gyro_rad_s[i] as f32;
-    let a = |i: usize| (s.accel_m_s2[i] / STANDARD_GRAVITY) as f32;
+    let g = |i: usize| s.sample.gyro[i] as f32;
+    let a = |i: usize| (s.sample.accel[i] / STANDARD_GRAVITY) as f32;
     [g(0), g(1), g(2), a(0), a(1), a(2)]
 }
 
@@ -51,11 +51,11 @@ fn check_all(
     rec: &Recorded,
     sent: &[SentFrame],
     collisions: &mut usize,
-) -> HashMap<SensorRole, (usize, usize)> {
+) -> HashMap<SensorId, (usize, usize)> {
     let idx = index(sent);
     let mut out = HashMap::new();
-    for role in SensorRole::ALL {
-        let mine: Vec<&DriverSample> = rec.samples.iter().filter(|s| s.sensor == role).collect();
+    for role in SensorId::ALL {
+        let mine: Vec<&DriverSample> = rec.samples.iter().filter(|s| s.sample.sensor == role).collect();
         if mine.is_empty() {
             continue;
         }
@@ -102,7 +102,7 @@ fn dongle_config(link: &Path) -> DriverConfig {
     DriverConfig {
         dongles: vec![DongleConfig {
             port: link.to_path_buf(),
-            sensors: SensorRole::ALL
+            sensors: SensorId::ALL
                 .iter()
                 .enumerate()
                 .map(|(i, &role)| DongleSensor {
@@ -120,7 +120,7 @@ fn run_driver(
     cfg: DriverConfig,
 ) -> (
     Recorded,
-    Vec<(SensorRole, imupose_threespace::driver::CounterSnapshot)>,
+    Vec<(SensorId, imupose_threespace::driver::CounterSnapshot)>,
 ) {
     let rec = Recorder::default();
     let h = Driver::start(cfg, rec.clone()).expect("driver starts");
@@ -130,8 +130,8 @@ fn run_driver(
     (rec.snapshot(), counters)
 }
 
-fn connected_roles(rec: &Recorded) -> Vec<SensorRole> {
-    let mut r: Vec<SensorRole> = rec
+fn connected_roles(rec: &Recorded) -> Vec<SensorId> {
+    let mut r: Vec<SensorId> = rec
         .events
         .iter()
         .filter_map(|(_, e)| match e {
@@ -167,14 +167,14 @@ fn dongle_streams_three_sensors_cleanly() {
 
     assert_eq!(
         connected_roles(&rec),
-        SensorRole::ALL.to_vec(),
+        SensorId::ALL.to_vec(),
         "{:?}",
         rec.events
     );
     let mut collisions = 0;
     let per = check_all(&rec, &sent, &mut collisions);
     assert_eq!(collisions, 0, "no corruption was injected");
-    for role in SensorRole::ALL {
+    for role in SensorId::ALL {
         let (got, expected) = per.get(&role).copied().unwrap_or((0, 0));
         eprintln!("dongle {role}: {got} samples of {expected} frames sent");
         // ~3 s at 200 Hz minus the connect sequence.
@@ -199,7 +199,7 @@ fn three_wired_ports_stream_cleanly() {
     let mut emus = Vec::new();
     let mut logs = Vec::new();
     let mut wired = Vec::new();
-    for role in SensorRole::ALL {
+    for role in SensorId::ALL {
         let link = dir.join(role.as_str());
         let log = dir.join(&format!("sent-{role}.csv"));
         emus.push(
@@ -236,14 +236,14 @@ fn three_wired_ports_stream_cleanly() {
     }
     assert_eq!(
         connected_roles(&rec),
-        SensorRole::ALL.to_vec(),
+        SensorId::ALL.to_vec(),
         "{:?}",
         rec.events
     );
     let mut collisions = 0;
     let per = check_all(&rec, &sent, &mut collisions);
     assert_eq!(collisions, 0, "no corruption was injected");
-    for role in SensorRole::ALL {
+    for role in SensorId::ALL {
         let (got, expected) = per.get(&role).copied().unwrap_or((0, 0));
         eprintln!("wired {role}: {got} samples of {expected} frames sent");
         assert!(
@@ -306,7 +306,7 @@ fn corruption_never_yields_a_wrong_sample() {
     let c = counters[0].1;
     errors += c.port_checksum_errors + c.port_framing_errors;
     assert!(errors > 0, "corruption went unnoticed");
-    for role in SensorRole::ALL {
+    for role in SensorId::ALL {
         let (got, expected) = per.get(&role).copied().unwrap_or((0, 0));
         eprintln!(
             "corrupt {role}: {got} samples of {expected} frames sent, {corrupted} corrupted in all"
@@ -351,7 +351,7 @@ fn lost_wireless_frames_are_counted_exactly() {
     for (role, c) in counters {
         let (got, expected) = per[&role];
         // Frames of this sensor between its first and last sample, in order.
-        let mine: Vec<_> = rec.samples.iter().filter(|s| s.sensor == role).collect();
+        let mine: Vec<_> = rec.samples.iter().filter(|s| s.sample.sensor == role).collect();
         let lo = mine.first().unwrap().sensor_time_us as u32;
         let hi = mine.last().unwrap().sensor_time_us as u32;
         let window: Vec<&SentFrame> = sent

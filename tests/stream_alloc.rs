@@ -46,7 +46,7 @@ static GLOBAL: Counting = Counting;
 const CAP: usize = 8000;
 
 struct Probe {
-    inner: imupose_pipeline::Pipeline,
+    inner: imupose_pipeline::Runner,
     rows: Vec<u64>,
     out: Arc<Mutex<Vec<u64>>>,
 }

@@ -1,14 +1,15 @@
-//! Building the estimation pipeline from a session (and optional calibration recording and
-//! tuning file), and running it over a recording.
+//! Building the pipeline recipe from a session (and optional calibration recording and
+//! tuning file), and running it over a recording (through `imupose_pipeline::runner`).
 
+use std::ops::ControlFlow;
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow};
 use imupose_model::calibration::{SensorCalibration, calibrate};
 use imupose_model::filters::Tuning;
-use imupose_model::sim::RawSample;
+use imupose_pipeline::runner::{Estimator, Runner, drive, drive_end};
 use imupose_pipeline::types::{ImuSample, JointFrame};
-use imupose_pipeline::{Pipeline, PipelineConfig};
+use imupose_pipeline::{KneeStage, PipelineConfig, Placement, Recipe, RecipeOptions};
 use serde::Deserialize;
 
 use crate::recording::Recording;
@@ -79,54 +80,63 @@ pub fn tuning_toml(t: &Tuning, comment: &str) -> String {
     )
 }
 
-/// Converts contract samples into the model crate's raw samples.
-pub fn to_raw(samples: &[ImuSample]) -> Vec<RawSample> {
-    samples
-        .iter()
-        .map(|s| RawSample {
-            sensor: s.sensor.index(),
-            time_s: s.time_s,
-            gyro: s.gyro,
-            accel: s.accel,
-        })
-        .collect()
-}
-
 /// Runs the calibration protocol on a calibration recording.
 pub fn run_calibration(
     session: &Session,
     calibration: &Recording,
     path: &Path,
 ) -> Result<[SensorCalibration; 3]> {
-    calibrate(&to_raw(&calibration.samples), &session.table_rotation())
+    calibrate(&calibration.samples, &session.table_rotation())
         .map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
-/// The pipeline configuration for a session, optional calibration result and tuning.
+/// What a session and an optional calibration result give the recipe.
+pub fn placement(session: &Session, calibration: Option<&[SensorCalibration; 3]>) -> Placement {
+    let (model, explicit) = session.leg_model(calibration);
+    Placement {
+        model,
+        explicit,
+        calibrated: calibration.is_some(),
+        knee_axis_given: session.knee_axis.is_some(),
+    }
+}
+
+/// The pipeline recipe for a session, optional calibration result and the user's options
+/// (every decision is [`Recipe::new`]'s).
+pub fn recipe(
+    session: &Session,
+    calibration: Option<&[SensorCalibration; 3]>,
+    options: &RecipeOptions,
+) -> Recipe {
+    Recipe::new(&placement(session, calibration), options)
+}
+
+/// The estimator configuration for a session, optional calibration result and tuning:
+/// the default recipe without its knee stage (kept for callers that add their own).
 pub fn pipeline_config(
     session: &Session,
     calibration: Option<&[SensorCalibration; 3]>,
     tuning: Tuning,
 ) -> PipelineConfig {
-    let (model, explicit) = session.leg_model(calibration);
-    PipelineConfig {
-        model,
-        tuning,
-        align_tilt: explicit.map(|e| !e),
-        remove_bias: true,
-    }
+    recipe(
+        session,
+        calibration,
+        &RecipeOptions {
+            tuning,
+            ..RecipeOptions::default()
+        },
+    )
+    .pipeline_config()
 }
 
-/// Builds the pipeline for a live session (the daemon): runs the calibration protocol on
-/// `calibration` if given, reads the tuning file if given. The knee axis is identified
-/// online ([`Pipeline::enable_online_knee`], the live counterpart of [`refine_knee`]): it
-/// refines the tibia and thigh headings placed by the nominal table and becomes the
-/// model's knee hinge unless the session gives one.
-pub fn build_pipeline(
+/// The daemon's recipe (`imupose run`): runs the calibration protocol on `calibration` if
+/// given, reads the tuning file if given; the knee axis is identified online
+/// ([`RecipeOptions::live`]).
+pub fn live_recipe(
     session: &Session,
     calibration: Option<&Recording>,
     tuning: Option<&Path>,
-) -> Result<Pipeline> {
+) -> Result<Recipe> {
     let tuning = match tuning {
         Some(p) => load_tuning(p)?,
         None => Tuning::default(),
@@ -139,35 +149,70 @@ pub fn build_pipeline(
         )?),
         None => None,
     };
-    let mut p = Pipeline::new(pipeline_config(session, cal.as_ref(), tuning));
-    p.enable_online_knee(cal.is_none(), session.knee_axis.is_none());
-    Ok(p)
+    Ok(recipe(session, cal.as_ref(), &RecipeOptions::live(tuning)))
 }
 
-/// Runs a pipeline over samples as fast as possible, handing every frame to `out`.
-pub fn run_offline(
-    pipeline: &mut Pipeline,
+/// The daemon's estimator: the runner of [`live_recipe`].
+pub fn build_pipeline(
+    session: &Session,
+    calibration: Option<&Recording>,
+    tuning: Option<&Path>,
+) -> Result<Runner> {
+    let r = live_recipe(session, calibration, tuning)?;
+    Ok(Runner::live(&r)?)
+}
+
+/// Runs an estimator over samples as fast as possible, handing every frame to `out`.
+pub fn run_offline<E: Estimator + ?Sized>(
+    estimator: &mut E,
     samples: &[ImuSample],
     mut out: impl FnMut(&JointFrame),
 ) {
-    for s in samples {
-        pipeline.push(*s);
-        while let Some(f) = pipeline.pop() {
-            out(&f);
-        }
-    }
-    pipeline.finish();
-    while let Some(f) = pipeline.pop() {
-        out(&f);
-    }
+    let mut go = |f: &JointFrame| {
+        out(f);
+        ControlFlow::Continue(())
+    };
+    let _ = drive(estimator, samples, |_| {}, &mut go);
+    let _ = drive_end(estimator, &mut go);
 }
 
-/// Runs a pipeline configuration over samples and returns the angle table (degrees).
+/// Runs a pipeline configuration (no knee stage) over samples and returns the angle table
+/// (degrees).
 pub fn estimate(config: PipelineConfig, samples: &[ImuSample]) -> crate::recording::AngleTable {
-    let mut p = Pipeline::new(config);
+    estimate_recipe(&Recipe::from_config(config), samples)
+}
+
+/// Runs a recipe offline (its knee pre-pass included) over samples and returns the angle
+/// table (degrees).
+pub fn estimate_recipe(recipe: &Recipe, samples: &[ImuSample]) -> crate::recording::AngleTable {
     let mut out = Vec::with_capacity(samples.len() * 3 / 4);
-    run_offline(&mut p, samples, |f| out.push((f.time_s, f.angles_deg)));
+    imupose_pipeline::runner::run_offline(recipe, samples, |f| {
+        out.push((f.time_s, f.angles_deg))
+    });
     out
+}
+
+pub use imupose_pipeline::runner::KneeAxisReport;
+
+/// The offline knee pre-pass ([`imupose_pipeline::runner::knee_prepass`]) on a pipeline
+/// configuration: with `headings` the nominal tibia/thigh headings are turned to the
+/// identified axis, with `axis` it becomes the model's knee hinge. Changes `config.model`
+/// and returns what it found, or `None` (nothing changed).
+pub fn refine_knee(
+    config: &mut PipelineConfig,
+    samples: &[ImuSample],
+    headings: bool,
+    axis: bool,
+) -> Option<KneeAxisReport> {
+    let recipe = Recipe {
+        knee_stage: KneeStage::PrePass,
+        knee_headings: headings,
+        knee_hinge: axis,
+        ..Recipe::from_config(*config)
+    };
+    let (model, report) = imupose_pipeline::runner::knee_prepass(&recipe, samples)?;
+    config.model = model;
+    Some(report)
 }
 
 #[cfg(test)]
@@ -196,90 +241,4 @@ mod tests {
         );
         assert!(e.contains("t.toml:1") && e.contains("sigma"), "{e}");
     }
-}
-
-/// What [`refine_knee`] found.
-#[derive(Clone, Copy, Debug)]
-pub struct KneeAxisReport {
-    /// Heading corrections applied to the tibia and thigh mounts, degrees (0 if not applied).
-    pub heading_deg: [f64; 2],
-    /// Knee axis set in the model (shank frame), if any.
-    pub knee_axis: Option<[f64; 3]>,
-    /// RMS residual of the hinge fit, rad/s.
-    pub rms_residual: f64,
-    /// Gyro pairs used.
-    pub samples: usize,
-}
-
-/// Offline pre-pass (replay): identifies the knee's functional flexion axis in the tibia and
-/// thigh sensor frames from the squats themselves ([`imupose_model::hinge`], bias-corrected
-/// gyros), after the pipeline's own tilt alignment at the first quiet standing. Then:
-/// - with `headings`, turns each tibia/thigh mount whose orientation was not given
-///   explicitly about the segment's vertical so that the axis is medio-lateral: the heading
-///   that gravity cannot give (the tibia's roll, [K]'s most sensitive parameter);
-/// - with `axis`, makes the model's knee a hinge about the identified (possibly oblique)
-///   axis, so that the thigh's real motion, valgus tilt of the axis included, is not forced
-///   into the hip.
-///
-/// Returns `None` (and changes nothing) when there is too little knee motion, no quiet
-/// standing, or the fit is implausible (axis more than 35° from medio-lateral).
-pub fn refine_knee(
-    config: &mut PipelineConfig,
-    samples: &[ImuSample],
-    headings: bool,
-    axis: bool,
-) -> Option<KneeAxisReport> {
-    use nalgebra::Vector3;
-    // The model as the pipeline has it after its tilt alignment, and the gyro biases.
-    let mut p = Pipeline::new(*config);
-    let mut settled = false;
-    for s in samples {
-        p.push(*s);
-        while let Some(f) = p.pop() {
-            settled |= f.settled;
-        }
-        if settled {
-            break;
-        }
-    }
-    if !settled {
-        return None;
-    }
-    let aligned = *p.model();
-    let bias = p.gyro_bias();
-    let mut rs = imupose_pipeline::resample::Resampler::new();
-    let (mut g1, mut g2) = (Vec::new(), Vec::new());
-    let mut take = |f: imupose_pipeline::resample::GridFrame| {
-        if f.fresh[0] && f.fresh[1] && f.index % 2 == 0 {
-            let a = Vector3::from(f.gyro[0]) - Vector3::from(bias[0]);
-            let b = Vector3::from(f.gyro[1]) - Vector3::from(bias[1]);
-            if a.norm() + b.norm() > 0.4 {
-                g1.push(a);
-                g2.push(b);
-            }
-        }
-    };
-    for s in samples {
-        rs.push(*s);
-        while let Some(f) = rs.pop(false) {
-            take(f);
-        }
-    }
-    while let Some(f) = rs.pop(true) {
-        take(f);
-    }
-    let stride = (g1.len() / 4000).max(1);
-    let g1: Vec<_> = g1.into_iter().step_by(stride).collect();
-    let g2: Vec<_> = g2.into_iter().step_by(stride).collect();
-    let init = |k: usize| aligned.mounts[k].rotation.transpose() * Vector3::y();
-    let h = imupose_model::hinge::identify(&g1, &g2, &init(0), &init(1))?;
-    let turnable = [config.align_tilt[0], config.align_tilt[1]];
-    let c = imupose_model::hinge::correct_model(&aligned, &h, turnable, headings, axis)?;
-    config.model = c.model;
-    Some(KneeAxisReport {
-        heading_deg: c.heading.map(f64::to_degrees),
-        knee_axis: c.knee_axis.map(Into::into),
-        rms_residual: h.rms_residual,
-        samples: h.samples,
-    })
 }

@@ -7,21 +7,15 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use imupose_model::anthropometrics::Sex;
 use imupose_model::kinematics::matrix_to_quat;
-use imupose_model::sim::{RawSample, SimConfig, SimSession};
-use imupose_pipeline::types::{ImuSample, SensorId};
+use imupose_model::sim::{SimConfig, SimSession};
+use imupose_pipeline::types::ImuSample;
 
 use crate::recording::{AngleWriter, Recording};
 
-/// Contract samples from the simulator's raw samples.
-pub fn to_samples(raw: &[RawSample]) -> Vec<ImuSample> {
-    raw.iter()
-        .map(|r| ImuSample {
-            sensor: SensorId::ALL[r.sensor],
-            time_s: r.time_s,
-            gyro: r.gyro,
-            accel: r.accel,
-        })
-        .collect()
+/// Contract samples from the simulator's samples: the simulator already emits
+/// [`ImuSample`], so this is a copy (kept for callers that hold a slice).
+pub fn to_samples(raw: &[ImuSample]) -> Vec<ImuSample> {
+    raw.to_vec()
 }
 
 /// The built-in squat session (seed 1, default config): what the emulator streams

@@ -15,7 +15,7 @@ use imupose::analysis::sensitivity::{
 };
 use imupose::analysis::tune::{Bounds, NoiseModel, Objective, Space};
 use imupose::recording::rms_errors;
-use imupose::replay::{estimate, load_tuning, pipeline_config};
+use imupose::replay::{estimate, estimate_recipe, load_tuning, pipeline_config};
 use imupose_model::anthropometrics::back_sensor_position;
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::Side;
@@ -197,9 +197,14 @@ fn streaming_errors_match_rms_errors_and_stop_early() {
     let d = session_dir("stream", 7, Side::Left);
     let data = load_dir(&d, PlacementSource::Calibration).unwrap();
     assert!(data.calibration.is_some());
+    // the scored run is replay's default recipe, knee pre-pass included
+    let recipe = data.recipe(&imupose_pipeline::RecipeOptions::default());
+    assert_eq!(recipe.knee_stage, imupose_pipeline::KneeStage::PrePass);
+    let a = rms(&recipe, &data).unwrap();
+    let (b, _) = rms_errors(&estimate_recipe(&recipe, &data.samples), &data.truth, 0.5).unwrap();
     let cfg = pipeline_config(&data.session, data.calibration.as_ref(), Tuning::default());
-    let a = rms(cfg, &data).unwrap();
-    let (b, _) = rms_errors(&estimate(cfg, &data.samples), &data.truth, 0.5).unwrap();
+    let (c, _) = rms_errors(&estimate(cfg, &data.samples), &data.truth, 0.5).unwrap();
+    assert_ne!(b, c, "the knee stage changes the estimate");
     for i in 0..7 {
         assert!((a[i] - b[i]).abs() < 1e-9, "{a:?} {b:?}");
     }

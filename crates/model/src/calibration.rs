@@ -8,7 +8,7 @@
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-use crate::sim::RawSample;
+use imupose_types::ImuSample;
 
 /// Why a calibration recording could not be used.
 #[derive(Clone, Debug, PartialEq)]
@@ -93,7 +93,7 @@ pub fn align(from: &Vector3<f64>, to: &Vector3<f64>) -> Matrix3<f64> {
 /// test); the still phase ends 0.5 s before it, so that the slow start of a hand movement
 /// is not taken for bias. The prefix must also keep its gyro-norm standard deviation below
 /// [`STILL_GYRO_SD`].
-pub fn still_prefix(s: &[&RawSample]) -> (usize, f64) {
+pub fn still_prefix(s: &[&ImuSample]) -> (usize, f64) {
     if s.is_empty() {
         return (0, 0.0);
     }
@@ -136,7 +136,7 @@ pub fn still_prefix(s: &[&RawSample]) -> (usize, f64) {
 /// `R_W←S` on the table.
 pub fn calibrate_sensor(
     sensor: usize,
-    s: &[&RawSample],
+    s: &[&ImuSample],
     table: &Matrix3<f64>,
 ) -> Result<SensorCalibration, CalibrationError> {
     if s.len() < 50 {
@@ -188,7 +188,7 @@ pub fn calibrate_sensor(
 
 /// Runs the protocol for all three sensors of a recording.
 pub fn calibrate(
-    samples: &[RawSample],
+    samples: &[ImuSample],
     table: &Matrix3<f64>,
 ) -> Result<[SensorCalibration; 3], CalibrationError> {
     let mut out = [SensorCalibration {
@@ -197,7 +197,7 @@ pub fn calibrate(
         table_s: 0.0,
     }; 3];
     for (k, slot) in out.iter_mut().enumerate() {
-        let s: Vec<&RawSample> = samples.iter().filter(|x| x.sensor == k).collect();
+        let s: Vec<&ImuSample> = samples.iter().filter(|x| x.sensor.index() == k).collect();
         *slot = calibrate_sensor(k, &s, table)?;
     }
     Ok(out)
@@ -247,15 +247,15 @@ mod tests {
 
     #[test]
     fn moving_table_is_reported() {
-        let samples: Vec<RawSample> = (0..300)
-            .map(|i| RawSample {
-                sensor: 0,
+        let samples: Vec<ImuSample> = (0..300)
+            .map(|i| ImuSample {
+                sensor: imupose_types::SensorId::Tibia,
                 time_s: i as f64 * 0.01,
                 gyro: [0.5 * (i as f64 * 0.3).sin(), 0.0, 0.0],
                 accel: [0.0, 0.0, 9.8],
             })
             .collect();
-        let refs: Vec<&RawSample> = samples.iter().collect();
+        let refs: Vec<&ImuSample> = samples.iter().collect();
         let e = calibrate_sensor(0, &refs, &Matrix3::identity()).unwrap_err();
         assert!(matches!(e, CalibrationError::NoStillTable { .. }));
     }

@@ -321,6 +321,39 @@ impl FilterChain {
         report
     }
 
+    /// Coasting over stale inputs without inventing motion: scales the rate and
+    /// acceleration states (rad/s, rad/s²) of each filter (ankle, knee, hip) by
+    /// `factor[i]` (1 = unchanged, 0 = stopped) and keeps the angles. Meant for
+    /// predict-only steps; the covariances stay as the predictions grew them, so the
+    /// returning measurement is weighted as uncertain. Generic over the filters' sizes.
+    pub fn damp_rates(&mut self, factor: [f64; 3]) {
+        fn damp<const NX: usize>(ekf: &mut Ekf<NX>, f: f64) {
+            if f != 1.0 {
+                for j in 0..NX / 3 {
+                    ekf.x[3 * j + 1] *= f;
+                    ekf.x[3 * j + 2] *= f;
+                }
+            }
+        }
+        damp(&mut self.ankle, factor[0]);
+        damp(&mut self.knee, factor[1]);
+        damp(&mut self.hip, factor[2]);
+    }
+
+    /// Restarts one filter (0 ankle, 1 knee, 2 hip) as [`FilterChain::reset`] would, at
+    /// joint coordinates `q` (rad; only that filter's are used) at rest with the tuning's
+    /// initial covariance; the other filters keep their states (re-acquiring a sensor
+    /// after a long gap without restarting the chain).
+    pub fn restart_filter(&mut self, filter: usize, q: &[f64; N_JOINTS]) {
+        let mut fresh = self.clone();
+        fresh.reset(q);
+        match filter {
+            0 => self.ankle = fresh.ankle,
+            1 => self.knee = fresh.knee,
+            _ => self.hip = fresh.hip,
+        }
+    }
+
     /// A static pose from the three accelerometers (sensor frames, m/s²), by Gauss–Newton on
     /// the gravity direction: ankle adduction and flexion from the tibia, knee from the
     /// thigh, hip flexion and adduction from the back; the rotations about the vertical

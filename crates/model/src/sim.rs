@@ -10,20 +10,9 @@ use rand::{RngExt, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
 
 use crate::anthropometrics::{BodyMeasures, Sex, nominal_model};
-use crate::kinematics::{GRAVITY, JointState, LegModel, N_JOINTS, Side, chain, sensor_poses};
+use imupose_types::{ImuSample, SensorId};
 
-/// One raw sample of one sensor (0 = tibia, 1 = thigh, 2 = back).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RawSample {
-    /// Sensor index: 0 tibia, 1 thigh, 2 back.
-    pub sensor: usize,
-    /// Time, s.
-    pub time_s: f64,
-    /// Angular velocity, rad/s, sensor frame.
-    pub gyro: [f64; 3],
-    /// Specific force, m/s², sensor frame.
-    pub accel: [f64; 3],
-}
+use crate::kinematics::{GRAVITY, JointState, LegModel, N_JOINTS, Side, chain, sensor_poses};
 
 /// Sensor error model (algorithm.md §9.3); zero everywhere gives ideal signals.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -184,9 +173,9 @@ pub struct SimSession {
     /// True model: measures and the sensors' true placement.
     pub model: LegModel,
     /// Trial recording, time-ordered.
-    pub recording: Vec<RawSample>,
+    pub recording: Vec<ImuSample>,
     /// Calibration recording (table, move, stand), time-ordered, on its own clock from 0.
-    pub calibration: Vec<RawSample>,
+    pub calibration: Vec<ImuSample>,
     /// Table pose of the calibration: `R_W←S` of every sensor lying on the table.
     pub table_rotation: Matrix3<f64>,
     /// Reference contract angles on the 200 Hz grid: (time s, angles rad).
@@ -548,8 +537,8 @@ impl SimSession {
                 let (gyro, accel) = Self::ideal(cfg, &model, &motion, k, t);
                 let (g, a) = corrupt(&mut rng, &cfg.errors, err, t - last, 90.0, gyro, accel);
                 last = t;
-                recording.push(RawSample {
-                    sensor: k,
+                recording.push(ImuSample {
+                    sensor: SensorId::ALL[k],
                     time_s: t,
                     gyro: g.into(),
                     accel: a.into(),
@@ -618,7 +607,7 @@ impl SimSession {
         motion: &Motion,
         table: &Matrix3<f64>,
         errors: &mut [ErrorState; 3],
-    ) -> Vec<RawSample> {
+    ) -> Vec<ImuSample> {
         let (t_table, t_move, t_stand) = (3.0, 12.0, 5.0);
         let q_stand = joint_state(model, motion, 0.0).q;
         let finals = sensor_poses(model, &q_stand);
@@ -671,8 +660,8 @@ impl SimSession {
                     accel,
                 );
                 last = t;
-                out.push(RawSample {
-                    sensor: k,
+                out.push(ImuSample {
+                    sensor: SensorId::ALL[k],
                     time_s: t,
                     gyro: g.into(),
                     accel: a.into(),
@@ -697,7 +686,7 @@ mod tests {
         let a = SimSession::generate(&cfg);
         let b = SimSession::generate(&cfg);
         assert_eq!(a.recording, b.recording);
-        let n_tibia = a.recording.iter().filter(|s| s.sensor == 0).count() as f64;
+        let n_tibia = a.recording.iter().filter(|s| s.sensor == SensorId::Tibia).count() as f64;
         let rate = n_tibia / a.motion.duration;
         assert!((80.0..100.0).contains(&rate), "rate {rate}");
         assert!(a.recording.windows(2).all(|w| w[0].time_s <= w[1].time_s));

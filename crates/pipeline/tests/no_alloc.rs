@@ -2,13 +2,15 @@
 //! few thousand frames of a simulated session (samples in, frames out).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
 use imupose_model::sim::{SimConfig, SimSession};
-use imupose_pipeline::types::{ImuSample, SensorId};
-use imupose_pipeline::{Pipeline, PipelineConfig};
+use imupose_pipeline::runner::{drive, drive_end};
+use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
+use imupose_pipeline::{KneeStage, Placement, Recipe, RecipeOptions, Runner};
 
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);
@@ -38,41 +40,52 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn pipeline_steps_do_not_allocate() {
     let sim = SimSession::generate(&SimConfig::default());
-    let samples: Vec<ImuSample> = sim
-        .recording
-        .iter()
-        .map(|r| ImuSample {
-            sensor: SensorId::ALL[r.sensor],
-            time_s: r.time_s,
-            gyro: r.gyro,
-            accel: r.accel,
-        })
-        .collect();
+    // the simulator emits the pipeline's own sample type
+    let samples: Vec<ImuSample> = sim.recording.clone();
     let model = nominal_model(&sim.measures, sim.config.side);
-    let mut p = Pipeline::new(PipelineConfig {
-        model,
-        tuning: Tuning::default(),
-        align_tilt: [true; 3],
-        remove_bias: true,
-    });
-    // the online knee-axis identification runs inside the measured span too
-    p.enable_online_knee(true, true);
+    // the daemon's recipe: the online knee-axis identification runs inside the measured
+    // span too
+    let recipe = Recipe::new(
+        &Placement {
+            model,
+            explicit: [false; 3],
+            calibrated: false,
+            knee_axis_given: false,
+        },
+        &RecipeOptions::live(Tuning::default()),
+    );
+    assert_eq!(recipe.knee_stage, KneeStage::Online);
+    let mut p = Runner::live(&recipe).unwrap();
     let mut frames = 0u64;
     let mut knee_max: f64 = 0.0;
     let mut settled_at = None;
     COUNTING.store(true, Relaxed);
-    for s in &samples {
-        p.push(*s);
-        while let Some(f) = p.pop() {
-            frames += 1;
-            knee_max = knee_max.max(f.angles_deg[3]);
-            if f.settled && settled_at.is_none() {
-                settled_at = Some(f.time_s);
-            }
+    let mut take = |f: &JointFrame| {
+        frames += 1;
+        knee_max = knee_max.max(f.angles_deg[3]);
+        if f.settled && settled_at.is_none() {
+            settled_at = Some(f.time_s);
         }
-    }
+        ControlFlow::Continue(())
+    };
+    let _ = drive(&mut p, &samples, |_| {}, &mut take);
     COUNTING.store(false, Relaxed);
-    assert!(frames > 4000, "{frames}");
+    // a 3 s gap of the thigh (stale handling: rate decay, null angles, re-acquisition)
+    let t_end = samples.last().unwrap().time_s;
+    let gap: Vec<ImuSample> = samples
+        .iter()
+        .filter(|s| s.sensor != SensorId::Thigh || s.time_s < 5.0 || s.time_s > 8.0)
+        .map(|s| ImuSample {
+            time_s: s.time_s + t_end + 1.0,
+            ..*s
+        })
+        .collect();
+    let before = p.pipeline().stats.frames;
+    COUNTING.store(true, Relaxed);
+    let _ = drive(&mut p, &gap, |_| {}, &mut take);
+    let _ = drive_end(&mut p, &mut take);
+    COUNTING.store(false, Relaxed);
+    assert!(before > 4000 && frames > 2 * before - 400, "{before} {frames}");
     assert!(knee_max > 40.0, "the squats were estimated: {knee_max}");
     assert_eq!(
         ALLOCS.load(Relaxed),

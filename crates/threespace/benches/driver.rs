@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use imupose_threespace::clock::{ClockConfig, ClockEstimator};
 use imupose_threespace::codec::{HeaderFields, ResponseHeader, encode_reply};
 use imupose_threespace::driver::{
-    DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorRole,
+    DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorId,
     StreamProcessor, StreamSensor,
 };
 
@@ -46,7 +46,7 @@ fn frame(fields: HeaderFields, ts: u32, lid: u8) -> Vec<u8> {
 /// epoch and the first frame index not fed yet.
 fn setup(fields: HeaderFields, lids: &[Option<u8>]) -> (StreamProcessor, Instant, u32) {
     let epoch = Instant::now();
-    let sensors = [SensorRole::Tibia, SensorRole::Thigh, SensorRole::Back]
+    let sensors = [SensorId::Tibia, SensorId::Thigh, SensorId::Back]
         .iter()
         .zip(lids)
         .map(|(&role, &lid)| StreamSensor {

@@ -6,8 +6,11 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Result, anyhow, bail};
 use imupose_model::calibration::SensorCalibration;
-use imupose_pipeline::types::ImuSample;
-use imupose_pipeline::{Pipeline, PipelineConfig};
+use std::ops::ControlFlow;
+
+use imupose_pipeline::runner::{Runner, drive, drive_end};
+use imupose_pipeline::types::{ImuSample, JointFrame};
+use imupose_pipeline::{Recipe, RecipeOptions};
 
 use crate::recording::{AngleTable, Recording, read_angles};
 use crate::replay::run_calibration;
@@ -50,6 +53,14 @@ fn need(dir: &Path, name: &str, what: &str) -> Result<PathBuf> {
         bail!("{}: no {name} ({what})", dir.display());
     }
     Ok(p)
+}
+
+impl SessionData {
+    /// The recipe `imupose replay` would run on this session with `options` (by default
+    /// with its knee pre-pass).
+    pub fn recipe(&self, options: &RecipeOptions) -> Recipe {
+        crate::replay::recipe(&self.session, self.calibration.as_ref(), options)
+    }
 }
 
 /// Loads one session directory for `placement`. Errors are one line naming the
@@ -131,10 +142,11 @@ impl ErrorSums {
     }
 }
 
-/// Runs `config` over the session's recording and accumulates the error against the
-/// reference. Every `check_every` frames, `abort(&sums)` may stop the run (returns `None`).
+/// Runs `recipe` (its knee pre-pass included, when it has one) over the session's
+/// recording and accumulates the error against the reference. Every `check_every` frames,
+/// `abort(&sums)` may stop the run (returns `None`).
 pub fn run_scored(
-    config: PipelineConfig,
+    recipe: &Recipe,
     data: &SessionData,
     check_every: usize,
     mut abort: impl FnMut(&ErrorSums) -> bool,
@@ -144,45 +156,39 @@ pub fn run_scored(
     let mut j = 0usize;
     let mut sums = ErrorSums::default();
     let mut frames = 0usize;
-    let mut stop = false;
-    let mut p = Pipeline::new(config);
-    let mut take = |p: &mut Pipeline, sums: &mut ErrorSums, stop: &mut bool| {
-        while let Some(f) = p.pop() {
-            let t = f.time_s;
-            frames += 1;
-            if t >= t0 + SKIP_S {
-                while j < truth.len() && truth[j].0 < t - 5e-4 {
-                    j += 1;
-                }
-                if j < truth.len() && (truth[j].0 - t).abs() <= 5e-4 {
-                    for (i, s) in sums.sse.iter_mut().enumerate() {
-                        *s += (f.angles_deg[i] - truth[j].1[i]).powi(2);
-                    }
-                    sums.n += 1;
-                }
+    let mut runner = Runner::offline(recipe, &data.samples);
+    let mut take = |f: &JointFrame| {
+        let t = f.time_s;
+        frames += 1;
+        if t >= t0 + SKIP_S {
+            while j < truth.len() && truth[j].0 < t - 5e-4 {
+                j += 1;
             }
-            if check_every > 0 && frames.is_multiple_of(check_every) && abort(sums) {
-                *stop = true;
-                return;
+            if j < truth.len() && (truth[j].0 - t).abs() <= 5e-4 {
+                for (i, s) in sums.sse.iter_mut().enumerate() {
+                    *s += (f.angles_deg[i] - truth[j].1[i]).powi(2);
+                }
+                sums.n += 1;
             }
+        }
+        if check_every > 0 && frames.is_multiple_of(check_every) && abort(&sums) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
         }
     };
-    for s in &data.samples {
-        p.push(*s);
-        take(&mut p, &mut sums, &mut stop);
-        if stop {
-            return None;
-        }
+    if drive(&mut runner, &data.samples, |_| {}, &mut take).is_break()
+        || drive_end(&mut runner, &mut take).is_break()
+    {
+        return None;
     }
-    p.finish();
-    take(&mut p, &mut sums, &mut stop);
-    if stop { None } else { Some(sums) }
+    Some(sums)
 }
 
-/// RMS error per angle (degrees) of `config` on the session, with the checks that the
+/// RMS error per angle (degrees) of `recipe` on the session, with the checks that the
 /// estimate and the reference overlap.
-pub fn rms(config: PipelineConfig, data: &SessionData) -> Result<[f64; 7]> {
-    let sums = run_scored(config, data, 0, |_| false)
+pub fn rms(recipe: &Recipe, data: &SessionData) -> Result<[f64; 7]> {
+    let sums = run_scored(recipe, data, 0, |_| false)
         .ok_or_else(|| anyhow!("{}: run aborted", data.dir.display()))?;
     check_overlap(&sums, data)?;
     Ok(sums.rms(sums.n))

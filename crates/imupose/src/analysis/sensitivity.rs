@@ -19,7 +19,7 @@ use nalgebra::Vector3;
 use rayon::prelude::*;
 
 use super::data::{SessionData, rms};
-use crate::replay::pipeline_config;
+use imupose_pipeline::RecipeOptions;
 
 /// Number of parameters.
 pub const N_PARAMS: usize = 24;
@@ -256,14 +256,18 @@ pub struct SessionSensitivity {
 /// evaluates eq. (1). `params` restricts the parameters run (others get 0 and no runs).
 /// `align_tilt` forces the pipeline's tilt alignment at quiet standing on every sensor
 /// (as for orientations that come from the calibration protocol); otherwise the pipeline
-/// configuration is what `pipeline_config` gives (no alignment for explicit orientations).
+/// recipe is what `replay` runs on the session by default (no alignment for explicit
+/// orientations; the knee pre-pass, run on each perturbed model as `replay` would).
 pub fn session_sensitivity(
     data: &SessionData,
     tuning: Tuning,
     params: &[usize],
     align_tilt: bool,
 ) -> Result<SessionSensitivity> {
-    let mut base = pipeline_config(&data.session, data.calibration.as_ref(), tuning);
+    let mut base = data.recipe(&RecipeOptions {
+        tuning,
+        ..RecipeOptions::default()
+    });
     if align_tilt {
         base.align_tilt = [true; 3];
     }
@@ -283,7 +287,7 @@ pub fn session_sensitivity(
             if let Some((p, sign)) = job {
                 cfg.model = perturb(&base.model, &measures, *p, *sign);
             }
-            rms(cfg, data)
+            rms(&cfg, data)
         })
         .collect();
     let mut it = results.into_iter();

@@ -6,11 +6,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use anyhow::{Result, bail};
 use imupose_model::filters::Tuning;
-use imupose_pipeline::PipelineConfig;
+use imupose_pipeline::{Recipe, RecipeOptions};
 use rayon::prelude::*;
 
 use super::data::{SessionData, check_overlap, run_scored};
-use crate::replay::pipeline_config;
 
 /// How the measurement noises are parametrised.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -199,8 +198,9 @@ impl Space {
 pub struct Prepared {
     /// The session.
     pub data: SessionData,
-    /// Its pipeline configuration (tuning replaced per evaluation).
-    pub config: PipelineConfig,
+    /// Its recipe: what `replay` runs by default, knee pre-pass already done (it does not
+    /// depend on the tuning, which is replaced per evaluation).
+    pub recipe: Recipe,
     /// Matched reference rows (independent of the tuning).
     pub n: usize,
     /// Estimator steps per run.
@@ -223,9 +223,13 @@ impl Objective {
         let sessions: Vec<Result<Prepared>> = data
             .into_par_iter()
             .map(|d| {
-                let config = pipeline_config(&d.session, d.calibration.as_ref(), tuning);
+                let recipe = d.recipe(&RecipeOptions {
+                    tuning,
+                    ..RecipeOptions::default()
+                });
+                let (recipe, _) = imupose_pipeline::runner::prepare(&recipe, &d.samples);
                 let mut steps = 0usize;
-                let sums = run_scored(config, &d, 1, |_| {
+                let sums = run_scored(&recipe, &d, 1, |_| {
                     steps += 1;
                     false
                 })
@@ -234,7 +238,7 @@ impl Objective {
                 Ok(Prepared {
                     n: sums.n,
                     steps,
-                    config,
+                    recipe,
                     data: d,
                 })
             })
@@ -254,11 +258,11 @@ impl Objective {
         self.sessions
             .par_iter()
             .map(|s| {
-                let cfg = PipelineConfig {
+                let r = Recipe {
                     tuning: *tuning,
-                    ..s.config
+                    ..s.recipe
                 };
-                run_scored(cfg, &s.data, 0, |_| false)
+                run_scored(&r, &s.data, 0, |_| false)
                     .expect("not aborted")
                     .rms(s.n)
             })
@@ -303,13 +307,13 @@ impl Objective {
             .par_iter()
             .map(|&(t, s)| {
                 let sess = &self.sessions[s];
-                let cfg = PipelineConfig {
+                let r = Recipe {
                     tuning: tunings[t],
-                    ..sess.config
+                    ..sess.recipe
                 };
                 let n = sess.n as f64;
                 let mut frames = 0u64;
-                let r = run_scored(cfg, &sess.data, CHECK_EVERY, |sums| {
+                let r = run_scored(&r, &sess.data, CHECK_EVERY, |sums| {
                     frames += CHECK_EVERY as u64;
                     let Some(th) = thresholds[t] else {
                         return false;

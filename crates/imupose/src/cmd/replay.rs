@@ -1,11 +1,14 @@
 //! `imupose replay`: the estimation pipeline over a recording (interfaces.md §5).
 
 use std::io::Write;
+use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use imupose_pipeline::types::ANGLE_NAMES;
+use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
+use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
+use imupose_pipeline::RecipeOptions;
 
 use crate::recording::{AngleWriter, Recording, read_angles, rms_errors};
 use crate::session::Session;
@@ -51,6 +54,19 @@ pub struct Args {
     pub truth: Option<PathBuf>,
 }
 
+impl Args {
+    /// The recipe options these flags ask for.
+    pub fn options(&self, tuning: imupose_model::filters::Tuning) -> RecipeOptions {
+        RecipeOptions {
+            tuning,
+            knee_axis: !self.no_knee_axis,
+            ideal_knee: self.ideal_knee,
+            online_knee: self.online_knee,
+            ..RecipeOptions::default()
+        }
+    }
+}
+
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
     let session = Session::load(&args.session)?;
@@ -73,36 +89,23 @@ pub fn run(args: Args) -> Result<()> {
         Some((rec, path)) => Some(crate::replay::run_calibration(&session, rec, path)?),
         None => None,
     };
-    let mut config = crate::replay::pipeline_config(&session, cal.as_ref(), tuning);
-    if !args.no_knee_axis && !args.online_knee {
-        // Headings only for nominal placement (after the calibration protocol they did not
-        // help); the identified (oblique) axis wherever the session gives none.
-        let headings = cal.is_none();
-        let axis = !args.ideal_knee && session.knee_axis.is_none();
-        if headings || axis {
-            match crate::replay::refine_knee(&mut config, &recording.samples, headings, axis) {
-                Some(r) => println!(
-                    "knee axis from the squats: tibia heading {:+.1} deg, thigh {:+.1} deg, axis {} ({} gyro pairs, residual {:.3} rad/s)",
-                    r.heading_deg[0],
-                    r.heading_deg[1],
-                    r.knee_axis
-                        .map(|a| format!("[{:.3}, {:.3}, {:.3}]", a[0], a[1], a[2]))
-                        .unwrap_or_else(|| "kept".into()),
-                    r.samples,
-                    r.rms_residual
-                ),
-                None => println!(
-                    "knee axis: not identifiable from this recording (no quiet standing or too little knee motion); model kept"
-                ),
-            }
-        }
-    }
-    let mut pipeline = imupose_pipeline::Pipeline::new(config);
-    if args.online_knee && !args.no_knee_axis {
-        pipeline.enable_online_knee(
-            cal.is_none(),
-            !args.ideal_knee && session.knee_axis.is_none(),
-        );
+    let recipe = crate::replay::recipe(&session, cal.as_ref(), &args.options(tuning));
+    let mut runner = Runner::offline(&recipe, &recording.samples);
+    match runner.prepass() {
+        KneePrePass::Identified(r) => println!(
+            "knee axis from the squats: tibia heading {:+.1} deg, thigh {:+.1} deg, axis {} ({} gyro pairs, residual {:.3} rad/s)",
+            r.heading_deg[0],
+            r.heading_deg[1],
+            r.knee_axis
+                .map(|a| format!("[{:.3}, {:.3}, {:.3}]", a[0], a[1], a[2]))
+                .unwrap_or_else(|| "kept".into()),
+            r.samples,
+            r.rms_residual
+        ),
+        KneePrePass::NotIdentifiable => println!(
+            "knee axis: not identifiable from this recording (no quiet standing or too little knee motion); model kept"
+        ),
+        KneePrePass::NotRun => {}
     }
     let mut server = match &args.serve {
         Some(addr) => Some(crate::live::FrameServer::bind(
@@ -119,7 +122,7 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let t0 = recording.samples.first().map(|s| s.time_s).unwrap_or(0.0);
     let mut write_err: Option<std::io::Error> = None;
-    let mut emit = |f: &imupose_pipeline::types::JointFrame,
+    let mut emit = |f: &JointFrame,
                     server: &mut Option<crate::live::FrameServer>| {
         if write_err.is_none()
             && let Err(e) = writer.write(f)
@@ -131,22 +134,22 @@ pub fn run(args: Args) -> Result<()> {
             s.publish(f);
         }
     };
-    for s in &recording.samples {
-        if args.realtime {
+    let mut go = |f: &JointFrame| {
+        emit(f, &mut server);
+        ControlFlow::Continue(())
+    };
+    if args.realtime {
+        for s in &recording.samples {
             let due = Duration::from_secs_f64((s.time_s - t0).max(0.0));
             if let Some(wait) = due.checked_sub(start.elapsed()) {
                 std::thread::sleep(wait);
             }
+            let _ = drive(&mut runner, std::slice::from_ref(s), |_| {}, &mut go);
         }
-        pipeline.push(*s);
-        while let Some(f) = pipeline.pop() {
-            emit(&f, &mut server);
-        }
+    } else {
+        let _ = drive(&mut runner, &recording.samples, |_| {}, &mut go);
     }
-    pipeline.finish();
-    while let Some(f) = pipeline.pop() {
-        emit(&f, &mut server);
-    }
+    let _ = drive_end(&mut runner, &mut go);
     let elapsed = start.elapsed();
     if let Some(e) = write_err {
         return Err(e).with_context(|| format!("{}: write failed", args.out.display()));
@@ -191,8 +194,8 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(r) = rms {
         println!("mean rms error {:.2} deg", r.iter().sum::<f64>() / 7.0);
     }
-    let ps = pipeline.stats;
-    let rs = pipeline.resample_stats();
+    let ps = runner.pipeline().stats;
+    let rs = runner.pipeline().resample_stats();
     println!(
         "stale grid points per sensor {:?}, gated updates per filter {:?}",
         rs.stale, ps.rejected

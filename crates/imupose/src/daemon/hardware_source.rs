@@ -13,7 +13,7 @@ use std::time::Duration;
 use imupose_pipeline::types::{ImuSample, SensorId};
 use imupose_threespace::driver::{
     DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, DriverHandle, DriverSample,
-    SampleSink, SensorMatch, SensorRole, WiredSensor,
+    SampleSink, SensorMatch, WiredSensor,
 };
 
 use super::config::{Config, Source};
@@ -24,22 +24,6 @@ use super::{SampleSource, SourceContext};
 pub const PORT_RING: usize = 2048;
 /// How long the estimator thread sleeps when every ring is empty.
 const POLL: Duration = Duration::from_millis(1);
-
-fn sensor_id(r: SensorRole) -> SensorId {
-    match r {
-        SensorRole::Tibia => SensorId::Tibia,
-        SensorRole::Thigh => SensorId::Thigh,
-        SensorRole::Back => SensorId::Back,
-    }
-}
-
-fn role(id: SensorId) -> SensorRole {
-    match id {
-        SensorId::Tibia => SensorRole::Tibia,
-        SensorId::Thigh => SensorRole::Thigh,
-        SensorId::Back => SensorRole::Back,
-    }
-}
 
 /// The driver configuration for a hardware source of the daemon config.
 pub fn driver_config(config: &Config) -> Option<DriverConfig> {
@@ -52,7 +36,7 @@ pub fn driver_config(config: &Config) -> Option<DriverConfig> {
             dc.wired = ws
                 .iter()
                 .map(|w| WiredSensor {
-                    role: role(w.id),
+                    role: w.id,
                     port: w.port.clone(),
                     serial: w.serial,
                 })
@@ -67,7 +51,7 @@ pub fn driver_config(config: &Config) -> Option<DriverConfig> {
                         .sensors
                         .iter()
                         .map(|(id, lid)| DongleSensor {
-                            role: role(*id),
+                            role: *id,
                             matcher: SensorMatch::LogicalId(*lid),
                         })
                         .collect(),
@@ -89,7 +73,7 @@ struct RingSink {
 impl SampleSink for RingSink {
     fn sample(&mut self, s: DriverSample) {
         if self.tx.push(s).is_err() {
-            self.ctx.stats.sensors[sensor_id(s.sensor).index()]
+            self.ctx.stats.sensors[s.sample.sensor.index()]
                 .dropped
                 .fetch_add(1, Relaxed);
         }
@@ -105,7 +89,7 @@ impl SampleSink for RingSink {
                 device_type,
                 ..
             } => {
-                let k = sensor_id(*role).index();
+                let k = role.index();
                 if self.connected_once[k] {
                     self.ctx.stats.sensors[k].reconnects.fetch_add(1, Relaxed);
                 }
@@ -178,11 +162,11 @@ impl HardwareSource {
         let sensors: Vec<SensorId> = dc
             .wired
             .iter()
-            .map(|w| sensor_id(w.role))
+            .map(|w| w.role)
             .chain(
                 dc.dongles
                     .iter()
-                    .flat_map(|d| d.sensors.iter().map(|s| sensor_id(s.role))),
+                    .flat_map(|d| d.sensors.iter().map(|s| s.role)),
             )
             .collect();
         let describe = if dc.dongles.is_empty() {
@@ -238,12 +222,7 @@ impl SampleSource for HardwareSource {
             }
             for r in &mut self.rings {
                 while let Ok(s) = r.pop() {
-                    out.push(ImuSample {
-                        sensor: sensor_id(s.sensor),
-                        time_s: s.host_time_s,
-                        gyro: s.gyro_rad_s,
-                        accel: s.accel_m_s2,
-                    });
+                    out.push(s.sample);
                     if out.len() >= 1024 {
                         return true;
                     }

@@ -20,11 +20,13 @@ pub mod replay_source;
 pub mod stats;
 pub mod stream;
 
+use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use imupose_pipeline::runner::{drive, drive_end};
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 
 use config::Config;
@@ -33,28 +35,9 @@ use recorder::{Recorder, RecorderOptions, SampleTx};
 use stats::Stats;
 use stream::{FramePublisher, StreamOptions, StreamServer};
 
-/// What the daemon needs of an estimator: raw samples in, 200 Hz frames out.
-pub trait Estimator: Send + 'static {
-    /// One raw sample (any sensor, irregular times, non-decreasing per sensor); false
-    /// when the estimator refused it (time going backwards, non-finite values).
-    fn push(&mut self, s: ImuSample) -> bool;
-    /// The next finished 200 Hz frame, in order, if one is ready.
-    fn pop(&mut self) -> Option<JointFrame>;
-    /// End of input: emit what waits for lagging sensors.
-    fn finish(&mut self) {}
-}
-
-impl Estimator for imupose_pipeline::Pipeline {
-    fn push(&mut self, s: ImuSample) -> bool {
-        imupose_pipeline::Pipeline::push(self, s)
-    }
-    fn pop(&mut self) -> Option<JointFrame> {
-        imupose_pipeline::Pipeline::pop(self)
-    }
-    fn finish(&mut self) {
-        imupose_pipeline::Pipeline::finish(self)
-    }
-}
+/// What the daemon needs of an estimator: raw samples in, 200 Hz frames out (the
+/// pipeline crate's trait; the daemon runs an `imupose_pipeline::Runner`).
+pub use imupose_pipeline::runner::Estimator;
 
 /// What a source may use once the daemon is up (its counters and the stream's warnings).
 #[derive(Clone)]
@@ -89,8 +72,9 @@ pub trait SampleSource: Send + 'static {
 
 /// Everything besides the config that [`Daemon::start`] needs.
 pub struct DaemonParts {
-    /// The estimator (e.g. `imupose_pipeline::estimator::Pipeline` behind [`Estimator`]).
-    pub estimator: Box<dyn Estimator>,
+    /// The estimator: the runner of the daemon's recipe (`crate::replay::build_pipeline`),
+    /// or anything else behind [`Estimator`].
+    pub estimator: Box<dyn Estimator + Send>,
     /// The source of samples.
     pub source: Box<dyn SampleSource>,
     /// The squatting leg, `right` or `left` (the `leg` of `hello`).
@@ -313,7 +297,7 @@ impl Drop for Daemon {
 }
 
 fn estimator_loop(
-    mut est: Box<dyn Estimator>,
+    mut est: Box<dyn Estimator + Send>,
     mut src: Box<dyn SampleSource>,
     mut publ: FramePublisher,
     mut rec: Option<SampleTx>,
@@ -329,8 +313,6 @@ fn estimator_loop(
             if stop.load(Relaxed) {
                 break;
             }
-            // The source ended: flush what waits for lagging sensors.
-            est.finish();
             ended = true;
         }
         let now = stats.now_ns();
@@ -339,20 +321,26 @@ fn estimator_loop(
             if let Some(r) = rec.as_mut() {
                 r.push(s);
             }
-            if !est.push(*s) {
-                stats.sensors[s.sensor.index()]
-                    .refused
-                    .fetch_add(1, Relaxed);
-            }
         }
-        while let Some(f) = est.pop() {
+        let mut publish = |f: &JointFrame| {
             if !paced {
                 // As fast as possible: wait for room rather than drop frames.
                 while publ.free_slots() == 0 && !stop.load(Relaxed) {
                     std::thread::sleep(Duration::from_millis(1));
                 }
             }
-            publ.publish(&f, now);
+            publ.publish(f, now);
+            ControlFlow::Continue(())
+        };
+        let refused = |s: &ImuSample| {
+            stats.sensors[s.sensor.index()]
+                .refused
+                .fetch_add(1, Relaxed);
+        };
+        let _ = drive(&mut est, &batch, refused, &mut publish);
+        if ended {
+            // The source ended: flush what waits for lagging sensors.
+            let _ = drive_end(&mut est, &mut publish);
         }
     }
 }

@@ -119,16 +119,18 @@ impl DriverReceiver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::driver::SensorRole;
+    use crate::driver::{ImuSample, SensorId};
     use std::time::Instant;
 
     fn sample(t: u64) -> DriverSample {
         DriverSample {
-            sensor: SensorRole::Back,
-            host_time_s: t as f64,
+            sample: ImuSample {
+                sensor: SensorId::Back,
+                time_s: t as f64,
+                gyro: [0.0; 3],
+                accel: [0.0, 0.0, 9.81],
+            },
             sensor_time_us: t,
-            gyro_rad_s: [0.0; 3],
-            accel_m_s2: [0.0, 0.0, 9.81],
             arrival: Instant::now(),
         }
     }
@@ -143,7 +145,7 @@ mod tests {
         other.sample(sample(3));
         other.sample(sample(4)); // full: dropped
         sink.event(DriverEvent::SensorResumed {
-            role: SensorRole::Back,
+            role: SensorId::Back,
         });
         assert_eq!(rx.dropped(), 1);
         let mut out = Vec::new();
@@ -154,7 +156,7 @@ mod tests {
         assert_eq!(
             rx.try_event(),
             Some(DriverEvent::SensorResumed {
-                role: SensorRole::Back
+                role: SensorId::Back
             })
         );
         assert_eq!(rx.try_event(), None);
@@ -174,7 +176,7 @@ mod tests {
         drop(rx);
         sink.sample(sample(1));
         sink.event(DriverEvent::SensorResumed {
-            role: SensorRole::Tibia,
+            role: SensorId::Tibia,
         });
         // Not counted as dropped-for-overflow, and no panic.
         assert_eq!(sink.dropped.load(Ordering::Relaxed), 0);

@@ -218,7 +218,7 @@ fn temp_dir(tag: &str) -> PathBuf {
 fn config(link: &Path, serial: Option<u32>) -> DriverConfig {
     DriverConfig {
         wired: vec![WiredSensor {
-            role: SensorRole::Thigh,
+            role: SensorId::Thigh,
             port: link.to_path_buf(),
             serial,
         }],
@@ -244,7 +244,7 @@ fn streams_survives_unplug_and_replug() {
     let sink = Shared::default();
     let h = Driver::start(config(&link, Some(0x1234_5678)), sink.clone()).unwrap();
     std::thread::sleep(Duration::from_millis(2600));
-    let c = h.counters(SensorRole::Thigh).unwrap();
+    let c = h.counters(SensorId::Thigh).unwrap();
     let epoch = h.epoch();
     h.stop();
     stop.store(true, Ordering::Relaxed);
@@ -291,17 +291,17 @@ fn streams_survives_unplug_and_replug() {
     assert!(after > 80, "only {after} samples after the replug");
     assert!(samples.len() > 250, "{} samples", samples.len());
     for s in &samples {
-        assert_eq!(s.gyro_rad_s[0] as f32, gyro_x_of(s.sensor_time_us as u32));
-        assert_eq!(s.accel_m_s2[2], STANDARD_GRAVITY);
+        assert_eq!(s.sample.gyro[0] as f32, gyro_x_of(s.sensor_time_us as u32));
+        assert_eq!(s.sample.accel[2], STANDARD_GRAVITY);
     }
     // Host times are monotonic and close to the arrivals.
     assert!(
         samples
             .windows(2)
-            .all(|w| w[1].host_time_s >= w[0].host_time_s)
+            .all(|w| w[1].sample.time_s >= w[0].sample.time_s)
     );
     for s in &samples {
-        let lag = s.arrival.duration_since(epoch).as_secs_f64() - s.host_time_s;
+        let lag = s.arrival.duration_since(epoch).as_secs_f64() - s.sample.time_s;
         assert!((-0.005..0.05).contains(&lag), "lag {lag} s for {s:?}");
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -325,7 +325,7 @@ fn corrupted_bytes_never_become_wrong_samples() {
     let sink = Shared::default();
     let h = Driver::start(config(&link, None), sink.clone()).unwrap();
     std::thread::sleep(Duration::from_millis(2500));
-    let c = h.counters(SensorRole::Thigh).unwrap();
+    let c = h.counters(SensorId::Thigh).unwrap();
     h.stop();
     stop.store(true, Ordering::Relaxed);
     fake.join().unwrap();
@@ -340,12 +340,12 @@ fn corrupted_bytes_never_become_wrong_samples() {
         let ts = s.sensor_time_us as u32;
         let sent = [gyro_x_of(ts), 0.5, -0.5, 0.0, 0.0, 1.0f32];
         let got = [
-            s.gyro_rad_s[0] as f32,
-            s.gyro_rad_s[1] as f32,
-            s.gyro_rad_s[2] as f32,
-            (s.accel_m_s2[0] / STANDARD_GRAVITY) as f32,
-            (s.accel_m_s2[1] / STANDARD_GRAVITY) as f32,
-            (s.accel_m_s2[2] / STANDARD_GRAVITY) as f32,
+            s.sample.gyro[0] as f32,
+            s.sample.gyro[1] as f32,
+            s.sample.gyro[2] as f32,
+            (s.sample.accel[0] / STANDARD_GRAVITY) as f32,
+            (s.sample.accel[1] / STANDARD_GRAVITY) as f32,
+            (s.sample.accel[2] / STANDARD_GRAVITY) as f32,
         ];
         if got != sent {
             // Only a corruption the 2.x checksum (payload sum mod 256) cannot see may get
@@ -396,7 +396,7 @@ fn wrong_serial_is_refused_and_retried() {
     let sink = Shared::default();
     let h = Driver::start(config(&link, Some(2)), sink.clone()).unwrap();
     std::thread::sleep(Duration::from_millis(1200));
-    let c = h.counters(SensorRole::Thigh).unwrap();
+    let c = h.counters(SensorId::Thigh).unwrap();
     h.stop();
     stop.store(true, Ordering::Relaxed);
     fake.join().unwrap();
@@ -585,11 +585,11 @@ fn a_silent_wireless_sensor_is_reported_rearmed_and_resumes() {
                 port: link.clone(),
                 sensors: vec![
                     DongleSensor {
-                        role: SensorRole::Tibia,
+                        role: SensorId::Tibia,
                         matcher: SensorMatch::LogicalId(0),
                     },
                     DongleSensor {
-                        role: SensorRole::Thigh,
+                        role: SensorId::Thigh,
                         matcher: SensorMatch::Serial(101),
                     },
                 ],
@@ -612,7 +612,7 @@ fn a_silent_wireless_sensor_is_reported_rearmed_and_resumes() {
         .iter()
         .find_map(|(t, e)| match e {
             DriverEvent::SensorSilent {
-                role: SensorRole::Thigh,
+                role: SensorId::Thigh,
                 since_last_frame,
             } => Some((*t, *since_last_frame)),
             _ => None,
@@ -625,7 +625,7 @@ fn a_silent_wireless_sensor_is_reported_rearmed_and_resumes() {
             matches!(
                 e,
                 DriverEvent::SensorResumed {
-                    role: SensorRole::Thigh
+                    role: SensorId::Thigh
                 }
             )
             .then_some(*t)
@@ -640,7 +640,7 @@ fn a_silent_wireless_sensor_is_reported_rearmed_and_resumes() {
     );
     let thigh_after = samples
         .iter()
-        .filter(|s| s.sensor == SensorRole::Thigh && s.arrival > t_back)
+        .filter(|s| s.sample.sensor == SensorId::Thigh && s.arrival > t_back)
         .count();
     assert!(
         thigh_after > 50,
@@ -649,7 +649,7 @@ fn a_silent_wireless_sensor_is_reported_rearmed_and_resumes() {
     // The tibia streamed throughout: no gap around the thigh's outage.
     let tibia: Vec<_> = samples
         .iter()
-        .filter(|s| s.sensor == SensorRole::Tibia)
+        .filter(|s| s.sample.sensor == SensorId::Tibia)
         .collect();
     assert!(tibia.len() > 400, "{} tibia samples", tibia.len());
     assert!(
@@ -658,13 +658,13 @@ fn a_silent_wireless_sensor_is_reported_rearmed_and_resumes() {
             .all(|w| w[1].sensor_time_us - w[0].sensor_time_us == 5000)
     );
     for s in &samples {
-        assert_eq!(s.gyro_rad_s[0] as f32, gyro_x_of(s.sensor_time_us as u32));
-        let lid = if s.sensor == SensorRole::Tibia {
+        assert_eq!(s.sample.gyro[0] as f32, gyro_x_of(s.sensor_time_us as u32));
+        let lid = if s.sample.sensor == SensorId::Tibia {
             0.0
         } else {
             1.0
         };
-        assert_eq!(s.gyro_rad_s[1], lid, "routed by logical id");
+        assert_eq!(s.sample.gyro[1], lid, "routed by logical id");
     }
     for (role, c) in counters {
         assert!(c.streaming, "{role}: {c:?}");

@@ -10,7 +10,7 @@
 //! struct Print;
 //! impl SampleSink for Print {
 //!     fn sample(&mut self, s: DriverSample) {
-//!         println!("{} {:.6} s gyro {:?} rad/s", s.sensor, s.host_time_s, s.gyro_rad_s);
+//!         println!("{} {:.6} s gyro {:?} rad/s", s.sample.sensor, s.sample.time_s, s.sample.gyro);
 //!     }
 //!     fn event(&mut self, e: DriverEvent) {
 //!         eprintln!("{e:?}");
@@ -21,8 +21,8 @@
 //!     dongles: vec![DongleConfig {
 //!         port: "/dev/ttyACM0".into(),
 //!         sensors: vec![
-//!             DongleSensor { role: SensorRole::Tibia, matcher: SensorMatch::LogicalId(0) },
-//!             DongleSensor { role: SensorRole::Thigh, matcher: SensorMatch::Serial(0x1000_0A02) },
+//!             DongleSensor { role: SensorId::Tibia, matcher: SensorMatch::LogicalId(0) },
+//!             DongleSensor { role: SensorId::Thigh, matcher: SensorMatch::Serial(0x1000_0A02) },
 //!         ],
 //!     }],
 //!     ..Default::default()
@@ -30,7 +30,7 @@
 //! // Or `let (sink, rx) = channel(4096);` to receive the samples on another thread.
 //! let handle = Driver::start(config, Print).expect("valid configuration");
 //! std::thread::sleep(std::time::Duration::from_secs(5));
-//! println!("{:?}", handle.counters(SensorRole::Tibia));
+//! println!("{:?}", handle.counters(SensorId::Tibia));
 //! handle.stop(); // stops streaming, joins the reader threads
 //! ```
 //!
@@ -65,7 +65,7 @@
 //!
 //! # Units and axes
 //!
-//! [`DriverSample::gyro_rad_s`] is the corrected gyro in rad/s; [`DriverSample::accel_m_s2`]
+//! `DriverSample::sample.gyro` is the corrected gyro in rad/s; `DriverSample::sample.accel`
 //! is the corrected accelerometer converted from g to m/s² specific force (× 9.80665: a
 //! sensor at rest reads +9.81 m/s² along the axis pointing up). Both are in the **driver's
 //! sensor frame**, which is right-handed: at connect the driver sets the axis directions
@@ -127,53 +127,17 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub use imupose_types::ImuSample;
+
 use crate::clock::ClockConfig;
 use crate::codec::MAX_LOGICAL_IDS;
 
-/// The body segment a sensor sits on.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum SensorRole {
-    /// Shank (anteromedial tibia).
-    Tibia,
-    /// Anterior thigh.
-    Thigh,
-    /// Sacrum (S1), standing for the pelvis.
-    Back,
-}
+/// The body segment a sensor sits on (the contract's sensor names, shared with the rest
+/// of imupose: `imupose_types::SensorId`).
+pub use imupose_types::SensorId;
 
-impl SensorRole {
-    /// All roles, in contract order.
-    pub const ALL: [SensorRole; 3] = [SensorRole::Tibia, SensorRole::Thigh, SensorRole::Back];
-
-    /// The contract name: `tibia`, `thigh` or `back`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            SensorRole::Tibia => "tibia",
-            SensorRole::Thigh => "thigh",
-            SensorRole::Back => "back",
-        }
-    }
-}
-
-impl std::fmt::Display for SensorRole {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl std::str::FromStr for SensorRole {
-    type Err = DriverError;
-    fn from_str(s: &str) -> Result<Self, DriverError> {
-        match s {
-            "tibia" => Ok(SensorRole::Tibia),
-            "thigh" => Ok(SensorRole::Thigh),
-            "back" => Ok(SensorRole::Back),
-            _ => Err(DriverError::Config(format!(
-                "unknown sensor name {s:?} (expected tibia, thigh or back)"
-            ))),
-        }
-    }
-}
+/// Former name of [`SensorId`], kept so that code written against it still builds.
+pub type SensorRole = SensorId;
 
 /// How a wireless sensor is found behind a dongle.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -188,7 +152,7 @@ pub enum SensorMatch {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WiredSensor {
     /// Segment.
-    pub role: SensorRole,
+    pub role: SensorId,
     /// Stable port path, e.g. `/dev/serial/by-id/usb-YEI_...-if00` (reopened by this path).
     pub port: PathBuf,
     /// When set, the sensor on the port must have this serial number (else the connect
@@ -200,7 +164,7 @@ pub struct WiredSensor {
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct DongleSensor {
     /// Segment.
-    pub role: SensorRole,
+    pub role: SensorId,
     /// Logical id or serial number.
     pub matcher: SensorMatch,
 }
@@ -276,7 +240,7 @@ impl DriverConfig {
     /// range and unique per dongle, timings sane.
     pub fn validate(&self) -> Result<(), DriverError> {
         let mut seen = Vec::new();
-        let mut roles = |r: SensorRole| {
+        let mut roles = |r: SensorId| {
             if seen.contains(&r) {
                 Err(DriverError::Config(format!("sensor {r} configured twice")))
             } else {
@@ -369,20 +333,16 @@ pub enum DriverError {
     Spawn(String),
 }
 
-/// One decoded sample.
+/// One decoded sample: the [`ImuSample`] the estimator takes, plus the driver's own
+/// metadata.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DriverSample {
-    /// Which sensor.
-    pub sensor: SensorRole,
-    /// Host monotonic time of the sample, seconds since the driver's epoch (mapped from the
-    /// sensor clock; aligned across sensors).
-    pub host_time_s: f64,
+    /// The sample: sensor, host monotonic time in seconds since the driver's epoch (mapped
+    /// from the sensor clock; aligned across sensors), corrected angular rate (rad/s) and
+    /// corrected specific force (m/s²), both in the driver sensor frame.
+    pub sample: ImuSample,
     /// Sensor timestamp, µs, unwrapped (restarts when the sensor's clock is reset).
     pub sensor_time_us: u64,
-    /// Corrected angular rate, rad/s, driver sensor frame.
-    pub gyro_rad_s: [f64; 3],
-    /// Corrected specific force, m/s², driver sensor frame.
-    pub accel_m_s2: [f64; 3],
     /// When the read that completed the frame returned.
     pub arrival: Instant,
 }
@@ -393,7 +353,7 @@ pub enum DriverEvent {
     /// A sensor is configured and streaming.
     Connected {
         /// Segment.
-        role: SensorRole,
+        role: SensorId,
         /// Port path.
         port: PathBuf,
         /// Serial number.
@@ -417,7 +377,7 @@ pub enum DriverEvent {
     /// A sensor's stream stopped (unplug, I/O error or silence); the port is being reopened.
     Disconnected {
         /// Segment.
-        role: SensorRole,
+        role: SensorId,
         /// Port path.
         port: PathBuf,
         /// Why.
@@ -430,7 +390,7 @@ pub enum DriverEvent {
     /// silent one (when its logical id is known) and reported as resumed when it streams.
     SensorMissing {
         /// Segment.
-        role: SensorRole,
+        role: SensorId,
         /// Dongle port path.
         port: PathBuf,
         /// Logical id, if known.
@@ -441,19 +401,19 @@ pub enum DriverEvent {
     /// A wireless sensor fell silent while its dongle is still streaming others.
     SensorSilent {
         /// Segment.
-        role: SensorRole,
+        role: SensorId,
         /// Time since its last frame.
         since_last_frame: Duration,
     },
     /// A silent wireless sensor streams again.
     SensorResumed {
         /// Segment.
-        role: SensorRole,
+        role: SensorId,
     },
     /// The sensor's clock jumped; its clock estimate restarted.
     ClockReset {
         /// Segment.
-        role: SensorRole,
+        role: SensorId,
         /// Why.
         reason: String,
     },
@@ -626,7 +586,7 @@ impl Driver {
         }
         for job in jobs {
             let port_counters = Arc::new(PortCounters::default());
-            let sensors: Vec<(SensorRole, Arc<SensorCounters>)> = job
+            let sensors: Vec<(SensorId, Arc<SensorCounters>)> = job
                 .roles()
                 .into_iter()
                 .map(|r| (r, Arc::new(SensorCounters::default())))
@@ -672,7 +632,7 @@ impl Driver {
 pub struct DriverHandle {
     stop: Arc<AtomicBool>,
     threads: Vec<JoinHandle<()>>,
-    counters: Vec<(SensorRole, Arc<SensorCounters>, Arc<PortCounters>)>,
+    counters: Vec<(SensorId, Arc<SensorCounters>, Arc<PortCounters>)>,
     epoch: Instant,
 }
 
@@ -683,7 +643,7 @@ impl DriverHandle {
     }
 
     /// Counters of one sensor, None when it is not configured.
-    pub fn counters(&self, role: SensorRole) -> Option<CounterSnapshot> {
+    pub fn counters(&self, role: SensorId) -> Option<CounterSnapshot> {
         self.counters
             .iter()
             .find(|(r, _, _)| *r == role)
@@ -691,7 +651,7 @@ impl DriverHandle {
     }
 
     /// Counters of every configured sensor.
-    pub fn all_counters(&self) -> Vec<(SensorRole, CounterSnapshot)> {
+    pub fn all_counters(&self) -> Vec<(SensorId, CounterSnapshot)> {
         self.counters
             .iter()
             .map(|(r, s, p)| (*r, CounterSnapshot::read(s, p)))
@@ -731,14 +691,14 @@ mod tests {
         };
         let mut c = DriverConfig::default();
         assert!(c.validate().is_err(), "empty");
-        c.wired = vec![w(SensorRole::Tibia, "/a"), w(SensorRole::Tibia, "/b")];
+        c.wired = vec![w(SensorId::Tibia, "/a"), w(SensorId::Tibia, "/b")];
         assert!(c.validate().unwrap_err().to_string().contains("twice"));
-        c.wired = vec![w(SensorRole::Tibia, "/a")];
+        c.wired = vec![w(SensorId::Tibia, "/a")];
         assert!(c.validate().is_ok());
         c.dongles = vec![DongleConfig {
             port: "/d".into(),
             sensors: vec![DongleSensor {
-                role: SensorRole::Thigh,
+                role: SensorId::Thigh,
                 matcher: SensorMatch::LogicalId(15),
             }],
         }];
@@ -746,7 +706,7 @@ mod tests {
         c.dongles[0].sensors[0].matcher = SensorMatch::Serial(7);
         assert!(c.validate().is_ok());
         c.dongles[0].sensors.push(DongleSensor {
-            role: SensorRole::Back,
+            role: SensorId::Back,
             matcher: SensorMatch::Serial(7),
         });
         assert!(c.validate().unwrap_err().to_string().contains("used twice"));
@@ -766,9 +726,9 @@ mod tests {
 
     #[test]
     fn roles_parse_and_print() {
-        for r in SensorRole::ALL {
-            assert_eq!(r.as_str().parse::<SensorRole>().unwrap(), r);
+        for r in SensorId::ALL {
+            assert_eq!(r.as_str().parse::<SensorId>().unwrap(), r);
         }
-        assert!("knee".parse::<SensorRole>().is_err());
+        assert!("knee".parse::<SensorId>().is_err());
     }
 }

@@ -10,7 +10,7 @@ use super::port::{Port, ReadOutcome};
 use super::stream::{StreamProcessor, StreamSensor};
 use super::{
     DongleConfig, DriverConfig, DriverEvent, PortCounters, SampleSink, SensorCounters, SensorMatch,
-    SensorRole, WiredSensor,
+    SensorId, WiredSensor,
 };
 use crate::codec::{
     CommandPacket, Decoder, DecoderConfig, Expect, Framing, HeaderFields, Item, MAX_LOGICAL_IDS,
@@ -25,7 +25,7 @@ pub(crate) enum PortJob {
 }
 
 impl PortJob {
-    pub(crate) fn roles(&self) -> Vec<SensorRole> {
+    pub(crate) fn roles(&self) -> Vec<SensorId> {
         match self {
             PortJob::Wired(w) => vec![w.role],
             PortJob::Dongle(d) => d.sensors.iter().map(|s| s.role).collect(),
@@ -44,7 +44,7 @@ type ConnectResult<T> = Result<T, String>;
 
 /// Facts learned while connecting one sensor.
 struct Connected {
-    role: SensorRole,
+    role: SensorId,
     serial: u32,
     lid: Option<u8>,
     device_type: String,
@@ -58,7 +58,7 @@ pub(crate) struct Worker {
     sink: Box<dyn SampleSink>,
     stop: Arc<AtomicBool>,
     port_counters: Arc<PortCounters>,
-    sensors: Vec<(SensorRole, Arc<SensorCounters>)>,
+    sensors: Vec<(SensorId, Arc<SensorCounters>)>,
     epoch: Instant,
     buf: Box<[u8; 4096]>,
 }
@@ -100,7 +100,7 @@ impl Worker {
         sink: Box<dyn SampleSink>,
         stop: Arc<AtomicBool>,
         port_counters: Arc<PortCounters>,
-        sensors: Vec<(SensorRole, Arc<SensorCounters>)>,
+        sensors: Vec<(SensorId, Arc<SensorCounters>)>,
         epoch: Instant,
     ) -> Self {
         Worker {
@@ -138,7 +138,7 @@ impl Worker {
         !self.stopping()
     }
 
-    fn counters(&self, role: SensorRole) -> &Arc<SensorCounters> {
+    fn counters(&self, role: SensorId) -> &Arc<SensorCounters> {
         &self
             .sensors
             .iter()

@@ -19,7 +19,9 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use super::{DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorRole};
+use super::{
+    DriverEvent, DriverSample, ImuSample, PortCounters, SampleSink, SensorCounters, SensorRole,
+};
 use crate::clock::{ClockConfig, ClockEstimator, Unwrapper};
 use crate::codec::{
     Decoder, DecoderConfig, DecoderStats, HeaderFields, Item, MAX_LOGICAL_IDS, StreamFrame,
@@ -530,15 +532,17 @@ fn emit(
         c.lost_frames.fetch_add(steps - 1, Ordering::Relaxed);
     }
     let sample = DriverSample {
-        sensor: s.role,
-        host_time_s,
+        sample: ImuSample {
+            sensor: s.role,
+            time_s: host_time_s,
+            gyro: [f64::from(g[0]), f64::from(g[1]), f64::from(g[2])],
+            accel: [
+                f64::from(a[0]) * STANDARD_GRAVITY,
+                f64::from(a[1]) * STANDARD_GRAVITY,
+                f64::from(a[2]) * STANDARD_GRAVITY,
+            ],
+        },
         sensor_time_us: sensor_us,
-        gyro_rad_s: [f64::from(g[0]), f64::from(g[1]), f64::from(g[2])],
-        accel_m_s2: [
-            f64::from(a[0]) * STANDARD_GRAVITY,
-            f64::from(a[1]) * STANDARD_GRAVITY,
-            f64::from(a[2]) * STANDARD_GRAVITY,
-        ],
         arrival,
     };
     sink.sample(sample);
@@ -620,16 +624,16 @@ mod tests {
         }
         assert_eq!(sink.samples.len(), 18);
         let s = sink.samples[0];
-        assert_eq!(s.sensor, SensorRole::Tibia);
+        assert_eq!(s.sample.sensor, SensorRole::Tibia);
         assert_eq!(s.sensor_time_us, 1_000_000);
-        assert_eq!(s.gyro_rad_s, [0.5, -0.25, 0.125]);
-        assert!((s.accel_m_s2[2] - 9.80665).abs() < 1e-9);
+        assert_eq!(s.sample.gyro, [0.5, -0.25, 0.125]);
+        assert!((s.sample.accel[2] - 9.80665).abs() < 1e-9);
         assert_eq!(c.frames.load(Ordering::Relaxed), 18);
         assert_eq!(c.gaps.load(Ordering::Relaxed), 1);
         assert_eq!(c.lost_frames.load(Ordering::Relaxed), 2);
         let last = sink.samples.last().unwrap();
         assert_eq!(last.arrival, t);
-        assert!((last.host_time_s - (0.095 + 0.0007)).abs() < 1e-6);
+        assert!((last.sample.time_s - (0.095 + 0.0007)).abs() < 1e-6);
     }
 
     #[test]
@@ -703,7 +707,7 @@ mod tests {
         assert_eq!(c.value_rejects.load(Ordering::Relaxed), 1);
         assert!(pc.checksum_errors.load(Ordering::Relaxed) >= 1);
         assert!(pc.framing_errors.load(Ordering::Relaxed) >= 1);
-        assert!(sink.samples.iter().all(|s| s.gyro_rad_s == [0.0; 3]));
+        assert!(sink.samples.iter().all(|s| s.sample.gyro == [0.0; 3]));
     }
 
     #[test]
@@ -758,9 +762,9 @@ mod tests {
             (SensorRole::Tibia, 2.0),
             (SensorRole::Back, 3.0),
         ] {
-            let mine: Vec<_> = sink.samples.iter().filter(|s| s.sensor == role).collect();
+            let mine: Vec<_> = sink.samples.iter().filter(|s| s.sample.sensor == role).collect();
             assert_eq!(mine.len(), 10, "{role:?}");
-            assert!(mine.iter().all(|s| s.gyro_rad_s[0] == gx));
+            assert!(mine.iter().all(|s| s.sample.gyro[0] == gx));
         }
         assert_eq!(pc.unknown_frames.load(Ordering::Relaxed), 10);
     }
@@ -793,7 +797,7 @@ mod tests {
         // 40 + (40 - RELOCK_AFTER + 1) samples.
         assert_eq!(sink.samples.len(), 40 + 40 - RELOCK_AFTER as usize + 1);
         assert!(p.sensors()[0].gate.locked());
-        let times: Vec<f64> = sink.samples.iter().map(|s| s.host_time_s).collect();
+        let times: Vec<f64> = sink.samples.iter().map(|s| s.sample.time_s).collect();
         assert!(times.windows(2).all(|w| w[1] >= w[0]));
     }
 
@@ -818,7 +822,7 @@ mod tests {
         assert_eq!(t[0], u64::from(start));
         assert!(t.windows(2).all(|w| w[1] == w[0] + 5000));
         assert!(*t.last().unwrap() > u64::from(u32::MAX));
-        let h: Vec<f64> = sink.samples.iter().map(|s| s.host_time_s).collect();
+        let h: Vec<f64> = sink.samples.iter().map(|s| s.sample.time_s).collect();
         assert!(h.windows(2).all(|w| (w[1] - w[0] - 0.005).abs() < 1e-6));
     }
 

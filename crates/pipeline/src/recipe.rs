@@ -1,0 +1,233 @@
+//! The pipeline recipe: the one place that decides which pipeline runs.
+//!
+//! A [`Recipe`] is plain data: the leg model (body measures and sensor placement, from
+//! the session and, when it was run, the calibration protocol), the filter noise, the
+//! online self-calibration steps (gyro bias, tilt alignment) and the knee stage (knee-axis
+//! identification offline over the whole recording, online as the daemon does it, or
+//! not at all; what it may change: the nominal tibia/thigh headings, the model's knee
+//! hinge). [`Recipe::new`] makes every decision from what the session gives
+//! ([`Placement`]) and what the user asked for ([`RecipeOptions`]: command-line flags of
+//! `replay`, `sensitivity`, `tune`, `evaluate`; the daemon config of `run`). The
+//! [`crate::runner::Runner`] drives it.
+
+use imupose_model::filters::Tuning;
+use imupose_model::kinematics::LegModel;
+
+use crate::estimator::PipelineConfig;
+
+/// When the knee's functional flexion axis is identified from the squats
+/// ([`imupose_model::hinge`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KneeStage {
+    /// Not at all: the model's knee and headings stay as placed.
+    Off,
+    /// Offline, once, over the whole recording before the estimate (`replay`'s default;
+    /// needs the whole recording, so only for offline runs).
+    PrePass,
+    /// Online, after about two and seven squats ([`crate::estimator::ONLINE_KNEE_STAGES`]),
+    /// as the daemon does it.
+    Online,
+}
+
+/// What the user asks for. `Default` is what `imupose replay` runs without flags.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RecipeOptions {
+    /// Filter noise parameters.
+    pub tuning: Tuning,
+    /// Identify the knee's axis from the squats (`replay --no-knee-axis` turns it off).
+    pub knee_axis: bool,
+    /// Keep the ideal medio-lateral knee hinge even when the session gives no knee axis
+    /// (`replay --ideal-knee`): the identified axis then only sets headings.
+    pub ideal_knee: bool,
+    /// Identify the knee axis online instead of by the offline pre-pass
+    /// (`replay --online-knee`; always for the daemon).
+    pub online_knee: bool,
+    /// Remove the gyro biases measured in still windows.
+    pub remove_bias: bool,
+    /// Align the tilt of the mounts that were not placed explicitly with gravity at the
+    /// first quiet standing.
+    pub align_tilt: bool,
+}
+
+impl Default for RecipeOptions {
+    fn default() -> Self {
+        RecipeOptions {
+            tuning: Tuning::default(),
+            knee_axis: true,
+            ideal_knee: false,
+            online_knee: false,
+            remove_bias: true,
+            align_tilt: true,
+        }
+    }
+}
+
+impl RecipeOptions {
+    /// The daemon's options (`imupose run`): the defaults with the knee stage online, since
+    /// a live session has no whole recording to pre-pass.
+    pub fn live(tuning: Tuning) -> RecipeOptions {
+        RecipeOptions {
+            tuning,
+            online_knee: true,
+            ..RecipeOptions::default()
+        }
+    }
+}
+
+/// What the session (and the calibration protocol, when run) gives.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Placement {
+    /// Body measures and sensor placement.
+    pub model: LegModel,
+    /// Per sensor (tibia, thigh, back): its orientation was given explicitly (the session's
+    /// `orientation`), so it is neither tilt-aligned nor turned by the knee stage.
+    pub explicit: [bool; 3],
+    /// The orientations that are not explicit came from the calibration protocol (not the
+    /// nominal table).
+    pub calibrated: bool,
+    /// The session gives the knee axis (`subject.knee_axis`).
+    pub knee_axis_given: bool,
+}
+
+/// The pipeline to run: plain data, every decision made (see the module doc).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Recipe {
+    /// Body measures and sensor placement the pipeline starts from.
+    pub model: LegModel,
+    /// Filter noise parameters.
+    pub tuning: Tuning,
+    /// Per sensor: align the mount's tilt with gravity at the first quiet standing.
+    pub align_tilt: [bool; 3],
+    /// Remove gyro biases measured during still windows.
+    pub remove_bias: bool,
+    /// When the knee axis is identified.
+    pub knee_stage: KneeStage,
+    /// The identified axis turns the tilt-aligned tibia and thigh mounts about the
+    /// vertical so that it is medio-lateral (the heading gravity cannot give).
+    pub knee_headings: bool,
+    /// The identified (possibly oblique) axis becomes the model's knee hinge.
+    pub knee_hinge: bool,
+}
+
+impl Recipe {
+    /// Decides the pipeline:
+    /// - tilt alignment on every sensor not placed explicitly (unless turned off);
+    /// - gyro-bias removal (unless turned off);
+    /// - the knee stage: headings only after the nominal table (after the calibration
+    ///   protocol they did not help), the identified axis as the hinge wherever the session
+    ///   gives none (unless `ideal_knee`); offline pre-pass unless `online_knee`; off when
+    ///   `knee_axis` is false or when it would change nothing.
+    pub fn new(placement: &Placement, options: &RecipeOptions) -> Recipe {
+        let knee_headings = !placement.calibrated;
+        let knee_hinge = !options.ideal_knee && !placement.knee_axis_given;
+        let knee_stage = if !options.knee_axis || !(knee_headings || knee_hinge) {
+            KneeStage::Off
+        } else if options.online_knee {
+            KneeStage::Online
+        } else {
+            KneeStage::PrePass
+        };
+        Recipe {
+            model: placement.model,
+            tuning: options.tuning,
+            align_tilt: placement.explicit.map(|e| options.align_tilt && !e),
+            remove_bias: options.remove_bias,
+            knee_stage,
+            knee_headings,
+            knee_hinge,
+        }
+    }
+
+    /// A recipe without a knee stage that runs `config` as it is.
+    pub fn from_config(config: PipelineConfig) -> Recipe {
+        Recipe {
+            model: config.model,
+            tuning: config.tuning,
+            align_tilt: config.align_tilt,
+            remove_bias: config.remove_bias,
+            knee_stage: KneeStage::Off,
+            knee_headings: false,
+            knee_hinge: false,
+        }
+    }
+
+    /// The estimator's part of the recipe (the knee stage aside).
+    pub fn pipeline_config(&self) -> PipelineConfig {
+        PipelineConfig {
+            model: self.model,
+            tuning: self.tuning,
+            align_tilt: self.align_tilt,
+            remove_bias: self.remove_bias,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
+    use imupose_model::kinematics::Side;
+
+    fn placement(calibrated: bool, knee_axis_given: bool) -> Placement {
+        Placement {
+            model: nominal_model(&BodyMeasures::from_height(1.7, Sex::Male), Side::Right),
+            explicit: [false, true, false],
+            calibrated,
+            knee_axis_given,
+        }
+    }
+
+    #[test]
+    fn decisions() {
+        let o = RecipeOptions::default();
+        // nominal placement: headings and hinge, pre-pass
+        let r = Recipe::new(&placement(false, false), &o);
+        assert_eq!(r.knee_stage, KneeStage::PrePass);
+        assert!(r.knee_headings && r.knee_hinge && r.remove_bias);
+        assert_eq!(r.align_tilt, [true, false, true]);
+        // calibration protocol: the hinge only; with the session's axis: nothing to do
+        let r = Recipe::new(&placement(true, false), &o);
+        assert!(!r.knee_headings && r.knee_hinge);
+        assert_eq!(
+            Recipe::new(&placement(true, true), &o).knee_stage,
+            KneeStage::Off
+        );
+        // flags
+        let ideal = RecipeOptions {
+            ideal_knee: true,
+            ..o
+        };
+        let r = Recipe::new(&placement(false, false), &ideal);
+        assert!(r.knee_headings && !r.knee_hinge);
+        assert_eq!(r.knee_stage, KneeStage::PrePass);
+        assert_eq!(
+            Recipe::new(&placement(true, false), &ideal).knee_stage,
+            KneeStage::Off
+        );
+        let off = RecipeOptions {
+            knee_axis: false,
+            ..o
+        };
+        assert_eq!(
+            Recipe::new(&placement(false, false), &off).knee_stage,
+            KneeStage::Off
+        );
+        let live = RecipeOptions::live(Tuning::default());
+        assert_eq!(
+            Recipe::new(&placement(false, false), &live).knee_stage,
+            KneeStage::Online
+        );
+        let raw = RecipeOptions {
+            remove_bias: false,
+            align_tilt: false,
+            ..o
+        };
+        let r = Recipe::new(&placement(false, false), &raw);
+        assert!(!r.remove_bias && r.align_tilt == [false; 3]);
+        // round trip through the estimator's config
+        let r = Recipe::new(&placement(false, false), &o);
+        let back = Recipe::from_config(r.pipeline_config());
+        assert_eq!(back.pipeline_config(), r.pipeline_config());
+        assert_eq!(back.knee_stage, KneeStage::Off);
+    }
+}
