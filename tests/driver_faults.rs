@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use imupose_e2e::pty::{EmulatorProcess, Recorder, SentFrame, TempDir, read_sent_log};
 use imupose_threespace::driver::{
-    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorMatch, SensorId,
+    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorId, SensorMatch,
     WiredSensor,
 };
 
@@ -72,7 +72,11 @@ fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorI
             since < Duration::from_millis(250),
             "{role}: noticed after {since:?}"
         );
-        let mine: Vec<_> = r.samples.iter().filter(|s| s.sample.sensor == role).collect();
+        let mine: Vec<_> = r
+            .samples
+            .iter()
+            .filter(|s| s.sample.sensor == role)
+            .collect();
         let last_before = mine
             .iter()
             .filter(|s| s.arrival <= t_disc)
@@ -172,7 +176,10 @@ fn check_alignment(tag: &str, r: &imupose_e2e::pty::Recorded, sent: &[SentFrame]
     let mut resid: Vec<(SensorId, f64, f64)> = Vec::new();
     for s in &r.samples {
         let f = idx
-            .get(&(s.sample.sensor.as_str().to_string(), s.sensor_time_us as u32))
+            .get(&(
+                s.sample.sensor.as_str().to_string(),
+                s.sensor_time_us as u32,
+            ))
             .expect("every sample was sent");
         resid.push((s.sample.sensor, f.wall_s, s.sample.time_s - f.wall_s));
     }
@@ -438,7 +445,11 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
         .map(|f| ((f.sensor.clone(), f.timestamp_us), f))
         .collect();
     for role in [SensorId::Tibia, SensorId::Thigh] {
-        let mine: Vec<_> = r.samples.iter().filter(|s| s.sample.sensor == role).collect();
+        let mine: Vec<_> = r
+            .samples
+            .iter()
+            .filter(|s| s.sample.sensor == role)
+            .collect();
         assert!(mine.len() >= 200, "{role}: {} samples", mine.len());
         for s in mine {
             let f = idx

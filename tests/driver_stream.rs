@@ -9,7 +9,7 @@ use std::time::Duration;
 use imupose_e2e::pty::{EmulatorProcess, Recorded, Recorder, SentFrame, TempDir, read_sent_log};
 use imupose_threespace::driver::{
     DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, DriverSample, STANDARD_GRAVITY,
-    SensorMatch, SensorId, WiredSensor,
+    SensorId, SensorMatch, WiredSensor,
 };
 
 const STREAM_S: f64 = 3.0;
@@ -55,7 +55,11 @@ fn check_all(
     let idx = index(sent);
     let mut out = HashMap::new();
     for role in SensorId::ALL {
-        let mine: Vec<&DriverSample> = rec.samples.iter().filter(|s| s.sample.sensor == role).collect();
+        let mine: Vec<&DriverSample> = rec
+            .samples
+            .iter()
+            .filter(|s| s.sample.sensor == role)
+            .collect();
         if mine.is_empty() {
             continue;
         }
@@ -351,7 +355,11 @@ fn lost_wireless_frames_are_counted_exactly() {
     for (role, c) in counters {
         let (got, expected) = per[&role];
         // Frames of this sensor between its first and last sample, in order.
-        let mine: Vec<_> = rec.samples.iter().filter(|s| s.sample.sensor == role).collect();
+        let mine: Vec<_> = rec
+            .samples
+            .iter()
+            .filter(|s| s.sample.sensor == role)
+            .collect();
         let lo = mine.first().unwrap().sensor_time_us as u32;
         let hi = mine.last().unwrap().sensor_time_us as u32;
         let window: Vec<&SentFrame> = sent

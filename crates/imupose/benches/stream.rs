@@ -23,6 +23,7 @@ fn frame(seq: u64) -> JointFrame {
         accelerations_deg_s2: [0.0; 7],
         sensor_fresh: [true, true, false],
         joint_fresh: [true, false, false],
+        joint_valid: [true; 3],
         settled: true,
     }
 }

@@ -186,9 +186,7 @@ pub fn estimate(config: PipelineConfig, samples: &[ImuSample]) -> crate::recordi
 /// table (degrees).
 pub fn estimate_recipe(recipe: &Recipe, samples: &[ImuSample]) -> crate::recording::AngleTable {
     let mut out = Vec::with_capacity(samples.len() * 3 / 4);
-    imupose_pipeline::runner::run_offline(recipe, samples, |f| {
-        out.push((f.time_s, f.angles_deg))
-    });
+    imupose_pipeline::runner::run_offline(recipe, samples, |f| out.push((f.time_s, f.angles_deg)));
     out
 }
 

@@ -115,6 +115,7 @@ pub fn write_session_dir(s: &SimSession, dir: &Path) -> Result<()> {
             accelerations_deg_s2: [0.0; 7],
             sensor_fresh: [true; 3],
             joint_fresh: [true; 3],
+            joint_valid: [true; 3],
             settled: true,
         };
         w.write(&f)?;

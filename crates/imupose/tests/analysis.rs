@@ -11,7 +11,8 @@ use imupose::analysis::data::{PlacementSource, load_dir, rms};
 use imupose::analysis::optimise::{DeOptions, minimise, nelder_mead};
 use imupose::analysis::progress::Progress;
 use imupose::analysis::sensitivity::{
-    N_PARAMS, PARAMETERS, csv, eq1, markdown, mean_over_sessions, perturb, session_sensitivity, svg,
+    N_PARAMS, PARAMETERS, csv, eq1, markdown, mean_over_sessions, perturb, session_sensitivity,
+    session_sensitivity_with, svg,
 };
 use imupose::analysis::tune::{Bounds, NoiseModel, Objective, Space};
 use imupose::recording::rms_errors;
@@ -170,7 +171,20 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         }
         assert_eq!(r.s[sub[1]][3], 0.0);
         assert_eq!(r.s[sub[2]][3], 0.0);
-        assert!(r.s[sub[0]][3] > 1.0);
+        // With tilt alignment the thigh's heading is turnable, and the knee pre-pass that
+        // replay runs (and so sensitivity) turns it back to the identified knee axis: the
+        // knee is less sensitive to a thigh-yaw error than without the knee stage.
+        let no_knee = imupose_pipeline::RecipeOptions {
+            knee_axis: false,
+            ..Default::default()
+        };
+        let r0 = session_sensitivity_with(&data, &no_knee, &sub, true).unwrap();
+        assert!(r0.s[sub[0]][3] > 1.0, "{}", r0.s[sub[0]][3]);
+        eprintln!(
+            "{name}: knee sensitivity to thigh_yaw {:.2} % with the knee pre-pass, {:.2} % without",
+            r.s[sub[0]][3], r0.s[sub[0]][3]
+        );
+        assert!(r.s[sub[0]][3] < r0.s[sub[0]][3]);
 
         // Outputs.
         let (mean, delta) = mean_over_sessions(&[r]);

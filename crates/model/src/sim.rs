@@ -686,7 +686,11 @@ mod tests {
         let a = SimSession::generate(&cfg);
         let b = SimSession::generate(&cfg);
         assert_eq!(a.recording, b.recording);
-        let n_tibia = a.recording.iter().filter(|s| s.sensor == SensorId::Tibia).count() as f64;
+        let n_tibia = a
+            .recording
+            .iter()
+            .filter(|s| s.sensor == SensorId::Tibia)
+            .count() as f64;
         let rate = n_tibia / a.motion.duration;
         assert!((80.0..100.0).contains(&rate), "rate {rate}");
         assert!(a.recording.windows(2).all(|w| w[0].time_s <= w[1].time_s));

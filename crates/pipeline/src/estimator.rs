@@ -7,13 +7,27 @@
 //! orientation was not given explicitly have their tilt aligned with gravity (the standing
 //! posture is taken as neutral), after which the filters restart from the static pose.
 //! Replay and the daemon run exactly this code. Fixed-size state: a step allocates nothing.
+//!
+//! Stale inputs (interfaces: no invented motion). A joint's inputs are its sensor and
+//! every sensor upstream of it (tibia for the ankle; tibia and thigh for the knee; all
+//! three for the hip). While they are stale its filter only predicts, and its rates and
+//! accelerations decay with the time constant [`STALE_RATE_TAU_S`] and are zero after
+//! [`STALE_RATE_ZERO_S`]: the angles hold. Such a joint is not fresh
+//! ([`JointFrame::joint_fresh`]), and after [`INVALID_AFTER_S`] without being fresh it is
+//! not valid either ([`JointFrame::joint_valid`]: the stream sends its angles as `null`).
+//! When the inputs return after more than [`REINIT_AFTER_S`], that filter alone restarts
+//! from the static solution of the current accelerometers (the rest of the chain keeps
+//! its state); after a gap of [`REACQUIRE_AFTER_S`] or more the joint stays not fresh for
+//! [`REACQUIRE_HOLD_S`] while the filter converges. A joint is fresh only when its filter
+//! and the ones upstream used their measurement on this step (not gated), none was
+//! clamped at a joint limit, and its angles lie within the anatomical limits.
 
-use imupose_model::filters::{FilterChain, Measurement, StepReport, Tuning};
+use imupose_model::filters::{ANATOMICAL_LIMITS_DEG, FilterChain, Measurement, StepReport, Tuning};
 use imupose_model::kinematics::{LegModel, N_JOINTS, contract_angles};
 use nalgebra::Vector3;
 
 use crate::resample::{GridFrame, Resampler};
-use crate::types::{ImuSample, JointFrame};
+use crate::types::{ImuSample, JOINT_ANGLES, JointFrame};
 
 /// Length of a still window, s.
 pub const STILL_WINDOW_S: f64 = 1.5;
@@ -25,6 +39,20 @@ pub const STILL_GYRO_SD: f64 = 0.02;
 /// above any bias).
 pub const STILL_GYRO_MAX: f64 = 0.05;
 const OUT_RING: usize = 256;
+
+/// Time constant of the decay of a stale joint's rates and accelerations, s.
+pub const STALE_RATE_TAU_S: f64 = 0.02;
+/// A joint stale this long has its rates and accelerations set to zero, s.
+pub const STALE_RATE_ZERO_S: f64 = 0.1;
+/// A joint not fresh for this long is not valid (its angles are sent as `null`), s.
+pub const INVALID_AFTER_S: f64 = 1.0;
+/// A gap of the inputs at least this long makes the returning filter restart from the
+/// static pose, s.
+pub const REINIT_AFTER_S: f64 = 1.0;
+/// After a gap at least this long the joint is held not fresh for [`REACQUIRE_HOLD_S`], s.
+pub const REACQUIRE_AFTER_S: f64 = 0.1;
+/// How long a re-acquired joint stays not fresh while its filter converges, s.
+pub const REACQUIRE_HOLD_S: f64 = 0.1;
 
 /// How the pipeline treats the model it is given.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -138,6 +166,8 @@ pub struct PipelineStats {
     pub output_overflow: u64,
     /// Quiet-standing detections that updated the biases.
     pub bias_updates: u64,
+    /// Per filter: restarts from the static pose after a long gap of its inputs.
+    pub reacquired: [u64; 3],
 }
 
 /// Online identification of the knee axis (see [`Pipeline::enable_online_knee`]).
@@ -171,8 +201,18 @@ pub struct Pipeline {
     out_len: usize,
     seq: u64,
     knee: Option<Box<OnlineKnee>>,
+    /// Per joint: consecutive steps with stale inputs.
+    stale_steps: [u32; 3],
+    /// Per joint: steps left in the re-acquisition hold.
+    hold_steps: [u32; 3],
+    /// Per joint: steps since it was last fresh.
+    unfresh_steps: [u32; 3],
     /// Counters.
     pub stats: PipelineStats,
+}
+
+fn steps(seconds: f64) -> u32 {
+    (seconds / crate::resample::GRID_DT).round() as u32
 }
 
 impl Pipeline {
@@ -186,6 +226,7 @@ impl Pipeline {
             accelerations_deg_s2: [0.0; 7],
             sensor_fresh: [false; 3],
             joint_fresh: [false; 3],
+            joint_valid: [false; 3],
             settled: false,
         };
         Pipeline {
@@ -200,6 +241,9 @@ impl Pipeline {
             out_len: 0,
             seq: 0,
             knee: None,
+            stale_steps: [0; 3],
+            hold_steps: [0; 3],
+            unfresh_steps: [steps(INVALID_AFTER_S); 3],
             stats: PipelineStats::default(),
         }
     }
@@ -362,14 +406,38 @@ impl Pipeline {
     }
 
     fn process(&mut self, g: &GridFrame) {
+        // A joint's inputs: its sensor and every sensor upstream of it.
+        let inputs = [
+            g.fresh[0],
+            g.fresh[0] && g.fresh[1],
+            g.fresh[0] && g.fresh[1] && g.fresh[2],
+        ];
         let mut m = Measurement {
             gyro: [Vector3::zeros(); 3],
             accel: [Vector3::zeros(); 3],
-            fresh: g.fresh,
+            fresh: inputs,
         };
         for i in 0..3 {
             m.gyro[i] = Vector3::from(g.gyro[i]) - Vector3::from(self.bias[i]);
             m.accel[i] = Vector3::from(g.accel[i]);
+        }
+        // Inputs back after a gap: re-acquire (a long gap restarts that filter alone from
+        // the static pose of the current accelerometers).
+        let mut static_q = None;
+        for j in 0..3 {
+            if !inputs[j] {
+                continue;
+            }
+            let gap = self.stale_steps[j];
+            if gap >= steps(REINIT_AFTER_S) {
+                let q = *static_q.get_or_insert_with(|| self.chain.static_pose(&m.accel));
+                self.chain.restart_filter(j, &q);
+                self.stats.reacquired[j] += 1;
+            }
+            if gap >= steps(REACQUIRE_AFTER_S) {
+                self.hold_steps[j] = steps(REACQUIRE_HOLD_S);
+            }
+            self.stale_steps[j] = 0;
         }
         self.collect_knee(&m, g.index);
         let rep: StepReport = self.chain.step(&m);
@@ -377,22 +445,55 @@ impl Pipeline {
             self.stats.rejected[i] += rep.rejected[i] as u64;
             self.stats.clamped[i] += rep.clamped[i] as u64;
         }
+        // Stale inputs: the prediction coasts to a stop.
+        if !(inputs[0] && inputs[1] && inputs[2]) {
+            let mut factor = [1.0; 3];
+            let decay = (-crate::resample::GRID_DT / STALE_RATE_TAU_S).exp();
+            for j in 0..3 {
+                if !inputs[j] {
+                    self.stale_steps[j] = self.stale_steps[j].saturating_add(1);
+                    factor[j] = if self.stale_steps[j] >= steps(STALE_RATE_ZERO_S) {
+                        0.0
+                    } else {
+                        decay
+                    };
+                }
+            }
+            self.chain.damp_rates(factor);
+        }
         let s = self.chain.state();
         let (a, v, acc) = contract_angles(self.chain.model(), &s);
         let deg = |x: [f64; N_JOINTS]| -> [f64; 7] { x.map(f64::to_degrees) };
-        let joint_fresh = [
-            g.fresh[0],
-            g.fresh[0] && g.fresh[1],
-            g.fresh[0] && g.fresh[1] && g.fresh[2],
-        ];
+        let angles_deg = deg(a);
+        let mut joint_fresh = [false; 3];
+        let mut joint_valid = [false; 3];
+        let mut upstream = true;
+        for j in 0..3 {
+            let within = JOINT_ANGLES[j].clone().all(|i| {
+                let (lo, hi) = ANATOMICAL_LIMITS_DEG[i];
+                angles_deg[i] >= lo - 1e-9 && angles_deg[i] <= hi + 1e-9
+            });
+            let ok =
+                inputs[j] && rep.updated[j] && !rep.clamped[j] && within && self.hold_steps[j] == 0;
+            upstream &= ok;
+            joint_fresh[j] = upstream;
+            self.hold_steps[j] = self.hold_steps[j].saturating_sub(u32::from(inputs[j]));
+            self.unfresh_steps[j] = if upstream {
+                0
+            } else {
+                self.unfresh_steps[j].saturating_add(1)
+            };
+            joint_valid[j] = self.unfresh_steps[j] < steps(INVALID_AFTER_S);
+        }
         let frame = JointFrame {
             seq: self.seq,
             time_s: g.time_s,
-            angles_deg: deg(a),
+            angles_deg,
             velocities_deg_s: deg(v),
             accelerations_deg_s2: deg(acc),
             sensor_fresh: g.fresh,
             joint_fresh,
+            joint_valid,
             settled: self.standing_found,
         };
         self.seq += 1;

@@ -125,10 +125,7 @@ pub enum KneePrePass {
 /// Returns the corrected model, or `None` (nothing changed) when there is too little knee
 /// motion, no quiet standing, or the fit is implausible (axis more than 35° from
 /// medio-lateral).
-pub fn knee_prepass(
-    recipe: &Recipe,
-    samples: &[ImuSample],
-) -> Option<(LegModel, KneeAxisReport)> {
+pub fn knee_prepass(recipe: &Recipe, samples: &[ImuSample]) -> Option<(LegModel, KneeAxisReport)> {
     let config = recipe.pipeline_config();
     // The model as the pipeline has it after its tilt alignment, and the gyro biases.
     let mut p = Pipeline::new(config);

@@ -5,6 +5,9 @@ pub use imupose_types::{ImuSample, SensorId, UnknownSensor};
 /// The three joints, each estimated by its own filter (ankle → knee → hip).
 pub const JOINT_NAMES: [&str; 3] = ["ankle", "knee", "hip"];
 
+/// Which of the seven contract angles belong to each joint (ankle, knee, hip).
+pub const JOINT_ANGLES: [std::ops::Range<usize>; 3] = [0..3, 3..4, 4..7];
+
 /// The seven contract angles, in contract order (interfaces.md §1).
 pub const ANGLE_NAMES: [&str; 7] = [
     "ankle_internal_rotation",
@@ -33,8 +36,14 @@ pub struct JointFrame {
     /// false when the step was bridged over a gap (the filter predicted without update).
     pub sensor_fresh: [bool; 3],
     /// Per joint (ankle, knee, hip): true when its filter and all filters upstream of it
-    /// were updated with fresh data on this step; false marks its angles stale.
+    /// were updated with fresh data on this step (not gated, not clamped at a joint
+    /// limit, angles within the anatomical limits, not re-acquiring after a gap); false
+    /// marks its angles stale (held, not moving, when the inputs are stale).
     pub joint_fresh: [bool; 3],
+    /// Per joint: false once it has not been fresh for
+    /// [`crate::estimator::INVALID_AFTER_S`] (1 s): its angles (held numbers here) are
+    /// not to be shown; the live stream sends them as `null`.
+    pub joint_valid: [bool; 3],
     /// True once the estimator has found the first quiet standing (gyro biases measured,
     /// tilt aligned, filters restarted from the static pose); before that the angles rest
     /// on the uncorrected placement and are only indicative.

@@ -85,7 +85,10 @@ fn pipeline_steps_do_not_allocate() {
     let _ = drive(&mut p, &gap, |_| {}, &mut take);
     let _ = drive_end(&mut p, &mut take);
     COUNTING.store(false, Relaxed);
-    assert!(before > 4000 && frames > 2 * before - 400, "{before} {frames}");
+    assert!(
+        before > 4000 && frames > 2 * before - 400,
+        "{before} {frames}"
+    );
     assert!(knee_max > 40.0, "the squats were estimated: {knee_max}");
     assert_eq!(
         ALLOCS.load(Relaxed),

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use imupose_threespace::clock::{ClockConfig, ClockEstimator};
 use imupose_threespace::codec::{HeaderFields, ResponseHeader, encode_reply};
 use imupose_threespace::driver::{
-    DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorId,
-    StreamProcessor, StreamSensor,
+    DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorId, StreamProcessor,
+    StreamSensor,
 };
 
 fn main() {

@@ -264,10 +264,21 @@ pub fn session_sensitivity(
     params: &[usize],
     align_tilt: bool,
 ) -> Result<SessionSensitivity> {
-    let mut base = data.recipe(&RecipeOptions {
+    let options = RecipeOptions {
         tuning,
         ..RecipeOptions::default()
-    });
+    };
+    session_sensitivity_with(data, &options, params, align_tilt)
+}
+
+/// [`session_sensitivity`] for the recipe of other `options` (e.g. without the knee stage).
+pub fn session_sensitivity_with(
+    data: &SessionData,
+    options: &RecipeOptions,
+    params: &[usize],
+    align_tilt: bool,
+) -> Result<SessionSensitivity> {
+    let mut base = data.recipe(options);
     if align_tilt {
         base.align_tilt = [true; 3];
     }

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
 use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
-use imupose_pipeline::RecipeOptions;
 
 use crate::recording::{AngleWriter, Recording, read_angles, rms_errors};
 use crate::session::Session;
@@ -122,8 +122,7 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let t0 = recording.samples.first().map(|s| s.time_s).unwrap_or(0.0);
     let mut write_err: Option<std::io::Error> = None;
-    let mut emit = |f: &JointFrame,
-                    server: &mut Option<crate::live::FrameServer>| {
+    let mut emit = |f: &JointFrame, server: &mut Option<crate::live::FrameServer>| {
         if write_err.is_none()
             && let Err(e) = writer.write(f)
         {

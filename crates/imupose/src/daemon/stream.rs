@@ -340,14 +340,22 @@ fn bool_list(buf: &mut Vec<u8>, vs: &[bool]) {
 }
 
 /// Appends one `sample` line (with its `\n`) for `f` to `buf`: angles to 0.001 deg,
-/// velocities to 0.01 deg/s, time to 1 µs; non-finite numbers become `null`.
+/// velocities to 0.01 deg/s, time to 1 µs; non-finite numbers, and the angles and
+/// velocities of joints that are not valid (`JointFrame::joint_valid`), become `null`.
 pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
+    let (mut angles, mut velocities) = (f.angles_deg, f.velocities_deg_s);
+    for (j, r) in imupose_pipeline::types::JOINT_ANGLES.iter().enumerate() {
+        if !f.joint_valid[j] {
+            angles[r.clone()].fill(f64::NAN);
+            velocities[r.clone()].fill(f64::NAN);
+        }
+    }
     let _ = write!(buf, "{{\"type\":\"sample\",\"seq\":{},\"time_s\":", f.seq);
     num(buf, f.time_s, 6);
     buf.extend_from_slice(b",\"angles\":");
-    num_list(buf, &f.angles_deg, 3);
+    num_list(buf, &angles, 3);
     buf.extend_from_slice(b",\"velocities\":");
-    num_list(buf, &f.velocities_deg_s, 2);
+    num_list(buf, &velocities, 2);
     buf.extend_from_slice(b",\"sensor_fresh\":");
     bool_list(buf, &f.sensor_fresh);
     buf.extend_from_slice(b",\"joint_fresh\":");
@@ -815,6 +823,7 @@ mod tests {
             accelerations_deg_s2: [0.0; 7],
             sensor_fresh: [true, false, true],
             joint_fresh: [true, false, false],
+            joint_valid: [true; 3],
             settled: true,
         }
     }

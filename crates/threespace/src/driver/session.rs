@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use super::port::{Port, ReadOutcome};
 use super::stream::{StreamProcessor, StreamSensor};
 use super::{
-    DongleConfig, DriverConfig, DriverEvent, PortCounters, SampleSink, SensorCounters, SensorMatch,
-    SensorId, WiredSensor,
+    DongleConfig, DriverConfig, DriverEvent, PortCounters, SampleSink, SensorCounters, SensorId,
+    SensorMatch, WiredSensor,
 };
 use crate::codec::{
     CommandPacket, Decoder, DecoderConfig, Expect, Framing, HeaderFields, Item, MAX_LOGICAL_IDS,
