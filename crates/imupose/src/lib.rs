@@ -4,8 +4,10 @@
 pub mod analysis;
 pub mod cmd;
 pub mod daemon;
+pub mod export;
 pub mod live;
 pub mod recording;
 pub mod replay;
+pub mod report;
 pub mod session;
 pub mod simulate;

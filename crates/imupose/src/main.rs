@@ -36,6 +36,10 @@ enum Command {
     Sensitivity(cmd::sensitivity::Args),
     /// Tune the filters' noise parameters against reference angles.
     Tune(cmd::tune::Args),
+    /// Single-leg-squat report: repetitions, peaks, curves (reps.csv, report.html).
+    Report(cmd::report::Args),
+    /// Export joint angles for OpenSim (.mot/.sto, model coordinate names) or as CSV.
+    Export(cmd::export::Args),
 }
 
 fn main() {
@@ -51,6 +55,8 @@ fn main() {
         Command::Watch(a) => cmd::watch::run(a),
         Command::Sensitivity(a) => cmd::sensitivity::run(a),
         Command::Tune(a) => cmd::tune::run(a),
+        Command::Report(a) => cmd::report::run(a),
+        Command::Export(a) => cmd::export::run(a),
     };
     if let Err(e) = result {
         // One line, the whole context chain, no backtrace.

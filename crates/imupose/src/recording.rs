@@ -253,13 +253,26 @@ pub type AngleTable = Vec<(f64, [f64; 7])>;
 
 /// Reads a joint-angle CSV (interfaces.md §4), e.g. reference angles `truth.csv`.
 pub fn read_angles(path: &Path) -> Result<AngleTable> {
+    Ok(read_angles_with(path, false)?.0)
+}
+
+/// Reads a joint-angle CSV and its `#` comment lines (without the `#`). With
+/// `allow_missing`, a value that is `NaN`, non-finite or empty is kept as `NaN` (a row the
+/// estimator could not fill) instead of being an error; anything else that is not a
+/// number is still an error naming the line and column.
+pub fn read_angles_with(path: &Path, allow_missing: bool) -> Result<(AngleTable, Vec<String>)> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read angle file", path.display()))?;
     let p = path.display();
     let mut out = Vec::new();
+    let mut comments = Vec::new();
     let mut header = false;
     for (i, line) in text.lines().enumerate() {
-        if line.starts_with('#') || line.trim().is_empty() {
+        if let Some(c) = line.strip_prefix('#') {
+            comments.push(c.to_string());
+            continue;
+        }
+        if line.trim().is_empty() {
             continue;
         }
         if !header {
@@ -275,24 +288,26 @@ pub fn read_angles(path: &Path) -> Result<AngleTable> {
         }
         let mut row = [0.0; 8];
         for (j, v) in vals[..8].iter().enumerate() {
-            row[j] = v
-                .trim()
-                .parse()
-                .ok()
-                .filter(|x: &f64| x.is_finite())
-                .with_context(|| {
-                    format!("{p}:{}:{}: {v:?} is not a finite number", i + 1, j + 1)
-                })?;
+            let v = v.trim();
+            let x: Option<f64> = v.parse().ok();
+            row[j] = match x {
+                Some(x) if x.is_finite() => x,
+                _ if allow_missing && j > 0 && (v.is_empty() || x.is_some()) => f64::NAN,
+                _ => bail!("{p}:{}:{}: {v:?} is not a finite number", i + 1, j + 1),
+            };
         }
         out.push((
             row[0],
             [row[1], row[2], row[3], row[4], row[5], row[6], row[7]],
         ));
     }
+    if !header {
+        bail!("{p}: empty angle file (no header line {})", angles_header());
+    }
     if out.is_empty() {
         bail!("{p}: no joint-angle rows");
     }
-    Ok(out)
+    Ok((out, comments))
 }
 
 /// RMS difference per angle (degrees) between `est` and `reference`, matched by time
