@@ -64,6 +64,7 @@ pub fn run(args: Args) -> Result<()> {
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "imupose".into());
+    let p = args.angles.display();
     let e = export(
         &angles,
         side,
@@ -75,17 +76,18 @@ pub fn run(args: Args) -> Result<()> {
         },
         &name,
         &args.out,
-    )?;
+    )
+    .map_err(|e| anyhow::anyhow!("{p}: {e:#}"))?;
     let drop = if e.dropped_nan > 0 {
         format!(" ({} rows with NaN angles left out)", e.dropped_nan)
     } else {
         String::new()
     };
-    println!(
-        "wrote {} rows ({} leg) to {}{drop}",
-        e.rows,
-        side.name(),
-        args.out.display()
-    );
+    let leg = if format == Format::Csv {
+        String::new()
+    } else {
+        format!(" ({} leg)", side.name())
+    };
+    println!("wrote {} rows{leg} to {}{drop}", e.rows, args.out.display());
     Ok(())
 }

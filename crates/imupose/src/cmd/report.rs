@@ -96,7 +96,11 @@ pub fn run(args: Args) -> Result<()> {
         &comments,
     )?;
     meta.sources.insert(0, args.angles.display().to_string());
-    let w = write_report_with(&angles, &meta, &args.out)?;
+    let p = args.angles.display();
+    let w = write_report_with(&angles, &meta, &args.out).map_err(|e| anyhow::anyhow!("{p}: {e:#}"))?;
+    if w.reps == 0 {
+        println!("no complete repetition found (see the report for the knee-flexion range)");
+    }
     println!(
         "{} repetition(s) counted, {} peak(s) not counted; wrote {}",
         w.reps,

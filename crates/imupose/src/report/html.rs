@@ -81,7 +81,7 @@ fn range(vals: impl Iterator<Item = f64>, min_span: f64) -> (f64, f64) {
         hi = c + 0.5 * min_span;
     }
     let pad = 0.06 * (hi - lo);
-    let t = ticks(lo - pad, hi + pad, 4.0);
+    let t = ticks(lo - pad, hi + pad, 6.0);
     let step = if t.len() > 1 { t[1] - t[0] } else { 1.0 };
     (
         ((lo - pad) / step).floor() * step,
@@ -202,11 +202,9 @@ fn curve_plot(title: &str, sub: &str, reps: &[[f64; CURVE_POINTS]], color: &str)
     let fr = Frame { y, ..fr0 };
     let xs: Vec<f64> = (0..CURVE_POINTS).map(|j| j as f64).collect();
     let mut out = format!(
-        r#"<figure class="plot"><figcaption><b>{}</b> <span>{}</span></figcaption><svg viewBox="0 0 {} {}" width="{}" height="{}" role="img" aria-label="{}">"#,
+        r#"<figure class="plot"><figcaption><b>{}</b> <span>{}</span></figcaption><svg viewBox="0 0 {} {}" width="100%" role="img" aria-label="{}">"#,
         esc(title),
         esc(sub),
-        fr.w,
-        fr.h,
         fr.w,
         fr.h,
         esc(title)
@@ -299,7 +297,7 @@ fn session_plot(r: &Report) -> String {
             fr.py(y.0) - fr.py(y.1),
             if i % 2 == 0 { "#1f77b4" } else { "#2ca02c" },
             0.5 * (a + b),
-            fr.py(y.1) + 13.0,
+            fr.py(y.0) - 5.0,
             rep.rep
         );
     }
@@ -350,7 +348,8 @@ h2{font-size:15px;color:#1f4e79;border-bottom:1px solid #d5dbe1;padding-bottom:3
 .meta dt{color:#5b6770}.meta dd{margin:0;font-weight:600}
 table{border-collapse:collapse;width:100%;font-size:12px;font-variant-numeric:tabular-nums}
 th,td{padding:3px 7px;border-bottom:1px solid #e3e6ea;text-align:right;white-space:nowrap}
-th{background:#eef2f6;color:#33414e;font-weight:600}
+th{background:#eef2f6;color:#33414e;font-weight:600;white-space:normal;vertical-align:bottom}
+td.l,th.l{text-align:left}
 td:first-child,th:first-child{text-align:left}
 tr.mean td{font-weight:700;border-top:2px solid #9aa3ad;background:#f8fafc}
 .kpis{display:grid;grid-template-columns:repeat(4,1fr);gap:10px;margin:6px 0 4px}
@@ -525,13 +524,13 @@ pub fn render(r: &Report) -> String {
     let n60 = reps.iter().filter(|x| x.knee60_s.is_finite()).count();
     let _ = write!(
         o,
-        r#"<h2>Angles at peak knee flexion and at {KNEE_60_DEG:.0}° knee flexion (mean ± SD)</h2><table><thead><tr><th>Angle</th><th>Positive</th><th>At peak knee flexion (n = {})</th><th>At {KNEE_60_DEG:.0}° knee flexion, descent (n = {n60})</th><th>Peak over the repetition</th></tr></thead><tbody>"#,
+        r#"<h2>Angles at peak knee flexion and at {KNEE_60_DEG:.0}° knee flexion (mean ± SD)</h2><table><thead><tr><th>Angle</th><th class="l">Positive</th><th>At peak knee flexion (n = {})</th><th>At {KNEE_60_DEG:.0}° knee flexion, descent (n = {n60})</th><th>Peak over the repetition</th></tr></thead><tbody>"#,
         reps.len()
     );
     for (i, (label, pos)) in LABELS.iter().enumerate() {
         let _ = write!(
             o,
-            "<tr><td>{label}</td><td>{pos}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td>{label}</td><td class=l>{pos}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             msd(reps.iter().map(|x| x.at_peak_knee[i]), 1),
             if i == 3 {
                 if n60 > 0 { "60.0".to_string() } else { "–".into() }
@@ -543,14 +542,14 @@ pub fn render(r: &Report) -> String {
     }
     let _ = write!(
         o,
-        "<tr><td>Frontal-plane projection angle</td><td>+ valgus</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+        "<tr><td>Frontal-plane projection angle</td><td class=l>+ valgus</td><td>{}</td><td>{}</td><td>{}</td></tr>",
         msd(reps.iter().map(|x| x.fppa_at_peak_knee), 1),
         msd(reps.iter().map(|x| x.fppa_at_knee60), 1),
         msd(reps.iter().map(|x| x.peak_fppa), 1)
     );
     let _ = write!(
         o,
-        "<tr><td>Knee medial displacement (mm)</td><td>+ medial</td><td>{}</td><td></td><td>{}</td></tr></tbody></table>",
+        "<tr><td>Knee medial displacement (mm)</td><td class=l>+ medial</td><td>{}</td><td></td><td>{}</td></tr></tbody></table>",
         msd(reps.iter().map(|x| x.kmd_at_peak_knee_mm), 0),
         msd(reps.iter().map(|x| x.peak_kmd_mm), 0)
     );

@@ -252,6 +252,17 @@ pub fn analyse(angles: &[(f64, [f64; 7])], meta: &ReportMeta, p: &DetectParams) 
     if usable < 2 {
         bail!("no usable joint-angle rows (all rows have NaN angles)");
     }
+    let (t_lo, t_hi) = angles
+        .iter()
+        .filter(|r| r.0.is_finite() && r.1.iter().all(|x| x.is_finite()))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| (a.min(r.0), b.max(r.0)));
+    if t_hi - t_lo < p.min_duration_s {
+        bail!(
+            "only {:.2} s of usable joint angles: too short for a repetition (at least {:.1} s)",
+            (t_hi - t_lo).max(0.0),
+            p.min_duration_s
+        );
+    }
     let Some(detection) = detect::detect(angles, p) else {
         bail!("cannot put the rows on a time grid (times not increasing?)");
     };
