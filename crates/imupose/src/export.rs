@@ -192,8 +192,8 @@ pub fn export(
         );
     }
     let t0 = if window.zero_time { kept[0].0 } else { 0.0 };
-    let file = std::fs::File::create(out)
-        .with_context(|| format!("{}: cannot create", out.display()))?;
+    let file =
+        std::fs::File::create(out).with_context(|| format!("{}: cannot create", out.display()))?;
     let mut w = std::io::BufWriter::new(file);
     let res: std::io::Result<()> = (|| {
         match format {

@@ -97,7 +97,8 @@ pub fn run(args: Args) -> Result<()> {
     )?;
     meta.sources.insert(0, args.angles.display().to_string());
     let p = args.angles.display();
-    let w = write_report_with(&angles, &meta, &args.out).map_err(|e| anyhow::anyhow!("{p}: {e:#}"))?;
+    let w =
+        write_report_with(&angles, &meta, &args.out).map_err(|e| anyhow::anyhow!("{p}: {e:#}"))?;
     if w.reps == 0 {
         println!("no complete repetition found (see the report for the knee-flexion range)");
     }

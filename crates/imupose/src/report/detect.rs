@@ -268,7 +268,9 @@ pub fn detect(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Detection> {
     let depth = smooth(&knee, half);
     let baseline = percentile(&depth, 0.10)?;
     let top = percentile(&depth, 0.95)?;
-    let prominence = p.min_prominence_deg.max(p.rel_prominence * (top - baseline));
+    let prominence = p
+        .min_prominence_deg
+        .max(p.rel_prominence * (top - baseline));
     let n = depth.len();
     let sep = (p.min_separation_s / grid.dt).round() as usize;
 
@@ -354,10 +356,11 @@ pub fn detect(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Detection> {
             let (rv, ri) = argmin(d, pk, hi);
             let t_peak = grid.time(s0 + pk);
             // Partial at a segment end: the lowest point on that side is the segment's
-            // first/last sample and the knee is still well flexed there.
-            let half_depth = baseline + 0.5 * (h - baseline);
-            let cut_left = li == 0 && lv > half_depth;
-            let cut_right = ri == m - 1 && rv > half_depth;
+            // first/last sample and the knee is not back near standing there (within
+            // 20 % of the depth).
+            let near_standing = baseline + 0.2 * (h - baseline);
+            let cut_left = li == 0 && lv > near_standing;
+            let cut_right = ri == m - 1 && rv > near_standing;
             if cut_left || cut_right {
                 covered[si].0 |= cut_left;
                 covered[si].1 |= cut_right;
@@ -441,7 +444,11 @@ pub fn detect(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Detection> {
     }
     // Segment edges in the middle of a squat that no peak accounted for (the peak itself
     // fell in the missing stretch, or the file starts or ends while going down or up).
-    let high = |i: usize| depth[i] > baseline + 0.5 * prominence;
+    let in_rep = |i: usize| {
+        reps.iter()
+            .any(|r: &RepWindow| r.start <= i + 1 && i <= r.end + 1)
+    };
+    let high = |i: usize| depth[i] > baseline + 0.5 * prominence && !in_rep(i);
     for (si, &(s0, s1)) in segments.iter().enumerate() {
         if si == 0 && !covered[si].0 && high(s0) {
             rejected.push(Rejected {
@@ -542,7 +549,9 @@ mod tests {
         let mut rows = session(&[60.0, 60.0, 60.0], 3.0, 2.0, 2.0);
         let mut s = 7u64;
         for r in &mut rows {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             let u = (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
             r.1[KNEE] += 6.0 * u; // ±3° white noise
         }

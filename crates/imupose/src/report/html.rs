@@ -105,7 +105,9 @@ impl Frame {
         self.left + (x - self.x.0) / (self.x.1 - self.x.0) * (self.w - self.left - self.right)
     }
     fn py(&self, y: f64) -> f64 {
-        self.h - self.bottom - (y - self.y.0) / (self.y.1 - self.y.0) * (self.h - self.top - self.bottom)
+        self.h
+            - self.bottom
+            - (y - self.y.0) / (self.y.1 - self.y.0) * (self.h - self.top - self.bottom)
     }
     /// Axes, grid and tick labels.
     fn axes(&self, out: &mut String, xlabel: &str, ylabel: &str, xticks: &[f64]) {
@@ -209,7 +211,12 @@ fn curve_plot(title: &str, sub: &str, reps: &[[f64; CURVE_POINTS]], color: &str)
         fr.h,
         esc(title)
     );
-    fr.axes(&mut out, "% of repetition", "deg", &[0.0, 25.0, 50.0, 75.0, 100.0]);
+    fr.axes(
+        &mut out,
+        "% of repetition",
+        "deg",
+        &[0.0, 25.0, 50.0, 75.0, 100.0],
+    );
     if reps.len() > 1 {
         let mut d = String::new();
         let mut first = true;
@@ -301,7 +308,12 @@ fn session_plot(r: &Report) -> String {
             rep.rep
         );
     }
-    fr.axes(&mut out, "time (s)", "knee flexion (deg)", &ticks(x.0, x.1, 10.0));
+    fr.axes(
+        &mut out,
+        "time (s)",
+        "knee flexion (deg)",
+        &ticks(x.0, x.1, 10.0),
+    );
     let _ = write!(
         out,
         r##"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="#6c757d" stroke-dasharray="4 3"/>"##,
@@ -390,9 +402,14 @@ pub fn render(r: &Report) -> String {
         o,
         r#"<header><h1>Single-leg squat report<small>Lower-limb joint angles from three body-worn IMUs (imupose {})</small></h1><dl class="meta"><dt>Session</dt><dd>{}</dd><dt>Date</dt><dd>{}</dd><dt>Squatting leg</dt><dd>{leg}</dd><dt>Height</dt><dd>{}</dd><dt>Sex</dt><dd>{}</dd><dt>Repetitions</dt><dd>{}</dd></dl></header>"#,
         env!("CARGO_PKG_VERSION"),
-        m.session_id.as_deref().map(esc).unwrap_or_else(|| "–".into()),
+        m.session_id
+            .as_deref()
+            .map(esc)
+            .unwrap_or_else(|| "–".into()),
         m.date.as_deref().map(esc).unwrap_or_else(|| "–".into()),
-        m.height_m.map(|h| format!("{h:.2} m")).unwrap_or_else(|| "–".into()),
+        m.height_m
+            .map(|h| format!("{h:.2} m"))
+            .unwrap_or_else(|| "–".into()),
         match m.sex {
             Some(Sex::Female) => "female",
             Some(Sex::Male) => "male",
@@ -404,8 +421,14 @@ pub fn render(r: &Report) -> String {
         let _ = write!(
             o,
             r#"<div class="warn"><b>No complete repetition found.</b> Knee flexion ranged from {} to {}° (a repetition needs a peak at least {}° above standing and a return to standing on both sides).</div>"#,
-            f(super::detect::percentile(&r.detection.depth, 0.0).unwrap_or(f64::NAN), 0),
-            f(super::detect::percentile(&r.detection.depth, 1.0).unwrap_or(f64::NAN), 0),
+            f(
+                super::detect::percentile(&r.detection.depth, 0.0).unwrap_or(f64::NAN),
+                0
+            ),
+            f(
+                super::detect::percentile(&r.detection.depth, 1.0).unwrap_or(f64::NAN),
+                0
+            ),
             f(r.detection.prominence_deg, 0)
         );
     }
@@ -414,7 +437,12 @@ pub fn render(r: &Report) -> String {
     }
 
     // Key figures
-    let kpi = |o: &mut String, label: &str, vals: Vec<f64>, d: usize, unit: &str, reference: &str| {
+    let kpi = |o: &mut String,
+               label: &str,
+               vals: Vec<f64>,
+               d: usize,
+               unit: &str,
+               reference: &str| {
         let _ = write!(
             o,
             r#"<div class="kpi"><div class="l">{}</div><div class="v">{}{}</div><div class="r">{}</div></div>"#,
@@ -533,7 +561,11 @@ pub fn render(r: &Report) -> String {
             "<tr><td>{label}</td><td class=l>{pos}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
             msd(reps.iter().map(|x| x.at_peak_knee[i]), 1),
             if i == 3 {
-                if n60 > 0 { "60.0".to_string() } else { "–".into() }
+                if n60 > 0 {
+                    "60.0".to_string()
+                } else {
+                    "–".into()
+                }
             } else {
                 msd(reps.iter().map(|x| x.at_knee60[i]), 1)
             },
@@ -594,7 +626,11 @@ pub fn render(r: &Report) -> String {
         if m.sources.is_empty() {
             "–".into()
         } else {
-            m.sources.iter().map(|s| esc(s)).collect::<Vec<_>>().join(", ")
+            m.sources
+                .iter()
+                .map(|s| esc(s))
+                .collect::<Vec<_>>()
+                .join(", ")
         },
         ANGLE_NAMES.join(", ")
     );

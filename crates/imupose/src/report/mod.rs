@@ -210,7 +210,12 @@ pub struct Report {
 /// Frontal-plane geometry of the leg for one row of angles (degrees), with the foot flat
 /// and fixed (foot frame = world, interfaces.md §1): the knee and hip centres (m) from the
 /// chain ankle → knee → hip with the given segment lengths.
-pub fn leg_points(side: Side, a: &[f64; 7], tibia: f64, thigh: f64) -> (Vector3<f64>, Vector3<f64>) {
+pub fn leg_points(
+    side: Side,
+    a: &[f64; 7],
+    tibia: f64,
+    thigh: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
     let ax = axes(side);
     let r = |i: usize, deg: f64| ax[i].rotation(deg.to_radians());
     // joint coordinate q = SIGNS · angle; only the knee's sign differs (kinematics.rs)
@@ -255,7 +260,9 @@ pub fn analyse(angles: &[(f64, [f64; 7])], meta: &ReportMeta, p: &DetectParams) 
     let (t_lo, t_hi) = angles
         .iter()
         .filter(|r| r.0.is_finite() && r.1.iter().all(|x| x.is_finite()))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| (a.min(r.0), b.max(r.0)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), r| {
+            (a.min(r.0), b.max(r.0))
+        });
     if t_hi - t_lo < p.min_duration_s {
         bail!(
             "only {:.2} s of usable joint angles: too short for a repetition (at least {:.1} s)",
@@ -413,7 +420,11 @@ pub fn reps_csv(r: &Report) -> String {
         ]
         .map(String::from),
     );
-    h.extend(ANGLE_NAMES.iter().map(|n| format!("{n}_at_peak_knee_flexion_deg")));
+    h.extend(
+        ANGLE_NAMES
+            .iter()
+            .map(|n| format!("{n}_at_peak_knee_flexion_deg")),
+    );
     h.push("knee60_time_s".into());
     h.push("fppa_at_knee60_deg".into());
     h.extend(ANGLE_NAMES.iter().map(|n| format!("{n}_at_knee60_deg")));
@@ -528,10 +539,11 @@ pub fn write_report_with(
         out_dir.join("curves.csv"),
         out_dir.join("report.html"),
     ];
-    for (path, text) in files
-        .iter()
-        .zip([reps_csv(&report), curves_csv(&report), html::render(&report)])
-    {
+    for (path, text) in files.iter().zip([
+        reps_csv(&report),
+        curves_csv(&report),
+        html::render(&report),
+    ]) {
         std::fs::write(path, text).with_context(|| format!("{}: cannot write", path.display()))?;
     }
     Ok(Written {
@@ -565,15 +577,19 @@ mod tests {
             let (k, h) = leg_points(side, &[-10.0, 3.0, 20.0, 60.0, 50.0, 0.0, 0.0], 0.42, 0.42);
             assert!(fppa_deg(side, &k, &h) < -3.0);
             // with the foot fixed, the hip angles move the pelvis, not the three points
-            let (k2, h2) =
-                leg_points(side, &[-10.0, 3.0, 20.0, 60.0, 70.0, 12.0, 9.0], 0.42, 0.42);
+            let (k2, h2) = leg_points(side, &[-10.0, 3.0, 20.0, 60.0, 70.0, 12.0, 9.0], 0.42, 0.42);
             assert!((k - k2).norm() < 1e-12 && (h - h2).norm() < 1e-12);
         }
     }
 
     #[test]
     fn pure_sagittal_squat_has_no_fppa() {
-        let (k, h) = leg_points(Side::Right, &[0.0, 0.0, 25.0, 80.0, 60.0, 0.0, 0.0], 0.42, 0.42);
+        let (k, h) = leg_points(
+            Side::Right,
+            &[0.0, 0.0, 25.0, 80.0, 60.0, 0.0, 0.0],
+            0.42,
+            0.42,
+        );
         assert!(fppa_deg(Side::Right, &k, &h).abs() < 1e-9);
         assert!(k.x > 0.0 && h.x < k.x, "knee forward, hip behind it");
     }
@@ -584,7 +600,10 @@ mod tests {
             leg_in_comments([" imupose simulate: seed 3, leg left"].into_iter()),
             Some(Side::Left)
         );
-        assert_eq!(leg_in_comments(["leg = \"right\""].into_iter()), Some(Side::Right));
+        assert_eq!(
+            leg_in_comments(["leg = \"right\""].into_iter()),
+            Some(Side::Right)
+        );
         assert_eq!(leg_in_comments(["legacy"].into_iter()), None);
     }
 }
