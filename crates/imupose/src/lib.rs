@@ -4,10 +4,12 @@
 pub mod analysis;
 pub mod cmd;
 pub mod daemon;
+pub mod export;
 pub mod live;
 pub mod logging;
 pub mod recording;
 pub mod replay;
+pub mod report;
 pub mod session;
 pub mod simulate;
 pub mod tomlfile;
