@@ -439,7 +439,11 @@ mod tests {
 
     #[test]
     fn write_read_round_trip() {
-        let dir = std::env::temp_dir().join(format!("imupose-rec-{}", std::process::id()));
+        // Its own directory: other tests (recorder.rs) run in parallel in this process.
+        let dir = std::env::temp_dir().join(format!(
+            "imupose-recording-{}-write_read_round_trip",
+            std::process::id()
+        ));
         std::fs::create_dir_all(&dir).unwrap();
         let r = parse(OK).unwrap();
         let path = dir.join("r.csv");

@@ -2,6 +2,7 @@
 
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -131,11 +132,23 @@ pub fn run(args: Args) -> Result<()> {
             s.publish(f);
         }
     };
-    for s in &recording.samples {
+    // SIGINT/SIGTERM end the replay as they end `imupose run`: no new frames, the `--out`
+    // CSV holds every frame streamed and is flushed, clients get `bye`, exit 0.
+    let stop = imupose_threespace::emulator::pty::stop_on_signals()
+        .context("installing SIGINT/SIGTERM handlers")?;
+    let stopped = |stop: &std::sync::atomic::AtomicBool| stop.load(Ordering::Relaxed);
+    'samples: for s in &recording.samples {
+        if stopped(stop) {
+            break;
+        }
         if args.realtime {
             let due = Duration::from_secs_f64((s.time_s - t0).max(0.0));
-            if let Some(wait) = due.checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
+            // Sleep in slices of at most 20 ms so that a signal is acted on promptly.
+            while let Some(wait) = due.checked_sub(start.elapsed()) {
+                if stopped(stop) {
+                    break 'samples;
+                }
+                std::thread::sleep(wait.min(Duration::from_millis(20)));
             }
         }
         pipeline.push(*s);
@@ -143,9 +156,14 @@ pub fn run(args: Args) -> Result<()> {
             emit(&f, &mut server);
         }
     }
-    pipeline.finish();
-    while let Some(f) = pipeline.pop() {
-        emit(&f, &mut server);
+    let interrupted = stopped(stop);
+    if interrupted {
+        eprintln!("imupose: signal received: stopping the replay");
+    } else {
+        pipeline.finish();
+        while let Some(f) = pipeline.pop() {
+            emit(&f, &mut server);
+        }
     }
     let elapsed = start.elapsed();
     if let Some(e) = write_err {
@@ -154,7 +172,17 @@ pub fn run(args: Args) -> Result<()> {
     writer
         .finish()
         .with_context(|| format!("{}: write failed", args.out.display()))?
-        .flush()?;
+        .flush()
+        .with_context(|| format!("{}: write failed", args.out.display()))?;
+    // Clients get `bye` once every frame is written out.
+    drop(server);
+    if interrupted {
+        println!(
+            "interrupted: wrote the {} frames estimated so far ({:.1} s of the recording)",
+            stats.n,
+            stats.n as f64 / 200.0
+        );
+    }
     println!(
         "wrote {} frames (200 Hz, {:.1} s) to {} in {:.3} s",
         stats.n,

@@ -9,7 +9,9 @@
 //!   thread blocks on another thread or allocates per frame (the batch buffer is reused).
 //! - `imupose-net`: tokio current-thread runtime: serialisation, fan-out, clients.
 //! - `imupose-rec`: the recording writer.
-//! - `imupose-sup`: once per `status_interval_s`, sd_notify `STATUS=` and `WATCHDOG=1`.
+//! - `imupose-sup`: once per `status_interval_s`, sd_notify `STATUS=`; `WATCHDOG=1` while
+//!   the estimator loop and the network task are alive, whatever the sensors do
+//!   ([`notify::should_ping`]).
 //! - the caller's thread waits for SIGTERM/SIGINT or the end of the source.
 
 pub mod config;
@@ -28,7 +30,7 @@ use std::time::Duration;
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 
 use config::Config;
-use notify::Notifier;
+use notify::{Liveness, Notifier};
 use recorder::{Recorder, RecorderOptions, SampleTx};
 use stats::Stats;
 use stream::{FramePublisher, StreamOptions, StreamServer};
@@ -113,11 +115,16 @@ pub struct Daemon {
 
 fn status_text(stats: &Stats, stale_after_s: f64) -> String {
     let (live, expected) = stats.streaming_count(stale_after_s);
-    format!(
+    let mut s = format!(
         "{live}/{expected} sensors streaming, {} clients, {} frames",
         stats.clients.load(Relaxed),
         stats.frames_produced.load(Relaxed)
-    )
+    );
+    if let Some(e) = stats.record_error.lock().ok().and_then(|e| e.clone()) {
+        s.push_str("; ");
+        s.push_str(&e);
+    }
+    s
 }
 
 impl Daemon {
@@ -166,12 +173,13 @@ impl Daemon {
             });
             match Recorder::start(&config.record.dir, ropts, stats.clone(), warn) {
                 Ok((r, tx)) => {
-                    eprintln!(
-                        "imupose: recording to {}",
-                        r.path()
-                            .map(|p| p.display().to_string())
-                            .unwrap_or_default()
-                    );
+                    match r.path() {
+                        Some(p) => eprintln!("imupose: recording to {}", p.display()),
+                        None => eprintln!(
+                            "imupose: recording to {} once it can be written",
+                            config.record.dir.display()
+                        ),
+                    }
                     recorder = Some(r);
                     sample_tx = Some(tx);
                 }
@@ -189,13 +197,17 @@ impl Daemon {
             warner: warner.clone(),
         })?;
         let stop = Arc::new(AtomicBool::new(false));
+        let live = Arc::new(Liveness::default());
         let estimator = {
             let stop = stop.clone();
             let stats = stats.clone();
             let est = parts.estimator;
+            let live = live.clone();
             std::thread::Builder::new()
                 .name("imupose-est".into())
-                .spawn(move || estimator_loop(est, src, publisher, sample_tx, &stats, &stop))?
+                .spawn(move || {
+                    estimator_loop(est, src, publisher, sample_tx, &stats, &stop, live)
+                })?
         };
 
         notifier.ready(&status_text(&stats, config.sensors.stale_after_s));
@@ -204,9 +216,20 @@ impl Daemon {
             let (stats, notifier, sup_stop) = (stats.clone(), notifier.clone(), sup_stop.clone());
             let stale = config.sensors.stale_after_s;
             let status_every = Duration::from_secs_f64(config.serve.status_interval_s);
+            let warner = warner.clone();
             std::thread::Builder::new()
                 .name("imupose-sup".into())
-                .spawn(move || supervise(&stats, &notifier, &sup_stop, stale, status_every))?
+                .spawn(move || {
+                    supervise(
+                        &stats,
+                        &notifier,
+                        &sup_stop,
+                        stale,
+                        status_every,
+                        &live,
+                        &warner,
+                    )
+                })?
         };
         Ok(Daemon {
             stats,
@@ -235,9 +258,7 @@ impl Daemon {
 
     /// The recording file, when recording.
     pub fn recording_path(&self) -> Option<std::path::PathBuf> {
-        self.recorder
-            .as_ref()
-            .and_then(|r| r.path().map(Into::into))
+        self.recorder.as_ref().and_then(Recorder::path)
     }
 
     /// Serves until SIGTERM or SIGINT (or the end of a non-looping source), then shuts
@@ -319,13 +340,18 @@ fn estimator_loop(
     mut rec: Option<SampleTx>,
     stats: &Stats,
     stop: &AtomicBool,
+    live: Arc<Liveness>,
 ) {
+    let live = notify::ExitGuard(live);
     let mut batch: Vec<ImuSample> = Vec::with_capacity(256);
     let paced = src.paced();
     let mut ended = false;
     while !ended {
         batch.clear();
-        if !src.next_batch(stop, &mut batch) {
+        live.0.in_source(true);
+        let more = src.next_batch(stop, &mut batch);
+        live.0.in_source(false);
+        if !more {
             if stop.load(Relaxed) {
                 break;
             }
@@ -354,6 +380,7 @@ fn estimator_loop(
             }
             publ.publish(&f, now);
         }
+        live.0.beat();
     }
 }
 
@@ -363,6 +390,8 @@ fn supervise(
     stop: &AtomicBool,
     stale_after_s: f64,
     status_every: Duration,
+    live: &Liveness,
+    warner: &stream::Warner,
 ) {
     let watchdog = notifier.watchdog();
     let tick = watchdog
@@ -377,7 +406,7 @@ fn supervise(
             break;
         }
         if let Some(w) = watchdog
-            && notify::should_ping(stats.frame_age_s(stats.now_ns()), w)
+            && notify::should_ping(live, warner.is_connected(), w)
         {
             notifier.watchdog_ping();
         }

@@ -3,7 +3,8 @@
 //! is a no-op, so the daemon runs the same outside systemd.
 
 use std::os::unix::net::UnixDatagram;
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
+use std::time::{Duration, Instant};
 
 /// A connection to the service manager's notification socket.
 pub struct Notifier {
@@ -80,10 +81,77 @@ impl Notifier {
     }
 }
 
-/// Whether to ping the watchdog now: only while frames flow, i.e. the newest frame is
-/// younger than half the watchdog timeout. `frame_age_s` is `None` before the first frame.
-pub fn should_ping(frame_age_s: Option<f64>, watchdog: Duration) -> bool {
-    frame_age_s.is_some_and(|a| a < watchdog.as_secs_f64() / 2.0)
+/// Liveness of the daemon's own loops, for the watchdog: the estimator thread beats once
+/// per batch and says when it is waiting inside its source (which may legitimately wait
+/// for ever when every sensor is unplugged: that is reported in `STATUS=`, not by being
+/// restarted). All stores are relaxed atomics: no lock, no allocation.
+pub struct Liveness {
+    epoch: Instant,
+    beat_ns: AtomicU64,
+    in_source: AtomicBool,
+    exited: AtomicBool,
+}
+
+impl Default for Liveness {
+    fn default() -> Self {
+        Liveness {
+            epoch: Instant::now(),
+            beat_ns: AtomicU64::new(0),
+            in_source: AtomicBool::new(false),
+            exited: AtomicBool::new(false),
+        }
+    }
+}
+
+impl Liveness {
+    fn now_ns(&self) -> u64 {
+        self.epoch.elapsed().as_nanos().min(u128::from(u64::MAX)) as u64
+    }
+    /// The loop made progress (called by the estimator thread after each batch).
+    pub fn beat(&self) {
+        self.beat_ns.store(self.now_ns(), Relaxed);
+    }
+    /// The loop enters (`true`) or leaves (`false`) its source's wait for samples.
+    pub fn in_source(&self, waiting: bool) {
+        if !waiting {
+            self.beat();
+        }
+        self.in_source.store(waiting, Relaxed);
+    }
+    /// The loop ended (normally or by a panic: call from a drop guard).
+    pub fn exited(&self) {
+        self.exited.store(true, Relaxed);
+    }
+    /// True while the loop runs and either waits in its source or beat less than `limit`
+    /// ago (a loop stuck outside its source, e.g. in the estimator, is not alive).
+    pub fn alive(&self, limit: Duration) -> bool {
+        if self.exited.load(Relaxed) {
+            return false;
+        }
+        if self.in_source.load(Relaxed) {
+            return true;
+        }
+        let age_ns = self.now_ns().saturating_sub(self.beat_ns.load(Relaxed));
+        Duration::from_nanos(age_ns) < limit
+    }
+}
+
+/// Sets [`Liveness::exited`] when dropped (so also when the owning thread panics).
+pub struct ExitGuard(pub std::sync::Arc<Liveness>);
+
+impl Drop for ExitGuard {
+    fn drop(&mut self) {
+        self.0.exited();
+    }
+}
+
+/// Whether to ping the watchdog now: while the estimator loop is alive (see
+/// [`Liveness::alive`], within half the watchdog timeout) and the stream's network task
+/// runs (`stream_alive`), whatever the sensors do. A daemon with every sensor unplugged
+/// keeps pinging and says so in `STATUS=`; a wedged or dead loop stops the pings, so that
+/// systemd restarts it.
+pub fn should_ping(estimator: &Liveness, stream_alive: bool, watchdog: Duration) -> bool {
+    stream_alive && estimator.alive(watchdog / 2)
 }
 
 #[cfg(test)]
@@ -91,16 +159,41 @@ mod tests {
     use super::*;
 
     #[test]
-    fn ping_only_while_frames_flow() {
-        let w = Duration::from_secs(4);
-        assert!(!should_ping(None, w));
-        assert!(should_ping(Some(0.01), w));
-        assert!(!should_ping(Some(2.5), w));
+    fn pings_follow_the_loops_not_the_sensors() {
+        let w = Duration::from_millis(400);
+        let l = Liveness::default();
+        // Before the first beat (epoch just now) the loop counts as alive.
+        assert!(should_ping(&l, true, w));
+        // Waiting in the source (all sensors unplugged): alive however long it waits.
+        l.in_source(true);
+        let t = Instant::now();
+        while t.elapsed() < w {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(should_ping(&l, true, w), "waiting for sensors is alive");
+        // Out of the source and not beating (wedged in the estimator): no ping.
+        l.in_source(false);
+        assert!(should_ping(&l, true, w));
+        let t = Instant::now();
+        while t.elapsed() <= w / 2 {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        assert!(!should_ping(&l, true, w), "a wedged loop stops the pings");
+        l.beat();
+        assert!(should_ping(&l, true, w));
+        // A dead network task, or a loop that exited (panicked), stops them too.
+        assert!(!should_ping(&l, false, w));
+        let l = std::sync::Arc::new(Liveness::default());
+        drop(ExitGuard(l.clone()));
+        assert!(!should_ping(&l, true, w));
     }
 
     #[test]
     fn datagrams_reach_a_socket() {
-        let dir = std::env::temp_dir().join(format!("imupose-notify-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!(
+            "imupose-notify-{}-datagrams_reach_a_socket",
+            std::process::id()
+        ));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("n.sock");
         let _ = std::fs::remove_file(&path);

@@ -6,8 +6,10 @@
 //! formats whole lines into a chunk and writes the chunk at least every
 //! `flush_interval_s` (≤ 0.5 s), so after `kill -9` at most the last half second is lost
 //! and the file ends on a line boundary. A write error (ENOSPC, EIO) truncates the file
-//! back to its last whole line, counts the lost samples, warns (log + stream `warning`)
-//! and keeps trying with later chunks: streaming goes on.
+//! back to its last whole line, counts the lost samples, warns (log + stream `warning`,
+//! the reason in `status`) and keeps trying with later chunks: streaming goes on. A
+//! directory that cannot be written is retried every second; a deleted file or directory
+//! is noticed within half a second and recording goes on in a new file.
 //!
 //! File layout:
 //!
@@ -27,8 +29,8 @@
 use std::fs::{File, OpenOptions};
 use std::io::{self, Write as _};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use imupose_pipeline::types::ImuSample;
@@ -115,11 +117,18 @@ impl SampleTx {
 /// Callback for warnings (log line and stream `warning`), called on the writer thread.
 pub type WarnFn = Box<dyn Fn(&str) + Send>;
 
+/// How often the writer retries a recording directory it cannot write (missing and not
+/// creatable, read-only), seconds.
+pub const RETRY_INTERVAL_S: f64 = 1.0;
+/// How often the writer checks that its file still exists under its name (it is started
+/// anew when the file or its directory is deleted), seconds.
+pub const CHECK_INTERVAL_S: f64 = 0.5;
+
 /// The running recorder: its writer thread.
 pub struct Recorder {
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
-    path: Option<PathBuf>,
+    path: Arc<Mutex<Option<PathBuf>>>,
 }
 
 /// `YYYY-MM-DDTHH:MM:SSZ` for a Unix time in seconds (proleptic Gregorian, UTC).
@@ -207,53 +216,77 @@ pub fn write_row(buf: &mut Vec<u8>, s: &ImuSample) {
     );
 }
 
+fn unix_now_s() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0)
+}
+
+/// Creates `dir` if needed and a new file in it named by the UTC time now
+/// (`2026-12-14T03-21-42Z.csv`, `-2`… appended if taken). Returns the file, its path and
+/// the `started_utc` of its header.
+fn create_file(dir: &Path) -> anyhow::Result<(File, PathBuf, String)> {
+    use anyhow::Context as _;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create recording directory {}", dir.display()))?;
+    let now = unix_now_s();
+    let base = utc_string(now, '-');
+    let mut n = 1;
+    loop {
+        let name = if n == 1 {
+            format!("{base}.csv")
+        } else {
+            format!("{base}-{n}.csv")
+        };
+        let path = dir.join(name);
+        match OpenOptions::new().write(true).create_new(true).open(&path) {
+            Ok(f) => return Ok((f, path, utc_string(now, ':'))),
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists && n < 1000 => n += 1,
+            Err(e) => {
+                return Err(e)
+                    .with_context(|| format!("cannot create recording {}", path.display()));
+            }
+        }
+    }
+}
+
+/// (device, inode) of an open file or a path.
+fn file_id(m: &std::fs::Metadata) -> (u64, u64) {
+    use std::os::unix::fs::MetadataExt as _;
+    (m.dev(), m.ino())
+}
+
+/// Recording into files of a directory: the writer (re)creates them.
+struct DirTarget {
+    dir: PathBuf,
+    /// The open file's path and (device, inode), to notice its deletion.
+    current: Option<(PathBuf, (u64, u64))>,
+    next_try: Instant,
+    next_check: Instant,
+}
+
 impl Recorder {
-    /// Creates `dir` if needed and a new file named by the UTC start time
-    /// (`2026-12-14T03-21-42Z.csv`, `-2`… appended if taken), writes the header and
-    /// starts the writer thread.
+    /// Records into a new file in `dir` (created if needed; the file is named by the UTC
+    /// start time, `2026-12-14T03-21-42Z.csv`, `-2`… appended if taken) and starts the
+    /// writer thread. A directory that cannot be written (missing and not creatable,
+    /// read-only, full) is not an error: the writer warns (`warn`, and the reason in
+    /// `Stats::record_error`), counts the samples it cannot keep and retries every
+    /// [`RETRY_INTERVAL_S`]; a file or directory deleted while recording is noticed within
+    /// [`CHECK_INTERVAL_S`] and recording goes on in a new file.
     pub fn start(
         dir: &Path,
         opts: RecorderOptions,
         stats: Arc<Stats>,
         warn: WarnFn,
     ) -> anyhow::Result<(Recorder, SampleTx)> {
-        use anyhow::Context as _;
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("cannot create recording directory {}", dir.display()))?;
-        let now = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map(|d| d.as_secs())
-            .unwrap_or(0);
-        let base = utc_string(now, '-');
-        let mut n = 1;
-        let (file, path) = loop {
-            let name = if n == 1 {
-                format!("{base}.csv")
-            } else {
-                format!("{base}-{n}.csv")
-            };
-            let path = dir.join(name);
-            match OpenOptions::new().write(true).create_new(true).open(&path) {
-                Ok(f) => break (f, path),
-                Err(e) if e.kind() == io::ErrorKind::AlreadyExists && n < 1000 => n += 1,
-                Err(e) => {
-                    return Err(e)
-                        .with_context(|| format!("cannot create recording {}", path.display()));
-                }
-            }
+        let target = DirTarget {
+            dir: dir.to_path_buf(),
+            current: None,
+            next_try: Instant::now(),
+            next_check: Instant::now(),
         };
-        let (mut r, tx) = Recorder::start_with_sink(
-            Box::new(file),
-            &utc_string(now, ':'),
-            opts,
-            stats.clone(),
-            warn,
-        )?;
-        if let Ok(mut f) = stats.record_file.lock() {
-            *f = Some(path.display().to_string());
-        }
-        r.path = Some(path);
-        Ok((r, tx))
+        Recorder::spawn(None, Some(target), String::new(), opts, stats, warn)
     }
 
     /// Starts the writer thread on any sink (tests inject faults this way). The header
@@ -265,13 +298,30 @@ impl Recorder {
         stats: Arc<Stats>,
         warn: WarnFn,
     ) -> anyhow::Result<(Recorder, SampleTx)> {
+        Recorder::spawn(Some(sink), None, started_utc.to_string(), opts, stats, warn)
+    }
+
+    fn spawn(
+        sink: Option<Box<dyn RecordSink>>,
+        target: Option<DirTarget>,
+        started_utc: String,
+        opts: RecorderOptions,
+        stats: Arc<Stats>,
+        warn: WarnFn,
+    ) -> anyhow::Result<(Recorder, SampleTx)> {
         let (tx, rx) = rtrb::RingBuffer::new(opts.queue_samples.max(16));
         let stop = Arc::new(AtomicBool::new(false));
+        let path = Arc::new(Mutex::new(None));
+        let header_bytes = header(&opts, &started_utc).into_bytes();
         let mut w = Writer {
             sink,
+            target,
+            opts,
+            path: path.clone(),
             rx,
             stats: stats.clone(),
             warn,
+            header: header_bytes,
             chunk: Vec::with_capacity(64 * 1024),
             chunk_rows: 0,
             committed: 0,
@@ -280,11 +330,11 @@ impl Recorder {
             last_warn: None,
             dirty: false,
         };
-        w.chunk
-            .extend_from_slice(header(&opts, started_utc).as_bytes());
+        // The first file is opened (or its failure reported) before `start` returns.
+        w.ensure_open();
         w.write_chunk();
-        let flush = Duration::from_secs_f64(opts.flush_interval_s.clamp(0.01, 0.5));
-        let sync = Duration::from_secs_f64(opts.sync_interval_s.max(0.1));
+        let flush = Duration::from_secs_f64(w.opts.flush_interval_s.clamp(0.01, 0.5));
+        let sync = Duration::from_secs_f64(w.opts.sync_interval_s.max(0.1));
         let stop2 = stop.clone();
         let thread = std::thread::Builder::new()
             .name("imupose-rec".into())
@@ -293,21 +343,23 @@ impl Recorder {
             Recorder {
                 stop,
                 thread: Some(thread),
-                path: None,
+                path,
             },
             SampleTx { tx, stats },
         ))
     }
 
-    /// The file being written, when recording to a file.
-    pub fn path(&self) -> Option<&Path> {
-        self.path.as_deref()
+    /// The file being written now, when recording to a file (it changes when the file had
+    /// to be started anew).
+    pub fn path(&self) -> Option<PathBuf> {
+        self.path.lock().ok().and_then(|p| p.clone())
     }
 
-    /// Writes what is queued, syncs and stops the writer thread. Returns the file path.
+    /// Writes what is queued, syncs and stops the writer thread. Returns the path of the
+    /// last file written.
     pub fn finish(mut self) -> Option<PathBuf> {
         self.stop_and_join();
-        self.path.take()
+        self.path()
     }
 
     fn stop_and_join(&mut self) {
@@ -325,10 +377,16 @@ impl Drop for Recorder {
 }
 
 struct Writer {
-    sink: Box<dyn RecordSink>,
+    sink: Option<Box<dyn RecordSink>>,
+    target: Option<DirTarget>,
+    opts: RecorderOptions,
+    path: Arc<Mutex<Option<PathBuf>>>,
     rx: rtrb::Consumer<ImuSample>,
     stats: Arc<Stats>,
     warn: WarnFn,
+    /// The current file's header: written with the first chunk that reaches it, so a file
+    /// never holds rows without a header.
+    header: Vec<u8>,
     chunk: Vec<u8>,
     chunk_rows: u64,
     committed: u64,
@@ -344,6 +402,8 @@ impl Writer {
         let mut last_sync = Instant::now();
         loop {
             let stopping = stop.load(Relaxed);
+            self.check_file();
+            self.ensure_open();
             while let Ok(s) = self.rx.pop() {
                 write_row(&mut self.chunk, &s);
                 self.chunk_rows += 1;
@@ -352,21 +412,23 @@ impl Writer {
                     last_flush = Instant::now();
                 }
             }
-            if !self.chunk.is_empty() && (stopping || last_flush.elapsed() >= flush) {
+            if self.chunk_rows > 0 && (stopping || last_flush.elapsed() >= flush) {
                 self.write_chunk();
                 last_flush = Instant::now();
             }
             if self.dirty && (stopping || last_sync.elapsed() >= sync) {
-                if let Err(e) = self.sink.sync() {
+                if let Some(Err(e)) = self.sink.as_mut().map(|s| s.sync()) {
                     self.fault(&format!("recording: sync failed: {e}"), 0);
                 }
                 self.dirty = false;
                 last_sync = Instant::now();
             }
             if stopping || self.rx.is_abandoned() && self.rx.is_empty() {
-                if !self.chunk.is_empty() {
+                if self.chunk_rows > 0 {
                     self.write_chunk();
-                    let _ = self.sink.sync();
+                }
+                if let Some(s) = self.sink.as_mut() {
+                    let _ = s.sync();
                 }
                 break;
             }
@@ -374,36 +436,140 @@ impl Writer {
         }
     }
 
-    /// Writes the chunk whole, or on error cuts the sink back to the last whole line.
-    fn write_chunk(&mut self) {
-        let mut off = 0;
-        let result = loop {
-            if off == self.chunk.len() {
-                break Ok(());
-            }
-            match self.sink.write(&self.chunk[off..]) {
-                Ok(0) => break Err(io::Error::new(io::ErrorKind::WriteZero, "wrote 0 bytes")),
-                Ok(n) => off += n,
-                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
-                Err(e) => break Err(e),
-            }
+    /// With a directory target and no open file: (re)creates the directory and a file,
+    /// at most every [`RETRY_INTERVAL_S`].
+    fn ensure_open(&mut self) {
+        let Some(t) = self.target.as_mut() else {
+            return;
         };
+        if self.sink.is_some() || Instant::now() < t.next_try {
+            return;
+        }
+        t.next_try = Instant::now() + Duration::from_secs_f64(RETRY_INTERVAL_S);
+        match create_file(&t.dir) {
+            Ok((file, path, started)) => {
+                let id = file.metadata().map(|m| file_id(&m)).unwrap_or_default();
+                t.current = Some((path.clone(), id));
+                t.next_check = Instant::now() + Duration::from_secs_f64(CHECK_INTERVAL_S);
+                self.sink = Some(Box::new(file));
+                self.committed = 0;
+                self.header = header(&self.opts, &started).into_bytes();
+                if let Ok(mut f) = self.stats.record_file.lock() {
+                    *f = Some(path.display().to_string());
+                }
+                if let Ok(mut p) = self.path.lock() {
+                    *p = Some(path);
+                }
+            }
+            Err(e) => {
+                let msg = format!(
+                    "recording: {e:#}; samples are being lost, streaming goes on (retrying every {RETRY_INTERVAL_S} s)"
+                );
+                self.fault(&msg, 0);
+            }
+        }
+    }
+
+    /// Every [`CHECK_INTERVAL_S`]: is the open file still there under its name? If it (or
+    /// its directory) was deleted, what it held is gone: say so and start a new file.
+    fn check_file(&mut self) {
+        let Some(t) = self.target.as_mut() else {
+            return;
+        };
+        let Some((path, id)) = &t.current else {
+            return;
+        };
+        if Instant::now() < t.next_check {
+            return;
+        }
+        t.next_check = Instant::now() + Duration::from_secs_f64(CHECK_INTERVAL_S);
+        let same = std::fs::metadata(path).is_ok_and(|m| file_id(&m) == *id);
+        if !same {
+            let msg = format!(
+                "recording: {} was deleted (with the samples it held); recording goes on in a new file",
+                path.display()
+            );
+            t.current = None;
+            t.next_try = Instant::now();
+            self.sink = None;
+            self.dirty = false;
+            if let Ok(mut f) = self.stats.record_file.lock() {
+                *f = None;
+            }
+            self.fault(&msg, 0);
+            self.ensure_open();
+        }
+    }
+
+    /// Writes the chunk (behind the file's header if that is not written yet) whole, or
+    /// on error cuts the sink back to the last whole line. Without a sink the rows are
+    /// counted as lost.
+    fn write_chunk(&mut self) {
         let rows = self.chunk_rows;
+        let Some(sink) = self.sink.as_mut() else {
+            if rows > 0 {
+                self.stats.record_dropped.fetch_add(rows, Relaxed);
+                self.lost_since_warn += rows;
+            }
+            self.chunk.clear();
+            self.chunk_rows = 0;
+            return;
+        };
+        let with_header = self.committed == 0;
+        let parts: [&[u8]; 2] = if with_header {
+            [&self.header, &self.chunk]
+        } else {
+            [&[], &self.chunk]
+        };
+        let mut written = 0u64;
+        let mut result = Ok(());
+        'parts: for part in parts {
+            let mut off = 0;
+            while off < part.len() {
+                match sink.write(&part[off..]) {
+                    Ok(0) => {
+                        result = Err(io::Error::new(io::ErrorKind::WriteZero, "wrote 0 bytes"));
+                        break 'parts;
+                    }
+                    Ok(n) => {
+                        off += n;
+                        written += n as u64;
+                    }
+                    Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                    Err(e) => {
+                        result = Err(e);
+                        break 'parts;
+                    }
+                }
+            }
+        }
         match result {
             Ok(()) => {
-                self.committed += self.chunk.len() as u64;
+                self.committed += written;
                 self.stats.record_written.fetch_add(rows, Relaxed);
                 self.dirty = true;
                 if self.failing {
                     self.failing = false;
                     let lost = self.lost_since_warn;
                     self.lost_since_warn = 0;
-                    (self.warn)(&format!("recording resumed; {lost} samples were lost"));
+                    if let Ok(mut e) = self.stats.record_error.lock() {
+                        *e = None;
+                    }
+                    let file = self
+                        .path
+                        .lock()
+                        .ok()
+                        .and_then(|p| p.clone())
+                        .map(|p| format!(" in {}", p.display()))
+                        .unwrap_or_default();
+                    (self.warn)(&format!(
+                        "recording resumed{file}; {lost} samples were lost"
+                    ));
                 }
             }
             Err(e) => {
-                if off > 0
-                    && let Err(e2) = self.sink.truncate(self.committed)
+                if written > 0
+                    && let Err(e2) = sink.truncate(self.committed)
                 {
                     eprintln!("imupose: recording: cannot truncate after a failed write: {e2}");
                 }
@@ -420,9 +586,14 @@ impl Writer {
         self.chunk_rows = 0;
     }
 
+    /// Counts a fault, records its reason for `status`, and warns on the first one of a
+    /// run of faults, then at most every 10 s.
     fn fault(&mut self, msg: &str, lost: u64) {
         self.stats.record_errors.fetch_add(1, Relaxed);
         self.lost_since_warn += lost;
+        if let Ok(mut e) = self.stats.record_error.lock() {
+            *e = Some(msg.to_string());
+        }
         let due = self
             .last_warn
             .is_none_or(|t| t.elapsed() >= Duration::from_secs(10));
@@ -497,6 +668,192 @@ mod tests {
         }
     }
 
+    /// A fresh directory path (not created) unique to this process, test and call.
+    fn test_dir(name: &str) -> PathBuf {
+        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let d = std::env::temp_dir().join(format!(
+            "imupose-recorder-{}-{name}-{}",
+            std::process::id(),
+            N.fetch_add(1, Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    /// Polls `f` every 5 ms until it holds or 10 s pass.
+    fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
+        let t = Instant::now();
+        while !f() {
+            assert!(
+                t.elapsed() < Duration::from_secs(10),
+                "timed out waiting for {what}"
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    type Warnings = Arc<Mutex<Vec<String>>>;
+
+    fn collector() -> (Warnings, WarnFn) {
+        let w = Arc::new(Mutex::new(Vec::new()));
+        let w2 = w.clone();
+        (
+            w,
+            Box::new(move |m: &str| w2.lock().unwrap().push(m.to_string())),
+        )
+    }
+
+    fn warned(w: &Warnings, needle: &str) -> bool {
+        w.lock().unwrap().iter().any(|m| m.contains(needle))
+    }
+
+    fn csv_files(dir: &Path) -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).collect())
+            .unwrap_or_default();
+        v.retain(|p| p.extension().is_some_and(|e| e == "csv"));
+        v.sort();
+        v
+    }
+
+    fn data_rows(text: &str) -> usize {
+        text.lines()
+            .filter(|l| !l.starts_with('#') && !l.starts_with("time_s"))
+            .count()
+    }
+
+    #[test]
+    fn unwritable_directory_is_retried_until_it_can_be_written() {
+        // A directory under a regular file cannot be created (ENOTDIR), even by root.
+        let base = test_dir("unwritable");
+        std::fs::create_dir_all(&base).unwrap();
+        let blocker = base.join("blocker");
+        std::fs::write(&blocker, "not a directory").unwrap();
+        let dir = blocker.join("recordings");
+        let (warnings, warn) = collector();
+        let stats = Arc::new(Stats::new());
+        let opts = RecorderOptions {
+            flush_interval_s: 0.01,
+            ..Default::default()
+        };
+        let (rec, mut tx) = Recorder::start(&dir, opts, stats.clone(), warn).unwrap();
+        assert!(rec.path().is_none());
+        assert!(warned(&warnings, "cannot create recording directory"));
+        assert!(
+            stats
+                .record_error
+                .lock()
+                .unwrap()
+                .as_deref()
+                .is_some_and(|e| e.contains("cannot create recording directory")),
+            "status says why"
+        );
+        for i in 0..30 {
+            assert!(tx.push(&sample(i)));
+        }
+        wait_for("the samples to be counted as lost", || {
+            stats.record_dropped.load(Relaxed) == 30
+        });
+        // The directory becomes possible: recording resumes by itself.
+        std::fs::remove_file(&blocker).unwrap();
+        wait_for("a recording file", || rec.path().is_some());
+        for i in 30..60 {
+            assert!(tx.push(&sample(i)));
+        }
+        wait_for("the resumed warning", || {
+            warned(&warnings, "recording resumed")
+        });
+        let path = rec.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with("# imupose recording"), "{text}");
+        assert_eq!(data_rows(&text), 30);
+        assert!(stats.record_error.lock().unwrap().is_none());
+        assert_eq!(stats.record_written.load(Relaxed), 30);
+        let _ = std::fs::remove_dir_all(&base);
+    }
+
+    #[test]
+    fn deleted_directory_starts_a_new_file() {
+        let dir = test_dir("deleted");
+        let (warnings, warn) = collector();
+        let stats = Arc::new(Stats::new());
+        let opts = RecorderOptions {
+            flush_interval_s: 0.01,
+            ..Default::default()
+        };
+        let (rec, mut tx) = Recorder::start(&dir, opts, stats.clone(), warn).unwrap();
+        let first = rec.path().unwrap();
+        for i in 0..20 {
+            tx.push(&sample(i));
+        }
+        wait_for("20 rows written", || {
+            stats.record_written.load(Relaxed) == 20
+        });
+        std::fs::remove_dir_all(&dir).unwrap();
+        wait_for("the deletion to be noticed", || {
+            warned(&warnings, "was deleted")
+        });
+        wait_for("a new file", || !csv_files(&dir).is_empty());
+        for i in 20..50 {
+            tx.push(&sample(i));
+        }
+        let path = rec.finish().unwrap();
+        assert_eq!(csv_files(&dir), vec![path.clone()]);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with("# imupose recording"), "{text}");
+        assert_eq!(data_rows(&text), 30, "the rows after the deletion are kept");
+        assert!(
+            text.ends_with("0.147000,thigh,0.100000,0.200000,0.300000,0.00000,9.81000,0.00000\n")
+        );
+        assert!(warned(&warnings, &first.display().to_string()));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn header_is_written_before_rows_after_a_full_disk_at_start() {
+        let data = Arc::new(Mutex::new(Vec::new()));
+        let room = Arc::new(Mutex::new(0usize));
+        let (warnings, warn) = collector();
+        let stats = Arc::new(Stats::new());
+        let opts = RecorderOptions {
+            flush_interval_s: 0.01,
+            ..Default::default()
+        };
+        let (rec, mut tx) = Recorder::start_with_sink(
+            Box::new(FullDisk {
+                data: data.clone(),
+                room: room.clone(),
+            }),
+            "t",
+            opts,
+            stats.clone(),
+            warn,
+        )
+        .unwrap();
+        assert!(warned(&warnings, "disk full"));
+        for i in 0..10 {
+            tx.push(&sample(i));
+        }
+        wait_for("10 samples lost", || {
+            stats.record_dropped.load(Relaxed) == 10
+        });
+        *room.lock().unwrap() = 1 << 20;
+        for i in 10..20 {
+            tx.push(&sample(i));
+        }
+        wait_for("resumed", || {
+            warned(&warnings, "resumed; 10 samples were lost")
+        });
+        drop(rec);
+        let text = String::from_utf8(data.lock().unwrap().clone()).unwrap();
+        assert!(text.starts_with("# imupose recording"), "{text}");
+        assert!(
+            text.contains(&format!("\n{CSV_HEADER}\n0.030000,thigh,")),
+            "{text}"
+        );
+        assert_eq!(data_rows(&text), 10);
+    }
+
     #[test]
     fn full_disk_warns_keeps_whole_lines_and_recovers() {
         let data = Arc::new(Mutex::new(Vec::new()));
@@ -521,11 +878,14 @@ mod tests {
         .unwrap();
         for i in 0..200 {
             assert!(tx.push(&sample(i)));
-            if i % 20 == 0 {
-                std::thread::sleep(Duration::from_millis(15));
+            if i % 20 == 19 {
+                // Chunks of 20 rows: wait until the writer has dealt with this one.
+                wait_for("the chunk to be written or lost", || {
+                    stats.record_written.load(Relaxed) + stats.record_dropped.load(Relaxed)
+                        == i as u64 + 1
+                });
             }
         }
-        std::thread::sleep(Duration::from_millis(100));
         assert!(
             warnings
                 .lock()
@@ -543,7 +903,9 @@ mod tests {
         for i in 200..260 {
             tx.push(&sample(i));
         }
-        std::thread::sleep(Duration::from_millis(100));
+        wait_for("the last rows", || {
+            stats.record_written.load(Relaxed) + stats.record_dropped.load(Relaxed) == 260
+        });
         drop(rec);
         assert!(
             warnings
@@ -574,7 +936,7 @@ mod tests {
 
     #[test]
     fn file_recorder_writes_parseable_csv() {
-        let dir = std::env::temp_dir().join(format!("imupose-rec-{}", std::process::id()));
+        let dir = test_dir("parseable");
         let stats = Arc::new(Stats::new());
         let opts = RecorderOptions {
             comments: vec!["config: x.toml".into()],

@@ -62,6 +62,8 @@ pub struct Stats {
     pub record_errors: AtomicU64,
     /// The recording file in use, if any.
     pub record_file: Mutex<Option<String>>,
+    /// Why recording is failing now (the last fault's message), `None` while it works.
+    pub record_error: Mutex<Option<String>>,
 }
 
 impl Default for Stats {
@@ -90,6 +92,7 @@ impl Stats {
             record_dropped: AtomicU64::new(0),
             record_errors: AtomicU64::new(0),
             record_file: Mutex::new(None),
+            record_error: Mutex::new(None),
         }
     }
 

@@ -152,6 +152,12 @@ impl Warner {
     pub fn warn(&self, message: &str) {
         let _ = self.tx.send(message.to_string());
     }
+
+    /// True while the stream's hub task runs (it owns the receiving end): the daemon's
+    /// watchdog uses it to tell a live network thread from a dead one.
+    pub fn is_connected(&self) -> bool {
+        !self.tx.is_closed()
+    }
 }
 
 /// The running stream server (its own thread with a tokio current-thread runtime).
@@ -448,6 +454,7 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
             "samples": st.record_written.load(Relaxed),
             "dropped": st.record_dropped.load(Relaxed),
             "errors": st.record_errors.load(Relaxed),
+            "error": st.record_error.lock().map(|e| e.clone()).unwrap_or(None),
         },
     });
     format!("{v}\n")
@@ -620,6 +627,13 @@ async fn refuse(mut sock: TcpStream, max: usize) {
     );
     let _ = tokio::time::timeout(Duration::from_millis(500), sock.write_all(line.as_bytes())).await;
     let _ = sock.shutdown().await;
+}
+
+/// Parses one client request line (`{"rate_hz": N}`, docs/stream.md; surrounding ASCII
+/// whitespace and the `\n` are ignored): the decimation of the 200 Hz base rate (1 to 200),
+/// or the message of the `error` reply. Public for the fuzz target; the stream calls it.
+pub fn parse_request_line(line: &[u8]) -> Result<u32, String> {
+    parse_control(line)
 }
 
 /// Parses a client's control line: `{"rate_hz": N}`. Returns the decimation or an error.
