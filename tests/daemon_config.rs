@@ -4,6 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
+use imupose_e2e::cli::assert_one_line_error;
 use imupose_e2e::daemon::{demo_files, temp_dir};
 use imupose_e2e::{imupose_bin, repo_root};
 
@@ -50,19 +51,6 @@ fn shipped_configs_pass() {
         out.contains("demo/recording.csv"),
         "replay.toml plays the bundled recording: {out}"
     );
-}
-
-fn assert_one_line_error(err: &str, file: &Path, line: usize, key: &str) {
-    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
-    assert!(
-        err.contains(&format!("{}:{line}:", file.display())),
-        "names file and line {line}: {err}"
-    );
-    assert!(
-        err.contains(&format!("key `{key}`")),
-        "names key {key}: {err}"
-    );
-    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]

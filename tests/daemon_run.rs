@@ -1,6 +1,8 @@
 //! `imupose run` end to end over the bundled demo recording: stream contents, decimation,
-//! SIGTERM with a recording in progress, sd_notify, the end of a non-looping replay, and
-//! `imupose watch --plain` including its reconnection.
+//! SIGTERM with a recording in progress, sd_notify and the watchdog, the end of a
+//! non-looping replay, `imupose watch --plain` including its reconnection, SIGINT/SIGTERM
+//! of `imupose replay --serve`, and recording-directory faults (missing, read-only, full,
+//! deleted while running).
 
 use std::io::{BufRead, BufReader};
 use std::os::unix::net::UnixDatagram;
@@ -9,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use imupose_e2e::daemon::{Client, DaemonProc, temp_dir, write_replay_config};
 use imupose_e2e::imupose_bin;
+use imupose_e2e::proc::{ServeProc, Tmpfs, next_matching, wait_until};
 
 #[test]
 fn hello_then_samples_with_consecutive_seq() {
@@ -202,25 +205,14 @@ fn hardware_source_with_missing_port_stays_up_and_reports_absent_sensors() {
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 #[test]
 fn watch_plain_reads_the_daemon_and_reconnects() {
     let d = temp_dir("run-watch");
-    let port = free_port();
-    let cfg = write_replay_config(
-        &d,
-        true,
-        true,
-        &format!("[serve]\ntcp = \"127.0.0.1:{port}\"\n"),
-    );
+    // The daemon binds an ephemeral port itself; the restarted daemon takes the same one
+    // (the first has exited), so that `watch` can find it again.
+    let cfg = write_replay_config(&d, true, true, "[serve]\ntcp = \"127.0.0.1:0\"\n");
     let mut daemon = DaemonProc::spawn(&cfg, &[]);
+    let port = daemon.addr.port();
     let mut watch = Command::new(imupose_bin())
         .args([
             "watch",
@@ -274,6 +266,12 @@ fn watch_plain_reads_the_daemon_and_reconnects() {
     daemon.signal("TERM");
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
     drop(daemon);
+    let cfg = write_replay_config(
+        &d,
+        true,
+        true,
+        &format!("[serve]\ntcp = \"127.0.0.1:{port}\"\n"),
+    );
     let daemon2 = DaemonProc::spawn(&cfg, &[]);
     // Watch says it connected again, and samples follow.
     let t = Instant::now();
@@ -306,14 +304,14 @@ fn watch_plain_reads_the_daemon_and_reconnects() {
             t.elapsed() < Duration::from_secs(5),
             "watch exits on SIGINT"
         );
-        std::thread::sleep(Duration::from_millis(10));
+        std::thread::sleep(Duration::from_millis(10)); // polling its exit
     };
     assert_eq!(code, Some(0));
     drop(daemon2);
 }
 
 #[test]
-fn kill_9_leaves_a_parseable_recording_missing_at_most_a_second() {
+fn kill_9_leaves_a_parseable_recording_missing_at_most_half_a_second() {
     let d = temp_dir("run-kill9");
     let rec_dir = d.join("recs");
     let extra = format!(
@@ -341,8 +339,320 @@ fn kill_9_leaves_a_parseable_recording_missing_at_most_a_second() {
         .map(|s| s.time_s)
         .fold(f64::NEG_INFINITY, f64::max);
     eprintln!("last streamed frame at {last_t:.3} s, newest recorded sample at {newest:.3} s");
+    // Lines reach the file every flush_interval_s (0.25 s by default, at most 0.5 s).
     assert!(
-        newest > last_t - 1.0,
-        "at most the last second is lost: frame {last_t}, recorded {newest}"
+        newest > last_t - 0.5,
+        "at most the last half second is lost: frame {last_t}, recorded {newest}"
     );
+}
+
+/// A hardware config whose dongle is not plugged in (`[record]` from `record`).
+fn absent_dongle_config(d: &std::path::Path, record: &str) -> std::path::PathBuf {
+    let (_, session) = imupose_e2e::daemon::demo_files();
+    let p = d.join("hw.toml");
+    std::fs::write(
+        &p,
+        format!(
+            "session = {:?}\n[serve]\ntcp = \"127.0.0.1:0\"\nstatus_interval_s = 0.2\n{record}\n[[dongle]]\nport = \"{}\"\nsensors = {{ tibia = 0, thigh = 1, back = 2 }}\n",
+            session.display().to_string(),
+            d.join("no-such-tty").display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn watchdog_pings_while_every_sensor_is_absent() {
+    // No sensor streams at all: the daemon's own loops are alive, so the watchdog is fed
+    // (systemd must not restart it over and over); STATUS= says what is missing.
+    let d = temp_dir("run-watchdog-absent");
+    let sock_path = d.join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let cfg = absent_dongle_config(&d, "[record]\nenabled = false");
+    let sp = sock_path.display().to_string();
+    let mut daemon =
+        DaemonProc::spawn(&cfg, &[("NOTIFY_SOCKET", &sp), ("WATCHDOG_USEC", "400000")]);
+    let mut buf = [0u8; 4096];
+    let mut pings = 0;
+    let mut status = String::new();
+    let t = Instant::now();
+    // 2 s = five watchdog periods without a single frame.
+    while t.elapsed() < Duration::from_secs(2) {
+        let n = sock.recv(&mut buf).expect("a notification");
+        let m = String::from_utf8_lossy(&buf[..n]).into_owned();
+        pings += usize::from(m.contains("WATCHDOG=1"));
+        if let Some(s) = m.lines().find_map(|l| l.strip_prefix("STATUS=")) {
+            status = s.to_string();
+        }
+    }
+    assert!(pings >= 8, "pings every ≤ 100 ms for 2 s, got {pings}");
+    assert!(
+        status.contains("0/3 sensors streaming") && status.contains("0 frames"),
+        "{status}"
+    );
+    daemon.signal("TERM");
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
+}
+
+/// `imupose replay --realtime --serve` of the demo: a signal 1 s in ends it like `run`.
+fn replay_serve_signal(signal: &str) {
+    let d = temp_dir(&format!("replay-serve-{signal}"));
+    let (rec, session) = imupose_e2e::daemon::demo_files();
+    let out = d.join("angles.csv");
+    let mut p = ServeProc::spawn(&[
+        rec.as_os_str(),
+        "--session".as_ref(),
+        session.as_os_str(),
+        "--out".as_ref(),
+        out.as_os_str(),
+        "--realtime".as_ref(),
+    ]);
+    let mut c = Client::connect(p.addr, None);
+    assert_eq!(c.msg()["type"], "hello");
+    let mut last_seq = 0;
+    for _ in 0..200 {
+        last_seq = c.next_sample()["seq"].as_u64().unwrap();
+    }
+    p.signal(signal);
+    let (code, took) = p.wait_exit(Duration::from_secs(5));
+    let log: Vec<String> = p.log.try_iter().collect();
+    assert_eq!(code, Some(0), "exit 0 on SIG{signal}: {log:?}");
+    eprintln!("SIG{signal} -> exit took {took:?}");
+    assert!(
+        took < Duration::from_secs(1),
+        "stops at once, took {took:?}"
+    );
+    assert!(log.iter().any(|l| l.contains("signal received")), "{log:?}");
+    let mut saw_bye = false;
+    while let Some(m) = c.try_msg() {
+        if m["type"] == "sample" {
+            last_seq = m["seq"].as_u64().unwrap();
+        }
+        saw_bye |= m["type"] == "bye";
+    }
+    assert!(saw_bye, "clients get a bye line");
+    // The CSV is complete: every frame streamed is in it, and it is flushed whole.
+    let table = imupose::recording::read_angles(&out).expect("the --out CSV parses");
+    let rows = table.len() as u64;
+    assert!(
+        rows > last_seq,
+        "{rows} rows in the CSV, last streamed seq {last_seq}"
+    );
+    assert!(
+        rows < 200 * 5,
+        "stopped long before the 20 s recording ends ({rows} rows)"
+    );
+    let stdout: Vec<String> = p.out.try_iter().collect();
+    assert!(
+        stdout
+            .iter()
+            .any(|l| l.starts_with("interrupted: wrote the")),
+        "{stdout:?}"
+    );
+}
+
+#[test]
+fn replay_serve_sigint_sends_bye_flushes_and_exits_0() {
+    replay_serve_signal("INT");
+}
+
+#[test]
+fn replay_serve_sigterm_sends_bye_flushes_and_exits_0() {
+    replay_serve_signal("TERM");
+}
+
+#[test]
+fn run_sigint_sends_bye_and_exits_0() {
+    let d = temp_dir("run-sigint");
+    let cfg = write_replay_config(&d, true, true, "[serve]\ntcp = \"127.0.0.1:0\"\n");
+    let mut daemon = DaemonProc::spawn(&cfg, &[]);
+    let mut c = Client::connect(daemon.addr, None);
+    for _ in 0..100 {
+        c.next_sample();
+    }
+    daemon.signal("INT");
+    let (code, took) = daemon.wait_exit(Duration::from_secs(5));
+    assert_eq!(code, Some(0), "{:?}", daemon.drain_log());
+    assert!(took < Duration::from_secs(1), "took {took:?}");
+    let mut saw_bye = false;
+    while let Some(m) = c.try_msg() {
+        saw_bye |= m["type"] == "bye";
+    }
+    assert!(saw_bye);
+}
+
+/// A daemon replaying the demo in real time, recording into `rec_dir`, with a client.
+fn recording_daemon(d: &std::path::Path, rec_dir: &std::path::Path) -> (DaemonProc, Client) {
+    let extra = format!(
+        "[serve]\ntcp = \"127.0.0.1:0\"\nstatus_interval_s = 0.2\n[record]\nenabled = true\nflush_interval_s = 0.05\ndir = {:?}\n",
+        rec_dir.display().to_string()
+    );
+    let cfg = write_replay_config(d, true, true, &extra);
+    let daemon = DaemonProc::spawn(&cfg, &[]);
+    let c = Client::connect(daemon.addr, None);
+    (daemon, c)
+}
+
+/// Reads `c` until a `warning` containing `needle`; asserts samples keep flowing meanwhile.
+fn expect_warning(c: &mut Client, needle: &str) -> String {
+    let mut samples = 0;
+    let m = next_matching(
+        c,
+        Duration::from_secs(15),
+        |m| samples += usize::from(m["type"] == "sample"),
+        |m| m["type"] == "warning" && m["message"].as_str().unwrap_or("").contains(needle),
+    )
+    .unwrap_or_else(|| panic!("no warning containing {needle:?}"));
+    m["message"].as_str().unwrap().to_string()
+}
+
+/// Reads `c` until a `status` whose recording error satisfies `f`; returns it.
+fn expect_status(
+    c: &mut Client,
+    mut f: impl FnMut(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    next_matching(
+        c,
+        Duration::from_secs(15),
+        |_| {},
+        |m| m["type"] == "status" && f(&m["recording"]["error"]),
+    )
+    .expect("a matching status")
+}
+
+/// Samples keep coming, with consecutive `seq`.
+fn assert_streaming(c: &mut Client, n: usize) {
+    let mut last: Option<u64> = None;
+    for _ in 0..n {
+        let s = c.next_sample()["seq"].as_u64().unwrap();
+        if let Some(l) = last {
+            assert_eq!(s, l + 1, "the stream goes on without gaps");
+        }
+        last = Some(s);
+    }
+}
+
+fn csv_files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .map(|r| r.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    v.retain(|p: &std::path::PathBuf| p.extension().is_some_and(|e| e == "csv"));
+    v.sort();
+    v
+}
+
+#[test]
+fn recording_directory_that_cannot_be_created_is_retried() {
+    // Missing and not creatable (its parent is a regular file: ENOTDIR, even for root).
+    let d = temp_dir("run-rec-missing");
+    let blocker = d.join("blocker");
+    std::fs::write(&blocker, "a file where the directory's parent should be").unwrap();
+    let rec_dir = blocker.join("recs");
+    let (mut daemon, mut c) = recording_daemon(&d, &rec_dir);
+    let status = expect_status(&mut c, |e| {
+        e.as_str()
+            .is_some_and(|e| e.contains("cannot create recording directory"))
+    });
+    assert!(status["recording"]["dropped"].as_u64().is_some());
+    assert_streaming(&mut c, 100);
+    std::fs::remove_file(&blocker).unwrap();
+    let w = expect_warning(&mut c, "recording resumed");
+    assert!(w.contains("samples were lost"), "{w}");
+    expect_status(&mut c, serde_json::Value::is_null);
+    wait_until("rows in the new file", Duration::from_secs(10), || {
+        csv_files(&rec_dir).first().is_some_and(|f| {
+            imupose::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
+        })
+    });
+    daemon.signal("TERM");
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
+}
+
+#[test]
+fn recording_directory_deleted_while_running_starts_a_new_file() {
+    let d = temp_dir("run-rec-deleted");
+    let rec_dir = d.join("recs");
+    let (mut daemon, mut c) = recording_daemon(&d, &rec_dir);
+    assert_streaming(&mut c, 100);
+    wait_until("a recording", Duration::from_secs(10), || {
+        !csv_files(&rec_dir).is_empty()
+    });
+    std::fs::remove_dir_all(&rec_dir).unwrap();
+    let w = expect_warning(&mut c, "was deleted");
+    assert!(w.contains("new file"), "{w}");
+    assert_streaming(&mut c, 100);
+    wait_until("a new recording", Duration::from_secs(10), || {
+        csv_files(&rec_dir).first().is_some_and(|f| {
+            imupose::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
+        })
+    });
+    daemon.signal("TERM");
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
+    let files = csv_files(&rec_dir);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let rec = imupose::recording::Recording::read_csv(&files[0]).unwrap();
+    assert!(!rec.truncated_tail);
+}
+
+#[test]
+fn recording_on_a_full_filesystem_warns_and_resumes_when_space_returns() {
+    let d = temp_dir("run-rec-full");
+    let rec_dir = d.join("recs");
+    let Some(_fs) = Tmpfs::mount(&rec_dir, "64k") else {
+        eprintln!(
+            "skipped: cannot mount a tmpfs here (not root); the injected-writer test in recorder.rs covers ENOSPC"
+        );
+        return;
+    };
+    // 32 KiB of filler that is deleted later to make room.
+    let filler = rec_dir.join("filler");
+    std::fs::write(&filler, vec![b'x'; 32 * 1024]).unwrap();
+    let (mut daemon, mut c) = recording_daemon(&d, &rec_dir);
+    expect_warning(&mut c, "disk full");
+    expect_status(&mut c, |e| {
+        e.as_str().is_some_and(|e| e.contains("disk full"))
+    });
+    assert_streaming(&mut c, 200);
+    std::fs::remove_file(&filler).unwrap();
+    let w = expect_warning(&mut c, "recording resumed");
+    assert!(w.contains("samples were lost"), "{w}");
+    daemon.signal("TERM");
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
+    // Whatever made it to disk is a whole, parseable recording.
+    let files = csv_files(&rec_dir);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let rec = imupose::recording::Recording::read_csv(&files[0]).expect("parses");
+    assert!(!rec.truncated_tail);
+    assert!(!rec.samples.is_empty());
+}
+
+#[test]
+fn read_only_recording_directory_warns_and_resumes_when_writable() {
+    let d = temp_dir("run-rec-ro");
+    let rec_dir = d.join("recs");
+    let Some(fs) = Tmpfs::mount(&rec_dir, "4m") else {
+        eprintln!("skipped: cannot mount a tmpfs here (not root)");
+        return;
+    };
+    fs.set_read_only(true);
+    let (mut daemon, mut c) = recording_daemon(&d, &rec_dir);
+    expect_status(&mut c, |e| {
+        e.as_str()
+            .is_some_and(|e| e.contains("Read-only file system"))
+    });
+    assert_streaming(&mut c, 100);
+    fs.set_read_only(false);
+    expect_warning(&mut c, "recording resumed");
+    wait_until("rows on disk", Duration::from_secs(10), || {
+        csv_files(&rec_dir).first().is_some_and(|f| {
+            imupose::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
+        })
+    });
+    // (A filesystem with a file open for writing cannot be remounted read-only: EBUSY.
+    // Write errors on an open file are the full-disk test's case.)
+    daemon.signal("TERM");
+    assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
 }

@@ -21,7 +21,11 @@ fuzz_target!(|data: &[u8]| {
         assert!(s.time_s.is_finite());
         assert!(s.gyro.iter().chain(s.accel.iter()).all(|v| v.is_finite()));
         let i = s.sensor.index();
-        assert!(s.time_s >= last[i], "time went backwards for {:?}", s.sensor);
+        assert!(
+            s.time_s >= last[i],
+            "time went backwards for {:?}",
+            s.sensor
+        );
         last[i] = s.time_s;
     }
     let mut out = Vec::new();
@@ -30,7 +34,10 @@ fuzz_target!(|data: &[u8]| {
     for s in &rec.samples {
         imupose::recording::write_row(&mut out, s).expect("write to a Vec");
     }
-    let again = Recording::parse_csv(std::str::from_utf8(&out).expect("utf-8"), Path::new("again.csv"));
+    let again = Recording::parse_csv(
+        std::str::from_utf8(&out).expect("utf-8"),
+        Path::new("again.csv"),
+    );
     // Rounding to the CSV's decimals may merge two times into one but never reorders them,
     // so the round trip parses; it has as many samples.
     let again = again.expect("a written recording parses");

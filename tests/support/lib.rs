@@ -24,3 +24,9 @@ pub fn repo_root() -> PathBuf {
 pub mod pty;
 
 pub mod daemon;
+
+pub mod alloc;
+
+pub mod cli;
+
+pub mod proc;

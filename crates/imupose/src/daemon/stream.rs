@@ -802,11 +802,14 @@ fn error_line(msg: &str) -> String {
 
 /// Reads one line of at most 4 KiB (longer lines are an error: clients send tiny ones).
 /// Cancel-safe: bytes read before a cancellation stay in `line` and the next call goes on.
+/// Bounded: a line without end stops being buffered after 4 KiB (+1 byte).
 async fn read_line_limited<R: tokio::io::AsyncBufRead + Unpin>(
     rd: &mut R,
     line: &mut Vec<u8>,
 ) -> std::io::Result<usize> {
-    let n = rd.read_until(b'\n', line).await?;
+    use tokio::io::AsyncReadExt as _;
+    let room = (4097 - line.len().min(4097)) as u64;
+    let n = rd.take(room).read_until(b'\n', line).await?;
     if line.len() > 4096 {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidData,
