@@ -656,3 +656,40 @@ fn read_only_recording_directory_warns_and_resumes_when_writable() {
     daemon.signal("TERM");
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
 }
+
+#[test]
+fn a_request_line_without_end_is_cut_off_and_the_stream_goes_on() {
+    use std::io::Write as _;
+    let d = temp_dir("run-endless-line");
+    let cfg = write_replay_config(&d, true, true, "[serve]\ntcp = \"127.0.0.1:0\"\n");
+    let daemon = DaemonProc::spawn(&cfg, &[]);
+    let mut reader = Client::connect(daemon.addr, None);
+    assert_eq!(reader.msg()["type"], "hello");
+    let (rss0, _) = imupose_e2e::proc::rss_cpu(daemon.child.id()).unwrap();
+    // 64 MiB of one line: the daemon must close the connection long before (it buffers at
+    // most 4 KiB of a request line), not hold it all in memory.
+    let s = std::net::TcpStream::connect(daemon.addr).unwrap();
+    s.set_write_timeout(Some(Duration::from_secs(10))).unwrap();
+    let chunk = vec![b'x'; 64 * 1024];
+    let mut sent = 0usize;
+    let mut w = &s;
+    while sent < 64 << 20 {
+        match w.write(&chunk) {
+            Ok(n) => sent += n,
+            Err(_) => break,
+        }
+    }
+    assert!(sent < 64 << 20, "the daemon took a 64 MiB line");
+    eprintln!("the daemon cut the endless line off after {sent} bytes were sent");
+    let (rss1, _) = imupose_e2e::proc::rss_cpu(daemon.child.id()).unwrap();
+    assert!(
+        rss1 < rss0 + 1024,
+        "RSS {rss0} kB -> {rss1} kB after an endless line"
+    );
+    let mut last = reader.next_sample()["seq"].as_u64().unwrap();
+    for _ in 0..50 {
+        let seq = reader.next_sample()["seq"].as_u64().unwrap();
+        assert_eq!(seq, last + 1);
+        last = seq;
+    }
+}

@@ -54,6 +54,11 @@ pub struct Args {
 
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
+    // SIGINT/SIGTERM end the replay as they end `imupose run`: no new frames, the `--out`
+    // CSV holds every frame streamed and is flushed, clients get `bye`, exit 0. Installed
+    // first, so that a signal during the loading and the knee pre-pass is honoured too.
+    let stop = imupose_threespace::emulator::pty::stop_on_signals()
+        .context("installing SIGINT/SIGTERM handlers")?;
     let session = Session::load(&args.session)?;
     let recording = Recording::read_csv(&args.recording)?;
     if recording.truncated_tail {
@@ -132,10 +137,6 @@ pub fn run(args: Args) -> Result<()> {
             s.publish(f);
         }
     };
-    // SIGINT/SIGTERM end the replay as they end `imupose run`: no new frames, the `--out`
-    // CSV holds every frame streamed and is flushed, clients get `bye`, exit 0.
-    let stop = imupose_threespace::emulator::pty::stop_on_signals()
-        .context("installing SIGINT/SIGTERM handlers")?;
     let stopped = |stop: &std::sync::atomic::AtomicBool| stop.load(Ordering::Relaxed);
     'samples: for s in &recording.samples {
         if stopped(stop) {
