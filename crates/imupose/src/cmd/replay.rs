@@ -3,6 +3,7 @@
 use std::io::Write;
 use std::ops::ControlFlow;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -69,6 +70,11 @@ impl Args {
 
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
+    // SIGINT/SIGTERM end the replay as they end `imupose run`: no new frames, the `--out`
+    // CSV holds every frame streamed and is flushed, clients get `bye`, exit 0. Installed
+    // first, so that a signal during the loading and the knee pre-pass is honoured too.
+    let stop = imupose_threespace::emulator::pty::stop_on_signals()
+        .context("installing SIGINT/SIGTERM handlers")?;
     let session = Session::load(&args.session)?;
     let recording = Recording::read_csv(&args.recording)?;
     if recording.truncated_tail {
@@ -133,22 +139,41 @@ pub fn run(args: Args) -> Result<()> {
             s.publish(f);
         }
     };
+    let stopped = |stop: &std::sync::atomic::AtomicBool| stop.load(Ordering::Relaxed);
     let mut go = |f: &JointFrame| {
         emit(f, &mut server);
-        ControlFlow::Continue(())
+        if stopped(stop) {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
     };
     if args.realtime {
-        for s in &recording.samples {
-            let due = Duration::from_secs_f64((s.time_s - t0).max(0.0));
-            if let Some(wait) = due.checked_sub(start.elapsed()) {
-                std::thread::sleep(wait);
+        'samples: for s in &recording.samples {
+            if stopped(stop) {
+                break;
             }
-            let _ = drive(&mut runner, std::slice::from_ref(s), |_| {}, &mut go);
+            let due = Duration::from_secs_f64((s.time_s - t0).max(0.0));
+            // Sleep in slices of at most 20 ms so that a signal is acted on promptly.
+            while let Some(wait) = due.checked_sub(start.elapsed()) {
+                if stopped(stop) {
+                    break 'samples;
+                }
+                std::thread::sleep(wait.min(Duration::from_millis(20)));
+            }
+            if drive(&mut runner, std::slice::from_ref(s), |_| {}, &mut go).is_break() {
+                break;
+            }
         }
     } else {
         let _ = drive(&mut runner, &recording.samples, |_| {}, &mut go);
     }
-    let _ = drive_end(&mut runner, &mut go);
+    let interrupted = stopped(stop);
+    if interrupted {
+        eprintln!("imupose: signal received: stopping the replay");
+    } else {
+        let _ = drive_end(&mut runner, &mut go);
+    }
     let elapsed = start.elapsed();
     if let Some(e) = write_err {
         return Err(e).with_context(|| format!("{}: write failed", args.out.display()));
@@ -156,7 +181,17 @@ pub fn run(args: Args) -> Result<()> {
     writer
         .finish()
         .with_context(|| format!("{}: write failed", args.out.display()))?
-        .flush()?;
+        .flush()
+        .with_context(|| format!("{}: write failed", args.out.display()))?;
+    // Clients get `bye` once every frame is written out.
+    drop(server);
+    if interrupted {
+        println!(
+            "interrupted: wrote the {} frames estimated so far ({:.1} s of the recording)",
+            stats.n,
+            stats.n as f64 / 200.0
+        );
+    }
     println!(
         "wrote {} frames (200 Hz, {:.1} s) to {} in {:.3} s",
         stats.n,

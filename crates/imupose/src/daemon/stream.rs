@@ -152,6 +152,12 @@ impl Warner {
     pub fn warn(&self, message: &str) {
         let _ = self.tx.send(message.to_string());
     }
+
+    /// True while the stream's hub task runs (it owns the receiving end): the daemon's
+    /// watchdog uses it to tell a live network thread from a dead one.
+    pub fn is_connected(&self) -> bool {
+        !self.tx.is_closed()
+    }
 }
 
 /// The running stream server (its own thread with a tokio current-thread runtime).
@@ -482,6 +488,7 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
             "samples": st.record_written.load(Relaxed),
             "dropped": st.record_dropped.load(Relaxed),
             "errors": st.record_errors.load(Relaxed),
+            "error": st.record_error.lock().map(|e| e.clone()).unwrap_or(None),
         },
     });
     format!("{v}\n")
@@ -656,6 +663,13 @@ async fn refuse(mut sock: TcpStream, max: usize) {
     let _ = sock.shutdown().await;
 }
 
+/// Parses one client request line (`{"rate_hz": N}`, docs/stream.md; surrounding ASCII
+/// whitespace and the `\n` are ignored): the decimation of the 200 Hz base rate (1 to 200),
+/// or the message of the `error` reply. Public for the fuzz target; the stream calls it.
+pub fn parse_request_line(line: &[u8]) -> Result<u32, String> {
+    parse_control(line)
+}
+
 /// Parses a client's control line: `{"rate_hz": N}`. Returns the decimation or an error.
 fn parse_control(line: &[u8]) -> Result<u32, String> {
     let v: serde_json::Value =
@@ -822,11 +836,14 @@ fn error_line(msg: &str) -> String {
 
 /// Reads one line of at most 4 KiB (longer lines are an error: clients send tiny ones).
 /// Cancel-safe: bytes read before a cancellation stay in `line` and the next call goes on.
+/// Bounded: a line without end stops being buffered after 4 KiB (+1 byte).
 async fn read_line_limited<R: tokio::io::AsyncBufRead + Unpin>(
     rd: &mut R,
     line: &mut Vec<u8>,
 ) -> std::io::Result<usize> {
-    let n = rd.read_until(b'\n', line).await?;
+    use tokio::io::AsyncReadExt as _;
+    let room = (4097 - line.len().min(4097)) as u64;
+    let n = rd.take(room).read_until(b'\n', line).await?;
     if line.len() > 4096 {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidData,
