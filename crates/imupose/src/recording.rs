@@ -557,6 +557,7 @@ mod tests {
             accelerations_deg_s2: [0.0; 7],
             sensor_fresh: [true; 3],
             joint_fresh: [true; 3],
+            joint_valid: [true; 3],
             settled: true,
         };
         out.write(&f).unwrap();
