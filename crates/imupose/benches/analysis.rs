@@ -7,7 +7,7 @@ use imupose::analysis::data::{PlacementSource, load_dir};
 use imupose::analysis::sensitivity::{N_PARAMS, session_sensitivity};
 use imupose::analysis::tune::Objective;
 use imupose_model::filters::Tuning;
-use imupose_model::sim::{SimConfig, SimSession};
+use imupose_sim::{SimConfig, SimSession};
 
 fn main() {
     divan::main();

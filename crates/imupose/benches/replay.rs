@@ -5,7 +5,7 @@ use imupose::recording::Recording;
 use imupose::replay::{estimate, pipeline_config};
 use imupose::session::Session;
 use imupose_model::filters::Tuning;
-use imupose_model::sim::{SimConfig, SimSession};
+use imupose_sim::{SimConfig, SimSession};
 
 fn main() {
     divan::main();

@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow};
 use imupose_model::calibration::{SensorCalibration, calibrate};
 use imupose_model::filters::Tuning;
-use imupose_model::sim::RawSample;
+use imupose_model::calibration::RawSample;
 use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Pipeline, PipelineConfig};
 use serde::Deserialize;

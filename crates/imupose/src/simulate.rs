@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use imupose_model::anthropometrics::Sex;
 use imupose_model::kinematics::matrix_to_quat;
-use imupose_model::sim::{RawSample, SimConfig, SimSession};
+use imupose_sim::{RawSample, SimConfig, SimSession};
 use imupose_pipeline::types::{ImuSample, SensorId};
 
 use crate::recording::{AngleWriter, Recording};

@@ -19,7 +19,7 @@ use imupose::replay::{estimate, load_tuning, pipeline_config};
 use imupose_model::anthropometrics::back_sensor_position;
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::Side;
-use imupose_model::sim::{SimConfig, SimSession};
+use imupose_sim::{SimConfig, SimSession};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_imupose"))

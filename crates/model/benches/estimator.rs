@@ -3,7 +3,7 @@
 
 use imupose_model::filters::{FilterChain, Measurement, Tuning};
 use imupose_model::kinematics::sensor_signals;
-use imupose_model::sim::{SimConfig, SimSession};
+use imupose_sim::{SimConfig, SimSession};
 
 fn main() {
     divan::main();

@@ -128,6 +128,17 @@ pub fn nominal_positions(m: &BodyMeasures, side: Side) -> [Vector3<f64>; 3] {
     ]
 }
 
+/// Orientation offset of a sensor in its segment frame: roll about +z (long axis), pitch
+/// about +x (anterior), yaw about +y (medio-lateral), all rad, applied as
+/// `Rz(roll)·Rx(pitch)·Ry(yaw)·R`.
+pub fn offset_rotation(r: &Matrix3<f64>, roll: f64, pitch: f64, yaw: f64) -> Matrix3<f64> {
+    use nalgebra::Rotation3;
+    let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), roll);
+    let rx = Rotation3::from_axis_angle(&Vector3::x_axis(), pitch);
+    let ry = Rotation3::from_axis_angle(&Vector3::y_axis(), yaw);
+    (rz * rx * ry).into_inner() * r
+}
+
 /// The leg model with nominal placement for `measures`.
 pub fn nominal_model(m: &BodyMeasures, side: Side) -> LegModel {
     let p = nominal_positions(m, side);

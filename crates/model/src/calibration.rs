@@ -8,7 +8,19 @@
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
-use crate::sim::RawSample;
+/// One raw sample of one sensor (0 = tibia, 1 = thigh, 2 = back): the calibration
+/// protocol's input (and the simulator's output).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RawSample {
+    /// Sensor index: 0 tibia, 1 thigh, 2 back.
+    pub sensor: usize,
+    /// Time, s.
+    pub time_s: f64,
+    /// Angular velocity, rad/s, sensor frame.
+    pub gyro: [f64; 3],
+    /// Specific force, m/s², sensor frame.
+    pub accel: [f64; 3],
+}
 
 /// Why a calibration recording could not be used.
 #[derive(Clone, Debug, PartialEq)]
@@ -206,33 +218,6 @@ pub fn calibrate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kinematics::sensor_poses;
-    use crate::sim::{SimConfig, SimSession};
-
-    fn angle_between(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
-        Rotation3::from_matrix_unchecked(a.transpose() * b)
-            .angle()
-            .to_degrees()
-    }
-
-    #[test]
-    fn recovers_on_body_orientation_from_the_simulated_protocol() {
-        for seed in [3, 4] {
-            let s = SimSession::generate(&SimConfig {
-                seed,
-                ..SimConfig::default()
-            });
-            let cal = calibrate(&s.calibration, &s.table_rotation).unwrap();
-            let q = s.joint_state_at(0.0).q;
-            let truth = sensor_poses(&s.model, &q);
-            for k in 0..3 {
-                let err = angle_between(&cal[k].world_from_sensor, &truth[k].0);
-                // 1% scale and cross-axis errors over ~2–3 rad of hand motion: ~1–2° heading.
-                assert!(err < 3.0, "seed {seed} sensor {k}: {err:.2}°");
-                assert!(cal[k].table_s > 1.5, "{}", cal[k].table_s);
-            }
-        }
-    }
 
     #[test]
     fn rodrigues_is_a_rotation_and_exact_for_constant_rate() {

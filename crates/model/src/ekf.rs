@@ -9,8 +9,10 @@ use nalgebra::{SMatrix, SVector};
 /// Fixed estimator time step, s (200 Hz).
 pub const DT: f64 = 0.005;
 
-/// χ² quantiles at 0.999 for 1..=7 degrees of freedom: the innovation gate.
-pub const CHI2_999: [f64; 8] = [0.0, 10.828, 13.816, 16.266, 18.467, 20.515, 22.458, 24.322];
+/// χ² quantiles at 0.999 for 1..=8 degrees of freedom: the innovation gate.
+pub const CHI2_999: [f64; 9] = [
+    0.0, 10.828, 13.816, 16.266, 18.467, 20.515, 22.458, 24.322, 26.124,
+];
 
 /// A filter over `NX / 3` joints.
 #[derive(Clone, Copy, Debug)]

@@ -2,6 +2,15 @@
 //! sensor, q₄, the ankle posterior as fixed input) and hip (back sensor plus the virtual
 //! yaw sensor, q₅..q₇, ankle and knee posteriors as fixed inputs).
 //!
+//! The knee filter can also carry the knee's two secondary rotations (Grood–Suntay tibial
+//! internal rotation and adduction, [`crate::kinematics::knee_secondary_axes`]) as states,
+//! so that the thigh's orientation, and with it the hip angles, follow the thigh sensor
+//! instead of a hinge model ([`KneeModel::Secondary`], docs/estimator.md). Their prior is a
+//! pseudo-measurement per step: tibial rotation `≈ k_IR · g(θ)` (Walker-shaped coupling to
+//! flexion, `g(0) = 0`, `g(90°) = 1`) and adduction `≈ 0`, each with a standard deviation
+//! `σ` that the filter accumulates over a time constant `τ` (per-step noise `σ·√(τ/Δt)`),
+//! and physiological bounds.
+//!
 //! Joint coordinates are those of [`crate::kinematics`] (rad); limits are anatomical
 //! (§1.4) converted with the signs `s_i`. Nothing here allocates.
 
@@ -10,7 +19,7 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use crate::ekf::{CHI2_999, DT, Ekf, UpdateOutcome};
 use crate::kinematics::{
     FrameState, JointState, LegModel, N_JOINTS, SIGNS, pelvis_frame, pelvis_heading, shank_frame,
-    thigh_frame,
+    thigh_frame, thigh_frame_gs,
 };
 
 /// Noise parameters of the three filters (algorithm.md §4.2, §4.3, §4.7).
@@ -29,7 +38,44 @@ pub struct Tuning {
     pub p0_sigma: [f64; 3],
     /// Consecutive gated updates after which a filter accepts the measurement anyway.
     pub max_rejects: u32,
+    /// How the knee filter represents the knee.
+    pub knee_model: KneeModel,
+    /// Process-noise density of the knee's secondary rotations, rad/s^2.5.
+    pub sigma_jerk_knee2: f64,
+    /// Prior of the secondary rotations around their coupling curve: standard deviation
+    /// (IR, Add), rad.
+    pub knee2_prior_sigma: [f64; 2],
+    /// Time constant over which the prior accumulates, s.
+    pub knee2_prior_tau: f64,
+    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR).
+    pub knee_ir_gain: f64,
 }
+
+/// The knee the knee filter estimates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KneeModel {
+    /// One degree of freedom: flexion about the model's knee axis (algorithm.md §1).
+    Hinge,
+    /// Flexion plus tibial internal rotation and adduction as states.
+    Secondary,
+}
+
+/// Angular scale of the Walker-shaped coupling `g(θ) = (1 − e^(−θ/s)) / (1 − e^(−90°/s))`,
+/// rad (s = 40° reproduces Walker et al. 1988: ≈9° at 30°, ≈13° at 60°, 15° at 90°).
+pub const COUPLING_SCALE: f64 = 40.0 * std::f64::consts::PI / 180.0;
+
+/// Walker-shaped coupling of tibial rotation to knee flexion `theta` (rad), normalised to
+/// 1 at 90°, and 0 for θ ≤ 0.
+#[inline]
+pub fn coupling(theta: f64) -> f64 {
+    let th = theta.max(0.0);
+    (1.0 - (-th / COUPLING_SCALE).exp())
+        / (1.0 - (-std::f64::consts::FRAC_PI_2 / COUPLING_SCALE).exp())
+}
+
+/// Bounds of the secondary knee rotations (tibial IR, adduction), degrees
+/// (knee-kinematics.md: IR 5–20° by 90°, Add rarely beyond ±6°).
+pub const KNEE2_LIMITS_DEG: [(f64, f64); 2] = [(-10.0, 25.0), (-8.0, 8.0)];
 
 impl Default for Tuning {
     fn default() -> Self {
@@ -40,6 +86,11 @@ impl Default for Tuning {
             sigma_yaw: 0.15,
             p0_sigma: [0.1, 0.5, 5.0],
             max_rejects: 20,
+            knee_model: KneeModel::Secondary,
+            sigma_jerk_knee2: 10.0,
+            knee2_prior_sigma: [3.0f64.to_radians(), 3.0f64.to_radians()],
+            knee2_prior_tau: 1.0,
+            knee_ir_gain: 15.0f64.to_radians(),
         }
     }
 }
@@ -92,8 +143,10 @@ pub struct FilterChain {
     model: LegModel,
     tuning: Tuning,
     limits: [(f64, f64); N_JOINTS],
+    limits_knee3: [(f64, f64); 3],
     ankle: Ekf<9>,
     knee: Ekf<3>,
+    knee3: Ekf<9>,
     hip: Ekf<9>,
 }
 
@@ -167,8 +220,30 @@ impl FilterChain {
             model,
             tuning,
             limits: joint_limits(),
+            limits_knee3: {
+                let l = joint_limits();
+                let d = |v: (f64, f64)| (v.0.to_radians(), v.1.to_radians());
+                [l[3], d(KNEE2_LIMITS_DEG[0]), d(KNEE2_LIMITS_DEG[1])]
+            },
             ankle: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[0]; 3], DT),
             knee: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[1]], DT),
+            knee3: {
+                let mut e = Ekf::new(
+                    SVector::zeros(),
+                    p0,
+                    &[
+                        tuning.sigma_jerk[1],
+                        tuning.sigma_jerk_knee2,
+                        tuning.sigma_jerk_knee2,
+                    ],
+                    DT,
+                );
+                for j in 1..3 {
+                    let s = tuning.knee2_prior_sigma[j - 1];
+                    e.p[(3 * j, 3 * j)] = s * s;
+                }
+                e
+            },
             hip: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], DT),
         }
     }
@@ -198,6 +273,12 @@ impl FilterChain {
             self.hip.x[3 * j] = q[4 + j];
         }
         self.knee.x[0] = q[3];
+        self.knee3.x[0] = q[3];
+        self.knee3.x[3] = self.tuning.knee_ir_gain * coupling(-q[3]);
+    }
+
+    fn secondary(&self) -> bool {
+        self.tuning.knee_model == KneeModel::Secondary
     }
 
     /// Current estimate: joint coordinates, rates and accelerations.
@@ -211,9 +292,19 @@ impl FilterChain {
             s.qd[4 + j] = self.hip.x[3 * j + 1];
             s.qdd[4 + j] = self.hip.x[3 * j + 2];
         }
-        s.q[3] = self.knee.x[0];
-        s.qd[3] = self.knee.x[1];
-        s.qdd[3] = self.knee.x[2];
+        if self.secondary() {
+            let k = &self.knee3.x;
+            s.q[3] = k[0];
+            s.qd[3] = k[1];
+            s.qdd[3] = k[2];
+            s.knee2 = [k[3], k[6]];
+            s.knee2d = [k[4], k[7]];
+            s.knee2dd = [k[5], k[8]];
+        } else {
+            s.q[3] = self.knee.x[0];
+            s.qd[3] = self.knee.x[1];
+            s.qdd[3] = self.knee.x[2];
+        }
         s
     }
 
@@ -265,29 +356,77 @@ impl FilterChain {
         let shank = shank_frame(side, &q, &qd, &qdd);
 
         // Knee.
-        self.knee.predict();
-        if m.fresh[1] {
-            let h = |x: &SVector<f64, 3>| {
-                signals6(
-                    &thigh_frame(&model, &shank, x[0], x[1], x[2]),
-                    &model.mounts[1],
-                )
-            };
-            let hx = h(&self.knee.x);
-            let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
-            let jac = jacobian(&self.knee.x, &hx, h);
-            let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
-            let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
-            Self::record(out, &mut report, 1);
-        }
-        report.clamped[1] = Self::clamp(&mut self.knee, &self.limits[3..4]);
-        let thigh = thigh_frame(
-            &model,
-            &shank,
-            self.knee.x[0],
-            self.knee.x[1],
-            self.knee.x[2],
-        );
+        let thigh = if self.secondary() {
+            self.knee3.predict();
+            if m.fresh[1] {
+                let gain = t.knee_ir_gain;
+                let h = |x: &SVector<f64, 9>| {
+                    let (q, qd, qdd) = split3(x);
+                    let f = thigh_frame_gs(
+                        &model,
+                        &shank,
+                        [q[0], qd[0], qdd[0]],
+                        [[q[1], qd[1], qdd[1]], [q[2], qd[2], qdd[2]]],
+                    );
+                    let s = signals6(&f, &model.mounts[1]);
+                    SVector::<f64, 8>::from_column_slice(&[
+                        s[0],
+                        s[1],
+                        s[2],
+                        s[3],
+                        s[4],
+                        s[5],
+                        q[1] - gain * coupling(-q[0]),
+                        q[2],
+                    ])
+                };
+                let hx = h(&self.knee3.x);
+                let g = &m.gyro[1];
+                let a = &m.accel[1];
+                let nu =
+                    SVector::<f64, 8>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0, 0.0])
+                        - hx;
+                let jac = jacobian(&self.knee3.x, &hx, h);
+                let per_step = (t.knee2_prior_tau / DT).max(1.0).sqrt();
+                let mut r = r_diag::<8>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
+                r[6] = (t.knee2_prior_sigma[0] * per_step).powi(2);
+                r[7] = (t.knee2_prior_sigma[1] * per_step).powi(2);
+                let out = self.knee3.update(&nu, &jac, &r, CHI2_999[8], t.max_rejects);
+                Self::record(out, &mut report, 1);
+            }
+            report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3);
+            let (q, qd, qdd) = split3(&self.knee3.x);
+            thigh_frame_gs(
+                &model,
+                &shank,
+                [q[0], qd[0], qdd[0]],
+                [[q[1], qd[1], qdd[1]], [q[2], qd[2], qdd[2]]],
+            )
+        } else {
+            self.knee.predict();
+            if m.fresh[1] {
+                let h = |x: &SVector<f64, 3>| {
+                    signals6(
+                        &thigh_frame(&model, &shank, x[0], x[1], x[2]),
+                        &model.mounts[1],
+                    )
+                };
+                let hx = h(&self.knee.x);
+                let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
+                let jac = jacobian(&self.knee.x, &hx, h);
+                let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
+                let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
+                Self::record(out, &mut report, 1);
+            }
+            report.clamped[1] = Self::clamp(&mut self.knee, &self.limits[3..4]);
+            thigh_frame(
+                &model,
+                &shank,
+                self.knee.x[0],
+                self.knee.x[1],
+                self.knee.x[2],
+            )
+        };
 
         // Hip, with the virtual yaw sensor: pelvis heading → 0.
         self.hip.predict();

@@ -123,6 +123,20 @@ pub const LEFT_AXES: [Axis; N_JOINTS] = [
     Axis::new(2, 1),
 ];
 
+/// Axes of the knee's secondary rotations, in the shank frame at the knee, applied before
+/// flexion (foot-up order of Grood & Suntay 1983: tibial axial rotation about the tibia's
+/// long axis, then ab/adduction about the floating axis, then flexion about the femoral
+/// axis): right leg `−z` (coordinate = tibial internal rotation) and `−x` (coordinate =
+/// knee adduction, varus); left leg `+z`, `+x`. So `R_shank←thigh = Rot(−z, IR)·Rot(−x, Add)·
+/// Rot(axis, q₄)`, i.e. `R_thigh←shank = Rot(axis, −q₄)·Rx(Add)·Rz(IR)` for the right leg:
+/// flexion femur-fixed first, internal rotation tibia-fixed last.
+pub fn knee_secondary_axes(side: Side) -> [Axis; 2] {
+    match side {
+        Side::Right => [Axis::new(2, -1), Axis::new(0, -1)],
+        Side::Left => [Axis::new(2, 1), Axis::new(0, 1)],
+    }
+}
+
 /// Joint axes for a leg.
 pub fn axes(side: Side) -> &'static [Axis; N_JOINTS] {
     match side {
@@ -278,7 +292,7 @@ pub struct ChainState {
 }
 
 /// Joint-space state: angles (rad), rates (rad/s), accelerations (rad/s²) in joint
-/// coordinates `q` (module docs).
+/// coordinates `q` (module docs), plus the knee's secondary rotations.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct JointState {
     /// Joint coordinates, rad.
@@ -287,6 +301,13 @@ pub struct JointState {
     pub qd: [f64; N_JOINTS],
     /// Their accelerations, rad/s².
     pub qdd: [f64; N_JOINTS],
+    /// Knee secondary rotations (tibial internal rotation, knee adduction), rad, about
+    /// [`knee_secondary_axes`]; zero for a hinge knee.
+    pub knee2: [f64; 2],
+    /// Their rates, rad/s.
+    pub knee2d: [f64; 2],
+    /// Their accelerations, rad/s².
+    pub knee2dd: [f64; 2],
 }
 
 impl JointState {
@@ -316,10 +337,33 @@ pub fn shank_frame(side: Side, q: &[f64; 3], qd: &[f64; 3], qdd: &[f64; 3]) -> F
         .rotate(a[2], q[2], qd[2], qdd[2])
 }
 
-/// Thigh frame (at the knee) from the shank frame (at the ankle).
+/// Thigh frame (at the knee) from the shank frame (at the ankle), hinge knee.
 #[inline]
 pub fn thigh_frame(model: &LegModel, shank: &FrameState, q: f64, qd: f64, qdd: f64) -> FrameState {
     let at_knee = shank.translate(&model.knee_vector());
+    flex(model, &at_knee, q, qd, qdd)
+}
+
+/// Thigh frame (at the knee) from the shank frame (at the ankle) for a knee with secondary
+/// rotations `s2 = [(IR, rate, accel), (Add, rate, accel)]` (rad, rad/s, rad/s²) about
+/// [`knee_secondary_axes`] before the flexion `q` about the model's knee axis.
+#[inline]
+pub fn thigh_frame_gs(
+    model: &LegModel,
+    shank: &FrameState,
+    q: [f64; 3],
+    s2: [[f64; 3]; 2],
+) -> FrameState {
+    let a = knee_secondary_axes(model.side);
+    let at_knee = shank
+        .translate(&model.knee_vector())
+        .rotate(a[0], s2[0][0], s2[0][1], s2[0][2])
+        .rotate(a[1], s2[1][0], s2[1][1], s2[1][2]);
+    flex(model, &at_knee, q[0], q[1], q[2])
+}
+
+#[inline]
+fn flex(model: &LegModel, at_knee: &FrameState, q: f64, qd: f64, qdd: f64) -> FrameState {
     if model.knee_axis == Vector3::y() {
         at_knee.rotate(axes(model.side)[3], q, qd, qdd)
     } else {
@@ -331,18 +375,37 @@ pub fn thigh_frame(model: &LegModel, shank: &FrameState, q: f64, qd: f64, qdd: f
 /// of the decomposition `R_shank←thigh = Ry(−knee_flexion) · Rx(·) · Rz(·)` of the rotation
 /// about the model's knee axis (interfaces.md §1); exactly `−q4` for the ideal axis.
 pub fn knee_flexion(model: &LegModel, q4: f64) -> f64 {
-    if model.knee_axis == Vector3::y() {
+    knee_flexion_gs(model, q4, [0.0; 2])
+}
+
+/// `R_shank←thigh` for flexion coordinate `q4` and secondary rotations `s2` (rad).
+pub fn knee_rotation(model: &LegModel, q4: f64, s2: [f64; 2]) -> Matrix3<f64> {
+    let r = if model.knee_axis == Vector3::y() {
+        Axis::new(1, 1).rotation(q4)
+    } else {
+        *nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_unchecked(model.knee_axis), q4)
+            .matrix()
+    };
+    if s2 == [0.0; 2] {
+        return r;
+    }
+    let a = knee_secondary_axes(model.side);
+    a[0].rotation(s2[0]) * a[1].rotation(s2[1]) * r
+}
+
+/// The contract's `knee_flexion` (rad) for flexion coordinate `q4` and secondary rotations
+/// `s2` (rad): the first angle of `R_shank←thigh = Ry(−knee_flexion)·Rx(·)·Rz(·)`.
+pub fn knee_flexion_gs(model: &LegModel, q4: f64, s2: [f64; 2]) -> f64 {
+    if model.knee_axis == Vector3::y() && s2 == [0.0; 2] {
         return -q4;
     }
-    let r =
-        nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_unchecked(model.knee_axis), q4);
-    let m = r.matrix();
+    let m = knee_rotation(model, q4, s2);
     -m[(0, 2)].atan2(m[(2, 2)])
 }
 
 /// Contract angles (rad), their rates (rad/s) and accelerations (rad/s²) for a joint state:
-/// `SIGNS · q` for all joints but the knee, whose angle is [`knee_flexion`] (its rate and
-/// acceleration by the chain rule, with derivatives of the map by central differences).
+/// `SIGNS · q` for all joints but the knee, whose angle is [`knee_flexion_gs`] (its rate and
+/// acceleration by the chain rule, with directional central differences of the map).
 pub fn contract_angles(
     model: &LegModel,
     s: &JointState,
@@ -350,18 +413,21 @@ pub fn contract_angles(
     let mut a: [f64; N_JOINTS] = std::array::from_fn(|i| SIGNS[i] * s.q[i]);
     let mut v: [f64; N_JOINTS] = std::array::from_fn(|i| SIGNS[i] * s.qd[i]);
     let mut acc: [f64; N_JOINTS] = std::array::from_fn(|i| SIGNS[i] * s.qdd[i]);
-    if model.knee_axis != Vector3::y() {
+    if model.knee_axis != Vector3::y() || s.knee2 != [0.0; 2] || s.knee2d != [0.0; 2] {
+        let f = |d: [f64; 3], e: f64| {
+            knee_flexion_gs(
+                model,
+                s.q[3] + e * d[0],
+                [s.knee2[0] + e * d[1], s.knee2[1] + e * d[2]],
+            )
+        };
+        let vel = [s.qd[3], s.knee2d[0], s.knee2d[1]];
+        let accel = [s.qdd[3], s.knee2dd[0], s.knee2dd[1]];
         let h = 1e-5;
-        let (k0, kp, km) = (
-            knee_flexion(model, s.q[3]),
-            knee_flexion(model, s.q[3] + h),
-            knee_flexion(model, s.q[3] - h),
-        );
-        let d1 = (kp - km) / (2.0 * h);
-        let d2 = (kp - 2.0 * k0 + km) / (h * h);
+        let (k0, kp, km) = (f(vel, 0.0), f(vel, h), f(vel, -h));
         a[3] = k0;
-        v[3] = d1 * s.qd[3];
-        acc[3] = d1 * s.qdd[3] + d2 * s.qd[3] * s.qd[3];
+        v[3] = (kp - km) / (2.0 * h);
+        acc[3] = (kp - 2.0 * k0 + km) / (h * h) + (f(accel, h) - f(accel, -h)) / (2.0 * h);
     }
     (a, v, acc)
 }
@@ -395,7 +461,15 @@ pub fn chain(model: &LegModel, s: &JointState) -> ChainState {
         &three(&s.qd, 0),
         &three(&s.qdd, 0),
     );
-    let thigh = thigh_frame(model, &shank, s.q[3], s.qd[3], s.qdd[3]);
+    let thigh = thigh_frame_gs(
+        model,
+        &shank,
+        [s.q[3], s.qd[3], s.qdd[3]],
+        [
+            [s.knee2[0], s.knee2d[0], s.knee2dd[0]],
+            [s.knee2[1], s.knee2d[1], s.knee2dd[1]],
+        ],
+    );
     let pelvis = pelvis_frame(
         model,
         &thigh,
@@ -423,11 +497,19 @@ pub fn sensor_signals(model: &LegModel, s: &JointState) -> [ImuSignals; 3] {
 /// World pose of each sensor (orientation `R_W←S` and position, metres): used by the
 /// simulator and the finite-difference tests.
 pub fn sensor_poses(model: &LegModel, q: &[f64; N_JOINTS]) -> [(Matrix3<f64>, Vector3<f64>); 3] {
-    let s = JointState {
-        q: *q,
-        ..Default::default()
-    };
-    let c = chain(model, &s);
+    sensor_poses_of(
+        model,
+        &JointState {
+            q: *q,
+            ..Default::default()
+        },
+    )
+}
+
+/// World pose of each sensor (orientation `R_W←S` and position, metres) for a joint state
+/// (secondary knee rotations included).
+pub fn sensor_poses_of(model: &LegModel, s: &JointState) -> [(Matrix3<f64>, Vector3<f64>); 3] {
+    let c = chain(model, s);
     let pose = |f: &FrameState, m: &Mount| {
         (
             f.rotation * m.rotation,

@@ -3,7 +3,9 @@
 //! - [`kinematics`]: the 7-DoF leg chain and the sensor signals it predicts;
 //! - [`ekf`], [`filters`]: the filter and the ankle → knee → hip chain;
 //! - [`anthropometrics`]: body measures from height, nominal sensor placement;
-//! - [`sim`]: synthetic single-leg-squat sessions.
+//! - [`calibration`], [`hinge`]: the calibration protocol and the knee-axis identification.
+//!
+//! The simulator lives in the `imupose-sim` crate.
 
 pub mod anthropometrics;
 pub mod calibration;
@@ -11,4 +13,3 @@ pub mod ekf;
 pub mod filters;
 pub mod hinge;
 pub mod kinematics;
-pub mod sim;

@@ -1,10 +1,13 @@
 //! `imupose evaluate`: accuracy on fresh simulated sessions, per angle, for the three ways
 //! of placing the sensors (true placement given, calibration protocol, nominal placement).
+//! By default the sessions are drawn from the simulator family (`SimConfig::family`, a knee
+//! with coupled secondary rotations, docs/simulator.md) on seeds held out from development
+//! (5000 on; odd seeds left leg).
 
 use anyhow::{Result, bail};
-use imupose_model::filters::Tuning;
+use imupose_model::filters::{KneeModel, Tuning};
 use imupose_model::kinematics::Side;
-use imupose_model::sim::{SimConfig, SimSession};
+use imupose_sim::{SimConfig, SimSession};
 use imupose_pipeline::types::ANGLE_NAMES;
 
 use crate::recording::{AngleTable, rms_errors};
@@ -15,18 +18,27 @@ use crate::simulate::to_samples;
 /// Arguments of `imupose evaluate`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// First seed.
-    #[arg(long, default_value_t = 1000)]
+    /// First seed (5000 on are held out from development; 1000–1099 were used for it).
+    #[arg(long, default_value_t = 5000)]
     pub first_seed: u64,
     /// Number of sessions (seeds first_seed..first_seed+n; odd seeds use the left leg).
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 20)]
     pub sessions: u64,
     /// Filter tuning file.
     #[arg(long)]
     pub tuning: Option<std::path::PathBuf>,
-    /// Soft-tissue artefact, degrees at 90° knee flexion.
-    #[arg(long, default_value_t = 0.0)]
-    pub soft_tissue_deg: f64,
+    /// Soft-tissue artefact on all three sensors, degrees at 90° knee flexion (default: the
+    /// family's per-subject draw; 0 with --hinge-sim).
+    #[arg(long)]
+    pub soft_tissue_deg: Option<f64>,
+    /// Simulate the previous family instead: ideal hinge knee (or the --knee-axis-* flags),
+    /// height 1.72 m, no soft-tissue artefact.
+    #[arg(long)]
+    pub hinge_sim: bool,
+    /// Ablation: the knee filter estimates flexion only (a hinge), not the secondary
+    /// rotations.
+    #[arg(long)]
+    pub hinge_filter: bool,
     /// EvalOptions: do not remove gyro biases measured during still windows.
     #[arg(long)]
     pub no_bias: bool,
@@ -67,13 +79,16 @@ pub struct EvalOptions {
     pub sim_knee_axis: [f64; 2],
     /// Nominal mode with the daemon's online knee-axis headings.
     pub online_knee: bool,
+    /// Simulate the hinge-knee family (`SimConfig::default`) instead of `SimConfig::family`.
+    pub hinge_sim: bool,
+    /// Override of the soft-tissue artefact (all sensors), rad at 90° flexion.
+    pub soft_tissue: Option<f64>,
 }
 
 /// Mean RMS error per angle (degrees) for each mode over the sessions.
 pub fn evaluate(
     seeds: impl Iterator<Item = u64>,
     tuning: Tuning,
-    soft_tissue: f64,
     ablation: EvalOptions,
 ) -> Result<[[f64; 7]; 3]> {
     let mut sums = [[0.0; 7]; 3];
@@ -84,14 +99,21 @@ pub fn evaluate(
         } else {
             Side::Right
         };
-        let sim = SimSession::generate(&SimConfig {
-            seed,
-            side,
-            soft_tissue,
-            knee_axis_tilt: ablation.sim_knee_axis[0],
-            knee_axis_turn: ablation.sim_knee_axis[1],
-            ..SimConfig::default()
-        });
+        let mut cfg = if ablation.hinge_sim {
+            SimConfig {
+                seed,
+                side,
+                knee_axis_tilt: ablation.sim_knee_axis[0],
+                knee_axis_turn: ablation.sim_knee_axis[1],
+                ..SimConfig::default()
+            }
+        } else {
+            SimConfig::family(seed, side)
+        };
+        if let Some(st) = ablation.soft_tissue {
+            cfg.soft_tissue = [st; 3];
+        }
+        let sim = SimSession::generate(&cfg);
         let dir = std::env::temp_dir();
         let text_true = crate::simulate::session_text(&sim, true);
         let text_min = crate::simulate::session_text(&sim, false);
@@ -154,16 +176,21 @@ pub fn evaluate(
 
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
-    let tuning = match &args.tuning {
+    let mut tuning = match &args.tuning {
         Some(p) => crate::replay::load_tuning(p)?,
         None => Tuning::default(),
     };
+    if args.hinge_filter {
+        tuning.knee_model = KneeModel::Hinge;
+    }
     let ablation = EvalOptions {
         no_bias: args.no_bias,
         no_tilt: args.no_tilt,
         no_knee_axis: args.no_knee_axis,
         knee_axis: !args.ideal_knee,
         online_knee: args.online_knee,
+        hinge_sim: args.hinge_sim,
+        soft_tissue: args.soft_tissue_deg.map(f64::to_radians),
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),
             args.knee_axis_turn_deg.to_radians(),
@@ -172,12 +199,16 @@ pub fn run(args: Args) -> Result<()> {
     let res = evaluate(
         args.first_seed..args.first_seed + args.sessions,
         tuning,
-        args.soft_tissue_deg.to_radians(),
         ablation,
     )?;
     println!(
-        "mean RMS error (deg) over {} simulated sessions, seeds {}..{}",
+        "mean RMS error (deg) over {} simulated sessions ({}), seeds {}..{}",
         args.sessions,
+        if args.hinge_sim {
+            "hinge-knee simulator"
+        } else {
+            "simulator family"
+        },
         args.first_seed,
         args.first_seed + args.sessions - 1
     );

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use imupose_model::anthropometrics::Sex;
 use imupose_model::kinematics::Side;
-use imupose_model::sim::{Misplacement, SensorErrors, SimConfig, SimSession};
+use imupose_sim::{Misplacement, SensorErrors, SimConfig, SimSession};
 
 /// Arguments of `imupose simulate`.
 #[derive(clap::Args, Debug)]
@@ -46,6 +46,11 @@ pub struct Args {
     /// Fraction of samples dropped.
     #[arg(long, default_value_t = 0.01)]
     pub drop_rate: f64,
+    /// Draw the subject from the simulator family (docs/simulator.md: height, sex, a knee
+    /// with coupled secondary rotations and an oblique axis, soft-tissue artefact);
+    /// replaces --height, --sex, --soft-tissue-deg and the knee-axis flags.
+    #[arg(long)]
+    pub family: bool,
 }
 
 /// Builds the simulator configuration from the arguments.
@@ -85,6 +90,15 @@ pub fn config(a: &Args) -> Result<SimConfig> {
             "--drop-rate must be in [0, 0.5), --squats in 1..=1000, --soft-tissue-deg in [0, 20]"
         );
     }
+    if a.family {
+        return Ok(SimConfig {
+            misplacement,
+            errors,
+            squats: a.squats,
+            drop_rate: a.drop_rate,
+            ..SimConfig::family(a.seed, side)
+        });
+    }
     Ok(SimConfig {
         seed: a.seed,
         side,
@@ -92,7 +106,7 @@ pub fn config(a: &Args) -> Result<SimConfig> {
         sex,
         misplacement,
         errors,
-        soft_tissue: a.soft_tissue_deg.to_radians(),
+        soft_tissue: [a.soft_tissue_deg.to_radians(); 3],
         squats: a.squats,
         drop_rate: a.drop_rate,
         knee_axis_tilt: a.knee_axis_tilt_deg.to_radians(),

@@ -1,7 +1,6 @@
 use super::*;
 use crate::anthropometrics::{BodyMeasures, Sex, nominal_model};
 use crate::kinematics::{Side, sensor_signals};
-use crate::sim::{Misplacement, SensorErrors, SimConfig, SimSession};
 
 #[test]
 fn static_pose_recovers_tilts() {
@@ -18,77 +17,6 @@ fn static_pose_recovers_tilts() {
             q[i],
             js.q[i]
         );
-    }
-}
-
-/// Runs the chain on exact signals at 200 Hz from a noise-free session and returns RMS
-/// error per angle, degrees.
-fn rms_on_exact_signals(side: Side, knee_axis_tilt: f64) -> [f64; 7] {
-    let cfg = SimConfig {
-        side,
-        errors: SensorErrors::IDEAL,
-        misplacement: Misplacement::NONE,
-        knee_axis_tilt,
-        knee_axis_turn: 0.5 * knee_axis_tilt,
-        ..SimConfig::default()
-    };
-    let s = SimSession::generate(&cfg);
-    // The virtual yaw sensor assumes a pelvis that does not turn, which the simulated
-    // motion does not obey exactly; switch it off to test tracking alone.
-    let tuning = Tuning {
-        sigma_yaw: 10.0,
-        ..Tuning::default()
-    };
-    let mut f = FilterChain::new(s.model, tuning);
-    // Rotations about the vertical are unobservable at rest: start from the true pose.
-    f.reset(&s.joint_state_at(0.0).q);
-    let mut sum = [0.0; 7];
-    let mut n = 0.0;
-    for (i, (t, truth)) in s.truth.iter().enumerate() {
-        let mut m = Measurement {
-            gyro: [Vector3::zeros(); 3],
-            accel: [Vector3::zeros(); 3],
-            fresh: [true; 3],
-        };
-        for k in 0..3 {
-            let (g, a) = exact(&s, k, *t);
-            m.gyro[k] = g;
-            m.accel[k] = a;
-        }
-        f.step(&m);
-        if i > 100 {
-            let est = crate::kinematics::contract_angles(&s.model, &f.state()).0;
-            for j in 0..7 {
-                sum[j] += (est[j] - truth[j]).powi(2);
-            }
-            n += 1.0;
-        }
-    }
-    sum.map(|v| (v / n).sqrt().to_degrees())
-}
-
-fn exact(s: &SimSession, k: usize, t: f64) -> (Vector3<f64>, Vector3<f64>) {
-    let js = s.joint_state_at(t);
-    let sig = sensor_signals(&s.model, &js)[k];
-    (sig.gyro, sig.accel)
-}
-
-#[test]
-fn chain_tracks_exact_signals_closely_on_both_legs() {
-    for (side, tilt) in [
-        (Side::Right, 0.0),
-        (Side::Left, 0.0),
-        (Side::Right, 0.15),
-        (Side::Left, -0.15),
-    ] {
-        let rms = rms_on_exact_signals(side, tilt);
-        for (j, r) in rms.iter().enumerate() {
-            assert!(
-                *r < // rotations about the vertical are gyro-only (yaw sensor off here)
-                if j == 0 || j == 6 { 0.4 } else { 0.2 },
-                "{side:?} angle {j}: rms {r:.3}° ({rms:?})"
-            );
-        }
     }
 }
 

@@ -5,10 +5,10 @@ use rand::{RngExt, SeedableRng, rngs::StdRng};
 fn golden() -> serde_json::Value {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
-        "/../../../shared/docs/kinematics-golden.json"
+        "/tests/data/kinematics-golden.json"
     );
-    let text =
-        std::fs::read_to_string(path).expect("shared/docs/kinematics-golden.json beside the repo");
+    // Vendored copy of ../shared/docs/kinematics-golden.json.
+    let text = std::fs::read_to_string(path).expect("tests/data/kinematics-golden.json");
     serde_json::from_str(&text).unwrap()
 }
 
@@ -161,7 +161,12 @@ fn signals_match_finite_differences_of_forward_kinematics() {
             poses(2.0 * h),
             poses(-2.0 * h),
         );
-        let sig = sensor_signals(&model, &JointState { q: q0, qd, qdd });
+        let sig = sensor_signals(&model, &JointState {
+                q: q0,
+                qd,
+                qdd,
+                ..Default::default()
+            });
         for k in 0..3 {
             let r = p0[k].0;
             let d1 = |a: &Matrix3<f64>, b: &Matrix3<f64>, step: f64| (a - b) / (2.0 * step);
@@ -330,6 +335,7 @@ fn knee_flexion_of_an_oblique_axis_is_the_first_decomposition_angle() {
         q: [0.1; 7],
         qd: [0.2; 7],
         qdd: [0.3; 7],
+        ..Default::default()
     };
     let (a, v, acc) = contract_angles(&model, &s);
     assert_eq!((a[3], v[3], acc[3]), (-0.1, -0.2, -0.3));

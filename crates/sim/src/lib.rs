@@ -1,7 +1,14 @@
 //! Synthetic single-leg-squat sessions (algorithm.md §9): smooth (C²) joint motion, ideal
-//! sensor signals from the model with a "true" body and misplaced sensors, MEMS sensor
-//! errors, irregular ~90 Hz sample times with drops, and a calibration recording made as
-//! the protocol (§6) prescribes. Deterministic for a given seed.
+//! sensor signals from a "true" body and misplaced sensors, MEMS sensor errors, irregular
+//! ~90 Hz sample times with drops, and a calibration recording made as the protocol (§6)
+//! prescribes. Deterministic for a given seed.
+//!
+//! The knee is not a hinge: [`KneeCoupling`] drives tibial internal rotation and
+//! ab/adduction as smooth functions of flexion (screw-home), about an oblique flexion axis,
+//! in Grood–Suntay order (`imupose_model::kinematics::knee_secondary_axes`); the truth is
+//! converted to the contract's angles exactly (knee flexion = first angle of
+//! `R_shank←thigh = Ry(−flex)·Rx·Rz`). [`SimConfig::family`] draws a subject (height, knee
+//! curve shape, axis, posture, soft-tissue artefact) from the ranges of docs/simulator.md.
 //!
 //! Angles are in radians inside; every public field states its unit.
 
@@ -9,21 +16,12 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
 
-use crate::anthropometrics::{BodyMeasures, Sex, nominal_model};
-use crate::kinematics::{GRAVITY, JointState, LegModel, N_JOINTS, Side, chain, sensor_poses};
-
-/// One raw sample of one sensor (0 = tibia, 1 = thigh, 2 = back).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RawSample {
-    /// Sensor index: 0 tibia, 1 thigh, 2 back.
-    pub sensor: usize,
-    /// Time, s.
-    pub time_s: f64,
-    /// Angular velocity, rad/s, sensor frame.
-    pub gyro: [f64; 3],
-    /// Specific force, m/s², sensor frame.
-    pub accel: [f64; 3],
-}
+use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
+pub use imupose_model::anthropometrics::offset_rotation;
+pub use imupose_model::calibration::RawSample;
+use imupose_model::kinematics::{
+    GRAVITY, JointState, LegModel, N_JOINTS, Side, chain, sensor_poses_of,
+};
 
 /// Sensor error model (algorithm.md §9.3); zero everywhere gives ideal signals.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -129,8 +127,9 @@ pub struct SimConfig {
     pub misplacement: Misplacement,
     /// Sensor errors.
     pub errors: SensorErrors,
-    /// Soft-tissue artefact: peak extra sensor rotation at full knee flexion, rad.
-    pub soft_tissue: f64,
+    /// Soft-tissue artefact of tibia, thigh and back sensor: extra sensor rotation at 90°
+    /// of knee flexion (proportional to flexion), rad.
+    pub soft_tissue: [f64; 3],
     /// Number of squats.
     pub squats: usize,
     /// Quiet standing before the first squat, s.
@@ -149,6 +148,87 @@ pub struct SimConfig {
     pub knee_axis_tilt: f64,
     /// See `knee_axis_tilt`.
     pub knee_axis_turn: f64,
+    /// Secondary knee motion coupled to flexion ([`KneeCoupling::NONE`]: a hinge).
+    pub knee: KneeCoupling,
+}
+
+/// The knee's secondary rotations as functions of (contract) knee flexion θ, Grood–Suntay:
+/// tibial internal rotation `IR(θ) = ir_offset + ir_gain · g(θ)` with `g(0) = 0`,
+/// `g(90°) = 1`, rising as `1 − exp(−θₑ/ir_scale)` (steepest near extension), where the
+/// effective flexion θₑ starts at `ir_onset` and saturates at `ir_plateau` (both smooth,
+/// softplus of width 5°); adduction (varus +) a mid-range hump
+/// `add_peak · (θ/add_peak_at) · exp(1 − θ/add_peak_at)`. Angles in rad.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KneeCoupling {
+    /// Tibial internal rotation gained from 0 to 90° flexion, rad.
+    pub ir_gain: f64,
+    /// Angular scale of the exponential rise, rad.
+    pub ir_scale: f64,
+    /// Flexion where the rise starts, rad.
+    pub ir_onset: f64,
+    /// Flexion above which the rotation stays constant, rad.
+    pub ir_plateau: f64,
+    /// Tibial rotation at full extension, rad.
+    pub ir_offset: f64,
+    /// Peak knee adduction (varus +, valgus −), rad.
+    pub add_peak: f64,
+    /// Flexion at the adduction peak, rad.
+    pub add_peak_at: f64,
+}
+
+impl KneeCoupling {
+    /// A hinge: no secondary motion.
+    pub const NONE: KneeCoupling = KneeCoupling {
+        ir_gain: 0.0,
+        ir_scale: 40.0 * DEG,
+        ir_onset: 0.0,
+        ir_plateau: 10.0,
+        ir_offset: 0.0,
+        add_peak: 0.0,
+        add_peak_at: 45.0 * DEG,
+    };
+
+    /// Walker et al. (1988), the coupling of the Rajagopal/Lai models: ≈9° at 30°, ≈13° at
+    /// 60°, 15° at 90°, adduction ≤ 2° near 45°.
+    pub const WALKER: KneeCoupling = KneeCoupling {
+        ir_gain: 15.0 * DEG,
+        ir_scale: 40.0 * DEG,
+        ir_onset: 0.0,
+        ir_plateau: 10.0,
+        ir_offset: 0.0,
+        add_peak: 2.0 * DEG,
+        add_peak_at: 45.0 * DEG,
+    };
+
+    fn is_none(&self) -> bool {
+        self.ir_gain == 0.0 && self.ir_offset == 0.0 && self.add_peak == 0.0
+    }
+
+    /// (tibial internal rotation, adduction) at knee flexion `theta`, rad.
+    pub fn at(&self, theta: f64) -> [f64; 2] {
+        let w = 5.0 * DEG;
+        let softplus = |x: f64| {
+            if x > 20.0 * w {
+                x
+            } else {
+                w * (x / w).exp().ln_1p()
+            }
+        };
+        let eff = |th: f64| {
+            let e = softplus(th - self.ir_onset) - softplus(-self.ir_onset);
+            let top = self.ir_plateau - self.ir_onset;
+            top - softplus(top - e)
+        };
+        let g = |th: f64| 1.0 - (-eff(th) / self.ir_scale).exp();
+        let (g0, g90) = (g(0.0), g(90.0 * DEG));
+        let ir = if self.ir_gain == 0.0 {
+            self.ir_offset
+        } else {
+            self.ir_offset + self.ir_gain * (g(theta) - g0) / (g90 - g0)
+        };
+        let x = theta / self.add_peak_at;
+        [ir, self.add_peak * x * (1.0 - x).exp()]
+    }
 }
 
 impl Default for SimConfig {
@@ -161,7 +241,7 @@ impl Default for SimConfig {
             body_variation: 0.05,
             misplacement: Misplacement::realistic(),
             errors: SensorErrors::default(),
-            soft_tissue: 0.0,
+            soft_tissue: [0.0; 3],
             squats: 5,
             standing_before: 3.0,
             standing_after: 2.0,
@@ -170,6 +250,63 @@ impl Default for SimConfig {
             standing_offset_sd: 1.0 * DEG,
             knee_axis_tilt: 0.0,
             knee_axis_turn: 0.0,
+            knee: KneeCoupling::NONE,
+        }
+    }
+}
+
+impl SimConfig {
+    /// A subject of the simulator family (docs/simulator.md): height U(1.50, 1.95) m, either
+    /// sex; knee: tibial IR gain U(5°, 15°) by 90°, rise scale U(25°, 60°), a later onset
+    /// U(5°, 25°) for a third of subjects, a plateau U(45°, 80°) for another third, an
+    /// offset U(−3°, 3°); adduction hump ±U(1°, 5°) peaking at U(30°, 60°); flexion axis
+    /// tilted N(0, 1.6°) in the frontal and N(0, 2.7°) in the transverse plane; soft-tissue
+    /// artefact at 90° flexion thigh U(2°, 6°), shank U(1°, 3°), back U(0.5°, 1.5°);
+    /// standing posture N(0, 1°) per angle; sensor errors of algorithm.md §9.3 (middle).
+    pub fn family(seed: u64, side: Side) -> SimConfig {
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x6b6e_6565_6661_6d31);
+        let u = |rng: &mut StdRng, lo: f64, hi: f64| rng.random_range(lo..hi);
+        let height = u(&mut rng, 1.50, 1.95);
+        let sex = if rng.random::<bool>() {
+            Sex::Male
+        } else {
+            Sex::Female
+        };
+        let shape = rng.random_range(0..3u32);
+        let knee = KneeCoupling {
+            ir_gain: u(&mut rng, 5.0, 15.0) * DEG,
+            ir_scale: u(&mut rng, 25.0, 60.0) * DEG,
+            ir_onset: if shape == 1 {
+                u(&mut rng, 5.0, 25.0) * DEG
+            } else {
+                0.0
+            },
+            ir_plateau: if shape == 2 {
+                u(&mut rng, 45.0, 80.0) * DEG
+            } else {
+                10.0
+            },
+            ir_offset: u(&mut rng, -3.0, 3.0) * DEG,
+            add_peak: u(&mut rng, 1.0, 5.0) * DEG * if rng.random::<bool>() { 1.0 } else { -1.0 },
+            add_peak_at: u(&mut rng, 30.0, 60.0) * DEG,
+        };
+        let tilt = (normal(&mut rng, 1.6 * DEG)).clamp(-6.0 * DEG, 6.0 * DEG);
+        let turn = (normal(&mut rng, 2.7 * DEG)).clamp(-8.0 * DEG, 8.0 * DEG);
+        let soft_tissue = [
+            u(&mut rng, 1.0, 3.0) * DEG,
+            u(&mut rng, 2.0, 6.0) * DEG,
+            u(&mut rng, 0.5, 1.5) * DEG,
+        ];
+        SimConfig {
+            seed,
+            side,
+            height,
+            sex,
+            soft_tissue,
+            knee_axis_tilt: tilt,
+            knee_axis_turn: turn,
+            knee,
+            ..SimConfig::default()
         }
     }
 }
@@ -183,6 +320,8 @@ pub struct SimSession {
     pub measures: BodyMeasures,
     /// True model: measures and the sensors' true placement.
     pub model: LegModel,
+    /// Secondary knee motion.
+    pub knee: KneeCoupling,
     /// Trial recording, time-ordered.
     pub recording: Vec<RawSample>,
     /// Calibration recording (table, move, stand), time-ordered, on its own clock from 0.
@@ -276,15 +415,6 @@ fn normal(rng: &mut StdRng, sd: f64) -> f64 {
     } else {
         0.0
     }
-}
-
-/// Orientation offset of a sensor in its segment frame: roll about +z (long axis), pitch
-/// about +x (anterior), yaw about +y (medio-lateral), applied as `Rz(roll)·Rx(pitch)·Ry(yaw)·R`.
-pub fn offset_rotation(r: &Matrix3<f64>, roll: f64, pitch: f64, yaw: f64) -> Matrix3<f64> {
-    let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), roll);
-    let rx = Rotation3::from_axis_angle(&Vector3::x_axis(), pitch);
-    let ry = Rotation3::from_axis_angle(&Vector3::y_axis(), yaw);
-    (rz * rx * ry).into_inner() * r
 }
 
 /// Per-sensor error realisation.
@@ -421,26 +551,45 @@ fn smoothstep7(x: f64) -> (f64, f64, f64) {
 }
 
 /// Contract angles of the motion at `t` for `model` (rad).
-fn truth_angles(model: &LegModel, motion: &Motion, t: f64) -> [f64; N_JOINTS] {
-    crate::kinematics::contract_angles(model, &joint_state(model, motion, t)).0
+fn truth_angles(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -> [f64; N_JOINTS] {
+    imupose_model::kinematics::contract_angles(model, &joint_state(model, knee, motion, t)).0
 }
 
-/// Joint coordinates of the motion at `t`. With an oblique knee the hip's internal
-/// rotation is counter-rotated so that the pelvis heading stays what it would be with the
-/// ideal hinge: the subject keeps facing forward, as in a real single-leg squat, instead of
-/// being turned by the knee's obliquity. Its rate and acceleration come from central
-/// differences of that correction (smooth, since the motion is).
-fn joint_state(model: &LegModel, motion: &Motion, t: f64) -> JointState {
+/// Joint coordinates of the motion at `t` (no hip counter-rotation), with the knee's
+/// secondary angles from the coupling at the motion's flexion.
+fn raw_state(knee: &KneeCoupling, motion: &Motion, t: f64) -> JointState {
     let (a, v, acc) = motion.eval(t);
     let mut js = JointState::from_anatomical(&a, &v, &acc);
-    if model.knee_axis == Vector3::y() {
+    if !knee.is_none() {
+        let h = 1e-4;
+        let f = |t: f64| knee.at(motion.eval(t).0[3]);
+        let (k0, kp, km) = (f(t), f(t + h), f(t - h));
+        for i in 0..2 {
+            js.knee2[i] = k0[i];
+            js.knee2d[i] = (kp[i] - km[i]) / (2.0 * h);
+            js.knee2dd[i] = (kp[i] - 2.0 * k0[i] + km[i]) / (h * h);
+        }
+    }
+    js
+}
+
+/// Joint coordinates of the motion at `t`. With an oblique or non-hinge knee the hip's
+/// internal rotation is counter-rotated so that the pelvis heading stays what it would be
+/// with the ideal hinge: the subject keeps facing forward, as in a real single-leg squat,
+/// instead of being turned by the knee's obliquity and screw-home rotation (the foot is
+/// fixed, so the femur turns externally over the tibia and the hip takes it up). Its rate
+/// and acceleration come from central differences of that correction (smooth, since the
+/// motion is).
+fn joint_state(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -> JointState {
+    let mut js = raw_state(knee, motion, t);
+    if model.knee_axis == Vector3::y() && knee.is_none() {
         return js;
     }
     let h = 1e-3;
-    let d0 = hip_counter_rotation(model, motion, t);
+    let d0 = hip_counter_rotation(model, knee, motion, t);
     let (dp, dm) = (
-        hip_counter_rotation(model, motion, t + h),
-        hip_counter_rotation(model, motion, t - h),
+        hip_counter_rotation(model, knee, motion, t + h),
+        hip_counter_rotation(model, knee, motion, t - h),
     );
     js.q[6] += d0;
     js.qd[6] += (dp - dm) / (2.0 * h);
@@ -448,34 +597,42 @@ fn joint_state(model: &LegModel, motion: &Motion, t: f64) -> JointState {
     js
 }
 
-/// The change of q₇ (rad) that gives the pelvis, on the oblique-knee model, the heading it
-/// has on the ideal-knee model (two Newton steps).
-fn hip_counter_rotation(model: &LegModel, motion: &Motion, t: f64) -> f64 {
-    let (a, _, _) = motion.eval(t);
-    let q = JointState::from_anatomical(&a, &[0.0; N_JOINTS], &[0.0; N_JOINTS]).q;
-    let ideal = LegModel {
+/// The change of q₇ (rad) that gives the pelvis, on the real-knee model, the heading it
+/// has on the ideal-hinge model (Newton steps).
+fn hip_counter_rotation(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -> f64 {
+    let full = raw_state(knee, motion, t);
+    let statics = |mut s: JointState| {
+        s.qd = [0.0; N_JOINTS];
+        s.qdd = [0.0; N_JOINTS];
+        s.knee2d = [0.0; 2];
+        s.knee2dd = [0.0; 2];
+        s
+    };
+    let full = statics(full);
+    let ideal_model = LegModel {
         knee_axis: Vector3::y(),
         ..*model
     };
-    let heading = |m: &LegModel, q7: f64| {
-        let mut s = JointState {
-            q,
-            ..Default::default()
-        };
-        s.q[6] = q7;
-        crate::kinematics::pelvis_heading(&chain(m, &s).pelvis)
+    let ideal = JointState {
+        knee2: [0.0; 2],
+        ..full
     };
-    let target = heading(&ideal, q[6]);
-    let mut q7 = q[6];
-    for _ in 0..3 {
-        let f = heading(model, q7) - target;
-        let df = (heading(model, q7 + 1e-6) - heading(model, q7 - 1e-6)) / 2e-6;
+    let heading = |m: &LegModel, s: &JointState, q7: f64| {
+        let mut s = *s;
+        s.q[6] = q7;
+        imupose_model::kinematics::pelvis_heading(&chain(m, &s).pelvis)
+    };
+    let target = heading(&ideal_model, &ideal, full.q[6]);
+    let mut q7 = full.q[6];
+    for _ in 0..4 {
+        let f = heading(model, &full, q7) - target;
+        let df = (heading(model, &full, q7 + 1e-6) - heading(model, &full, q7 - 1e-6)) / 2e-6;
         if df.abs() < 1e-6 {
             break;
         }
         q7 -= f / df;
     }
-    q7 - q[6]
+    q7 - full.q[6]
 }
 
 /// Soft-tissue extra rotation of sensor `k` at knee flexion `knee` (rad): axis and scale.
@@ -561,13 +718,14 @@ impl SimSession {
         let truth = (0..=steps)
             .map(|i| {
                 let t = i as f64 * 0.005;
-                (t, truth_angles(&model, &motion, t))
+                (t, truth_angles(&model, &cfg.knee, &motion, t))
             })
             .collect();
         SimSession {
             config: *cfg,
             measures,
             model,
+            knee: cfg.knee,
             recording,
             calibration,
             table_rotation,
@@ -578,7 +736,7 @@ impl SimSession {
 
     /// The motion's joint coordinates at `t` (s): what drives the chain.
     pub fn joint_state_at(&self, t: f64) -> JointState {
-        joint_state(&self.model, &self.motion, t)
+        joint_state(&self.model, &self.knee, &self.motion, t)
     }
 
     /// Ideal signals of sensor `k` at time `t`, with soft-tissue artefact.
@@ -590,16 +748,16 @@ impl SimSession {
         t: f64,
     ) -> (Vector3<f64>, Vector3<f64>) {
         let (a, v, _) = motion.eval(t);
-        let js = joint_state(model, motion, t);
+        let js = joint_state(model, &cfg.knee, motion, t);
         let c = chain(model, &js);
         let seg = [c.shank, c.thigh, c.pelvis][k];
         let s = seg.sensor_signals(&model.mounts[k]);
-        if cfg.soft_tissue == 0.0 {
+        if cfg.soft_tissue[k] == 0.0 {
             return (s.gyro, s.accel);
         }
         // Extra rotation R_st = Rot(u, φ) in the sensor frame, φ = soft_tissue · knee/90°.
         let u = soft_tissue_axis(k);
-        let scale = cfg.soft_tissue / (90.0 * DEG);
+        let scale = cfg.soft_tissue[k] / (90.0 * DEG);
         let (phi, phid) = (scale * a[3], scale * v[3]);
         let rst = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(u), phi).into_inner();
         (
@@ -620,8 +778,14 @@ impl SimSession {
         errors: &mut [ErrorState; 3],
     ) -> Vec<RawSample> {
         let (t_table, t_move, t_stand) = (3.0, 12.0, 5.0);
-        let q_stand = joint_state(model, motion, 0.0).q;
-        let finals = sensor_poses(model, &q_stand);
+        let stand = JointState {
+            qd: [0.0; N_JOINTS],
+            qdd: [0.0; N_JOINTS],
+            knee2d: [0.0; 2],
+            knee2dd: [0.0; 2],
+            ..joint_state(model, &cfg.knee, motion, 0.0)
+        };
+        let finals = sensor_poses_of(model, &stand);
         let mut out = Vec::new();
         for k in 0..3 {
             let r_final = finals[k].0;
@@ -735,7 +899,7 @@ mod tests {
         for i in 0..400 {
             let t = i as f64 * 0.05;
             let h = |x: &SimSession| {
-                crate::kinematics::pelvis_heading(&chain(&x.model, &x.joint_state_at(t)).pelvis)
+                imupose_model::kinematics::pelvis_heading(&chain(&x.model, &x.joint_state_at(t)).pelvis)
             };
             worst = worst.max((h(&s) - h(&ideal)).abs());
         }
