@@ -108,20 +108,20 @@ pub fn pipeline_config(
     calibration: Option<&[SensorCalibration; 3]>,
     tuning: Tuning,
 ) -> PipelineConfig {
-    let (model, explicit) = session.leg_model(calibration);
+    let (model, _explicit) = session.leg_model(calibration);
+    // Tilt alignment for every sensor, explicit orientations included: it absorbs the
+    // accelerometer's bias and cross-axis error at quiet standing, which a given
+    // orientation cannot (docs/estimator.md, ablation).
     PipelineConfig {
         model,
         tuning,
-        align_tilt: explicit.map(|e| !e),
+        align_tilt: [true; 3],
         remove_bias: true,
     }
 }
 
 /// Builds the pipeline for a live session (the daemon): runs the calibration protocol on
-/// `calibration` if given, reads the tuning file if given. The knee axis is identified
-/// online ([`Pipeline::enable_online_knee`], the live counterpart of [`refine_knee`]): it
-/// refines the tibia and thigh headings placed by the nominal table and becomes the
-/// model's knee hinge unless the session gives one.
+/// `calibration` if given, reads the tuning file if given.
 pub fn build_pipeline(
     session: &Session,
     calibration: Option<&Recording>,
@@ -139,9 +139,9 @@ pub fn build_pipeline(
         )?),
         None => None,
     };
-    let mut p = Pipeline::new(pipeline_config(session, cal.as_ref(), tuning));
-    p.enable_online_knee(cal.is_none(), session.knee_axis.is_none());
-    Ok(p)
+    // The online knee-axis stage is off by default (docs/estimator.md, ablation), as in
+    // `imupose replay` without `--knee-axis`.
+    Ok(Pipeline::new(pipeline_config(session, cal.as_ref(), tuning)))
 }
 
 /// Runs a pipeline over samples as fast as possible, handing every frame to `out`.

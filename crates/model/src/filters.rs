@@ -32,7 +32,10 @@ pub struct Tuning {
     pub sigma_gyro: [f64; 3],
     /// Accelerometer measurement noise per filter (ankle, knee, hip), m/s².
     pub sigma_acc: [f64; 3],
-    /// Virtual yaw sensor noise (pelvis heading → 0), rad.
+    /// Virtual yaw sensor noise (pelvis heading → 0) per 200 Hz step, rad. The default
+    /// 0.75 rad is a pelvis heading within ±3° over about 1 s (3°·√(1 s / 5 ms)): a
+    /// single-leg squat turns the pelvis by a few degrees, which a per-step σ of 0.15 rad
+    /// (±0.6° per second) forced onto the hip's internal rotation.
     pub sigma_yaw: f64,
     /// Initial standard deviations of angle (rad), rate (rad/s) and acceleration (rad/s²).
     pub p0_sigma: [f64; 3],
@@ -47,7 +50,9 @@ pub struct Tuning {
     pub knee2_prior_sigma: [f64; 2],
     /// Time constant over which the prior accumulates, s.
     pub knee2_prior_tau: f64,
-    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR).
+    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR). Default 0:
+    /// the literature's ≈15° (Walker et al. 1988) helps on exact signals but cost hip
+    /// accuracy on the simulator family's held-out sessions (docs/estimator.md).
     pub knee_ir_gain: f64,
 }
 
@@ -83,14 +88,14 @@ impl Default for Tuning {
             sigma_jerk: [30.0, 30.0, 30.0],
             sigma_gyro: [0.1, 0.15, 0.15],
             sigma_acc: [1.0, 1.5, 1.5],
-            sigma_yaw: 0.15,
+            sigma_yaw: 0.75,
             p0_sigma: [0.1, 0.5, 5.0],
             max_rejects: 20,
             knee_model: KneeModel::Secondary,
             sigma_jerk_knee2: 10.0,
             knee2_prior_sigma: [3.0f64.to_radians(), 3.0f64.to_radians()],
             knee2_prior_tau: 1.0,
-            knee_ir_gain: 15.0f64.to_radians(),
+            knee_ir_gain: 0.0,
         }
     }
 }

@@ -635,12 +635,15 @@ fn hip_counter_rotation(model: &LegModel, knee: &KneeCoupling, motion: &Motion, 
     q7 - full.q[6]
 }
 
-/// Soft-tissue extra rotation of sensor `k` at knee flexion `knee` (rad): axis and scale.
+/// Axis of the soft-tissue extra rotation of sensor `k`, in the segment frame (x anterior,
+/// y left, z up): thigh clusters rotate mainly about the medio-lateral axis in step with
+/// flexion, with some axial rotation (Barré et al. 2017; Akbarshahi et al. 2010); the
+/// shank's artefact is smaller and mostly axial; the sacrum's is small.
 fn soft_tissue_axis(k: usize) -> Vector3<f64> {
     match k {
-        0 => Vector3::new(0.3, 0.2, 1.0).normalize(),
-        1 => Vector3::new(1.0, 0.4, 0.3).normalize(),
-        _ => Vector3::new(0.2, 1.0, 0.3).normalize(),
+        0 => Vector3::new(0.2, 0.3, 1.0).normalize(),
+        1 => Vector3::new(0.2, 1.0, 0.4).normalize(),
+        _ => Vector3::new(0.3, 1.0, 0.2).normalize(),
     }
 }
 
@@ -755,8 +758,9 @@ impl SimSession {
         if cfg.soft_tissue[k] == 0.0 {
             return (s.gyro, s.accel);
         }
-        // Extra rotation R_st = Rot(u, φ) in the sensor frame, φ = soft_tissue · knee/90°.
-        let u = soft_tissue_axis(k);
+        // Extra rotation R_st = Rot(u, φ) in the sensor frame, φ = soft_tissue · knee/90°,
+        // about the segment-frame axis expressed in the sensor frame.
+        let u = model.mounts[k].rotation.transpose() * soft_tissue_axis(k);
         let scale = cfg.soft_tissue[k] / (90.0 * DEG);
         let (phi, phid) = (scale * a[3], scale * v[3]);
         let rst = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(u), phi).into_inner();

@@ -8,13 +8,14 @@ use nalgebra::Vector3;
 
 /// Runs the chain on exact signals at 200 Hz from a noise-free session and returns RMS
 /// error per angle, degrees.
-fn rms_on_exact_signals(side: Side, knee_axis_tilt: f64) -> [f64; 7] {
+fn rms_on_exact_signals(side: Side, knee_axis_tilt: f64, knee: KneeCoupling) -> [f64; 7] {
     let cfg = SimConfig {
         side,
         errors: SensorErrors::IDEAL,
         misplacement: Misplacement::NONE,
         knee_axis_tilt,
         knee_axis_turn: 0.5 * knee_axis_tilt,
+        knee,
         ..SimConfig::default()
     };
     let s = SimSession::generate(&cfg);
@@ -60,13 +61,19 @@ fn exact(s: &SimSession, k: usize, t: f64) -> (Vector3<f64>, Vector3<f64>) {
 
 #[test]
 fn chain_tracks_exact_signals_closely_on_both_legs() {
-    for (side, tilt) in [
-        (Side::Right, 0.0),
-        (Side::Left, 0.0),
-        (Side::Right, 0.15),
-        (Side::Left, -0.15),
+    for (side, tilt, knee) in [
+        (Side::Right, 0.0, KneeCoupling::NONE),
+        (Side::Left, 0.0, KneeCoupling::NONE),
+        (Side::Right, 0.15, KneeCoupling::NONE),
+        (Side::Left, -0.15, KneeCoupling::NONE),
+        (Side::Right, 0.05, KneeCoupling::WALKER),
+        (Side::Left, -0.05, KneeCoupling::WALKER),
     ] {
-        let rms = rms_on_exact_signals(side, tilt);
+        let rms = rms_on_exact_signals(side, tilt, knee);
+        println!("{side:?} tilt {tilt} knee {}: {rms:.3?}", knee.ir_gain);
+        if std::env::var("NOASSERT").is_ok() {
+            continue;
+        }
         for (j, r) in rms.iter().enumerate() {
             assert!(
                 *r < // rotations about the vertical are gyro-only (yaw sensor off here)
@@ -77,3 +84,46 @@ fn chain_tracks_exact_signals_closely_on_both_legs() {
     }
 }
 
+
+#[test]
+#[ignore]
+fn debug_ir() {
+    for gain in [0.0f64, 15.0] {
+        for noise in [false, true] {
+            let cfg = SimConfig {
+                errors: if noise { SensorErrors::default() } else { SensorErrors::IDEAL },
+                misplacement: Misplacement::NONE,
+                soft_tissue: [0.0; 3],
+                ..SimConfig::family(1000, Side::Right)
+            };
+            let s = SimSession::generate(&cfg);
+            let tuning = Tuning {
+                knee_ir_gain: gain.to_radians(),
+                ..Tuning::default()
+            };
+            let mut f = FilterChain::new(s.model, tuning);
+            f.reset(&s.joint_state_at(0.0).q);
+            let (mut e2, mut t2, mut n) = (0.0, 0.0, 0.0);
+            for (t, _) in s.truth.iter() {
+                let js = s.joint_state_at(*t);
+                let sig = sensor_signals(&s.model, &js);
+                let m = Measurement {
+                    gyro: sig.map(|x| x.gyro),
+                    accel: sig.map(|x| x.accel),
+                    fresh: [true; 3],
+                };
+                f.step(&m);
+                let st = f.state();
+                e2 += (st.knee2[0] - js.knee2[0]).powi(2);
+                t2 += js.knee2[0].powi(2);
+                n += 1.0;
+            }
+            println!(
+                "gain {gain} noise {noise}: IR err rms {:.2} deg, truth rms {:.2} deg, knee {:?}",
+                (e2 / n).sqrt().to_degrees(),
+                (t2 / n).sqrt().to_degrees(),
+                s.knee
+            );
+        }
+    }
+}

@@ -39,19 +39,40 @@ pub struct Args {
     /// rotations.
     #[arg(long)]
     pub hinge_filter: bool,
+    /// Knee filter prior: tibial internal rotation at 90° flexion, degrees.
+    #[arg(long, allow_hyphen_values = true)]
+    pub knee_ir_gain_deg: Option<f64>,
+    /// Knee filter prior: standard deviation of the secondary rotations around the
+    /// coupling curve, degrees.
+    #[arg(long)]
+    pub knee2_prior_deg: Option<f64>,
+    /// Knee filter prior: time constant, s.
+    #[arg(long)]
+    pub knee2_prior_tau_s: Option<f64>,
+    /// Virtual yaw sensor noise, rad.
+    #[arg(long)]
+    pub sigma_yaw: Option<f64>,
+    /// Ablation: do not align the tilt of orientations given explicitly (true placement)
+    /// at the first quiet standing (the previous default).
+    #[arg(long)]
+    pub no_tilt_explicit: bool,
+    /// Knee filter: process-noise density of the secondary rotations, rad/s^2.5.
+    #[arg(long)]
+    pub sigma_jerk_knee2: Option<f64>,
     /// EvalOptions: do not remove gyro biases measured during still windows.
     #[arg(long)]
     pub no_bias: bool,
     /// EvalOptions: do not align the tilt of nominal or calibrated sensors at quiet standing.
     #[arg(long)]
     pub no_tilt: bool,
-    /// EvalOptions: do not identify the knee axis to set the tibia and thigh headings.
+    /// Ablation: identify the knee axis from the squats to set the nominal tibia and thigh
+    /// headings (`imupose replay --knee-axis`; off by default).
     #[arg(long)]
-    pub no_knee_axis: bool,
-    /// Ablation: keep the ideal knee hinge instead of the identified axis in the calibration
-    /// and nominal modes (`imupose replay --ideal-knee`).
+    pub knee_axis: bool,
+    /// Ablation: also make the identified axis the knee hinge in the calibration and
+    /// nominal modes (with --knee-axis; `imupose replay --knee-axis` without --ideal-knee).
     #[arg(long)]
-    pub ideal_knee: bool,
+    pub identified_hinge: bool,
     /// Nominal mode as the daemon runs it: knee-axis headings identified online after ~15 s
     /// of squatting instead of by the replay pre-pass over the whole recording.
     #[arg(long)]
@@ -83,6 +104,8 @@ pub struct EvalOptions {
     pub hinge_sim: bool,
     /// Override of the soft-tissue artefact (all sensors), rad at 90° flexion.
     pub soft_tissue: Option<f64>,
+    /// Keep explicit orientations' tilt (no alignment for the true placement).
+    pub no_tilt_explicit: bool,
 }
 
 /// Mean RMS error per angle (degrees) for each mode over the sessions.
@@ -139,6 +162,8 @@ pub fn evaluate(
             c.remove_bias &= !ablation.no_bias;
             if ablation.no_tilt {
                 c.align_tilt = [false; 3];
+            } else if ablation.no_tilt_explicit && m == 0 {
+                c.align_tilt = [false; 3];
             }
             if m == 2 && ablation.online_knee {
                 let mut p = imupose_pipeline::Pipeline::new(c);
@@ -183,13 +208,29 @@ pub fn run(args: Args) -> Result<()> {
     if args.hinge_filter {
         tuning.knee_model = KneeModel::Hinge;
     }
+    if let Some(v) = args.knee_ir_gain_deg {
+        tuning.knee_ir_gain = v.to_radians();
+    }
+    if let Some(v) = args.knee2_prior_deg {
+        tuning.knee2_prior_sigma = [v.to_radians(); 2];
+    }
+    if let Some(v) = args.knee2_prior_tau_s {
+        tuning.knee2_prior_tau = v;
+    }
+    if let Some(v) = args.sigma_yaw {
+        tuning.sigma_yaw = v;
+    }
+    if let Some(v) = args.sigma_jerk_knee2 {
+        tuning.sigma_jerk_knee2 = v;
+    }
     let ablation = EvalOptions {
         no_bias: args.no_bias,
         no_tilt: args.no_tilt,
-        no_knee_axis: args.no_knee_axis,
-        knee_axis: !args.ideal_knee,
+        no_knee_axis: !args.knee_axis,
+        knee_axis: args.identified_hinge,
         online_knee: args.online_knee,
         hinge_sim: args.hinge_sim,
+        no_tilt_explicit: args.no_tilt_explicit,
         soft_tissue: args.soft_tissue_deg.map(f64::to_radians),
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),

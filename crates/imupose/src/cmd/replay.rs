@@ -34,8 +34,12 @@ pub struct Args {
     /// Filter noise parameters (a file written by `imupose tune`).
     #[arg(long)]
     pub tuning: Option<PathBuf>,
-    /// Do not identify the knee's functional axis from the squats (used to set the nominal
-    /// tibia and thigh headings, and as the model's knee hinge when the session gives none).
+    /// Identify the knee's functional axis from the squats (to set the nominal tibia and
+    /// thigh headings, and as the model's knee hinge when the session gives none). Off by
+    /// default: on knees that are not hinges it costs accuracy (docs/estimator.md, ablation).
+    #[arg(long)]
+    pub knee_axis: bool,
+    /// Do not identify the knee axis (the default; kept for compatibility).
     #[arg(long)]
     pub no_knee_axis: bool,
     /// Keep the ideal medio-lateral knee hinge (by default the knee hinges about the axis
@@ -74,7 +78,7 @@ pub fn run(args: Args) -> Result<()> {
         None => None,
     };
     let mut config = crate::replay::pipeline_config(&session, cal.as_ref(), tuning);
-    if !args.no_knee_axis && !args.online_knee {
+    if args.knee_axis && !args.no_knee_axis && !args.online_knee {
         // Headings only for nominal placement (after the calibration protocol they did not
         // help); the identified (oblique) axis wherever the session gives none.
         let headings = cal.is_none();
@@ -98,7 +102,7 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let mut pipeline = imupose_pipeline::Pipeline::new(config);
-    if args.online_knee && !args.no_knee_axis {
+    if args.online_knee && args.knee_axis && !args.no_knee_axis {
         pipeline.enable_online_knee(
             cal.is_none(),
             !args.ideal_knee && session.knee_axis.is_none(),
