@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow};
+use imupose_model::calibration::RawSample;
 use imupose_model::calibration::{SensorCalibration, calibrate};
 use imupose_model::filters::Tuning;
-use imupose_model::calibration::RawSample;
 use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Pipeline, PipelineConfig};
 use serde::Deserialize;
@@ -141,7 +141,11 @@ pub fn build_pipeline(
     };
     // The online knee-axis stage is off by default (docs/estimator.md, ablation), as in
     // `imupose replay` without `--knee-axis`.
-    Ok(Pipeline::new(pipeline_config(session, cal.as_ref(), tuning)))
+    Ok(Pipeline::new(pipeline_config(
+        session,
+        cal.as_ref(),
+        tuning,
+    )))
 }
 
 /// Runs a pipeline over samples as fast as possible, handing every frame to `out`.

@@ -7,8 +7,8 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use imupose_model::anthropometrics::Sex;
 use imupose_model::kinematics::matrix_to_quat;
-use imupose_sim::{RawSample, SimConfig, SimSession};
 use imupose_pipeline::types::{ImuSample, SensorId};
+use imupose_sim::{RawSample, SimConfig, SimSession};
 
 use crate::recording::{AngleWriter, Recording};
 

@@ -57,3 +57,22 @@ fn chain_step_oblique_knee(bencher: divan::Bencher) {
         r
     });
 }
+
+/// The knee filter as a hinge (`KneeModel::Hinge`, the previous default): for comparison.
+#[divan::bench]
+fn chain_step_hinge_knee_filter(bencher: divan::Bencher) {
+    let (chain, frames) = frames();
+    let mut chain = FilterChain::new(
+        *chain.model(),
+        Tuning {
+            knee_model: imupose_model::filters::KneeModel::Hinge,
+            ..Tuning::default()
+        },
+    );
+    let mut i = 0;
+    bencher.bench_local(|| {
+        let r = chain.step(divan::black_box(&frames[i % frames.len()]));
+        i += 1;
+        r
+    });
+}

@@ -118,6 +118,12 @@ impl<const NX: usize> Ekf<NX> {
     /// measurement noise variances `r_diag`. The update is skipped when `νᵀS⁻¹ν > gate`,
     /// unless `max_rejects` consecutive updates were skipped already (then it is applied to
     /// re-acquire a measurement stream the prediction has lost).
+    ///
+    /// With `R` diagonal the rows are processed one after the other (scalar updates with
+    /// the same linearisation, each row's innovation corrected by the state change so far):
+    /// exactly the batch update (same `x`, same `P`), and `νᵀS⁻¹ν` is the sum of the scalar
+    /// normalised innovations (the innovation decomposition), at O(NZ·NX²) without a
+    /// matrix factorisation. It runs on a copy and is committed only if the gate passes.
     #[inline]
     pub fn update<const NZ: usize>(
         &mut self,
@@ -127,16 +133,30 @@ impl<const NX: usize> Ekf<NX> {
         gate: f64,
         max_rejects: u32,
     ) -> UpdateOutcome {
-        let pht = self.p * h.transpose();
-        let mut s = h * pht;
+        let mut p = self.p;
+        let mut dx = SVector::<f64, NX>::zeros();
+        let mut d2 = 0.0;
         for i in 0..NZ {
-            s[(i, i)] += r_diag[i];
+            let hi = h.row(i).transpose();
+            let ph: SVector<f64, NX> = p * hi;
+            let s = hi.dot(&ph) + r_diag[i];
+            let v = nu[i] - hi.dot(&dx);
+            if !(s > 0.0) || !s.is_finite() || !v.is_finite() {
+                return UpdateOutcome::Singular;
+            }
+            d2 += v * v / s;
+            let k = ph / s;
+            dx += k * v;
+            // P ← P − k (P h)ᵀ = P − (P h)(P h)ᵀ / s: symmetric, computed once per pair.
+            for c in 0..NX {
+                let kc = ph[c] / s;
+                for r in 0..=c {
+                    let v = p[(r, c)] - ph[r] * kc;
+                    p[(r, c)] = v;
+                    p[(c, r)] = v;
+                }
+            }
         }
-        let Some(chol) = s.cholesky() else {
-            return UpdateOutcome::Singular;
-        };
-        let s_inv_nu = chol.solve(nu);
-        let d2 = nu.dot(&s_inv_nu);
         if !d2.is_finite() {
             return UpdateOutcome::Singular;
         }
@@ -145,26 +165,13 @@ impl<const NX: usize> Ekf<NX> {
             return UpdateOutcome::Gated;
         }
         self.rejected_in_row = 0;
-        // K = P Hᵀ S⁻¹  ⇔  S Kᵀ = H P
-        let k: SMatrix<f64, NX, NZ> = chol.solve(&pht.transpose()).transpose();
-        self.x += k * nu;
-        let mut a = -(k * h);
+        self.x += dx;
         for i in 0..NX {
-            a[(i, i)] += 1.0;
-        }
-        let mut kr = k;
-        for c in 0..NZ {
-            for r in 0..NX {
-                kr[(r, c)] *= r_diag[c];
+            if p[(i, i)] < 1e-12 {
+                p[(i, i)] = 1e-12;
             }
         }
-        let p = a * self.p * a.transpose() + kr * k.transpose();
-        self.p = (p + p.transpose()) * 0.5;
-        for i in 0..NX {
-            if self.p[(i, i)] < 1e-12 {
-                self.p[(i, i)] = 1e-12;
-            }
-        }
+        self.p = p;
         UpdateOutcome::Applied
     }
 }
@@ -237,6 +244,26 @@ mod tests {
             UpdateOutcome::Applied
         );
         assert!(f.x[0] > 1.0);
+    }
+
+    #[test]
+    fn sequential_update_matches_the_batch_joseph_form() {
+        let mut f = Ekf::<9>::new(SVector::zeros(), [0.3, 0.7, 1.1], &[2.0, 3.0, 5.0], DT);
+        f.predict();
+        let h = SMatrix::<f64, 4, 9>::from_fn(|r, c| ((r * 5 + c * 3) % 7) as f64 * 0.1 - 0.2);
+        let r = SVector::<f64, 4>::from_fn(|i, _| 0.01 * (i + 1) as f64);
+        let nu = SVector::<f64, 4>::new(0.1, -0.2, 0.05, 0.0);
+        let p0 = f.p;
+        let s = h * p0 * h.transpose() + SMatrix::<f64, 4, 4>::from_diagonal(&r);
+        let k = p0 * h.transpose() * s.try_inverse().unwrap();
+        let a = SMatrix::<f64, 9, 9>::identity() - k * h;
+        let joseph =
+            a * p0 * a.transpose() + k * SMatrix::<f64, 4, 4>::from_diagonal(&r) * k.transpose();
+        assert_eq!(f.update(&nu, &h, &r, 1e9, 0), UpdateOutcome::Applied);
+        assert!((f.p - joseph).amax() < 1e-12, "{}", (f.p - joseph).amax());
+        let x = k * nu;
+        assert!((f.x - x).amax() < 1e-12, "{}", (f.x - x).amax());
+        assert!(f.p.cholesky().is_some());
     }
 
     #[test]

@@ -157,10 +157,11 @@ pub struct FilterChain {
 
 const EPS: [f64; 3] = [1e-6, 1e-5, 1e-4];
 
-/// Jacobian of `h` at `x`, given `hx = h(x)` (algorithm.md §4.4): central differences for
-/// the angles; forward differences for rates and accelerations, in which `h` is quadratic
-/// and linear, so that one evaluation per column suffices (exact for the accelerations,
-/// an error of ε/2·∂²h/∂q̇² ≈ 1e-6 relative for the rates).
+/// Jacobian of `h` at `x`, given `hx = h(x)` (algorithm.md §4.4), by forward differences,
+/// one evaluation per column: `h` is linear in the accelerations (exact), quadratic in the
+/// rates (an error of ε/2·∂²h/∂q̇² ≈ 1e-6 relative) and smooth in the angles (ε = 1e-6
+/// rad: ≈ 1e-6 relative, far below the measurement noise; central differences would cost
+/// a second evaluation per angle).
 #[inline]
 fn jacobian<const NX: usize, const NZ: usize>(
     x: &SVector<f64, NX>,
@@ -172,14 +173,7 @@ fn jacobian<const NX: usize, const NZ: usize>(
         let eps = EPS[m % 3];
         let mut xp = *x;
         xp[m] += eps;
-        let d = if m % 3 == 0 {
-            let mut xm = *x;
-            xm[m] -= eps;
-            (h(&xp) - h(&xm)) / (2.0 * eps)
-        } else {
-            (h(&xp) - hx) / eps
-        };
-        jac.set_column(m, &d);
+        jac.set_column(m, &((h(&xp) - hx) / eps));
     }
     jac
 }

@@ -6,9 +6,9 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
-use imupose_sim::{SimConfig, SimSession};
 use imupose_pipeline::types::{ImuSample, SensorId};
 use imupose_pipeline::{Pipeline, PipelineConfig};
+use imupose_sim::{SimConfig, SimSession};
 
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);

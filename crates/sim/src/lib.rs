@@ -16,8 +16,8 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
 
-use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
 pub use imupose_model::anthropometrics::offset_rotation;
+use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
 pub use imupose_model::calibration::RawSample;
 use imupose_model::kinematics::{
     GRAVITY, JointState, LegModel, N_JOINTS, Side, chain, sensor_poses_of,
@@ -903,7 +903,9 @@ mod tests {
         for i in 0..400 {
             let t = i as f64 * 0.05;
             let h = |x: &SimSession| {
-                imupose_model::kinematics::pelvis_heading(&chain(&x.model, &x.joint_state_at(t)).pelvis)
+                imupose_model::kinematics::pelvis_heading(
+                    &chain(&x.model, &x.joint_state_at(t)).pelvis,
+                )
             };
             worst = worst.max((h(&s) - h(&ideal)).abs());
         }

@@ -16,7 +16,10 @@ fn recovers_on_body_orientation_from_the_simulated_protocol() {
     for (seed, cfg) in [
         (3, SimConfig::default()),
         (4, SimConfig::default()),
-        (5, SimConfig::family(5, imupose_model::kinematics::Side::Left)),
+        (
+            5,
+            SimConfig::family(5, imupose_model::kinematics::Side::Left),
+        ),
     ] {
         let s = SimSession::generate(&SimConfig { seed, ..cfg });
         let cal = calibrate(&s.calibration, &s.table_rotation).unwrap();

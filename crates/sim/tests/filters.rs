@@ -84,14 +84,13 @@ fn chain_tracks_exact_signals_closely_on_both_legs() {
     }
 }
 
-
 #[test]
 #[ignore]
 fn debug_ir() {
     for gain in [0.0f64, 15.0] {
         for noise in [false, true] {
             let cfg = SimConfig {
-                errors: if noise { SensorErrors::default() } else { SensorErrors::IDEAL },
+                errors: SensorErrors::IDEAL,
                 misplacement: Misplacement::NONE,
                 soft_tissue: [0.0; 3],
                 ..SimConfig::family(1000, Side::Right)
@@ -99,12 +98,14 @@ fn debug_ir() {
             let s = SimSession::generate(&cfg);
             let tuning = Tuning {
                 knee_ir_gain: gain.to_radians(),
+                sigma_yaw: if noise { 0.75 } else { 10.0 },
                 ..Tuning::default()
             };
             let mut f = FilterChain::new(s.model, tuning);
             f.reset(&s.joint_state_at(0.0).q);
             let (mut e2, mut t2, mut n) = (0.0, 0.0, 0.0);
-            for (t, _) in s.truth.iter() {
+            let mut ang = [0.0f64; 7];
+            for (t, truth) in s.truth.iter() {
                 let js = s.joint_state_at(*t);
                 let sig = sensor_signals(&s.model, &js);
                 let m = Measurement {
@@ -115,14 +116,18 @@ fn debug_ir() {
                 f.step(&m);
                 let st = f.state();
                 e2 += (st.knee2[0] - js.knee2[0]).powi(2);
+                let est = contract_angles(f.model(), &st).0;
+                for j in 0..7 {
+                    ang[j] += (est[j] - truth[j]).powi(2);
+                }
                 t2 += js.knee2[0].powi(2);
                 n += 1.0;
             }
             println!(
-                "gain {gain} noise {noise}: IR err rms {:.2} deg, truth rms {:.2} deg, knee {:?}",
+                "gain {gain} yaw {noise}: IR err rms {:.2} deg, truth rms {:.2} deg, angles {:.2?}",
                 (e2 / n).sqrt().to_degrees(),
                 (t2 / n).sqrt().to_degrees(),
-                s.knee
+                ang.map(|v| (v / n).sqrt().to_degrees())
             );
         }
     }

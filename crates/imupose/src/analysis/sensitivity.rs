@@ -10,10 +10,10 @@
 use std::fmt::Write as _;
 
 use anyhow::{Result, bail};
+use imupose_model::anthropometrics::offset_rotation;
 use imupose_model::anthropometrics::{BodyMeasures, back_sensor_position};
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::LegModel;
-use imupose_model::anthropometrics::offset_rotation;
 use imupose_pipeline::types::ANGLE_NAMES;
 use nalgebra::Vector3;
 use rayon::prelude::*;

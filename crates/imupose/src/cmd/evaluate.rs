@@ -7,8 +7,8 @@
 use anyhow::{Result, bail};
 use imupose_model::filters::{KneeModel, Tuning};
 use imupose_model::kinematics::Side;
-use imupose_sim::{SimConfig, SimSession};
 use imupose_pipeline::types::ANGLE_NAMES;
+use imupose_sim::{SimConfig, SimSession};
 
 use crate::recording::{AngleTable, rms_errors};
 use crate::replay::{estimate, pipeline_config, run_calibration};
@@ -35,6 +35,9 @@ pub struct Args {
     /// height 1.72 m, no soft-tissue artefact.
     #[arg(long)]
     pub hinge_sim: bool,
+    /// Sensor errors: default (algorithm.md §9.3) or none (diagnosis).
+    #[arg(long, default_value = "default")]
+    pub noise: String,
     /// Ablation: the knee filter estimates flexion only (a hinge), not the secondary
     /// rotations.
     #[arg(long)]
@@ -104,6 +107,8 @@ pub struct EvalOptions {
     pub hinge_sim: bool,
     /// Override of the soft-tissue artefact (all sensors), rad at 90° flexion.
     pub soft_tissue: Option<f64>,
+    /// Simulate ideal sensors.
+    pub ideal_sensors: bool,
     /// Keep explicit orientations' tilt (no alignment for the true placement).
     pub no_tilt_explicit: bool,
 }
@@ -133,6 +138,9 @@ pub fn evaluate(
         } else {
             SimConfig::family(seed, side)
         };
+        if ablation.ideal_sensors {
+            cfg.errors = imupose_sim::SensorErrors::IDEAL;
+        }
         if let Some(st) = ablation.soft_tissue {
             cfg.soft_tissue = [st; 3];
         }
@@ -231,6 +239,11 @@ pub fn run(args: Args) -> Result<()> {
         online_knee: args.online_knee,
         hinge_sim: args.hinge_sim,
         no_tilt_explicit: args.no_tilt_explicit,
+        ideal_sensors: match args.noise.as_str() {
+            "default" => false,
+            "none" => true,
+            o => bail!("--noise {o:?}: expected default or none"),
+        },
         soft_tissue: args.soft_tissue_deg.map(f64::to_radians),
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),

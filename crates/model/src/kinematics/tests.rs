@@ -161,12 +161,15 @@ fn signals_match_finite_differences_of_forward_kinematics() {
             poses(2.0 * h),
             poses(-2.0 * h),
         );
-        let sig = sensor_signals(&model, &JointState {
+        let sig = sensor_signals(
+            &model,
+            &JointState {
                 q: q0,
                 qd,
                 qdd,
                 ..Default::default()
-            });
+            },
+        );
         for k in 0..3 {
             let r = p0[k].0;
             let d1 = |a: &Matrix3<f64>, b: &Matrix3<f64>, step: f64| (a - b) / (2.0 * step);
