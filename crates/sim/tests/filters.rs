@@ -1,7 +1,7 @@
 //! The filter chain against the simulator: tracking of exact signals on both legs, with a
 //! hinge, an oblique axis, and a knee with coupled secondary rotations.
 
-use imupose_model::filters::{FilterChain, Measurement, Tuning};
+use imupose_model::filters::{FilterChain, KneeModel, Measurement, Tuning};
 use imupose_model::kinematics::{Side, contract_angles, sensor_signals};
 use imupose_sim::{KneeCoupling, Misplacement, SensorErrors, SimConfig, SimSession};
 use nalgebra::Vector3;
@@ -23,6 +23,8 @@ fn rms_on_exact_signals(side: Side, knee_axis_tilt: f64, knee: KneeCoupling) -> 
     // motion does not obey exactly; switch it off to test tracking alone.
     let tuning = Tuning {
         sigma_yaw: 10.0,
+        // the coupling prior as the simulated knee has it: this tests tracking
+        knee_ir_gain: knee.ir_gain,
         ..Tuning::default()
     };
     let mut f = FilterChain::new(s.model, tuning);
@@ -71,9 +73,6 @@ fn chain_tracks_exact_signals_closely_on_both_legs() {
     ] {
         let rms = rms_on_exact_signals(side, tilt, knee);
         println!("{side:?} tilt {tilt} knee {}: {rms:.3?}", knee.ir_gain);
-        if std::env::var("NOASSERT").is_ok() {
-            continue;
-        }
         for (j, r) in rms.iter().enumerate() {
             assert!(
                 *r < // rotations about the vertical are gyro-only (yaw sensor off here)
@@ -84,51 +83,62 @@ fn chain_tracks_exact_signals_closely_on_both_legs() {
     }
 }
 
+/// The knee filter's secondary states on a screw-home knee (Walker's coupling, exact
+/// signals, both legs): with the literature's coupling prior the tibial rotation is tracked
+/// and the hip keeps its internal rotation; a hinge knee filter puts the knee's rotation
+/// into the hip.
 #[test]
-#[ignore]
-fn debug_ir() {
-    for gain in [0.0f64, 15.0] {
-        for noise in [false, true] {
+fn secondary_knee_states_track_a_screw_home_knee() {
+    for side in [Side::Right, Side::Left] {
+        let mut hip_ir = [0.0; 2];
+        for (n, knee_model) in [KneeModel::Secondary, KneeModel::Hinge]
+            .into_iter()
+            .enumerate()
+        {
             let cfg = SimConfig {
+                side,
                 errors: SensorErrors::IDEAL,
                 misplacement: Misplacement::NONE,
-                soft_tissue: [0.0; 3],
-                ..SimConfig::family(1000, Side::Right)
+                knee: KneeCoupling::WALKER,
+                ..SimConfig::default()
             };
             let s = SimSession::generate(&cfg);
             let tuning = Tuning {
-                knee_ir_gain: gain.to_radians(),
-                sigma_yaw: if noise { 0.75 } else { 10.0 },
+                knee_model,
+                knee_ir_gain: 15f64.to_radians(),
+                sigma_yaw: 10.0,
                 ..Tuning::default()
             };
             let mut f = FilterChain::new(s.model, tuning);
             f.reset(&s.joint_state_at(0.0).q);
-            let (mut e2, mut t2, mut n) = (0.0, 0.0, 0.0);
-            let mut ang = [0.0f64; 7];
+            let (mut e_ir, mut e_hip, mut truth_ir, mut count) = (0.0, 0.0, 0.0f64, 0.0);
             for (t, truth) in s.truth.iter() {
                 let js = s.joint_state_at(*t);
                 let sig = sensor_signals(&s.model, &js);
-                let m = Measurement {
+                f.step(&Measurement {
                     gyro: sig.map(|x| x.gyro),
                     accel: sig.map(|x| x.accel),
                     fresh: [true; 3],
-                };
-                f.step(&m);
+                });
                 let st = f.state();
-                e2 += (st.knee2[0] - js.knee2[0]).powi(2);
                 let est = contract_angles(f.model(), &st).0;
-                for j in 0..7 {
-                    ang[j] += (est[j] - truth[j]).powi(2);
-                }
-                t2 += js.knee2[0].powi(2);
-                n += 1.0;
+                e_ir += (st.knee2[0] - js.knee2[0]).powi(2);
+                e_hip += (est[6] - truth[6]).powi(2);
+                truth_ir = truth_ir.max(js.knee2[0].abs());
+                count += 1.0;
             }
-            println!(
-                "gain {gain} yaw {noise}: IR err rms {:.2} deg, truth rms {:.2} deg, angles {:.2?}",
-                (e2 / n).sqrt().to_degrees(),
-                (t2 / n).sqrt().to_degrees(),
-                ang.map(|v| (v / n).sqrt().to_degrees())
-            );
+            let rms = |v: f64| (v / count).sqrt().to_degrees();
+            hip_ir[n] = rms(e_hip);
+            if knee_model == KneeModel::Secondary {
+                assert!(truth_ir.to_degrees() > 10.0, "{}", truth_ir.to_degrees());
+                assert!(rms(e_ir) < 1.5, "{side:?}: tibial IR rms {:.2}°", rms(e_ir));
+            }
         }
+        println!(
+            "{side:?}: hip IR rms secondary {:.2}°, hinge {:.2}°",
+            hip_ir[0], hip_ir[1]
+        );
+        assert!(hip_ir[0] < 1.0, "{side:?}: {hip_ir:?}");
+        assert!(hip_ir[1] > 2.0 * hip_ir[0], "{side:?}: {hip_ir:?}");
     }
 }

@@ -150,10 +150,17 @@ fn signals_match_finite_differences_of_forward_kinematics() {
         let q0: [f64; 7] = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
         let qd: [f64; 7] = std::array::from_fn(|_| rng.random_range(-2.0..2.0));
         let qdd: [f64; 7] = std::array::from_fn(|_| rng.random_range(-10.0..10.0));
-        let at = |t: f64| -> [f64; 7] {
-            std::array::from_fn(|i| q0[i] + qd[i] * t + 0.5 * qdd[i] * t * t)
+        // half of the trials with the knee's secondary rotations (IR, Add) moving too
+        let sec = if trial % 4 < 2 { 1.0 } else { 0.0 };
+        let k0: [f64; 2] = std::array::from_fn(|_| sec * rng.random_range(-0.4..0.4));
+        let kd: [f64; 2] = std::array::from_fn(|_| sec * rng.random_range(-1.0..1.0));
+        let kdd: [f64; 2] = std::array::from_fn(|_| sec * rng.random_range(-5.0..5.0));
+        let at = |t: f64| JointState {
+            q: std::array::from_fn(|i| q0[i] + qd[i] * t + 0.5 * qdd[i] * t * t),
+            knee2: std::array::from_fn(|i| k0[i] + kd[i] * t + 0.5 * kdd[i] * t * t),
+            ..Default::default()
         };
-        let poses = |t: f64| sensor_poses(&model, &at(t));
+        let poses = |t: f64| sensor_poses_of(&model, &at(t));
         let (p0, p1, m1, p2, m2) = (
             poses(0.0),
             poses(h),
@@ -167,7 +174,9 @@ fn signals_match_finite_differences_of_forward_kinematics() {
                 q: q0,
                 qd,
                 qdd,
-                ..Default::default()
+                knee2: k0,
+                knee2d: kd,
+                knee2dd: kdd,
             },
         );
         for k in 0..3 {
@@ -331,6 +340,44 @@ fn knee_flexion_of_an_oblique_axis_is_the_first_decomposition_angle() {
         assert!((col - r.column(2)).amax() < 1e-12, "{q4}");
         // close to −q4 for a mildly oblique axis
         assert!((k + q4).abs() < 0.05 * q4.abs() + 1e-12);
+    }
+    // with secondary rotations: knee_flexion is the first angle of Ry(−k)·Rx(a)·Rz(b) of
+    // R_shank←thigh, whatever the other two; rates by differences of the angle along time
+    let mut rng = StdRng::seed_from_u64(11);
+    for side in [Side::Right, Side::Left] {
+        let m = LegModel {
+            knee_axis: Vector3::new(0.05, 1.0, -0.03).normalize(),
+            side,
+            ..model
+        };
+        for _ in 0..50 {
+            let s = JointState {
+                q: std::array::from_fn(|_| rng.random_range(-1.0..0.2)),
+                qd: std::array::from_fn(|_| rng.random_range(-2.0..2.0)),
+                qdd: std::array::from_fn(|_| rng.random_range(-5.0..5.0)),
+                knee2: std::array::from_fn(|_| rng.random_range(-0.3..0.3)),
+                knee2d: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+                knee2dd: std::array::from_fn(|_| rng.random_range(-3.0..3.0)),
+            };
+            let (a, v, acc) = contract_angles(&m, &s);
+            let r = knee_rotation(&m, s.q[3], s.knee2);
+            let (k, x) = (a[3], -r[(1, 2)].asin());
+            let back = Axis::new(1, 1).rotation(-k)
+                * Axis::new(0, 1).rotation(x)
+                * Axis::new(2, 1).rotation((r[(1, 0)]).atan2(r[(1, 1)]));
+            assert_abs_diff_eq!(back, r, epsilon = 1e-9);
+            let at = |t: f64| {
+                let mut st = s;
+                st.q[3] += s.qd[3] * t + 0.5 * s.qdd[3] * t * t;
+                for i in 0..2 {
+                    st.knee2[i] += s.knee2d[i] * t + 0.5 * s.knee2dd[i] * t * t;
+                }
+                contract_angles(&m, &st).0[3]
+            };
+            let h = 1e-4;
+            assert!(((at(h) - at(-h)) / (2.0 * h) - v[3]).abs() < 1e-5);
+            assert!(((at(h) - 2.0 * at(0.0) + at(-h)) / (h * h) - acc[3]).abs() < 1e-2);
+        }
     }
     // the ideal axis is exactly −q4, with rates and accelerations by the signs
     model.knee_axis = Vector3::y();
