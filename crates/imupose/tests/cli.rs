@@ -143,7 +143,7 @@ fn simulate_then_replay_left_leg() {
         .unwrap();
     assert!(mean < 2.5, "{s}");
     // the true session carries the oblique knee axis; the subject-only one lets replay
-    // identify it
+    // identify it when asked (`--knee-axis`; off by default, docs/estimator.md)
     assert!(
         std::fs::read_to_string(d.join("session-true.toml"))
             .unwrap()
@@ -154,6 +154,7 @@ fn simulate_then_replay_left_leg() {
         .arg(d.join("recording.csv"))
         .arg("--session")
         .arg(d.join("session.toml"))
+        .arg("--knee-axis")
         .arg("--out")
         .arg(d.join("b.csv"))
         .output()

@@ -253,8 +253,9 @@ fn quiet_standing_reads_zero_with_explicit_placement_both_legs() {
 
 #[test]
 fn static_pose_reads_the_pose_with_explicit_placement_both_legs() {
-    // A held non-zero pose; the pelvis heading (which gravity cannot see and the virtual
-    // yaw aid assumes 0) is kept at 0 by the choice of hip rotation.
+    // Quiet standing (the neutral pose, as the protocol starts), then a smooth move to a
+    // non-zero pose that is held; the pelvis heading (which gravity cannot see and the
+    // virtual yaw aid assumes 0) is kept at 0 by the choice of hip rotation.
     let deg = std::f64::consts::PI / 180.0;
     for left in [false, true] {
         let s = subject(left, 3);
@@ -269,9 +270,17 @@ fn static_pose_reads_the_pose_with_explicit_placement_both_legs() {
         ];
         pose[6] = facing_forward(&pose, [0.0; 2], left);
         let want: [f64; 7] = pose.map(|x| x / deg);
-        let motion = move |_t: f64| (pose, [0.0; 2]);
-        let rows = replay("pose", &s, &motion, 8.0, &[]);
-        let e = max_error(&rows, 3.0, 7.5, &|_| want);
+        let motion = move |t: f64| {
+            let x = ((t - 4.0) / 2.0).clamp(0.0, 1.0);
+            let b = x * x * x * (10.0 - 15.0 * x + 6.0 * x * x);
+            let mut p = pose.map(|a| a * b);
+            p[6] = facing_forward(&p, [0.0; 2], left);
+            (p, [0.0; 2])
+        };
+        let rows = replay("pose", &s, &motion, 14.0, &[]);
+        let zero = max_error(&rows, 2.5, 3.9, &|_| [0.0; 7]);
+        assert!(zero.iter().all(|x| *x < 0.05), "left {left}: {zero:?}");
+        let e = max_error(&rows, 9.0, 13.5, &|_| want);
         println!("left {left}: pose {want:.2?}, max error {e:.3?}");
         assert!(e.iter().all(|x| *x < 0.1), "left {left}: {e:?}");
     }

@@ -81,7 +81,11 @@ pub fn run(args: Args) -> Result<()> {
     if args.knee_axis && !args.no_knee_axis && !args.online_knee {
         // Headings only for nominal placement (after the calibration protocol they did not
         // help); the identified (oblique) axis wherever the session gives none.
-        let headings = cal.is_none();
+        // (never for orientations the session gives: tilt alignment now applies to those
+        // too, so `align_tilt` no longer marks them)
+        let headings = cal.is_none()
+            && session.placements[0].orientation.is_none()
+            && session.placements[1].orientation.is_none();
         let axis = !args.ideal_knee && session.knee_axis.is_none();
         if headings || axis {
             match crate::replay::refine_knee(&mut config, &recording.samples, headings, axis) {
@@ -104,7 +108,9 @@ pub fn run(args: Args) -> Result<()> {
     let mut pipeline = imupose_pipeline::Pipeline::new(config);
     if args.online_knee && args.knee_axis && !args.no_knee_axis {
         pipeline.enable_online_knee(
-            cal.is_none(),
+            cal.is_none()
+                && session.placements[0].orientation.is_none()
+                && session.placements[1].orientation.is_none(),
             !args.ideal_knee && session.knee_axis.is_none(),
         );
     }
