@@ -34,7 +34,8 @@ pub enum KneeStage {
 pub struct RecipeOptions {
     /// Filter noise parameters.
     pub tuning: Tuning,
-    /// Identify the knee's axis from the squats (`replay --no-knee-axis` turns it off).
+    /// Identify the knee's axis from the squats (`replay --knee-axis`; off by default: on
+    /// knees that are not hinges it costs accuracy, docs/estimator.md, ablation).
     pub knee_axis: bool,
     /// Keep the ideal medio-lateral knee hinge even when the session gives no knee axis
     /// (`replay --ideal-knee`): the identified axis then only sets headings.
@@ -44,8 +45,9 @@ pub struct RecipeOptions {
     pub online_knee: bool,
     /// Remove the gyro biases measured in still windows.
     pub remove_bias: bool,
-    /// Align the tilt of the mounts that were not placed explicitly with gravity at the
-    /// first quiet standing.
+    /// Align every mount's tilt with gravity at the first quiet standing, explicit
+    /// orientations included: it absorbs the accelerometer's bias and cross-axis error,
+    /// which a given orientation cannot (docs/estimator.md, ablation).
     pub align_tilt: bool,
 }
 
@@ -53,7 +55,7 @@ impl Default for RecipeOptions {
     fn default() -> Self {
         RecipeOptions {
             tuning: Tuning::default(),
-            knee_axis: true,
+            knee_axis: false,
             ideal_knee: false,
             online_knee: false,
             remove_bias: true,
@@ -111,14 +113,17 @@ pub struct Recipe {
 
 impl Recipe {
     /// Decides the pipeline:
-    /// - tilt alignment on every sensor not placed explicitly (unless turned off);
+    /// - tilt alignment on every sensor, explicit ones included (unless turned off);
     /// - gyro-bias removal (unless turned off);
-    /// - the knee stage: headings only after the nominal table (after the calibration
-    ///   protocol they did not help), the identified axis as the hinge wherever the session
+    /// - the knee stage, only when `knee_axis` asks for it: headings only for tibia and
+    ///   thigh mounts from the nominal table (after the calibration protocol they did not
+    ///   help; explicit orientations are never turned), the identified axis as the hinge wherever the session
     ///   gives none (unless `ideal_knee`); offline pre-pass unless `online_knee`; off when
     ///   `knee_axis` is false or when it would change nothing.
     pub fn new(placement: &Placement, options: &RecipeOptions) -> Recipe {
-        let knee_headings = !placement.calibrated;
+        // Headings never turn orientations the session gives.
+        let knee_headings =
+            !placement.calibrated && !placement.explicit[0] && !placement.explicit[1];
         let knee_hinge = !options.ideal_knee && !placement.knee_axis_given;
         let knee_stage = if !options.knee_axis || !(knee_headings || knee_hinge) {
             KneeStage::Off
@@ -130,7 +135,7 @@ impl Recipe {
         Recipe {
             model: placement.model,
             tuning: options.tuning,
-            align_tilt: placement.explicit.map(|e| options.align_tilt && !e),
+            align_tilt: [options.align_tilt; 3],
             remove_bias: options.remove_bias,
             knee_stage,
             knee_headings,
@@ -171,7 +176,7 @@ mod tests {
     fn placement(calibrated: bool, knee_axis_given: bool) -> Placement {
         Placement {
             model: nominal_model(&BodyMeasures::from_height(1.7, Sex::Male), Side::Right),
-            explicit: [false, true, false],
+            explicit: [false, false, true],
             calibrated,
             knee_axis_given,
         }
@@ -179,12 +184,23 @@ mod tests {
 
     #[test]
     fn decisions() {
-        let o = RecipeOptions::default();
+        // by default: no knee stage, tilt alignment everywhere
+        let d = Recipe::new(&placement(false, false), &RecipeOptions::default());
+        assert_eq!(d.knee_stage, KneeStage::Off);
+        assert_eq!(d.align_tilt, [true; 3]);
+        let o = RecipeOptions {
+            knee_axis: true,
+            ..RecipeOptions::default()
+        };
         // nominal placement: headings and hinge, pre-pass
         let r = Recipe::new(&placement(false, false), &o);
         assert_eq!(r.knee_stage, KneeStage::PrePass);
         assert!(r.knee_headings && r.knee_hinge && r.remove_bias);
-        assert_eq!(r.align_tilt, [true, false, true]);
+        assert_eq!(r.align_tilt, [true; 3]);
+        // an explicit thigh orientation is never turned by the headings
+        let mut p = placement(false, false);
+        p.explicit[1] = true;
+        assert!(!Recipe::new(&p, &o).knee_headings);
         // calibration protocol: the hinge only; with the session's axis: nothing to do
         let r = Recipe::new(&placement(true, false), &o);
         assert!(!r.knee_headings && r.knee_hinge);
@@ -212,7 +228,10 @@ mod tests {
             Recipe::new(&placement(false, false), &off).knee_stage,
             KneeStage::Off
         );
-        let live = RecipeOptions::live(Tuning::default());
+        let live = RecipeOptions {
+            knee_axis: true,
+            ..RecipeOptions::live(Tuning::default())
+        };
         assert_eq!(
             Recipe::new(&placement(false, false), &live).knee_stage,
             KneeStage::Online

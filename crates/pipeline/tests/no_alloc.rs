@@ -7,10 +7,10 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
-use imupose_model::sim::{SimConfig, SimSession};
 use imupose_pipeline::runner::{drive, drive_end};
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 use imupose_pipeline::{KneeStage, Placement, Recipe, RecipeOptions, Runner};
+use imupose_sim::{SimConfig, SimSession};
 
 struct Counting;
 static COUNTING: AtomicBool = AtomicBool::new(false);

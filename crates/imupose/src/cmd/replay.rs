@@ -38,8 +38,12 @@ pub struct Args {
     /// Filter noise parameters (a file written by `imupose tune`).
     #[arg(long)]
     pub tuning: Option<PathBuf>,
-    /// Do not identify the knee's functional axis from the squats (used to set the nominal
-    /// tibia and thigh headings, and as the model's knee hinge when the session gives none).
+    /// Identify the knee's functional axis from the squats (to set the nominal tibia and
+    /// thigh headings, and as the model's knee hinge when the session gives none). Off by
+    /// default: on knees that are not hinges it costs accuracy (docs/estimator.md, ablation).
+    #[arg(long)]
+    pub knee_axis: bool,
+    /// Do not identify the knee axis (the default; kept for compatibility).
     #[arg(long)]
     pub no_knee_axis: bool,
     /// Keep the ideal medio-lateral knee hinge (by default the knee hinges about the axis
@@ -60,7 +64,7 @@ impl Args {
     pub fn options(&self, tuning: imupose_model::filters::Tuning) -> RecipeOptions {
         RecipeOptions {
             tuning,
-            knee_axis: !self.no_knee_axis,
+            knee_axis: self.knee_axis && !self.no_knee_axis,
             ideal_knee: self.ideal_knee,
             online_knee: self.online_knee,
             ..RecipeOptions::default()
