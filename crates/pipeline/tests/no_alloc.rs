@@ -43,8 +43,8 @@ fn pipeline_steps_do_not_allocate() {
     // the simulator emits the pipeline's own sample type
     let samples: Vec<ImuSample> = sim.recording.clone();
     let model = nominal_model(&sim.measures, sim.config.side);
-    // the daemon's recipe: the online knee-axis identification runs inside the measured
-    // span too
+    // the daemon's recipe with the (opt-in) online knee-axis identification, which runs
+    // inside the measured span too
     let recipe = Recipe::new(
         &Placement {
             model,
@@ -52,7 +52,10 @@ fn pipeline_steps_do_not_allocate() {
             calibrated: false,
             knee_axis_given: false,
         },
-        &RecipeOptions::live(Tuning::default()),
+        &RecipeOptions {
+            knee_axis: true,
+            ..RecipeOptions::live(Tuning::default())
+        },
     );
     assert_eq!(recipe.knee_stage, KneeStage::Online);
     let mut p = Runner::live(&recipe).unwrap();
