@@ -273,6 +273,9 @@ fn a_sensor_unplugged_and_replugged_mid_session() {
     // phases: all fresh, then thigh stale (knee and hip stale, ankle fresh), then all fresh again
     let mut phase = 0;
     let t = Instant::now();
+    // while the thigh is stale: knee and hip stop (velocity 0 after 0.1 s), their angles
+    // go null after 1 s, the ankle keeps its numbers; once it is back, fresh within 0.5 s
+    let (mut stale_frames, mut nulls, mut back_frames) = (0u32, 0u32, 0u32);
     while phase < 3 {
         assert!(
             t.elapsed() < Duration::from_secs(25),
@@ -300,7 +303,29 @@ fn a_sensor_unplugged_and_replugged_mid_session() {
             2 if fresh == [true, true, true] => phase = 3,
             _ => {}
         }
+        if phase == 2 && !fresh[1] {
+            stale_frames += 1;
+            assert!(m["angles"][0].is_number(), "{m}");
+            if stale_frames > 20 {
+                assert!(
+                    m["velocities"][3] == 0.0 || m["velocities"][3].is_null(),
+                    "{m}"
+                );
+            }
+            if m["angles"][3].is_null() {
+                assert!(stale_frames > 200 && m["angles"][6].is_null(), "{m}");
+                nulls += 1;
+            }
+        }
     }
+    assert!(nulls > 0, "{stale_frames} stale frames, none null");
+    while c.next_sample()["joint_fresh"][1] != true {
+        back_frames += 1;
+    }
+    assert!(
+        back_frames <= 100,
+        "{back_frames} frames to re-acquire the knee"
+    );
     // the filters recovered: the thigh streams fresh for a good while
     let mut fresh_after = 0;
     for _ in 0..400 {

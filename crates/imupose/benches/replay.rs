@@ -2,10 +2,11 @@
 //! `cargo bench -p imupose --bench replay`
 
 use imupose::recording::Recording;
-use imupose::replay::{estimate, pipeline_config};
+use imupose::replay::{estimate, estimate_recipe, pipeline_config, recipe};
 use imupose::session::Session;
 use imupose_model::filters::Tuning;
 use imupose_model::sim::{SimConfig, SimSession};
+use imupose_pipeline::RecipeOptions;
 
 fn main() {
     divan::main();
@@ -40,6 +41,21 @@ fn ten_minute_session_csv_to_angles(bencher: divan::Bencher) {
             pipeline_config(&f.session, None, Tuning::default()),
             &rec.samples,
         );
+        assert!(out.len() > 100_000);
+        out.len()
+    });
+    std::fs::remove_dir_all(f.path.parent().unwrap()).ok();
+}
+
+/// What `imupose replay` runs by default: the same session with the recipe's knee
+/// pre-pass (one extra resampling pass and the hinge fit) before the estimate.
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn ten_minute_session_default_recipe(bencher: divan::Bencher) {
+    let f = fixture();
+    bencher.bench_local(|| {
+        let rec = Recording::read_csv(&f.path).unwrap();
+        let r = recipe(&f.session, None, &RecipeOptions::default());
+        let out = estimate_recipe(&r, &rec.samples);
         assert!(out.len() > 100_000);
         out.len()
     });

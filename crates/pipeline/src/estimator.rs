@@ -205,7 +205,7 @@ pub struct Pipeline {
     stale_steps: [u32; 3],
     /// Per joint: steps left in the re-acquisition hold.
     hold_steps: [u32; 3],
-    /// Per joint: steps since it was last fresh.
+    /// Per joint: steps since it was last fresh (or since the start).
     unfresh_steps: [u32; 3],
     /// Counters.
     pub stats: PipelineStats,
@@ -243,7 +243,7 @@ impl Pipeline {
             knee: None,
             stale_steps: [0; 3],
             hold_steps: [0; 3],
-            unfresh_steps: [steps(INVALID_AFTER_S); 3],
+            unfresh_steps: [0; 3],
             stats: PipelineStats::default(),
         }
     }
