@@ -313,7 +313,7 @@ fn a_sensor_unplugged_and_replugged_mid_session() {
                 );
             }
             if m["angles"][3].is_null() {
-                assert!(stale_frames > 200 && m["angles"][6].is_null(), "{m}");
+                assert!(stale_frames >= 190 && m["angles"][6].is_null(), "{m}");
                 nulls += 1;
             }
         }

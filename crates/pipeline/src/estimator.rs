@@ -13,8 +13,9 @@
 //! three for the hip). While they are stale its filter only predicts, and its rates and
 //! accelerations decay with the time constant [`STALE_RATE_TAU_S`] and are zero after
 //! [`STALE_RATE_ZERO_S`]: the angles hold. Such a joint is not fresh
-//! ([`JointFrame::joint_fresh`]), and after [`INVALID_AFTER_S`] without being fresh it is
-//! not valid either ([`JointFrame::joint_valid`]: the stream sends its angles as `null`).
+//! ([`JointFrame::joint_fresh`]), and after [`INVALID_AFTER_S`] of stale inputs it is not
+//! valid either ([`JointFrame::joint_valid`]: the stream sends its angles as `null`) until
+//! it is re-acquired.
 //! When the inputs return after more than [`REINIT_AFTER_S`], that filter alone restarts
 //! from the static solution of the current accelerometers (the rest of the chain keeps
 //! its state); after a gap of [`REACQUIRE_AFTER_S`] or more the joint stays not fresh for
@@ -44,7 +45,8 @@ const OUT_RING: usize = 256;
 pub const STALE_RATE_TAU_S: f64 = 0.02;
 /// A joint stale this long has its rates and accelerations set to zero, s.
 pub const STALE_RATE_ZERO_S: f64 = 0.1;
-/// A joint not fresh for this long is not valid (its angles are sent as `null`), s.
+/// A joint whose inputs are stale this long is not valid (its angles are sent as `null`)
+/// until re-acquired, s.
 pub const INVALID_AFTER_S: f64 = 1.0;
 /// A gap of the inputs at least this long makes the returning filter restart from the
 /// static pose, s.
@@ -205,8 +207,8 @@ pub struct Pipeline {
     stale_steps: [u32; 3],
     /// Per joint: steps left in the re-acquisition hold.
     hold_steps: [u32; 3],
-    /// Per joint: steps since it was last fresh (or since the start).
-    unfresh_steps: [u32; 3],
+    /// Per joint: its inputs were stale for [`INVALID_AFTER_S`] and it is not re-acquired.
+    invalid: [bool; 3],
     /// Counters.
     pub stats: PipelineStats,
 }
@@ -243,7 +245,7 @@ impl Pipeline {
             knee: None,
             stale_steps: [0; 3],
             hold_steps: [0; 3],
-            unfresh_steps: [0; 3],
+            invalid: [false; 3],
             stats: PipelineStats::default(),
         }
     }
@@ -478,12 +480,13 @@ impl Pipeline {
             upstream &= ok;
             joint_fresh[j] = upstream;
             self.hold_steps[j] = self.hold_steps[j].saturating_sub(u32::from(inputs[j]));
-            self.unfresh_steps[j] = if upstream {
-                0
-            } else {
-                self.unfresh_steps[j].saturating_add(1)
-            };
-            joint_valid[j] = self.unfresh_steps[j] < steps(INVALID_AFTER_S);
+            // Not valid from 1 s of stale inputs until re-acquired (inputs back, hold over).
+            if self.stale_steps[j] >= steps(INVALID_AFTER_S) {
+                self.invalid[j] = true;
+            } else if inputs[j] && self.hold_steps[j] == 0 {
+                self.invalid[j] = false;
+            }
+            joint_valid[j] = !self.invalid[j];
         }
         let frame = JointFrame {
             seq: self.seq,

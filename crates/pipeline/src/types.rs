@@ -40,9 +40,9 @@ pub struct JointFrame {
     /// limit, angles within the anatomical limits, not re-acquiring after a gap); false
     /// marks its angles stale (held, not moving, when the inputs are stale).
     pub joint_fresh: [bool; 3],
-    /// Per joint: false once it has not been fresh for
-    /// [`crate::estimator::INVALID_AFTER_S`] (1 s): its angles (held numbers here) are
-    /// not to be shown; the live stream sends them as `null`.
+    /// Per joint: false from [`crate::estimator::INVALID_AFTER_S`] (1 s) of stale inputs
+    /// until the filter has re-acquired them: its angles (held numbers here) are not to be
+    /// shown; the live stream sends them as `null`.
     pub joint_valid: [bool; 3],
     /// True once the estimator has found the first quiet standing (gyro biases measured,
     /// tilt aligned, filters restarted from the static pose); before that the angles rest
