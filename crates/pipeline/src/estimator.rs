@@ -426,8 +426,8 @@ impl Pipeline {
         // Inputs back after a gap: re-acquire (a long gap restarts that filter alone from
         // the static pose of the current accelerometers).
         let mut static_q = None;
-        for j in 0..3 {
-            if !inputs[j] {
+        for (j, &input) in inputs.iter().enumerate() {
+            if !input {
                 continue;
             }
             let gap = self.stale_steps[j];
