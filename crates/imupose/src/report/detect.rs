@@ -206,9 +206,9 @@ pub fn to_grid(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Grid> {
         // missing on [i, j)
         if i > 0 && j < n && j - i <= max_gap {
             let (a, b) = (angles[i - 1], angles[j]);
-            for k in i..j {
-                let f = (k - i + 1) as f64 / (j - i + 1) as f64;
-                angles[k] = std::array::from_fn(|c| a[c] + f * (b[c] - a[c]));
+            for (k, row) in angles[i..j].iter_mut().enumerate() {
+                let f = (k + 1) as f64 / (j - i + 1) as f64;
+                *row = std::array::from_fn(|c| a[c] + f * (b[c] - a[c]));
             }
         } else {
             for a in &mut angles[i..j] {

@@ -620,9 +620,9 @@ pub fn render(r: &Report) -> String {
         m.tibia_length_m,
         m.thigh_length_m
     );
-    let _ = write!(
+    let _ = writeln!(
         o,
-        "<footer>Sources: {}. Columns of reps.csv and curves.csv: docs/report.md. Angles: {}.</footer></main></body></html>\n",
+        "<footer>Sources: {}. Columns of reps.csv and curves.csv: docs/report.md. Angles: {}.</footer></main></body></html>",
         if m.sources.is_empty() {
             "–".into()
         } else {

@@ -297,10 +297,10 @@ pub fn analyse(angles: &[(f64, [f64; 7])], meta: &ReportMeta, p: &DetectParams) 
         let (a, b) = (w.start, w.end);
         let mut peak = [f64::NEG_INFINITY; 7];
         let mut ipk = a;
-        for i in a..=b {
-            for c in 0..7 {
-                if sm[c][i] > peak[c] {
-                    peak[c] = sm[c][i];
+        for (c, (series, pk)) in sm.iter().zip(peak.iter_mut()).enumerate() {
+            for (i, &v) in series.iter().enumerate().take(b + 1).skip(a) {
+                if v > *pk {
+                    *pk = v;
                     if c == 3 {
                         ipk = i;
                     }
