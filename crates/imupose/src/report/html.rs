@@ -18,6 +18,9 @@ const LABELS: [(&str, &str); 7] = [
     ("Hip internal rotation", "+ internal"),
 ];
 
+/// Most repetitions drawn one by one in a curve plot (keeps a long session's page small).
+const MAX_REP_LINES: usize = 40;
+
 const COLORS: [&str; 8] = [
     "#8c564b", "#9467bd", "#2ca02c", "#1f77b4", "#d62728", "#ff7f0e", "#17becf", "#e377c2",
 ];
@@ -183,7 +186,7 @@ fn curve_plot(title: &str, sub: &str, reps: &[[f64; CURVE_POINTS]], color: &str)
         w: 330.0,
         h: 190.0,
         left: 40.0,
-        right: 8.0,
+        right: 14.0,
         top: 8.0,
         bottom: 30.0,
         x: (0.0, 100.0),
@@ -242,7 +245,8 @@ fn curve_plot(title: &str, sub: &str, reps: &[[f64; CURVE_POINTS]], color: &str)
             r#"<path d="{d}Z" fill="{color}" fill-opacity="0.18" stroke="none"/>"#
         );
     }
-    for r in reps {
+    // each repetition in grey, up to MAX_REP_LINES of them (the band holds them all)
+    for r in reps.iter().take(MAX_REP_LINES) {
         let _ = write!(
             out,
             r##"<path d="{}" fill="none" stroke="#8a939c" stroke-width="0.7" stroke-opacity="0.7"/>"##,
@@ -284,7 +288,7 @@ fn session_plot(r: &Report) -> String {
         w: 1000.0,
         h: 210.0,
         left: 40.0,
-        right: 10.0,
+        right: 16.0,
         top: 10.0,
         bottom: 30.0,
         x,
@@ -294,19 +298,34 @@ fn session_plot(r: &Report) -> String {
         r#"<svg viewBox="0 0 {} {}" width="100%" role="img" aria-label="knee flexion over the session">"#,
         fr.w, fr.h
     );
+    // rep numbers where they fit: every k-th repetition so that labels are ≥ 22 px apart
+    let mean_w = r
+        .reps
+        .iter()
+        .map(|x| fr.px(x.end_s) - fr.px(x.start_s))
+        .sum::<f64>()
+        / r.reps.len().max(1) as f64;
+    let gap = (fr.w - fr.left - fr.right) / r.reps.len().max(1) as f64;
+    let every = (22.0 / gap.min(mean_w.max(gap)).max(1e-3)).ceil().max(1.0) as usize;
     for (i, rep) in r.reps.iter().enumerate() {
         let (a, b) = (fr.px(rep.start_s), fr.px(rep.end_s));
         let _ = write!(
             out,
-            r##"<rect x="{a:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{}" fill-opacity="0.10"/><text x="{:.1}" y="{:.1}" text-anchor="middle" class="repno">{}</text>"##,
+            r##"<rect x="{a:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="{}" fill-opacity="0.10"/>"##,
             fr.py(y.1),
             (b - a).max(1.0),
             fr.py(y.0) - fr.py(y.1),
             if i % 2 == 0 { "#1f77b4" } else { "#2ca02c" },
-            0.5 * (a + b),
-            fr.py(y.0) - 5.0,
-            rep.rep
         );
+        if rep.rep == 1 || rep.rep % every == 0 {
+            let _ = write!(
+                out,
+                r##"<text x="{:.1}" y="{:.1}" text-anchor="middle" class="repno">{}</text>"##,
+                0.5 * (a + b),
+                fr.py(y.0) - 5.0,
+                rep.rep
+            );
+        }
     }
     fr.axes(
         &mut out,
@@ -596,7 +615,12 @@ pub fn render(r: &Report) -> String {
     // Curves
     let _ = write!(
         o,
-        r#"<h2>Time-normalised curves (0–100 % of the repetition; mean, ± 1 SD band, each repetition in grey)</h2><div class="plots">"#
+        r#"<h2>Time-normalised curves (0–100 % of the repetition; mean, ± 1 SD band, {} in grey)</h2><div class="plots">"#,
+        if reps.len() > MAX_REP_LINES {
+            format!("the first {MAX_REP_LINES} repetitions")
+        } else {
+            "each repetition".to_string()
+        }
     );
     let order = [3usize, 4, 5, 2, 6, 1, 0];
     for &i in &order {
