@@ -13,7 +13,7 @@ use crate::recording::read_angles_with;
 pub struct Args {
     /// Joint angles (CSV, interfaces.md §4).
     pub angles: PathBuf,
-    /// mot, sto (OpenSim, gait2392/Rajagopal coordinate names) or csv (interfaces.md §4).
+    /// mot, sto (OpenSim, gait2392 coordinate names and signs) or csv (interfaces.md §4).
     #[arg(long)]
     pub format: String,
     /// Output file.

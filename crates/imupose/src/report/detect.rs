@@ -133,7 +133,8 @@ const KNEE: usize = 3;
 /// Puts rows (time s, seven angles in degrees, NaN allowed) on a uniform grid at their
 /// median step, bridges missing stretches up to `max_gap_s` and marks stale stretches.
 /// Rows with a non-finite time are ignored; rows must be in time order (later rows at
-/// the same grid point replace earlier ones).
+/// the same grid point replace earlier ones). `None` for fewer than two rows, no
+/// increasing step, or more than 10 million grid points.
 pub fn to_grid(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Grid> {
     let rows: Vec<&(f64, [f64; 7])> = rows.iter().filter(|r| r.0.is_finite()).collect();
     if rows.len() < 2 {
@@ -152,7 +153,7 @@ pub fn to_grid(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Grid> {
     let t0 = rows[0].0;
     let span = rows[rows.len() - 1].0 - t0;
     let n = (span / dt).round() as usize + 1;
-    if n > 50_000_000 {
+    if n > 10_000_000 {
         return None;
     }
     let mut angles = vec![[f64::NAN; 7]; n];

@@ -271,7 +271,9 @@ pub fn analyse(angles: &[(f64, [f64; 7])], meta: &ReportMeta, p: &DetectParams) 
         );
     }
     let Some(detection) = detect::detect(angles, p) else {
-        bail!("cannot put the rows on a time grid (times not increasing?)");
+        bail!(
+            "cannot put the rows on a uniform time grid (times not increasing, or more than 10 million steps)"
+        );
     };
     let g = &detection.grid;
     let half = ((PEAK_SMOOTH_S / g.dt) / 2.0).round() as usize;
