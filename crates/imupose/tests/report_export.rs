@@ -182,7 +182,7 @@ fn report_and_match(dir: &Path, angles: &str, out: &str) -> [f64; 4] {
 
 #[test]
 fn repetitions_on_simulated_sessions_match_the_squats_made() {
-    for (seed, leg) in [(2u64, "right"), (7, "left")] {
+    for (seed, leg) in [(2u64, "right"), (7, "left"), (11, "left")] {
         let dir = tmp(&format!("sim{seed}{leg}"));
         simulate_and_replay(&dir, seed, leg);
         // on the estimated angles: the estimator's error plus the detector's
