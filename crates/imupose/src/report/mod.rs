@@ -92,8 +92,9 @@ impl ReportMeta {
     }
 
     /// Metadata from a raw recording's comment header (interfaces.md §2): the embedded
-    /// session file (daemon recordings), `started_utc`, a `session_id`, or a simulator
-    /// comment naming the leg. `None` when the header names no leg.
+    /// session file (daemon recordings; the session id is then the file's stem unless a
+    /// `session_id:` line gives it), `started_utc`, or a simulator comment naming the leg.
+    /// `None` when the header names no leg.
     pub fn from_recording(path: &Path) -> Result<Option<ReportMeta>> {
         let f = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot read recording", path.display()))?;
@@ -111,6 +112,8 @@ impl ReportMeta {
                 let s = Session::parse(&text, &path.with_extension("csv (embedded session)"))?;
                 let mut m = ReportMeta::from_session(&s);
                 m.sources.clear();
+                // a live recording is named after its session; a header line wins below
+                m.session_id = path.file_stem().map(|s| s.to_string_lossy().into_owned());
                 m
             }
             None => {
