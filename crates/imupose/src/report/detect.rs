@@ -133,7 +133,8 @@ const KNEE: usize = 3;
 /// Puts rows (time s, seven angles in degrees, NaN allowed) on a uniform grid at their
 /// median step, bridges missing stretches up to `max_gap_s` and marks stale stretches.
 /// Rows with a non-finite time are ignored; rows must be in time order (later rows at
-/// the same grid point replace earlier ones).
+/// the same grid point replace earlier ones). `None` for fewer than two rows, no
+/// increasing step, or more than 10 million grid points.
 pub fn to_grid(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Grid> {
     let rows: Vec<&(f64, [f64; 7])> = rows.iter().filter(|r| r.0.is_finite()).collect();
     if rows.len() < 2 {
@@ -152,7 +153,7 @@ pub fn to_grid(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Grid> {
     let t0 = rows[0].0;
     let span = rows[rows.len() - 1].0 - t0;
     let n = (span / dt).round() as usize + 1;
-    if n > 50_000_000 {
+    if n > 10_000_000 {
         return None;
     }
     let mut angles = vec![[f64::NAN; 7]; n];
@@ -206,9 +207,9 @@ pub fn to_grid(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Grid> {
         // missing on [i, j)
         if i > 0 && j < n && j - i <= max_gap {
             let (a, b) = (angles[i - 1], angles[j]);
-            for k in i..j {
-                let f = (k - i + 1) as f64 / (j - i + 1) as f64;
-                angles[k] = std::array::from_fn(|c| a[c] + f * (b[c] - a[c]));
+            for (k, row) in angles[i..j].iter_mut().enumerate() {
+                let f = (k + 1) as f64 / (j - i + 1) as f64;
+                *row = std::array::from_fn(|c| a[c] + f * (b[c] - a[c]));
             }
         } else {
             for a in &mut angles[i..j] {

@@ -92,8 +92,9 @@ impl ReportMeta {
     }
 
     /// Metadata from a raw recording's comment header (interfaces.md §2): the embedded
-    /// session file (daemon recordings), `started_utc`, a `session_id`, or a simulator
-    /// comment naming the leg. `None` when the header names no leg.
+    /// session file (daemon recordings; the session id is then the file's stem unless a
+    /// `session_id:` line gives it), `started_utc`, or a simulator comment naming the leg.
+    /// `None` when the header names no leg.
     pub fn from_recording(path: &Path) -> Result<Option<ReportMeta>> {
         let f = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot read recording", path.display()))?;
@@ -111,6 +112,8 @@ impl ReportMeta {
                 let s = Session::parse(&text, &path.with_extension("csv (embedded session)"))?;
                 let mut m = ReportMeta::from_session(&s);
                 m.sources.clear();
+                // a live recording is named after its session; a header line wins below
+                m.session_id = path.file_stem().map(|s| s.to_string_lossy().into_owned());
                 m
             }
             None => {
@@ -271,7 +274,9 @@ pub fn analyse(angles: &[(f64, [f64; 7])], meta: &ReportMeta, p: &DetectParams) 
         );
     }
     let Some(detection) = detect::detect(angles, p) else {
-        bail!("cannot put the rows on a time grid (times not increasing?)");
+        bail!(
+            "cannot put the rows on a uniform time grid (times not increasing, or more than 10 million steps)"
+        );
     };
     let g = &detection.grid;
     let half = ((PEAK_SMOOTH_S / g.dt) / 2.0).round() as usize;
@@ -297,10 +302,10 @@ pub fn analyse(angles: &[(f64, [f64; 7])], meta: &ReportMeta, p: &DetectParams) 
         let (a, b) = (w.start, w.end);
         let mut peak = [f64::NEG_INFINITY; 7];
         let mut ipk = a;
-        for i in a..=b {
-            for c in 0..7 {
-                if sm[c][i] > peak[c] {
-                    peak[c] = sm[c][i];
+        for (c, (series, pk)) in sm.iter().zip(peak.iter_mut()).enumerate() {
+            for (i, &v) in series.iter().enumerate().take(b + 1).skip(a) {
+                if v > *pk {
+                    *pk = v;
                     if c == 3 {
                         ipk = i;
                     }
