@@ -34,7 +34,8 @@ enum Kind {
     Local(Vec<String>),
     /// `cargo test …`: what `.ci/run` runs.
     CargoTest(String),
-    /// `cargo install --path DIR`.
+    /// `cargo install --locked --path DIR` (`--locked`: the versions of Cargo.lock, so
+    /// that the release build is reused).
     CargoInstall(String),
     /// `cargo bench -p PACKAGE --bench NAME`.
     CargoBench(String, String),
@@ -114,7 +115,9 @@ fn classify(cmd: &str) -> Option<Kind> {
     }
     match w.as_slice() {
         ["cargo", "test", ..] => Some(Kind::CargoTest(cmd.to_string())),
-        ["cargo", "install", "--path", dir] => Some(Kind::CargoInstall(dir.to_string())),
+        ["cargo", "install", "--locked", "--path", dir] => {
+            Some(Kind::CargoInstall(dir.to_string()))
+        }
         ["cargo", "bench", "-p", pkg, "--bench", name] => {
             Some(Kind::CargoBench(pkg.to_string(), name.to_string()))
         }
@@ -421,7 +424,7 @@ fn the_cargo_commands_name_what_exists() {
             }
             Kind::CargoInstall(dir) => {
                 seen[1] = true;
-                // `cargo install --path DIR` installs DIR's binaries: the package
+                // `cargo install --locked --path DIR` installs DIR's binaries: the package
                 // `imupose`, whose src/main.rs is the `imupose` binary.
                 let manifest =
                     std::fs::read_to_string(repo_root().join(&dir).join("Cargo.toml")).unwrap();
