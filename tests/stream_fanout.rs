@@ -303,3 +303,62 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
         "shutdown reports the estimator thread's panic"
     );
 }
+
+#[test]
+fn a_request_without_newline_is_cut_at_4_kib_and_the_client_closed() {
+    use std::io::{BufRead, BufReader, Write};
+    let (srv, publ, stats, addr) = server(|_| {});
+    let stop = Arc::new(AtomicBool::new(false));
+    let prod = producer(publ, stats, stop.clone());
+    let mut good = Client::connect(addr, None);
+    assert_eq!(good.msg()["type"], "hello");
+
+    let sock = std::net::TcpStream::connect(addr).unwrap();
+    sock.set_write_timeout(Some(Duration::from_secs(10)))
+        .unwrap();
+    let mut w = sock.try_clone().unwrap();
+    // Bytes with no newline, up to 256 MiB: the daemon must stop reading (and close)
+    // after 4 KiB, so the kernel's buffers fill and writes fail long before the end.
+    let sender = thread::spawn(move || {
+        let chunk = vec![b'x'; 64 * 1024];
+        let mut sent = 0usize;
+        while sent < 256 << 20 {
+            match w.write(&chunk) {
+                Ok(n) => sent += n,
+                Err(_) => break,
+            }
+        }
+        sent
+    });
+    let mut rd = BufReader::new(sock);
+    let mut saw_error = None;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut line = String::new();
+    while Instant::now() < deadline {
+        line.clear();
+        match rd.read_line(&mut line) {
+            Ok(0) | Err(_) => break,
+            Ok(_) => {
+                let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+                if v["type"] == "error" {
+                    saw_error = Some(v["message"].as_str().unwrap().to_string());
+                }
+            }
+        }
+    }
+    drop(rd);
+    let sent = sender.join().unwrap();
+    let e = saw_error.expect("an error line before the close");
+    assert!(e.contains("longer than 4096 bytes"), "{e}");
+    assert!(
+        sent < 32 << 20,
+        "the daemon kept reading an endless line: {sent} bytes accepted"
+    );
+    // The other client streams on.
+    let a = good.next_sample()["seq"].as_u64().unwrap();
+    let b = good.next_sample()["seq"].as_u64().unwrap();
+    assert!(b > a);
+    stop.store(true, Ordering::Relaxed);
+    prod.join().unwrap();
+    srv.shutdown();
+}

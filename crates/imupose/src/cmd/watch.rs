@@ -10,7 +10,8 @@ use std::io::Write as _;
 use std::time::{Duration, Instant};
 
 use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, SensorId};
-use serde_json::Value;
+
+use crate::daemon::stream::Message;
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
@@ -48,21 +49,14 @@ struct View {
     gaps: u64,
     warning: Option<String>,
     note: Option<String>,
+    session: Option<String>,
     samples: u64,
 }
 
-fn nums(v: &Value) -> Vec<Option<f64>> {
-    v.as_array()
-        .map(|a| a.iter().map(Value::as_f64).collect())
-        .unwrap_or_default()
-}
-
-fn bools(v: &Value) -> [bool; 3] {
+fn bools(v: &[bool]) -> [bool; 3] {
     let mut out = [true; 3];
-    if let Some(a) = v.as_array() {
-        for (o, x) in out.iter_mut().zip(a) {
-            *o = x.as_bool().unwrap_or(true);
-        }
+    for (o, x) in out.iter_mut().zip(v) {
+        *o = *x;
     }
     out
 }
@@ -76,73 +70,62 @@ fn fmt_num(v: Option<f64>, w: usize, d: usize) -> String {
 
 impl View {
     /// Applies one message; returns true for a sample.
-    fn apply(&mut self, v: &Value) -> bool {
-        match v["type"].as_str() {
-            Some("hello") => {
-                self.leg = v["leg"].as_str().unwrap_or("?").to_string();
-                self.rate_hz = v["rate_hz"].as_f64().unwrap_or(0.0);
-                self.angle_names = v["angles"]
-                    .as_array()
-                    .map(|a| {
-                        a.iter()
-                            .filter_map(|x| x.as_str().map(String::from))
-                            .collect()
-                    })
-                    .unwrap_or_else(|| ANGLE_NAMES.iter().map(|s| s.to_string()).collect());
+    fn apply(&mut self, m: &Message) -> bool {
+        match m {
+            Message::Hello(h) => {
+                self.leg = h.leg.clone();
+                self.rate_hz = h.rate_hz;
+                self.angle_names = if h.angles.is_empty() {
+                    ANGLE_NAMES.iter().map(|s| s.to_string()).collect()
+                } else {
+                    h.angles.clone()
+                };
+                self.session = h.session.clone();
                 self.note = None;
                 false
             }
-            Some("sample") => {
-                self.seq = v["seq"].as_u64().unwrap_or(0);
-                self.time_s = v["time_s"].as_f64().unwrap_or(f64::NAN);
-                self.angles = nums(&v["angles"]);
-                self.velocities = nums(&v["velocities"]);
-                self.sensor_fresh = bools(&v["sensor_fresh"]);
-                self.joint_fresh = bools(&v["joint_fresh"]);
+            Message::Sample(s) => {
+                self.seq = s.seq;
+                self.time_s = s.time_s.unwrap_or(f64::NAN);
+                self.angles = s.angles.clone();
+                self.velocities = s.velocities.clone();
+                self.sensor_fresh = bools(&s.sensor_fresh);
+                self.joint_fresh = bools(&s.joint_fresh);
                 self.samples += 1;
                 true
             }
-            Some("status") => {
-                self.clients = v["clients"].as_u64().unwrap_or(0);
-                self.latency = (
-                    v["latency_ms"]["p50"].as_f64().unwrap_or(0.0),
-                    v["latency_ms"]["p99"].as_f64().unwrap_or(0.0),
-                );
+            Message::Status(st) => {
+                self.clients = st.clients;
+                self.latency = (st.latency_ms.p50, st.latency_ms.p99);
                 for id in SensorId::ALL {
-                    self.sensor_state[id.index()] = v["sensors"][id.name()]["state"]
-                        .as_str()
-                        .unwrap_or("?")
-                        .to_string();
+                    self.sensor_state[id.index()] = st
+                        .sensors
+                        .get(id.name())
+                        .map_or("?".to_string(), |s| s.state.clone());
                 }
                 false
             }
-            Some("gap") => {
-                self.gaps += v["missed"].as_u64().unwrap_or(0);
+            Message::Gap(g) => {
+                self.gaps += g.missed;
                 false
             }
-            Some("warning") => {
-                self.warning = v["message"].as_str().map(String::from);
+            Message::Warning(w) => {
+                self.warning = Some(w.message.clone());
                 false
             }
-            Some("end") => {
+            Message::End => {
                 self.note = Some("the daemon's source ended".into());
                 false
             }
-            Some("bye") => {
-                self.note = Some(format!(
-                    "daemon closed the stream ({})",
-                    v["reason"].as_str().unwrap_or("?")
-                ));
+            Message::Bye(b) => {
+                self.note = Some(format!("daemon closed the stream ({})", b.reason));
                 false
             }
-            Some("error") => {
-                self.note = Some(format!(
-                    "daemon error: {}",
-                    v["message"].as_str().unwrap_or("?")
-                ));
+            Message::Error(e) => {
+                self.note = Some(format!("daemon error: {}", e.message));
                 false
             }
-            _ => false,
+            Message::Rate(_) | Message::Unknown => false,
         }
     }
 
@@ -176,8 +159,15 @@ impl View {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "imupose watch {addr}   leg {}   {} Hz   seq {}   time {:.3} s\x1b[K",
-            self.leg, self.rate_hz, self.seq, self.time_s
+            "imupose watch {addr}   leg {}   {} Hz   seq {}   time {:.3} s{}\x1b[K",
+            self.leg,
+            self.rate_hz,
+            self.seq,
+            self.time_s,
+            self.session
+                .as_ref()
+                .map(|s| format!("   session {s}"))
+                .unwrap_or_default()
         );
         let _ = writeln!(s, "\x1b[K");
         let _ = writeln!(s, "{:<26}{:>10}{:>12}  \x1b[K", "angle", "deg", "deg/s");
@@ -265,17 +255,17 @@ async fn session(
             Ok(None) => return Ok(Outcome::Reconnect("daemon closed the connection".into())),
             Err(e) => return Ok(Outcome::Reconnect(e.to_string())),
         };
-        let Ok(v) = serde_json::from_str::<Value>(&line) else {
+        let Ok(m) = Message::parse(line.as_bytes()) else {
             continue;
         };
-        let is_sample = view.apply(&v);
+        let is_sample = view.apply(&m);
         if args.plain {
             if is_sample {
                 writeln!(out, "{}", view.plain_line())?;
-            } else if v["type"] == "warning"
-                || v["type"] == "gap"
-                || v["type"] == "error"
-                || v["type"] == "bye"
+            } else if matches!(
+                m,
+                Message::Warning(_) | Message::Gap(_) | Message::Error(_) | Message::Bye(_)
+            ) || matches!(m, Message::Hello(_)) && view.samples > 0
             {
                 writeln!(out, "# {line}")?;
             }
@@ -350,10 +340,14 @@ mod tests {
     #[test]
     fn view_renders_plain_and_table() {
         let mut v = View::default();
-        v.apply(&serde_json::from_str(&crate::daemon::stream::hello_line("right", 20)).unwrap());
+        v.apply(
+            &Message::parse(crate::daemon::stream::hello_line("right", 20, Some("S2")).as_bytes())
+                .unwrap(),
+        );
         assert_eq!(v.rate_hz, 10.0);
-        let s: Value = serde_json::from_str(
-            r#"{"type":"sample","seq":40,"time_s":0.2,"angles":[1,2,3,45.5,5,6,null],"velocities":[0,0,0,0,0,0,0],"sensor_fresh":[true,false,true],"joint_fresh":[true,false,false]}"#,
+        assert_eq!(v.session.as_deref(), Some("S2"));
+        let s = Message::parse(
+            br#"{"type":"sample","seq":40,"time_s":0.2,"angles":[1,2,3,45.5,5,6,null],"velocities":[0,0,0,0,0,0,0],"sensor_fresh":[true,false,true],"joint_fresh":[true,false,false]}"#,
         )
         .unwrap();
         assert!(v.apply(&s));

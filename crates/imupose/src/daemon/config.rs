@@ -12,6 +12,8 @@
 //! client_timeout_s = 10.0         # a client that accepts no bytes this long is closed, s
 //! status_interval_s = 1.0         # period of `status` messages, seconds
 //! # send_buffer_bytes = 65536     # kernel send buffer per client (SO_SNDBUF), bytes
+//! # http = "127.0.0.1:7601"       # dashboard, SSE, WebSocket, JSON API (docs/dashboard.md)
+//! # token_file = "token"          # required when `http` is not loopback
 //!
 //! [record]
 //! enabled = true                  # default: true for sensors, false for [replay]
@@ -124,6 +126,10 @@ pub struct ServeConfig {
     pub status_interval_s: f64,
     /// Kernel send buffer (SO_SNDBUF) per client socket, bytes; `None` = kernel default.
     pub send_buffer_bytes: Option<usize>,
+    /// HTTP server address (dashboard, SSE, WebSocket, API); `None` = off.
+    pub http: Option<SocketAddr>,
+    /// File holding the HTTP access token (required when `http` is not loopback).
+    pub token_file: Option<PathBuf>,
 }
 
 /// `[record]`: one CSV file per session of every raw sample.
@@ -228,6 +234,8 @@ struct RawServe {
     client_timeout_s: Option<Spanned<f64>>,
     status_interval_s: Option<Spanned<f64>>,
     send_buffer_bytes: Option<Spanned<i64>>,
+    http: Option<Spanned<String>>,
+    token_file: Option<Spanned<String>>,
 }
 
 #[derive(Deserialize, Default)]
@@ -490,7 +498,36 @@ impl Config {
                 )
             })?,
         };
+        let http = match &rs.http {
+            None => None,
+            Some(s) => Some(s.get_ref().trim().parse::<SocketAddr>().map_err(|_| {
+                cx.err_at(
+                    s.span(),
+                    "serve.http",
+                    format!("`{}` is not IP:PORT (e.g. 127.0.0.1:7601)", s.get_ref()),
+                )
+            })?),
+        };
+        let token_file = rs
+            .token_file
+            .as_ref()
+            .map(|s| cx.path(s, "serve.token_file", true))
+            .transpose()?;
+        if let (Some(h), None) = (&http, &token_file)
+            && !h.ip().is_loopback()
+        {
+            let s = rs.http.as_ref().expect("set");
+            return Err(cx.err_at(
+                s.span(),
+                "serve.http",
+                format!(
+                    "{h} is not loopback: set [serve] token_file (a file holding the access token)"
+                ),
+            ));
+        }
         let serve = ServeConfig {
+            http,
+            token_file,
             tcp,
             max_clients: cx.int_range(&rs.max_clients, "serve.max_clients", 32, 1, 10_000)?
                 as usize,

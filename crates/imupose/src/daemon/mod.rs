@@ -14,9 +14,11 @@
 
 pub mod config;
 pub mod hardware_source;
+pub mod http;
 pub mod notify;
 pub mod recorder;
 pub mod replay_source;
+pub mod sessions;
 pub mod stats;
 pub mod stream;
 
@@ -109,6 +111,7 @@ pub struct Daemon {
     supervisor: Option<JoinHandle<()>>,
     sup_stop: Arc<AtomicBool>,
     notifier: Arc<Notifier>,
+    sessions: Option<Arc<sessions::Sessions>>,
 }
 
 fn status_text(stats: &Stats, stale_after_s: f64) -> String {
@@ -129,14 +132,35 @@ impl Daemon {
             stats.sensors[id.index()].expected.store(true, Relaxed);
         }
         let notifier = Arc::new(Notifier::from_env());
-        let opts = StreamOptions::from_config(config, &parts.leg);
-        let (server, publisher) = StreamServer::start(opts, stats.clone())?;
+        let mut opts = StreamOptions::from_config(config, &parts.leg);
+        // Patient sessions come with the HTTP API ([serve] http).
+        let (sessions, control) = match http::options_from_config(config)? {
+            Some(h) => {
+                opts.http = Some(h);
+                let (s, rx) = sessions::Sessions::new(
+                    config,
+                    stats.clone(),
+                    &parts.leg,
+                    parts.session_text.as_deref().unwrap_or(""),
+                    None,
+                );
+                (Some(s), Some(rx))
+            }
+            None => (None, None),
+        };
+        let (server, publisher) = StreamServer::start_with(opts, stats.clone(), sessions.clone())?;
         let warner = server.warner();
         eprintln!(
             "imupose: live stream on {} ({})",
             server.local_addr(),
             parts.source.describe()
         );
+        if let Some(s) = &sessions {
+            s.set_warner(warner.clone());
+            if let Some(a) = server.http_addr() {
+                eprintln!("imupose: dashboard on http://{a}/");
+            }
+        }
 
         let mut recorder = None;
         let mut sample_tx = None;
@@ -158,6 +182,7 @@ impl Daemon {
                         .into(),
                 ],
                 session_text: parts.session_text.clone(),
+                file_stem: None,
             };
             let w = warner.clone();
             let warn = Box::new(move |m: &str| {
@@ -172,7 +197,10 @@ impl Daemon {
                             .map(|p| p.display().to_string())
                             .unwrap_or_default()
                     );
-                    recorder = Some(r);
+                    match &sessions {
+                        Some(s) => s.adopt_recorder(r),
+                        None => recorder = Some(r),
+                    }
                     sample_tx = Some(tx);
                 }
                 Err(e) => {
@@ -195,7 +223,9 @@ impl Daemon {
             let est = parts.estimator;
             std::thread::Builder::new()
                 .name("imupose-est".into())
-                .spawn(move || estimator_loop(est, src, publisher, sample_tx, &stats, &stop))?
+                .spawn(move || {
+                    estimator_loop(est, src, publisher, sample_tx, &stats, &stop, control)
+                })?
         };
 
         notifier.ready(&status_text(&stats, config.sensors.stale_after_s));
@@ -217,7 +247,13 @@ impl Daemon {
             supervisor: Some(supervisor),
             sup_stop,
             notifier,
+            sessions,
         })
+    }
+
+    /// The HTTP server's address, when `[serve] http` is set.
+    pub fn http_addr(&self) -> Option<std::net::SocketAddr> {
+        self.server.as_ref().and_then(StreamServer::http_addr)
     }
 
     /// The stream's bound address.
@@ -238,6 +274,7 @@ impl Daemon {
         self.recorder
             .as_ref()
             .and_then(|r| r.path().map(Into::into))
+            .or_else(|| self.sessions.as_ref().and_then(|s| s.recording_path()))
     }
 
     /// Serves until SIGTERM or SIGINT (or the end of a non-looping source), then shuts
@@ -282,6 +319,10 @@ impl Daemon {
         if let Some(t) = self.estimator.take() {
             ok = t.join().is_ok();
         }
+        if let Some(s) = self.sessions.take() {
+            // Closes the session's recording and calls the session-end hook.
+            s.end_current();
+        }
         if let Some(r) = self.recorder.take()
             && let Some(p) = r.finish()
         {
@@ -319,11 +360,18 @@ fn estimator_loop(
     mut rec: Option<SampleTx>,
     stats: &Stats,
     stop: &AtomicBool,
+    control: Option<std::sync::mpsc::Receiver<sessions::Control>>,
 ) {
     let mut batch: Vec<ImuSample> = Vec::with_capacity(256);
+    // The guided calibration's copy of the samples (daemon::sessions).
+    let mut tap: Option<SampleTx> = None;
     let paced = src.paced();
     let mut ended = false;
     while !ended {
+        if let Some(c) = &control {
+            // A new patient session (POST /api/session) or the calibration tap.
+            sessions::apply_controls(c, &mut est, &mut rec, &mut tap, &mut publ);
+        }
         batch.clear();
         if !src.next_batch(stop, &mut batch) {
             if stop.load(Relaxed) {
@@ -338,6 +386,9 @@ fn estimator_loop(
             stats.sample_in(s.sensor, now);
             if let Some(r) = rec.as_mut() {
                 r.push(s);
+            }
+            if let Some(t) = tap.as_mut() {
+                t.push(s);
             }
             if !est.push(*s) {
                 stats.sensors[s.sensor.index()]

@@ -79,6 +79,8 @@ pub struct RecorderOptions {
     /// The session file's text, embedded as comments between [`SESSION_BEGIN`] and
     /// [`SESSION_END`].
     pub session_text: Option<String>,
+    /// File name without `.csv` (a patient session's id); `None` = the UTC start time.
+    pub file_stem: Option<String>,
 }
 
 impl Default for RecorderOptions {
@@ -89,6 +91,7 @@ impl Default for RecorderOptions {
             queue_samples: 8192,
             comments: vec![],
             session_text: None,
+            file_stem: None,
         }
     }
 }
@@ -224,7 +227,10 @@ impl Recorder {
             .duration_since(UNIX_EPOCH)
             .map(|d| d.as_secs())
             .unwrap_or(0);
-        let base = utc_string(now, '-');
+        let base = opts
+            .file_stem
+            .clone()
+            .unwrap_or_else(|| utc_string(now, '-'));
         let mut n = 1;
         let (file, path) = loop {
             let name = if n == 1 {

@@ -1,0 +1,394 @@
+//! The live stream (interfaces.md §6): newline-delimited JSON over TCP, many clients.
+//!
+//! Data path:
+//!
+//! ```text
+//! estimator thread ──FramePublisher::publish (rtrb SPSC ring, wait-free, no allocation)──▶
+//!   network thread (tokio current-thread runtime): the publisher wakes the hub task with
+//!   one byte on a Unix datagram socket pair (a syscall, no lock, no allocation; dropped
+//!   when the socket queue is full, the hub being awake then anyway); the hub drains the ring
+//!   (and every HUB_PERIOD as a fallback),
+//!   serialises each frame ONCE into a reused buffer, copies it into one `Bytes`
+//!   ──tokio::sync::broadcast (≈ buffer_s of frames)──▶ one task per client
+//! ```
+//!
+//! A client that does not keep up lags in the broadcast channel (its queue overflows); it
+//! gets a `gap` line saying how many samples it missed, then resumes with the oldest frame
+//! still buffered. A client whose socket accepts no bytes for `client_timeout_s` is
+//! disconnected. Neither ever slows the estimator or the other clients. See docs/stream.md.
+//!
+//! Modules: [`wire`] (message shapes and their serialisation), [`hub`] (fan-out, status,
+//! lag accounting), [`client`] (one task per connection: requests, decimation, writes;
+//! TCP here, SSE and WebSocket through `daemon::http`).
+
+pub mod client;
+pub(crate) mod hub;
+pub mod wire;
+
+pub use wire::{BASE_RATE_HZ, Message, SCHEMA, decimation_for, hello_line, write_sample};
+
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering::Relaxed;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use anyhow::Context as _;
+use bytes::Bytes;
+use imupose_pipeline::types::JointFrame;
+use tokio::net::TcpListener;
+use tokio::sync::{broadcast, mpsc, watch};
+
+use hub::Msg;
+
+use super::stats::Stats;
+
+/// Fallback period at which the network thread drains the estimator's ring when no wake-up
+/// arrives (the publisher wakes it on every frame).
+pub const HUB_PERIOD: Duration = Duration::from_millis(20);
+/// Capacity of the estimator → network ring, frames (1.28 s at 200 Hz).
+pub const RING_FRAMES: usize = 256;
+/// How long a new client may take to send its optional `{"rate_hz": N}` line before
+/// `hello` goes out.
+pub const FIRST_LINE_WAIT: Duration = Duration::from_millis(150);
+
+/// Options of the stream server.
+#[derive(Debug, Clone)]
+pub struct StreamOptions {
+    /// Listening address (loopback 127.0.0.1:7600 by default).
+    pub addr: SocketAddr,
+    /// `leg` field of `hello`: `right` or `left`.
+    pub leg: String,
+    /// Most clients served at once.
+    pub max_clients: usize,
+    /// Per-client backlog before lagging, seconds of frames.
+    pub buffer_s: f64,
+    /// A client whose socket accepts nothing this long is closed, seconds.
+    pub client_timeout_s: f64,
+    /// Period of `status` messages, seconds.
+    pub status_interval_s: f64,
+    /// SO_SNDBUF of client sockets, bytes; `None` = kernel default.
+    pub send_buffer_bytes: Option<usize>,
+    /// Seconds a sensor may be silent before `status` calls it stale.
+    pub stale_after_s: f64,
+    /// The HTTP server (dashboard, SSE, WebSocket, API); `None` = off.
+    pub http: Option<crate::daemon::http::HttpOptions>,
+}
+
+impl StreamOptions {
+    /// Defaults of interfaces.md §7 for `addr`.
+    pub fn new(addr: SocketAddr, leg: &str) -> StreamOptions {
+        StreamOptions {
+            addr,
+            leg: leg.to_string(),
+            max_clients: 32,
+            buffer_s: 2.0,
+            client_timeout_s: 10.0,
+            status_interval_s: 1.0,
+            send_buffer_bytes: None,
+            stale_after_s: 0.25,
+            http: None,
+        }
+    }
+
+    /// From the daemon config.
+    pub fn from_config(c: &super::config::Config, leg: &str) -> StreamOptions {
+        StreamOptions {
+            addr: c.serve.tcp,
+            leg: leg.to_string(),
+            max_clients: c.serve.max_clients,
+            buffer_s: c.serve.buffer_s,
+            client_timeout_s: c.serve.client_timeout_s,
+            status_interval_s: c.serve.status_interval_s,
+            send_buffer_bytes: c.serve.send_buffer_bytes,
+            stale_after_s: c.sensors.stale_after_s,
+            http: None,
+        }
+    }
+}
+
+/// One frame on its way from the estimator to the network thread.
+#[derive(Clone, Copy, Debug)]
+pub struct FrameMsg {
+    /// The estimator's output.
+    pub frame: JointFrame,
+    /// [`Stats::now_ns`] when the newest input sample entered the estimator, 0 = unknown.
+    pub input_ns: u64,
+    /// Patient session generation ([`FramePublisher::new_session`]); the hub sends a new
+    /// `hello` when it changes.
+    pub generation: u32,
+}
+
+/// The estimator's end of the stream: owns the producer side of a wait-free SPSC ring.
+pub struct FramePublisher {
+    tx: rtrb::Producer<FrameMsg>,
+    stats: Arc<Stats>,
+    wake: std::os::unix::net::UnixDatagram,
+    generation: u32,
+}
+
+impl FramePublisher {
+    /// Marks the frames published from now on as a new patient session: clients get a
+    /// new `hello` before the first of them (called by the estimator thread when it
+    /// switches estimators, see `daemon::sessions`).
+    pub fn new_session(&mut self) {
+        self.generation = self.generation.wrapping_add(1);
+    }
+
+    /// Hands one frame to the network thread. Wait-free and allocation-free; returns
+    /// false (and counts the drop) when the ring is full.
+    pub fn publish(&mut self, frame: &JointFrame, input_ns: u64) -> bool {
+        let now = self.stats.now_ns();
+        self.stats.frames_produced.fetch_add(1, Relaxed);
+        self.stats.last_frame_ns.store(now, Relaxed);
+        match self.tx.push(FrameMsg {
+            frame: *frame,
+            input_ns,
+            generation: self.generation,
+        }) {
+            Ok(()) => {
+                // Wake the network thread now; a full socket queue means it is awake already.
+                let _ = self.wake.send(&[1]);
+                true
+            }
+            Err(_) => {
+                self.stats.frames_dropped.fetch_add(1, Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Free slots in the ring, frames (for producers that want to pace themselves).
+    pub fn free_slots(&self) -> usize {
+        self.tx.slots()
+    }
+}
+
+/// A cheap handle for sending `warning` messages to every client from any thread.
+#[derive(Clone)]
+pub struct Warner {
+    tx: mpsc::UnboundedSender<String>,
+}
+
+impl Warner {
+    /// Queues a `{"type":"warning","message":...}` for all clients. Never blocks.
+    pub fn warn(&self, message: &str) {
+        let _ = self.tx.send(message.to_string());
+    }
+}
+
+/// The running stream server (its own thread with a tokio current-thread runtime).
+pub struct StreamServer {
+    local_addr: SocketAddr,
+    shutdown: watch::Sender<bool>,
+    warner: Warner,
+    thread: Option<std::thread::JoinHandle<()>>,
+    ended: Arc<tokio::sync::Notify>,
+    http_addr: Option<SocketAddr>,
+}
+
+/// What the `hello` of the current patient session says.
+#[derive(Clone, Debug, Default)]
+pub struct HelloInfo {
+    /// `right` or `left`.
+    pub leg: String,
+    /// Session id, once a session was started.
+    pub session: Option<String>,
+}
+
+/// State shared by the network thread's tasks.
+pub struct Shared {
+    pub(crate) opts: StreamOptions,
+    pub(crate) stats: Arc<Stats>,
+    pub(crate) tx: broadcast::Sender<Msg>,
+    pub(crate) shutdown: watch::Receiver<bool>,
+    /// The latest `status` line (for `GET /api/status`).
+    pub(crate) last_status: Mutex<Option<Bytes>>,
+    /// Leg and session id of `hello`.
+    pub(crate) hello_info: Arc<Mutex<HelloInfo>>,
+}
+
+impl Shared {
+    /// The `hello` line of the current session at `decimation`.
+    pub(crate) fn hello(&self, decimation: u32) -> String {
+        let h = self
+            .hello_info
+            .lock()
+            .map(|h| h.clone())
+            .unwrap_or_default();
+        hello_line(&h.leg, decimation, h.session.as_deref())
+    }
+}
+
+impl StreamServer {
+    /// Binds the listener (the error names the address) and starts serving. Returns the
+    /// server and the estimator's publisher.
+    pub fn start(
+        opts: StreamOptions,
+        stats: Arc<Stats>,
+    ) -> anyhow::Result<(StreamServer, FramePublisher)> {
+        Self::start_with(opts, stats, None)
+    }
+
+    /// [`StreamServer::start`] with the daemon's patient-session control (the HTTP API's
+    /// `POST /api/session`), when it has one.
+    pub fn start_with(
+        opts: StreamOptions,
+        stats: Arc<Stats>,
+        sessions: Option<Arc<crate::daemon::sessions::Sessions>>,
+    ) -> anyhow::Result<(StreamServer, FramePublisher)> {
+        let std_listener = std::net::TcpListener::bind(opts.addr)
+            .with_context(|| format!("cannot listen on {} ([serve] tcp)", opts.addr))?;
+        std_listener.set_nonblocking(true)?;
+        let local_addr = std_listener.local_addr()?;
+        if !local_addr.ip().is_loopback() {
+            eprintln!(
+                "imupose: warning: live stream on {local_addr} is reachable from the network"
+            );
+        }
+        let http_listener = match &opts.http {
+            Some(h) => Some(crate::daemon::http::bind(h)?),
+            None => None,
+        };
+        let http_addr = http_listener
+            .as_ref()
+            .and_then(|l: &std::net::TcpListener| l.local_addr().ok());
+        let (ptx, prx) = rtrb::RingBuffer::new(RING_FRAMES);
+        let (wake_tx, wake_rx) = std::os::unix::net::UnixDatagram::pair()
+            .context("cannot create the estimator wake-up socket")?;
+        wake_tx.set_nonblocking(true)?;
+        wake_rx.set_nonblocking(true)?;
+        let (stx, srx) = watch::channel(false);
+        let (wtx, wrx) = mpsc::unbounded_channel();
+        let ended = Arc::new(tokio::sync::Notify::new());
+        let ended2 = ended.clone();
+        let cap = ((opts.buffer_s * f64::from(BASE_RATE_HZ)).ceil() as usize).max(16);
+        let (btx, _) = broadcast::channel(cap);
+        let hello_info = match &sessions {
+            Some(s) => s.hello_info(),
+            None => Arc::new(Mutex::new(HelloInfo {
+                leg: opts.leg.clone(),
+                session: None,
+            })),
+        };
+        let shared = Arc::new(Shared {
+            opts,
+            stats: stats.clone(),
+            tx: btx,
+            shutdown: srx,
+            last_status: Mutex::new(None),
+            hello_info,
+        });
+        let thread = std::thread::Builder::new()
+            .name("imupose-net".into())
+            .spawn(move || {
+                let rt = match tokio::runtime::Builder::new_current_thread()
+                    .enable_all()
+                    .build()
+                {
+                    Ok(rt) => rt,
+                    Err(e) => {
+                        eprintln!("imupose: error: cannot start the network runtime: {e}");
+                        return;
+                    }
+                };
+                rt.block_on(async move {
+                    let listener = match TcpListener::from_std(std_listener) {
+                        Ok(l) => l,
+                        Err(e) => {
+                            eprintln!("imupose: error: listener: {e}");
+                            return;
+                        }
+                    };
+                    let wake = match tokio::net::UnixDatagram::from_std(wake_rx) {
+                        Ok(w) => w,
+                        Err(e) => {
+                            eprintln!("imupose: error: wake-up socket: {e}");
+                            return;
+                        }
+                    };
+                    let hub = tokio::spawn(hub::hub(shared.clone(), prx, wake, wrx, ended2));
+                    let http = match http_listener {
+                        Some(l) => match TcpListener::from_std(l) {
+                            Ok(l) => Some(tokio::spawn(crate::daemon::http::serve(
+                                shared.clone(),
+                                l,
+                                sessions,
+                            ))),
+                            Err(e) => {
+                                eprintln!("imupose: error: http listener: {e}");
+                                None
+                            }
+                        },
+                        None => None,
+                    };
+                    client::accept_loop(shared.clone(), listener).await;
+                    if let Some(h) = http {
+                        let _ = h.await;
+                    }
+                    let _ = hub.await;
+                    // Give client tasks a moment to send their `bye` and close.
+                    let deadline = tokio::time::Instant::now() + Duration::from_millis(300);
+                    while shared.stats.clients.load(Relaxed) > 0
+                        && tokio::time::Instant::now() < deadline
+                    {
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                    }
+                });
+            })?;
+        Ok((
+            StreamServer {
+                local_addr,
+                shutdown: stx,
+                warner: Warner { tx: wtx },
+                thread: Some(thread),
+                ended,
+                http_addr,
+            },
+            FramePublisher {
+                tx: ptx,
+                stats,
+                wake: wake_tx,
+                generation: 0,
+            },
+        ))
+    }
+
+    /// The bound address (useful with port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// The HTTP server's bound address, when `[serve] http` is set.
+    pub fn http_addr(&self) -> Option<SocketAddr> {
+        self.http_addr
+    }
+
+    /// A handle that sends `warning` messages to all clients.
+    pub fn warner(&self) -> Warner {
+        self.warner.clone()
+    }
+
+    /// Resolves when the publisher was dropped and every frame it sent went out (the
+    /// source ended); clients got an `end` message.
+    pub async fn source_ended(&self) {
+        self.ended.notified().await
+    }
+
+    /// Sends `bye` to every client, closes them and stops the network thread (≤ ~0.3 s).
+    pub fn shutdown(mut self) {
+        self.stop();
+    }
+
+    fn stop(&mut self) {
+        let _ = self.shutdown.send(true);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for StreamServer {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
