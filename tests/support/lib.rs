@@ -24,3 +24,5 @@ pub fn repo_root() -> PathBuf {
 pub mod pty;
 
 pub mod daemon;
+
+pub mod http;

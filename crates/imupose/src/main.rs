@@ -32,6 +32,8 @@ enum Command {
     Emulate(cmd::emulate::Args),
     /// Show the live joint angles of a running daemon.
     Watch(cmd::watch::Args),
+    /// Start or show the patient session of a running daemon (its HTTP API).
+    Session(cmd::session::Args),
     /// One-at-a-time sensitivity of accuracy to the 24 placement and body parameters.
     Sensitivity(cmd::sensitivity::Args),
     /// Tune the filters' noise parameters against reference angles.
@@ -49,6 +51,7 @@ fn main() {
         Command::CheckConfig(a) => cmd::check_config::run(a),
         Command::Emulate(a) => cmd::emulate::run(a),
         Command::Watch(a) => cmd::watch::run(a),
+        Command::Session(a) => cmd::session::run(a),
         Command::Sensitivity(a) => cmd::sensitivity::run(a),
         Command::Tune(a) => cmd::tune::run(a),
     };

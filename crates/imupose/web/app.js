@@ -51,7 +51,7 @@ const plots = GROUPS.map((g) => {
     series, legend: { live: false },
     scales: { x: { time: false } },
     axes: [
-      { size: 22, font: "11px system-ui, sans-serif", stroke: "#5d6878", grid: { stroke: "#eef1f4" } },
+      { size: 28, font: "11px system-ui, sans-serif", stroke: "#5d6878", grid: { stroke: "#eef1f4" } },
       { size: 38, font: "11px system-ui, sans-serif", stroke: "#5d6878", grid: { stroke: "#eef1f4" } },
     ],
     cursor: { show: false },

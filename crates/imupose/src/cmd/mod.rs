@@ -7,6 +7,7 @@ pub mod evaluate;
 pub mod replay;
 pub mod run;
 pub mod sensitivity;
+pub mod session;
 pub mod simulate;
 pub mod tune;
 pub mod watch;

@@ -1,0 +1,320 @@
+//! Helpers for the HTTP, SSE, WebSocket and browser tests: a daemon with `[serve] http`,
+//! a raw HTTP/1.1 client, an SSE reader and a WebSocket client.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use crate::daemon::{DaemonProc, write_replay_config};
+
+/// A daemon on the demo replay (real time, looping) with the HTTP server on an ephemeral
+/// loopback port. `serve_extra`: more `[serve]` keys; `extra`: more top-level TOML.
+pub struct WebDaemon {
+    /// The process (its `addr` is the TCP stream's).
+    pub proc: DaemonProc,
+    /// The HTTP server's address.
+    pub http: SocketAddr,
+}
+
+impl WebDaemon {
+    /// Writes the config into `dir` and starts the daemon.
+    pub fn start(dir: &Path, serve_extra: &str, extra: &str) -> WebDaemon {
+        let cfg = write_replay_config(
+            dir,
+            true,
+            true,
+            &format!(
+                "{extra}\n[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"\n{serve_extra}\n"
+            ),
+        );
+        Self::spawn(&cfg)
+    }
+
+    /// Starts `imupose run --config cfg` and reads the dashboard's address from its log.
+    pub fn spawn(cfg: &Path) -> WebDaemon {
+        let proc = DaemonProc::spawn(cfg, &[]);
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let line = proc
+                .log
+                .recv_timeout(left)
+                .expect("the daemon logs `dashboard on http://ADDR/`");
+            if let Some(rest) = line.strip_prefix("imupose: dashboard on http://") {
+                let http = rest.trim_end_matches('/').parse().expect("address");
+                return WebDaemon { proc, http };
+            }
+        }
+    }
+}
+
+/// An HTTP response.
+#[derive(Debug)]
+pub struct Response {
+    /// Status code.
+    pub status: u16,
+    /// Header fields, names lower-cased.
+    pub headers: Vec<(String, String)>,
+    /// The body.
+    pub body: Vec<u8>,
+}
+
+impl Response {
+    /// The body as text.
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+    /// The body as JSON.
+    pub fn json(&self) -> serde_json::Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", self.text()))
+    }
+    /// A header's value.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// Sends `raw` bytes as they are and reads the whole response (the server closes).
+pub fn raw(addr: SocketAddr, raw: &[u8]) -> Response {
+    let mut s = TcpStream::connect(addr).expect("connect");
+    s.set_read_timeout(Some(Duration::from_secs(15))).unwrap();
+    s.write_all(raw).expect("send");
+    let mut buf = Vec::new();
+    let _ = s.read_to_end(&mut buf);
+    parse_response(&buf)
+}
+
+/// Parses a complete response.
+pub fn parse_response(buf: &[u8]) -> Response {
+    let end = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .unwrap_or_else(|| panic!("no response head in {:?}", String::from_utf8_lossy(buf)));
+    let head = String::from_utf8_lossy(&buf[..end]).into_owned();
+    let mut lines = head.split("\r\n");
+    let status = lines
+        .next()
+        .and_then(|l| l.split(' ').nth(1))
+        .and_then(|c| c.parse().ok())
+        .expect("status line");
+    let headers = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    Response {
+        status,
+        headers,
+        body: buf[end + 4..].to_vec(),
+    }
+}
+
+/// A request with the usual headers (`Host` = addr) plus `extra` header lines.
+pub fn request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    extra: &[&str],
+    body: Option<&str>,
+) -> Response {
+    let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
+    for h in extra {
+        r.push_str(h);
+        r.push_str("\r\n");
+    }
+    if let Some(b) = body {
+        r.push_str(&format!("Content-Length: {}\r\n", b.len()));
+    }
+    r.push_str("\r\n");
+    if let Some(b) = body {
+        r.push_str(b);
+    }
+    raw(addr, r.as_bytes())
+}
+
+/// `GET path`.
+pub fn get(addr: SocketAddr, path: &str) -> Response {
+    request(addr, "GET", path, &[], None)
+}
+
+/// `POST path` with a JSON body.
+pub fn post_json(addr: SocketAddr, path: &str, body: &str) -> Response {
+    request(
+        addr,
+        "POST",
+        path,
+        &["Content-Type: application/json"],
+        Some(body),
+    )
+}
+
+/// Polls `GET path` until it answers 200 (≤ `limit`).
+pub fn get_ok(addr: SocketAddr, path: &str, limit: Duration) -> Response {
+    let t = Instant::now();
+    loop {
+        let r = get(addr, path);
+        if r.status == 200 || t.elapsed() > limit {
+            return r;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A Server-Sent Events reader.
+pub struct Sse {
+    /// The stream after the response head.
+    pub rd: BufReader<TcpStream>,
+    /// The response status.
+    pub status: u16,
+}
+
+impl Sse {
+    /// `GET path` with `extra` headers; reads the head.
+    pub fn open(addr: SocketAddr, path: &str, extra: &[&str]) -> Sse {
+        let mut s = TcpStream::connect(addr).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let mut r = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n");
+        for h in extra {
+            r.push_str(h);
+            r.push_str("\r\n");
+        }
+        r.push_str("\r\n");
+        s.write_all(r.as_bytes()).unwrap();
+        let mut rd = BufReader::new(s);
+        let mut line = String::new();
+        rd.read_line(&mut line).unwrap();
+        let status = line.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+        loop {
+            line.clear();
+            if rd.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
+                break;
+            }
+        }
+        Sse { rd, status }
+    }
+
+    /// The next event's data as JSON; `None` at end of stream or timeout.
+    pub fn next(&mut self) -> Option<serde_json::Value> {
+        let mut data = String::new();
+        let mut line = String::new();
+        loop {
+            line.clear();
+            match self.rd.read_line(&mut line) {
+                Ok(0) | Err(_) => return None,
+                Ok(_) => {}
+            }
+            if line == "\n" {
+                if data.is_empty() {
+                    continue;
+                }
+                return Some(serde_json::from_str(&data).expect("event data is JSON"));
+            }
+            let d = line
+                .strip_prefix("data: ")
+                .unwrap_or_else(|| panic!("only data lines, got {line:?}"));
+            data.push_str(d.trim_end_matches('\n'));
+        }
+    }
+}
+
+/// A WebSocket client (RFC 6455, masked frames).
+pub struct Ws {
+    /// The socket.
+    pub s: TcpStream,
+    /// The handshake's response head.
+    pub head: String,
+    buf: Vec<u8>,
+}
+
+impl Ws {
+    /// Opens `path` with `extra` headers. `Err(response)` when the server refuses.
+    pub fn open(addr: SocketAddr, path: &str, extra: &[&str]) -> Result<Ws, Response> {
+        let mut s = TcpStream::connect(addr).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let mut r = format!(
+            "GET {path} HTTP/1.1\r\nHost: {addr}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n"
+        );
+        for h in extra {
+            r.push_str(h);
+            r.push_str("\r\n");
+        }
+        r.push_str("\r\n");
+        s.write_all(r.as_bytes()).unwrap();
+        let mut buf = Vec::new();
+        let mut chunk = [0u8; 4096];
+        let end = loop {
+            if let Some(i) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+                break i + 4;
+            }
+            let n = s.read(&mut chunk).unwrap_or(0);
+            if n == 0 {
+                return Err(parse_response(&buf));
+            }
+            buf.extend_from_slice(&chunk[..n]);
+        };
+        let head = String::from_utf8_lossy(&buf[..end]).into_owned();
+        if !head.starts_with("HTTP/1.1 101") {
+            let _ = s.read_to_end(&mut buf);
+            return Err(parse_response(&buf));
+        }
+        Ok(Ws {
+            s,
+            head,
+            buf: buf[end..].to_vec(),
+        })
+    }
+
+    /// Sends one masked frame.
+    pub fn send(&mut self, opcode: u8, payload: &[u8]) {
+        let f = imupose::daemon::http::ws::client_frame(opcode, true, payload, [7, 1, 9, 3]);
+        self.s.write_all(&f).unwrap();
+    }
+
+    /// The next frame (opcode, payload); `None` at EOF / timeout.
+    pub fn frame(&mut self) -> Option<(u8, Vec<u8>)> {
+        let mut chunk = [0u8; 8192];
+        loop {
+            if self.buf.len() >= 2 {
+                assert_eq!(self.buf[1] & 0x80, 0, "server frames are unmasked");
+                let (len, at) = match self.buf[1] & 0x7F {
+                    126 if self.buf.len() >= 4 => {
+                        (usize::from(u16::from_be_bytes([self.buf[2], self.buf[3]])), 4)
+                    }
+                    127 if self.buf.len() >= 10 => {
+                        let mut x = [0u8; 8];
+                        x.copy_from_slice(&self.buf[2..10]);
+                        (u64::from_be_bytes(x) as usize, 10)
+                    }
+                    126 | 127 => (usize::MAX, 0),
+                    n => (usize::from(n), 2),
+                };
+                if len != usize::MAX && self.buf.len() >= at + len {
+                    let op = self.buf[0] & 0x0F;
+                    let p = self.buf[at..at + len].to_vec();
+                    self.buf.drain(..at + len);
+                    return Some((op, p));
+                }
+            }
+            match self.s.read(&mut chunk) {
+                Ok(0) | Err(_) => return None,
+                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
+            }
+        }
+    }
+
+    /// The next text message as JSON (skipping other frames); `None` at EOF or close.
+    pub fn msg(&mut self) -> Option<serde_json::Value> {
+        loop {
+            let (op, p) = self.frame()?;
+            match op {
+                1 => return Some(serde_json::from_slice(&p).expect("text frames are JSON")),
+                8 => return None,
+                _ => {}
+            }
+        }
+    }
+}
