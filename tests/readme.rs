@@ -64,7 +64,10 @@ fn the_embedded_default_config_serves_the_bundled_recording() {
         let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         l.local_addr().unwrap().port()
     };
-    let text = text.replace("127.0.0.1:0", &format!("127.0.0.1:{port}"));
+    let text = text
+        .replace("127.0.0.1:0", &format!("127.0.0.1:{port}"))
+        // The dashboard ([serve] http) on an ephemeral port too.
+        .replace("127.0.0.1:7601", "127.0.0.1:0");
     let cfg = dir.join("replay.toml");
     std::fs::write(&cfg, text).unwrap();
     let mut child = Command::new(imupose_bin())

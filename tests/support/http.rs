@@ -79,13 +79,34 @@ impl Response {
     }
 }
 
-/// Sends `raw` bytes as they are and reads the whole response (the server closes).
+/// Sends `raw` bytes as they are and reads the response: up to its `Content-Length`, or
+/// to the end of the connection.
 pub fn raw(addr: SocketAddr, raw: &[u8]) -> Response {
     let mut s = TcpStream::connect(addr).expect("connect");
     s.set_read_timeout(Some(Duration::from_secs(15))).unwrap();
-    s.write_all(raw).expect("send");
+    // A server may answer (and close) before all of a refused request is sent.
+    let _ = s.write_all(raw);
     let mut buf = Vec::new();
-    let _ = s.read_to_end(&mut buf);
+    let mut chunk = [0u8; 8192];
+    loop {
+        if let Some(end) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+            let head = String::from_utf8_lossy(&buf[..end]).to_ascii_lowercase();
+            let len = head
+                .lines()
+                .find_map(|l| l.strip_prefix("content-length:"))
+                .and_then(|v| v.trim().parse::<usize>().ok());
+            if let Some(len) = len
+                && buf.len() >= end + 4 + len
+            {
+                buf.truncate(end + 4 + len);
+                break;
+            }
+        }
+        match s.read(&mut chunk) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => buf.extend_from_slice(&chunk[..n]),
+        }
+    }
     parse_response(&buf)
 }
 
@@ -106,11 +127,34 @@ pub fn parse_response(buf: &[u8]) -> Response {
         .filter_map(|l| l.split_once(':'))
         .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
         .collect();
-    Response {
+    let mut r = Response {
         status,
         headers,
         body: buf[end + 4..].to_vec(),
+    };
+    if r.header("transfer-encoding")
+        .is_some_and(|t| t.eq_ignore_ascii_case("chunked"))
+    {
+        r.body = dechunk(&r.body);
     }
+    r
+}
+
+/// Decodes a chunked body (RFC 9112 §7.1).
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(i) = b.windows(2).position(|w| w == b"\r\n") {
+        let size = std::str::from_utf8(&b[..i])
+            .ok()
+            .and_then(|s| usize::from_str_radix(s.split(';').next().unwrap_or("").trim(), 16).ok())
+            .unwrap_or(0);
+        if size == 0 || b.len() < i + 2 + size {
+            break;
+        }
+        out.extend_from_slice(&b[i + 2..i + 2 + size]);
+        b = &b[(i + 4 + size).min(b.len())..];
+    }
+    out
 }
 
 /// A request with the usual headers (`Host` = addr) plus `extra` header lines.
@@ -187,7 +231,11 @@ impl Sse {
         let mut rd = BufReader::new(s);
         let mut line = String::new();
         rd.read_line(&mut line).unwrap();
-        let status = line.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+        let status = line
+            .split(' ')
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(0);
         loop {
             line.clear();
             if rd.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
@@ -222,6 +270,7 @@ impl Sse {
 }
 
 /// A WebSocket client (RFC 6455, masked frames).
+#[derive(Debug)]
 pub struct Ws {
     /// The socket.
     pub s: TcpStream,
@@ -281,9 +330,10 @@ impl Ws {
             if self.buf.len() >= 2 {
                 assert_eq!(self.buf[1] & 0x80, 0, "server frames are unmasked");
                 let (len, at) = match self.buf[1] & 0x7F {
-                    126 if self.buf.len() >= 4 => {
-                        (usize::from(u16::from_be_bytes([self.buf[2], self.buf[3]])), 4)
-                    }
+                    126 if self.buf.len() >= 4 => (
+                        usize::from(u16::from_be_bytes([self.buf[2], self.buf[3]])),
+                        4,
+                    ),
                     127 if self.buf.len() >= 10 => {
                         let mut x = [0u8; 8];
                         x.copy_from_slice(&self.buf[2..10]);

@@ -163,7 +163,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Action::Show(c) => (c, "GET", "/api/session", None),
     };
     let token = token(conn)?;
-    let (status, text) = http_request(&conn.server, method, path, token.as_deref(), body.as_deref())?;
+    let (status, text) = http_request(
+        &conn.server,
+        method,
+        path,
+        token.as_deref(),
+        body.as_deref(),
+    )?;
     if status != 200 {
         let reason = serde_json::from_str::<serde_json::Value>(&text)
             .ok()

@@ -487,6 +487,10 @@ impl Sessions {
                 .collect()
         };
         let t_first = samples.first().map(|s| s.time_s);
+        let duration_s = match (t_first, samples.last()) {
+            (Some(a), Some(b)) => ((b.time_s - a) * 100.0).round() / 100.0,
+            _ => 0.0,
+        };
         let ok = |v: &[serde_json::Value]| {
             v.iter()
                 .all(|x| x["still_s"].as_f64().unwrap_or(0.0) >= CAL_STILL_S)
@@ -524,6 +528,7 @@ impl Sessions {
             "file": c.file.as_ref().map(|p| p.display().to_string()),
             "last": c.last.as_ref().map(|p| p.display().to_string()),
             "need_still_s": CAL_STILL_S,
+            "duration_s": duration_s,
             "steps": [
                 step("table", 0, ok(&table)),
                 step("body", 1, true),

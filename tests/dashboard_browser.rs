@@ -1,0 +1,368 @@
+//! The dashboard in a real browser: headless Chromium driven through chromedriver (the
+//! W3C WebDriver protocol, plain JSON over HTTP) against `imupose run` on a replay in
+//! which the thigh sensor falls silent for 4 s of every loop. Checks: the seven angle
+//! labels, the three plots changing over 2 s, the stale sensor's warning, a repetition
+//! lighting up past a clinician's threshold, and the session form starting a session.
+//!
+//! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them). Without
+//! them the test says so loudly and passes, except under CI=true, where it fails.
+
+use std::net::{SocketAddr, TcpListener};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use imupose_e2e::daemon::{demo_files, temp_dir};
+use imupose_e2e::http::{WebDaemon, get, request};
+use serde_json::{Value, json};
+
+const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
+
+fn find_on_path(names: &[&str]) -> Option<String> {
+    let path = std::env::var_os("PATH")?;
+    for dir in std::env::split_paths(&path) {
+        for n in names {
+            let p = dir.join(n);
+            if p.is_file() {
+                return Some(p.display().to_string());
+            }
+        }
+    }
+    None
+}
+
+struct Driver {
+    child: Child,
+    addr: SocketAddr,
+    session: String,
+}
+
+impl Driver {
+    fn start(chromedriver: &str, chromium: &str) -> Driver {
+        let port = TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let child = Command::new(chromedriver)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("spawn chromedriver");
+        let addr: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+        let t = Instant::now();
+        loop {
+            if std::net::TcpStream::connect(addr).is_ok()
+                && get(addr, "/status").json()["value"]["ready"] == true
+            {
+                break;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(20),
+                "chromedriver not ready"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let mut d = Driver {
+            child,
+            addr,
+            session: String::new(),
+        };
+        let caps = json!({"capabilities": {"alwaysMatch": {"goog:chromeOptions": {
+            "binary": chromium,
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                     "--window-size=1366,768", "--hide-scrollbars"]}}}});
+        let v = d.call("POST", "/session", Some(caps));
+        d.session = v["sessionId"].as_str().expect("session id").to_string();
+        d
+    }
+
+    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
+        let b = body.map(|b| b.to_string());
+        let r = request(
+            self.addr,
+            method,
+            path,
+            &["Content-Type: application/json"],
+            b.as_deref(),
+        );
+        let v = r.json();
+        assert!(
+            r.status == 200,
+            "WebDriver {method} {path}: {} {}",
+            r.status,
+            v
+        );
+        v["value"].clone()
+    }
+
+    fn s(&self, path: &str) -> String {
+        format!("/session/{}{path}", self.session)
+    }
+
+    fn js(&self, script: &str) -> Value {
+        self.call(
+            "POST",
+            &self.s("/execute/sync"),
+            Some(json!({"script": script, "args": []})),
+        )
+    }
+
+    fn element(&self, css: &str) -> String {
+        let v = self.call(
+            "POST",
+            &self.s("/element"),
+            Some(json!({"using": "css selector", "value": css})),
+        );
+        v[ELEMENT].as_str().expect("element id").to_string()
+    }
+
+    fn click(&self, css: &str) {
+        let e = self.element(css);
+        self.call(
+            "POST",
+            &self.s(&format!("/element/{e}/click")),
+            Some(json!({})),
+        );
+    }
+
+    fn type_into(&self, css: &str, text: &str) {
+        let e = self.element(css);
+        self.call(
+            "POST",
+            &self.s(&format!("/element/{e}/clear")),
+            Some(json!({})),
+        );
+        self.call(
+            "POST",
+            &self.s(&format!("/element/{e}/value")),
+            Some(json!({"text": text})),
+        );
+    }
+
+    /// Polls `script` (returns true when done) for up to `limit`.
+    fn wait_for(&self, what: &str, script: &str, limit: Duration) {
+        let t = Instant::now();
+        loop {
+            if self.js(script) == Value::Bool(true) {
+                return;
+            }
+            assert!(
+                t.elapsed() < limit,
+                "{what}: not within {limit:?}; page state: {}",
+                self.js("return document.body.innerText.slice(0, 1500)")
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn screenshot(&self, path: &std::path::Path) {
+        let v = self.call("GET", &self.s("/screenshot"), None);
+        let b64 = v.as_str().unwrap();
+        std::fs::write(path, base64_decode(b64)).unwrap();
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        if !self.session.is_empty() {
+            let _ = request(
+                self.addr,
+                "DELETE",
+                &format!("/session/{}", self.session),
+                &[],
+                None,
+            );
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn base64_decode(s: &str) -> Vec<u8> {
+    let val = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        _ => 63,
+    };
+    let bytes: Vec<u8> = s
+        .bytes()
+        .filter(|c| *c != b'=' && !c.is_ascii_whitespace())
+        .collect();
+    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
+    for c in bytes.chunks(4) {
+        let n = c.iter().enumerate().fold(0u32, |acc, (i, b)| {
+            acc | (u32::from(val(*b)) << (18 - 6 * i))
+        });
+        out.push((n >> 16) as u8);
+        if c.len() > 2 {
+            out.push((n >> 8) as u8);
+        }
+        if c.len() > 3 {
+            out.push(n as u8);
+        }
+    }
+    out
+}
+
+/// The demo recording without thigh samples for 6 s ≤ t < 10 s.
+fn recording_with_a_silent_thigh(dir: &std::path::Path) -> std::path::PathBuf {
+    let (rec, _) = demo_files();
+    let text = std::fs::read_to_string(rec).unwrap();
+    let out: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            let mut f = l.split(',');
+            match (f.next().and_then(|t| t.parse::<f64>().ok()), f.next()) {
+                (Some(t), Some("thigh")) => !(6.0..10.0).contains(&t),
+                _ => true,
+            }
+        })
+        .collect();
+    let p = dir.join("silent-thigh.csv");
+    std::fs::write(&p, out.join("\n") + "\n").unwrap();
+    p
+}
+
+#[test]
+fn dashboard_in_headless_chromium() {
+    let (Some(chromedriver), Some(chromium)) = (
+        find_on_path(&["chromedriver"]),
+        find_on_path(&["chromium", "chromium-browser", "google-chrome"]),
+    ) else {
+        let msg = "\n\n==================== BROWSER TEST NOT RUN ====================\n\
+             dashboard_in_headless_chromium needs `chromium` and `chromedriver` on PATH.\n\
+             Install them with:  apt-get update && apt-get install -y chromium chromium-driver\n\
+             (.ci/run does this.)\n\
+             ==============================================================\n";
+        eprintln!("{msg}");
+        assert!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "no browser under CI=true: {msg}"
+        );
+        return;
+    };
+    let dir = temp_dir("dashboard-browser");
+    let rec = recording_with_a_silent_thigh(&dir);
+    let (_, session) = demo_files();
+    let cfg = dir.join("imupose.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "session = {:?}\n[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"\n[replay]\nrecording = {:?}\nrealtime = true\nloop = true\n",
+            session.display().to_string(),
+            rec.display().to_string()
+        ),
+    )
+    .unwrap();
+    let d = WebDaemon::spawn(&cfg);
+    let b = Driver::start(&chromedriver, &chromium);
+    // A 1366×768 viewport.
+    let chrome = b.js(
+        "return [window.outerWidth - window.innerWidth, window.outerHeight - window.innerHeight]",
+    );
+    b.call(
+        "POST",
+        &b.s("/window/rect"),
+        Some(json!({"width": 1366 + chrome[0].as_i64().unwrap(), "height": 768 + chrome[1].as_i64().unwrap()})),
+    );
+    b.call(
+        "POST",
+        &b.s("/url"),
+        Some(json!({"url": format!("http://{}/", d.http)})),
+    );
+
+    // The seven angle labels.
+    b.wait_for(
+        "seven angle labels",
+        r#"const l = [...document.querySelectorAll('#angles td:first-child')].map(td => td.textContent.trim());
+           return JSON.stringify(l) === JSON.stringify(["ankle internal rotation","ankle adduction","ankle flexion","knee flexion","hip flexion","hip adduction","hip internal rotation"]);"#,
+        Duration::from_secs(10),
+    );
+    b.wait_for(
+        "live samples",
+        "return window.imupose.samples > 100 && document.getElementById('conn').textContent === 'live'",
+        Duration::from_secs(15),
+    );
+    assert_eq!(
+        b.js("return [window.innerWidth, window.innerHeight]"),
+        json!([1366, 768])
+    );
+    // Readable on 1366×768: nothing spills out of the page.
+    assert_eq!(
+        b.js("return document.documentElement.scrollHeight <= window.innerHeight && document.documentElement.scrollWidth <= window.innerWidth"),
+        json!(true),
+        "the dashboard fits 1366×768 without scrolling"
+    );
+
+    // The three plots change over 2 s.
+    let grab = "return ['plot-ankle','plot-knee','plot-hip'].map(id => document.querySelector('#' + id + ' canvas').toDataURL())";
+    let before = b.js(grab);
+    std::thread::sleep(Duration::from_secs(2));
+    let after = b.js(grab);
+    for i in 0..3 {
+        assert_ne!(before[i], after[i], "plot {i} did not change over 2 s");
+        assert!(
+            before[i].as_str().unwrap().len() > 2000,
+            "plot {i} is drawn"
+        );
+    }
+
+    // The stale thigh sensor shows its warning.
+    b.wait_for(
+        "stale thigh warning",
+        r#"const b = document.getElementById('banner');
+           const row = document.querySelector('#sensors tr[data-sensor=thigh] .badge');
+           return !b.classList.contains('hidden') && b.textContent.includes('thigh') && row.textContent === 'stale';"#,
+        Duration::from_secs(30),
+    );
+    let shots = imupose_e2e::repo_root().join("target");
+    b.screenshot(&shots.join("dashboard-stale.png"));
+    b.wait_for(
+        "thigh back to streaming",
+        "return document.querySelector('#sensors tr[data-sensor=thigh] .badge').textContent === 'streaming'",
+        Duration::from_secs(30),
+    );
+
+    // A finished repetition crosses a clinician's threshold and lights up.
+    b.wait_for(
+        "a finished repetition",
+        "return window.imupose.reps.length >= 1",
+        Duration::from_secs(30),
+    );
+    assert_eq!(
+        b.js("return document.querySelectorAll('#reps tr.over').length"),
+        json!(0)
+    );
+    b.type_into("#thresholds input[name=knee_min]", "170");
+    b.wait_for(
+        "threshold highlight",
+        "return document.querySelectorAll('#reps tr.over td.over').length >= 1",
+        Duration::from_secs(5),
+    );
+    b.screenshot(&shots.join("dashboard-reps.png"));
+
+    // The session form starts a session; the page gets the new hello.
+    b.click("#open-session");
+    b.type_into("#session-form input[name=height]", "1.62");
+    b.click("#session-form select[name=leg] option:nth-child(2)");
+    b.screenshot(&shots.join("dashboard-session-form.png"));
+    b.click("#session-start");
+    b.wait_for(
+        "session started",
+        "return document.getElementById('session-result').textContent.startsWith('session S2-') && document.getElementById('session-id').textContent.startsWith('S2-') && document.getElementById('leg').textContent === 'left'",
+        Duration::from_secs(15),
+    );
+    let s = get(d.http, "/api/session").json();
+    assert_eq!(s["session"]["subject"]["height"], 1.62);
+    assert_eq!(s["leg"], "left");
+    b.click("#session-cancel");
+    b.wait_for(
+        "samples of the new session",
+        "return window.imupose.t.length > 50",
+        Duration::from_secs(10),
+    );
+    b.screenshot(&shots.join("dashboard-new-session.png"));
+}
