@@ -83,7 +83,8 @@ impl Response {
 /// to the end of the connection.
 pub fn raw(addr: SocketAddr, raw: &[u8]) -> Response {
     let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(15))).unwrap();
+    // Long enough for chromedriver to start a browser on a loaded machine.
+    s.set_read_timeout(Some(Duration::from_secs(90))).unwrap();
     // A server may answer (and close) before all of a refused request is sent.
     let _ = s.write_all(raw);
     let mut buf = Vec::new();

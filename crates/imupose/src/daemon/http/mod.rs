@@ -658,10 +658,10 @@ async fn stream(
     }
     let rx = shared.tx.subscribe();
     let (rd, mut wr) = sock.into_split();
-    if tokio::time::timeout(Duration::from_secs(5), wr.write_all(head.as_bytes()))
-        .await
-        .map_or(true, |r| r.is_err())
-    {
+    if !matches!(
+        tokio::time::timeout(Duration::from_secs(5), wr.write_all(head.as_bytes())).await,
+        Ok(Ok(()))
+    ) {
         return;
     }
     let inbound = match framing {
