@@ -50,14 +50,14 @@ fn server_sent_events_carry_the_stream() {
     let d = WebDaemon::start(&dir, "", "");
     let mut e = Sse::open(d.http, "/events?rate_hz=10", &[]);
     assert_eq!(e.status, 200);
-    let h = e.next().unwrap();
+    let h = e.event().unwrap();
     assert_eq!(h["type"], "hello");
     assert_eq!(h["rate_hz"], 10.0);
     assert_eq!(h["angles"].as_array().unwrap().len(), 7);
     let (mut samples, mut status) = (0, 0);
     let t = Instant::now();
     while (samples < 15 || status < 1) && t.elapsed() < Duration::from_secs(10) {
-        let m = e.next().unwrap();
+        let m = e.event().unwrap();
         match m["type"].as_str().unwrap() {
             "sample" => {
                 assert_eq!(
@@ -150,7 +150,7 @@ fn a_new_session_restarts_the_estimator_and_says_hello_again() {
     let mut tcp = Client::connect(d.proc.addr, Some(r#"{"rate_hz": 20}"#));
     assert_eq!(tcp.msg()["session"].as_str().unwrap()[..3], *"S1-");
     let mut sse = Sse::open(d.http, "/events?rate_hz=20", &[]);
-    assert_eq!(sse.next().unwrap()["type"], "hello");
+    assert_eq!(sse.event().unwrap()["type"], "hello");
     let mut ws = Ws::open(d.http, "/ws?rate_hz=20", &[]).unwrap();
     assert_eq!(ws.msg().unwrap()["type"], "hello");
     tcp.next_sample();
@@ -234,7 +234,7 @@ fn a_new_session_restarts_the_estimator_and_says_hello_again() {
         }
     };
     hello_then_sample(&mut || tcp.msg());
-    hello_then_sample(&mut || sse.next().unwrap());
+    hello_then_sample(&mut || sse.event().unwrap());
     hello_then_sample(&mut || ws.msg().unwrap());
     // The new recording fills.
     let t = Instant::now();

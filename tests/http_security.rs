@@ -36,9 +36,9 @@ fn token_is_required_on_every_route() {
     assert_eq!(get(d.http, &format!("/?token={TOKEN}")).status, 200);
     let mut e = Sse::open(d.http, "/events", &[&auth]);
     assert_eq!(e.status, 200);
-    assert_eq!(e.next().unwrap()["type"], "hello");
+    assert_eq!(e.event().unwrap()["type"], "hello");
     let mut e = Sse::open(d.http, &format!("/events?token={TOKEN}"), &[]);
-    assert_eq!(e.next().unwrap()["type"], "hello");
+    assert_eq!(e.event().unwrap()["type"], "hello");
     assert_eq!(Ws::open(d.http, "/ws", &[]).unwrap_err().status, 401);
     let mut w = Ws::open(d.http, &format!("/ws?token={TOKEN}"), &[]).expect("upgrade");
     assert_eq!(w.msg().unwrap()["type"], "hello");
@@ -174,7 +174,7 @@ fn request_sizes_and_counts_are_bounded() {
         .collect();
     for e in &mut open {
         assert_eq!(e.status, 200);
-        assert_eq!(e.next().unwrap()["type"], "hello");
+        assert_eq!(e.event().unwrap()["type"], "hello");
     }
     let r = get(d.http, "/events");
     assert_eq!(r.status, 503);
@@ -225,5 +225,5 @@ fn a_stream_client_that_stops_reading_is_dropped() {
     }
     // Others are still served.
     let mut e = Sse::open(d.http, "/events", &[]);
-    assert_eq!(e.next().unwrap()["type"], "hello");
+    assert_eq!(e.event().unwrap()["type"], "hello");
 }

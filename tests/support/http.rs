@@ -247,7 +247,7 @@ impl Sse {
     }
 
     /// The next event's data as JSON; `None` at end of stream or timeout.
-    pub fn next(&mut self) -> Option<serde_json::Value> {
+    pub fn event(&mut self) -> Option<serde_json::Value> {
         let mut data = String::new();
         let mut line = String::new();
         loop {

@@ -560,7 +560,11 @@ impl Sessions {
             ))?
             .to_string();
         let phase = self.cal.lock().map(|c| c.phase.clone()).unwrap_or_default();
-        let t_session = self.latest_sample_time();
+        let me = self.clone();
+        let t_session = tokio::task::spawn_blocking(move || me.latest_sample_time())
+            .await
+            .ok()
+            .flatten();
         match (action.as_str(), phase.as_str()) {
             ("begin", "idle" | "done" | "failed") => {
                 let n = self.counter.load(Relaxed);
@@ -678,7 +682,10 @@ impl Sessions {
                 ));
             }
         }
-        Ok(self.calibration_json())
+        let me = self.clone();
+        tokio::task::spawn_blocking(move || me.calibration_json())
+            .await
+            .map_err(|e| (500, e.to_string()))
     }
 
     fn latest_sample_time(&self) -> Option<f64> {

@@ -455,7 +455,12 @@ async fn route(
         },
         ("GET", "/api/calibration") => match &server.sessions {
             Some(s) => {
-                let _ = send(&mut sock, 200, json, &s.calibration_json(), &[]).await;
+                // Reads the calibration recording: off the network thread.
+                let s = s.clone();
+                let body = tokio::task::spawn_blocking(move || s.calibration_json())
+                    .await
+                    .unwrap_or_default();
+                let _ = send(&mut sock, 200, json, &body, &[]).await;
             }
             None => {
                 let _ = send(

@@ -294,12 +294,11 @@ pub fn decimation_for(requested_hz: f64) -> Option<u32> {
     }
     Some(best.1)
 }
+
 /// An `error` line (with its `\n`).
 pub fn error_line(msg: &str) -> String {
     format!("{}\n", serde_json::json!({"type": "error", "message": msg}))
 }
-
-/// Reads one line of at most 4 KiB (longer lines are an error: clients send tiny ones).
 
 #[cfg(test)]
 mod tests {
