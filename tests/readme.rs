@@ -170,7 +170,8 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-/// `text` with the `[serve] tcp` line's port set to 0, and the line changed.
+/// `text` with the `[serve] tcp` line's port set to 0 (and the dashboard's `http` line's,
+/// so that a demo running beside the tests is not disturbed), and the `tcp` line changed.
 fn on_port_zero(text: &str) -> (String, String) {
     let mut changed = None;
     let out: Vec<String> = text
@@ -179,6 +180,8 @@ fn on_port_zero(text: &str) -> (String, String) {
             if l.trim_start().starts_with("tcp = \"127.0.0.1:7600\"") {
                 changed = Some(l.to_string());
                 l.replace("127.0.0.1:7600", "127.0.0.1:0")
+            } else if l.trim_start().starts_with("http = \"127.0.0.1:7601\"") {
+                l.replace("127.0.0.1:7601", "127.0.0.1:0")
             } else {
                 l.to_string()
             }

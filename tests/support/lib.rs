@@ -30,3 +30,5 @@ pub mod alloc;
 pub mod cli;
 
 pub mod proc;
+
+pub mod http;

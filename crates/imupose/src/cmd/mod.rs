@@ -10,6 +10,7 @@ pub mod replay;
 pub mod report;
 pub mod run;
 pub mod sensitivity;
+pub mod session;
 pub mod simulate;
 pub mod tune;
 pub mod watch;

@@ -16,9 +16,11 @@
 
 pub mod config;
 pub mod hardware_source;
+pub mod http;
 pub mod notify;
 pub mod recorder;
 pub mod replay_source;
+pub mod sessions;
 pub mod stats;
 pub mod stream;
 
@@ -96,6 +98,7 @@ pub struct Daemon {
     supervisor: Option<JoinHandle<()>>,
     sup_stop: Arc<AtomicBool>,
     notifier: Arc<Notifier>,
+    sessions: Option<Arc<sessions::Sessions>>,
 }
 
 fn status_text(stats: &Stats, stale_after_s: f64) -> String {
@@ -121,8 +124,23 @@ impl Daemon {
             stats.sensors[id.index()].expected.store(true, Relaxed);
         }
         let notifier = Arc::new(Notifier::from_env());
-        let opts = StreamOptions::from_config(config, &parts.leg);
-        let (server, publisher) = StreamServer::start(opts, stats.clone())
+        let mut opts = StreamOptions::from_config(config, &parts.leg);
+        // Patient sessions come with the HTTP API ([serve] http).
+        let (sessions, control) = match http::options_from_config(config)? {
+            Some(h) => {
+                opts.http = Some(h);
+                let (s, rx) = sessions::Sessions::new(
+                    config,
+                    stats.clone(),
+                    &parts.leg,
+                    parts.session_text.as_deref().unwrap_or(""),
+                    None,
+                );
+                (Some(s), Some(rx))
+            }
+            None => (None, None),
+        };
+        let (server, publisher) = StreamServer::start_with(opts, stats.clone(), sessions.clone())
             .with_context(|| format!("{}: key `serve.tcp`", config.path.display()))?;
         let warner = server.warner();
         tracing::info!(
@@ -130,6 +148,12 @@ impl Daemon {
             server.local_addr(),
             parts.source.describe()
         );
+        if let Some(s) = &sessions {
+            s.set_warner(warner.clone());
+            if let Some(a) = server.http_addr() {
+                eprintln!("imupose: dashboard on http://{a}/");
+            }
+        }
 
         let mut recorder = None;
         let mut sample_tx = None;
@@ -151,6 +175,7 @@ impl Daemon {
                         .into(),
                 ],
                 session_text: parts.session_text.clone(),
+                file_stem: None,
             };
             let w = warner.clone();
             let warn = Box::new(move |m: &str| {
@@ -166,7 +191,10 @@ impl Daemon {
                             config.record.dir.display()
                         ),
                     }
-                    recorder = Some(r);
+                    match &sessions {
+                        Some(s) => s.adopt_recorder(r),
+                        None => recorder = Some(r),
+                    }
                     sample_tx = Some(tx);
                 }
                 Err(e) => {
@@ -192,7 +220,7 @@ impl Daemon {
             std::thread::Builder::new()
                 .name("imupose-est".into())
                 .spawn(move || {
-                    estimator_loop(est, src, publisher, sample_tx, &stats, &stop, live)
+                    estimator_loop(est, src, publisher, sample_tx, &stats, &stop, live, control)
                 })?
         };
 
@@ -226,7 +254,13 @@ impl Daemon {
             supervisor: Some(supervisor),
             sup_stop,
             notifier,
+            sessions,
         })
+    }
+
+    /// The HTTP server's address, when `[serve] http` is set.
+    pub fn http_addr(&self) -> Option<std::net::SocketAddr> {
+        self.server.as_ref().and_then(StreamServer::http_addr)
     }
 
     /// The stream's bound address.
@@ -244,7 +278,10 @@ impl Daemon {
 
     /// The recording file, when recording.
     pub fn recording_path(&self) -> Option<std::path::PathBuf> {
-        self.recorder.as_ref().and_then(Recorder::path)
+        self.recorder
+            .as_ref()
+            .and_then(Recorder::path)
+            .or_else(|| self.sessions.as_ref().and_then(|s| s.recording_path()))
     }
 
     /// Serves until SIGTERM or SIGINT (or the end of a non-looping source), then shuts
@@ -289,6 +326,10 @@ impl Daemon {
         if let Some(t) = self.estimator.take() {
             ok = t.join().is_ok();
         }
+        if let Some(s) = self.sessions.take() {
+            // Closes the session's recording and calls the session-end hook.
+            s.end_current();
+        }
         if let Some(r) = self.recorder.take()
             && let Some(p) = r.finish()
         {
@@ -319,6 +360,7 @@ impl Drop for Daemon {
     }
 }
 
+#[allow(clippy::too_many_arguments)] // the loop's inputs, each from its own owner
 fn estimator_loop(
     mut est: Box<dyn Estimator + Send>,
     mut src: Box<dyn SampleSource>,
@@ -327,12 +369,19 @@ fn estimator_loop(
     stats: &Stats,
     stop: &AtomicBool,
     live: Arc<Liveness>,
+    control: Option<std::sync::mpsc::Receiver<sessions::Control>>,
 ) {
     let live = notify::ExitGuard(live);
     let mut batch: Vec<ImuSample> = Vec::with_capacity(256);
+    // The guided calibration's copy of the samples (daemon::sessions).
+    let mut tap: Option<SampleTx> = None;
     let paced = src.paced();
     let mut ended = false;
     while !ended {
+        if let Some(c) = &control {
+            // A new patient session (POST /api/session) or the calibration tap.
+            sessions::apply_controls(c, &mut est, &mut rec, &mut tap, &mut publ);
+        }
         batch.clear();
         live.0.in_source(true);
         let more = src.next_batch(stop, &mut batch);
@@ -348,6 +397,9 @@ fn estimator_loop(
             stats.sample_in(s.sensor, now);
             if let Some(r) = rec.as_mut() {
                 r.push(s);
+            }
+            if let Some(t) = tap.as_mut() {
+                t.push(s);
             }
         }
         let mut publish = |f: &JointFrame| {

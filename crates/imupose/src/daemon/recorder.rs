@@ -80,6 +80,8 @@ pub struct RecorderOptions {
     /// The session file's text, embedded as comments between [`SESSION_BEGIN`] and
     /// [`SESSION_END`].
     pub session_text: Option<String>,
+    /// File name without `.csv` (a patient session's id); `None` = the UTC start time.
+    pub file_stem: Option<String>,
 }
 
 impl Default for RecorderOptions {
@@ -90,6 +92,7 @@ impl Default for RecorderOptions {
             queue_samples: 8192,
             comments: vec![],
             session_text: None,
+            file_stem: None,
         }
     }
 }
@@ -170,15 +173,15 @@ fn unix_now_s() -> u64 {
         .unwrap_or(0)
 }
 
-/// Creates `dir` if needed and a new file in it named by the UTC time now
-/// (`2026-12-14T03-21-42Z.csv`, `-2`… appended if taken). Returns the file, its path and
-/// the `started_utc` of its header.
-fn create_file(dir: &Path) -> anyhow::Result<(File, PathBuf, String)> {
+/// Creates `dir` if needed and a new file in it named `stem` (a patient session's id) or,
+/// without one, by the UTC time now (`2026-12-14T03-21-42Z.csv`); `-2`… appended if
+/// taken. Returns the file, its path and the `started_utc` of its header.
+fn create_file(dir: &Path, stem: Option<&str>) -> anyhow::Result<(File, PathBuf, String)> {
     use anyhow::Context as _;
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create recording directory {}", dir.display()))?;
     let now = unix_now_s();
-    let base = utc_string(now, '-');
+    let base = stem.map_or_else(|| utc_string(now, '-'), str::to_string);
     let mut n = 1;
     loop {
         let name = if n == 1 {
@@ -393,7 +396,7 @@ impl Writer {
             return;
         }
         t.next_try = Instant::now() + Duration::from_secs_f64(RETRY_INTERVAL_S);
-        match create_file(&t.dir) {
+        match create_file(&t.dir, self.opts.file_stem.as_deref()) {
             Ok((file, path, started)) => {
                 let id = file.metadata().map(|m| file_id(&m)).unwrap_or_default();
                 t.current = Some((path.clone(), id));
