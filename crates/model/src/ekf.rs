@@ -141,7 +141,7 @@ impl<const NX: usize> Ekf<NX> {
             let ph: SVector<f64, NX> = p * hi;
             let s = hi.dot(&ph) + r_diag[i];
             let v = nu[i] - hi.dot(&dx);
-            if !(s > 0.0) || !s.is_finite() || !v.is_finite() {
+            if !s.is_finite() || s <= 0.0 || !v.is_finite() {
                 return UpdateOutcome::Singular;
             }
             d2 += v * v / s;

@@ -168,9 +168,8 @@ pub fn evaluate(
         ];
         for (m, mut c) in configs.into_iter().enumerate() {
             c.remove_bias &= !ablation.no_bias;
-            if ablation.no_tilt {
-                c.align_tilt = [false; 3];
-            } else if ablation.no_tilt_explicit && m == 0 {
+            // (the true placement gives every orientation explicitly)
+            if ablation.no_tilt || (ablation.no_tilt_explicit && m == 0) {
                 c.align_tilt = [false; 3];
             }
             if m == 2 && ablation.online_knee {
