@@ -171,7 +171,8 @@ impl ServeProc {
                 }
                 Err(_) => {
                     let _ = child.kill();
-                    panic!("replay --serve did not start: {seen:#?}");
+                    let status = child.wait();
+                    panic!("replay --serve did not start ({status:?}): {seen:#?}");
                 }
             }
         }
