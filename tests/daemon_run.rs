@@ -168,7 +168,7 @@ fn non_looping_fast_replay_ends_and_exits_0() {
     let mut daemon = DaemonProc::spawn(&cfg, &[]);
     let (code, _) = daemon.wait_exit(Duration::from_secs(60));
     assert_eq!(code, Some(0), "{:?}", daemon.drain_log());
-    let log = daemon.drain_log().join("\n");
+    let log = imupose_e2e::proc::rest_of(&daemon.log).join("\n");
     assert!(log.contains("end of source"), "{log}");
 }
 
@@ -418,7 +418,7 @@ fn replay_serve_signal(signal: &str) {
     }
     p.signal(signal);
     let (code, took) = p.wait_exit(Duration::from_secs(5));
-    let log: Vec<String> = p.log.try_iter().collect();
+    let log = imupose_e2e::proc::rest_of(&p.log);
     assert_eq!(code, Some(0), "exit 0 on SIG{signal}: {log:?}");
     eprintln!("SIG{signal} -> exit took {took:?}");
     assert!(
@@ -445,7 +445,7 @@ fn replay_serve_signal(signal: &str) {
         rows < 200 * 5,
         "stopped long before the 20 s recording ends ({rows} rows)"
     );
-    let stdout: Vec<String> = p.out.try_iter().collect();
+    let stdout = imupose_e2e::proc::rest_of(&p.out);
     assert!(
         stdout
             .iter()

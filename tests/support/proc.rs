@@ -42,6 +42,19 @@ pub fn next_matching(
     None
 }
 
+/// Every line still to come from `rx` once its process has exited: waits (≤ 10 s) for the
+/// reader thread to reach end of file, so that no line is lost to a race with the exit.
+pub fn rest_of(rx: &mpsc::Receiver<String>) -> Vec<String> {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut v = Vec::new();
+    loop {
+        match rx.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(l) => v.push(l),
+            Err(_) => return v, // disconnected (EOF) or, at worst, the deadline
+        }
+    }
+}
+
 /// Resident set size (KiB) and CPU time (user + system, seconds) of process `pid`.
 pub fn rss_cpu(pid: u32) -> Option<(u64, f64)> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
