@@ -103,10 +103,14 @@
 //! Corrupt bytes, short reads and lost frames are counted ([`CounterSnapshot`]) and never
 //! decoded into samples: the codec's decoder resynchronises byte-wise and checks the payload
 //! checksum, and the driver also checks status, logical id, payload length, value range and
-//! that the header timestamp lies on the stream's grid ([`TimestampGate`]), since the 2.x
-//! checksum does not cover the header.
+//! that the header timestamp moves forward and agrees with the frame's arrival under the
+//! sensor's clock estimate ([`TimestampGate`]; no streaming grid is assumed), since the 2.x
+//! checksum does not cover the header. Every frame a sensor receives is either accepted
+//! or counted under one reason: `received = frames + bad_frames + value_rejects +
+//! timestamp_rejects + held` (held: at most a few frames waiting in the gate).
 
 mod channel;
+mod gate;
 mod port;
 mod session;
 mod stream;
@@ -115,10 +119,11 @@ mod stream;
 mod fake_tests;
 
 pub use channel::{ChannelSink, DriverReceiver, channel};
+pub use gate::{Accepted, GateConfig, GateCounts, GateOutcome, TimestampGate, TsReject};
 pub use port::{BAUD, Port, ReadOutcome};
 pub use stream::{
-    GateVerdict, MAX_ACCEL_G, MAX_GYRO_RAD_S, STANDARD_GRAVITY, STREAM_PAYLOAD_LEN,
-    StreamProcessor, StreamSensor, TimestampGate,
+    MAX_ACCEL_G, MAX_GYRO_RAD_S, STANDARD_GRAVITY, STREAM_PAYLOAD_LEN, StreamProcessor,
+    StreamSensor,
 };
 
 use std::path::PathBuf;
@@ -242,9 +247,9 @@ pub struct DriverConfig {
     pub backoff_initial: Duration,
     /// Largest reconnect delay (default 2 s).
     pub backoff_max: Duration,
-    /// Smallest tolerance, µs, of the timestamp grid check (default 0.5 µs: an exact grid,
-    /// as 2.x streams are stamped on the sensor's own timer; the tolerance grows by itself
-    /// to 5 × the median residual for a sensor whose timestamps jitter).
+    /// Margin of the timestamp gate's arrival agreement, µs (default 1000): how far ahead
+    /// of the clock estimate a frame may arrive, and what is added to the learned jitter
+    /// bound ([`GateConfig::margin_us`]).
     pub timestamp_tolerance_us: f64,
     /// Epoch of [`DriverSample::host_time_s`]; `None` = the instant [`Driver::start`] runs.
     pub epoch: Option<Instant>,
@@ -265,7 +270,7 @@ impl Default for DriverConfig {
             settle: Duration::from_millis(50),
             backoff_initial: Duration::from_millis(100),
             backoff_max: Duration::from_secs(2),
-            timestamp_tolerance_us: 0.5,
+            timestamp_tolerance_us: 1000.0,
             epoch: None,
         }
     }
@@ -477,23 +482,43 @@ impl SampleSink for Box<dyn SampleSink> {
 }
 
 /// Per-sensor counters (atomics, readable from any thread).
+///
+/// Accounting: every streamed frame routed to the sensor (by logical id on a dongle) is
+/// `received`; it is then either accepted (`frames`) or refused under exactly one of
+/// `bad_frames`, `value_rejects`, `timestamp_rejects` (split into the `ts_*` reasons), or
+/// still held by the timestamp gate (at most 4 frames). Frames lost on the link, or whose
+/// checksum failed, never reach a sensor: see [`PortCounters`] and `lost_frames`.
 #[derive(Debug, Default)]
 pub struct SensorCounters {
-    /// Samples delivered.
+    /// Streamed frames routed to this sensor (valid checksum and framing).
+    pub received: AtomicU64,
+    /// Samples delivered (frames accepted).
     pub frames: AtomicU64,
-    /// Timestamp jumps larger than 1.5 streaming intervals.
+    /// Steps between accepted timestamps longer than 1.5 typical steps.
     pub gaps: AtomicU64,
-    /// Frames missing inside those gaps.
+    /// Frames inferred missing inside those gaps (from the timestamps).
     pub lost_frames: AtomicU64,
-    /// Frames dropped because their timestamp was off the stream's grid.
+    /// Frames refused for their timestamp (sum of the `ts_*` reasons).
     pub timestamp_rejects: AtomicU64,
+    /// Timestamp refused: not forward of the last accepted one.
+    pub ts_backward: AtomicU64,
+    /// Timestamp refused: not below the next frame's in the same read.
+    pub ts_order: AtomicU64,
+    /// Timestamp refused: ahead of its arrival under the clock estimate.
+    pub ts_ahead: AtomicU64,
+    /// Timestamp refused: behind its arrival by more than the jitter bound, after a gap.
+    pub ts_behind: AtomicU64,
+    /// Timestamp refused before anchoring: did not agree with its neighbours.
+    pub ts_unconfirmed: AtomicU64,
+    /// Frames accepted although later than the jitter bound (no gap before them).
+    pub late_accepted: AtomicU64,
     /// Frames dropped for non-finite or out-of-range values.
     pub value_rejects: AtomicU64,
     /// Frames dropped for a failure status or wrong payload length.
     pub bad_frames: AtomicU64,
-    /// Times the timestamp grid was re-learned.
+    /// Times the gate re-anchored (clock resets plus chains of late frames).
     pub relocks: AtomicU64,
-    /// Times the clock estimate restarted.
+    /// Times the sensor's clock jumped and its estimate restarted.
     pub clock_resets: AtomicU64,
     /// Streaming sessions after the first (reconnects).
     pub reconnects: AtomicU64,
@@ -508,6 +533,11 @@ pub struct SensorCounters {
     ///
     /// [`ClockEstimator::settled`]: crate::clock::ClockEstimator::settled
     pub clock_settled: AtomicU64,
+    /// Typical step between accepted timestamps (the interval the sensor actually
+    /// delivers), µs, as `f64::to_bits`.
+    pub interval_us_bits: AtomicU64,
+    /// The timestamp gate's current jitter bound, µs, as `f64::to_bits`.
+    pub jitter_bound_us_bits: AtomicU64,
 }
 
 /// Per-port counters (decoder errors cannot be attributed to one sensor on a dongle).
@@ -528,6 +558,8 @@ pub struct PortCounters {
 /// A copy of one sensor's counters plus its port's.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct CounterSnapshot {
+    /// See [`SensorCounters::received`].
+    pub received: u64,
     /// See [`SensorCounters::frames`].
     pub frames: u64,
     /// See [`SensorCounters::gaps`].
@@ -536,6 +568,18 @@ pub struct CounterSnapshot {
     pub lost_frames: u64,
     /// See [`SensorCounters::timestamp_rejects`].
     pub timestamp_rejects: u64,
+    /// See [`SensorCounters::ts_backward`].
+    pub ts_backward: u64,
+    /// See [`SensorCounters::ts_order`].
+    pub ts_order: u64,
+    /// See [`SensorCounters::ts_ahead`].
+    pub ts_ahead: u64,
+    /// See [`SensorCounters::ts_behind`].
+    pub ts_behind: u64,
+    /// See [`SensorCounters::ts_unconfirmed`].
+    pub ts_unconfirmed: u64,
+    /// See [`SensorCounters::late_accepted`].
+    pub late_accepted: u64,
     /// See [`SensorCounters::value_rejects`].
     pub value_rejects: u64,
     /// See [`SensorCounters::bad_frames`].
@@ -554,6 +598,10 @@ pub struct CounterSnapshot {
     pub clock_drift_ppm: f64,
     /// True once the clock estimate has fitted the drift.
     pub clock_settled: bool,
+    /// Typical step between accepted timestamps, µs (0 before any).
+    pub interval_us: f64,
+    /// The timestamp gate's jitter bound, µs.
+    pub jitter_bound_us: f64,
     /// Port: see [`PortCounters::checksum_errors`].
     pub port_checksum_errors: u64,
     /// Port: see [`PortCounters::framing_errors`].
@@ -567,13 +615,21 @@ pub struct CounterSnapshot {
 }
 
 impl CounterSnapshot {
-    fn read(s: &SensorCounters, p: &PortCounters) -> Self {
+    /// Reads `s` and `p` (each value atomically; the set is not one instant).
+    pub fn read(s: &SensorCounters, p: &PortCounters) -> Self {
         let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
         CounterSnapshot {
+            received: l(&s.received),
             frames: l(&s.frames),
             gaps: l(&s.gaps),
             lost_frames: l(&s.lost_frames),
             timestamp_rejects: l(&s.timestamp_rejects),
+            ts_backward: l(&s.ts_backward),
+            ts_order: l(&s.ts_order),
+            ts_ahead: l(&s.ts_ahead),
+            ts_behind: l(&s.ts_behind),
+            ts_unconfirmed: l(&s.ts_unconfirmed),
+            late_accepted: l(&s.late_accepted),
             value_rejects: l(&s.value_rejects),
             bad_frames: l(&s.bad_frames),
             relocks: l(&s.relocks),
@@ -583,6 +639,8 @@ impl CounterSnapshot {
             streaming: l(&s.streaming) != 0,
             clock_drift_ppm: f64::from_bits(l(&s.clock_drift_ppm_bits)),
             clock_settled: l(&s.clock_settled) != 0,
+            interval_us: f64::from_bits(l(&s.interval_us_bits)),
+            jitter_bound_us: f64::from_bits(l(&s.jitter_bound_us_bits)),
             port_checksum_errors: l(&p.checksum_errors),
             port_framing_errors: l(&p.framing_errors),
             port_skipped_bytes: l(&p.skipped_bytes),
@@ -688,6 +746,12 @@ impl DriverHandle {
             .iter()
             .find(|(r, _, _)| *r == role)
             .map(|(_, s, p)| CounterSnapshot::read(s, p))
+    }
+
+    /// The live counters of every configured sensor (shared atomics, for a monitor that
+    /// reads them without going through the handle).
+    pub fn counter_handles(&self) -> Vec<(SensorRole, Arc<SensorCounters>, Arc<PortCounters>)> {
+        self.counters.clone()
     }
 
     /// Counters of every configured sensor.

@@ -234,6 +234,7 @@ impl Worker {
                 s.silent = c.missing.is_some();
             }
             let (reason, since) = self.stream(&mut port, &mut proc);
+            proc.finish_session();
             for s in proc.sensors() {
                 s.counters.streaming.store(0, Ordering::Relaxed);
             }

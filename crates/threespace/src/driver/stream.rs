@@ -4,26 +4,31 @@
 //! benchmark and the unit tests drive it directly.
 //!
 //! Per streamed frame (codec [`Decoder`] item with echo 0xFF):
-//! 1. status must be 0, the logical id (dongle) must belong to a configured sensor, the
-//!    payload must hold the two slots (24 bytes), every value must be finite and within
-//!    the sensors' physical range (|gyro| ≤ [`MAX_GYRO_RAD_S`], |accel| ≤ [`MAX_ACCEL_G`]);
-//! 2. the header timestamp must lie on the stream's grid ([`TimestampGate`]): the 2.x
-//!    checksum covers only the payload, so a corrupted timestamp byte would otherwise be
-//!    taken as a real time;
-//! 3. the timestamp is unwrapped ([`Unwrapper`]), gaps (> 1.5 steps) counted, and the
-//!    sample mapped onto host time by the sensor's [`ClockEstimator`].
+//! 1. the logical id (dongle) must belong to a configured sensor (else the port's
+//!    `unknown_frames`); the frame counts as *received* by that sensor;
+//! 2. status must be 0 and the payload must hold the two slots (24 bytes) (else
+//!    `bad_frames`), every value must be finite and within the sensors' physical range
+//!    (|gyro| ≤ [`MAX_GYRO_RAD_S`], |accel| ≤ [`MAX_ACCEL_G`]) (else `value_rejects`);
+//! 3. the header timestamp must move forward and agree with the frame's arrival under the
+//!    sensor's clock estimate ([`TimestampGate`], module [`gate`](super::gate)): the 2.x
+//!    checksum covers only the payload, so a corrupted timestamp would otherwise be taken
+//!    as real time. The gate also unwraps the u32 timestamp, counts gaps and clock resets,
+//!    and maps the sample onto host time.
 //!
-//! No allocation per frame.
+//! The frames of one read are decoded first, so that each frame's timestamp can be checked
+//! against the next frame of the same sensor in the same read (a burst) at no latency
+//! cost. Every received frame ends up accepted or counted under exactly one reason.
+//!
+//! No allocation per frame (the per-read scratch is reserved up front).
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
+use super::gate::{Accepted, GateConfig, GateCounts, GateOutcome, TimestampGate};
 use super::{DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorRole};
-use crate::clock::{ClockConfig, ClockEstimator, Unwrapper};
-use crate::codec::{
-    Decoder, DecoderConfig, DecoderStats, HeaderFields, Item, MAX_LOGICAL_IDS, StreamFrame,
-};
+use crate::clock::ClockConfig;
+use crate::codec::{Decoder, DecoderConfig, DecoderStats, HeaderFields, Item, MAX_LOGICAL_IDS};
 
 /// Standard gravity, m/s² per g (the accelerometer reports g).
 pub const STANDARD_GRAVITY: f64 = 9.806_65;
@@ -34,216 +39,24 @@ pub const MAX_ACCEL_G: f32 = 32.0;
 /// Payload bytes of the driver's streamed frame: corrected gyro (3×f32) + corrected
 /// accelerometer (3×f32).
 pub const STREAM_PAYLOAD_LEN: u8 = 24;
-/// Consecutive off-grid frames after which the grid is re-learned (the sensor's clock
-/// was set or reset, or the stream restarted).
-const RELOCK_AFTER: u32 = 8;
-/// Failed lock attempts after which the lock tolerance doubles (a jittery clock).
-const LOCK_WIDEN_AFTER: u32 = 25;
+/// Frames of one read examined together at most (more are judged without look-ahead).
+const READ_FRAMES: usize = 512;
 
-/// Validates frame timestamps against the stream's grid: consecutive timestamps of a 2.x
-/// stream advance by whole streaming steps (`n × step`, n ≥ 1 when frames were lost).
-///
-/// Locking: three frames whose two steps (each 1–4 nominal intervals, within 2 % of the
-/// nominal interval per step) agree within the lock tolerance (initially the configured
-/// floor; doubled after every 25 failed attempts, for sensors whose timestamps jitter). A
-/// single corrupted timestamp among the three makes the steps disagree, so it cannot lock
-/// the grid. Tracking: the step is learned over the whole span since the lock; a frame is
-/// accepted when its step from the last accepted frame is within the tolerance of a whole
-/// number of steps (tolerance = 5 × the median recent residual, at least the floor and at
-/// most a quarter step), is not behind, and is not further ahead than the elapsed host time
-/// allows. After 8 rejections in a row the grid is re-learned.
-#[derive(Debug, Clone)]
-pub struct TimestampGate {
-    nominal_us: f64,
-    floor_us: f64,
-    step_us: f64,
-    /// Last accepted raw timestamp (µs) and its arrival.
-    last: Option<(u32, Instant)>,
-    /// Unlocked: the last two frames, oldest first, waiting for a third.
-    cands: [Option<(u32, Instant)>; 2],
-    lock_tol_us: f64,
-    lock_fails: u32,
-    anchor_raw: u32,
-    anchor_steps: u64,
-    rejects_in_row: u32,
-    resid: [f64; 32],
-    resid_len: usize,
-    resid_next: usize,
-    tol_us: f64,
+/// Gyro (rad/s) and accelerometer (g) of one frame, and when its read returned.
+#[derive(Clone, Copy, Debug)]
+struct Values {
+    gyro: [f32; 3],
+    accel: [f32; 3],
+    arrival: Instant,
 }
 
-/// The gate's verdict on one frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GateVerdict {
-    /// On the grid, `steps` (≥ 1) after the previous accepted frame.
-    Accept {
-        /// Whole steps since the previous accepted frame.
-        steps: u64,
-    },
-    /// The grid locked on the two held frames and this one: emit the held frames (oldest
-    /// first), then this one. `steps` are the whole steps between them.
-    Lock {
-        /// Steps from the first held frame to the second, and from the second to this one.
-        steps: [u64; 2],
-    },
-    /// Not locked yet: this frame is held (the gate keeps the last two).
-    Hold,
-    /// Off the grid: dropped.
-    Reject,
-    /// Off the grid too many times in a row: the grid is being re-learned, starting with
-    /// this frame (held).
-    Relock,
-}
-
-impl TimestampGate {
-    /// A gate for a stream at `interval_us`, with residual tolerance at least `floor_us`.
-    pub fn new(interval_us: u32, floor_us: f64) -> Self {
-        let nominal = f64::from(interval_us.max(1));
-        let floor = floor_us.max(0.0);
-        TimestampGate {
-            nominal_us: nominal,
-            floor_us: floor,
-            step_us: nominal,
-            last: None,
-            cands: [None, None],
-            lock_tol_us: floor.max(0.5),
-            lock_fails: 0,
-            anchor_raw: 0,
-            anchor_steps: 0,
-            rejects_in_row: 0,
-            resid: [0.0; 32],
-            resid_len: 0,
-            resid_next: 0,
-            tol_us: floor,
-        }
-    }
-
-    /// Learned step, µs.
-    pub fn step_us(&self) -> f64 {
-        self.step_us
-    }
-
-    /// Current tolerance, µs.
-    pub fn tolerance_us(&self) -> f64 {
-        self.tol_us
-    }
-
-    /// True once the grid is locked.
-    pub fn locked(&self) -> bool {
-        self.last.is_some()
-    }
-
-    /// Forgets the grid (after a reconnect).
-    pub fn reset(&mut self) {
-        *self = Self::new(self.nominal_us as u32, self.floor_us);
-    }
-
-    fn steps_and_residual(from: u32, to: u32, step: f64) -> Option<(u64, f64)> {
-        let d = to.wrapping_sub(from);
-        if d == 0 || d >= 1 << 31 {
-            return None;
-        }
-        let d = f64::from(d);
-        let n = (d / step).round();
-        if n < 1.0 {
-            return None;
-        }
-        Some((n as u64, d - n * step))
-    }
-
-    /// True when a forward step of `d_us` is possible given the host time that elapsed.
-    fn plausible_ahead(d_us: f64, elapsed: Duration) -> bool {
-        d_us <= elapsed.as_secs_f64() * 1e6 * 1.01 + 500_000.0
-    }
-
-    /// One lock step: whole nominal steps (1..=4) and the per-step length, if plausible.
-    fn lock_step(&self, a: (u32, Instant), b: (u32, Instant)) -> Option<(u64, f64)> {
-        let (n, _) = Self::steps_and_residual(a.0, b.0, self.nominal_us)?;
-        let per = f64::from(b.0.wrapping_sub(a.0)) / n as f64;
-        ((1..=4).contains(&n)
-            && (per - self.nominal_us).abs() <= self.nominal_us * 0.02
-            && Self::plausible_ahead(n as f64 * per, b.1.saturating_duration_since(a.1)))
-        .then_some((n, per))
-    }
-
-    /// Judges the frame stamped `raw_us` that arrived at `arrival`.
-    pub fn check(&mut self, raw_us: u32, arrival: Instant) -> GateVerdict {
-        let cur = (raw_us, arrival);
-        let Some((last, last_at)) = self.last else {
-            if let [Some(a), Some(b)] = self.cands
-                && let (Some((n1, s1)), Some((n2, s2))) =
-                    (self.lock_step(a, b), self.lock_step(b, cur))
-                && (s1 - s2).abs() <= self.lock_tol_us
-            {
-                self.step_us = f64::from(raw_us.wrapping_sub(a.0)) / (n1 + n2) as f64;
-                self.anchor_raw = a.0;
-                self.anchor_steps = n1 + n2;
-                self.last = Some(cur);
-                self.cands = [None, None];
-                self.rejects_in_row = 0;
-                self.resid_len = 0;
-                self.resid_next = 0;
-                self.tol_us = self.lock_tol_us.max(self.floor_us);
-                self.lock_fails = 0;
-                return GateVerdict::Lock { steps: [n1, n2] };
-            }
-            if self.cands[1].is_some() {
-                self.lock_fails += 1;
-                if self.lock_fails >= LOCK_WIDEN_AFTER {
-                    self.lock_fails = 0;
-                    self.lock_tol_us = (self.lock_tol_us * 2.0).min(self.nominal_us * 0.02);
-                }
-            }
-            self.cands = [self.cands[1], Some(cur)];
-            return GateVerdict::Hold;
-        };
-        let ok = Self::steps_and_residual(last, raw_us, self.step_us).filter(|&(n, r)| {
-            r.abs() <= self.tol_us
-                && Self::plausible_ahead(
-                    n as f64 * self.step_us,
-                    arrival.saturating_duration_since(last_at),
-                )
-        });
-        match ok {
-            Some((n, r)) => {
-                self.rejects_in_row = 0;
-                self.last = Some(cur);
-                // Learn the step over the span since the anchor.
-                self.anchor_steps += n;
-                let span = f64::from(raw_us.wrapping_sub(self.anchor_raw));
-                self.step_us = span / self.anchor_steps as f64;
-                if self.anchor_steps >= 100_000 || span > f64::from(1u32 << 30) {
-                    // Re-anchor well before the u32 span could overflow; the learned step
-                    // is kept and refined again from here.
-                    self.anchor_raw = raw_us;
-                    self.anchor_steps = 0;
-                }
-                self.resid[self.resid_next] = r.abs();
-                self.resid_next = (self.resid_next + 1) % self.resid.len();
-                self.resid_len = (self.resid_len + 1).min(self.resid.len());
-                if self.resid_len >= 4 {
-                    let mut tmp = [0.0; 32];
-                    tmp[..self.resid_len].copy_from_slice(&self.resid[..self.resid_len]);
-                    let s = &mut tmp[..self.resid_len];
-                    s.sort_unstable_by(f64::total_cmp);
-                    let med = s[s.len() / 2];
-                    self.tol_us = (5.0 * med).max(self.floor_us).min(self.step_us * 0.25);
-                }
-                GateVerdict::Accept { steps: n }
-            }
-            None => {
-                self.rejects_in_row += 1;
-                if self.rejects_in_row >= RELOCK_AFTER {
-                    self.last = None;
-                    self.cands = [None, Some(cur)];
-                    self.step_us = self.nominal_us;
-                    GateVerdict::Relock
-                } else {
-                    GateVerdict::Reject
-                }
-            }
-        }
-    }
+/// One frame of a read, pre-validated.
+#[derive(Clone, Copy, Debug)]
+struct ReadFrame {
+    sensor: u8,
+    raw_us: u32,
+    /// None: refused before the timestamp check (already counted).
+    values: Option<([f32; 3], [f32; 3])>,
 }
 
 /// Per-sensor state of a stream.
@@ -251,11 +64,8 @@ pub(crate) struct SensorStream {
     pub(crate) role: SensorRole,
     pub(crate) lid: Option<u8>,
     pub(crate) counters: Arc<SensorCounters>,
-    gate: TimestampGate,
-    unwrap: Unwrapper,
-    clock: ClockEstimator,
-    /// Frames held while the grid locks (mirrors the gate's two candidates), oldest first.
-    held: [Option<(StreamFrame, Instant)>; 2],
+    gate: TimestampGate<Values>,
+    synced: GateCounts,
     pub(crate) last_frame_at: Option<Instant>,
     pub(crate) silent: bool,
 }
@@ -263,11 +73,48 @@ pub(crate) struct SensorStream {
 impl SensorStream {
     fn reset_session(&mut self) {
         self.gate.reset();
-        self.unwrap.reset();
-        self.clock.reset();
-        self.held = [None, None];
+        self.sync_counts();
         self.last_frame_at = None;
         self.silent = false;
+    }
+
+    /// Adds what the gate counted since the last sync to the shared counters.
+    fn sync_counts(&mut self) {
+        let g = self.gate.counts();
+        let o = self.synced;
+        let c = &self.counters;
+        let add = |a: &std::sync::atomic::AtomicU64, new: u64, old: u64| {
+            if new != old {
+                a.fetch_add(new - old, Ordering::Relaxed);
+            }
+        };
+        add(&c.frames, g.accepted, o.accepted);
+        add(&c.ts_backward, g.backward, o.backward);
+        add(&c.ts_order, g.order, o.order);
+        add(&c.ts_ahead, g.ahead, o.ahead);
+        add(&c.ts_behind, g.behind, o.behind);
+        add(&c.ts_unconfirmed, g.unconfirmed, o.unconfirmed);
+        add(&c.timestamp_rejects, g.rejected(), o.rejected());
+        add(&c.late_accepted, g.late_accepted, o.late_accepted);
+        add(&c.gaps, g.gaps, o.gaps);
+        add(&c.lost_frames, g.lost, o.lost);
+        add(&c.clock_resets, g.clock_resets, o.clock_resets);
+        add(
+            &c.relocks,
+            g.clock_resets + g.late_chains,
+            o.clock_resets + o.late_chains,
+        );
+        self.synced = g;
+        c.interval_us_bits
+            .store(self.gate.typical_step_us().to_bits(), Ordering::Relaxed);
+        c.jitter_bound_us_bits
+            .store(self.gate.bound_us().to_bits(), Ordering::Relaxed);
+        if let Some(fit) = self.gate.clock().fit() {
+            c.clock_drift_ppm_bits
+                .store(fit.drift_ppm.to_bits(), Ordering::Relaxed);
+        }
+        c.clock_settled
+            .store(u64::from(self.gate.clock().settled()), Ordering::Relaxed);
     }
 }
 
@@ -289,25 +136,35 @@ pub struct StreamProcessor {
     by_lid: [u8; MAX_LOGICAL_IDS as usize],
     port: Arc<PortCounters>,
     last_stats: DecoderStats,
-    interval_us: u32,
+    read: Vec<ReadFrame>,
 }
 
 const NONE: u8 = u8::MAX;
 
 impl StreamProcessor {
     /// A processor for frames with response header `header` (0x4F wired, 0x5F dongle),
-    /// streaming at `interval_us` µs, host times in seconds since `epoch`, timestamps off
-    /// the grid by more than `ts_floor_us` µs (and the learned jitter) rejected.
+    /// asked to stream at `interval_us` µs (only informative: no grid is assumed), host
+    /// times in seconds since `epoch`. `margin_us` is the timestamp gate's arrival margin
+    /// in µs ([`GateConfig::margin_us`]).
     pub fn new(
         header: HeaderFields,
         interval_us: u32,
         sensors: Vec<StreamSensor>,
         clock: ClockConfig,
-        ts_floor_us: f64,
+        margin_us: f64,
         epoch: Instant,
         port: Arc<PortCounters>,
     ) -> Self {
+        let _ = interval_us;
         let mut by_lid = [NONE; MAX_LOGICAL_IDS as usize];
+        let gate_cfg = GateConfig {
+            margin_us: if margin_us.is_finite() && margin_us > 0.0 {
+                margin_us
+            } else {
+                GateConfig::default().margin_us
+            },
+            clock,
+        };
         let sensors: Vec<SensorStream> = sensors
             .into_iter()
             .enumerate()
@@ -321,10 +178,8 @@ impl StreamProcessor {
                     role: s.role,
                     lid: s.lid,
                     counters: s.counters,
-                    gate: TimestampGate::new(interval_us, ts_floor_us),
-                    unwrap: Unwrapper::new(),
-                    clock: ClockEstimator::new(clock),
-                    held: [None, None],
+                    gate: TimestampGate::new(gate_cfg),
+                    synced: GateCounts::default(),
                     last_frame_at: None,
                     silent: false,
                 }
@@ -341,16 +196,25 @@ impl StreamProcessor {
             by_lid,
             port,
             last_stats: DecoderStats::default(),
-            interval_us,
+            read: Vec::with_capacity(READ_FRAMES),
         }
     }
 
-    /// Starts a new session on the same sensors (after a reconnect): decoder, grid,
-    /// unwrapping and clock estimate are reset; counters are kept.
+    /// Starts a new session on the same sensors (after a reconnect): decoder, clock
+    /// estimates and anchors are reset (frames held by a gate count as refused); counters
+    /// are kept.
     pub fn reset_session(&mut self) {
         self.decoder.reset();
         for s in &mut self.sensors {
             s.reset_session();
+        }
+    }
+
+    /// End of a session: frames still held by the gates are counted as refused.
+    pub fn finish_session(&mut self) {
+        for s in &mut self.sensors {
+            s.gate.reset();
+            s.sync_counts();
         }
     }
 
@@ -370,7 +234,10 @@ impl StreamProcessor {
             rest = &rest[n..];
             while let Some(item) = self.decoder.next_item() {
                 if let Item::Frame(f) = item {
-                    self.frame(&f, arrival, sink);
+                    self.collect(&f);
+                    if self.read.len() == READ_FRAMES {
+                        self.judge_read(arrival, sink);
+                    }
                 }
                 // Replies while streaming (re-arming a silent lid) need no handling.
             }
@@ -378,6 +245,7 @@ impl StreamProcessor {
                 break;
             }
         }
+        self.judge_read(arrival, sink);
         self.sync_decoder_counters();
     }
 
@@ -399,7 +267,7 @@ impl StreamProcessor {
         self.last_stats = s;
     }
 
-    fn sensor_index(&self, f: &StreamFrame) -> Option<usize> {
+    fn sensor_index(&self, f: &crate::codec::StreamFrame) -> Option<usize> {
         match f.logical_id() {
             Some(l) => {
                 let i = *self.by_lid.get(l as usize)?;
@@ -409,55 +277,76 @@ impl StreamProcessor {
         }
     }
 
-    fn frame(&mut self, f: &StreamFrame, arrival: Instant, sink: &mut dyn SampleSink) {
+    /// Routes and pre-validates one decoded frame into the read's scratch.
+    fn collect(&mut self, f: &crate::codec::StreamFrame) {
         let Some(i) = self.sensor_index(f) else {
             self.port.unknown_frames.fetch_add(1, Ordering::Relaxed);
             return;
         };
-        let interval_us = self.interval_us;
-        let epoch = self.epoch;
-        let s = &mut self.sensors[i];
-        let c = &s.counters;
-        if !f.header.is_success() || f.payload.len() != STREAM_PAYLOAD_LEN as usize {
+        let c = &self.sensors[i].counters;
+        c.received.fetch_add(1, Ordering::Relaxed);
+        let raw = f.timestamp_us();
+        let values = if !f.header.is_success()
+            || f.payload.len() != STREAM_PAYLOAD_LEN as usize
+            || raw.is_none()
+        {
             c.bad_frames.fetch_add(1, Ordering::Relaxed);
-            return;
-        }
-        let Some(raw) = f.timestamp_us() else {
-            c.bad_frames.fetch_add(1, Ordering::Relaxed);
-            return;
+            None
+        } else {
+            let v = decode_values(&f.payload);
+            if v.is_none() {
+                c.value_rejects.fetch_add(1, Ordering::Relaxed);
+            }
+            v
         };
-        if decode_values(&f.payload).is_none() {
-            c.value_rejects.fetch_add(1, Ordering::Relaxed);
-            return;
+        self.read.push(ReadFrame {
+            sensor: i as u8,
+            raw_us: raw.unwrap_or(0),
+            values,
+        });
+    }
+
+    /// Runs the timestamp gate over the frames collected from one read.
+    fn judge_read(&mut self, arrival: Instant, sink: &mut dyn SampleSink) {
+        let arrival_s = arrival.saturating_duration_since(self.epoch).as_secs_f64();
+        let n = self.read.len();
+        for j in 0..n {
+            let fr = self.read[j];
+            let Some((gyro, accel)) = fr.values else {
+                continue;
+            };
+            let next = self.read[j + 1..]
+                .iter()
+                .find(|o| o.sensor == fr.sensor && o.values.is_some())
+                .map(|o| o.raw_us);
+            let s = &mut self.sensors[fr.sensor as usize];
+            let role = s.role;
+            let item = Values {
+                gyro,
+                accel,
+                arrival,
+            };
+            let outcome = s.gate.check(fr.raw_us, arrival_s, next, item, &mut |a| {
+                emit(role, a, sink)
+            });
+            if let GateOutcome::Anchored {
+                clock_reset: true, ..
+            } = outcome
+            {
+                sink.event(DriverEvent::ClockReset {
+                    role,
+                    reason: "sensor timestamps jumped; clock estimate restarted".into(),
+                });
+            }
+            if matches!(
+                outcome,
+                GateOutcome::Accepted | GateOutcome::Anchored { .. }
+            ) {
+                s.last_frame_at = Some(arrival);
+            }
+            s.sync_counts();
         }
-        match s.gate.check(raw, arrival) {
-            GateVerdict::Hold => {
-                s.held = [s.held[1], Some((*f, arrival))];
-            }
-            GateVerdict::Reject => {
-                c.timestamp_rejects.fetch_add(1, Ordering::Relaxed);
-            }
-            GateVerdict::Relock => {
-                c.timestamp_rejects.fetch_add(1, Ordering::Relaxed);
-                c.relocks.fetch_add(1, Ordering::Relaxed);
-                s.held = [None, Some((*f, arrival))];
-            }
-            GateVerdict::Lock { steps } => {
-                let held = std::mem::take(&mut s.held);
-                for (h, n) in held.into_iter().zip([0, steps[0]]) {
-                    if let Some((hf, h_at)) = h
-                        && let Some(ht) = hf.timestamp_us()
-                    {
-                        emit(s, &hf, ht, h_at, epoch, interval_us, n.max(1), sink);
-                    }
-                }
-                emit(s, f, raw, arrival, epoch, interval_us, steps[1], sink);
-            }
-            GateVerdict::Accept { steps } => {
-                emit(s, f, raw, arrival, epoch, interval_us, steps, sink);
-            }
-        }
-        s.last_frame_at = Some(arrival);
+        self.read.clear();
     }
 }
 
@@ -474,80 +363,27 @@ fn decode_values(p: &[u8]) -> Option<([f32; 3], [f32; 3])> {
     ok.then_some((g, a))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn emit(
-    s: &mut SensorStream,
-    f: &StreamFrame,
-    raw: u32,
-    arrival: Instant,
-    epoch: Instant,
-    interval_us: u32,
-    steps: u64,
-    sink: &mut dyn SampleSink,
-) {
-    let Some((g, a)) = decode_values(&f.payload) else {
-        return;
-    };
-    let sensor_us = match s.unwrap.push(raw) {
-        Ok(t) => t,
-        Err(_) => {
-            // The grid was re-learned behind the old one: the sensor clock was reset.
-            s.unwrap.reset();
-            s.clock.reset();
-            s.counters.clock_resets.fetch_add(1, Ordering::Relaxed);
-            sink.event(DriverEvent::ClockReset {
-                role: s.role,
-                reason: "sensor timestamp went backwards".into(),
-            });
-            s.unwrap.push(raw).unwrap_or(u64::from(raw))
-        }
-    };
-    let arrival_s = arrival.saturating_duration_since(epoch).as_secs_f64();
-    // A clock that was set forward (0x5F) or a stale estimate: restart the estimate when
-    // the mapping disagrees with the arrival by more than any transport could.
-    if let Some(m) = s.clock.map(sensor_us) {
-        let lag = arrival_s - m;
-        if !(-0.05..=1.0).contains(&lag) {
-            s.clock.reset();
-            s.counters.clock_resets.fetch_add(1, Ordering::Relaxed);
-            sink.event(DriverEvent::ClockReset {
-                role: s.role,
-                reason: format!("clock estimate off by {lag:.3} s"),
-            });
-        }
-    }
-    let host_time_s = s.clock.observe(sensor_us, arrival_s);
-    let c = &s.counters;
-    c.frames.fetch_add(1, Ordering::Relaxed);
-    if let Some(fit) = s.clock.fit() {
-        c.clock_drift_ppm_bits
-            .store(fit.drift_ppm.to_bits(), Ordering::Relaxed);
-    }
-    c.clock_settled
-        .store(u64::from(s.clock.settled()), Ordering::Relaxed);
-    if steps >= 2 && (steps as f64) * s.gate.step_us() > 1.5 * f64::from(interval_us) {
-        c.gaps.fetch_add(1, Ordering::Relaxed);
-        c.lost_frames.fetch_add(steps - 1, Ordering::Relaxed);
-    }
-    let sample = DriverSample {
-        sensor: s.role,
-        host_time_s,
-        sensor_time_us: sensor_us,
+fn emit(role: SensorRole, a: Accepted<Values>, sink: &mut dyn SampleSink) {
+    let (g, acc) = (a.item.gyro, a.item.accel);
+    sink.sample(DriverSample {
+        sensor: role,
+        host_time_s: a.host_time_s,
+        sensor_time_us: a.sensor_us,
         gyro_rad_s: [f64::from(g[0]), f64::from(g[1]), f64::from(g[2])],
         accel_m_s2: [
-            f64::from(a[0]) * STANDARD_GRAVITY,
-            f64::from(a[1]) * STANDARD_GRAVITY,
-            f64::from(a[2]) * STANDARD_GRAVITY,
+            f64::from(acc[0]) * STANDARD_GRAVITY,
+            f64::from(acc[1]) * STANDARD_GRAVITY,
+            f64::from(acc[2]) * STANDARD_GRAVITY,
         ],
-        arrival,
-    };
-    sink.sample(sample);
+        arrival: a.item.arrival,
+    });
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::codec::{ResponseHeader, encode_reply};
+    use std::time::Duration;
 
     #[derive(Default)]
     struct Collect {
@@ -579,23 +415,153 @@ mod tests {
         out
     }
 
-    fn wired(epoch: Instant) -> (StreamProcessor, Arc<SensorCounters>, Arc<PortCounters>) {
-        let c = Arc::new(SensorCounters::default());
+    fn processor(
+        fields: HeaderFields,
+        lids: &[Option<u8>],
+        epoch: Instant,
+    ) -> (StreamProcessor, Vec<Arc<SensorCounters>>, Arc<PortCounters>) {
         let pc = Arc::new(PortCounters::default());
+        let cs: Vec<Arc<SensorCounters>> = lids.iter().map(|_| Arc::default()).collect();
         let p = StreamProcessor::new(
-            HeaderFields::ROBUST_WIRED,
+            fields,
             5000,
-            vec![StreamSensor {
-                role: SensorRole::Tibia,
-                lid: None,
-                counters: c.clone(),
-            }],
+            lids.iter()
+                .zip(&cs)
+                .zip(SensorRole::ALL)
+                .map(|((&lid, c), role)| StreamSensor {
+                    role,
+                    lid,
+                    counters: c.clone(),
+                })
+                .collect(),
             ClockConfig::default(),
-            2.0,
+            1000.0,
             epoch,
             pc.clone(),
         );
-        (p, c, pc)
+        (p, cs, pc)
+    }
+
+    fn wired(epoch: Instant) -> (StreamProcessor, Arc<SensorCounters>, Arc<PortCounters>) {
+        let (p, mut cs, pc) = processor(HeaderFields::ROBUST_WIRED, &[None], epoch);
+        (p, cs.remove(0), pc)
+    }
+
+    /// A small deterministic generator (xorshift) for the test streams.
+    struct Rng(u64);
+    impl Rng {
+        fn f(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// One frame of a test stream: sensor index, timestamp on the wire, the true
+    /// timestamp, arrival (µs since the epoch), gyro x (a unique tag).
+    #[derive(Clone, Copy, Debug)]
+    struct F {
+        lid: u8,
+        ts: u32,
+        true_ts: u32,
+        at_us: u64,
+        tag: f32,
+    }
+
+    /// Feeds frames grouped into reads by equal arrival.
+    fn feed_all(
+        p: &mut StreamProcessor,
+        fields: HeaderFields,
+        epoch: Instant,
+        fs: &[F],
+    ) -> Collect {
+        let mut sink = Collect::default();
+        let mut i = 0;
+        while i < fs.len() {
+            let mut bytes = Vec::new();
+            let at = fs[i].at_us;
+            while i < fs.len() && fs[i].at_us == at {
+                let f = fs[i];
+                bytes.extend(frame(
+                    fields,
+                    f.ts,
+                    f.lid,
+                    [f.tag, 0.0, 0.0],
+                    [0.0, 0.0, 1.0],
+                ));
+                i += 1;
+            }
+            p.feed(&bytes, epoch + Duration::from_micros(at), &mut sink);
+        }
+        sink
+    }
+
+    /// A sensor sampling at irregular intervals in `[lo_ms, hi_ms]` (its filter loop),
+    /// clock `offset` µs at host time 0 and `ppm` fast, frames delivered `delay` µs (plus
+    /// up to `jitter_us`) after their sample, in bursts of up to `burst` frames (a burst
+    /// is released when its last frame is sent), `loss` of frames lost.
+    #[allow(clippy::too_many_arguments)]
+    fn sensor_stream(
+        rng: &mut Rng,
+        lid: u8,
+        offset: u32,
+        ppm: f64,
+        n: usize,
+        (lo_ms, hi_ms): (f64, f64),
+        jitter_us: f64,
+        burst: usize,
+        loss: f64,
+    ) -> Vec<F> {
+        let mut out = Vec::new();
+        let mut t_us = 20_000.0;
+        let mut pending: Vec<F> = Vec::new();
+        let mut burst_len = 1 + (rng.f() * burst as f64) as usize;
+        for k in 0..n {
+            t_us += (lo_ms + (hi_ms - lo_ms) * rng.f()) * 1000.0;
+            let ts = offset.wrapping_add((t_us * (1.0 + ppm * 1e-6)) as u64 as u32);
+            let at = (t_us + 300.0 + jitter_us * rng.f()) as u64;
+            let f = F {
+                lid,
+                ts,
+                true_ts: ts,
+                at_us: at,
+                tag: (k as f32 + f32::from(lid) * 100_000.0) * 1e-4,
+            };
+            if rng.f() < loss {
+                continue;
+            }
+            pending.push(f);
+            if pending.len() >= burst_len {
+                let release = pending.last().unwrap().at_us;
+                for mut p in pending.drain(..) {
+                    p.at_us = release;
+                    out.push(p);
+                }
+                burst_len = 1 + (rng.f() * burst as f64) as usize;
+            }
+        }
+        if let Some(release) = pending.last().map(|p| p.at_us) {
+            for mut p in pending.drain(..) {
+                p.at_us = release;
+                out.push(p);
+            }
+        }
+        out
+    }
+
+    fn merge(mut streams: Vec<Vec<F>>) -> Vec<F> {
+        let mut all: Vec<F> = streams.drain(..).flatten().collect();
+        all.sort_by_key(|f| f.at_us);
+        all
+    }
+
+    fn accounted(c: &SensorCounters) -> (u64, u64) {
+        let l = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+        (
+            l(&c.received),
+            l(&c.frames) + l(&c.timestamp_rejects) + l(&c.value_rejects) + l(&c.bad_frames),
+        )
     }
 
     #[test]
@@ -604,8 +570,8 @@ mod tests {
         let (mut p, c, _) = wired(epoch);
         let mut sink = Collect::default();
         let mut t = epoch;
-        for k in 0..20u32 {
-            if k == 10 || k == 11 {
+        for k in 0..40u32 {
+            if k == 20 || k == 21 {
                 continue; // two frames lost
             }
             let bytes = frame(
@@ -618,45 +584,347 @@ mod tests {
             t = epoch + Duration::from_micros(u64::from(k) * 5000 + 700);
             p.feed(&bytes, t, &mut sink);
         }
-        assert_eq!(sink.samples.len(), 18);
+        assert_eq!(sink.samples.len(), 38);
         let s = sink.samples[0];
         assert_eq!(s.sensor, SensorRole::Tibia);
         assert_eq!(s.sensor_time_us, 1_000_000);
         assert_eq!(s.gyro_rad_s, [0.5, -0.25, 0.125]);
         assert!((s.accel_m_s2[2] - 9.80665).abs() < 1e-9);
-        assert_eq!(c.frames.load(Ordering::Relaxed), 18);
+        assert_eq!(c.frames.load(Ordering::Relaxed), 38);
+        assert_eq!(c.received.load(Ordering::Relaxed), 38);
         assert_eq!(c.gaps.load(Ordering::Relaxed), 1);
         assert_eq!(c.lost_frames.load(Ordering::Relaxed), 2);
         let last = sink.samples.last().unwrap();
         assert_eq!(last.arrival, t);
-        assert!((last.host_time_s - (0.095 + 0.0007)).abs() < 1e-6);
+        assert!((last.host_time_s - (0.195 + 0.0007)).abs() < 1e-6);
+        assert!((f64::from_bits(c.interval_us_bits.load(Ordering::Relaxed)) - 5000.0).abs() < 1.0);
+    }
+
+    /// The first case: ~90 Hz irregular sample stamps (9–13 ms), asked for 200 Hz,
+    /// over a dongle in bursts, three sensors: every frame is accepted.
+    #[test]
+    fn irregular_sample_stamps_in_bursts_are_all_accepted() {
+        let epoch = Instant::now();
+        let lids = [Some(0), Some(1), Some(2)];
+        let (mut p, cs, _) = processor(HeaderFields::ROBUST_WIRELESS, &lids, epoch);
+        let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+        let streams = (0..3u8)
+            .map(|l| {
+                let off = rng.f();
+                let ppm = (rng.f() - 0.5) * 200.0;
+                sensor_stream(
+                    &mut rng,
+                    l,
+                    (off * 4e9) as u32,
+                    ppm,
+                    2000,
+                    (9.0, 13.0),
+                    3000.0,
+                    4,
+                    0.0,
+                )
+            })
+            .collect();
+        let fs = merge(streams);
+        let sink = feed_all(&mut p, HeaderFields::ROBUST_WIRELESS, epoch, &fs);
+        for (l, c) in cs.iter().enumerate() {
+            let (rx, acc) = accounted(c);
+            assert_eq!(rx, 2000);
+            assert_eq!(acc, 2000, "every frame accounted for");
+            assert_eq!(
+                c.frames.load(Ordering::Relaxed),
+                2000,
+                "lid {l}: all accepted"
+            );
+            assert_eq!(c.clock_resets.load(Ordering::Relaxed), 0);
+            let iv = f64::from_bits(c.interval_us_bits.load(Ordering::Relaxed));
+            assert!((9000.0..13000.0).contains(&iv), "{iv}");
+        }
+        for role in SensorRole::ALL {
+            let t: Vec<f64> = sink
+                .samples
+                .iter()
+                .filter(|s| s.sensor == role)
+                .map(|s| s.host_time_s)
+                .collect();
+            assert!(t.windows(2).all(|w| w[1] >= w[0]));
+        }
+    }
+
+    /// Faster and slower than asked (5 ms asked), changing mid-stream: 10 ms, then 2.5 ms,
+    /// then 20 ms, then irregular 9–13 ms. Nothing refused, no clock reset.
+    #[test]
+    fn any_delivered_interval_and_changes_mid_stream() {
+        let epoch = Instant::now();
+        let (mut p, c, _) = wired(epoch);
+        let mut rng = Rng(77);
+        let mut fs = Vec::new();
+        let mut t = 10_000.0f64;
+        let mut k = 0;
+        for (n, lo, hi) in [
+            (200, 10.0, 10.0),
+            (400, 2.5, 2.5),
+            (100, 20.0, 20.0),
+            (300, 9.0, 13.0),
+        ] {
+            for _ in 0..n {
+                t += (lo + (hi - lo) * rng.f()) * 1000.0;
+                let ts = 123_456u32.wrapping_add(t as u32);
+                fs.push(F {
+                    lid: 0,
+                    ts,
+                    true_ts: ts,
+                    at_us: (t + 200.0 + 600.0 * rng.f()) as u64,
+                    tag: k as f32 * 1e-4,
+                });
+                k += 1;
+            }
+        }
+        let sink = feed_all(&mut p, HeaderFields::ROBUST_WIRED, epoch, &fs);
+        eprintln!("{:?}", p.sensors[0].gate.counts());
+        assert_eq!(sink.samples.len(), 1000);
+        assert_eq!(c.timestamp_rejects.load(Ordering::Relaxed), 0);
+        assert_eq!(c.clock_resets.load(Ordering::Relaxed), 0);
+        assert!(
+            c.gaps.load(Ordering::Relaxed) <= 10,
+            "few false gaps at the rate changes"
+        );
+    }
+
+    /// Dongle delivery: 2 % loss, 3 ms jitter, bursts of up to 6: every frame that arrives is
+    /// accepted, and the losses show up as gaps.
+    #[test]
+    fn loss_jitter_and_bursts_lose_no_good_frame() {
+        let epoch = Instant::now();
+        let lids = [Some(0), Some(1), Some(2)];
+        let (mut p, cs, _) = processor(HeaderFields::ROBUST_WIRELESS, &lids, epoch);
+        let mut rng = Rng(4242);
+        let streams: Vec<Vec<F>> = (0..3u8)
+            .map(|l| {
+                sensor_stream(
+                    &mut rng,
+                    l,
+                    1_000_000 * u32::from(l) + 17,
+                    80.0,
+                    3000,
+                    (10.0, 10.0),
+                    3000.0,
+                    6,
+                    0.02,
+                )
+            })
+            .collect();
+        let sent: Vec<usize> = streams.iter().map(Vec::len).collect();
+        let fs = merge(streams);
+        let _ = feed_all(&mut p, HeaderFields::ROBUST_WIRELESS, epoch, &fs);
+        for (l, c) in cs.iter().enumerate() {
+            assert_eq!(c.frames.load(Ordering::Relaxed), sent[l] as u64, "lid {l}");
+            let lost = c.lost_frames.load(Ordering::Relaxed);
+            let truly = 3000 - sent[l] as u64;
+            assert!(
+                lost.abs_diff(truly) <= truly / 10 + 2,
+                "lost {lost} vs {truly}"
+            );
+        }
     }
 
     #[test]
-    fn corrupted_timestamps_are_rejected_not_emitted() {
+    fn clock_reset_back_and_jump_ahead_re_anchor() {
+        let epoch = Instant::now();
+        let (mut p, c, _) = wired(epoch);
+        let mut fs = Vec::new();
+        let mut at = 0u64;
+        let mut push = |ts: u32, fs: &mut Vec<F>| {
+            at += 5000;
+            fs.push(F {
+                lid: 0,
+                ts,
+                true_ts: ts,
+                at_us: at + 400,
+                tag: fs.len() as f32 * 1e-4,
+            });
+        };
+        for j in 0..400u32 {
+            push(50_000_000 + j * 5000, &mut fs);
+        }
+        // Power cycle: the clock restarts at 1234 µs.
+        for j in 0..400u32 {
+            push(1234 + j * 5000, &mut fs);
+        }
+        // Set forward by 10 minutes (0x5F).
+        for j in 0..400u32 {
+            push(600_000_000 + j * 5000, &mut fs);
+        }
+        let sink = feed_all(&mut p, HeaderFields::ROBUST_WIRED, epoch, &fs);
+        assert_eq!(c.clock_resets.load(Ordering::Relaxed), 2);
+        assert_eq!(
+            sink.events
+                .iter()
+                .filter(|e| matches!(e, DriverEvent::ClockReset { .. }))
+                .count(),
+            2
+        );
+        // The frames that re-anchored are accepted too: nothing lost.
+        assert_eq!(sink.samples.len(), 1200);
+        let h: Vec<f64> = sink.samples.iter().map(|s| s.host_time_s).collect();
+        assert!(h.windows(2).all(|w| w[1] >= w[0]));
+        // Host times stay on the arrival clock across the resets (within a few ms).
+        for (s, f) in sink.samples.iter().zip(&fs) {
+            assert!(
+                (s.host_time_s - f.at_us as f64 * 1e-6).abs() < 0.03,
+                "{s:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn timestamps_unwrap_across_the_u32_wrap() {
         let epoch = Instant::now();
         let (mut p, c, _) = wired(epoch);
         let mut sink = Collect::default();
-        for k in 0..50u32 {
-            let mut ts = 2_000_000 + k * 5000;
-            if k == 20 {
-                ts ^= 0x10; // low byte flipped: 16 µs off the grid
-            }
-            if k == 30 {
-                ts ^= 0x0100_0000; // high byte flipped
-            }
-            let bytes = frame(HeaderFields::ROBUST_WIRED, ts, 0, [0.0; 3], [0.0, 0.0, 1.0]);
+        let start = u32::MAX - 50 * 5000 + 1234;
+        for k in 0..100u32 {
+            let ts = start.wrapping_add(k * 5000);
+            let b = frame(HeaderFields::ROBUST_WIRED, ts, 0, [0.0; 3], [0.0, 0.0, 1.0]);
             p.feed(
-                &bytes,
-                epoch + Duration::from_micros(u64::from(k) * 5000 + 500),
+                &b,
+                epoch + Duration::from_micros(u64::from(k) * 5000),
                 &mut sink,
             );
         }
-        assert_eq!(sink.samples.len(), 48);
-        assert_eq!(c.timestamp_rejects.load(Ordering::Relaxed), 2);
-        for s in &sink.samples {
-            assert_eq!((s.sensor_time_us - 2_000_000) % 5000, 0);
+        assert_eq!(sink.samples.len(), 100);
+        assert_eq!(c.timestamp_rejects.load(Ordering::Relaxed), 0);
+        let t: Vec<u64> = sink.samples.iter().map(|s| s.sensor_time_us).collect();
+        assert_eq!(t[0], u64::from(start));
+        assert!(t.windows(2).all(|w| w[1] == w[0] + 5000));
+        assert!(*t.last().unwrap() > u64::from(u32::MAX));
+        let h: Vec<f64> = sink.samples.iter().map(|s| s.host_time_s).collect();
+        assert!(h.windows(2).all(|w| (w[1] - w[0] - 0.005).abs() < 1e-6));
+    }
+
+    /// Corruption proof: every bit of the timestamp flipped in turn in frames of irregular
+    /// 9–13 ms streams (wired with 0.5 ms jitter; a dongle with 3 ms jitter and bursts of up
+    /// to 4). Flips of bits ≥ 13 (wired) / ≥ 14 (dongle), i.e. errors of 8 / 16 ms and
+    /// more, are all refused; smaller ones can hide in the link's own timing noise (they
+    /// are then in order and off by less than one sample interval). Accepted sensor times
+    /// strictly increase, and at most one good frame is lost per four flips.
+    #[test]
+    fn flipped_timestamp_bits_are_never_taken_as_real_time() {
+        // (header, lids, burst, jitter µs, largest undetectable error µs)
+        for (fields, lids, burst, jitter, worst) in [
+            (HeaderFields::ROBUST_WIRED, vec![None], 1usize, 500.0, 8192),
+            (
+                HeaderFields::ROBUST_WIRELESS,
+                vec![Some(0), Some(1), Some(2)],
+                4,
+                3000.0,
+                16384,
+            ),
+        ] {
+            let epoch = Instant::now();
+            let (mut p, cs, _) = processor(fields, &lids, epoch);
+            let mut rng = Rng(0xC0FFEE);
+            let mut streams: Vec<Vec<F>> = (0..lids.len() as u8)
+                .map(|l| {
+                    let off = (rng.f() * 4e9) as u32;
+                    sensor_stream(
+                        &mut rng,
+                        l,
+                        off,
+                        50.0,
+                        4000,
+                        (9.0, 13.0),
+                        jitter,
+                        burst,
+                        0.0,
+                    )
+                })
+                .collect();
+            let mut flips = [[0u32; 2]; 32]; // per bit: [flipped, accepted]
+            for s in &mut streams {
+                for (k, f) in s.iter_mut().enumerate() {
+                    if k >= 100 && k % 9 == 4 {
+                        let bit = (k / 9) % 32;
+                        f.ts ^= 1 << bit;
+                        flips[bit][0] += 1;
+                    }
+                }
+            }
+            let fs = merge(streams);
+            let sink = feed_all(&mut p, fields, epoch, &fs);
+            let by_tag: std::collections::HashMap<u32, F> =
+                fs.iter().map(|f| (f.tag.to_bits(), *f)).collect();
+            let mut good_missing = fs.iter().filter(|f| f.ts == f.true_ts).count();
+            for s in &sink.samples {
+                let f = by_tag[&(s.gyro_rad_s[0] as f32).to_bits()];
+                if f.ts == f.true_ts {
+                    good_missing -= 1;
+                    continue;
+                }
+                let bit = (f.ts ^ f.true_ts).trailing_zeros() as usize;
+                flips[bit][1] += 1;
+                let err = i64::from(f.ts.wrapping_sub(f.true_ts) as i32);
+                assert!(
+                    err.abs() < worst,
+                    "{fields:?}: bit {bit} accepted with an error of {err} µs"
+                );
+            }
+            let bad = flips.iter().map(|b| b[0]).sum::<u32>() as usize;
+            eprintln!("{fields:?}: per bit (flipped, accepted): {flips:?}");
+            assert!(flips[14..].iter().all(|b| b[1] == 0), "{flips:?}");
+            assert!(
+                good_missing <= bad / 4,
+                "{good_missing} good frames refused for {bad} flips"
+            );
+            // Order: per sensor, accepted sensor times strictly increase.
+            for role in SensorRole::ALL.iter().take(lids.len()) {
+                let t: Vec<u64> = sink
+                    .samples
+                    .iter()
+                    .filter(|s| s.sensor == *role)
+                    .map(|s| s.sensor_time_us)
+                    .collect();
+                assert!(t.windows(2).all(|w| w[1] > w[0]), "{role}");
+            }
+            for c in &cs {
+                let (rx, acc) = accounted(c);
+                assert!(rx - acc <= 4, "{rx} received, {acc} accounted");
+                assert_eq!(c.clock_resets.load(Ordering::Relaxed), 0);
+            }
         }
+    }
+
+    /// A corrupted logical id sends a frame to another sensor: its timestamp is on the other
+    /// sensor's clock, so the gate refuses it.
+    #[test]
+    fn a_frame_routed_to_the_wrong_sensor_is_refused() {
+        let epoch = Instant::now();
+        let lids = [Some(0), Some(1)];
+        let (mut p, cs, _) = processor(HeaderFields::ROBUST_WIRELESS, &lids, epoch);
+        let mut rng = Rng(99);
+        let mut streams: Vec<Vec<F>> = [(0u8, 5_000_000u32), (1, 900_000_000)]
+            .iter()
+            .map(|&(l, off)| {
+                sensor_stream(&mut rng, l, off, 0.0, 1000, (9.0, 13.0), 2000.0, 3, 0.0)
+            })
+            .collect();
+        let mut moved = 0;
+        for (k, f) in streams[1].iter_mut().enumerate() {
+            if k > 50 && k % 20 == 0 {
+                f.lid = 0; // bit 0 of lid 1 flipped
+                moved += 1;
+            }
+        }
+        let fs = merge(streams);
+        let sink = feed_all(&mut p, HeaderFields::ROBUST_WIRELESS, epoch, &fs);
+        let tibia_wrong = sink
+            .samples
+            .iter()
+            .filter(|s| s.sensor == SensorRole::Tibia && s.gyro_rad_s[0] >= 9.0)
+            .count();
+        assert_eq!(tibia_wrong, 0, "no thigh frame became a tibia sample");
+        assert_eq!(cs[0].timestamp_rejects.load(Ordering::Relaxed), moved);
+        assert_eq!(cs[0].frames.load(Ordering::Relaxed), 1000);
     }
 
     #[test]
@@ -695,15 +963,21 @@ mod tests {
                 [0.0, 0.0, 1.0],
             ));
         }
-        // Feed in awkward chunk sizes.
+        // Feed in awkward chunk sizes, at the pace of the frames (32 bytes per 5 ms).
         for (j, chunk) in bytes.chunks(7).enumerate() {
-            p.feed(chunk, epoch + Duration::from_millis(j as u64), &mut sink);
+            p.feed(
+                chunk,
+                epoch + Duration::from_micros(j as u64 * 7 * 5000 / 32 + 300),
+                &mut sink,
+            );
         }
         assert_eq!(sink.samples.len(), 18);
         assert_eq!(c.value_rejects.load(Ordering::Relaxed), 1);
         assert!(pc.checksum_errors.load(Ordering::Relaxed) >= 1);
         assert!(pc.framing_errors.load(Ordering::Relaxed) >= 1);
         assert!(sink.samples.iter().all(|s| s.gyro_rad_s == [0.0; 3]));
+        let (rx, acc) = accounted(&c);
+        assert_eq!(rx, acc);
     }
 
     #[test]
@@ -732,7 +1006,7 @@ mod tests {
                 },
             ],
             ClockConfig::default(),
-            2.0,
+            1000.0,
             epoch,
             pc.clone(),
         );
@@ -763,82 +1037,5 @@ mod tests {
             assert!(mine.iter().all(|s| s.gyro_rad_s[0] == gx));
         }
         assert_eq!(pc.unknown_frames.load(Ordering::Relaxed), 10);
-    }
-
-    #[test]
-    fn gate_relocks_after_a_clock_reset() {
-        let epoch = Instant::now();
-        let (mut p, c, _) = wired(epoch);
-        let mut sink = Collect::default();
-        let mut k = 0u64;
-        let mut feed = |p: &mut StreamProcessor, ts: u32, sink: &mut Collect| {
-            k += 1;
-            let b = frame(HeaderFields::ROBUST_WIRED, ts, 0, [0.0; 3], [0.0, 0.0, 1.0]);
-            p.feed(&b, epoch + Duration::from_millis(5 * k), sink);
-        };
-        for j in 0..40u32 {
-            feed(&mut p, 50_000_000 + j * 5000, &mut sink);
-        }
-        // The sensor clock restarts at 1234 µs.
-        for j in 0..40u32 {
-            feed(&mut p, 1234 + j * 5000, &mut sink);
-        }
-        assert_eq!(c.relocks.load(Ordering::Relaxed), 1);
-        assert!(c.clock_resets.load(Ordering::Relaxed) >= 1);
-        assert!(
-            sink.events
-                .iter()
-                .any(|e| matches!(e, DriverEvent::ClockReset { .. }))
-        );
-        // 40 + (40 - RELOCK_AFTER + 1) samples.
-        assert_eq!(sink.samples.len(), 40 + 40 - RELOCK_AFTER as usize + 1);
-        assert!(p.sensors()[0].gate.locked());
-        let times: Vec<f64> = sink.samples.iter().map(|s| s.host_time_s).collect();
-        assert!(times.windows(2).all(|w| w[1] >= w[0]));
-    }
-
-    #[test]
-    fn timestamps_unwrap_across_the_u32_wrap() {
-        let epoch = Instant::now();
-        let (mut p, c, _) = wired(epoch);
-        let mut sink = Collect::default();
-        let start = u32::MAX - 50 * 5000 + 1234;
-        for k in 0..100u32 {
-            let ts = start.wrapping_add(k * 5000);
-            let b = frame(HeaderFields::ROBUST_WIRED, ts, 0, [0.0; 3], [0.0, 0.0, 1.0]);
-            p.feed(
-                &b,
-                epoch + Duration::from_micros(u64::from(k) * 5000),
-                &mut sink,
-            );
-        }
-        assert_eq!(sink.samples.len(), 100);
-        assert_eq!(c.timestamp_rejects.load(Ordering::Relaxed), 0);
-        let t: Vec<u64> = sink.samples.iter().map(|s| s.sensor_time_us).collect();
-        assert_eq!(t[0], u64::from(start));
-        assert!(t.windows(2).all(|w| w[1] == w[0] + 5000));
-        assert!(*t.last().unwrap() > u64::from(u32::MAX));
-        let h: Vec<f64> = sink.samples.iter().map(|s| s.host_time_s).collect();
-        assert!(h.windows(2).all(|w| (w[1] - w[0] - 0.005).abs() < 1e-6));
-    }
-
-    #[test]
-    fn gate_learns_a_step_that_is_not_the_nominal_one() {
-        let t0 = Instant::now();
-        let mut g = TimestampGate::new(5000, 2.0);
-        // Real step 5040 µs (clock 0.8 % slow), with ±1 µs rounding.
-        let mut acc = 0;
-        for k in 0..200u32 {
-            let ts = 10_000 + k * 5040 + (k % 2);
-            match g.check(ts, t0 + Duration::from_micros(u64::from(k) * 5040)) {
-                GateVerdict::Accept { .. } => acc += 1,
-                GateVerdict::Lock { .. } => acc += 3,
-                GateVerdict::Hold => {}
-                v => panic!("frame {k}: {v:?}"),
-            }
-        }
-        assert_eq!(acc, 200);
-        assert!((g.step_us() - 5040.0).abs() < 0.1);
-        assert!(g.tolerance_us() < 8.0, "{}", g.tolerance_us());
     }
 }

@@ -1,0 +1,524 @@
+//! Timestamp validation without a grid: a frame's header timestamp is accepted when it moves
+//! forward and agrees with the frame's arrival under the sensor's clock estimate.
+//!
+//! # Why
+//!
+//! A 2.x sensor stamps each frame with the time its filter loop took the sample (u32 µs,
+//! protocol doc §6). The stamps are not on the streaming grid: they jitter by the filter
+//! loop period, and over the 2.4 GHz link a sensor delivers what its loop produced (the
+//! paper measured 90 ± 10 Hz, intervals 9–13 ms) rather than the interval asked with 0x52.
+//! The 2.x checksum covers only the payload, so a corrupted header timestamp decodes as a
+//! valid frame; it must not be taken as real time. See `docs/sensor-timing.md`.
+//!
+//! # Rules (per sensor)
+//!
+//! Let `r = arrival − map(timestamp)` be the frame's *residual*: its arrival (host seconds)
+//! minus the arrival the sensor's [`ClockEstimator`] predicts for a frame that travelled
+//! with the link's minimum delay. Real frames have `r ≥ 0` (never before they were
+//! sampled), spread by the delivery jitter (USB polling, radio bursts: a frame held in a
+//! burst arrives up to the burst span late, the host's scheduling).
+//!
+//! 1. **Forward**: the timestamp must advance (u32, modulo 2³²) from the last accepted
+//!    one by less than 2³¹ µs ([`TsReject::Backward`] otherwise).
+//! 2. **In order within a read**: frames read together were sent in order; a frame whose
+//!    step from the last accepted one is not ordinary (outside 0.5–1.5 typical steps) and
+//!    whose timestamp is not below that of the next frame of the same sensor in the same
+//!    read (while the next one is forward of the last accepted) is out of order
+//!    ([`TsReject::Order`]). This catches a timestamp corrupted upwards inside a burst,
+//!    without waiting for any later read; when the step is ordinary, the next frame is
+//!    the suspect (it is then refused as backward).
+//! 3. **Not ahead of its arrival**: `r ≥ −margin` ([`TsReject::Ahead`]); `margin` is
+//!    [`GateConfig::margin_us`] (default 1 ms), plus half the jitter bound during the first
+//!    second after anchoring (the clock estimate has not seen the link's minimum delay
+//!    yet).
+//! 4. **Not further behind than the link's jitter**: `r ≤ bound` ([`TsReject::Behind`]),
+//!    where `bound` = 1.25 × the 99th percentile of the last 256 accepted residuals +
+//!    `margin`, at least 3 ms (100 ms until 32 residuals were seen). A later frame is still
+//!    accepted when its step from the last accepted one is ordinary (between 0.5 and 1.5
+//!    typical steps): a host stall delays every frame behind it, each one step after the
+//!    other, whereas a timestamp lowered by corruption shortens its step, and after a gap
+//!    (frames missing) nothing vouches for it.
+//!
+//! Accepted frames feed the clock estimate; rejected ones do not.
+//!
+//! **Anchoring.** Before the first accepted frame there is no clock estimate: three
+//! frames whose timestamps move forward and whose offsets (arrival − timestamp) agree
+//! within 150 ms anchor it (and are all accepted). **Clock reset**: four consecutive
+//! rejected frames that agree with each other the same way (steps forward, offsets within
+//! the jitter bound) while disagreeing with the estimate mean the sensor's clock jumped
+//! (power cycle, 0x5F, a firmware restart): the estimate restarts from them
+//! ([`GateCounts::clock_resets`]) and they are accepted. Four consecutive frames rejected
+//! only for being behind (a long host stall after a loss) are accepted on the current
+//! estimate instead, without a reset.
+//!
+//! **What it cannot catch.** A corrupted timestamp whose error is smaller than the
+//! disagreement the link itself produces: lowered by less than the step to the previous
+//! frame, or raised by less than the frame's own delivery delay (the last frame of a read
+//! has the smallest). Such a sample keeps its place in the order and its error is below
+//! one sample interval.
+//!
+//! No allocation: fixed rings, no heap.
+
+use crate::clock::{ClockConfig, ClockEstimator};
+
+/// Offsets of the anchoring frames must agree within this, µs.
+const ANCHOR_SPREAD_US: f64 = 150_000.0;
+/// Frames that anchor the estimate at the start of a session.
+const ANCHOR_N: usize = 3;
+/// Consecutive consistent rejected frames that re-anchor (clock reset).
+const REANCHOR_N: usize = 4;
+/// Residuals kept for the jitter bound.
+const RESID_N: usize = 256;
+/// The bound is refreshed every this many residuals.
+const RESID_REFRESH: u32 = 32;
+/// Steps kept for the typical step (median).
+const STEP_N: usize = 16;
+/// Jitter bound before enough residuals were seen, µs.
+const BOUND_INIT_US: f64 = 100_000.0;
+/// Smallest jitter bound, µs.
+const BOUND_FLOOR_US: f64 = 3_000.0;
+/// After (re-)anchoring, seconds during which frames may be ahead of the estimate by
+/// half the bound.
+const SETTLE_S: f64 = 1.0;
+
+/// Why a frame's timestamp was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TsReject {
+    /// Not forward of the last accepted timestamp.
+    Backward,
+    /// Not below the next frame's timestamp in the same read.
+    Order,
+    /// Ahead of its arrival under the clock estimate (it would have arrived before it was
+    /// sampled).
+    Ahead,
+    /// Behind its arrival by more than the link's jitter bound, after a gap.
+    Behind,
+    /// Before anchoring: did not agree with its neighbours.
+    Unconfirmed,
+}
+
+/// Tuning of [`TimestampGate`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GateConfig {
+    /// Margin of the arrival agreement, µs (default 1000): how far ahead of the estimate a
+    /// frame may be, and what is added to the jitter bound.
+    pub margin_us: f64,
+    /// The clock estimator's tuning.
+    pub clock: ClockConfig,
+}
+
+impl Default for GateConfig {
+    fn default() -> Self {
+        GateConfig {
+            margin_us: 1000.0,
+            clock: ClockConfig::default(),
+        }
+    }
+}
+
+/// Cumulative counts of a gate (since it was created; [`TimestampGate::reset`] keeps them).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct GateCounts {
+    /// Frames accepted.
+    pub accepted: u64,
+    /// Accepted although behind the bound (no gap before them).
+    pub late_accepted: u64,
+    /// Refused: [`TsReject::Backward`].
+    pub backward: u64,
+    /// Refused: [`TsReject::Order`].
+    pub order: u64,
+    /// Refused: [`TsReject::Ahead`].
+    pub ahead: u64,
+    /// Refused: [`TsReject::Behind`].
+    pub behind: u64,
+    /// Refused: [`TsReject::Unconfirmed`].
+    pub unconfirmed: u64,
+    /// Gaps: steps longer than 1.5 typical steps between accepted frames.
+    pub gaps: u64,
+    /// Frames inferred missing inside those gaps (step / typical step − 1, rounded).
+    pub lost: u64,
+    /// Re-anchors on a clock that jumped.
+    pub clock_resets: u64,
+    /// Chains of late frames accepted on the current estimate.
+    pub late_chains: u64,
+}
+
+impl GateCounts {
+    /// All refused frames.
+    pub fn rejected(&self) -> u64 {
+        self.backward + self.order + self.ahead + self.behind + self.unconfirmed
+    }
+}
+
+/// A frame the gate accepted.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Accepted<T> {
+    /// What the caller passed with the frame.
+    pub item: T,
+    /// Raw timestamp, µs.
+    pub raw_us: u32,
+    /// Unwrapped sensor time, µs (restarts at the raw value after a clock reset).
+    pub sensor_us: u64,
+    /// Mapped host time, seconds (non-decreasing).
+    pub host_time_s: f64,
+}
+
+/// What became of one frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GateOutcome {
+    /// Accepted (emitted once).
+    Accepted,
+    /// Held: waiting for neighbours that confirm it (anchoring, or a possible clock
+    /// reset); it is emitted later or counted as refused.
+    Held,
+    /// Held frames and this one were accepted (`frames` in all); `clock_reset` when the
+    /// estimate restarted.
+    Anchored {
+        /// Frames emitted.
+        frames: usize,
+        /// True when this was a clock reset (not the session's first anchor).
+        clock_reset: bool,
+    },
+    /// Refused now, for this reason (it may still be accepted if it starts a chain that
+    /// re-anchors: it is held meanwhile and only counted as refused when the chain fails).
+    Rejected(TsReject),
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Cand<T> {
+    raw: u32,
+    /// Unwrapped within the chain.
+    us: u64,
+    arrival_s: f64,
+    reason: TsReject,
+    item: T,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Last {
+    raw: u32,
+    us: u64,
+}
+
+/// The per-sensor timestamp gate (module doc). `T` is carried with each frame (e.g. its
+/// decoded values) and handed back when the frame is accepted.
+#[derive(Clone, Debug)]
+pub struct TimestampGate<T: Copy> {
+    cfg: GateConfig,
+    clock: ClockEstimator,
+    last: Option<Last>,
+    chain: [Option<Cand<T>>; REANCHOR_N],
+    chain_len: usize,
+    resid: [f64; RESID_N],
+    resid_len: usize,
+    resid_next: usize,
+    resid_since: u32,
+    bound_us: f64,
+    steps: [f64; STEP_N],
+    steps_len: usize,
+    steps_next: usize,
+    typical_step_us: f64,
+    settle_until_s: f64,
+    anchored_once: bool,
+    counts: GateCounts,
+}
+
+impl<T: Copy> TimestampGate<T> {
+    /// A gate with `cfg`.
+    pub fn new(cfg: GateConfig) -> Self {
+        TimestampGate {
+            cfg,
+            clock: ClockEstimator::new(cfg.clock),
+            last: None,
+            chain: [None; REANCHOR_N],
+            chain_len: 0,
+            resid: [0.0; RESID_N],
+            resid_len: 0,
+            resid_next: 0,
+            resid_since: 0,
+            bound_us: BOUND_INIT_US,
+            steps: [0.0; STEP_N],
+            steps_len: 0,
+            steps_next: 0,
+            typical_step_us: 0.0,
+            settle_until_s: f64::NEG_INFINITY,
+            anchored_once: false,
+            counts: GateCounts::default(),
+        }
+    }
+
+    /// Counts so far.
+    pub fn counts(&self) -> GateCounts {
+        self.counts
+    }
+
+    /// The clock estimate.
+    pub fn clock(&self) -> &ClockEstimator {
+        &self.clock
+    }
+
+    /// Current jitter bound (how far behind its arrival a frame may be after a gap), µs.
+    pub fn bound_us(&self) -> f64 {
+        self.bound_us
+    }
+
+    /// Typical (median of the last 16) step between accepted timestamps, µs; 0 before any.
+    pub fn typical_step_us(&self) -> f64 {
+        self.typical_step_us
+    }
+
+    /// True once anchored.
+    pub fn anchored(&self) -> bool {
+        self.last.is_some()
+    }
+
+    /// Starts a new session (after a reconnect): the estimate and the anchor are
+    /// forgotten, held frames are counted as refused; counts and the learned jitter bound
+    /// are kept.
+    pub fn reset(&mut self) {
+        self.discard_chain();
+        self.clock.reset();
+        self.last = None;
+        self.steps_len = 0;
+        self.steps_next = 0;
+        self.typical_step_us = 0.0;
+        self.anchored_once = false;
+        self.settle_until_s = f64::NEG_INFINITY;
+    }
+
+    fn discard_chain(&mut self) {
+        for c in self.chain.iter_mut().take(self.chain_len) {
+            if let Some(c) = c.take() {
+                match c.reason {
+                    TsReject::Backward => self.counts.backward += 1,
+                    TsReject::Order => self.counts.order += 1,
+                    TsReject::Ahead => self.counts.ahead += 1,
+                    TsReject::Behind => self.counts.behind += 1,
+                    TsReject::Unconfirmed => self.counts.unconfirmed += 1,
+                }
+            }
+        }
+        self.chain_len = 0;
+    }
+
+    /// Judges the frame stamped `raw_us` (µs) that arrived at `arrival_s` (host seconds,
+    /// the clock estimate's time base). `next_raw_us` is the timestamp of the next frame of
+    /// the same sensor in the same read, if any. Accepted frames (held ones first, in
+    /// order) go to `out`.
+    pub fn check(
+        &mut self,
+        raw_us: u32,
+        arrival_s: f64,
+        next_raw_us: Option<u32>,
+        item: T,
+        out: &mut dyn FnMut(Accepted<T>),
+    ) -> GateOutcome {
+        let Some(last) = self.last else {
+            return self.chain_push(raw_us, arrival_s, TsReject::Unconfirmed, item, out);
+        };
+        let d = raw_us.wrapping_sub(last.raw);
+        // An ordinary step: between half and 1.5 typical steps (plus margins).
+        let typ = self.typical_step_us;
+        let ordinary = typ > 0.0
+            && f64::from(d) >= 0.5 * typ
+            && f64::from(d) <= 1.5 * typ + 2.0 * self.cfg.margin_us;
+        let verdict = if d == 0 || d >= 1 << 31 {
+            Err(TsReject::Backward)
+        } else if !ordinary
+            && next_raw_us.is_some_and(|n| {
+                let from_last = n.wrapping_sub(last.raw);
+                let from_this = n.wrapping_sub(raw_us);
+                from_last != 0 && from_last < 1 << 31 && (from_this == 0 || from_this >= 1 << 31)
+            })
+        {
+            Err(TsReject::Order)
+        } else {
+            let us = last.us + u64::from(d);
+            let mapped = self.clock.map(us).unwrap_or(arrival_s);
+            let r_us = (arrival_s - mapped) * 1e6;
+            let ahead_tol = self.cfg.margin_us
+                + if arrival_s < self.settle_until_s {
+                    0.5 * self.bound_us
+                } else {
+                    0.0
+                };
+            // A late frame is only believed when its step is an ordinary one: after a gap
+            // (frames missing) or after a step shorter than half the typical one, a
+            // timestamp lowered by corruption would look the same.
+            if r_us < -ahead_tol {
+                Err(TsReject::Ahead)
+            } else if r_us > self.bound_us && !ordinary {
+                Err(TsReject::Behind)
+            } else {
+                Ok((us, r_us))
+            }
+        };
+        match verdict {
+            Ok((us, r_us)) => {
+                self.discard_chain();
+                if r_us > self.bound_us {
+                    self.counts.late_accepted += 1;
+                }
+                self.push_resid(r_us);
+                self.accept(raw_us, us, f64::from(d), arrival_s, item, out);
+                GateOutcome::Accepted
+            }
+            Err(reason) => self.chain_push(raw_us, arrival_s, reason, item, out),
+        }
+    }
+
+    fn accept(
+        &mut self,
+        raw: u32,
+        us: u64,
+        step_us: f64,
+        arrival_s: f64,
+        item: T,
+        out: &mut dyn FnMut(Accepted<T>),
+    ) {
+        if step_us > 0.0 {
+            if self.typical_step_us > 0.0 && step_us > 1.5 * self.typical_step_us {
+                self.counts.gaps += 1;
+                let missing = (step_us / self.typical_step_us).round() - 1.0;
+                self.counts.lost += missing.max(1.0) as u64;
+            }
+            // Every step (gaps too): the median follows an interval that really changed
+            // within 9 steps and ignores sporadic gaps.
+            self.push_step(step_us);
+        }
+        let host_time_s = self.clock.observe(us, arrival_s);
+        self.last = Some(Last { raw, us });
+        self.counts.accepted += 1;
+        out(Accepted {
+            item,
+            raw_us: raw,
+            sensor_us: us,
+            host_time_s,
+        });
+    }
+
+    /// Adds a refused frame to the chain of candidates; anchors or re-anchors when the
+    /// chain is long enough.
+    fn chain_push(
+        &mut self,
+        raw: u32,
+        arrival_s: f64,
+        reason: TsReject,
+        item: T,
+        out: &mut dyn FnMut(Accepted<T>),
+    ) -> GateOutcome {
+        let anchored = self.last.is_some();
+        let spread_us = if anchored {
+            self.bound_us + self.cfg.margin_us
+        } else {
+            ANCHOR_SPREAD_US
+        };
+        let mut us = u64::from(raw);
+        if self.chain_len > 0 {
+            let first = self.chain[0].expect("chain head");
+            let prev = self.chain[self.chain_len - 1].expect("chain tail");
+            let d = raw.wrapping_sub(prev.raw);
+            let forward = d != 0 && d < 1 << 31;
+            us = prev.us + u64::from(d);
+            let offset = |a: f64, u: u64| a * 1e6 - u as f64;
+            let consistent = forward
+                && f64::from(d) <= (arrival_s - prev.arrival_s) * 1e6 * 1.01 + spread_us
+                && (offset(arrival_s, us) - offset(first.arrival_s, first.us)).abs() <= spread_us;
+            if !consistent {
+                self.discard_chain();
+                us = u64::from(raw);
+            }
+        }
+        self.chain[self.chain_len] = Some(Cand {
+            raw,
+            us,
+            arrival_s,
+            reason,
+            item,
+        });
+        self.chain_len += 1;
+        let need = if anchored { REANCHOR_N } else { ANCHOR_N };
+        if self.chain_len < need {
+            return if anchored {
+                GateOutcome::Rejected(reason)
+            } else {
+                GateOutcome::Held
+            };
+        }
+        let n = self.chain_len;
+        let all_behind = anchored
+            && self.chain[..n]
+                .iter()
+                .all(|c| c.is_some_and(|c| c.reason == TsReject::Behind));
+        let chain = self.chain;
+        self.chain = [None; REANCHOR_N];
+        self.chain_len = 0;
+        if all_behind {
+            // A long stall after a loss: genuine late frames, accepted on the estimate.
+            self.counts.late_chains += 1;
+            for c in chain[..n].iter().flatten() {
+                let last = self.last.expect("anchored");
+                let d = c.raw.wrapping_sub(last.raw);
+                let us = last.us + u64::from(d);
+                self.counts.late_accepted += 1;
+                self.accept(c.raw, us, f64::from(d), c.arrival_s, c.item, out);
+            }
+            return GateOutcome::Anchored {
+                frames: n,
+                clock_reset: false,
+            };
+        }
+        let clock_reset = self.anchored_once;
+        if clock_reset {
+            self.counts.clock_resets += 1;
+            self.clock.reset();
+            self.steps_len = 0;
+            self.steps_next = 0;
+            self.typical_step_us = 0.0;
+        }
+        self.anchored_once = true;
+        self.settle_until_s = arrival_s + SETTLE_S;
+        self.last = None;
+        let base = chain[0].expect("chain head").us;
+        let mut prev: Option<u64> = None;
+        for c in chain[..n].iter().flatten() {
+            // Sensor time restarts at the first frame's raw value.
+            let us = u64::from(chain[0].expect("head").raw) + (c.us - base);
+            let step = prev.map_or(0.0, |p| (us - p) as f64);
+            prev = Some(us);
+            self.accept(c.raw, us, step, c.arrival_s, c.item, out);
+        }
+        GateOutcome::Anchored {
+            frames: n,
+            clock_reset,
+        }
+    }
+
+    fn push_resid(&mut self, r_us: f64) {
+        self.resid[self.resid_next] = r_us;
+        self.resid_next = (self.resid_next + 1) % RESID_N;
+        self.resid_len = (self.resid_len + 1).min(RESID_N);
+        self.resid_since += 1;
+        if self.resid_since >= RESID_REFRESH && self.resid_len >= RESID_REFRESH as usize {
+            self.resid_since = 0;
+            let mut tmp = [0.0f64; RESID_N];
+            let s = &mut tmp[..self.resid_len];
+            s.copy_from_slice(&self.resid[..self.resid_len]);
+            let k = ((s.len() - 1) as f64 * 0.99).round() as usize;
+            let (_, q, _) = s.select_nth_unstable_by(k, f64::total_cmp);
+            self.bound_us = (1.25 * q.max(0.0) + self.cfg.margin_us).max(BOUND_FLOOR_US);
+        }
+    }
+
+    fn push_step(&mut self, step_us: f64) {
+        self.steps[self.steps_next] = step_us;
+        self.steps_next = (self.steps_next + 1) % STEP_N;
+        self.steps_len = (self.steps_len + 1).min(STEP_N);
+        let mut tmp = [0.0f64; STEP_N];
+        let s = &mut tmp[..self.steps_len];
+        s.copy_from_slice(&self.steps[..self.steps_len]);
+        let k = s.len() / 2;
+        let (_, m, _) = s.select_nth_unstable_by(k, f64::total_cmp);
+        self.typical_step_us = *m;
+    }
+}
