@@ -5,3 +5,4 @@ pub mod clock;
 pub mod codec;
 pub mod driver;
 pub mod emulator;
+pub mod rt;

@@ -5,7 +5,7 @@
 use anyhow::{Context, bail};
 use imupose_pipeline::types::SensorId;
 use imupose_threespace::emulator::{
-    DeviceKind, Emulator, SensorSpec, TrackSample,
+    DeviceKind, Emulator, SensorSpec, TimestampMode, TrackSample,
     pty::{ServeOptions, SplitMix64, serve, stop_on_signals},
 };
 use std::io::Write;
@@ -44,6 +44,22 @@ pub struct Args {
     /// Wireless-style delivery: streamed frames in irregular bursts at ~90 ± 10 Hz.
     #[arg(long)]
     pub jitter: bool,
+    /// Arrival jitter, ms: each frame (or burst) is written a random 0..=X ms after it is
+    /// due, in order.
+    #[arg(long, default_value_t = 0.0)]
+    pub jitter_ms: f64,
+    /// Wireless delivery in bursts of up to N frames per sensor (random 1..=N each).
+    #[arg(long, default_value_t = 0)]
+    pub burst: usize,
+    /// How frames are stamped: `grid` (frame k at start + k × interval, values interpolated)
+    /// or `sample` (each frame is one row of the recording, stamped with the sensor clock at
+    /// the row's own time: irregular, at the recording's rate; see docs/sensor-timing.md).
+    #[arg(long, default_value = "grid")]
+    pub timestamps: String,
+    /// Make a sensor's clock jump while it streams: `SENSOR:AT_S[:TO_US]` (default TO_US 0:
+    /// a restart of its timer). Repeatable.
+    #[arg(long)]
+    pub clock_reset: Vec<String>,
     /// Seconds after which the device is unplugged (pty closed, link removed); repeats.
     #[arg(long)]
     pub disconnect_after: Option<f64>,
@@ -116,6 +132,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })
         .collect();
     let mut emu = Emulator::new(kind, specs).map_err(anyhow::Error::msg)?;
+    let mode = match args.timestamps.as_str() {
+        "grid" => TimestampMode::Grid,
+        "sample" => TimestampMode::Sample,
+        other => bail!("--timestamps: '{other}' (expected grid or sample)"),
+    };
+    emu.set_timestamps(mode);
+    if !(args.jitter_ms.is_finite() && (0.0..=1000.0).contains(&args.jitter_ms)) {
+        bail!(
+            "--jitter-ms must be within 0..=1000 ms, got {}",
+            args.jitter_ms
+        );
+    }
+    if args.burst > 64 {
+        bail!("--burst must be at most 64 frames, got {}", args.burst);
+    }
+    for r in &args.clock_reset {
+        let (sensor, at, to) = parse_clock_reset(r, &ids)?;
+        emu.set_clock_reset(sensor, at, to)
+            .map_err(|e| anyhow::anyhow!("--clock-reset {r}: {e}"))?;
+    }
     for m in &args.mute {
         let (sensor, after, dur) = parse_mute(m, &ids)?;
         emu.set_mute(sensor, after, dur)
@@ -134,6 +170,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         corrupt_rate: args.corrupt_rate,
         drop_rate: args.drop_rate,
         jitter: args.jitter,
+        jitter_ms: args.jitter_ms,
+        burst: args.burst,
         disconnect_after_s: args.disconnect_after,
         reconnect_after_s: args.reconnect_after,
         sent_log: args.sent_log.clone(),
@@ -148,6 +186,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     })
     .with_context(|| format!("emulating on {}", args.link.display()))?;
     Ok(())
+}
+
+/// `SENSOR:AT_S[:TO_US]` → (index in `ids`, at s, new clock µs).
+fn parse_clock_reset(r: &str, ids: &[SensorId]) -> anyhow::Result<(usize, f64, u32)> {
+    let parts: Vec<&str> = r.split(':').map(str::trim).collect();
+    if !(2..=3).contains(&parts.len()) {
+        bail!("--clock-reset {r}: expected SENSOR:AT_S[:TO_US]");
+    }
+    let id = SensorId::from_name(parts[0])
+        .with_context(|| format!("--clock-reset {r}: unknown sensor '{}'", parts[0]))?;
+    let idx = ids
+        .iter()
+        .position(|i| *i == id)
+        .with_context(|| format!("--clock-reset {r}: '{}' is not emulated", parts[0]))?;
+    let at: f64 = parts[1].parse().with_context(|| {
+        format!(
+            "--clock-reset {r}: '{}' is not a number of seconds",
+            parts[1]
+        )
+    })?;
+    if !(at.is_finite() && at >= 0.0) {
+        bail!("--clock-reset {r}: {at} is not a non-negative number of seconds");
+    }
+    let to: u32 = match parts.get(2) {
+        Some(v) => v
+            .parse()
+            .with_context(|| format!("--clock-reset {r}: '{v}' is not a u32 µs value"))?,
+        None => 0,
+    };
+    Ok((idx, at, to))
 }
 
 /// `SENSOR:AFTER_S[:FOR_S]` → (index in `ids`, after s, for s).

@@ -24,6 +24,10 @@
 //! stream_interval_us = 5000       # period asked of each sensor, µs (default 5000 wired, 10000 dongle)
 //! stale_after_s = 0.25            # a sensor silent this long is reported stale, seconds
 //!
+//! [realtime]
+//! priority = 10                   # SCHED_FIFO priority of the reader and estimator threads
+//!                                 # (1..=99; 0 = normal scheduling); nice -10 if refused
+//!
 //! [[sensor]]                      # wired sensors, one per port ...
 //! name = "tibia"                  # tibia | thigh | back
 //! port = "/dev/serial/by-id/usb-YEI_TECHNOLOGY_USB_Unit_0001A2B3-if00"
@@ -105,6 +109,8 @@ pub struct Config {
     pub record: RecordConfig,
     /// Sensor-wide settings.
     pub sensors: SensorsConfig,
+    /// Thread scheduling of the latency-critical threads.
+    pub realtime: RealtimeConfig,
     /// Where samples come from.
     pub source: Source,
 }
@@ -149,6 +155,14 @@ pub struct SensorsConfig {
     pub stream_interval_us: u32,
     /// A sensor with no sample for this long is reported stale, seconds.
     pub stale_after_s: f64,
+}
+
+/// `[realtime]`: scheduling of the driver's reader threads and the estimator thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RealtimeConfig {
+    /// `SCHED_FIFO` priority, 1..=99; 0 = normal scheduling (default 10). When the
+    /// policy is refused the threads fall back to nice −10, logged.
+    pub priority: u8,
 }
 
 /// One wired sensor: `[[sensor]]`.
@@ -212,6 +226,7 @@ struct RawConfig {
     serve: Option<RawServe>,
     record: Option<RawRecord>,
     sensors: Option<RawSensors>,
+    realtime: Option<RawRealtime>,
     #[serde(default)]
     sensor: Vec<Spanned<RawSensor>>,
     #[serde(default)]
@@ -245,6 +260,12 @@ struct RawRecord {
 struct RawSensors {
     stream_interval_us: Option<Spanned<i64>>,
     stale_after_s: Option<Spanned<f64>>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawRealtime {
+    priority: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize)]
@@ -737,6 +758,10 @@ impl Config {
             stale_after_s: cx.positive(&rn.stale_after_s, "sensors.stale_after_s", 0.25)?,
         };
 
+        let rr = raw.realtime.unwrap_or_default();
+        let realtime = RealtimeConfig {
+            priority: cx.int_range(&rr.priority, "realtime.priority", 10, 0, 99)? as u8,
+        };
         Ok(Config {
             path: path.to_path_buf(),
             session,
@@ -745,6 +770,7 @@ impl Config {
             serve,
             record,
             sensors,
+            realtime,
             source,
         })
     }

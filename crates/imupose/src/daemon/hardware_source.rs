@@ -5,6 +5,11 @@
 //! allocates for a sample; a full ring drops the sample and counts it per sensor. Driver
 //! events (connects, disconnects, silent sensors) are rare: they are logged, counted and
 //! sent to stream clients as `warning`/`sensor` messages from the reader thread.
+//!
+//! The driver's per-sensor counters (every frame received, accepted or refused by reason)
+//! are linked into the daemon's [`Stats`] for the `status` message, and a monitor thread
+//! (`imupose-acc`) warns when a sensor's acceptance over 5 s falls under 95 %
+//! ([`AcceptanceMonitor`]).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
@@ -17,7 +22,7 @@ use imupose_threespace::driver::{
 };
 
 use super::config::{Config, Source};
-use super::stats::Stats;
+use super::stats::{AcceptanceMonitor, DriverLink, Stats};
 use super::{SampleSource, SourceContext};
 
 /// Capacity of each port's ring, samples (≥ 2 s of three sensors at 200 Hz).
@@ -45,6 +50,7 @@ fn role(id: SensorId) -> SensorRole {
 pub fn driver_config(config: &Config) -> Option<DriverConfig> {
     let mut dc = DriverConfig {
         interval_us: config.sensors.stream_interval_us,
+        realtime_priority: config.realtime.priority,
         ..DriverConfig::default()
     };
     match &config.source {
@@ -154,6 +160,10 @@ impl SampleSink for RingSink {
                 )
             }
             DriverEvent::SensorResumed { role } => format!("{role}: streaming again"),
+            DriverEvent::Scheduling { port, outcome } => {
+                eprintln!("imupose: reader thread of {}: {outcome}", port.display());
+                return;
+            }
             DriverEvent::ClockReset { role, reason } => format!("{role}: clock reset ({reason})"),
         };
         eprintln!("imupose: {msg}");
@@ -169,6 +179,7 @@ pub struct HardwareSource {
     handle: Option<DriverHandle>,
     stats: Option<Arc<Stats>>,
     describe: String,
+    monitor: Option<(Arc<AtomicBool>, std::thread::JoinHandle<()>)>,
 }
 
 impl HardwareSource {
@@ -201,6 +212,7 @@ impl HardwareSource {
             handle: None,
             stats: None,
             describe,
+            monitor: None,
         })
     }
 }
@@ -222,9 +234,42 @@ impl SampleSource for HardwareSource {
             })
         })
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let handles = handle.counter_handles();
+        for (role, sensor, port) in &handles {
+            let sensors_on_port = handles
+                .iter()
+                .filter(|(_, _, p)| Arc::ptr_eq(p, port))
+                .count();
+            let _ = ctx.stats.sensors[sensor_id(*role).index()]
+                .link
+                .set(DriverLink {
+                    sensor: sensor.clone(),
+                    port: port.clone(),
+                    sensors_on_port,
+                });
+        }
         self.rings = rings;
         self.handle = Some(handle);
         self.stats = Some(ctx.stats.clone());
+        let stop = Arc::new(AtomicBool::new(false));
+        let (stop2, ctx2) = (stop.clone(), ctx.clone());
+        let monitor = std::thread::Builder::new()
+            .name("imupose-acc".into())
+            .spawn(move || {
+                let mut m = AcceptanceMonitor::default();
+                let mut next = std::time::Instant::now();
+                while !stop2.load(Relaxed) {
+                    next += Duration::from_secs(1);
+                    while !stop2.load(Relaxed) && std::time::Instant::now() < next {
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
+                    for msg in m.tick(&ctx2.stats, ctx2.stats.now_s()) {
+                        eprintln!("imupose: warning: {msg}");
+                        ctx2.warner.warn(&msg);
+                    }
+                }
+            })?;
+        self.monitor = Some((stop, monitor));
         Ok(())
     }
 
@@ -273,6 +318,10 @@ impl Drop for HardwareSource {
     fn drop(&mut self) {
         if let Some(h) = self.handle.take() {
             h.stop();
+        }
+        if let Some((stop, t)) = self.monitor.take() {
+            stop.store(true, Relaxed);
+            let _ = t.join();
         }
     }
 }

@@ -193,9 +193,16 @@ impl Daemon {
             let stop = stop.clone();
             let stats = stats.clone();
             let est = parts.estimator;
+            let priority = config.realtime.priority;
             std::thread::Builder::new()
                 .name("imupose-est".into())
-                .spawn(move || estimator_loop(est, src, publisher, sample_tx, &stats, &stop))?
+                .spawn(move || {
+                    if priority > 0 {
+                        let got = imupose_threespace::rt::raise_current_thread(priority);
+                        eprintln!("imupose: estimator thread: {got}");
+                    }
+                    estimator_loop(est, src, publisher, sample_tx, &stats, &stop)
+                })?
         };
 
         notifier.ready(&status_text(&stats, config.sensors.stale_after_s));

@@ -1,11 +1,25 @@
 //! Counters shared by the estimator thread, the recorder, the stream and the supervisor.
 //! All lock-free atomics: updating them never blocks or allocates.
 
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering::Relaxed};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use imupose_pipeline::types::SensorId;
+use imupose_threespace::driver::{CounterSnapshot, PortCounters};
+
+/// The driver's live counters of one sensor and of its port (set once by the hardware
+/// source; absent for a replay).
+#[derive(Debug, Clone)]
+pub struct DriverLink {
+    /// The sensor's counters (frames received, accepted, refused by reason, gaps, ...).
+    pub sensor: Arc<imupose_threespace::driver::SensorCounters>,
+    /// Its port's counters (checksum and framing errors, unknown logical ids); shared by
+    /// the sensors of one dongle.
+    pub port: Arc<PortCounters>,
+    /// Number of sensors on that port (1 wired, up to 15 behind a dongle).
+    pub sensors_on_port: usize,
+}
 
 /// Per-sensor counters.
 #[derive(Debug, Default)]
@@ -26,6 +40,11 @@ pub struct SensorCounters {
     pub last_sample_ns: AtomicU64,
     /// True once the sensor has been configured (it is expected to stream).
     pub expected: AtomicBool,
+    /// Accepted / arrived frames over the last 5 s, as `f64::to_bits` (NaN = not known:
+    /// no driver, or too few frames).
+    pub acceptance_5s_bits: AtomicU64,
+    /// The driver's counters of this sensor (hardware sources only).
+    pub link: OnceLock<DriverLink>,
 }
 
 /// Daemon-wide counters. Create one per daemon with [`Stats::new`] and share it in an `Arc`.
@@ -75,7 +94,11 @@ impl Stats {
     pub fn new() -> Stats {
         Stats {
             epoch: Instant::now(),
-            sensors: Default::default(),
+            sensors: std::array::from_fn(|_| {
+                let c = SensorCounters::default();
+                c.acceptance_5s_bits.store(f64::NAN.to_bits(), Relaxed);
+                c
+            }),
             frames_produced: AtomicU64::new(0),
             frames_dropped: AtomicU64::new(0),
             frames_sent: AtomicU64::new(0),
@@ -143,5 +166,258 @@ impl Stats {
             }
         }
         (live, expected)
+    }
+
+    /// The per-sensor block of the `status` stream message (docs/stream.md): state, sample
+    /// counts and rate (`rate_hz`, measured by the caller over its status period), and for
+    /// live sensors the driver's accounting of every frame (`link`).
+    pub fn sensor_status_json(
+        &self,
+        id: SensorId,
+        now_ns: u64,
+        stale_after_s: f64,
+        rate_hz: f64,
+    ) -> serde_json::Value {
+        let c = &self.sensors[id.index()];
+        let age = self.sensor_age_s(id, now_ns);
+        let state = match age {
+            None => "absent",
+            Some(a) if a <= stale_after_s => "streaming",
+            Some(_) => "stale",
+        };
+        let mut v = serde_json::json!({
+            "state": state,
+            "samples_in": c.samples_in.load(Relaxed),
+            "rate_hz": (rate_hz * 10.0).round() / 10.0,
+            "fresh_frames": c.fresh_frames.load(Relaxed),
+            "stale_frames": c.stale_frames.load(Relaxed),
+            "dropped": c.dropped.load(Relaxed),
+            "refused": c.refused.load(Relaxed),
+            "reconnects": c.reconnects.load(Relaxed),
+            "age_s": age.map(|a| (a * 1000.0).round() / 1000.0),
+        });
+        if let Some(l) = c.link.get() {
+            let k = CounterSnapshot::read(&l.sensor, &l.port);
+            let acc = f64::from_bits(c.acceptance_5s_bits.load(Relaxed));
+            let r3 = |x: f64| (x * 1000.0).round() / 1000.0;
+            v["link"] = serde_json::json!({
+                "received": k.received,
+                "accepted": k.frames,
+                "rejected": {
+                    "checksum": k.port_checksum_errors,
+                    "framing": k.port_framing_errors,
+                    "range": k.value_rejects,
+                    "status": k.bad_frames,
+                    "timestamp": k.timestamp_rejects,
+                    "unknown_id": k.port_unknown_frames,
+                },
+                "timestamp_rejects": {
+                    "backward": k.ts_backward,
+                    "order": k.ts_order,
+                    "ahead": k.ts_ahead,
+                    "behind": k.ts_behind,
+                    "unconfirmed": k.ts_unconfirmed,
+                },
+                "late_accepted": k.late_accepted,
+                "gaps": k.gaps,
+                "lost_frames": k.lost_frames,
+                "clock_resets": k.clock_resets,
+                "disconnects": k.disconnects,
+                "interval_ms": r3(k.interval_us / 1000.0),
+                "jitter_bound_ms": r3(k.jitter_bound_us / 1000.0),
+                "clock_drift_ppm": (k.clock_drift_ppm * 10.0).round() / 10.0,
+                "clock_settled": k.clock_settled,
+                "acceptance_5s": acc.is_finite().then(|| (acc * 10_000.0).round() / 10_000.0),
+                "driver": {
+                    "checksum_errors": k.port_checksum_errors,
+                    "resyncs": k.port_framing_errors,
+                    "skipped_bytes": k.port_skipped_bytes,
+                    "connect_failures": k.port_connect_failures,
+                    "sensors_on_port": l.sensors_on_port,
+                },
+            });
+        }
+        v
+    }
+}
+
+/// Watches each live sensor's acceptance (accepted / arrived frames over a sliding 5 s
+/// window, evaluated once per second) and says when it falls under 95 % and when it
+/// recovers. Arrived = frames routed to the sensor plus its share of the port's checksum
+/// failures (a dongle's failures cannot be attributed to one sensor).
+#[derive(Debug)]
+pub struct AcceptanceMonitor {
+    /// Per sensor: ring of (received, accepted, port checksum errors) once a second.
+    history: [[(u64, u64, u64); ACCEPT_WINDOW + 1]; 3],
+    filled: usize,
+    next: usize,
+    low: [bool; 3],
+    last_warned_s: [f64; 3],
+}
+
+/// Window of the acceptance check, seconds (one snapshot a second).
+pub const ACCEPT_WINDOW: usize = 5;
+/// Acceptance under which a warning is sent.
+pub const ACCEPT_MIN: f64 = 0.95;
+/// Fewest arrived frames in the window for a verdict.
+const ACCEPT_MIN_FRAMES: u64 = 50;
+/// While a sensor stays low, the warning repeats at most this often, seconds.
+const ACCEPT_REPEAT_S: f64 = 30.0;
+
+impl Default for AcceptanceMonitor {
+    fn default() -> Self {
+        AcceptanceMonitor {
+            history: [[(0, 0, 0); ACCEPT_WINDOW + 1]; 3],
+            filled: 0,
+            next: 0,
+            low: [false; 3],
+            last_warned_s: [f64::NEG_INFINITY; 3],
+        }
+    }
+}
+
+impl AcceptanceMonitor {
+    /// One evaluation (call once a second) at `now_s`: updates each sensor's
+    /// `acceptance_5s` and returns the messages to send (warnings and recoveries).
+    pub fn tick(&mut self, stats: &Stats, now_s: f64) -> Vec<String> {
+        let mut out = Vec::new();
+        let slot = self.next;
+        for id in SensorId::ALL {
+            let Some(l) = stats.sensors[id.index()].link.get() else {
+                continue;
+            };
+            let k = CounterSnapshot::read(&l.sensor, &l.port);
+            self.history[id.index()][slot] = (k.received, k.frames, k.port_checksum_errors);
+        }
+        self.next = (self.next + 1) % (ACCEPT_WINDOW + 1);
+        self.filled = (self.filled + 1).min(ACCEPT_WINDOW + 1);
+        if self.filled <= ACCEPT_WINDOW {
+            return out;
+        }
+        let oldest = self.next; // the slot about to be overwritten is the oldest
+        for id in SensorId::ALL {
+            let c = &stats.sensors[id.index()];
+            let Some(l) = c.link.get() else {
+                continue;
+            };
+            let (r1, a1, x1) = self.history[id.index()][slot];
+            let (r0, a0, x0) = self.history[id.index()][oldest];
+            let arrived = (r1 - r0) as f64 + (x1 - x0) as f64 / l.sensors_on_port.max(1) as f64;
+            let accepted = (a1 - a0) as f64;
+            if arrived < ACCEPT_MIN_FRAMES as f64 {
+                c.acceptance_5s_bits.store(f64::NAN.to_bits(), Relaxed);
+                continue;
+            }
+            let ratio = (accepted / arrived).min(1.0);
+            c.acceptance_5s_bits.store(ratio.to_bits(), Relaxed);
+            let k = id.index();
+            if ratio < ACCEPT_MIN {
+                if !self.low[k] || now_s - self.last_warned_s[k] >= ACCEPT_REPEAT_S {
+                    out.push(format!(
+                        "{id}: only {:.1} % of the frames that arrived in the last {ACCEPT_WINDOW} s were accepted ({accepted:.0} of {arrived:.0}); see status sensors.{id}.link",
+                        100.0 * ratio
+                    ));
+                    self.last_warned_s[k] = now_s;
+                }
+                self.low[k] = true;
+            } else if self.low[k] {
+                self.low[k] = false;
+                out.push(format!(
+                    "{id}: acceptance recovered: {:.1} % of the frames of the last {ACCEPT_WINDOW} s accepted",
+                    100.0 * ratio
+                ));
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn linked(stats: &Stats, id: SensorId) -> DriverLink {
+        let l = DriverLink {
+            sensor: Arc::default(),
+            port: Arc::default(),
+            sensors_on_port: 1,
+        };
+        stats.sensors[id.index()].link.set(l.clone()).unwrap();
+        l
+    }
+
+    #[test]
+    fn status_block_has_the_driver_accounting() {
+        let st = Stats::new();
+        let v = st.sensor_status_json(SensorId::Tibia, st.now_ns(), 0.25, 88.04);
+        assert_eq!(v["state"], "absent");
+        assert_eq!(v["rate_hz"], 88.0);
+        assert!(v.get("link").is_none(), "no driver: no link block");
+        let l = linked(&st, SensorId::Thigh);
+        l.sensor.received.store(100, Relaxed);
+        l.sensor.frames.store(97, Relaxed);
+        l.sensor.timestamp_rejects.store(2, Relaxed);
+        l.sensor.ts_ahead.store(2, Relaxed);
+        l.sensor.value_rejects.store(1, Relaxed);
+        l.port.checksum_errors.store(5, Relaxed);
+        let v = st.sensor_status_json(SensorId::Thigh, st.now_ns(), 0.25, 0.0);
+        let link = &v["link"];
+        assert_eq!(link["received"], 100);
+        assert_eq!(link["accepted"], 97);
+        assert_eq!(link["rejected"]["timestamp"], 2);
+        assert_eq!(link["rejected"]["range"], 1);
+        assert_eq!(link["rejected"]["checksum"], 5);
+        assert_eq!(link["timestamp_rejects"]["ahead"], 2);
+        assert_eq!(link["driver"]["checksum_errors"], 5);
+        assert!(link["acceptance_5s"].is_null());
+    }
+
+    #[test]
+    fn acceptance_warning_is_rate_limited_and_recovers() {
+        let st = Stats::new();
+        let l = linked(&st, SensorId::Back);
+        let mut m = AcceptanceMonitor::default();
+        let (mut rx, mut acc) = (0u64, 0u64);
+        let mut msgs = Vec::new();
+        let mut step = |m: &mut AcceptanceMonitor, t: f64, arrive: u64, take: u64| {
+            rx += arrive;
+            acc += take;
+            l.sensor.received.store(rx, Relaxed);
+            l.sensor.frames.store(acc, Relaxed);
+            m.tick(&st, t)
+        };
+        for t in 0..10 {
+            msgs.extend(step(&mut m, f64::from(t), 100, 100));
+        }
+        assert!(msgs.is_empty());
+        let acc_now = f64::from_bits(st.sensors[2].acceptance_5s_bits.load(Relaxed));
+        assert_eq!(acc_now, 1.0);
+        // Half the frames refused for 20 s: one warning (then repeated after 30 s only).
+        for t in 10..30 {
+            msgs.extend(step(&mut m, f64::from(t), 100, 50));
+        }
+        assert_eq!(msgs.len(), 1, "{msgs:?}");
+        assert!(
+            msgs[0].contains("back") && msgs[0].contains("%"),
+            "{msgs:?}"
+        );
+        for t in 30..45 {
+            msgs.extend(step(&mut m, f64::from(t), 100, 50));
+        }
+        assert_eq!(msgs.len(), 2, "repeated once after 30 s: {msgs:?}");
+        for t in 45..55 {
+            msgs.extend(step(&mut m, f64::from(t), 100, 100));
+        }
+        assert_eq!(msgs.len(), 3, "{msgs:?}");
+        assert!(msgs[2].contains("recovered"));
+        // A port's checksum failures count as arrived frames.
+        for t in 55..65 {
+            l.port.checksum_errors.fetch_add(20, Relaxed);
+            msgs.extend(step(&mut m, f64::from(t), 100, 100));
+        }
+        assert_eq!(msgs.len(), 4, "{msgs:?}");
+        assert!(msgs[3].contains("only"), "{msgs:?}");
+        let a = f64::from_bits(st.sensors[2].acceptance_5s_bits.load(Relaxed));
+        assert!((a - 100.0 / 120.0).abs() < 1e-9, "{a}");
     }
 }

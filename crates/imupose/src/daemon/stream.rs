@@ -405,30 +405,11 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
     st.latency_p99_us.store(p99, Relaxed);
     let mut sensors = serde_json::Map::new();
     for id in SensorId::ALL {
-        let c = &st.sensors[id.index()];
-        let age = st.sensor_age_s(id, now);
-        let n = c.samples_in.load(Relaxed);
+        let n = st.sensors[id.index()].samples_in.load(Relaxed);
         let rate = (n - sent_at_last[id.index()]) as f64 / shared.opts.status_interval_s;
         sent_at_last[id.index()] = n;
-        let state = match age {
-            None => "absent",
-            Some(a) if a <= shared.opts.stale_after_s => "streaming",
-            Some(_) => "stale",
-        };
-        sensors.insert(
-            id.name().into(),
-            serde_json::json!({
-                "state": state,
-                "samples_in": n,
-                "rate_hz": (rate * 10.0).round() / 10.0,
-                "fresh_frames": c.fresh_frames.load(Relaxed),
-                "stale_frames": c.stale_frames.load(Relaxed),
-                "dropped": c.dropped.load(Relaxed),
-                "refused": c.refused.load(Relaxed),
-                "reconnects": c.reconnects.load(Relaxed),
-                "age_s": age.map(|a| (a * 1000.0).round() / 1000.0),
-            }),
-        );
+        let block = st.sensor_status_json(id, now, shared.opts.stale_after_s, rate);
+        sensors.insert(id.name().into(), block);
     }
     let v = serde_json::json!({
         "type": "status",

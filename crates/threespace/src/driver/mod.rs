@@ -253,6 +253,10 @@ pub struct DriverConfig {
     pub timestamp_tolerance_us: f64,
     /// Epoch of [`DriverSample::host_time_s`]; `None` = the instant [`Driver::start`] runs.
     pub epoch: Option<Instant>,
+    /// `SCHED_FIFO` priority (1..=99) of the reader threads; 0 (default) = normal
+    /// scheduling. Falls back to a negative nice value when not permitted
+    /// ([`crate::rt::raise_current_thread`]); the outcome is a [`DriverEvent::Scheduling`].
+    pub realtime_priority: u8,
 }
 
 impl Default for DriverConfig {
@@ -272,6 +276,7 @@ impl Default for DriverConfig {
             backoff_max: Duration::from_secs(2),
             timestamp_tolerance_us: 1000.0,
             epoch: None,
+            realtime_priority: 0,
         }
     }
 }
@@ -454,6 +459,13 @@ pub enum DriverEvent {
     SensorResumed {
         /// Segment.
         role: SensorRole,
+    },
+    /// A reader thread's scheduling, once at its start when a priority was asked.
+    Scheduling {
+        /// Port path.
+        port: PathBuf,
+        /// What the thread got.
+        outcome: crate::rt::Scheduling,
     },
     /// The sensor's clock jumped; its clock estimate restarted.
     ClockReset {

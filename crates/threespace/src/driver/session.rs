@@ -149,6 +149,13 @@ impl Worker {
 
     pub(crate) fn run(mut self) {
         let path = self.job.path().to_path_buf();
+        if self.cfg.realtime_priority > 0 {
+            let outcome = crate::rt::raise_current_thread(self.cfg.realtime_priority);
+            self.sink.event(DriverEvent::Scheduling {
+                port: path.clone(),
+                outcome,
+            });
+        }
         let header = match self.job {
             PortJob::Wired(_) => HeaderFields::ROBUST_WIRED,
             PortJob::Dongle(_) => HeaderFields::ROBUST_WIRELESS,

@@ -22,7 +22,7 @@ use sensor::{Outcome, SensorState};
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-pub use sensor::builtin_track;
+pub use sensor::{TimestampMode, builtin_track};
 
 /// Standard gravity, m/s² per g (the accelerometer is sent in g).
 pub const STANDARD_GRAVITY: f32 = 9.80665;
@@ -139,6 +139,8 @@ pub struct Emulator {
     initial_pairing: [u32; MAX_LOGICAL_IDS as usize],
     /// Per sensor: silent from the first host time (s) until the second (None: for good).
     mutes: Vec<Option<(f64, Option<f64>)>>,
+    /// Pending clock resets: (sensor, host time s, new clock value µs), applied once.
+    clock_resets: Vec<(usize, f64, u32)>,
 }
 
 impl Emulator {
@@ -183,6 +185,7 @@ impl Emulator {
         Ok(Emulator {
             kind,
             mutes: vec![None; n],
+            clock_resets: Vec::new(),
             sensors: states,
             dongle,
             parser,
@@ -211,6 +214,41 @@ impl Emulator {
         }
         self.mutes[sensor] = Some((after_s, for_s.map(|f| after_s + f)));
         Ok(())
+    }
+
+    /// How every sensor stamps and schedules its streamed frames (default
+    /// [`TimestampMode::Grid`]).
+    pub fn set_timestamps(&mut self, mode: TimestampMode) {
+        for s in &mut self.sensors {
+            s.mode = mode;
+        }
+    }
+
+    /// Makes sensor `sensor`'s clock jump to `to_us` (µs) at host time `at_s` while it
+    /// keeps streaming, as a firmware restart of its timer or a 0x5F from another host
+    /// would: its timestamps jump back (or ahead) and go on from there.
+    pub fn set_clock_reset(&mut self, sensor: usize, at_s: f64, to_us: u32) -> Result<(), String> {
+        if sensor >= self.sensors.len() {
+            return Err(format!("no sensor {sensor} to reset"));
+        }
+        if !(at_s.is_finite() && at_s >= 0.0) {
+            return Err("the clock reset time must be finite and >= 0".into());
+        }
+        self.clock_resets.push((sensor, at_s, to_us));
+        Ok(())
+    }
+
+    fn apply_clock_resets(&mut self, t: f64) {
+        let mut k = 0;
+        while k < self.clock_resets.len() {
+            let (i, at, to) = self.clock_resets[k];
+            if at <= t {
+                self.sensors[i].set_clock(at, to);
+                self.clock_resets.swap_remove(k);
+            } else {
+                k += 1;
+            }
+        }
     }
 
     fn muted(&self, sensor: usize, t: f64) -> bool {
@@ -289,6 +327,7 @@ impl Emulator {
             if t > now_s {
                 break;
             }
+            self.apply_clock_resets(t);
             let Some((timestamp_us, payload)) = self.sensors[i].take_frame(t) else {
                 continue;
             };

@@ -7,6 +7,7 @@ use nix::fcntl::{FcntlArg, OFlag, fcntl};
 use nix::poll::{PollFd, PollFlags, ppoll};
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
 use nix::sys::time::TimeSpec;
+use std::collections::VecDeque;
 use std::fs::File;
 use std::io::{self, BufWriter, Read, Write};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
@@ -25,6 +26,12 @@ pub struct ServeOptions {
     /// Wireless-style delivery: streamed frames are held and written in bursts at
     /// irregular intervals of 1/(90 ± 10 Hz).
     pub jitter: bool,
+    /// Arrival jitter, ms: each streamed frame (or burst) is written a uniformly random
+    /// 0..=`jitter_ms` after it is due, never overtaking an earlier one.
+    pub jitter_ms: f64,
+    /// Wireless delivery in bursts: each sensor's frames are held until a burst of a
+    /// random 1..=`burst` frames is complete, then written together (0 or 1: no bursts).
+    pub burst: usize,
     /// Seconds connected before the link disappears (pty closed, symlink removed); the
     /// cycle repeats.
     pub disconnect_after_s: Option<f64>,
@@ -189,8 +196,9 @@ impl SentLog {
         )?;
         writeln!(
             w,
-            "# dropped: not sent (--drop-rate, or its sensor muted by --mute); corrupted: >= 1 byte of"
+            "# dropped: never on the wire (--drop-rate, muted by --mute, unplugged, or no room in the"
         )?;
+        writeln!(w, "# device's queue); corrupted: >= 1 byte of")?;
         writeln!(
             w,
             "# it corrupted (--corrupt-rate). Flushed every 0.1 s and on exit."
@@ -277,6 +285,16 @@ fn serve_loop(
 ) -> io::Result<()> {
     let mut out_queue: Vec<u8> = Vec::new();
     let mut burst: Vec<u8> = Vec::new();
+    // --burst: per sensor, frames held and the size of the burst being filled.
+    let n_sensors = emu.sensor_names().len();
+    let mut held: Vec<(Vec<u8>, usize, usize)> = vec![(Vec::new(), 0, 0); n_sensors];
+    // When each sensor's current burst began: a burst not complete after 0.1 s goes out
+    // as it is (a sensor that stopped streaming, or fell silent).
+    let mut held_since = vec![f64::INFINITY; n_sensors];
+    // --jitter-ms / --burst: bytes waiting for their release time, in order.
+    let mut delivery: VecDeque<(f64, Vec<u8>)> = VecDeque::new();
+    let mut last_release = 0.0f64;
+    let mut staging: Vec<u8> = Vec::new();
     let mut next_burst = 0.0;
     let mut next_log_flush = 0.1;
     let mut link_change = opts.disconnect_after_s;
@@ -297,6 +315,11 @@ fn serve_loop(
                 *pty = None; // closes master and slave: the client sees a hangup
                 out_queue.clear();
                 burst.clear();
+                delivery.clear();
+                for h in &mut held {
+                    h.0.clear();
+                    h.1 = 0;
+                }
                 stats.disconnects += 1;
                 link_change = Some(t + opts.reconnect_after_s.unwrap_or(1.0));
             } else {
@@ -319,20 +342,55 @@ fn serve_loop(
             } else if dropped {
                 stats.frames_dropped += 1;
             }
-            if !dropped && pty.is_some() {
+            // Never on the wire: dropped, unplugged, or no room in the device's queue.
+            let mut unsent = dropped || pty.is_none();
+            if !unsent {
+                let timed = opts.jitter_ms > 0.0 || opts.burst > 1;
                 let dst = if opts.jitter {
                     &mut burst
+                } else if opts.burst > 1 {
+                    &mut held[f.sensor].0
+                } else if timed {
+                    &mut staging
                 } else {
                     &mut out_queue
                 };
                 if dst.len() + f.bytes.len() > MAX_QUEUED {
                     stats.bytes_overflowed += f.bytes.len() as u64;
+                    unsent = true;
                 } else {
                     corrupted = corrupt_into(&f.bytes, opts.corrupt_rate, rng, dst, stats);
                 }
+                if !unsent && timed && !opts.jitter {
+                    let ready = if opts.burst > 1 {
+                        let h = &mut held[f.sensor];
+                        if h.2 == 0 {
+                            h.2 = 1 + (rng.next_u64() % opts.burst as u64) as usize;
+                        }
+                        h.1 += 1;
+                        if h.1 == 1 {
+                            held_since[f.sensor] = t;
+                        }
+                        if h.1 >= h.2 {
+                            h.1 = 0;
+                            h.2 = 0;
+                            Some(std::mem::take(&mut h.0))
+                        } else {
+                            None
+                        }
+                    } else {
+                        Some(std::mem::take(&mut staging))
+                    };
+                    if let Some(bytes) = ready {
+                        let release =
+                            (t + opts.jitter_ms.max(0.0) * 1e-3 * rng.next_f64()).max(last_release);
+                        last_release = release;
+                        delivery.push_back((release, bytes));
+                    }
+                }
             }
             if let Some(l) = log.as_mut() {
-                l.log(&f, dropped, corrupted)?;
+                l.log(&f, unsent, corrupted)?;
             }
         }
         if t >= next_log_flush {
@@ -345,8 +403,26 @@ fn serve_loop(
             out_queue.append(&mut burst);
             next_burst = t + 1.0 / (80.0 + 20.0 * rng.next_f64());
         }
+        for (k, h) in held.iter_mut().enumerate() {
+            if h.1 > 0 && t - held_since[k] > 0.1 {
+                h.1 = 0;
+                h.2 = 0;
+                let release = t.max(last_release);
+                last_release = release;
+                delivery.push_back((release, std::mem::take(&mut h.0)));
+            }
+        }
+        while delivery.front().is_some_and(|(r, _)| *r <= t) {
+            if let Some((_, b)) = delivery.pop_front() {
+                out_queue.extend_from_slice(&b);
+            }
+        }
+        let release = delivery.front().map(|(r, _)| *r);
         let Some(p) = pty.as_mut() else {
-            sleep_until(now, next_deadline(emu, opts, link_change, next_burst, t));
+            sleep_until(
+                now,
+                next_deadline(emu, opts, link_change, next_burst, release, t),
+            );
             continue;
         };
         // Write what the client will take.
@@ -367,7 +443,7 @@ fn serve_loop(
                 Err(e) => return Err(e),
             }
         }
-        let deadline = next_deadline(emu, opts, link_change, next_burst, t);
+        let deadline = next_deadline(emu, opts, link_change, next_burst, release, t);
         let wait = (deadline - now()).clamp(0.0, 0.05);
         let fd: RawFd = p.master.as_raw_fd();
         let mut flags = PollFlags::POLLIN;
@@ -413,9 +489,13 @@ fn next_deadline(
     opts: &ServeOptions,
     link_change: Option<f64>,
     next_burst: f64,
+    release: Option<f64>,
     t: f64,
 ) -> f64 {
     let mut d = t + 0.05;
+    if let Some(r) = release {
+        d = d.min(r);
+    }
     if let Some(s) = emu.next_stream_time() {
         d = d.min(s);
     }

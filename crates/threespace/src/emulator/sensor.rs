@@ -16,6 +16,20 @@ pub(super) enum Outcome {
 /// Streaming interval used when the host asks for 0 ("as fast as the filter runs"), µs.
 const FASTEST_INTERVAL_US: u32 = 1000;
 
+/// How streamed frames are stamped and scheduled (see `docs/sensor-timing.md`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum TimestampMode {
+    /// Frame k is stamped `start + delay + k × interval` on the sensor's clock and carries
+    /// the track interpolated at its due time (an exact streaming grid).
+    #[default]
+    Grid,
+    /// Each frame carries one sample of the track, stamped with the sensor clock at that
+    /// sample's own time (irregular, as the track's rows); at every streaming tick the
+    /// newest sample not sent yet goes out, so a sensor whose samples come slower than
+    /// asked delivers at the sample rate, one asked slower skips samples.
+    Sample,
+}
+
 #[derive(Clone, Debug)]
 struct StreamRun {
     /// Host time streaming was started, s.
@@ -23,8 +37,10 @@ struct StreamRun {
     /// The sensor clock when streaming was started, µs (frame k is stamped
     /// `start_us + delay + k × interval`, an exact grid on the sensor's own clock).
     start_us: u32,
-    /// Index of the next frame.
+    /// Index of the next frame (grid) or of the next streaming tick (sample).
     next_k: u64,
+    /// Sample mode: host time of the newest sample sent, s.
+    last_sample_s: f64,
 }
 
 /// Orientation integrated from the gyro: unit quaternion [x, y, z, w] taking sensor-frame
@@ -53,6 +69,9 @@ pub(super) struct SensorState {
     clock_set_us: f64,
     rate: f64,
     settings: HashMap<String, Vec<u8>>,
+    pub(super) mode: TimestampMode,
+    /// Sample mode: the track row whose exact values the next payload carries.
+    exact_row: Option<usize>,
 }
 
 impl SensorState {
@@ -79,6 +98,8 @@ impl SensorState {
             clock_set_us: offset,
             rate,
             settings: HashMap::new(),
+            mode: TimestampMode::Grid,
+            exact_row: None,
         };
         s.reset(0.0, false);
         s
@@ -116,22 +137,101 @@ impl SensorState {
         }
     }
 
+    /// Sample mode is possible: a track with at least two rows over a positive span.
+    fn sampled(&self) -> bool {
+        self.mode == TimestampMode::Sample && self.track_period().is_some()
+    }
+
+    /// Loop period of the track, s (as [`sample_track`] loops it).
+    fn track_period(&self) -> Option<f64> {
+        let t = &self.spec.track;
+        let (first, last) = (t.first()?, t.last()?);
+        let span = last.time_s - first.time_s;
+        (t.len() >= 2 && span > 0.0 && last.time_s > 0.0)
+            .then(|| last.time_s + span / (t.len() - 1) as f64)
+    }
+
+    /// The first track sample strictly after host time `t`: (host time, row).
+    fn sample_after(&self, t: f64) -> Option<(f64, usize)> {
+        let period = self.track_period()?;
+        let track = &self.spec.track;
+        let n = (t / period).floor();
+        let tt = t - n * period;
+        let i = track.partition_point(|s| s.time_s <= tt);
+        Some(if i < track.len() {
+            (n * period + track[i].time_s, i)
+        } else {
+            ((n + 1.0) * period + track[0].time_s, 0)
+        })
+    }
+
+    /// The newest track sample at or before host time `t`: (host time, row).
+    fn sample_at_or_before(&self, t: f64) -> Option<(f64, usize)> {
+        let period = self.track_period()?;
+        let track = &self.spec.track;
+        let n = (t / period).floor();
+        let tt = t - n * period;
+        let i = track.partition_point(|s| s.time_s <= tt);
+        if i > 0 {
+            Some((n * period + track[i - 1].time_s, i - 1))
+        } else if n >= 1.0 {
+            Some((
+                (n - 1.0) * period + track[track.len() - 1].time_s,
+                track.len() - 1,
+            ))
+        } else {
+            None
+        }
+    }
+
+    /// Host time of streaming tick `k` of the current run.
+    fn tick_time(&self, run: &StreamRun, k: u64) -> f64 {
+        let sensor_us = f64::from(self.delay_us) + k as f64 * f64::from(self.interval());
+        run.started_s + sensor_us * 1e-6 / self.rate
+    }
+
+    fn past_duration(&self, k: u64) -> bool {
+        self.duration_us != u32::MAX
+            && k as f64 * f64::from(self.interval()) > f64::from(self.duration_us)
+    }
+
     /// Host time of the next frame, if streaming with at least one slot.
     pub(super) fn next_frame_time(&self) -> Option<f64> {
         let run = self.run.as_ref()?;
         self.slots.active().next()?;
-        let sensor_us = f64::from(self.delay_us) + run.next_k as f64 * f64::from(self.interval());
-        if self.duration_us != u32::MAX
-            && sensor_us - f64::from(self.delay_us) > f64::from(self.duration_us)
-        {
+        if self.sampled() {
+            // The first tick at or after the next sample not sent yet.
+            let (s_next, _) = self.sample_after(run.last_sample_s)?;
+            let tick_s = f64::from(self.interval()) * 1e-6 / self.rate;
+            let base = self.tick_time(run, 0);
+            let k = (((s_next - base) / tick_s).ceil().max(0.0) as u64).max(run.next_k);
+            if self.past_duration(k) {
+                return None;
+            }
+            return Some(self.tick_time(run, k));
+        }
+        if self.past_duration(run.next_k) {
             return None;
         }
-        Some(run.started_s + sensor_us * 1e-6 / self.rate)
+        Some(self.tick_time(run, run.next_k))
     }
 
     /// Builds the frame due at host time `t` and advances the schedule: (timestamp µs,
-    /// payload).
+    /// payload). Sample mode: the newest sample at or before `t`, stamped with the sensor
+    /// clock at its own time.
     pub(super) fn take_frame(&mut self, t: f64) -> Option<(u32, Vec<u8>)> {
+        if self.sampled() {
+            let (s_t, row) = self.sample_at_or_before(t)?;
+            let tick_s = f64::from(self.interval()) * 1e-6 / self.rate;
+            let run = self.run.as_mut()?;
+            run.last_sample_s = s_t.max(run.last_sample_s);
+            run.next_k = ((t - run.started_s) / tick_s + 1e-9).floor() as u64 + 1;
+            let ts = self.clock_us(s_t);
+            self.exact_row = Some(row);
+            let payload = self.batch(s_t);
+            self.exact_row = None;
+            return Some((ts, payload));
+        }
         let interval = u64::from(self.interval());
         let delay = u64::from(self.delay_us);
         let run = self.run.as_mut()?;
@@ -140,6 +240,23 @@ impl SensorState {
         let ts = ((u64::from(run.start_us) + delay + k * interval) % (1u64 << 32)) as u32;
         let payload = self.batch(t);
         Some((ts, payload))
+    }
+
+    /// Sets the sensor's clock to `to_us` at host time `now_s` (0x5F, or a clock reset
+    /// fault) while it may be streaming: the grid continues from the new clock value.
+    pub(super) fn set_clock(&mut self, now_s: f64, to_us: u32) {
+        self.clock_set_at_s = now_s;
+        self.clock_set_us = f64::from(to_us);
+        let interval = u64::from(self.interval());
+        let delay = u64::from(self.delay_us);
+        if let Some(run) = self.run.clone() {
+            let t_next = self.tick_time(&run, run.next_k);
+            let at_next = u64::from(self.clock_us(t_next));
+            let back = (delay + run.next_k * interval) % (1u64 << 32);
+            if let Some(r) = self.run.as_mut() {
+                r.start_us = ((at_next + (1u64 << 32) - back) % (1u64 << 32)) as u32;
+            }
+        }
     }
 
     /// Stops streaming.
@@ -176,6 +293,15 @@ impl SensorState {
 
     /// Skips the schedule forward so that no frame is due before `now_s - 1 s`.
     pub(super) fn catch_up(&mut self, now_s: f64) {
+        if self.sampled() {
+            if let Some(run) = self.run.as_mut()
+                && now_s - run.last_sample_s > 1.0
+                && now_s - run.started_s > 1.0
+            {
+                run.last_sample_s = now_s - 1.0;
+            }
+            return;
+        }
         let interval_s = f64::from(self.interval()) * 1e-6 / self.rate;
         let delay_s = f64::from(self.delay_us) * 1e-6 / self.rate;
         if let Some(run) = self.run.as_mut() {
@@ -203,7 +329,10 @@ impl SensorState {
     /// Interpolated track sample at host time `t` (looping), gyro rad/s and accel g, after
     /// the axis-direction remap.
     fn sample(&self, t: f64) -> ([f64; 3], [f64; 3]) {
-        let (g, a) = sample_track(&self.spec.track, t);
+        let (g, a) = match self.exact_row.and_then(|i| self.spec.track.get(i)) {
+            Some(r) => (r.gyro_rad_s.map(f64::from), r.accel_m_s2.map(f64::from)),
+            None => sample_track(&self.spec.track, t),
+        };
         let a_g = a.map(|v| v / f64::from(STANDARD_GRAVITY));
         (g, a_g)
     }
@@ -373,6 +502,7 @@ impl SensorState {
                     started_s: now_s,
                     start_us: self.clock_us(now_s),
                     next_k: 0,
+                    last_sample_s: now_s,
                 });
                 self.stream_with_header = !matches!(framing, Framing::Plain);
                 Outcome::Ok(vec![])
@@ -382,8 +512,7 @@ impl SensorState {
                 Outcome::Ok(vec![])
             }
             cmd::SET_TIMESTAMP => {
-                self.clock_set_at_s = now_s;
-                self.clock_set_us = f64::from(u32_at(0));
+                self.set_clock(now_s, u32_at(0));
                 Outcome::Ok(vec![])
             }
             cmd::TARE_CURRENT => {

@@ -1,0 +1,86 @@
+//! Raising a thread's scheduling priority for the latency-critical threads (the driver's
+//! reader threads, the daemon's estimator thread).
+//!
+//! `SCHED_FIFO` (a real-time policy: the thread runs whenever it is runnable, before every
+//! normal thread) needs `CAP_SYS_NICE` or an `RLIMIT_RTPRIO` at least the priority asked
+//! (systemd: `LimitRTPRIO=`, or `CPUSchedulingPolicy=fifo` for the whole unit). When it is
+//! not permitted, the thread falls back to a negative nice value (also needing privilege or
+//! `RLIMIT_NICE`), and when that fails too it keeps normal scheduling. The threads that get
+//! it block on reads or sleep between samples, so they cannot starve the machine.
+
+/// What a thread got.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Scheduling {
+    /// `SCHED_FIFO` at this priority (1..=99).
+    Fifo(i32),
+    /// `SCHED_OTHER` at this nice value (FIFO was refused: the reason).
+    Nice(i32, String),
+    /// Unchanged (not asked, or both refused: the reason).
+    Normal(String),
+}
+
+impl std::fmt::Display for Scheduling {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Scheduling::Fifo(p) => write!(f, "SCHED_FIFO priority {p}"),
+            Scheduling::Nice(n, why) => write!(f, "nice {n} (SCHED_FIFO refused: {why})"),
+            Scheduling::Normal(why) => write!(f, "normal scheduling ({why})"),
+        }
+    }
+}
+
+/// Nice value tried when `SCHED_FIFO` is refused.
+pub const FALLBACK_NICE: i32 = -10;
+
+/// Puts the calling thread under `SCHED_FIFO` at `priority` (1..=99; 0 = leave it
+/// alone), falling back to nice [`FALLBACK_NICE`].
+pub fn raise_current_thread(priority: u8) -> Scheduling {
+    if priority == 0 {
+        return Scheduling::Normal("not asked".into());
+    }
+    let p = i32::from(priority.min(99));
+    let param = libc::sched_param { sched_priority: p };
+    // SAFETY: plain syscalls on the calling thread (pid 0 = this thread under Linux).
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        return Scheduling::Fifo(p);
+    }
+    let fifo_err = std::io::Error::last_os_error().to_string();
+    // SAFETY: gettid has no preconditions; setpriority on our own thread id.
+    let rc = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, FALLBACK_NICE)
+    };
+    if rc == 0 {
+        Scheduling::Nice(FALLBACK_NICE, fifo_err)
+    } else {
+        let nice_err = std::io::Error::last_os_error();
+        Scheduling::Normal(format!("SCHED_FIFO: {fifo_err}; nice: {nice_err}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_means_unchanged_and_any_outcome_is_reported() {
+        assert!(matches!(raise_current_thread(0), Scheduling::Normal(_)));
+        // Whatever the privileges, a thread gets an answer and keeps running.
+        let got = std::thread::spawn(|| {
+            let s = raise_current_thread(5);
+            // SAFETY: reading our own policy.
+            let pol = unsafe { libc::sched_getscheduler(0) };
+            (s, pol)
+        })
+        .join()
+        .unwrap();
+        match got {
+            (Scheduling::Fifo(5), pol) => assert_eq!(pol, libc::SCHED_FIFO),
+            (other, pol) => {
+                assert_ne!(pol, libc::SCHED_FIFO, "{other}");
+                assert!(!other.to_string().is_empty());
+            }
+        }
+    }
+}
