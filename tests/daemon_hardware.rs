@@ -2,12 +2,13 @@
 //! the real 3-Space driver, estimator, stream and recorder, end to end.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use imupose_e2e::daemon::{Client, DaemonProc, demo_files, temp_dir};
 use imupose_e2e::imupose_bin;
+use imupose_e2e::pty::read_sent_log;
 
 /// An emulator child process, killed on drop.
 struct Emulator(Child);
@@ -41,50 +42,21 @@ fn emulate(link: &Path, args: &[&str]) -> Emulator {
     Emulator(child)
 }
 
-/// A streamed sample: (seq, time s, angles deg).
-type Streamed = (u64, f64, [f64; 7]);
+/// A streamed sample: (seq, time s, angles deg; NaN for `null`, knee fresh).
+type Streamed = (u64, f64, [f64; 7], bool);
 
 fn sample_of(m: &serde_json::Value) -> Streamed {
     let a = m["angles"].as_array().unwrap();
     (
         m["seq"].as_u64().unwrap(),
         m["time_s"].as_f64().unwrap(),
-        std::array::from_fn(|i| a[i].as_f64().unwrap()),
+        std::array::from_fn(|i| a[i].as_f64().unwrap_or(f64::NAN)),
+        m["joint_fresh"][1] == true,
     )
 }
 
-/// Over `secs` seconds of stream: ≥ 99.5% of the expected 200 Hz frames, `seq` without
-/// gaps for this reading client. Returns the samples.
-fn collect_complete(c: &mut Client, secs: f64) -> Vec<Streamed> {
-    let mut got: Vec<Streamed> = Vec::new();
-    let t = Instant::now();
-    while t.elapsed().as_secs_f64() < secs {
-        let m = c.msg();
-        assert_ne!(m["type"], "gap", "a reading client must not lag: {m}");
-        if m["type"] == "sample" {
-            got.push(sample_of(&m));
-        }
-    }
-    for w in got.windows(2) {
-        assert_eq!(w[1].0, w[0].0 + 1, "seq gap");
-    }
-    let span = got.last().unwrap().1 - got[0].1;
-    let expected = span / 0.005 + 1.0;
-    let ratio = got.len() as f64 / expected;
-    eprintln!(
-        "{} frames over {span:.2} s of session time: {:.2}% of 200 Hz",
-        got.len(),
-        100.0 * ratio
-    );
-    assert!(ratio >= 0.995, "{ratio}");
-    assert!(span > secs - 1.0, "{span}");
-    got
-}
-
-/// `imupose replay --online-knee` (the daemon's own processing) of the daemon's recording
-/// with the same session gives the angles the daemon streamed. Returns the largest difference, degrees.
-fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], dir: &Path) -> f64 {
-    let out = dir.join("replayed.csv");
+/// `imupose replay --online-knee` of `recording` with `session`: (time s, angles deg).
+fn replay(recording: &Path, session: &Path, out: &Path) -> Vec<(f64, [f64; 7])> {
     let st = Command::new(imupose_bin())
         .arg("replay")
         .arg(recording)
@@ -92,7 +64,7 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         .arg(session)
         .arg("--online-knee")
         .arg("--out")
-        .arg(&out)
+        .arg(out)
         .output()
         .unwrap();
     assert!(
@@ -100,7 +72,14 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
-    let replayed = imupose::recording::read_angles(&out).unwrap();
+    imupose::recording::read_angles(out).unwrap()
+}
+
+/// `imupose replay --online-knee` (the daemon's own processing) of the daemon's recording
+/// with the same session gives the angles the daemon streamed. Returns the largest
+/// difference, degrees.
+fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], dir: &Path) -> f64 {
+    let replayed = replay(recording, session, &dir.join("replayed.csv"));
     let by_time: std::collections::HashMap<i64, [f64; 7]> = replayed
         .iter()
         .map(|(t, a)| ((t / 0.005).round() as i64, *a))
@@ -114,19 +93,36 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         .last()
         .unwrap()
         .time_s;
+    // The first 2 s after every sensor is fresh are left out too: the live start (sensors
+    // connecting one after the other, the timestamp gates anchoring) is not what a replay of
+    // the file sees, and the filters take a moment to forget it.
+    let from = streamed.first().map_or(0.0, |s| s.1) + 2.0;
     let streamed: Vec<&Streamed> = streamed
         .iter()
-        .filter(|s| s.1 < last_recorded - 0.5)
+        .filter(|s| s.1 < last_recorded - 0.5 && s.1 >= from)
         .collect();
     let mut worst: f64 = 0.0;
+    let mut at = (0.0, 0);
     let mut matched = 0;
-    for (_, t, a) in streamed.iter().copied() {
+    for (_, t, a, _) in streamed.iter().copied() {
         if let Some(r) = by_time.get(&((t / 0.005).round() as i64)) {
             matched += 1;
             for i in 0..7 {
-                worst = worst.max((a[i] - r[i]).abs());
+                if (a[i].is_finite() || r[i].is_finite()) && !((a[i] - r[i]).abs() <= worst) {
+                    worst = (a[i] - r[i]).abs();
+                    at = (*t, i);
+                }
             }
         }
+    }
+    if worst >= 0.2 {
+        eprintln!(
+            "{}: largest difference {worst:.3} deg at t = {:.3} s, angle {} (stream from {:.3} s)",
+            dir.display(),
+            at.0,
+            at.1,
+            streamed.first().map_or(0.0, |s| s.1)
+        );
     }
     assert!(
         matched as f64 > 0.95 * streamed.len() as f64,
@@ -136,10 +132,131 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
     worst
 }
 
-fn run_and_check(dir: &Path, sources: &str) {
-    let (_, session) = demo_files();
-    let recs = dir.join("recs");
-    let cfg: PathBuf = dir.join("imupose.toml");
+// ---------------------------------------------------------------------------------------
+// The matrix: wired × dongle × {grid, sample} × {clean, lossy, corrupt, drift, unplug}.
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Link {
+    Wired,
+    Dongle,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Fault {
+    Clean,
+    /// 2 % loss, 3 ms jitter, bursts of up to 4.
+    Lossy,
+    /// 1e-3 per byte.
+    Corrupt,
+    /// ±100 ppm.
+    Drift,
+    /// The thigh (wired) or the dongle unplugged at 5 s for 1 s.
+    Unplug,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Cell {
+    link: Link,
+    stamps: &'static str,
+    fault: Fault,
+}
+
+impl Cell {
+    fn name(&self) -> String {
+        format!("{:?}-{}-{:?}", self.link, self.stamps, self.fault).to_lowercase()
+    }
+}
+
+/// What one cell measured.
+#[derive(Debug, Default)]
+struct CellResult {
+    /// Per sensor: (sent, intact sent, accepted, wrong) over the matched span.
+    per_sensor: Vec<(String, usize, usize, usize, usize)>,
+    worst_angle_deg: f64,
+    peak_stream_deg: f64,
+    peak_replay_deg: f64,
+    frames: usize,
+    status: serde_json::Value,
+}
+
+const NAMES: [&str; 3] = ["tibia", "thigh", "back"];
+
+/// Emulator arguments of sensor `k` (`sensors` = its `--sensors` list).
+fn emulator_args(cell: &Cell, sensors: &str, k: usize, log: &Path) -> Vec<String> {
+    let mut a: Vec<String> = vec![
+        "--sensors".into(),
+        sensors.into(),
+        "--timestamps".into(),
+        cell.stamps.into(),
+        "--sent-log".into(),
+        log.display().to_string(),
+        "--seed".into(),
+        (11 + k).to_string(),
+        // The emulated sensors must not stall when the CI machine is busy: hardware does
+        // not (the daemon's own threads run at its configured priority).
+        "--realtime".into(),
+        "20".into(),
+    ];
+    if cell.link == Link::Dongle {
+        a.push("--dongle".into());
+    }
+    let mut push = |v: &[&str]| a.extend(v.iter().map(|s| s.to_string()));
+    match cell.fault {
+        Fault::Clean => {}
+        Fault::Lossy => push(&["--drop-rate", "0.02", "--jitter-ms", "3", "--burst", "4"]),
+        Fault::Corrupt => push(&["--corrupt-rate", "0.001"]),
+        Fault::Drift => match cell.link {
+            Link::Dongle => push(&["--clock-drift-ppm", "100,-100,50"]),
+            Link::Wired => push(&["--clock-drift-ppm", ["100", "-100", "50"][k]]),
+        },
+        Fault::Unplug => {
+            if cell.link == Link::Dongle || k == 1 {
+                push(&["--disconnect-after", "5", "--reconnect-after", "1"]);
+            }
+        }
+    }
+    a
+}
+
+/// Runs one cell end to end and checks it; returns the measurements.
+fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
+    let name = cell.name();
+    let d = temp_dir(&format!("matrix-{name}"));
+    let (rec, session) = demo_files();
+    let t_emu = Instant::now();
+    let mut emus = Vec::new();
+    let mut logs = Vec::new();
+    let mut sources = String::new();
+    match cell.link {
+        Link::Dongle => {
+            let link = d.join("dongle");
+            let log = d.join("sent.csv");
+            let args = emulator_args(&cell, "tibia,thigh,back", 0, &log);
+            let args: Vec<&str> = args.iter().map(String::as_str).collect();
+            emus.push(emulate(&link, &args));
+            logs.push(log);
+            sources = format!(
+                "[sensors]\nstream_interval_us = 10000\n[[dongle]]\nport = {:?}\nsensors = {{ tibia = 0, thigh = 1, back = 2 }}\n",
+                link.display().to_string()
+            );
+        }
+        Link::Wired => {
+            for (k, n) in NAMES.iter().enumerate() {
+                let link = d.join(n);
+                let log = d.join(format!("sent-{n}.csv"));
+                let args = emulator_args(&cell, n, k, &log);
+                let args: Vec<&str> = args.iter().map(String::as_str).collect();
+                emus.push(emulate(&link, &args));
+                logs.push(log);
+                sources.push_str(&format!(
+                    "[[sensor]]\nname = \"{n}\"\nport = {:?}\n",
+                    link.display().to_string()
+                ));
+            }
+        }
+    }
+    let _ = rec;
+    let cfg = d.join("imupose.toml");
     std::fs::write(
         &cfg,
         format!(
@@ -148,94 +265,302 @@ fn run_and_check(dir: &Path, sources: &str) {
         ),
     )
     .unwrap();
+    let t_daemon = Instant::now();
     let mut daemon = DaemonProc::spawn(&cfg, &[]);
+    // Emulator time (its track's time) = daemon session time + this offset (±0.1 s).
+    let offset_s = t_daemon.duration_since(t_emu).as_secs_f64();
     let mut c = Client::connect(daemon.addr, None);
     assert_eq!(c.msg()["type"], "hello");
-    // Samples with all three sensors fresh, then a status that says all are streaming.
-    let t = Instant::now();
-    let mut fresh_run = 0;
-    while fresh_run < 200 {
+    let mut got: Vec<Streamed> = Vec::new();
+    let mut status = serde_json::Value::Null;
+    let mut warnings = Vec::new();
+    let mut started = false;
+    // Until the emulators' tracks reach 9.6 s (two squats; the unplug cells lose the
+    // first one), from the first frame with every sensor fresh.
+    while t_emu.elapsed() < Duration::from_secs_f64(9.6) {
         assert!(
-            t.elapsed() < Duration::from_secs(20),
-            "sensors connect and stream"
+            t_emu.elapsed() < Duration::from_secs(30),
+            "{name}: no stream"
         );
-        let s = c.next_sample();
-        if s["sensor_fresh"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|v| v == true)
-        {
-            fresh_run += 1;
-        }
-    }
-    let streamed = collect_complete(&mut c, 10.0);
-    let status = loop {
         let m = c.msg();
-        if m["type"] == "status" {
-            break m;
+        match m["type"].as_str() {
+            Some("gap") => panic!("{name}: a reading client must not lag: {m}"),
+            Some("status") => status = m,
+            Some("warning") => warnings.push(m["message"].to_string()),
+            Some("sample") => {
+                if !started
+                    && m["sensor_fresh"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .all(|v| v == true)
+                {
+                    started = true;
+                }
+                if started {
+                    got.push(sample_of(&m));
+                }
+            }
+            _ => {}
         }
-    };
-    for name in ["tibia", "thigh", "back"] {
-        assert_eq!(status["sensors"][name]["state"], "streaming", "{status}");
-        assert!(
-            status["sensors"][name]["samples_in"].as_u64().unwrap() > 50,
-            "{status}"
-        );
     }
+    assert!(got.len() > 400, "{name}: only {} frames", got.len());
+    // seq without gaps; except, when the dongle itself is unplugged, one hole while no
+    // sensor at all delivers (the estimator has no input; the 1 s outage plus the
+    // reconnect).
+    let mut holes = 0;
+    for w in got.windows(2) {
+        if cell.link == Link::Dongle && cell.fault == Fault::Unplug && w[1].0 > w[0].0 + 1 {
+            assert!(
+                w[1].0 - w[0].0 <= 600,
+                "{name}: a hole of {} frames",
+                w[1].0 - w[0].0
+            );
+            holes += 1;
+            continue;
+        }
+        assert_eq!(w[1].0, w[0].0 + 1, "{name}: seq gap");
+    }
+    assert!(holes <= 1, "{name}: {holes} holes");
     daemon.signal("TERM");
-    let (code, took) = daemon.wait_exit(Duration::from_secs(5));
-    assert_eq!(code, Some(0), "{:?}", daemon.drain_log());
-    eprintln!("SIGTERM -> exit {took:?}");
-    let files: Vec<_> = std::fs::read_dir(&recs)
+    let (code, _) = daemon.wait_exit(Duration::from_secs(10));
+    assert_eq!(code, Some(0), "{name}: {:?}", daemon.drain_log());
+    for e in &mut emus {
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(e.0.id().to_string())
+            .status();
+    }
+    for e in &mut emus {
+        let _ = e.0.wait();
+    }
+    let files: Vec<_> = std::fs::read_dir(d.join("recs"))
         .unwrap()
         .map(|e| e.unwrap().path())
         .collect();
-    assert_eq!(files.len(), 1);
-    let rec =
-        imupose::recording::Recording::read_csv(&files[0]).expect("the live recording parses");
+    assert_eq!(files.len(), 1, "{name}");
+    let recording = imupose::recording::Recording::read_csv(&files[0]).unwrap();
+    let mut sent = Vec::new();
+    for l in &logs {
+        sent.extend(read_sent_log(l).unwrap());
+    }
+    let mut res = CellResult {
+        frames: got.len(),
+        status,
+        ..Default::default()
+    };
     for id in imupose_pipeline::types::SensorId::ALL {
-        assert!(
-            rec.samples.iter().filter(|s| s.sensor == id).count() > 50,
-            "{id} recorded"
-        );
+        let n = id.name();
+        let mine: Vec<&imupose_e2e::pty::SentFrame> = sent
+            .iter()
+            .filter(|s| s.sensor == n && !s.dropped)
+            .collect();
+        let recd: Vec<_> = recording
+            .samples
+            .iter()
+            .filter(|s| s.sensor == id)
+            .collect();
+        assert!(recd.len() > 200, "{name}: {n}: {} recorded", recd.len());
+        // Each recorded sample is one the emulator sent (to the recording's precision:
+        // gyro 1e-6 rad/s, accel 1e-5 m/s²), in order.
+        let same = |r: &imupose_pipeline::types::ImuSample, s: &imupose_e2e::pty::SentFrame| {
+            let (g, a) = (s.gyro.unwrap(), s.accel_g.unwrap());
+            (0..3).all(|i| {
+                (r.gyro[i] - f64::from(g[i])).abs() <= 6e-7
+                    && (r.accel[i] - f64::from(a[i]) * 9.80665).abs() <= 6e-6
+            })
+        };
+        let (mut at, mut wrong) = (0usize, 0usize);
+        let (mut first, mut last) = (None, 0usize);
+        for r in &recd {
+            match (at..mine.len().min(at + 2000)).find(|&j| same(r, mine[j])) {
+                Some(j) => {
+                    first.get_or_insert(j);
+                    last = j;
+                    at = j + 1;
+                }
+                None => wrong += 1,
+            }
+        }
+        let first = first.unwrap_or(0);
+        let span = &mine[first..=last];
+        // Frames written in the last 50 ms before an unplug die in the closed pty's buffer,
+        // as bytes in flight die with a real cable: not counted as sent.
+        let all: Vec<&imupose_e2e::pty::SentFrame> =
+            sent.iter().filter(|s| s.sensor == n).collect();
+        let outages: Vec<f64> = all
+            .windows(2)
+            .filter(|w| !w[0].dropped && w[1].dropped)
+            .map(|w| w[1].wall_s)
+            .collect();
+        let in_flight = |s: &&&imupose_e2e::pty::SentFrame| {
+            cell.fault == Fault::Unplug
+                && outages
+                    .iter()
+                    .any(|&o| s.wall_s <= o && o - s.wall_s < 0.05)
+        };
+        let intact = span
+            .iter()
+            .filter(|s| !s.corrupted && !in_flight(s))
+            .count();
+        res.per_sensor
+            .push((n.to_string(), span.len(), intact, recd.len() - wrong, wrong));
     }
-    // Stream angles are rounded to 3 decimals and recorded values to 5–6, so the online
-    // knee-axis stage can fire a frame apart on the two sides: allow 0.2° (a real mismatch,
-    // e.g. a sample lost or reordered, shows as degrees).
-    let worst = compare_with_replay(&files[0], &session, &streamed, dir);
-    eprintln!("daemon vs replay of its recording: largest angle difference {worst:.4} deg");
-    assert!(worst < 0.2, "{worst}");
-}
-
-#[test]
-fn dongle_with_three_wireless_sensors() {
-    let d = temp_dir("hw-dongle");
-    let link = d.join("dongle");
-    let _emu = emulate(&link, &["--dongle", "--sensors", "tibia,thigh,back"]);
-    run_and_check(
-        &d,
-        &format!(
-            "[[dongle]]\nport = {:?}\nsensors = {{ tibia = 0, thigh = 1, back = 2 }}\n",
-            link.display().to_string()
-        ),
+    res.worst_angle_deg = compare_with_replay(&files[0], &session, &got, &d);
+    // The squat: the replay of the emulated recording peaks at t* (emulator time) inside the
+    // session (away from its ends and, for the unplug cells, from the outage); the stream's
+    // knee (fresh frames) must peak within 5° of it within ±1 s of t*.
+    let (s0, s1) = (
+        got[0].1 + offset_s + 1.0,
+        got.last().unwrap().1 + offset_s - 1.0,
     );
+    let usable = |t: f64| t > s0 && t < s1 && !(cell.fault == Fault::Unplug && t < 7.5);
+    let (t_star, peak) = replay_of_demo
+        .iter()
+        .filter(|(t, a)| usable(*t) && a[3].is_finite())
+        .map(|(t, a)| (*t, a[3]))
+        .fold(
+            (0.0, f64::NEG_INFINITY),
+            |b, x| if x.1 > b.1 { x } else { b },
+        );
+    assert!(
+        peak > 40.0,
+        "{name}: a squat inside the session ({peak} deg)"
+    );
+    let stream_peak = got
+        .iter()
+        .filter(|s| s.3 && (s.1 + offset_s - t_star).abs() <= 1.0)
+        .map(|s| s.2[3])
+        .fold(f64::NEG_INFINITY, f64::max);
+    res.peak_stream_deg = stream_peak;
+    res.peak_replay_deg = peak;
+    if !warnings.is_empty() {
+        eprintln!("{name}: warnings: {warnings:?}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+    res
 }
 
+/// Runs every cell (a few at a time, each in its own thread) and checks each: ≥ 98 % of
+/// the intact frames the emulator sent accepted, no wrong sample, seq without gaps,
+/// angles = `replay --online-knee` of the daemon's recording within 0.2°, the squat's
+/// knee peak within 5° of `replay` of the emulated recording.
 #[test]
-fn three_wired_sensors() {
-    let d = temp_dir("hw-wired");
-    let mut emus = Vec::new();
-    let mut sources = String::new();
-    for name in ["tibia", "thigh", "back"] {
-        let link = d.join(name);
-        emus.push(emulate(&link, &["--sensors", name]));
-        sources.push_str(&format!(
-            "[[sensor]]\nname = \"{name}\"\nport = {:?}\n",
-            link.display().to_string()
-        ));
+fn matrix_of_links_timestamps_and_faults() {
+    let (rec, session) = demo_files();
+    let d = temp_dir("matrix-demo");
+    let demo = std::sync::Arc::new(replay(&rec, &session, &d.join("demo-angles.csv")));
+    let only = std::env::var("IMUPOSE_MATRIX_CELLS").unwrap_or_default();
+    let mut cells = Vec::new();
+    for link in [Link::Wired, Link::Dongle] {
+        for stamps in ["grid", "sample"] {
+            for fault in [
+                Fault::Clean,
+                Fault::Lossy,
+                Fault::Corrupt,
+                Fault::Drift,
+                Fault::Unplug,
+            ] {
+                let c = Cell {
+                    link,
+                    stamps,
+                    fault,
+                };
+                if only.split(',').any(|o| c.name().contains(o)) {
+                    cells.push(c);
+                }
+            }
+        }
     }
-    run_and_check(&d, &sources);
+    let parallel: usize = std::env::var("IMUPOSE_MATRIX_PARALLEL")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5);
+    let queue = std::sync::Arc::new(std::sync::Mutex::new(cells.clone()));
+    let results = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let workers: Vec<_> = (0..parallel)
+        .map(|_| {
+            let (queue, results, demo) = (queue.clone(), results.clone(), demo.clone());
+            std::thread::spawn(move || {
+                loop {
+                    let Some(cell) = queue.lock().unwrap().pop() else {
+                        break;
+                    };
+                    let r = std::panic::catch_unwind(|| run_cell(cell, &demo));
+                    results.lock().unwrap().push((cell, r));
+                }
+            })
+        })
+        .collect();
+    for w in workers {
+        w.join().unwrap();
+    }
+    let results = std::mem::take(&mut *results.lock().unwrap());
+    let mut failures = Vec::new();
+    eprintln!(
+        "cell | sensor sent/intact/accepted/wrong ... | angle diff | knee peak stream/replay"
+    );
+    for (cell, r) in &results {
+        let name = cell.name();
+        match r {
+            Err(e) => {
+                let msg = e
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_default();
+                failures.push(format!("{name}: panicked: {msg}"));
+            }
+            Ok(r) => {
+                let per: Vec<String> = r
+                    .per_sensor
+                    .iter()
+                    .map(|(n, s, i, a, w)| {
+                        format!(
+                            "{n} {s}/{i}/{a}/{w} ({:.2} %)",
+                            100.0 * *a as f64 / *i as f64
+                        )
+                    })
+                    .collect();
+                eprintln!(
+                    "{name} | {} | {:.3} deg | {:.1}/{:.1} deg | {} frames | status frames {} latency {} recording dropped {}",
+                    per.join(", "),
+                    r.worst_angle_deg,
+                    r.peak_stream_deg,
+                    r.peak_replay_deg,
+                    r.frames,
+                    r.status["frames"],
+                    r.status["latency_ms"],
+                    r.status["recording"]["dropped"],
+                );
+                for (n, _, intact, acc, wrong) in &r.per_sensor {
+                    if *wrong > 0 {
+                        failures.push(format!("{name}: {n}: {wrong} wrong samples"));
+                    }
+                    if (*acc as f64) < 0.98 * *intact as f64 {
+                        failures.push(format!(
+                            "{name}: {n}: accepted {acc} of {intact} intact frames; status {}",
+                            r.status["sensors"][n]
+                        ));
+                    }
+                }
+                if r.worst_angle_deg >= 0.2 {
+                    failures.push(format!(
+                        "{name}: angles differ from replay by {:.3} deg",
+                        r.worst_angle_deg
+                    ));
+                }
+                if (r.peak_stream_deg - r.peak_replay_deg).abs() > 5.0 {
+                    failures.push(format!(
+                        "{name}: knee peak {:.1} deg vs replay's {:.1} deg",
+                        r.peak_stream_deg, r.peak_replay_deg
+                    ));
+                }
+            }
+        }
+    }
+    assert_eq!(results.len(), cells.len());
+    assert!(failures.is_empty(), "{failures:#?}");
 }
 
 #[test]

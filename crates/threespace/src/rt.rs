@@ -59,6 +59,48 @@ pub fn raise_current_thread(priority: u8) -> Scheduling {
     }
 }
 
+/// Puts every thread of this process named `name` (its `comm`, at most 15 bytes, as set by
+/// `std::thread::Builder::name`) under `SCHED_FIFO` at `priority`, with the same fallback
+/// as [`raise_current_thread`]. For threads spawned by code that takes no priority itself
+/// (the stream's network thread). Returns what each one got.
+pub fn raise_threads_named(name: &str, priority: u8) -> Vec<Scheduling> {
+    let mut out = Vec::new();
+    if priority == 0 {
+        return out;
+    }
+    let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
+        return out;
+    };
+    let want = &name[..name.len().min(15)];
+    for e in dir.flatten() {
+        let Ok(tid) = e.file_name().to_string_lossy().parse::<libc::pid_t>() else {
+            continue;
+        };
+        let comm = std::fs::read_to_string(e.path().join("comm")).unwrap_or_default();
+        if comm.trim_end() != want {
+            continue;
+        }
+        let p = i32::from(priority.min(99));
+        let param = libc::sched_param { sched_priority: p };
+        // SAFETY: syscalls on a thread id of this process.
+        if unsafe { libc::sched_setscheduler(tid, libc::SCHED_FIFO, &param) } == 0 {
+            out.push(Scheduling::Fifo(p));
+            continue;
+        }
+        let fifo_err = std::io::Error::last_os_error().to_string();
+        // SAFETY: as above.
+        if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, FALLBACK_NICE) } == 0 {
+            out.push(Scheduling::Nice(FALLBACK_NICE, fifo_err));
+        } else {
+            let e = std::io::Error::last_os_error();
+            out.push(Scheduling::Normal(format!(
+                "SCHED_FIFO: {fifo_err}; nice: {e}"
+            )));
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -56,6 +56,11 @@ pub struct Args {
     /// the row's own time: irregular, at the recording's rate; see docs/sensor-timing.md).
     #[arg(long, default_value = "grid")]
     pub timestamps: String,
+    /// Serve at SCHED_FIFO priority N (1..=99; 0 = normal scheduling), so that a busy host
+    /// does not delay the emulated device's output (real sensors do not stall with the
+    /// host's load). Falls back to nice −10, then to normal scheduling, with a message.
+    #[arg(long, default_value_t = 0)]
+    pub realtime: u8,
     /// Make a sensor's clock jump while it streams: `SENSOR:AT_S[:TO_US]` (default TO_US 0:
     /// a restart of its timer). Repeatable.
     #[arg(long)]
@@ -178,6 +183,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         seed: args.seed,
         run_for_s: args.duration,
     };
+    if args.realtime > 0 {
+        let got = imupose_threespace::rt::raise_current_thread(args.realtime.min(99));
+        if !matches!(got, imupose_threespace::rt::Scheduling::Fifo(_)) {
+            eprintln!("imupose emulate: {got}");
+        }
+    }
     let stop = stop_on_signals().context("installing signal handlers")?;
     serve(emu, &args.link, &opts, stop, |link: &Path| {
         let mut out = std::io::stdout().lock();

@@ -131,6 +131,12 @@ impl Daemon {
         let notifier = Arc::new(Notifier::from_env());
         let opts = StreamOptions::from_config(config, &parts.leg);
         let (server, publisher) = StreamServer::start(opts, stats.clone())?;
+        // The network thread is on the latency path too (newest input -> fan-out).
+        for got in
+            imupose_threespace::rt::raise_threads_named("imupose-net", config.realtime.priority)
+        {
+            eprintln!("imupose: network thread: {got}");
+        }
         let warner = server.warner();
         eprintln!(
             "imupose: live stream on {} ({})",
