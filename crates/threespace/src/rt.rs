@@ -62,12 +62,24 @@ pub fn raise_current_thread(priority: u8) -> Scheduling {
 /// Puts every thread of this process named `name` (its `comm`, at most 15 bytes, as set by
 /// `std::thread::Builder::name`) under `SCHED_FIFO` at `priority`, with the same fallback
 /// as [`raise_current_thread`]. For threads spawned by code that takes no priority itself
-/// (the stream's network thread). Returns what each one got.
+/// (the stream's network thread). A freshly spawned thread names itself when it first
+/// runs, so this looks again for up to 0.5 s until it finds one. Returns what each got.
 pub fn raise_threads_named(name: &str, priority: u8) -> Vec<Scheduling> {
-    let mut out = Vec::new();
     if priority == 0 {
-        return out;
+        return Vec::new();
     }
+    let t0 = std::time::Instant::now();
+    loop {
+        let out = raise_named_once(name, priority);
+        if !out.is_empty() || t0.elapsed() > std::time::Duration::from_millis(500) {
+            return out;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+}
+
+fn raise_named_once(name: &str, priority: u8) -> Vec<Scheduling> {
+    let mut out = Vec::new();
     let Ok(dir) = std::fs::read_dir("/proc/self/task") else {
         return out;
     };
