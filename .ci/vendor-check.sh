@@ -50,14 +50,29 @@ stop_emulator() {
 }
 
 status=0
-start_emulator usb
-if out=$("$check" usb "$tmp/usb" 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: usb FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
-stop_emulator
-if [[ -e $tmp/usb ]]; then echo "vendor-check: the emulator left its link behind" >&2; status=1; fi
+# The emulator's timing modes (docs/sensor-timing.md), each checked wired and as a dongle.
+# The built-in track has 200 Hz rows, so `--timestamps sample` streams at the 200 Hz the
+# harness expects; loss, jitter, bursts, drift and a clock reset must not upset the
+# vendor library either.
+modes=(
+  ""
+  "--timestamps sample"
+  "--timestamps sample --burst 4 --jitter-ms 3 --drop-rate 0.02"
+  "--timestamps grid --clock-drift-ppm 100 --clock-reset tibia:0.4:1000"
+)
+for mode in "${modes[@]}"; do
+  # shellcheck disable=SC2086
+  start_emulator usb $mode
+  if out=$("$check" usb "$tmp/usb" 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: usb [$mode] FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
+  stop_emulator
+  if [[ -e $tmp/usb ]]; then echo "vendor-check: the emulator left its link behind" >&2; status=1; fi
 
-start_emulator dongle --dongle --sensors tibia,thigh,back
-if out=$("$check" dongle "$tmp/dongle" 0,1,2 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: dongle FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
-stop_emulator
+  # shellcheck disable=SC2086
+  start_emulator dongle --dongle --sensors tibia,thigh,back $mode
+  if out=$("$check" dongle "$tmp/dongle" 0,1,2 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: dongle [$mode] FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
+  stop_emulator
+  echo "vendor-check: mode [${mode:-default}] done" >&2
+done
 
-if [[ $status -eq 0 ]]; then echo "vendor-check: ok (usb, dongle 0,1,2)" >&2; fi
+if [[ $status -eq 0 ]]; then echo "vendor-check: ok (usb, dongle 0,1,2; ${#modes[@]} timing modes)" >&2; fi
 exit $status

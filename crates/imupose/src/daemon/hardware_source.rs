@@ -281,7 +281,7 @@ impl SampleSource for HardwareSource {
                 }
                 return false;
             }
-            for r in &mut self.rings {
+            'drain: for r in &mut self.rings {
                 while let Ok(s) = r.pop() {
                     out.push(ImuSample {
                         sensor: sensor_id(s.sensor),
@@ -290,11 +290,20 @@ impl SampleSource for HardwareSource {
                         accel: s.accel_m_s2,
                     });
                     if out.len() >= 1024 {
-                        return true;
+                        break 'drain;
                     }
                 }
             }
             if !out.is_empty() {
+                // In time order (then sensor order), as `replay` reads the recording: with
+                // one reader thread per port, a batch holds each port's samples in turn, and
+                // which sensor's sample comes first decides where the 200 Hz grid starts.
+                // In place, no allocation.
+                out.sort_unstable_by(|a, b| {
+                    a.time_s
+                        .total_cmp(&b.time_s)
+                        .then(a.sensor.index().cmp(&b.sensor.index()))
+                });
                 return true;
             }
             std::thread::sleep(POLL);
