@@ -108,8 +108,11 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         if let Some(r) = by_time.get(&((t / 0.005).round() as i64)) {
             matched += 1;
             for i in 0..7 {
-                if (a[i].is_finite() || r[i].is_finite()) && !((a[i] - r[i]).abs() <= worst) {
-                    worst = (a[i] - r[i]).abs();
+                let d = (a[i] - r[i]).abs();
+                // A value on one side only (null on the other) counts as infinitely far.
+                let d = if d.is_nan() { f64::INFINITY } else { d };
+                if (a[i].is_finite() || r[i].is_finite()) && d > worst {
+                    worst = d;
                     at = (*t, i);
                 }
             }

@@ -483,3 +483,97 @@ fn a_muted_sensor_goes_silent_then_resumes() {
         "{muted} thigh frames lost while muted"
     );
 }
+
+/// `--timestamps sample`: each frame is one recording row, stamped with the sensor clock at
+/// that row's own (irregular) time; asked for 200 Hz, it delivers the rows' ~90 Hz.
+/// `--clock-reset` makes the timestamps jump back while streaming goes on; `--burst`
+/// delivers them in bursts.
+#[test]
+fn sample_stamps_bursts_and_a_clock_reset() {
+    let dir = TempDir::new("emu-sample");
+    let csv = dir.join("rec.csv");
+    // Rows at irregular 9–13 ms steps (a sensor at ~90 Hz), tibia only.
+    let mut text = String::from("time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n");
+    let mut t = 0.0f64;
+    let mut times = Vec::new();
+    for k in 0..400 {
+        t += 0.009 + 0.004 * ((k * 7919 % 13) as f64 / 12.0);
+        times.push(t);
+        text += &format!("{t:.6},tibia,{:.6},0,0,0,0,9.80665\n", k as f64 * 0.001);
+    }
+    std::fs::write(&csv, text).unwrap();
+    let link = dir.join("imu");
+    let log = dir.join("sent.csv");
+    let emu = EmulatorProcess::spawn(
+        &link,
+        &[
+            "--recording",
+            csv.to_str().unwrap(),
+            "--timestamps",
+            "sample",
+            "--burst",
+            "3",
+            "--clock-reset",
+            "tibia:1.2:5000",
+            "--clock-drift-ppm",
+            "0",
+            "--sent-log",
+            log.to_str().unwrap(),
+        ],
+    )
+    .unwrap();
+    let mut c = PtyClient::open(&link).unwrap();
+    connect(&mut c, "USB");
+    let mut dec = robust();
+    start_streaming(&mut c, &mut dec);
+    let t0 = Instant::now();
+    let mut got: Vec<(Instant, u32, Vec<f32>)> = Vec::new();
+    while t0.elapsed() < Duration::from_millis(1800) {
+        let b = c.read_for(Duration::from_millis(2)).unwrap();
+        let at = Instant::now();
+        for (ts, v) in frames(&mut dec, &b) {
+            got.push((at, ts, v));
+        }
+    }
+    emu.terminate().unwrap();
+    let n = got.len() as f64 / 1.8;
+    assert!(
+        (70.0..=110.0).contains(&n),
+        "{n} frames/s: the rows' rate, not 200 Hz"
+    );
+    // Each frame is a row: gyro x = row index / 1000, exactly (as f32).
+    let rows: Vec<usize> = got
+        .iter()
+        .map(|(_, _, v)| (f64::from(v[0]) * 1000.0).round() as usize)
+        .collect();
+    for (g, r) in got.iter().zip(&rows) {
+        assert_eq!(g.2[0], (*r as f64 * 0.001) as f32);
+    }
+    // Timestamp steps equal the rows' own time steps (µs, ±1 for rounding), except at the
+    // clock reset, where they jump back once.
+    let mut backs = 0;
+    for w in got.windows(2).zip(rows.windows(2)) {
+        let ((a, b), (ra, rb)) = ((&w.0[0], &w.0[1]), (w.1[0], w.1[1]));
+        let d = b.1.wrapping_sub(a.1) as i32;
+        if d < 0 {
+            backs += 1;
+            continue;
+        }
+        let want = ((times[rb % times.len()] - times[ra % times.len()]) * 1e6).round() as i32;
+        assert!(
+            (d - want).abs() <= 1,
+            "step {d} µs, rows {ra}->{rb} want {want}"
+        );
+    }
+    assert_eq!(backs, 1, "one clock reset");
+    // Bursts: several frames in one read.
+    let max_same = got
+        .chunk_by(|a, b| a.0 == b.0)
+        .map(|c| c.len())
+        .max()
+        .unwrap();
+    assert!((2..=3).contains(&max_same), "bursts of up to 3: {max_same}");
+    let sent = read_sent_log(&log).unwrap();
+    assert!(sent.iter().all(|s| !s.corrupted));
+    assert!(sent.len() >= got.len());
+}

@@ -72,6 +72,8 @@ pub(super) struct SensorState {
     pub(super) mode: TimestampMode,
     /// Sample mode: the track row whose exact values the next payload carries.
     exact_row: Option<usize>,
+    /// The clock setting before the last `set_clock` (set at s, value µs).
+    prev_clock: Option<(f64, f64)>,
 }
 
 impl SensorState {
@@ -100,6 +102,7 @@ impl SensorState {
             settings: HashMap::new(),
             mode: TimestampMode::Grid,
             exact_row: None,
+            prev_clock: None,
         };
         s.reset(0.0, false);
         s
@@ -120,12 +123,19 @@ impl SensorState {
         if restart_clock {
             self.clock_set_at_s = now_s;
             self.clock_set_us = 0.0;
+            self.prev_clock = None;
         }
     }
 
-    /// The sensor's clock at host time `now_s`, µs (u32, wrapping).
+    /// The sensor's clock at host time `now_s`, µs (u32, wrapping). A time before the
+    /// clock was last set reads the clock as it ran then (a sample taken just before a
+    /// clock reset keeps its old stamp).
     pub(super) fn clock_us(&self, now_s: f64) -> u32 {
-        let us = self.clock_set_us + (now_s - self.clock_set_at_s) * 1e6 * self.rate;
+        let (at, set) = match self.prev_clock {
+            Some((at, set)) if now_s < self.clock_set_at_s => (at, set),
+            _ => (self.clock_set_at_s, self.clock_set_us),
+        };
+        let us = set + (now_s - at) * 1e6 * self.rate;
         (us.rem_euclid(4_294_967_296.0)) as u64 as u32
     }
 
@@ -245,6 +255,7 @@ impl SensorState {
     /// Sets the sensor's clock to `to_us` at host time `now_s` (0x5F, or a clock reset
     /// fault) while it may be streaming: the grid continues from the new clock value.
     pub(super) fn set_clock(&mut self, now_s: f64, to_us: u32) {
+        self.prev_clock = Some((self.clock_set_at_s, self.clock_set_us));
         self.clock_set_at_s = now_s;
         self.clock_set_us = f64::from(to_us);
         let interval = u64::from(self.interval());
