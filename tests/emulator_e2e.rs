@@ -499,7 +499,10 @@ fn sample_stamps_bursts_and_a_clock_reset() {
     for k in 0..400 {
         t += 0.009 + 0.004 * ((k * 7919 % 13) as f64 / 12.0);
         times.push(t);
-        text += &format!("{t:.6},tibia,{:.6},0,0,0,0,9.80665\n", k as f64 * 0.001);
+        text += &format!(
+            "{t:.6},tibia,{:.6},0,0,0,0,9.80665\n{t:.6},thigh,0,0,0,9.80665,0,0\n{t:.6},back,0,0,0,9.80665,0,0\n",
+            k as f64 * 0.001
+        );
     }
     std::fs::write(&csv, text).unwrap();
     let link = dir.join("imu");
@@ -549,23 +552,19 @@ fn sample_stamps_bursts_and_a_clock_reset() {
     for (g, r) in got.iter().zip(&rows) {
         assert_eq!(g.2[0], (*r as f64 * 0.001) as f32);
     }
-    // Timestamp steps equal the rows' own time steps (µs, ±1 for rounding), except at the
-    // clock reset, where they jump back once.
-    let mut backs = 0;
+    // Timestamp steps equal the rows' own time steps (µs, ±1 for rounding), except once, at
+    // the clock reset, where the clock jumps to 5000 µs.
+    let mut jumps = 0;
     for w in got.windows(2).zip(rows.windows(2)) {
         let ((a, b), (ra, rb)) = ((&w.0[0], &w.0[1]), (w.1[0], w.1[1]));
-        let d = b.1.wrapping_sub(a.1) as i32;
-        if d < 0 {
-            backs += 1;
-            continue;
+        let d = i64::from(b.1.wrapping_sub(a.1));
+        let want = ((times[rb] - times[ra]) * 1e6).round() as i64;
+        if (d - want).abs() > 1 {
+            jumps += 1;
+            assert!(b.1 < 20_000, "after the reset the clock reads ~5000 µs: {}", b.1);
         }
-        let want = ((times[rb % times.len()] - times[ra % times.len()]) * 1e6).round() as i32;
-        assert!(
-            (d - want).abs() <= 1,
-            "step {d} µs, rows {ra}->{rb} want {want}"
-        );
     }
-    assert_eq!(backs, 1, "one clock reset");
+    assert_eq!(jumps, 1, "one clock reset");
     // Bursts: several frames in one read.
     let max_same = got
         .chunk_by(|a, b| a.0 == b.0)

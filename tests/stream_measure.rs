@@ -4,7 +4,7 @@
 //! 1024 frames) with three emulated wired sensors, at normal and at raised priority, with
 //! the machine quiet and with two CPU-bound processes beside the daemon.
 //!
-//! `cargo test --release -p imupose-e2e --test stream_measure -- --nocapture --test-threads 1`
+//! `cargo test --release -p imupose-e2e --test stream_measure -- --nocapture --include-ignored --test-threads 1`
 //! (`IMUPOSE_MEASURE_S` sets the measuring window, default 10 s).
 
 use std::sync::Arc;
@@ -196,8 +196,10 @@ fn load_average() -> String {
 }
 
 /// Prints p99 of newest input -> fan-out: normal vs raised priority, quiet vs two
-/// CPU-bound processes (issue 8 saw 4.8 ms loaded on 2 cores).
+/// CPU-bound processes (issue 8 saw 4.8 ms loaded on 2 cores). A measurement of about a
+/// minute, not a check: run it with `--ignored`.
 #[test]
+#[ignore = "measurement (about 1 min): cargo test --release -p imupose-e2e --test stream_measure -- --ignored --nocapture"]
 fn latency_p99_quiet_and_under_load() {
     let secs: f64 = std::env::var("IMUPOSE_MEASURE_S")
         .ok()
