@@ -561,7 +561,11 @@ fn sample_stamps_bursts_and_a_clock_reset() {
         let want = ((times[rb] - times[ra]) * 1e6).round() as i64;
         if (d - want).abs() > 1 {
             jumps += 1;
-            assert!(b.1 < 20_000, "after the reset the clock reads ~5000 µs: {}", b.1);
+            assert!(
+                b.1 < 20_000,
+                "after the reset the clock reads ~5000 µs: {}",
+                b.1
+            );
         }
     }
     assert_eq!(jumps, 1, "one clock reset");

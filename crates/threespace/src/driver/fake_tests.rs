@@ -160,6 +160,9 @@ fn spawn_fake(
     let c2 = corrupted.clone();
     let (mut master, mut slave) = make_pty(&link);
     let h = std::thread::spawn(move || {
+        // The fake device must not stall when the test machine is busy (hardware does
+        // not); the driver's reader threads run at raised priority too (`config`).
+        let _ = crate::rt::raise_current_thread(20);
         // A fresh seed per run (printed, to reproduce a failure).
         let seed = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -241,6 +244,7 @@ fn config(link: &Path, serial: Option<u32>) -> DriverConfig {
             port: link.to_path_buf(),
             serial,
         }],
+        realtime_priority: 10,
         ..Default::default()
     }
 }
@@ -367,7 +371,17 @@ fn corrupted_bytes_never_become_wrong_samples() {
     let corrupted = corrupted.lock().unwrap().clone();
     assert!(corrupted.len() > 5, "the test must corrupt something");
     assert!(samples.len() > 300, "{} samples", samples.len());
-    let first = samples[0].sensor_time_us;
+    // The grid's phase: the most common timestamp modulo 5000 (the first sample may itself
+    // carry a slightly corrupted timestamp).
+    let mut phases = std::collections::HashMap::new();
+    for s in &samples {
+        *phases.entry(s.sensor_time_us % 5000).or_insert(0usize) += 1;
+    }
+    let phase = phases
+        .iter()
+        .max_by_key(|(_, n)| **n)
+        .map(|(p, _)| *p)
+        .unwrap();
     let mut collisions = 0;
     let mut ts_errors = 0;
     for s in &samples {
@@ -375,9 +389,9 @@ fn corrupted_bytes_never_become_wrong_samples() {
         // timestamp corrupted by less than the link's jitter can be accepted (the gate
         // cannot tell it from jitter); it must stay within half a step, i.e. the values
         // must be those of the nearest grid point.
-        let k = ((s.sensor_time_us - first) as f64 / 5000.0).round() as u64;
-        let true_us = first + k * 5000;
-        let err = s.sensor_time_us as i64 - true_us as i64;
+        let r = ((s.sensor_time_us + 5000 - phase) % 5000) as i64;
+        let err = if r > 2500 { r - 5000 } else { r };
+        let true_us = (s.sensor_time_us as i64 - err) as u64;
         assert!(err.abs() < 2500, "timestamp off by {err} µs: {s:?}");
         let ts = true_us as u32;
         if err != 0 {
@@ -501,6 +515,7 @@ fn missing_port_backs_off_and_stop_joins_quickly() {
 /// (no frames, no replies) between `mute.0` and `mute.1` after the start and comes back
 /// not streaming (as after a brown-out), so only the driver's re-arm brings it back.
 fn serve_dongle(master: &mut TTYPort, mute: (Duration, Duration), stop: &AtomicBool) {
+    let _ = crate::rt::raise_current_thread(20);
     master.set_timeout(Duration::from_millis(1)).unwrap();
     let mut parser = CommandParser::new(DeviceClass::Dongle, DeviceClass::Wl);
     let mut wired_h = HeaderFields::NONE;

@@ -98,7 +98,7 @@
 //! while opening or configuring fails (each failure is a [`DriverEvent::ConnectFailed`];
 //! a session that configured but never delivered a frame counts as a failure too), and
 //! reconfigured and streaming again. Stale data never leak across sessions: each session
-//! starts a fresh decoder, timestamp grid, unwrapping and clock estimate. On a dongle, one silent sensor (the others still streaming) is reported
+//! starts a fresh decoder, timestamp gate (anchor, unwrapping, clock estimate). On a dongle, one silent sensor (the others still streaming) is reported
 //! as [`DriverEvent::SensorSilent`] and re-armed (slots, timing, start) with backoff.
 //! Corrupt bytes, short reads and lost frames are counted ([`CounterSnapshot`]) and never
 //! decoded into samples: the codec's decoder resynchronises byte-wise and checks the payload
