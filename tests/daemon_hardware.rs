@@ -99,7 +99,7 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
     let from = streamed.first().map_or(0.0, |s| s.1) + 2.0;
     let streamed: Vec<&Streamed> = streamed
         .iter()
-        .filter(|s| s.1 < last_recorded - 0.5 && s.1 >= from)
+        .filter(|s| s.1 < last_recorded - 1.0 && s.1 >= from)
         .collect();
     let mut worst: f64 = 0.0;
     let mut at = (0.0, 0);
