@@ -50,14 +50,26 @@ stop_emulator() {
 }
 
 status=0
-# The emulator's timing modes (docs/sensor-timing.md), each checked wired and as a dongle.
-# The built-in track has 200 Hz rows, so `--timestamps sample` streams at the 200 Hz the
-# harness expects; loss, jitter, bursts, drift and a clock reset must not upset the
-# vendor library either.
+# A recording with irregular rows at ~200 Hz (4.5-5.5 ms steps), so that `--timestamps
+# sample` (one frame per row, stamped with the row's own time) streams near the 200 Hz the
+# harness counts on (it wants >= 70 % of 200 frames/s).
+python3 - "$tmp/rec200.csv" <<'PY'
+import math, random, sys
+random.seed(8)
+with open(sys.argv[1], "w") as f:
+    f.write("time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n")
+    t = 0.0
+    while t < 12.0:
+        t += 0.0045 + 0.001 * random.random()
+        for s in ("tibia", "thigh", "back"):
+            f.write("%.6f,%s,%.6f,0.01,0,%.5f,0,%.5f\n" % (t, s, 0.3 * math.sin(t), 9.80665 * math.cos(0.1 * t), 9.80665 * math.sin(0.1 * t)))
+PY
+# The emulator's timing modes (docs/sensor-timing.md), each checked wired and as a dongle:
+# loss, jitter, bursts, drift and a clock reset must not upset the vendor library either.
 modes=(
   ""
-  "--timestamps sample"
-  "--timestamps sample --burst 4 --jitter-ms 3 --drop-rate 0.02"
+  "--timestamps sample --recording $tmp/rec200.csv"
+  "--timestamps sample --recording $tmp/rec200.csv --burst 4 --jitter-ms 3 --drop-rate 0.02"
   "--timestamps grid --clock-drift-ppm 100 --clock-reset tibia:0.4:1000"
 )
 for mode in "${modes[@]}"; do
