@@ -478,7 +478,7 @@ fn matrix_of_links_timestamps_and_faults() {
     let parallel: usize = std::env::var("IMUPOSE_MATRIX_PARALLEL")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(5);
+        .unwrap_or(3);
     let queue = std::sync::Arc::new(std::sync::Mutex::new(cells.clone()));
     let results = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
     let workers: Vec<_> = (0..parallel)
