@@ -69,6 +69,18 @@ fn check_all(
             {
                 continue;
             }
+            // A corrupted timestamp the link's own timing noise can hide (docs/sensor-timing.md
+            // §3): the values are those of a corrupted frame sent within 8 ms of it.
+            let near = sent.iter().find(|f| {
+                f.sensor == role.as_str()
+                    && f.corrupted
+                    && sent_values(f) == Some(got)
+                    && i64::from(f.timestamp_us.wrapping_sub(s.sensor_time_us as u32) as i32).abs()
+                        < 8192
+            });
+            if near.is_some() {
+                continue;
+            }
             // The only wrong sample the driver cannot refuse: a corrupted frame whose bytes
             // changed without changing the protocol's checksum (sum mod 256).
             assert!(

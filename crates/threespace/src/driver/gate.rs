@@ -103,6 +103,9 @@ pub struct GateConfig {
     /// Margin of the arrival agreement, µs (default 1000): how far ahead of the estimate a
     /// frame may be, and what is added to the jitter bound.
     pub margin_us: f64,
+    /// The streaming interval asked of the sensor, µs (0 = unknown): only the first guess of
+    /// the typical step, until three steps were measured.
+    pub nominal_step_us: f64,
     /// The clock estimator's tuning.
     pub clock: ClockConfig,
 }
@@ -111,6 +114,7 @@ impl Default for GateConfig {
     fn default() -> Self {
         GateConfig {
             margin_us: 1000.0,
+            nominal_step_us: 0.0,
             clock: ClockConfig::default(),
         }
     }
@@ -240,7 +244,7 @@ impl<T: Copy> TimestampGate<T> {
             steps: [0.0; STEP_N],
             steps_len: 0,
             steps_next: 0,
-            typical_step_us: 0.0,
+            typical_step_us: cfg.nominal_step_us.max(0.0),
             settle_until_s: f64::NEG_INFINITY,
             anchored_once: false,
             counts: GateCounts::default(),
@@ -281,7 +285,7 @@ impl<T: Copy> TimestampGate<T> {
         self.last = None;
         self.steps_len = 0;
         self.steps_next = 0;
-        self.typical_step_us = 0.0;
+        self.typical_step_us = self.cfg.nominal_step_us.max(0.0);
         self.anchored_once = false;
         self.settle_until_s = f64::NEG_INFINITY;
     }
@@ -474,7 +478,7 @@ impl<T: Copy> TimestampGate<T> {
             self.clock.reset();
             self.steps_len = 0;
             self.steps_next = 0;
-            self.typical_step_us = 0.0;
+            self.typical_step_us = self.cfg.nominal_step_us.max(0.0);
         }
         self.anchored_once = true;
         self.settle_until_s = arrival_s + SETTLE_S;
@@ -514,6 +518,10 @@ impl<T: Copy> TimestampGate<T> {
         self.steps[self.steps_next] = step_us;
         self.steps_next = (self.steps_next + 1) % STEP_N;
         self.steps_len = (self.steps_len + 1).min(STEP_N);
+        if self.steps_len < 3 && self.cfg.nominal_step_us > 0.0 {
+            self.typical_step_us = self.cfg.nominal_step_us;
+            return;
+        }
         let mut tmp = [0.0f64; STEP_N];
         let s = &mut tmp[..self.steps_len];
         s.copy_from_slice(&self.steps[..self.steps_len]);

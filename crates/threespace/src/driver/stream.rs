@@ -143,7 +143,8 @@ const NONE: u8 = u8::MAX;
 
 impl StreamProcessor {
     /// A processor for frames with response header `header` (0x4F wired, 0x5F dongle),
-    /// asked to stream at `interval_us` µs (only informative: no grid is assumed), host
+    /// asked to stream at `interval_us` µs (the first guess of the typical step until it is
+    /// measured; no grid is assumed), host
     /// times in seconds since `epoch`. `margin_us` is the timestamp gate's arrival margin
     /// in µs ([`GateConfig::margin_us`]).
     pub fn new(
@@ -155,7 +156,6 @@ impl StreamProcessor {
         epoch: Instant,
         port: Arc<PortCounters>,
     ) -> Self {
-        let _ = interval_us;
         let mut by_lid = [NONE; MAX_LOGICAL_IDS as usize];
         let gate_cfg = GateConfig {
             margin_us: if margin_us.is_finite() && margin_us > 0.0 {
@@ -163,6 +163,7 @@ impl StreamProcessor {
             } else {
                 GateConfig::default().margin_us
             },
+            nominal_step_us: f64::from(interval_us),
             clock,
         };
         let sensors: Vec<SensorStream> = sensors
@@ -681,14 +682,13 @@ mod tests {
             }
         }
         let sink = feed_all(&mut p, HeaderFields::ROBUST_WIRED, epoch, &fs);
-        eprintln!("{:?}", p.sensors[0].gate.counts());
         assert_eq!(sink.samples.len(), 1000);
         assert_eq!(c.timestamp_rejects.load(Ordering::Relaxed), 0);
         assert_eq!(c.clock_resets.load(Ordering::Relaxed), 0);
-        assert!(
-            c.gaps.load(Ordering::Relaxed) <= 10,
-            "few false gaps at the rate changes"
-        );
+        // False gaps: the first two steps (10 ms) against the asked 5 ms, and up to 9 steps
+        // after the change to an 8× slower rate, until the median step follows.
+        let gaps = c.gaps.load(Ordering::Relaxed);
+        assert!(gaps <= 12, "few false gaps at the rate changes: {gaps}");
     }
 
     /// Dongle delivery: 2 % loss, 3 ms jitter, bursts of up to 6: every frame that arrives is
