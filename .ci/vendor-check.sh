@@ -50,14 +50,41 @@ stop_emulator() {
 }
 
 status=0
-start_emulator usb
-if out=$("$check" usb "$tmp/usb" 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: usb FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
-stop_emulator
-if [[ -e $tmp/usb ]]; then echo "vendor-check: the emulator left its link behind" >&2; status=1; fi
+# A recording with irregular rows at ~200 Hz (4.5-5.5 ms steps), so that `--timestamps
+# sample` (one frame per row, stamped with the row's own time) streams near the 200 Hz the
+# harness counts on (it wants >= 70 % of 200 frames/s).
+python3 - "$tmp/rec200.csv" <<'PY'
+import math, random, sys
+random.seed(8)
+with open(sys.argv[1], "w") as f:
+    f.write("time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n")
+    t = 0.0
+    while t < 12.0:
+        t += 0.0045 + 0.001 * random.random()
+        for s in ("tibia", "thigh", "back"):
+            f.write("%.6f,%s,%.6f,0.01,0,%.5f,0,%.5f\n" % (t, s, 0.3 * math.sin(t), 9.80665 * math.cos(0.1 * t), 9.80665 * math.sin(0.1 * t)))
+PY
+# The emulator's timing modes (docs/sensor-timing.md), each checked wired and as a dongle:
+# loss, jitter, bursts, drift and a clock reset must not upset the vendor library either.
+modes=(
+  ""
+  "--timestamps sample --recording $tmp/rec200.csv"
+  "--timestamps sample --recording $tmp/rec200.csv --burst 4 --jitter-ms 3 --drop-rate 0.02"
+  "--timestamps grid --clock-drift-ppm 100 --clock-reset tibia:0.4:1000"
+)
+for mode in "${modes[@]}"; do
+  # shellcheck disable=SC2086
+  start_emulator usb $mode
+  if out=$("$check" usb "$tmp/usb" 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: usb [$mode] FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
+  stop_emulator
+  if [[ -e $tmp/usb ]]; then echo "vendor-check: the emulator left its link behind" >&2; status=1; fi
 
-start_emulator dongle --dongle --sensors tibia,thigh,back
-if out=$("$check" dongle "$tmp/dongle" 0,1,2 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: dongle FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
-stop_emulator
+  # shellcheck disable=SC2086
+  start_emulator dongle --dongle --sensors tibia,thigh,back $mode
+  if out=$("$check" dongle "$tmp/dongle" 0,1,2 2>"$tmp/check.err"); then echo "$out"; else status=1; echo "$out"; echo "vendor-check: dongle [$mode] FAILED: $(tail -5 "$tmp/check.err")" >&2; fi
+  stop_emulator
+  echo "vendor-check: mode [${mode:-default}] done" >&2
+done
 
-if [[ $status -eq 0 ]]; then echo "vendor-check: ok (usb, dongle 0,1,2)" >&2; fi
+if [[ $status -eq 0 ]]; then echo "vendor-check: ok (usb, dongle 0,1,2; ${#modes[@]} timing modes)" >&2; fi
 exit $status

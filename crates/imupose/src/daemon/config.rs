@@ -26,6 +26,10 @@
 //! stream_interval_us = 5000       # period asked of each sensor, µs (default 5000 wired, 10000 dongle)
 //! stale_after_s = 0.25            # a sensor silent this long is reported stale, seconds
 //!
+//! [realtime]
+//! priority = 10                   # SCHED_FIFO priority of the reader and estimator threads
+//!                                 # (1..=99; 0 = normal scheduling); nice -10 if refused
+//!
 //! [[sensor]]                      # wired sensors, one per port ...
 //! name = "tibia"                  # tibia | thigh | back
 //! port = "/dev/serial/by-id/usb-YEI_TECHNOLOGY_USB_Unit_0001A2B3-if00"
@@ -110,6 +114,22 @@ pub const CONFIG_KEYS: &[KeySpec] = &[
     KeySpec {
         key: "serve.send_buffer_bytes",
         expect: "a whole number of bytes, 1024 to 1073741824",
+    },
+    KeySpec {
+        key: "serve.http",
+        expect: "an address IP:PORT in double quotes for the dashboard and HTTP API (e.g. \"127.0.0.1:7601\"); a non-loopback address needs serve.token_file",
+    },
+    KeySpec {
+        key: "serve.token_file",
+        expect: "the path, in double quotes, of a file holding the access token (at least 16 characters)",
+    },
+    KeySpec {
+        key: "realtime",
+        expect: "a [realtime] table",
+    },
+    KeySpec {
+        key: "realtime.priority",
+        expect: "a whole number 0 to 99: the SCHED_FIFO priority of the reader, estimator and network threads (0 = normal scheduling)",
     },
     KeySpec {
         key: "record",
@@ -215,6 +235,8 @@ pub struct Config {
     pub record: RecordConfig,
     /// Sensor-wide settings.
     pub sensors: SensorsConfig,
+    /// Thread scheduling of the latency-critical threads.
+    pub realtime: RealtimeConfig,
     /// Where samples come from.
     pub source: Source,
     /// What is not wrong but will not work yet: serial ports that do not exist (a sensor
@@ -267,6 +289,14 @@ pub struct SensorsConfig {
     pub stream_interval_us: u32,
     /// A sensor with no sample for this long is reported stale, seconds.
     pub stale_after_s: f64,
+}
+
+/// `[realtime]`: scheduling of the driver's reader threads and the estimator thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RealtimeConfig {
+    /// `SCHED_FIFO` priority, 1..=99; 0 = normal scheduling (default 10). When the
+    /// policy is refused the threads fall back to nice −10, logged.
+    pub priority: u8,
 }
 
 /// One wired sensor: `[[sensor]]`.
@@ -330,6 +360,7 @@ struct RawConfig {
     serve: Option<RawServe>,
     record: Option<RawRecord>,
     sensors: Option<RawSensors>,
+    realtime: Option<RawRealtime>,
     #[serde(default)]
     sensor: Vec<Spanned<RawSensor>>,
     #[serde(default)]
@@ -365,6 +396,12 @@ struct RawRecord {
 struct RawSensors {
     stream_interval_us: Option<Spanned<i64>>,
     stale_after_s: Option<Spanned<f64>>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawRealtime {
+    priority: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize)]
@@ -890,6 +927,10 @@ impl Config {
             }
         }
 
+        let rt = raw.realtime.unwrap_or_default();
+        let realtime = RealtimeConfig {
+            priority: cx.int_range(&rt.priority, "realtime.priority", 10, 0, 99)? as u8,
+        };
         Ok(Config {
             warnings,
             path: path.to_path_buf(),
@@ -899,6 +940,7 @@ impl Config {
             serve,
             record,
             sensors,
+            realtime,
             source,
         })
     }

@@ -142,6 +142,12 @@ impl Daemon {
         };
         let (server, publisher) = StreamServer::start_with(opts, stats.clone(), sessions.clone())
             .with_context(|| format!("{}: key `serve.tcp`", config.path.display()))?;
+        // The network thread is on the latency path too (newest input -> fan-out).
+        for got in
+            imupose_threespace::rt::raise_threads_named("imupose-net", config.realtime.priority)
+        {
+            tracing::info!("network thread: {got}");
+        }
         let warner = server.warner();
         tracing::info!(
             "live stream on {} ({})",
@@ -151,7 +157,7 @@ impl Daemon {
         if let Some(s) = &sessions {
             s.set_warner(warner.clone());
             if let Some(a) = server.http_addr() {
-                eprintln!("imupose: dashboard on http://{a}/");
+                tracing::info!("dashboard on http://{a}/");
             }
         }
 
@@ -217,9 +223,14 @@ impl Daemon {
             let stats = stats.clone();
             let est = parts.estimator;
             let live = live.clone();
+            let priority = config.realtime.priority;
             std::thread::Builder::new()
                 .name("imupose-est".into())
                 .spawn(move || {
+                    if priority > 0 {
+                        let got = imupose_threespace::rt::raise_current_thread(priority);
+                        tracing::info!("estimator thread: {got}");
+                    }
                     estimator_loop(est, src, publisher, sample_tx, &stats, &stop, live, control)
                 })?
         };

@@ -305,7 +305,7 @@ impl Sessions {
     }
 
     fn warn(&self, m: &str) {
-        eprintln!("imupose: warning: {m}");
+        tracing::warn!("{m}");
         if let Some(w) = self.warner.get() {
             w.warn(m);
         }
@@ -369,7 +369,7 @@ impl Sessions {
             );
             let w = self.warner.get().cloned();
             let warn = Box::new(move |m: &str| {
-                eprintln!("imupose: warning: {m}");
+                tracing::warn!("{m}");
                 if let Some(w) = &w {
                     w.warn(m);
                 }
@@ -425,7 +425,7 @@ impl Sessions {
                 "session {id}: the estimator has not switched yet (no samples?)"
             ));
         }
-        eprintln!("imupose: session {id} started");
+        tracing::info!("session {id} started");
         let _ = tokio::task::spawn_blocking(move || end(old)).await;
         Ok(self.current_json())
     }
@@ -583,7 +583,7 @@ impl Sessions {
                 }
                 let w = self.warner.get().cloned();
                 let warn = Box::new(move |m: &str| {
-                    eprintln!("imupose: warning: {m}");
+                    tracing::warn!("{m}");
                     if let Some(w) = &w {
                         w.warn(m);
                     }

@@ -143,7 +143,7 @@ pub(crate) async fn serve(
                     });
                 }
                 Err(e) => {
-                    eprintln!("imupose: http accept: {e}");
+                    tracing::info!("http accept: {e}");
                     tokio::time::sleep(Duration::from_millis(100)).await;
                 }
             }
@@ -685,7 +685,7 @@ async fn stream(
     )
     .await
     {
-        eprintln!("imupose: http client {peer}: {e}");
+        tracing::info!("http client {peer}: {e}");
     }
     drop(slot);
 }
