@@ -298,12 +298,22 @@ impl SampleSource for HardwareSource {
                 // In time order (then sensor order), as `replay` reads the recording: with
                 // one reader thread per port, a batch holds each port's samples in turn, and
                 // which sensor's sample comes first decides where the 200 Hz grid starts.
-                // In place, no allocation.
-                out.sort_unstable_by(|a, b| {
-                    a.time_s
-                        .total_cmp(&b.time_s)
-                        .then(a.sensor.index().cmp(&b.sensor.index()))
-                });
+                // Stable (a sensor's samples with equal times, held by a clock estimate
+                // that moved back, keep their order), in place, no allocation: an
+                // insertion sort, cheap on a few sorted runs.
+                for i in 1..out.len() {
+                    let mut j = i;
+                    while j > 0 && {
+                        let (a, b) = (&out[j - 1], &out[j]);
+                        a.time_s
+                            .total_cmp(&b.time_s)
+                            .then(a.sensor.index().cmp(&b.sensor.index()))
+                            .is_gt()
+                    } {
+                        out.swap(j - 1, j);
+                        j -= 1;
+                    }
+                }
                 return true;
             }
             std::thread::sleep(POLL);
