@@ -85,11 +85,23 @@ fn the_model_crate_does_no_io() {
     );
     let deps = dependencies(&root.join("Cargo.toml"));
     for d in &deps {
+        // imupose-types: the shared sample type, a crate with no dependencies (checked below)
         assert!(
-            ["nalgebra", "rand", "rand_distr"].contains(&d.as_str()),
-            "model depends on {d}: only math belongs there"
+            ["nalgebra", "imupose-types"].contains(&d.as_str()),
+            "model depends on {d}: only math belongs there (the simulator and rand live in crates/sim)"
         );
     }
+    let types = dependencies(&repo_root().join("crates/types/Cargo.toml"));
+    assert!(
+        types.is_empty(),
+        "crates/types must stay dependency-free: {types:?}"
+    );
+    let bad = offending(&repo_root().join("crates/types/src"), &IO);
+    assert!(
+        bad.is_empty(),
+        "I/O in the types crate:\n{}",
+        bad.join("\n")
+    );
 }
 
 #[test]

@@ -112,8 +112,13 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         if let Some(r) = by_time.get(&((t / 0.005).round() as i64)) {
             matched += 1;
             for i in 0..7 {
+                // A joint the stream sends as `null` (stale for 1 s, docs/stream.md) is held
+                // in replay's CSV by design: nothing to compare.
+                if a[i].is_nan() {
+                    continue;
+                }
                 let d = (a[i] - r[i]).abs();
-                // A value on one side only (null on the other) counts as infinitely far.
+                // A value on the stream only (NaN in the replay) counts as infinitely far.
                 let d = if d.is_nan() { f64::INFINITY } else { d };
                 if (a[i].is_finite() || r[i].is_finite()) && d > worst {
                     worst = d;

@@ -177,20 +177,29 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         }
         assert_eq!(r.s[sub[1]][3], 0.0);
         assert_eq!(r.s[sub[2]][3], 0.0);
-        // With tilt alignment the thigh's heading is turnable, and the knee pre-pass that
-        // replay runs (and so sensitivity) turns it back to the identified knee axis: the
-        // knee is less sensitive to a thigh-yaw error than without the knee stage.
-        let no_knee = imupose_pipeline::RecipeOptions {
-            knee_axis: false,
+        // With tilt alignment the thigh's heading is turnable. Replay's default recipe (and
+        // so sensitivity's) has no knee stage: a thigh-yaw error reaches the knee. The
+        // opt-in knee pre-pass (`replay --knee-axis`) turns the heading back to the
+        // identified knee axis: the knee is then less sensitive to it.
+        let r0 = session_sensitivity_with(
+            &data,
+            &imupose_pipeline::RecipeOptions::default(),
+            &sub,
+            true,
+        )
+        .unwrap();
+        assert_eq!(r0.s, r.s, "sensitivity runs replay's default recipe");
+        assert!(r0.s[sub[0]][3] > 1.0, "{}", r0.s[sub[0]][3]);
+        let knee = imupose_pipeline::RecipeOptions {
+            knee_axis: true,
             ..Default::default()
         };
-        let r0 = session_sensitivity_with(&data, &no_knee, &sub, true).unwrap();
-        assert!(r0.s[sub[0]][3] > 1.0, "{}", r0.s[sub[0]][3]);
+        let r1 = session_sensitivity_with(&data, &knee, &sub, true).unwrap();
         eprintln!(
             "{name}: knee sensitivity to thigh_yaw {:.2} % with the knee pre-pass, {:.2} % without",
-            r.s[sub[0]][3], r0.s[sub[0]][3]
+            r1.s[sub[0]][3], r0.s[sub[0]][3]
         );
-        assert!(r.s[sub[0]][3] < r0.s[sub[0]][3]);
+        assert!(r1.s[sub[0]][3] < r0.s[sub[0]][3]);
 
         // Outputs.
         let (mean, delta) = mean_over_sessions(&[r]);
@@ -217,8 +226,14 @@ fn streaming_errors_match_rms_errors_and_stop_early() {
     let d = session_dir("stream", 7, Side::Left);
     let data = load_dir(&d, PlacementSource::Calibration).unwrap();
     assert!(data.calibration.is_some());
-    // the scored run is replay's default recipe, knee pre-pass included
-    let recipe = data.recipe(&imupose_pipeline::RecipeOptions::default());
+    // the scored run is the recipe it is given: replay's default (no knee stage) ...
+    let default = data.recipe(&imupose_pipeline::RecipeOptions::default());
+    assert_eq!(default.knee_stage, imupose_pipeline::KneeStage::Off);
+    // ... or, here, replay --knee-axis, knee pre-pass included
+    let recipe = data.recipe(&imupose_pipeline::RecipeOptions {
+        knee_axis: true,
+        ..Default::default()
+    });
     assert_eq!(recipe.knee_stage, imupose_pipeline::KneeStage::PrePass);
     let a = rms(&recipe, &data).unwrap();
     let (b, _) = rms_errors(&estimate_recipe(&recipe, &data.samples), &data.truth, 0.5).unwrap();

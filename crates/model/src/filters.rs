@@ -475,6 +475,7 @@ impl FilterChain {
         }
         damp(&mut self.ankle, factor[0]);
         damp(&mut self.knee, factor[1]);
+        damp(&mut self.knee3, factor[1]);
         damp(&mut self.hip, factor[2]);
     }
 
@@ -487,7 +488,10 @@ impl FilterChain {
         fresh.reset(q);
         match filter {
             0 => self.ankle = fresh.ankle,
-            1 => self.knee = fresh.knee,
+            1 => {
+                self.knee = fresh.knee;
+                self.knee3 = fresh.knee3;
+            }
             _ => self.hip = fresh.hip,
         }
     }

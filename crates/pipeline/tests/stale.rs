@@ -5,11 +5,11 @@
 
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::{ANATOMICAL_LIMITS_DEG, Tuning};
-use imupose_sim::{SimConfig, SimSession};
 use imupose_pipeline::estimator::{INVALID_AFTER_S, PipelineStats};
 use imupose_pipeline::runner::run_offline;
 use imupose_pipeline::types::{ImuSample, JOINT_ANGLES, JointFrame, SensorId};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
+use imupose_sim::{SimConfig, SimSession};
 
 fn session() -> (SimSession, Recipe) {
     let sim = SimSession::generate(&SimConfig {

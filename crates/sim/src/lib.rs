@@ -18,10 +18,10 @@ use rand_distr::{Distribution, Normal};
 
 pub use imupose_model::anthropometrics::offset_rotation;
 use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
-use imupose_types::{ImuSample, SensorId};
 use imupose_model::kinematics::{
     GRAVITY, JointState, LegModel, N_JOINTS, Side, chain, sensor_poses_of,
 };
+use imupose_types::{ImuSample, SensorId};
 
 /// Sensor error model (algorithm.md §9.3); zero everywhere gives ideal signals.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -224,13 +224,11 @@ impl SampleSource for HardwareSource {
                 .iter()
                 .filter(|(_, _, p)| Arc::ptr_eq(p, port))
                 .count();
-            let _ = ctx.stats.sensors[role.index()]
-                .link
-                .set(DriverLink {
-                    sensor: sensor.clone(),
-                    port: port.clone(),
-                    sensors_on_port,
-                });
+            let _ = ctx.stats.sensors[role.index()].link.set(DriverLink {
+                sensor: sensor.clone(),
+                port: port.clone(),
+                sensors_on_port,
+            });
         }
         self.rings = rings;
         self.handle = Some(handle);

@@ -140,8 +140,9 @@ impl Daemon {
             }
             None => (None, None),
         };
-        let (server, publisher) = StreamServer::start_with(opts, stats.clone(), sessions.clone())
-            .with_context(|| format!("{}: key `serve.tcp`", config.path.display()))?;
+        let (server, publisher) =
+            StreamServer::start_with(opts, stats.clone(), sessions.clone())
+                .with_context(|| format!("{}: key `serve.tcp`", config.path.display()))?;
         // The network thread is on the latency path too (newest input -> fan-out).
         for got in
             imupose_threespace::rt::raise_threads_named("imupose-net", config.realtime.priority)

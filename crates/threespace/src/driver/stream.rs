@@ -1036,7 +1036,11 @@ mod tests {
             (SensorRole::Tibia, 2.0),
             (SensorRole::Back, 3.0),
         ] {
-            let mine: Vec<_> = sink.samples.iter().filter(|s| s.sample.sensor == role).collect();
+            let mine: Vec<_> = sink
+                .samples
+                .iter()
+                .filter(|s| s.sample.sensor == role)
+                .collect();
             assert_eq!(mine.len(), 10, "{role:?}");
             assert!(mine.iter().all(|s| s.sample.gyro[0] == gx));
         }
