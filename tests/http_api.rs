@@ -159,7 +159,7 @@ fn a_new_session_restarts_the_estimator_and_says_hello_again() {
     // Bad requests: a 4xx with a one-line reason, and nothing changes.
     for (body, code, needle) in [
         (r#"{"subject":{"height":9}}"#, 400, "out of range"),
-        (r#"{"subject":{"sex":"female"}}"#, 400, "height is required"),
+        (r#"{"subject":{"sex":"female"}}"#, 400, "subject.height"),
         (r#"{"subject":{"height":1.7,"leg":"middle"}}"#, 400, "leg"),
         (r#"{"subject":{"height":1.7},"colour":1}"#, 400, "colour"),
         ("{not json", 400, "not JSON"),

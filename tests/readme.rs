@@ -332,7 +332,14 @@ fn the_first_command_serves_the_demo_and_the_watch_commands_show_it() {
         .zip(text.lines())
         .filter(|(a, b)| a != b)
         .collect();
-    assert_eq!(diff.len(), 1, "{diff:?}");
+    // the stream's and the dashboard's ports, nothing else
+    assert_eq!(diff.len(), 2, "{diff:?}");
+    assert!(
+        diff.iter()
+            .all(|(a, _)| a.trim_start().starts_with("tcp =")
+                || a.trim_start().starts_with("http =")),
+        "{diff:?}"
+    );
     let config = dir.join(&args[config_arg]);
     std::fs::write(&config, text).unwrap();
     // `check-config` accepts it as it is.
@@ -477,9 +484,17 @@ fn the_other_verbs_table_matches_their_help() {
     assert!(rows.len() >= 10, "{rows:?}");
     for row in rows {
         let synopsis = row.split('`').nth(1).unwrap();
-        let verb = synopsis.split_whitespace().nth(1).unwrap();
+        // the verb and any subcommand (`session start`): the lowercase words after `imupose`
+        let verb: Vec<&str> = synopsis
+            .split_whitespace()
+            .skip(1)
+            .take_while(|w| {
+                !w.starts_with('-') && w.chars().all(|c| c.is_ascii_lowercase() || c == '-')
+            })
+            .collect();
+        let verb = verb.join(" ");
         let out = Command::new(imupose_bin())
-            .args([verb, "--help"])
+            .args(verb.split(' ').chain(["--help"]))
             .output()
             .unwrap();
         let help = String::from_utf8_lossy(&out.stdout);

@@ -243,10 +243,12 @@ fn streaming_errors_match_rms_errors_and_stop_early() {
     for i in 0..7 {
         assert!((a[i] - b[i]).abs() < 1e-9, "{a:?} {b:?}");
     }
+    // tune's objective scores replay's default recipe
+    let a0 = rms(&default, &data).unwrap();
     let obj = Objective::new(vec![data], Tuning::default()).unwrap();
     let t = Tuning::default();
     let j = obj.value(&t);
-    assert!((j - a.iter().sum::<f64>() / 7.0).abs() < 1e-9);
+    assert!((j - a0.iter().sum::<f64>() / 7.0).abs() < 1e-9);
     let other = Tuning {
         sigma_yaw: 0.5,
         ..t

@@ -65,14 +65,26 @@ pub struct Hello {
     pub sensors: Vec<String>,
     /// Joint names, in the order of `sample.joint_fresh`.
     pub joints: Vec<String>,
-    /// Units of angles, velocities and time.
-    pub units: BTreeMap<String, String>,
+    /// Units of angles, velocities and time (sent in that order, as docs/stream.md shows).
+    pub units: Units,
     /// `imupose VERSION`.
     pub server: String,
     /// Patient session id (absent before the first `POST /api/session` and from
     /// `imupose replay --serve`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub session: Option<String>,
+}
+
+/// The `units` object of `hello`.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct Units {
+    /// Unit of `angles` (`deg`).
+    pub angles: String,
+    /// Unit of `velocities` (`deg/s`); absent from older daemons' hellos.
+    #[serde(default)]
+    pub velocities: String,
+    /// Unit of `time_s` (`s`).
+    pub time: String,
 }
 
 impl Hello {
@@ -94,10 +106,11 @@ impl Hello {
             velocities: names(),
             sensors: SensorId::ALL.map(|s| s.name().to_string()).to_vec(),
             joints: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
-            units: [("angles", "deg"), ("velocities", "deg/s"), ("time", "s")]
-                .into_iter()
-                .map(|(k, v)| (k.to_string(), v.to_string()))
-                .collect(),
+            units: Units {
+                angles: "deg".into(),
+                velocities: "deg/s".into(),
+                time: "s".into(),
+            },
             server: concat!("imupose ", env!("CARGO_PKG_VERSION")).to_string(),
             session: session.map(String::from),
         }
