@@ -253,7 +253,7 @@ impl Sessions {
         let (tx, rx) = std::sync::mpsc::sync_channel(1);
         let now = now_unix();
         let id = format!("S1-{}", utc_string(now, '-'));
-        let recording = recorder.as_ref().and_then(|r| r.path().map(Into::into));
+        let recording = recorder.as_ref().and_then(|r| r.path());
         let s = Sessions {
             config: config.clone(),
             stats,
@@ -288,7 +288,7 @@ impl Sessions {
     /// Takes over the first session's recorder (started by the daemon).
     pub fn adopt_recorder(&self, r: Recorder) {
         if let Ok(mut c) = self.current.lock() {
-            c.recording = r.path().map(Into::into);
+            c.recording = r.path();
             c.recorder = Some(r);
         }
     }
@@ -425,7 +425,7 @@ impl Sessions {
         } else {
             (None, None)
         };
-        let recording = recorder.as_ref().and_then(|r| r.path().map(Into::into));
+        let recording = recorder.as_ref().and_then(|r| r.path());
         if let Ok(mut h) = self.hello.lock() {
             *h = HelloInfo {
                 leg: leg.clone(),
@@ -636,7 +636,7 @@ impl Sessions {
                             format!("cannot start the calibration recording: {e:#}"),
                         )
                     })?;
-                let file = r.path().map(Into::into);
+                let file = r.path();
                 self.send_control(Control::Tap(Some(tx))).await?;
                 if let Ok(mut old) = self.cal_recorder.lock()
                     && let Some(o) = old.replace(r)
