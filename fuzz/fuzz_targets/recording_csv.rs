@@ -32,7 +32,7 @@ fuzz_target!(|data: &[u8]| {
     out.extend_from_slice(imupose::recording::RAW_HEADER.as_bytes());
     out.push(b'\n');
     for s in &rec.samples {
-        imupose::recording::write_row(&mut out, s).expect("write to a Vec");
+        imupose::recording::push_raw_row(&mut out, s);
     }
     let again = Recording::parse_csv(
         std::str::from_utf8(&out).expect("utf-8"),
