@@ -109,25 +109,12 @@ impl DaemonProc {
 
     /// Sends `signal` (e.g. "TERM", "INT") with kill(1).
     pub fn signal(&self, signal: &str) {
-        let st = Command::new("kill")
-            .arg(format!("-{signal}"))
-            .arg(self.child.id().to_string())
-            .status()
-            .expect("kill");
-        assert!(st.success());
+        crate::proc::signal_child(&self.child, signal);
     }
 
     /// Waits up to `limit` for the exit; returns the status code and the time taken.
     pub fn wait_exit(&mut self, limit: Duration) -> (Option<i32>, Duration) {
-        let t = Instant::now();
-        while t.elapsed() < limit {
-            if let Some(st) = self.child.try_wait().expect("try_wait") {
-                return (st.code(), t.elapsed());
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let _ = self.child.kill();
-        (None, t.elapsed())
+        crate::proc::wait_child_exit(&mut self.child, limit)
     }
 
     /// All log lines received so far.

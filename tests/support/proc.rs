@@ -193,25 +193,12 @@ impl ServeProc {
 
     /// Sends `signal` ("INT", "TERM", ...) with kill(1).
     pub fn signal(&self, signal: &str) {
-        let st = Command::new("kill")
-            .arg(format!("-{signal}"))
-            .arg(self.child.id().to_string())
-            .status()
-            .expect("kill");
-        assert!(st.success());
+        signal_child(&self.child, signal);
     }
 
     /// Waits up to `limit` for the exit: the status code and the time taken.
     pub fn wait_exit(&mut self, limit: Duration) -> (Option<i32>, Duration) {
-        let t = Instant::now();
-        while t.elapsed() < limit {
-            if let Some(st) = self.child.try_wait().expect("try_wait") {
-                return (st.code(), t.elapsed());
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let _ = self.child.kill();
-        (None, t.elapsed())
+        wait_child_exit(&mut self.child, limit)
     }
 }
 
@@ -220,4 +207,31 @@ impl Drop for ServeProc {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// Sends `signal` ("INT", "TERM", ...) to `child` with kill(1).
+pub fn signal_child(child: &std::process::Child, signal: &str) {
+    let st = Command::new("kill")
+        .arg(format!("-{signal}"))
+        .arg(child.id().to_string())
+        .status()
+        .expect("kill");
+    assert!(st.success());
+}
+
+/// Waits up to `limit` for `child` to exit (killing it after that): the status code and
+/// the time taken.
+pub fn wait_child_exit(
+    child: &mut std::process::Child,
+    limit: Duration,
+) -> (Option<i32>, Duration) {
+    let t = Instant::now();
+    while t.elapsed() < limit {
+        if let Some(st) = child.try_wait().expect("try_wait") {
+            return (st.code(), t.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = child.kill();
+    (None, t.elapsed())
 }
