@@ -1,49 +1,27 @@
 //! `imupose run` with hardware sources, against `imupose emulate` behind pseudo-terminals:
 //! the real 3-Space driver, estimator, stream and recorder, end to end.
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use imupose_e2e::daemon::{Client, DaemonProc, demo_files, temp_dir};
 use imupose_e2e::imupose_bin;
-use imupose_e2e::pty::read_sent_log;
+use imupose_e2e::pty::{EmulatorProcess, read_sent_log};
 
 /// The tests of this file each start several daemons and emulators; run one at a time so
 /// that they do not load the machine for each other.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// An emulator child process, killed on drop.
-struct Emulator(Child);
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Starts `imupose emulate --link LINK ...` and waits until it prints the link path.
-fn emulate(link: &Path, args: &[&str]) -> Emulator {
+/// Starts `imupose emulate --link LINK --recording DEMO ARGS...` (the shared fixture: it
+/// waits until the emulator prints its link, runs it at real-time priority unless ARGS say
+/// otherwise, and kills it on drop).
+fn emulate(link: &Path, args: &[&str]) -> EmulatorProcess {
     let (rec, _) = demo_files();
-    let mut child = Command::new(imupose_bin())
-        .arg("emulate")
-        .arg("--link")
-        .arg(link)
-        .arg("--recording")
-        .arg(&rec)
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("spawn emulator");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .expect("emulator prints its link");
-    assert_eq!(line.trim(), link.display().to_string());
-    Emulator(child)
+    let rec = rec.display().to_string();
+    let mut a = vec!["--recording", rec.as_str()];
+    a.extend_from_slice(args);
+    EmulatorProcess::spawn(link, &a).expect("spawn emulator")
 }
 
 /// A streamed sample: (seq, time s, angles deg; NaN for `null`, knee fresh).
@@ -317,34 +295,28 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
         }
     }
     assert!(got.len() > 400, "{name}: only {} frames", got.len());
-    // seq without gaps; except, when the dongle itself is unplugged, one hole while no
-    // sensor at all delivers (the estimator has no input; the 1 s outage plus the
-    // reconnect).
-    let mut holes = 0;
+    // seq without gaps, also across a dongle unplug: the first sample after a total
+    // outage completes all of its grid points at once, and none may be lost.
     for w in got.windows(2) {
-        if cell.link == Link::Dongle && cell.fault == Fault::Unplug && w[1].0 > w[0].0 + 1 {
-            assert!(
-                w[1].0 - w[0].0 <= 600,
-                "{name}: a hole of {} frames",
-                w[1].0 - w[0].0
-            );
-            holes += 1;
-            continue;
-        }
-        assert_eq!(w[1].0, w[0].0 + 1, "{name}: seq gap");
+        assert_eq!(
+            w[1].0,
+            w[0].0 + 1,
+            "{name}: seq gap at session time {:.3} s",
+            w[0].1
+        );
     }
-    assert!(holes <= 1, "{name}: {holes} holes");
     daemon.signal("TERM");
     let (code, _) = daemon.wait_exit(Duration::from_secs(10));
     assert_eq!(code, Some(0), "{name}: {:?}", daemon.drain_log());
-    for e in &mut emus {
+    // SIGTERM to all first (they flush their sent-logs), then wait for each.
+    for e in &emus {
         let _ = Command::new("kill")
             .arg("-TERM")
-            .arg(e.0.id().to_string())
+            .arg(e.id().to_string())
             .status();
     }
     for e in &mut emus {
-        let _ = e.0.wait();
+        let _ = e.wait_timeout(Duration::from_secs(10));
     }
     let files: Vec<_> = std::fs::read_dir(d.join("recs"))
         .unwrap()

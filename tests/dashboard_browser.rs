@@ -297,13 +297,20 @@ fn dashboard_in_headless_chromium() {
         "the dashboard fits 1366×768 without scrolling"
     );
 
-    // The three plots change over 2 s.
+    // The three plots change as samples arrive.
     let grab = "return ['plot-ankle','plot-knee','plot-hip'].map(id => document.querySelector('#' + id + ' canvas').toDataURL())";
     let before = b.js(grab);
-    std::thread::sleep(Duration::from_secs(2));
-    let after = b.js(grab);
+    // Until all three have redrawn with new data (2 s on a quiet machine; at most 30 s).
+    let t_grab = std::time::Instant::now();
+    let after = loop {
+        std::thread::sleep(Duration::from_millis(250));
+        let now = b.js(grab);
+        if (0..3).all(|i| now[i] != before[i]) || t_grab.elapsed() > Duration::from_secs(30) {
+            break now;
+        }
+    };
     for i in 0..3 {
-        assert_ne!(before[i], after[i], "plot {i} did not change over 2 s");
+        assert_ne!(before[i], after[i], "plot {i} did not change over 30 s");
         assert!(
             before[i].as_str().unwrap().len() > 2000,
             "plot {i} is drawn"

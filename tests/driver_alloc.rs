@@ -3,54 +3,29 @@
 //! records the count at every sample (into pre-reserved memory, so it allocates nothing
 //! itself).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use imupose_e2e::alloc::allocations_on_this_thread;
+use imupose_e2e::proc::wait_until;
 use imupose_e2e::pty::{EmulatorProcess, TempDir};
 use imupose_threespace::driver::{
     ChannelSink, Driver, DriverConfig, DriverEvent, DriverSample, SampleSink, SensorId,
     WiredSensor, channel,
 };
 
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-// SAFETY: forwards to the system allocator; only adds a thread-local counter (const
-// initialised, no destructor, so touching it cannot allocate or re-enter).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
 
 const CAP: usize = 4000;
 
 /// Forwards each sample to the crate's [`ChannelSink`] (so its sending path is measured
-/// too), then records (sensor time, allocations so far on this thread), without
-/// allocating while below capacity.
+/// too), then records (sensor time, allocations so far on this thread, events so far),
+/// without allocating while below capacity.
 struct AllocProbe {
     forward: ChannelSink,
-    rows: Vec<(u64, u64)>,
-    out: Arc<Mutex<Vec<(u64, u64)>>>,
+    rows: Vec<(u64, u64, u64)>,
+    out: Arc<Mutex<Vec<(u64, u64, u64)>>>,
     events: u64,
 }
 
@@ -58,7 +33,8 @@ impl SampleSink for AllocProbe {
     fn sample(&mut self, s: DriverSample) {
         self.forward.sample(s);
         if self.rows.len() < CAP {
-            self.rows.push((s.sensor_time_us, ALLOCS.with(Cell::get)));
+            self.rows
+                .push((s.sensor_time_us, allocations_on_this_thread(), self.events));
         }
     }
     fn event(&mut self, _e: DriverEvent) {
@@ -90,7 +66,7 @@ fn reader_thread_does_not_allocate_per_sample() {
                 port: link.clone(),
                 serial: None,
             }],
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         move |_| {
             Box::new(AllocProbe {
@@ -102,7 +78,12 @@ fn reader_thread_does_not_allocate_per_sample() {
         },
     )
     .expect("driver");
-    std::thread::sleep(Duration::from_millis(2500));
+    // Until 600 samples went through (2.5 s on a quiet machine), however loaded it is.
+    wait_until(
+        "600 samples from the emulator",
+        Duration::from_secs(90),
+        || h.counters(SensorId::Tibia).is_some_and(|c| c.frames >= 600),
+    );
     let c = h.counters(SensorId::Tibia).unwrap();
     h.stop(); // joins the reader thread, which drops the probe
     drop(emu);
@@ -123,9 +104,24 @@ fn reader_thread_does_not_allocate_per_sample() {
     assert!(rows[0].1 > 0, "the allocation counter saw nothing at all");
     let steady = &rows[100..];
     let allocs = steady.last().unwrap().1 - steady[0].1;
+    let events = steady.last().unwrap().2 - steady[0].2;
+    // Between two samples with no driver event in between (an event, such as a sensor
+    // falling silent while the host stalls, carries strings and may allocate), nothing.
+    let per_sample: u64 = steady
+        .windows(2)
+        .filter(|w| w[1].2 == w[0].2)
+        .map(|w| w[1].1 - w[0].1)
+        .sum();
     eprintln!(
-        "{} steady-state samples, {allocs} allocations on the reader thread",
+        "{} steady-state samples, {allocs} allocations on the reader thread, {events} events; {c:?}",
         steady.len()
     );
-    assert_eq!(allocs, 0, "the reader thread allocated in steady state");
+    assert_eq!(
+        per_sample, 0,
+        "the reader thread allocated in steady state between samples"
+    );
+    assert!(
+        events <= 2,
+        "{events} driver events in steady state on a clean link"
+    );
 }

@@ -4,6 +4,7 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
+use imupose_e2e::proc::wait_until;
 use imupose_e2e::pty::{EmulatorProcess, Recorder, SentFrame, TempDir, read_sent_log};
 use imupose_threespace::driver::{
     DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorId, SensorMatch,
@@ -40,8 +41,34 @@ fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorI
         d.port = link.clone();
     }
     let h = Driver::start(cfg, rec.clone()).expect("driver");
-    // Reopen attempts back off 100, 200, 400, 800 ms: the driver is back by ~2.8 s.
-    std::thread::sleep(Duration::from_millis(3250));
+    // Reopen attempts back off 100, 200, 400, 800 ms: the driver is back by ~2.8 s on a
+    // quiet machine. Wait until every sensor has streamed 60 samples after its replug.
+    rec.wait_for(
+        "every sensor back after the replug",
+        Duration::from_secs(60),
+        |r| {
+            roles.iter().all(|&role| {
+                let disc = r.events.iter().find_map(|(t, e)| {
+                    matches!(e, DriverEvent::Disconnected { role: x, .. } if *x == role)
+                        .then_some(*t)
+                });
+                let back = disc.and_then(|d| {
+                    r.events.iter().find_map(|(t, e)| {
+                        (*t > d
+                            && matches!(e, DriverEvent::Connected { role: x, .. } if *x == role))
+                        .then_some(*t)
+                    })
+                });
+                back.is_some_and(|b| {
+                    r.samples
+                        .iter()
+                        .filter(|s| s.sample.sensor == role && s.arrival > b)
+                        .count()
+                        >= 60
+                })
+            })
+        },
+    );
     let counters = h.all_counters();
     h.stop();
     emu.terminate().expect("emulator exits");
@@ -133,7 +160,7 @@ fn unplug_is_noticed_and_the_sensor_comes_back() {
                 port: "set-by-replug_case".into(),
                 serial: None,
             }],
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         &[SensorId::Thigh],
     );
@@ -156,7 +183,7 @@ fn unplugged_dongle_comes_back_with_all_sensors() {
                     })
                     .collect(),
             }],
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         &SensorId::ALL,
     );
@@ -286,12 +313,34 @@ fn drifting_clocks_align_within_1ms() {
                     })
                     .collect(),
             }],
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         rec.clone(),
     )
     .expect("driver");
-    std::thread::sleep(Duration::from_millis(4500));
+    // 4.5 s on a quiet machine: every sensor has 320 samples from 1.7 s after the first
+    // one on (check_alignment counts from 1.5 s).
+    rec.wait_for(
+        "320 settled samples per sensor",
+        Duration::from_secs(60),
+        |r| {
+            let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
+                return false;
+            };
+            SensorId::ALL.iter().all(|&role| {
+                r.samples
+                    .iter()
+                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7)
+                    .count()
+                    >= 320
+            })
+        },
+    );
+    wait_until(
+        "every clock estimate settled",
+        Duration::from_secs(60),
+        || h.all_counters().iter().all(|(_, c)| c.clock_settled),
+    );
     let counters = h.all_counters();
     h.stop();
     emu.terminate().expect("emulator exits");
@@ -338,12 +387,34 @@ fn drifting_clocks_on_three_ports_align_within_1ms() {
     let h = Driver::start(
         DriverConfig {
             wired,
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         rec.clone(),
     )
     .expect("driver");
-    std::thread::sleep(Duration::from_millis(4500));
+    // 4.5 s on a quiet machine: every sensor has 320 samples from 1.7 s after the first
+    // one on (check_alignment counts from 1.5 s).
+    rec.wait_for(
+        "320 settled samples per sensor",
+        Duration::from_secs(60),
+        |r| {
+            let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
+                return false;
+            };
+            SensorId::ALL.iter().all(|&role| {
+                r.samples
+                    .iter()
+                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7)
+                    .count()
+                    >= 320
+            })
+        },
+    );
+    wait_until(
+        "every clock estimate settled",
+        Duration::from_secs(60),
+        || h.all_counters().iter().all(|(_, c)| c.clock_settled),
+    );
     let counters = h.all_counters();
     h.stop();
     let mut sent = Vec::new();
@@ -402,12 +473,24 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
                     },
                 ],
             }],
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         rec.clone(),
     )
     .expect("driver");
-    std::thread::sleep(Duration::from_millis(1500));
+    // 1.5 s on a quiet machine: both present sensors streamed 200 samples and the
+    // missing one was reported.
+    rec.wait_for(
+        "two sensors streaming, one missing",
+        Duration::from_secs(60),
+        |r| {
+            r.count(SensorId::Tibia) >= 200
+                && r.count(SensorId::Thigh) >= 200
+                && r.events
+                    .iter()
+                    .any(|(_, e)| matches!(e, DriverEvent::SensorMissing { .. }))
+        },
+    );
     let counters = h.all_counters();
     h.stop();
     emu.terminate().expect("emulator exits");
@@ -498,12 +581,23 @@ fn wrong_device_kind_is_refused_and_retried() {
                     matcher: SensorMatch::LogicalId(0),
                 }],
             }],
-            ..Default::default()
+            ..imupose_e2e::pty::driver_defaults()
         },
         rec.clone(),
     )
     .expect("driver");
-    std::thread::sleep(Duration::from_millis(1200));
+    // Until both ports were refused for their kind (1.2 s on a quiet machine), and for as
+    // long again: nothing may stream meanwhile.
+    let t0 = Instant::now();
+    rec.wait_for("both ports refused", Duration::from_secs(60), |r| {
+        let refused = |port: &std::path::Path| {
+            r.events
+                .iter()
+                .any(|(_, e)| matches!(e, DriverEvent::ConnectFailed { port: p, .. } if p == port))
+        };
+        refused(&dongle_link) && refused(&wired_link)
+    });
+    std::thread::sleep(t0.elapsed()); // a window in which nothing must stream
     let counters = h.all_counters();
     h.stop();
     let r = rec.snapshot();

@@ -12,7 +12,9 @@ use imupose_threespace::driver::{
     SensorId, SensorMatch, WiredSensor,
 };
 
-const STREAM_S: f64 = 3.0;
+/// Samples per sensor a run waits for (3 s at 200 Hz minus the connect sequence; 5.5 s at
+/// 90 Hz).
+const MIN_SAMPLES: usize = 500;
 
 /// Sent frames by (sensor name, raw timestamp).
 fn index(sent: &[SentFrame]) -> HashMap<(String, u32), Vec<&SentFrame>> {
@@ -127,11 +129,12 @@ fn dongle_config(link: &Path) -> DriverConfig {
                 })
                 .collect(),
         }],
-        ..Default::default()
+        ..imupose_e2e::pty::driver_defaults()
     }
 }
 
-/// Runs the driver on `cfg` for `STREAM_S` seconds; returns what it delivered.
+/// Runs the driver on `cfg` until every sensor has delivered `MIN_SAMPLES` (about 3 s on a
+/// quiet machine; at most 60 s); returns what it delivered.
 fn run_driver(
     cfg: DriverConfig,
 ) -> (
@@ -140,7 +143,15 @@ fn run_driver(
 ) {
     let rec = Recorder::default();
     let h = Driver::start(cfg, rec.clone()).expect("driver starts");
-    std::thread::sleep(Duration::from_secs_f64(STREAM_S));
+    rec.wait_for(
+        "every sensor to deliver its samples",
+        Duration::from_secs(60),
+        |r| {
+            SensorId::ALL
+                .iter()
+                .all(|&role| r.count(role) >= MIN_SAMPLES)
+        },
+    );
     let counters = h.all_counters();
     h.stop();
     (rec.snapshot(), counters)
@@ -241,7 +252,7 @@ fn three_wired_ports_stream_cleanly() {
     }
     let (rec, counters) = run_driver(DriverConfig {
         wired,
-        ..Default::default()
+        ..imupose_e2e::pty::driver_defaults()
     });
     for e in emus {
         e.terminate().expect("emulator exits");

@@ -3,7 +3,8 @@
 //! readers, one of them reconnecting and two at 50 Hz; one that stalls, one that floods
 //! requests, one that sends a line without end), faults on a schedule (1e-3/byte
 //! corruption, 5 % frame loss, unplug/replug of every sensor (a wired replug restarts the
-//! sensor's clock from 0), wireless sensors falling silent, the dongle unplugged), then
+//! sensor's clock from 0), a sensor's clock reset while it streams (dongle: thigh back to 0;
+//! wired: back jumps ahead), wireless sensors falling silent, the dongle unplugged), then
 //! `kill -9`.
 //!
 //! Checks: RSS grows ≤ 1 MiB after the first minute; every reading client sees `seq`
@@ -382,9 +383,19 @@ fn soak(kind: &str) {
             args.push(format!("{s}:{at}:3"));
             mutes.push((i, at));
         }
+        // The thigh's clock restarts from 0 once while it streams (a firmware timer reset).
+        let reset_at = secs * 0.6;
+        args.push("--clock-reset".into());
+        args.push(format!("thigh:{reset_at}"));
         let a: Vec<&str> = args.iter().map(String::as_str).collect();
         let e = EmulatorProcess::spawn(&link, &a).expect("dongle emulator");
         let t0 = now_s();
+        faults.push(Fault {
+            what: "thigh clock reset to 0".into(),
+            sensors: [false, true, false],
+            start_s: t0 + reset_at,
+            end_s: t0 + reset_at + 0.5,
+        });
         for (i, at) in mutes {
             let mut sensors = [false; 3];
             sensors[i] = true;
@@ -426,9 +437,24 @@ fn soak(kind: &str) {
                 "--reconnect-after",
                 "2",
             ]);
+            // The back sensor's clock jumps ahead by ~71 min once, between its unplugs.
+            let reset_at = secs * 0.45;
+            let reset = format!("back:{reset_at}:4294000000");
+            if *s == "back" {
+                a.extend(["--clock-reset", &reset]);
+            }
             let e = EmulatorProcess::spawn(&link, &a).expect("wired emulator");
             let mut sensors = [false; 3];
             sensors[i] = true;
+            if *s == "back" {
+                let t0 = now_s();
+                faults.push(Fault {
+                    what: "back clock jumped ahead".into(),
+                    sensors,
+                    start_s: t0 + reset_at,
+                    end_s: t0 + reset_at + 0.5,
+                });
+            }
             faults.extend(unplug_windows(
                 &format!("{s} unplugged (clock restarts at replug)"),
                 sensors,

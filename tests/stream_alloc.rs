@@ -4,44 +4,18 @@
 //! allocator keeps a per-thread count; a probe estimator (wrapping the real pipeline)
 //! records the count at every frame, on the estimator thread, into pre-reserved memory.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use imupose::daemon::config::Config;
 use imupose::daemon::replay_source::ReplayFeed;
 use imupose::daemon::{Daemon, DaemonParts, Estimator};
+use imupose_e2e::alloc::allocations_on_this_thread;
 use imupose_e2e::daemon::{demo_files, temp_dir};
 use imupose_pipeline::types::{ImuSample, JointFrame};
 
-thread_local! {
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-struct Counting;
-
-// SAFETY: forwards to the system allocator; only adds a thread-local counter (const
-// initialised, no destructor, so touching it cannot allocate or re-enter).
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.with(|c| c.set(c.get() + 1));
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
 
 const CAP: usize = 8000;
 
@@ -58,7 +32,7 @@ impl Estimator for Probe {
     fn pop(&mut self) -> Option<JointFrame> {
         let f = self.inner.pop();
         if f.is_some() && self.rows.len() < CAP {
-            self.rows.push(ALLOCS.with(Cell::get));
+            self.rows.push(allocations_on_this_thread());
         }
         f
     }

@@ -106,7 +106,15 @@ fn fifty_clients_and_one_stalled_client() {
         })
         .collect();
     barrier.wait();
-    thread::sleep(Duration::from_secs(6));
+    // The stall: until 6 s of frames (1200) have been published since the readers started,
+    // far more than the client's 1 s queue and the kernel's socket buffers hold (6 s of wall
+    // time on a quiet machine; longer if the producer is starved).
+    let from = stats.frames_produced.load(Ordering::Relaxed);
+    imupose_e2e::proc::wait_until(
+        "1200 more frames published",
+        Duration::from_secs(120),
+        || stats.frames_produced.load(Ordering::Relaxed) >= from + 1200,
+    );
     // The stalled client wakes up: it gets what the kernel buffered, then a gap line.
     let mut last_seq: Option<u64> = None;
     let gap = loop {
@@ -253,8 +261,10 @@ fn full_disk_warning_reaches_clients_and_streaming_goes_on() {
     srv.shutdown();
 }
 
-/// An estimator that dies after a few frames.
+/// An estimator that dies after a few frames (and says so in [`DIED`] first).
 struct Dying(u64);
+
+static DIED: AtomicBool = AtomicBool::new(false);
 
 impl imupose::daemon::Estimator for Dying {
     fn push(&mut self, _s: ImuSample) -> bool {
@@ -262,7 +272,10 @@ impl imupose::daemon::Estimator for Dying {
     }
     fn pop(&mut self) -> Option<JointFrame> {
         self.0 += 1;
-        assert!(self.0 < 50, "estimator bug (deliberate, for the test)");
+        if self.0 >= 50 {
+            DIED.store(true, Ordering::SeqCst);
+            panic!("estimator bug (deliberate, for the test)");
+        }
         Some(frame(self.0))
     }
 }
@@ -298,7 +311,11 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
         },
     )
     .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    imupose_e2e::proc::wait_until(
+        "the estimator thread to panic",
+        Duration::from_secs(60),
+        || DIED.load(Ordering::SeqCst),
+    );
     assert!(
         !daemon.shutdown(),
         "shutdown reports the estimator thread's panic"

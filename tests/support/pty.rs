@@ -58,12 +58,23 @@ pub struct EmulatorProcess {
 impl EmulatorProcess {
     /// Starts `imupose emulate --link LINK ARGS...` and waits (up to 20 s) until it prints
     /// the link on standard output (its readiness signal).
+    ///
+    /// Unless `args` say otherwise, the emulator runs with `--realtime 20`: real sensors do
+    /// not stall when the host is busy, and a test of the driver must not depend on how
+    /// loaded the machine running it is (without the privilege it falls back to nice −10,
+    /// then to normal scheduling).
     pub fn spawn(link: &Path, args: &[&str]) -> anyhow::Result<EmulatorProcess> {
+        let realtime: &[&str] = if args.contains(&"--realtime") {
+            &[]
+        } else {
+            &["--realtime", "20"]
+        };
         let mut child = Command::new(imupose_bin())
             .arg("emulate")
             .arg("--link")
             .arg(link)
             .args(args)
+            .args(realtime)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -144,6 +155,16 @@ impl Drop for EmulatorProcess {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+    }
+}
+
+/// The driver's configuration in these tests, before the ports: its reader threads at
+/// SCHED_FIFO priority 10, as the daemon runs them (`[realtime] priority`, default 10), so
+/// that a loaded test machine does not delay the frames they time-stamp on arrival.
+pub fn driver_defaults() -> imupose_threespace::driver::DriverConfig {
+    imupose_threespace::driver::DriverConfig {
+        realtime_priority: 10,
+        ..Default::default()
     }
 }
 
@@ -242,6 +263,24 @@ impl Recorder {
     /// A copy of what was recorded so far.
     pub fn snapshot(&self) -> Recorded {
         self.0.lock().expect("recorder lock").clone()
+    }
+
+    /// Polls (every 10 ms) until `pred` holds for what was recorded; panics naming `what`
+    /// after `timeout`.
+    pub fn wait_for(&self, what: &str, timeout: Duration, mut pred: impl FnMut(&Recorded) -> bool) {
+        crate::proc::wait_until(what, timeout, || {
+            pred(&self.0.lock().expect("recorder lock"))
+        });
+    }
+}
+
+impl Recorded {
+    /// Samples of `role` so far.
+    pub fn count(&self, role: imupose_threespace::driver::SensorId) -> usize {
+        self.samples
+            .iter()
+            .filter(|s| s.sample.sensor == role)
+            .count()
     }
 }
 

@@ -202,6 +202,8 @@ pub struct Pipeline {
     out_head: usize,
     out_len: usize,
     seq: u64,
+    /// [`finish`](Self::finish) was called: grid points no longer wait for lagging sensors.
+    finishing: bool,
     knee: Option<Box<OnlineKnee>>,
     /// Per joint: consecutive steps with stale inputs.
     stale_steps: [u32; 3],
@@ -242,6 +244,7 @@ impl Pipeline {
             out_head: 0,
             out_len: 0,
             seq: 0,
+            finishing: false,
             knee: None,
             stale_steps: [0; 3],
             hold_steps: [0; 3],
@@ -342,21 +345,36 @@ impl Pipeline {
         if self.still[k].push(&s) {
             self.on_still(k);
         }
-        while let Some(g) = self.resampler.pop(false) {
-            self.process(&g);
-        }
+        self.finishing = false;
+        self.fill();
         true
     }
 
-    /// End of input: emits the grid points still waiting for lagging sensors.
+    /// End of input: emits the grid points still waiting for lagging sensors (as
+    /// [`pop`](Self::pop) takes them).
     pub fn finish(&mut self) {
-        while let Some(g) = self.resampler.pop(true) {
+        self.finishing = true;
+        self.fill();
+    }
+
+    /// Processes completed grid points while the output ring has room. One sample can
+    /// complete many (after all sensors were silent, every grid point of the outage at
+    /// once, 200 per second of it): those beyond the ring's room stay in the resampler
+    /// until [`pop`](Self::pop) has made room, so no frame is ever overwritten.
+    fn fill(&mut self) {
+        while self.out_len < OUT_RING {
+            let Some(g) = self.resampler.pop(self.finishing) else {
+                break;
+            };
             self.process(&g);
         }
     }
 
     /// The oldest frame not yet taken.
     pub fn pop(&mut self) -> Option<JointFrame> {
+        if self.out_len == 0 {
+            self.fill();
+        }
         if self.out_len == 0 {
             return None;
         }

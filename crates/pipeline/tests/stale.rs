@@ -257,3 +257,35 @@ fn an_impossible_thigh_signal_is_never_fresh_outside_the_limits() {
         stats.clamped[1]
     );
 }
+
+/// All three sensors silent for 3 s (a dongle unplugged): the first sample after it
+/// completes the 600 grid points of the outage at once, more than the output ring holds.
+/// Every one of them still comes out, in order, with no `seq` or time hole, and none is
+/// fresh while nothing arrived.
+#[test]
+fn a_total_outage_loses_no_frame_and_keeps_seq_and_time_continuous() {
+    let (sim, recipe) = session();
+    let mut gap = sim.recording.clone();
+    for sensor in SensorId::ALL {
+        gap = cut(&gap, sensor, 8.0, 11.0);
+    }
+    let (frames, stats) = run(&recipe, &gap);
+    assert_eq!(stats.output_overflow, 0);
+    for w in frames.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1, "seq hole at {}", w[0].time_s);
+        assert!(
+            (w[1].time_s - w[0].time_s - 0.005).abs() < 1e-9,
+            "time hole {} → {}",
+            w[0].time_s,
+            w[1].time_s
+        );
+    }
+    let t_end = gap.iter().map(|s| s.time_s).fold(0.0, f64::max);
+    assert!(frames.last().unwrap().time_s > t_end - 0.2);
+    let inside: Vec<&JointFrame> = frames
+        .iter()
+        .filter(|f| f.time_s > 8.1 && f.time_s < 10.9)
+        .collect();
+    assert!(inside.len() > 550, "{} frames in the outage", inside.len());
+    assert!(inside.iter().all(|f| f.joint_fresh == [false; 3]));
+}

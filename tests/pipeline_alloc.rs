@@ -1,10 +1,10 @@
 //! The estimator's per-frame path allocates nothing: a counting global allocator over a
-//! few thousand frames of a simulated session (samples in, frames out).
+//! few thousand frames of a simulated session (samples in, frames out). The allocator is
+//! the shared one of `tests/support/alloc.rs` (per-thread counts; this test is one thread).
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::ops::ControlFlow;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 
+use imupose_e2e::alloc::allocations_on_this_thread;
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
 use imupose_pipeline::runner::{drive, drive_end};
@@ -12,30 +12,8 @@ use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 use imupose_pipeline::{KneeStage, Placement, Recipe, RecipeOptions, Runner};
 use imupose_sim::{SimConfig, SimSession};
 
-struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Relaxed) {
-            ALLOCS.fetch_add(1, Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Relaxed) {
-            ALLOCS.fetch_add(1, Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
 
 #[test]
 fn pipeline_steps_do_not_allocate() {
@@ -62,7 +40,7 @@ fn pipeline_steps_do_not_allocate() {
     let mut frames = 0u64;
     let mut knee_max: f64 = 0.0;
     let mut settled_at = None;
-    COUNTING.store(true, Relaxed);
+    let start = allocations_on_this_thread();
     let mut take = |f: &JointFrame| {
         frames += 1;
         knee_max = knee_max.max(f.angles_deg[3]);
@@ -72,7 +50,7 @@ fn pipeline_steps_do_not_allocate() {
         ControlFlow::Continue(())
     };
     let _ = drive(&mut p, &samples, |_| {}, &mut take);
-    COUNTING.store(false, Relaxed);
+    let first = allocations_on_this_thread() - start;
     // a 3 s gap of the thigh (stale handling: rate decay, null angles, re-acquisition)
     let t_end = samples.last().unwrap().time_s;
     let gap: Vec<ImuSample> = samples
@@ -84,17 +62,21 @@ fn pipeline_steps_do_not_allocate() {
         })
         .collect();
     let before = p.pipeline().stats.frames;
-    COUNTING.store(true, Relaxed);
+    let resumed = allocations_on_this_thread();
     let _ = drive(&mut p, &gap, |_| {}, &mut take);
     let _ = drive_end(&mut p, &mut take);
-    COUNTING.store(false, Relaxed);
+    let second = allocations_on_this_thread() - resumed;
     assert!(
         before > 4000 && frames > 2 * before - 400,
         "{before} {frames}"
     );
     assert!(knee_max > 40.0, "the squats were estimated: {knee_max}");
+    assert!(
+        allocations_on_this_thread() > 0,
+        "the counting allocator saw nothing at all (not installed?)"
+    );
     assert_eq!(
-        ALLOCS.load(Relaxed),
+        first + second,
         0,
         "allocations on the estimator path over {frames} frames"
     );
