@@ -691,6 +691,11 @@ fn soak(kind: &str) {
     say(format!(
         "{frame_gaps} frame gaps; unexplained gaps: {unexplained:?}"
     ));
+    if !unexplained.is_empty() {
+        for l in &log {
+            say(format!("  daemon: {l}"));
+        }
+    }
 
     // ---- the recording after kill -9
     let files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)

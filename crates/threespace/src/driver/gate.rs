@@ -35,9 +35,11 @@
 //!    where `bound` = 1.25 × the 99th percentile of the last 256 accepted residuals +
 //!    `margin`, at least 3 ms (100 ms until 32 residuals were seen). A later frame is still
 //!    accepted when its step from the last accepted one is ordinary (between 0.5 and 1.5
-//!    typical steps): a host stall delays every frame behind it, each one step after the
-//!    other, whereas a timestamp lowered by corruption shortens its step, and after a gap
-//!    (frames missing) nothing vouches for it.
+//!    typical steps), or, after a gap (frames missing), when the step to the next frame
+//!    of the same sensor in the same read is: a host stall delays every frame behind it,
+//!    each one step after the other, whereas a timestamp lowered by corruption shortens
+//!    its own step and lengthens the next one. The last frame of a read after a gap has
+//!    nothing to vouch for it.
 //!
 //! Accepted frames feed the clock estimate; rejected ones do not.
 //!
@@ -346,12 +348,19 @@ impl<T: Copy> TimestampGate<T> {
                 } else {
                     0.0
                 };
-            // A late frame is only believed when its step is an ordinary one: after a gap
-            // (frames missing) or after a step shorter than half the typical one, a
-            // timestamp lowered by corruption would look the same.
+            // A late frame is only believed when a step vouches for it: its own step, or
+            // the step to the next frame of the same read (a host stall after frames were
+            // lost delivers the frames behind it together, each one step before the next).
+            // A timestamp lowered by corruption shortens its own step and lengthens the
+            // next one, so neither is ordinary once the error exceeds half a step.
+            let ordinary_to_next = typ > 0.0
+                && next_raw_us.is_some_and(|n| {
+                    let to_next = f64::from(n.wrapping_sub(raw_us));
+                    to_next >= 0.5 * typ && to_next <= 1.5 * typ + 2.0 * self.cfg.margin_us
+                });
             if r_us < -ahead_tol {
                 Err(TsReject::Ahead)
-            } else if r_us > self.bound_us && !ordinary {
+            } else if r_us > self.bound_us && !ordinary && !ordinary_to_next {
                 Err(TsReject::Behind)
             } else {
                 Ok((us, r_us))
@@ -528,5 +537,79 @@ impl<T: Copy> TimestampGate<T> {
         let k = s.len() / 2;
         let (_, m, _) = s.select_nth_unstable_by(k, f64::total_cmp);
         self.typical_step_us = *m;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A gate that has seen 400 frames every 10 ms, each arriving 0.5–1.5 ms after it was
+    /// stamped; returns it with the last timestamp.
+    fn warmed() -> (TimestampGate<u32>, u32) {
+        let mut g = TimestampGate::new(GateConfig::default());
+        let mut ts = 1_000_000u32;
+        for k in 0..400u32 {
+            let arrival = f64::from(ts) * 1e-6 + 0.0005 + f64::from(k % 7) * 0.00015;
+            g.check(ts, arrival, None, k, &mut |_| {});
+            ts += 10_000;
+        }
+        assert_eq!(g.counts().rejected(), 0);
+        (g, ts - 10_000)
+    }
+
+    /// Frames `stamps` all read at once at `arrival_s`; returns how many were accepted.
+    fn read_together(g: &mut TimestampGate<u32>, stamps: &[u32], arrival_s: f64) -> usize {
+        let mut n = 0;
+        for (i, &ts) in stamps.iter().enumerate() {
+            g.check(ts, arrival_s, stamps.get(i + 1).copied(), ts, &mut |_| {
+                n += 1
+            });
+        }
+        n
+    }
+
+    #[test]
+    fn a_host_stall_after_a_lost_frame_keeps_every_frame() {
+        let (mut g, last) = warmed();
+        // One frame lost, then the host does not read for 300 ms: 30 frames in one read.
+        let stamps: Vec<u32> = (2..32).map(|k| last + k * 10_000).collect();
+        let arrival = f64::from(*stamps.last().unwrap()) * 1e-6 + 0.001;
+        let n = read_together(&mut g, &stamps, arrival);
+        assert_eq!(n, stamps.len(), "{:?}", g.counts());
+        assert_eq!(g.counts().lost, 1);
+    }
+
+    /// A timestamp lowered by more than half a step below where an ordinary step would
+    /// put it is refused in a stall too; (frames lost before it, bit flipped 1 → 0). One
+    /// lost frame and a flip of 8192 µs would land on an ordinary step (11.8 ms): that
+    /// error is below the link's own ambiguity (module doc, "What it cannot catch").
+    #[test]
+    fn a_lowered_timestamp_is_refused_even_in_a_stall() {
+        for (lost, flip) in [(0u32, 8192u32), (0, 16_384), (1, 16_384), (1, 32_768)] {
+            let (mut g, last) = warmed();
+            // The frames after the loss, read together after a 300 ms stall; the first
+            // one's timestamp lowered by `flip` µs.
+            let mut stamps: Vec<u32> = (1 + lost..31 + lost).map(|k| last + k * 10_000).collect();
+            let arrival = f64::from(*stamps.last().unwrap()) * 1e-6 + 0.001;
+            stamps[0] -= flip;
+            let mut got = Vec::new();
+            for (i, &ts) in stamps.iter().enumerate() {
+                g.check(ts, arrival, stamps.get(i + 1).copied(), ts, &mut |a| {
+                    got.push(a.raw_us)
+                });
+            }
+            assert!(
+                !got.contains(&stamps[0]),
+                "{lost} lost, lowered by {flip} µs: accepted; {:?}",
+                g.counts()
+            );
+            assert_eq!(
+                got.len(),
+                stamps.len() - 1,
+                "{lost} lost, {flip}: {:?}",
+                g.counts()
+            );
+        }
     }
 }
