@@ -248,7 +248,7 @@ fn check_alignment(tag: &str, r: &imupose_e2e::pty::Recorded, sent: &[SentFrame]
 
 /// The estimated drift of each sensor (tibia +100, thigh −100, back 0 ppm on the sensor
 /// clock, i.e. −100, +100, 0 ppm of the host clock against the sensor's) within `tol_ppm`
-/// once settled. After only ~2.5 s of fitting on a loaded machine the estimate scatters by
+/// once settled. After ~6 s of fitting on a loaded machine the estimate scatters by
 /// tens of ppm (it tightens as the 10 s window fills; the alignment, which is what matters,
 /// is checked separately), so the tolerance is wide: it catches a wrong sign or a drift
 /// that is not fitted at all, not an error of a few tens of ppm.
@@ -318,21 +318,23 @@ fn drifting_clocks_align_within_1ms() {
         rec.clone(),
     )
     .expect("driver");
-    // 4.5 s on a quiet machine: every sensor has 320 samples from 1.7 s after the first
-    // one on (check_alignment counts from 1.5 s).
+    // Every sensor has 320 samples from 1.7 s after the first one on (check_alignment
+    // counts from 1.5 s), over 8 s of host time (most of the 10 s fit window: the drift fit
+    // follows the lower envelope of the arrivals, which a loaded machine delays at times).
     rec.wait_for(
-        "320 settled samples per sensor",
+        "8 s of samples from every sensor",
         Duration::from_secs(60),
         |r| {
             let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
                 return false;
             };
             SensorId::ALL.iter().all(|&role| {
-                r.samples
+                let mine = r
+                    .samples
                     .iter()
-                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7)
-                    .count()
-                    >= 320
+                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7);
+                let (n, last) = mine.fold((0, t0), |(n, l), s| (n + 1, s.sample.time_s.max(l)));
+                n >= 320 && last >= t0 + 8.0
             })
         },
     );
@@ -392,21 +394,23 @@ fn drifting_clocks_on_three_ports_align_within_1ms() {
         rec.clone(),
     )
     .expect("driver");
-    // 4.5 s on a quiet machine: every sensor has 320 samples from 1.7 s after the first
-    // one on (check_alignment counts from 1.5 s).
+    // Every sensor has 320 samples from 1.7 s after the first one on (check_alignment
+    // counts from 1.5 s), over 8 s of host time (most of the 10 s fit window: the drift fit
+    // follows the lower envelope of the arrivals, which a loaded machine delays at times).
     rec.wait_for(
-        "320 settled samples per sensor",
+        "8 s of samples from every sensor",
         Duration::from_secs(60),
         |r| {
             let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
                 return false;
             };
             SensorId::ALL.iter().all(|&role| {
-                r.samples
+                let mine = r
+                    .samples
                     .iter()
-                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7)
-                    .count()
-                    >= 320
+                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7);
+                let (n, last) = mine.fold((0, t0), |(n, l), s| (n + 1, s.sample.time_s.max(l)));
+                n >= 320 && last >= t0 + 8.0
             })
         },
     );

@@ -269,8 +269,15 @@ fn a_new_session_restarts_the_estimator_and_says_hello_again() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("400") && err.contains("out of range"), "{err}");
-    // Two recordings of the API sessions besides the first one.
-    let n = std::fs::read_dir(&rec).unwrap().count();
+    // Two recordings of the API sessions besides the first one (the end-of-session
+    // reports, `<recording>-report/`, are written beside them in the background).
+    let n = std::fs::read_dir(&rec)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "csv"))
+        })
+        .count();
     assert_eq!(n, 3, "first session + S2 + S3");
 }
 

@@ -380,3 +380,41 @@ fn a_request_without_newline_is_cut_at_4_kib_and_the_client_closed() {
     prod.join().unwrap();
     srv.shutdown();
 }
+
+/// Frames that never reached the network thread (the estimator's ring was full) make a
+/// `seq` jump: every client is told with a `gap` line, at its own decimated rate.
+#[test]
+fn frames_lost_before_the_hub_are_announced_as_a_gap() {
+    let (_srv, mut publ, stats, addr) = server(|_| {});
+    let mut full = Client::connect(addr, None);
+    assert_eq!(full.msg()["type"], "hello");
+    let mut slow = Client::connect(addr, Some("{\"rate_hz\": 50}"));
+    let hello = slow.msg();
+    assert_eq!(hello["type"], "hello", "{hello}");
+    // Both clients are registered once they got their hello; 0..40, then 100..140.
+    for seq in (0..40).chain(100..140) {
+        assert!(publ.publish(&frame(seq), stats.now_ns()));
+    }
+    let read_until_gap = |c: &mut Client| {
+        let mut last = None;
+        loop {
+            let m = c.msg();
+            match m["type"].as_str() {
+                Some("sample") => last = m["seq"].as_u64(),
+                Some("gap") => return (last, m),
+                _ => {}
+            }
+        }
+    };
+    let (last, gap) = read_until_gap(&mut full);
+    assert_eq!(last, Some(39));
+    assert_eq!(gap["last_seq"], 39, "{gap}");
+    assert_eq!(gap["next_seq"], 100, "{gap}");
+    assert_eq!(gap["missed"], 60, "{gap}");
+    assert_eq!(full.next_sample()["seq"], 100);
+    // 50 Hz: multiples of 4.
+    let (last, gap) = read_until_gap(&mut slow);
+    assert_eq!(last, Some(36));
+    assert_eq!(gap["next_seq"], 100, "{gap}");
+    assert_eq!(gap["missed"], 15, "{gap}");
+}

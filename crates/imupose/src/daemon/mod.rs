@@ -414,12 +414,15 @@ fn estimator_loop(
                 t.push(s);
             }
         }
+        // Live, a batch may complete hundreds of frames at once (the first sample after
+        // every sensor was silent completes the whole outage): wait up to 100 ms per batch
+        // for the network thread to make room before a frame is dropped (and counted; the
+        // clients get a `gap`). As fast as possible (unpaced replay): wait for room.
+        let mut wait_budget_ms: u32 = if paced { 100 } else { u32::MAX };
         let mut publish = |f: &JointFrame| {
-            if !paced {
-                // As fast as possible: wait for room rather than drop frames.
-                while publ.free_slots() == 0 && !stop.load(Relaxed) {
-                    std::thread::sleep(Duration::from_millis(1));
-                }
+            while publ.free_slots() == 0 && !stop.load(Relaxed) && wait_budget_ms > 0 {
+                std::thread::sleep(Duration::from_millis(1));
+                wait_budget_ms -= 1;
             }
             publ.publish(f, now);
             ControlFlow::Continue(())

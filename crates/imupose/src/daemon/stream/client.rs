@@ -352,10 +352,15 @@ pub(crate) async fn run(
                                 if !seq.is_multiple_of(u64::from(decimation)) {
                                     // decimated away
                                 } else {
-                                    if let Some(n) = lagged.take() {
+                                    // Missed: this client lagged behind the broadcast, or frames
+                                    // never reached the hub (the estimator's ring was full).
+                                    let dec = u64::from(decimation);
+                                    let jumped = last_seq.is_some_and(|l| seq > l + dec);
+                                    let lag = lagged.take();
+                                    if lag.is_some() || jumped {
                                         let missed = match last_seq {
-                                            Some(l) if seq > l => (seq - l) / u64::from(decimation) - 1,
-                                            _ => n,
+                                            Some(l) if seq > l => (seq - l) / dec - 1,
+                                            _ => lag.unwrap_or(0),
                                         };
                                         scratch.clear();
                                         let _ = writeln!(
