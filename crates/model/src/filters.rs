@@ -18,7 +18,8 @@ use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::ekf::{CHI2_999, DT, Ekf, UpdateOutcome};
 use crate::kinematics::{
-    FrameState, JointState, LegModel, N_JOINTS, SIGNS, pelvis_frame, pelvis_heading, shank_frame,
+    FrameState, JointAxis, JointState, LegModel, N_JOINTS, SIGNS, knee_secondary_axes,
+    pelvis_frame, pelvis_heading, pelvis_heading_derivative, shank_frame, signals_jacobian,
     thigh_frame, thigh_frame_gs,
 };
 
@@ -155,33 +156,164 @@ pub struct FilterChain {
     hip: Ekf<9>,
 }
 
-const EPS: [f64; 3] = [1e-6, 1e-5, 1e-4];
-
-/// Jacobian of `h` at `x`, given `hx = h(x)` (algorithm.md §4.4), by forward differences,
-/// one evaluation per column: `h` is linear in the accelerations (exact), quadratic in the
-/// rates (an error of ε/2·∂²h/∂q̇² ≈ 1e-6 relative) and smooth in the angles (ε = 1e-6
-/// rad: ≈ 1e-6 relative, far below the measurement noise; central differences would cost
-/// a second evaluation per angle).
+/// The ankle filter's measurement: tibia gyro and specific force for the state `x`
+/// (q₁..q₃ joint-major), and its Jacobian in closed form
+/// ([`crate::kinematics::signals_jacobian`]); also the shank frame.
 #[inline]
-fn jacobian<const NX: usize, const NZ: usize>(
-    x: &SVector<f64, NX>,
-    hx: &SVector<f64, NZ>,
-    h: impl Fn(&SVector<f64, NX>) -> SVector<f64, NZ>,
-) -> SMatrix<f64, NZ, NX> {
-    let mut jac = SMatrix::<f64, NZ, NX>::zeros();
-    for m in 0..NX {
-        let eps = EPS[m % 3];
-        let mut xp = *x;
-        xp[m] += eps;
-        jac.set_column(m, &((h(&xp) - hx) / eps));
+fn ankle_measurement(
+    model: &LegModel,
+    x: &SVector<f64, 9>,
+) -> (SVector<f64, 6>, SMatrix<f64, 6, 9>, FrameState) {
+    let a = crate::kinematics::axes(model.side);
+    let j = signals_jacobian(
+        &FrameState::base(),
+        &[
+            JointAxis::Coord(a[0]),
+            JointAxis::Coord(a[1]),
+            JointAxis::Coord(a[2]),
+        ],
+        &[joint(x, 0), joint(x, 1), joint(x, 2)],
+        &model.mounts[0],
+    );
+    let mut jac = SMatrix::<f64, 6, 9>::zeros();
+    for (k, cols) in j.cols.iter().enumerate() {
+        set_cols(&mut jac, 3 * k, cols);
     }
-    jac
+    (SVector::<f64, 6>::from(j.signals), jac, j.frame)
+}
+
+/// The hinge knee filter's measurement (thigh sensor; `x` = q₄, q̇₄, q̈₄) and its Jacobian.
+#[inline]
+fn knee_measurement(
+    model: &LegModel,
+    shank: &FrameState,
+    x: &SVector<f64, 3>,
+) -> (SVector<f64, 6>, SMatrix<f64, 6, 3>) {
+    let j = signals_jacobian(
+        &shank.translate(&model.knee_vector()),
+        &[JointAxis::knee(model)],
+        &[[x[0], x[1], x[2]]],
+        &model.mounts[1],
+    );
+    let mut jac = SMatrix::<f64, 6, 3>::zeros();
+    set_cols(&mut jac, 0, &j.cols[0]);
+    (SVector::<f64, 6>::from(j.signals), jac)
+}
+
+/// The secondary-knee filter's measurement: thigh sensor, then the two priors (tibial
+/// rotation − k_IR·g(flexion), adduction), for `x` = (flexion, IR, Add) joint-major; the
+/// chain turns IR, Add, then flexion ([`thigh_frame_gs`]). With its Jacobian.
+#[inline]
+fn knee3_measurement(
+    model: &LegModel,
+    shank: &FrameState,
+    gain: f64,
+    x: &SVector<f64, 9>,
+) -> (SVector<f64, 8>, SMatrix<f64, 8, 9>) {
+    let a = knee_secondary_axes(model.side);
+    let j = signals_jacobian(
+        &shank.translate(&model.knee_vector()),
+        &[
+            JointAxis::Coord(a[0]),
+            JointAxis::Coord(a[1]),
+            JointAxis::knee(model),
+        ],
+        &[joint(x, 1), joint(x, 2), joint(x, 0)],
+        &model.mounts[1],
+    );
+    let mut jac = SMatrix::<f64, 8, 9>::zeros();
+    set_cols(&mut jac, 0, &j.cols[2]);
+    set_cols(&mut jac, 3, &j.cols[0]);
+    set_cols(&mut jac, 6, &j.cols[1]);
+    let s = j.signals;
+    let hx = SVector::<f64, 8>::from_column_slice(&[
+        s[0],
+        s[1],
+        s[2],
+        s[3],
+        s[4],
+        s[5],
+        x[3] - gain * coupling(-x[0]),
+        x[6],
+    ]);
+    jac[(6, 3)] = 1.0;
+    jac[(6, 0)] = gain * coupling_slope(-x[0]);
+    jac[(7, 6)] = 1.0;
+    (hx, jac)
+}
+
+/// The hip filter's measurement: back sensor, then the pelvis heading (the virtual yaw
+/// sensor), for `x` = q₅..q₇ joint-major, with its Jacobian.
+#[inline]
+fn hip_measurement(
+    model: &LegModel,
+    thigh: &FrameState,
+    x: &SVector<f64, 9>,
+) -> (SVector<f64, 7>, SMatrix<f64, 7, 9>) {
+    let a = crate::kinematics::axes(model.side);
+    let j = signals_jacobian(
+        &thigh.translate(&model.hip_vector()),
+        &[
+            JointAxis::Coord(a[4]),
+            JointAxis::Coord(a[5]),
+            JointAxis::Coord(a[6]),
+        ],
+        &[joint(x, 0), joint(x, 1), joint(x, 2)],
+        &model.mounts[2],
+    );
+    let mut jac = SMatrix::<f64, 7, 9>::zeros();
+    for (k, cols) in j.cols.iter().enumerate() {
+        set_cols(&mut jac, 3 * k, cols);
+        jac[(6, 3 * k)] = pelvis_heading_derivative(&j.frame, &j.axes[k]);
+    }
+    let s = j.signals;
+    let hx = SVector::<f64, 7>::from_column_slice(&[
+        s[0],
+        s[1],
+        s[2],
+        s[3],
+        s[4],
+        s[5],
+        pelvis_heading(&j.frame),
+    ]);
+    (hx, jac)
+}
+
+/// `d coupling / dθ`, 1/rad (0 for θ ≤ 0).
+#[inline]
+fn coupling_slope(theta: f64) -> f64 {
+    if theta <= 0.0 {
+        return 0.0;
+    }
+    (-theta / COUPLING_SCALE).exp()
+        / (COUPLING_SCALE * (1.0 - (-std::f64::consts::FRAC_PI_2 / COUPLING_SCALE).exp()))
+}
+
+/// Joint `j`'s (angle, rate, acceleration) of a joint-major state.
+#[inline]
+fn joint<const NX: usize>(x: &SVector<f64, NX>, j: usize) -> [f64; 3] {
+    [x[3 * j], x[3 * j + 1], x[3 * j + 2]]
+}
+
+/// Writes one joint's three signal columns into rows 0..6 of `jac` from column `c0`.
+#[inline]
+fn set_cols<const NZ: usize, const NX: usize>(
+    jac: &mut SMatrix<f64, NZ, NX>,
+    c0: usize,
+    cols: &[[f64; 6]; 3],
+) {
+    for (d, col) in cols.iter().enumerate() {
+        for (r, v) in col.iter().enumerate() {
+            jac[(r, c0 + d)] = *v;
+        }
+    }
 }
 
 fn split3(x: &SVector<f64, 9>) -> ([f64; 3], [f64; 3], [f64; 3]) {
     ([x[0], x[3], x[6]], [x[1], x[4], x[7]], [x[2], x[5], x[8]])
 }
 
+#[cfg(test)]
 fn signals6(f: &FrameState, mount: &crate::kinematics::Mount) -> SVector<f64, 6> {
     let s = f.sensor_signals(mount);
     SVector::<f64, 6>::new(
@@ -339,13 +471,8 @@ impl FilterChain {
         // Ankle.
         self.ankle.predict();
         if m.fresh[0] {
-            let h = |x: &SVector<f64, 9>| {
-                let (q, qd, qdd) = split3(x);
-                signals6(&shank_frame(side, &q, &qd, &qdd), &model.mounts[0])
-            };
-            let hx = h(&self.ankle.x);
+            let (hx, jac, _) = ankle_measurement(&model, &self.ankle.x);
             let nu = z6(&m.gyro[0], &m.accel[0]) - hx;
-            let jac = jacobian(&self.ankle.x, &hx, h);
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
@@ -358,34 +485,12 @@ impl FilterChain {
         let thigh = if self.secondary() {
             self.knee3.predict();
             if m.fresh[1] {
-                let gain = t.knee_ir_gain;
-                let h = |x: &SVector<f64, 9>| {
-                    let (q, qd, qdd) = split3(x);
-                    let f = thigh_frame_gs(
-                        &model,
-                        &shank,
-                        [q[0], qd[0], qdd[0]],
-                        [[q[1], qd[1], qdd[1]], [q[2], qd[2], qdd[2]]],
-                    );
-                    let s = signals6(&f, &model.mounts[1]);
-                    SVector::<f64, 8>::from_column_slice(&[
-                        s[0],
-                        s[1],
-                        s[2],
-                        s[3],
-                        s[4],
-                        s[5],
-                        q[1] - gain * coupling(-q[0]),
-                        q[2],
-                    ])
-                };
-                let hx = h(&self.knee3.x);
+                let (hx, jac) = knee3_measurement(&model, &shank, t.knee_ir_gain, &self.knee3.x);
                 let g = &m.gyro[1];
                 let a = &m.accel[1];
                 let nu =
                     SVector::<f64, 8>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0, 0.0])
                         - hx;
-                let jac = jacobian(&self.knee3.x, &hx, h);
                 let per_step = (t.knee2_prior_tau / DT).max(1.0).sqrt();
                 let mut r = r_diag::<8>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 r[6] = (t.knee2_prior_sigma[0] * per_step).powi(2);
@@ -404,15 +509,8 @@ impl FilterChain {
         } else {
             self.knee.predict();
             if m.fresh[1] {
-                let h = |x: &SVector<f64, 3>| {
-                    signals6(
-                        &thigh_frame(&model, &shank, x[0], x[1], x[2]),
-                        &model.mounts[1],
-                    )
-                };
-                let hx = h(&self.knee.x);
+                let (hx, jac) = knee_measurement(&model, &shank, &self.knee.x);
                 let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
-                let jac = jacobian(&self.knee.x, &hx, h);
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
                 Self::record(out, &mut report, 1);
@@ -430,27 +528,12 @@ impl FilterChain {
         // Hip, with the virtual yaw sensor: pelvis heading → 0.
         self.hip.predict();
         if m.fresh[2] {
-            let h = |x: &SVector<f64, 9>| {
-                let (q, qd, qdd) = split3(x);
-                let pelvis = pelvis_frame(&model, &thigh, &q, &qd, &qdd);
-                let s = signals6(&pelvis, &model.mounts[2]);
-                SVector::<f64, 7>::from_column_slice(&[
-                    s[0],
-                    s[1],
-                    s[2],
-                    s[3],
-                    s[4],
-                    s[5],
-                    pelvis_heading(&pelvis),
-                ])
-            };
-            let hx = h(&self.hip.x);
+            let (hx, jac) = hip_measurement(&model, &thigh, &self.hip.x);
             let g = &m.gyro[2];
             let a = &m.accel[2];
             let mut nu =
                 SVector::<f64, 7>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0]) - hx;
             nu[6] = wrap_pi(-hx[6]);
-            let jac = jacobian(&self.hip.x, &hx, h);
             let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], t.sigma_yaw);
             let out = self.hip.update(&nu, &jac, &r, CHI2_999[7], t.max_rejects);
             Self::record(out, &mut report, 2);
@@ -560,3 +643,6 @@ impl FilterChain {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod jacobian_tests;

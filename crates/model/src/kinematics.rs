@@ -271,6 +271,135 @@ impl FrameState {
     }
 }
 
+/// The rotation axis of a revolute joint, in the parent frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum JointAxis {
+    /// A coordinate axis ([`FrameState::rotate`]).
+    Coord(Axis),
+    /// A unit vector ([`FrameState::rotate_about`]).
+    Unit(Vector3<f64>),
+}
+
+impl JointAxis {
+    /// The knee's flexion axis of `model`: the coordinate axis for the ideal `+y`.
+    pub fn knee(model: &LegModel) -> JointAxis {
+        if model.knee_axis == Vector3::y() {
+            JointAxis::Coord(axes(model.side)[3])
+        } else {
+            JointAxis::Unit(model.knee_axis)
+        }
+    }
+
+    /// The child frame after this joint: exactly [`FrameState::rotate`] or
+    /// [`FrameState::rotate_about`].
+    #[inline]
+    pub fn apply(&self, f: &FrameState, q: f64, qd: f64, qdd: f64) -> FrameState {
+        match self {
+            JointAxis::Coord(a) => f.rotate(*a, q, qd, qdd),
+            JointAxis::Unit(u) => f.rotate_about(u, q, qd, qdd),
+        }
+    }
+
+    /// The axis in world coordinates when the parent frame is `f`.
+    #[inline]
+    fn world(&self, f: &FrameState) -> Vector3<f64> {
+        match self {
+            JointAxis::Coord(a) => f.rotation.column(a.index) * a.sign as f64,
+            JointAxis::Unit(u) => f.rotation * u,
+        }
+    }
+}
+
+/// Sensor signals after `N` revolute joints at one point and their exact derivatives with
+/// respect to each joint's angle, rate and acceleration ([`signals_jacobian`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SignalJacobian<const N: usize> {
+    /// The frame after the last joint.
+    pub frame: FrameState,
+    /// Gyro (rad/s) then specific force (m/s²), sensor frame.
+    pub signals: [f64; 6],
+    /// Each joint's axis, world coordinates.
+    pub axes: [Vector3<f64>; N],
+    /// `cols[j][d]`: derivative of `signals` with respect to joint `j`'s angle (`d = 0`,
+    /// per rad), rate (`d = 1`, per rad/s) and acceleration (`d = 2`, per rad/s²).
+    pub cols: [[[f64; 6]; 3]; N],
+}
+
+/// Sensor signals of `mount` on the body reached from `base` by the joints `axes` (all
+/// rotating about `base`'s origin, in order), with joint states `s[j] = (q, q̇, q̈)` (rad,
+/// rad/s, rad/s²), and their Jacobian in closed form. `base` is a fixed input (its own
+/// motion does not depend on these joints), e.g. the shank frame moved to the knee.
+///
+/// With `u_j` the world axis of joint `j`, `ω_j`, `α_j` the angular velocity and
+/// acceleration after it, `ω`, `α` those of the body, `r` the sensor's lever arm (world),
+/// `f` its specific force (world) and `S = R M` its orientation:
+/// - `∂/∂q̈_j`: `α += u_j`, so `∂acc = Sᵀ (u_j × r)`, `∂gyro = 0`;
+/// - `∂/∂q̇_j`: `∂ω = u_j`, `∂α = ω_{j−1} × u_j + u_j × (ω − ω_j)`;
+/// - `∂/∂q_j`: everything after the joint turns about `u_j`: `∂R = [u_j]× R`, `∂r = u_j × r`,
+///   `∂ω = u_j × (ω − ω_j)`, `∂α = u_j × (α − α_j) − (u_j × ω_j) × (ω − ω_j)`, and a
+///   sensor-frame reading `Sᵀ v` changes by `Sᵀ (∂v − u_j × v)`.
+#[inline]
+pub fn signals_jacobian<const N: usize>(
+    base: &FrameState,
+    axes: &[JointAxis; N],
+    s: &[[f64; 3]; N],
+    mount: &Mount,
+) -> SignalJacobian<N> {
+    let z = Vector3::zeros();
+    let mut u = [z; N];
+    let mut w_before = [z; N];
+    let mut w_after = [z; N];
+    let mut a_after = [z; N];
+    let mut f = *base;
+    for j in 0..N {
+        u[j] = axes[j].world(&f);
+        w_before[j] = f.omega;
+        f = axes[j].apply(&f, s[j][0], s[j][1], s[j][2]);
+        w_after[j] = f.omega;
+        a_after[j] = f.alpha;
+    }
+    let (w, al) = (f.omega, f.alpha);
+    let r = f.rotation * mount.position;
+    let wr = w.cross(&r);
+    let force = f.accel + al.cross(&r) + w.cross(&wr) + Vector3::new(0.0, 0.0, GRAVITY);
+    let st = (f.rotation * mount.rotation).transpose();
+    let gyro = st * w;
+    let acc = st * force;
+    let col = |g: Vector3<f64>, a: Vector3<f64>| [g.x, g.y, g.z, a.x, a.y, a.z];
+    let mut cols = [[[0.0; 6]; 3]; N];
+    for j in 0..N {
+        let uj = u[j];
+        let ur = uj.cross(&r);
+        let dw_rel = w - w_after[j];
+        // angle
+        let dw = uj.cross(&dw_rel);
+        let dal = uj.cross(&(al - a_after[j])) - uj.cross(&w_after[j]).cross(&dw_rel);
+        let df =
+            dal.cross(&r) + al.cross(&ur) + dw.cross(&wr) + w.cross(&(dw.cross(&r) + w.cross(&ur)));
+        cols[j][0] = col(st * (dw - uj.cross(&w)), st * (df - uj.cross(&force)));
+        // rate
+        let dal = w_before[j].cross(&uj) + uj.cross(&dw_rel);
+        let df = dal.cross(&r) + uj.cross(&wr) + w.cross(&ur);
+        cols[j][1] = col(st * uj, st * df);
+        // acceleration
+        cols[j][2] = col(z, st * ur);
+    }
+    SignalJacobian {
+        frame: f,
+        signals: col(gyro, acc),
+        axes: u,
+        cols,
+    }
+}
+
+/// Derivative of [`pelvis_heading`] when the frame turns about the world axis `u` (rad/rad).
+#[inline]
+pub fn pelvis_heading_derivative(pelvis: &FrameState, u: &Vector3<f64>) -> f64 {
+    let c = pelvis.rotation.column(0);
+    let d = u.cross(&c.into_owned());
+    (c[0] * d[1] - c[1] * d[0]) / (c[0] * c[0] + c[1] * c[1])
+}
+
 /// What one IMU reads.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ImuSignals {
