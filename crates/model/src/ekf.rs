@@ -14,6 +14,9 @@ pub const CHI2_999: [f64; 9] = [
     0.0, 10.828, 13.816, 16.266, 18.467, 20.515, 22.458, 24.322, 26.124,
 ];
 
+/// Largest state handled by [`Ekf::update`]'s padded work array.
+const PAD: usize = 10;
+
 /// A filter over `NX / 3` joints.
 #[derive(Clone, Copy, Debug)]
 pub struct Ekf<const NX: usize> {
@@ -94,24 +97,35 @@ impl<const NX: usize> Ekf<NX> {
     #[inline]
     pub fn predict(&mut self) {
         let (dt, half) = (self.f[(0, 1)], self.f[(0, 2)]);
+        // column-major arrays: p[c][r] = P(r, c)
+        let p = &mut self.p.data.0;
+        let q = &self.q.data.0;
         for j in 0..NX / 3 {
             let b = 3 * j;
             self.x[b] += dt * self.x[b + 1] + half * self.x[b + 2];
             self.x[b + 1] += dt * self.x[b + 2];
             // rows: P ← F P
-            for c in 0..NX {
-                let (p1, p2) = (self.p[(b + 1, c)], self.p[(b + 2, c)]);
-                self.p[(b, c)] += dt * p1 + half * p2;
-                self.p[(b + 1, c)] += dt * p2;
+            for col in p.iter_mut() {
+                let (p1, p2) = (col[b + 1], col[b + 2]);
+                col[b] += dt * p1 + half * p2;
+                col[b + 1] += dt * p2;
             }
             // columns: P ← P Fᵀ
+            let [c0, c1, c2] = p.get_disjoint_mut([b, b + 1, b + 2]).unwrap();
             for r in 0..NX {
-                let (p1, p2) = (self.p[(r, b + 1)], self.p[(r, b + 2)]);
-                self.p[(r, b)] += dt * p1 + half * p2;
-                self.p[(r, b + 1)] += dt * p2;
+                let (p1, p2) = (c1[r], c2[r]);
+                c0[r] += dt * p1 + half * p2;
+                c1[r] += dt * p2;
             }
         }
-        self.p += self.q;
+        // Q is block-diagonal
+        for j in 0..NX / 3 {
+            for c in 3 * j..3 * j + 3 {
+                for r in 3 * j..3 * j + 3 {
+                    p[c][r] += q[c][r];
+                }
+            }
+        }
     }
 
     /// Measurement update with innovation `nu = z − h(x⁻)`, Jacobian `h` and diagonal
@@ -133,27 +147,44 @@ impl<const NX: usize> Ekf<NX> {
         gate: f64,
         max_rejects: u32,
     ) -> UpdateOutcome {
-        let mut p = self.p;
-        let mut dx = SVector::<f64, NX>::zeros();
+        // Work on a copy whose columns are padded to an even length (`p[c][r]` = P(r, c),
+        // rows NX.. zero): fixed-length loops over whole columns in aligned pairs.
+        const { assert!(NX <= PAD) };
+        let n = NX + (NX & 1);
+        let mut p = [[0.0; PAD]; PAD];
+        for (dst, src) in p.iter_mut().zip(self.p.column_iter()) {
+            dst[..NX].copy_from_slice(src.as_slice());
+        }
+        let mut dx = [0.0; PAD];
         let mut d2 = 0.0;
         for i in 0..NZ {
-            let hi = h.row(i).transpose();
-            let ph: SVector<f64, NX> = p * hi;
-            let s = hi.dot(&ph) + r_diag[i];
-            let v = nu[i] - hi.dot(&dx);
+            let mut hi = [0.0; PAD];
+            for (c, v) in hi[..NX].iter_mut().enumerate() {
+                *v = h[(i, c)];
+            }
+            let mut ph = [0.0; PAD];
+            for (col, &hc) in p[..NX].iter().zip(&hi) {
+                for (a, &pc) in ph[..n].iter_mut().zip(&col[..n]) {
+                    *a += pc * hc;
+                }
+            }
+            let mut s = r_diag[i];
+            let mut hdx = 0.0;
+            for c in 0..NX {
+                s += hi[c] * ph[c];
+                hdx += hi[c] * dx[c];
+            }
+            let v = nu[i] - hdx;
             if !s.is_finite() || s <= 0.0 || !v.is_finite() {
                 return UpdateOutcome::Singular;
             }
             d2 += v * v / s;
-            let k = ph / s;
-            dx += k * v;
-            // P ← P − k (P h)ᵀ = P − (P h)(P h)ᵀ / s: symmetric, computed once per pair.
-            for c in 0..NX {
+            // P ← P − k (P h)ᵀ = P − (P h)(P h)ᵀ / s (made exactly symmetric on commit).
+            for (c, col) in p[..NX].iter_mut().enumerate() {
                 let kc = ph[c] / s;
-                for r in 0..=c {
-                    let v = p[(r, c)] - ph[r] * kc;
-                    p[(r, c)] = v;
-                    p[(c, r)] = v;
+                dx[c] += kc * v;
+                for (a, &b) in col[..n].iter_mut().zip(&ph[..n]) {
+                    *a -= b * kc;
                 }
             }
         }
@@ -165,13 +196,18 @@ impl<const NX: usize> Ekf<NX> {
             return UpdateOutcome::Gated;
         }
         self.rejected_in_row = 0;
-        self.x += dx;
-        for i in 0..NX {
-            if p[(i, i)] < 1e-12 {
-                p[(i, i)] = 1e-12;
+        for (x, d) in self.x.iter_mut().zip(dx) {
+            *x += d;
+        }
+        // the upper triangle (rows ≤ c of column c) is kept and mirrored to the lower
+        for (c, col) in p[..NX].iter().enumerate() {
+            let d = col[c];
+            self.p[(c, c)] = if d < 1e-12 { 1e-12 } else { d };
+            for (r, &v) in col[..c].iter().enumerate() {
+                self.p[(r, c)] = v;
+                self.p[(c, r)] = v;
             }
         }
-        self.p = p;
         UpdateOutcome::Applied
     }
 }
