@@ -219,11 +219,19 @@ impl FrameState {
 
     /// The child frame after a revolute joint about `axis` (parent coordinates) at this
     /// frame's origin, with joint angle `q` (rad), rate `qd` (rad/s), acceleration `qdd` (rad/s²).
-    #[inline]
+    #[inline(always)]
     pub fn rotate(&self, axis: Axis, q: f64, qd: f64, qdd: f64) -> FrameState {
         let u = self.rotation.column(axis.index) * axis.sign as f64;
+        // `R · Rot(axis, q)` mixes only the other two columns i, j (cyclic after the axis):
+        // i' = c·i + s·j, j' = c·j − s·i (exactly the product's terms, without the zeros).
+        let (s, c) = (axis.sign as f64 * q).sin_cos();
+        let (i, j) = ((axis.index + 1) % 3, (axis.index + 2) % 3);
+        let mut rotation = self.rotation;
+        let (ci, cj) = (self.rotation.column(i), self.rotation.column(j));
+        rotation.set_column(i, &(ci * c + cj * s));
+        rotation.set_column(j, &(cj * c - ci * s));
         FrameState {
-            rotation: self.rotation * axis.rotation(q),
+            rotation,
             omega: self.omega + u * qd,
             alpha: self.alpha + u * qdd + self.omega.cross(&u) * qd,
             position: self.position,
@@ -292,7 +300,7 @@ impl JointAxis {
 
     /// The child frame after this joint: exactly [`FrameState::rotate`] or
     /// [`FrameState::rotate_about`].
-    #[inline]
+    #[inline(always)]
     pub fn apply(&self, f: &FrameState, q: f64, qd: f64, qdd: f64) -> FrameState {
         match self {
             JointAxis::Coord(a) => f.rotate(*a, q, qd, qdd),
@@ -338,7 +346,7 @@ pub struct SignalJacobian<const N: usize> {
 /// - `∂/∂q_j`: everything after the joint turns about `u_j`: `∂R = [u_j]× R`, `∂r = u_j × r`,
 ///   `∂ω = u_j × (ω − ω_j)`, `∂α = u_j × (α − α_j) − (u_j × ω_j) × (ω − ω_j)`, and a
 ///   sensor-frame reading `Sᵀ v` changes by `Sᵀ (∂v − u_j × v)`.
-#[inline]
+#[inline(always)]
 pub fn signals_jacobian<const N: usize>(
     base: &FrameState,
     axes: &[JointAxis; N],
