@@ -338,14 +338,15 @@ pub struct SignalJacobian<const N: usize> {
 /// rad/s, rad/s²), and their Jacobian in closed form. `base` is a fixed input (its own
 /// motion does not depend on these joints), e.g. the shank frame moved to the knee.
 ///
-/// With `u_j` the world axis of joint `j`, `ω_j`, `α_j` the angular velocity and
-/// acceleration after it, `ω`, `α` those of the body, `r` the sensor's lever arm (world),
-/// `f` its specific force (world) and `S = R M` its orientation:
-/// - `∂/∂q̈_j`: `α += u_j`, so `∂acc = Sᵀ (u_j × r)`, `∂gyro = 0`;
+/// With `u_j` the axis of joint `j`, `ω_j`, `α_j` the angular velocity and acceleration
+/// after it, `ω`, `α` those of the body, `r` the sensor's lever arm and `S = R M` its
+/// orientation, all in sensor coordinates (`Sᵀ·`, where `r = Mᵀ p` is constant):
+/// - `∂/∂q̈_j`: `α += u_j`, so `∂acc = u_j × r`, `∂gyro = 0`;
 /// - `∂/∂q̇_j`: `∂ω = u_j`, `∂α = ω_{j−1} × u_j + u_j × (ω − ω_j)`;
-/// - `∂/∂q_j`: everything after the joint turns about `u_j`: `∂R = [u_j]× R`, `∂r = u_j × r`,
-///   `∂ω = u_j × (ω − ω_j)`, `∂α = u_j × (α − α_j) − (u_j × ω_j) × (ω − ω_j)`, and a
-///   sensor-frame reading `Sᵀ v` changes by `Sᵀ (∂v − u_j × v)`.
+/// - `∂/∂q_j`: the body and the sensor frame turn about `u_j`, so in sensor coordinates
+///   only the world-fixed parts turn, by `−u_j × v`: `∂ω = −u_j × ω_j`,
+///   `∂α = −u_j × α_j + ∂ω × (ω − ω_j)` (the `ω_j` inside `α − α_j`), and the origin's
+///   `a + g` by `−u_j × (a + g)`.
 #[inline(always)]
 pub fn signals_jacobian<const N: usize>(
     base: &FrameState,
@@ -355,43 +356,50 @@ pub fn signals_jacobian<const N: usize>(
 ) -> SignalJacobian<N> {
     let z = Vector3::zeros();
     let mut u = [z; N];
-    let mut w_before = [z; N];
     let mut w_after = [z; N];
     let mut a_after = [z; N];
     let mut f = *base;
     for j in 0..N {
         u[j] = axes[j].world(&f);
-        w_before[j] = f.omega;
         f = axes[j].apply(&f, s[j][0], s[j][1], s[j][2]);
         w_after[j] = f.omega;
         a_after[j] = f.alpha;
     }
-    let (w, al) = (f.omega, f.alpha);
-    let r = f.rotation * mount.position;
-    let wr = w.cross(&r);
-    let force = f.accel + al.cross(&r) + w.cross(&wr) + Vector3::new(0.0, 0.0, GRAVITY);
+    // In the sensor frame (cross products commute with rotations) the lever arm is the
+    // constant `r = Mᵀ p`; turning joint j turns the body and the sensor frame, so only the
+    // world-fixed parts change there, by `−u_j × v`: `ω_j`, `α_j`, the origin's `a + g`,
+    // and `ω_j` inside `α − α_j = (body-fixed) + ω_j × (ω − ω_j)`.
     let st = (f.rotation * mount.rotation).transpose();
-    let gyro = st * w;
-    let acc = st * force;
+    let r = mount.rotation.transpose() * mount.position;
+    let w = st * f.omega;
+    let al = st * f.alpha;
+    let f0 = st * (f.accel + Vector3::new(0.0, 0.0, GRAVITY));
+    let wr = w.cross(&r);
+    let force = f0 + al.cross(&r) + w.cross(&wr);
     let col = |g: Vector3<f64>, a: Vector3<f64>| [g.x, g.y, g.z, a.x, a.y, a.z];
     let mut cols = [[[0.0; 6]; 3]; N];
+    let mut wb = st * base.omega; // ω before joint j
     for j in 0..N {
-        let uj = u[j];
+        let uj = st * u[j];
+        let wj = st * w_after[j];
+        let aj = st * a_after[j];
+        let dw_rel = w - wj;
         let ur = uj.cross(&r);
-        let dw_rel = w - w_after[j];
+        let wur = w.cross(&ur);
         // angle
-        let dw = uj.cross(&dw_rel);
-        let dal = uj.cross(&(al - a_after[j])) - uj.cross(&w_after[j]).cross(&dw_rel);
-        let df =
-            dal.cross(&r) + al.cross(&ur) + dw.cross(&wr) + w.cross(&(dw.cross(&r) + w.cross(&ur)));
-        cols[j][0] = col(st * (dw - uj.cross(&w)), st * (df - uj.cross(&force)));
+        let dw = -uj.cross(&wj);
+        let dal = dw.cross(&dw_rel) - uj.cross(&aj);
+        let df = dal.cross(&r) + dw.cross(&wr) + w.cross(&dw.cross(&r)) - uj.cross(&f0);
+        cols[j][0] = col(dw, df);
         // rate
-        let dal = w_before[j].cross(&uj) + uj.cross(&dw_rel);
-        let df = dal.cross(&r) + uj.cross(&wr) + w.cross(&ur);
-        cols[j][1] = col(st * uj, st * df);
+        let dal = wb.cross(&uj) + uj.cross(&dw_rel);
+        let df = dal.cross(&r) + uj.cross(&wr) + wur;
+        cols[j][1] = col(uj, df);
         // acceleration
-        cols[j][2] = col(z, st * ur);
+        cols[j][2] = col(z, ur);
+        wb = wj;
     }
+    let (gyro, acc) = (w, force);
     SignalJacobian {
         frame: f,
         signals: col(gyro, acc),
