@@ -219,11 +219,19 @@ impl FrameState {
 
     /// The child frame after a revolute joint about `axis` (parent coordinates) at this
     /// frame's origin, with joint angle `q` (rad), rate `qd` (rad/s), acceleration `qdd` (rad/s²).
-    #[inline]
+    #[inline(always)]
     pub fn rotate(&self, axis: Axis, q: f64, qd: f64, qdd: f64) -> FrameState {
         let u = self.rotation.column(axis.index) * axis.sign as f64;
+        // `R · Rot(axis, q)` mixes only the other two columns i, j (cyclic after the axis):
+        // i' = c·i + s·j, j' = c·j − s·i (exactly the product's terms, without the zeros).
+        let (s, c) = (axis.sign as f64 * q).sin_cos();
+        let (i, j) = ((axis.index + 1) % 3, (axis.index + 2) % 3);
+        let mut rotation = self.rotation;
+        let (ci, cj) = (self.rotation.column(i), self.rotation.column(j));
+        rotation.set_column(i, &(ci * c + cj * s));
+        rotation.set_column(j, &(cj * c - ci * s));
         FrameState {
-            rotation: self.rotation * axis.rotation(q),
+            rotation,
             omega: self.omega + u * qd,
             alpha: self.alpha + u * qdd + self.omega.cross(&u) * qd,
             position: self.position,
@@ -269,6 +277,143 @@ impl FrameState {
             accel: to_sensor * f,
         }
     }
+}
+
+/// The rotation axis of a revolute joint, in the parent frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum JointAxis {
+    /// A coordinate axis ([`FrameState::rotate`]).
+    Coord(Axis),
+    /// A unit vector ([`FrameState::rotate_about`]).
+    Unit(Vector3<f64>),
+}
+
+impl JointAxis {
+    /// The knee's flexion axis of `model`: the coordinate axis for the ideal `+y`.
+    pub fn knee(model: &LegModel) -> JointAxis {
+        if model.knee_axis == Vector3::y() {
+            JointAxis::Coord(axes(model.side)[3])
+        } else {
+            JointAxis::Unit(model.knee_axis)
+        }
+    }
+
+    /// The child frame after this joint: exactly [`FrameState::rotate`] or
+    /// [`FrameState::rotate_about`].
+    #[inline(always)]
+    pub fn apply(&self, f: &FrameState, q: f64, qd: f64, qdd: f64) -> FrameState {
+        match self {
+            JointAxis::Coord(a) => f.rotate(*a, q, qd, qdd),
+            JointAxis::Unit(u) => f.rotate_about(u, q, qd, qdd),
+        }
+    }
+
+    /// The axis in world coordinates when the parent frame is `f`.
+    #[inline]
+    fn world(&self, f: &FrameState) -> Vector3<f64> {
+        match self {
+            JointAxis::Coord(a) => f.rotation.column(a.index) * a.sign as f64,
+            JointAxis::Unit(u) => f.rotation * u,
+        }
+    }
+}
+
+/// Sensor signals after `N` revolute joints at one point and their exact derivatives with
+/// respect to each joint's angle, rate and acceleration ([`signals_jacobian`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SignalJacobian<const N: usize> {
+    /// The frame after the last joint.
+    pub frame: FrameState,
+    /// Gyro (rad/s) then specific force (m/s²), sensor frame.
+    pub signals: [f64; 6],
+    /// Each joint's axis, world coordinates.
+    pub axes: [Vector3<f64>; N],
+    /// `cols[j][d]`: derivative of `signals` with respect to joint `j`'s angle (`d = 0`,
+    /// per rad), rate (`d = 1`, per rad/s) and acceleration (`d = 2`, per rad/s²).
+    pub cols: [[[f64; 6]; 3]; N],
+}
+
+/// Sensor signals of `mount` on the body reached from `base` by the joints `axes` (all
+/// rotating about `base`'s origin, in order), with joint states `s[j] = (q, q̇, q̈)` (rad,
+/// rad/s, rad/s²), and their Jacobian in closed form. `base` is a fixed input (its own
+/// motion does not depend on these joints), e.g. the shank frame moved to the knee.
+///
+/// With `u_j` the axis of joint `j`, `ω_j`, `α_j` the angular velocity and acceleration
+/// after it, `ω`, `α` those of the body, `r` the sensor's lever arm and `S = R M` its
+/// orientation, all in sensor coordinates (`Sᵀ·`, where `r = Mᵀ p` is constant):
+/// - `∂/∂q̈_j`: `α += u_j`, so `∂acc = u_j × r`, `∂gyro = 0`;
+/// - `∂/∂q̇_j`: `∂ω = u_j`, `∂α = ω_{j−1} × u_j + u_j × (ω − ω_j)`;
+/// - `∂/∂q_j`: the body and the sensor frame turn about `u_j`, so in sensor coordinates
+///   only the world-fixed parts turn, by `−u_j × v`: `∂ω = −u_j × ω_j`,
+///   `∂α = −u_j × α_j + ∂ω × (ω − ω_j)` (the `ω_j` inside `α − α_j`), and the origin's
+///   `a + g` by `−u_j × (a + g)`.
+#[inline(always)]
+pub fn signals_jacobian<const N: usize>(
+    base: &FrameState,
+    axes: &[JointAxis; N],
+    s: &[[f64; 3]; N],
+    mount: &Mount,
+) -> SignalJacobian<N> {
+    let z = Vector3::zeros();
+    let mut u = [z; N];
+    let mut w_after = [z; N];
+    let mut a_after = [z; N];
+    let mut f = *base;
+    for j in 0..N {
+        u[j] = axes[j].world(&f);
+        f = axes[j].apply(&f, s[j][0], s[j][1], s[j][2]);
+        w_after[j] = f.omega;
+        a_after[j] = f.alpha;
+    }
+    // In the sensor frame (cross products commute with rotations) the lever arm is the
+    // constant `r = Mᵀ p`; turning joint j turns the body and the sensor frame, so only the
+    // world-fixed parts change there, by `−u_j × v`: `ω_j`, `α_j`, the origin's `a + g`,
+    // and `ω_j` inside `α − α_j = (body-fixed) + ω_j × (ω − ω_j)`.
+    let st = (f.rotation * mount.rotation).transpose();
+    let r = mount.rotation.transpose() * mount.position;
+    let w = st * f.omega;
+    let al = st * f.alpha;
+    let f0 = st * (f.accel + Vector3::new(0.0, 0.0, GRAVITY));
+    let wr = w.cross(&r);
+    let force = f0 + al.cross(&r) + w.cross(&wr);
+    let col = |g: Vector3<f64>, a: Vector3<f64>| [g.x, g.y, g.z, a.x, a.y, a.z];
+    let mut cols = [[[0.0; 6]; 3]; N];
+    let mut wb = st * base.omega; // ω before joint j
+    for j in 0..N {
+        let uj = st * u[j];
+        let wj = st * w_after[j];
+        let aj = st * a_after[j];
+        let dw_rel = w - wj;
+        let ur = uj.cross(&r);
+        let wur = w.cross(&ur);
+        // angle
+        let dw = -uj.cross(&wj);
+        let dal = dw.cross(&dw_rel) - uj.cross(&aj);
+        let df = dal.cross(&r) + dw.cross(&wr) + w.cross(&dw.cross(&r)) - uj.cross(&f0);
+        cols[j][0] = col(dw, df);
+        // rate
+        let dal = wb.cross(&uj) + uj.cross(&dw_rel);
+        let df = dal.cross(&r) + uj.cross(&wr) + wur;
+        cols[j][1] = col(uj, df);
+        // acceleration
+        cols[j][2] = col(z, ur);
+        wb = wj;
+    }
+    let (gyro, acc) = (w, force);
+    SignalJacobian {
+        frame: f,
+        signals: col(gyro, acc),
+        axes: u,
+        cols,
+    }
+}
+
+/// Derivative of [`pelvis_heading`] when the frame turns about the world axis `u` (rad/rad).
+#[inline]
+pub fn pelvis_heading_derivative(pelvis: &FrameState, u: &Vector3<f64>) -> f64 {
+    let c = pelvis.rotation.column(0);
+    let d = u.cross(&c.into_owned());
+    (c[0] * d[1] - c[1] * d[0]) / (c[0] * c[0] + c[1] * c[1])
 }
 
 /// What one IMU reads.
