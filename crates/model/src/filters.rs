@@ -2,6 +2,11 @@
 //! sensor, q₄, the ankle posterior as fixed input) and hip (back sensor plus the virtual
 //! yaw sensor, q₅..q₇, ankle and knee posteriors as fixed inputs).
 //!
+//! The virtual yaw sensor (pelvis heading → its standing value) and an ankle counterpart
+//! (tibial heading → its standing value) are firm only while a stance gate is open: every
+//! gyro norm small and the knee near its standing flexion for a short run of steps (quiet
+//! standing between repetitions); during motion the headings come from the gyros.
+//!
 //! The knee filter can also carry the knee's two secondary rotations (Grood–Suntay tibial
 //! internal rotation and adduction, [`crate::kinematics::knee_secondary_axes`]) as states,
 //! so that the thigh's orientation, and with it the hip angles, follow the thigh sensor
@@ -32,11 +37,20 @@ pub struct Tuning {
     pub sigma_gyro: [f64; 3],
     /// Accelerometer measurement noise per filter (ankle, knee, hip), m/s².
     pub sigma_acc: [f64; 3],
-    /// Virtual yaw sensor noise (pelvis heading → 0) per 200 Hz step, rad. The default
-    /// 0.75 rad is a pelvis heading within ±3° over about 1 s (3°·√(1 s / 5 ms)): a
-    /// single-leg squat turns the pelvis by a few degrees, which a per-step σ of 0.15 rad
-    /// (±0.6° per second) forced onto the hip's internal rotation.
+    /// Virtual yaw sensor noise (pelvis heading → its standing value) per 200 Hz step while
+    /// the subject stands still and upright (the stance gate: [`Tuning::still_gyro`],
+    /// [`Tuning::still_knee`], [`Tuning::still_steps`]; the test protocol returns to quiet
+    /// standing facing the start direction), rad. 0.75 rad: within ±3° over 1 s of
+    /// standing. During motion [`Tuning::sigma_yaw_moving`] applies instead.
     pub sigma_yaw: f64,
+    /// Virtual yaw sensor noise per step while the subject moves (stance gate closed), rad.
+    /// A single-leg squat turns the pelvis by a few degrees: an always-on σ of 0.15 rad
+    /// (±0.6° per second) forced that turn onto the hip's internal rotation, and 0.75 rad
+    /// (±3° per second) still cost ≈ 0.8° of hip rotation on exact signals
+    /// (docs/estimator.md). During motion the heading comes from the gyros and, with the
+    /// hip flexed, from gravity in the back sensor; the default 10 rad only bounds drift
+    /// over minutes without standing (±5° after 60 s).
+    pub sigma_yaw_moving: f64,
     /// Initial standard deviations of angle (rad), rate (rad/s) and acceleration (rad/s²).
     pub p0_sigma: [f64; 3],
     /// Consecutive gated updates after which a filter accepts the measurement anyway.
@@ -54,6 +68,17 @@ pub struct Tuning {
     /// the literature's ≈15° (Walker et al. 1988) helps on exact signals but cost hip
     /// accuracy on the simulator family's held-out sessions (docs/estimator.md).
     pub knee_ir_gain: f64,
+    /// Stance gate: every (bias-corrected) gyro norm below this, rad/s.
+    pub still_gyro: f64,
+    /// Stance gate: estimated flexion within this of its standing value, rad: the knee's
+    /// for the hip's gate, the ankle's for the ankle's.
+    pub still_flexion: f64,
+    /// Stance gate: both conditions held for this many consecutive steps.
+    pub still_steps: u32,
+    /// Ankle internal rotation → its standing value while the stance gate is open (the
+    /// foot does not move, so standing upright again the tibia faces as it stood): σ per
+    /// step, rad (0.3: ±1.2° over 1 s); infinite switches it off.
+    pub sigma_ankle_yaw_still: f64,
 }
 
 /// The knee the knee filter estimates.
@@ -89,6 +114,7 @@ impl Default for Tuning {
             sigma_gyro: [0.1, 0.15, 0.15],
             sigma_acc: [1.0, 1.5, 1.5],
             sigma_yaw: 0.75,
+            sigma_yaw_moving: 10.0,
             p0_sigma: [0.1, 0.5, 5.0],
             max_rejects: 20,
             knee_model: KneeModel::Secondary,
@@ -96,6 +122,10 @@ impl Default for Tuning {
             knee2_prior_sigma: [3.0f64.to_radians(), 3.0f64.to_radians()],
             knee2_prior_tau: 1.0,
             knee_ir_gain: 0.0,
+            still_gyro: 0.1,
+            still_flexion: 10f64.to_radians(),
+            still_steps: 20,
+            sigma_ankle_yaw_still: 0.3,
         }
     }
 }
@@ -153,6 +183,12 @@ pub struct FilterChain {
     knee: Ekf<3>,
     knee3: Ekf<9>,
     hip: Ekf<9>,
+    /// Standing pose of the last reset: ankle internal rotation, ankle flexion, knee
+    /// flexion and pelvis heading (rad), the references of the stance-gated aids.
+    stand: [f64; 4],
+    /// Consecutive steps the stance gate's conditions held: the hip's (all sensors) and
+    /// the ankle's (the tibia sensor alone, so that the ankle stays upstream of the rest).
+    still_run: [u32; 2],
 }
 
 const EPS: [f64; 3] = [1e-6, 1e-5, 1e-4];
@@ -244,7 +280,41 @@ impl FilterChain {
                 e
             },
             hip: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], DT),
+            stand: [0.0; 4],
+            still_run: [0; 2],
         }
+    }
+
+    /// Whether the hip's stance gate is open: the subject has stood still (every gyro
+    /// norm below [`Tuning::still_gyro`]) with the knee near its standing flexion
+    /// ([`Tuning::still_flexion`]) for [`Tuning::still_steps`] steps.
+    pub fn standing_still(&self) -> bool {
+        self.still_run[0] >= self.tuning.still_steps
+    }
+
+    /// Whether the ankle's stance gate is open: the tibia sensor alone still, and the
+    /// ankle near its standing flexion, for [`Tuning::still_steps`] steps.
+    pub fn tibia_standing_still(&self) -> bool {
+        self.still_run[1] >= self.tuning.still_steps
+    }
+
+    fn update_still_gates(&mut self, m: &Measurement) {
+        let t = &self.tuning;
+        let slow = |g: &Vector3<f64>| g.norm_squared() < t.still_gyro * t.still_gyro;
+        let knee = if self.secondary() {
+            self.knee3.x[0]
+        } else {
+            self.knee.x[0]
+        };
+        let tibia = m.fresh[0]
+            && slow(&m.gyro[0])
+            && (self.ankle.x[6] - self.stand[1]).abs() < t.still_flexion;
+        let all = tibia
+            && m.fresh.iter().all(|&f| f)
+            && m.gyro.iter().all(slow)
+            && (knee - self.stand[2]).abs() < t.still_flexion;
+        let next = |run: u32, ok: bool| if ok { run.saturating_add(1) } else { 0 };
+        self.still_run = [next(self.still_run[0], all), next(self.still_run[1], tibia)];
     }
 
     /// The model the chain runs on.
@@ -274,6 +344,20 @@ impl FilterChain {
         self.knee.x[0] = q[3];
         self.knee3.x[0] = q[3];
         self.knee3.x[3] = self.tuning.knee_ir_gain * coupling(-q[3]);
+        let zero3 = [0.0; 3];
+        let shank = shank_frame(self.model.side, &[q[0], q[1], q[2]], &zero3, &zero3);
+        let thigh = if self.secondary() {
+            thigh_frame_gs(
+                &self.model,
+                &shank,
+                [q[3], 0.0, 0.0],
+                [[self.knee3.x[3], 0.0, 0.0], [0.0; 3]],
+            )
+        } else {
+            thigh_frame(&self.model, &shank, q[3], 0.0, 0.0)
+        };
+        let pelvis = pelvis_frame(&self.model, &thigh, &[q[4], q[5], q[6]], &zero3, &zero3);
+        self.stand = [q[0], q[2], q[3], pelvis_heading(&pelvis)];
     }
 
     fn secondary(&self) -> bool {
@@ -335,6 +419,9 @@ impl FilterChain {
         let model = self.model;
         let t = self.tuning;
         let side = model.side;
+        self.update_still_gates(m);
+        let still = self.standing_still();
+        let tibia_still = self.tibia_standing_still();
 
         // Ankle.
         self.ankle.predict();
@@ -349,6 +436,14 @@ impl FilterChain {
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
+            if tibia_still && t.sigma_ankle_yaw_still.is_finite() {
+                // The foot does not move: standing still, the tibia faces as it stood.
+                let mut h1 = SMatrix::<f64, 1, 9>::zeros();
+                h1[0] = 1.0;
+                let nu1 = SVector::<f64, 1>::new(self.stand[0] - self.ankle.x[0]);
+                let r1 = SVector::<f64, 1>::new(t.sigma_ankle_yaw_still.powi(2));
+                let _ = self.ankle.update(&nu1, &h1, &r1, f64::INFINITY, 0);
+            }
         }
         report.clamped[0] = Self::clamp(&mut self.ankle, &self.limits[0..3]);
         let (q, qd, qdd) = split3(&self.ankle.x);
@@ -427,7 +522,8 @@ impl FilterChain {
             )
         };
 
-        // Hip, with the virtual yaw sensor: pelvis heading → 0.
+        // Hip, with the virtual yaw sensor: pelvis heading → its standing value, weakly
+        // during motion and firmly while the stance gate is open.
         self.hip.predict();
         if m.fresh[2] {
             let h = |x: &SVector<f64, 9>| {
@@ -449,9 +545,14 @@ impl FilterChain {
             let a = &m.accel[2];
             let mut nu =
                 SVector::<f64, 7>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0]) - hx;
-            nu[6] = wrap_pi(-hx[6]);
+            nu[6] = wrap_pi(self.stand[3] - hx[6]);
             let jac = jacobian(&self.hip.x, &hx, h);
-            let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], t.sigma_yaw);
+            let sigma_yaw = if still {
+                t.sigma_yaw
+            } else {
+                t.sigma_yaw_moving
+            };
+            let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], sigma_yaw);
             let out = self.hip.update(&nu, &jac, &r, CHI2_999[7], t.max_rejects);
             Self::record(out, &mut report, 2);
         }

@@ -52,7 +52,7 @@ pub struct Args {
     /// Knee filter prior: time constant, s.
     #[arg(long)]
     pub knee2_prior_tau_s: Option<f64>,
-    /// Virtual yaw sensor noise, rad.
+    /// Virtual yaw sensor noise while standing still (stance gate open), rad per step.
     #[arg(long)]
     pub sigma_yaw: Option<f64>,
     /// Ablation: do not align the tilt of orientations given explicitly (true placement)
@@ -86,6 +86,68 @@ pub struct Args {
     /// Simulate an oblique knee: axis turn in the transverse plane, degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub knee_axis_turn_deg: f64,
+    /// Diagnosis: switch sensor error sources off, comma-separated (gyro-noise,
+    /// accel-noise, gyro-bias, accel-bias, gyro-walk, accel-walk, scale, cross-axis).
+    #[arg(long, value_delimiter = ',')]
+    pub errors_off: Vec<String>,
+    /// Diagnosis: standard deviation of the standing posture away from neutral, degrees per
+    /// angle (default: the simulator's 1°).
+    #[arg(long)]
+    pub standing_offset_deg: Option<f64>,
+    /// Diagnosis: family subjects with a hinge knee (no coupled secondary rotation).
+    #[arg(long)]
+    pub no_knee_coupling: bool,
+    /// Diagnosis: family subjects with the ideal medio-lateral flexion axis.
+    #[arg(long)]
+    pub straight_knee_axis: bool,
+    /// Diagnosis: sensors exactly at their nominal placement.
+    #[arg(long)]
+    pub no_misplacement: bool,
+    /// Virtual yaw sensor noise while moving (stance gate closed), rad per step.
+    #[arg(long)]
+    pub sigma_yaw_moving: Option<f64>,
+    /// Stance gate: gyro norm threshold, deg/s.
+    #[arg(long)]
+    pub still_gyro_deg_s: Option<f64>,
+    /// Stance gate: knee (hip gate) and ankle (ankle gate) flexion within this of
+    /// standing, degrees.
+    #[arg(long)]
+    pub still_flexion_deg: Option<f64>,
+    /// Stance gate: consecutive 200 Hz steps.
+    #[arg(long)]
+    pub still_steps: Option<u32>,
+    /// Ankle internal rotation → standing value while the stance gate is open, σ per step,
+    /// rad (default: off).
+    #[arg(long)]
+    pub sigma_ankle_yaw_still: Option<f64>,
+    /// Diagnosis: write each session's estimate (true placement) and truth to this
+    /// directory (`est-<seed>.csv`, `truth-<seed>.csv`, degrees).
+    #[arg(long)]
+    pub dump: Option<std::path::PathBuf>,
+    /// Print each session's mean RMS and hip internal rotation (true placement).
+    #[arg(long)]
+    pub per_session: bool,
+}
+
+/// Switches the named error sources off (`--errors-off`).
+pub fn errors_off(
+    mut e: imupose_sim::SensorErrors,
+    names: &[String],
+) -> Result<imupose_sim::SensorErrors> {
+    for n in names {
+        match n.as_str() {
+            "gyro-noise" => e.gyro_noise_density = 0.0,
+            "accel-noise" => e.accel_noise_density = 0.0,
+            "gyro-bias" => e.gyro_bias_sd = 0.0,
+            "accel-bias" => e.accel_bias_sd = 0.0,
+            "gyro-walk" => e.gyro_bias_walk = 0.0,
+            "accel-walk" => e.accel_bias_walk = 0.0,
+            "scale" => e.scale_sd = 0.0,
+            "cross-axis" => e.cross_axis_sd = 0.0,
+            o => bail!("--errors-off {o:?}: unknown error source"),
+        }
+    }
+    Ok(e)
 }
 
 /// What an evaluation switches off or on, and the simulated knee.
@@ -111,6 +173,37 @@ pub struct EvalOptions {
     pub ideal_sensors: bool,
     /// Keep explicit orientations' tilt (no alignment for the true placement).
     pub no_tilt_explicit: bool,
+    /// Sensor errors to use instead of the configuration's (diagnosis).
+    pub errors: Option<imupose_sim::SensorErrors>,
+    /// Override of the standing posture's spread, rad (diagnosis).
+    pub standing_offset: Option<f64>,
+    /// Family subjects with a hinge knee (diagnosis).
+    pub no_knee_coupling: bool,
+    /// Family subjects with the ideal flexion axis (diagnosis).
+    pub straight_knee_axis: bool,
+    /// Sensors at their nominal placement (diagnosis).
+    pub no_misplacement: bool,
+    /// Print per-session results.
+    pub per_session: bool,
+}
+
+fn dump_table(path: &std::path::Path, table: &AngleTable) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut s = String::from("time_s");
+    for n in ANGLE_NAMES {
+        s.push(',');
+        s.push_str(n);
+    }
+    s.push('\n');
+    for (t, a) in table {
+        let _ = write!(s, "{t:.3}");
+        for v in a {
+            let _ = write!(s, ",{v:.4}");
+        }
+        s.push('\n');
+    }
+    std::fs::write(path, s)?;
+    Ok(())
 }
 
 /// Mean RMS error per angle (degrees) for each mode over the sessions.
@@ -118,6 +211,17 @@ pub fn evaluate(
     seeds: impl Iterator<Item = u64>,
     tuning: Tuning,
     ablation: EvalOptions,
+) -> Result<[[f64; 7]; 3]> {
+    evaluate_dump(seeds, tuning, ablation, None)
+}
+
+/// [`evaluate`], optionally writing each session's true-placement estimate and truth to
+/// `dump` (diagnosis).
+pub fn evaluate_dump(
+    seeds: impl Iterator<Item = u64>,
+    tuning: Tuning,
+    ablation: EvalOptions,
+    dump: Option<&std::path::Path>,
 ) -> Result<[[f64; 7]; 3]> {
     let mut sums = [[0.0; 7]; 3];
     let mut n = 0.0;
@@ -140,6 +244,22 @@ pub fn evaluate(
         };
         if ablation.ideal_sensors {
             cfg.errors = imupose_sim::SensorErrors::IDEAL;
+        }
+        if let Some(e) = ablation.errors {
+            cfg.errors = e;
+        }
+        if let Some(sd) = ablation.standing_offset {
+            cfg.standing_offset_sd = sd;
+        }
+        if ablation.no_knee_coupling {
+            cfg.knee = imupose_sim::KneeCoupling::NONE;
+        }
+        if ablation.straight_knee_axis {
+            cfg.knee_axis_tilt = 0.0;
+            cfg.knee_axis_turn = 0.0;
+        }
+        if ablation.no_misplacement {
+            cfg.misplacement = imupose_sim::Misplacement::NONE;
         }
         if let Some(st) = ablation.soft_tissue {
             cfg.soft_tissue = [st; 3];
@@ -193,9 +313,22 @@ pub fn evaluate(
                 }
             }
             let est = estimate(c, &samples);
+            if let (Some(d), 0) = (dump, m) {
+                dump_table(&d.join(format!("est-{seed}.csv")), &est)?;
+                dump_table(&d.join(format!("truth-{seed}.csv")), &truth)?;
+            }
             let (rms, _) = rms_errors(&est, &truth, 0.5)?;
             for i in 0..7 {
                 sums[m][i] += rms[i];
+            }
+            if ablation.per_session {
+                println!(
+                    "seed {seed} mode {m}: mean {:.2} hip IR {:.2} ankle IR {:.2} knee {:.2}",
+                    rms.iter().sum::<f64>() / 7.0,
+                    rms[6],
+                    rms[0],
+                    rms[3]
+                );
             }
         }
         n += 1.0;
@@ -227,6 +360,21 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(v) = args.sigma_yaw {
         tuning.sigma_yaw = v;
     }
+    if let Some(v) = args.sigma_yaw_moving {
+        tuning.sigma_yaw_moving = v;
+    }
+    if let Some(v) = args.still_gyro_deg_s {
+        tuning.still_gyro = v.to_radians();
+    }
+    if let Some(v) = args.still_flexion_deg {
+        tuning.still_flexion = v.to_radians();
+    }
+    if let Some(v) = args.still_steps {
+        tuning.still_steps = v;
+    }
+    if let Some(v) = args.sigma_ankle_yaw_still {
+        tuning.sigma_ankle_yaw_still = v;
+    }
     if let Some(v) = args.sigma_jerk_knee2 {
         tuning.sigma_jerk_knee2 = v;
     }
@@ -244,15 +392,32 @@ pub fn run(args: Args) -> Result<()> {
             o => bail!("--noise {o:?}: expected default or none"),
         },
         soft_tissue: args.soft_tissue_deg.map(f64::to_radians),
+        errors: if args.errors_off.is_empty() {
+            None
+        } else {
+            Some(errors_off(
+                imupose_sim::SensorErrors::default(),
+                &args.errors_off,
+            )?)
+        },
+        standing_offset: args.standing_offset_deg.map(f64::to_radians),
+        no_knee_coupling: args.no_knee_coupling,
+        straight_knee_axis: args.straight_knee_axis,
+        no_misplacement: args.no_misplacement,
+        per_session: args.per_session,
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),
             args.knee_axis_turn_deg.to_radians(),
         ],
     };
-    let res = evaluate(
+    if let Some(d) = &args.dump {
+        std::fs::create_dir_all(d)?;
+    }
+    let res = evaluate_dump(
         args.first_seed..args.first_seed + args.sessions,
         tuning,
         ablation,
+        args.dump.as_deref(),
     )?;
     println!(
         "mean RMS error (deg) over {} simulated sessions ({}), seeds {}..{}",

@@ -1,0 +1,123 @@
+//! The stance-gated heading aids (`Tuning::sigma_yaw` while standing still,
+//! `Tuning::sigma_yaw_moving` during motion, `Tuning::sigma_ankle_yaw_still`): on exact
+//! signals of a squat whose pelvis turns, the hip keeps its internal rotation (an always-on
+//! yaw aid puts the pelvis' turn into it), and at rest the aids still hold the headings
+//! against gyro bias.
+
+use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
+use imupose_model::filters::{FilterChain, Measurement, Tuning};
+use imupose_model::kinematics::{
+    JointState, Side, chain, contract_angles, pelvis_heading, sensor_signals,
+};
+use imupose_sim::{Misplacement, SensorErrors, SimConfig, SimSession};
+use nalgebra::Vector3;
+
+/// Exact-signal run of a hinge-knee session: RMS hip internal rotation error (degrees),
+/// the truth's pelvis heading range (degrees), and the fraction of steps with the stance
+/// gate open while the knee is flexed beyond 20°.
+fn run(side: Side, seed: u64, tuning: Tuning) -> (f64, f64, f64) {
+    let cfg = SimConfig {
+        seed,
+        side,
+        errors: SensorErrors::IDEAL,
+        misplacement: Misplacement::NONE,
+        standing_offset_sd: 0.0,
+        ..SimConfig::default()
+    };
+    let s = SimSession::generate(&cfg);
+    let mut f = FilterChain::new(s.model, tuning);
+    f.reset(&s.joint_state_at(0.0).q);
+    let (mut sum, mut n) = (0.0, 0.0);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let (mut open_flexed, mut flexed) = (0.0, 0.0f64);
+    for (i, (t, truth)) in s.truth.iter().enumerate() {
+        let js = s.joint_state_at(*t);
+        let sig = sensor_signals(&s.model, &js);
+        let m = Measurement {
+            gyro: [sig[0].gyro, sig[1].gyro, sig[2].gyro],
+            accel: [sig[0].accel, sig[1].accel, sig[2].accel],
+            fresh: [true; 3],
+        };
+        f.step(&m);
+        let h = pelvis_heading(&chain(&s.model, &js).pelvis).to_degrees();
+        lo = lo.min(h);
+        hi = hi.max(h);
+        if truth[3].to_degrees() > 20.0 {
+            flexed += 1.0;
+            open_flexed += f64::from(u8::from(f.standing_still()));
+        }
+        if i > 100 {
+            let est = contract_angles(&s.model, &f.state()).0;
+            sum += (est[6] - truth[6]).powi(2);
+            n += 1.0;
+        }
+    }
+    (
+        (sum / n).sqrt().to_degrees(),
+        hi - lo,
+        open_flexed / flexed.max(1.0),
+    )
+}
+
+#[test]
+fn gated_yaw_aid_leaves_a_turning_pelvis_to_the_hip() {
+    let always = |sigma: f64| Tuning {
+        sigma_yaw: sigma,
+        sigma_yaw_moving: sigma,
+        ..Tuning::default()
+    };
+    for (side, seed) in [(Side::Right, 3), (Side::Left, 4)] {
+        let (gated, turn, open) = run(side, seed, Tuning::default());
+        let (old, _, _) = run(side, seed, always(0.75));
+        let (older, _, _) = run(side, seed, always(0.15));
+        println!(
+            "{side:?}: pelvis turns {turn:.2}°, hip IR RMS gated {gated:.3}°, always 0.75 rad \
+             {old:.3}°, always 0.15 rad {older:.3}°, gate open while flexed {open:.3}"
+        );
+        assert!(turn > 2.0, "the pelvis must turn for this test: {turn:.2}°");
+        assert_eq!(open, 0.0, "the stance gate opened with the knee flexed");
+        assert!(gated < 0.35, "{side:?}: gated hip IR {gated:.3}°");
+        assert!(old > 0.45 && older > old, "{side:?}: {old:.3}° {older:.3}°");
+    }
+}
+
+/// Quiet standing with biased gyros (0.5 °/s on every axis of the tibia and back sensors,
+/// 30 s):
+/// the stance-gated aids hold the ankle's and the hip's internal rotation; without them
+/// both drift.
+#[test]
+fn stance_gate_holds_headings_against_gyro_bias_at_rest() {
+    let model = nominal_model(&BodyMeasures::from_height(1.75, Sex::Female), Side::Right);
+    let sig = sensor_signals(&model, &JointState::default());
+    let bias = Vector3::repeat(0.5f64.to_radians());
+    let m = Measurement {
+        gyro: [sig[0].gyro + bias, sig[1].gyro, sig[2].gyro + bias],
+        accel: [sig[0].accel, sig[1].accel, sig[2].accel],
+        fresh: [true; 3],
+    };
+    let drift = |tuning: Tuning| {
+        let mut f = FilterChain::new(model, tuning);
+        for _ in 0..(30 * 200) {
+            f.step(&m);
+        }
+        let a = contract_angles(&model, &f.state()).0;
+        (a[0].to_degrees().abs(), a[6].to_degrees().abs(), f)
+    };
+    let (ankle, hip, f) = drift(Tuning::default());
+    assert!(f.standing_still(), "the stance gate is open at rest");
+    let off = Tuning {
+        sigma_yaw: 10.0,
+        sigma_yaw_moving: 10.0,
+        sigma_ankle_yaw_still: f64::INFINITY,
+        ..Tuning::default()
+    };
+    let (ankle_off, hip_off, _) = drift(off);
+    println!(
+        "after 30 s: ankle IR {ankle:.2}° hip IR {hip:.2}° (aids off: {ankle_off:.2}° {hip_off:.2}°)"
+    );
+    assert!(ankle < 2.5 && hip < 2.5, "ankle {ankle:.2}° hip {hip:.2}°");
+    assert!(
+        ankle_off > 5.0 && hip_off > 5.0,
+        "{ankle_off:.2}° {hip_off:.2}°"
+    );
+}
