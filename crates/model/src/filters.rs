@@ -64,9 +64,11 @@ pub struct Tuning {
     pub knee2_prior_sigma: [f64; 2],
     /// Time constant over which the prior accumulates, s.
     pub knee2_prior_tau: f64,
-    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR). Default 0:
-    /// the literature's ≈15° (Walker et al. 1988) helps on exact signals but cost hip
-    /// accuracy on the simulator family's held-out sessions (docs/estimator.md).
+    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR): the start
+    /// value of the online fit ([`Tuning::learn_knee_ir_gain`], default), or the fixed
+    /// gain without it. Default 0: knees differ (5–20° by 90°, knee-kinematics.md), and a
+    /// fixed 15° (Walker et al. 1988) cost accuracy on subjects with less rotation
+    /// (docs/estimator.md).
     pub knee_ir_gain: f64,
     /// Stance gate: every (bias-corrected) gyro norm below this, rad/s.
     pub still_gyro: f64,
@@ -79,7 +81,15 @@ pub struct Tuning {
     /// foot does not move, so standing upright again the tibia faces as it stood): σ per
     /// step, rad (0.3: ±1.2° over 1 s); infinite switches it off.
     pub sigma_ankle_yaw_still: f64,
+    /// Learn the coupling gain k_IR online (the prior's gain starts at
+    /// [`Tuning::knee_ir_gain`]): a recursive least-squares fit, with forgetting over
+    /// [`KNEE_GAIN_TAU_S`], of the knee filter's tibial rotation against `g(θ)` while the
+    /// knee is flexed beyond 15°, clamped to [`KNEE2_LIMITS_DEG`]'s IR range.
+    pub learn_knee_ir_gain: bool,
 }
+
+/// Forgetting time constant of the online coupling-gain fit, s.
+pub const KNEE_GAIN_TAU_S: f64 = 20.0;
 
 /// The knee the knee filter estimates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -126,6 +136,7 @@ impl Default for Tuning {
             still_flexion: 10f64.to_radians(),
             still_steps: 20,
             sigma_ankle_yaw_still: 0.3,
+            learn_knee_ir_gain: true,
         }
     }
 }
@@ -189,6 +200,8 @@ pub struct FilterChain {
     /// Consecutive steps the stance gate's conditions held: the hip's (all sensors) and
     /// the ankle's (the tibia sensor alone, so that the ankle stays upstream of the rest).
     still_run: [u32; 2],
+    /// Online coupling-gain fit: Σg², Σ IR·g (with forgetting) and the gain in use, rad.
+    gain_fit: [f64; 3],
 }
 
 const EPS: [f64; 3] = [1e-6, 1e-5, 1e-4];
@@ -282,6 +295,30 @@ impl FilterChain {
             hip: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], DT),
             stand: [0.0; 4],
             still_run: [0; 2],
+            gain_fit: [0.0, 0.0, tuning.knee_ir_gain],
+        }
+    }
+
+    /// The coupling gain the knee prior uses, rad (learned online with
+    /// [`Tuning::learn_knee_ir_gain`]).
+    pub fn knee_ir_gain(&self) -> f64 {
+        self.gain_fit[2]
+    }
+
+    fn fit_gain(&mut self) {
+        let theta = -self.knee3.x[0];
+        if theta < 15f64.to_radians() {
+            return;
+        }
+        let g = coupling(theta);
+        let keep = (-DT / KNEE_GAIN_TAU_S).exp();
+        let f = &mut self.gain_fit;
+        f[0] = f[0] * keep + g * g;
+        f[1] = f[1] * keep + g * self.knee3.x[3];
+        // About half a second of deep flexion before the fit replaces the start value.
+        if f[0] > 50.0 {
+            let (lo, hi) = self.limits_knee3[1];
+            f[2] = (f[1] / f[0]).clamp(lo, hi);
         }
     }
 
@@ -453,7 +490,7 @@ impl FilterChain {
         let thigh = if self.secondary() {
             self.knee3.predict();
             if m.fresh[1] {
-                let gain = t.knee_ir_gain;
+                let gain = self.gain_fit[2];
                 let h = |x: &SVector<f64, 9>| {
                     let (q, qd, qdd) = split3(x);
                     let f = thigh_frame_gs(
@@ -489,6 +526,9 @@ impl FilterChain {
                 Self::record(out, &mut report, 1);
             }
             report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3);
+            if t.learn_knee_ir_gain && m.fresh[1] {
+                self.fit_gain();
+            }
             let (q, qd, qdd) = split3(&self.knee3.x);
             thigh_frame_gs(
                 &model,

@@ -124,6 +124,9 @@ pub struct Args {
     /// directory (`est-<seed>.csv`, `truth-<seed>.csv`, degrees).
     #[arg(long)]
     pub dump: Option<std::path::PathBuf>,
+    /// Learn the knee coupling gain online (starting from --knee-ir-gain-deg or 0).
+    #[arg(long)]
+    pub learn_knee_ir_gain: bool,
     /// Print each session's mean RMS and hip internal rotation (true placement).
     #[arg(long)]
     pub per_session: bool,
@@ -360,6 +363,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(v) = args.sigma_yaw {
         tuning.sigma_yaw = v;
     }
+    tuning.learn_knee_ir_gain |= args.learn_knee_ir_gain;
     if let Some(v) = args.sigma_yaw_moving {
         tuning.sigma_yaw_moving = v;
     }
