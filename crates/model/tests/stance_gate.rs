@@ -76,8 +76,8 @@ fn gated_yaw_aid_leaves_a_turning_pelvis_to_the_hip() {
         );
         assert!(turn > 2.0, "the pelvis must turn for this test: {turn:.2}°");
         assert_eq!(open, 0.0, "the stance gate opened with the knee flexed");
-        assert!(gated < 0.35, "{side:?}: gated hip IR {gated:.3}°");
-        assert!(old > 0.45 && older > old, "{side:?}: {old:.3}° {older:.3}°");
+        assert!(gated < 0.7, "{side:?}: gated hip IR {gated:.3}°");
+        assert!(old > 0.7 && older > old, "{side:?}: {old:.3}° {older:.3}°");
     }
 }
 

@@ -42,7 +42,8 @@ pub struct Args {
     /// rotations.
     #[arg(long)]
     pub hinge_filter: bool,
-    /// Knee filter prior: tibial internal rotation at 90° flexion, degrees.
+    /// Knee filter prior: tibial internal rotation at 90° flexion, degrees (the start of
+    /// the online fit, or fixed with --fixed-knee-ir-gain).
     #[arg(long, allow_hyphen_values = true)]
     pub knee_ir_gain_deg: Option<f64>,
     /// Knee filter prior: standard deviation of the secondary rotations around the
@@ -116,17 +117,18 @@ pub struct Args {
     /// Stance gate: consecutive 200 Hz steps.
     #[arg(long)]
     pub still_steps: Option<u32>,
-    /// Ankle internal rotation → standing value while the stance gate is open, σ per step,
-    /// rad (default: off).
+    /// Ankle internal rotation → standing value while the tibia's stance gate is open, σ
+    /// per step, rad (`inf`: off).
     #[arg(long)]
     pub sigma_ankle_yaw_still: Option<f64>,
     /// Diagnosis: write each session's estimate (true placement) and truth to this
     /// directory (`est-<seed>.csv`, `truth-<seed>.csv`, degrees).
     #[arg(long)]
     pub dump: Option<std::path::PathBuf>,
-    /// Learn the knee coupling gain online (starting from --knee-ir-gain-deg or 0).
+    /// Ablation: keep the knee coupling gain fixed at --knee-ir-gain-deg (default 0)
+    /// instead of learning it online from the squats.
     #[arg(long)]
-    pub learn_knee_ir_gain: bool,
+    pub fixed_knee_ir_gain: bool,
     /// Print each session's mean RMS and hip internal rotation (true placement).
     #[arg(long)]
     pub per_session: bool,
@@ -363,7 +365,9 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(v) = args.sigma_yaw {
         tuning.sigma_yaw = v;
     }
-    tuning.learn_knee_ir_gain |= args.learn_knee_ir_gain;
+    if args.fixed_knee_ir_gain {
+        tuning.learn_knee_ir_gain = false;
+    }
     if let Some(v) = args.sigma_yaw_moving {
         tuning.sigma_yaw_moving = v;
     }
