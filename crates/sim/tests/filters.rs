@@ -23,6 +23,7 @@ fn rms_on_exact_signals(side: Side, knee_axis_tilt: f64, knee: KneeCoupling) -> 
     // motion does not obey exactly; switch it off to test tracking alone.
     let tuning = Tuning {
         sigma_yaw: 10.0,
+        sigma_yaw_moving: 10.0,
         // the coupling prior as the simulated knee has it: this tests tracking
         knee_ir_gain: knee.ir_gain,
         ..Tuning::default()
@@ -107,6 +108,7 @@ fn secondary_knee_states_track_a_screw_home_knee() {
                 knee_model,
                 knee_ir_gain: 15f64.to_radians(),
                 sigma_yaw: 10.0,
+                sigma_yaw_moving: 10.0,
                 ..Tuning::default()
             };
             let mut f = FilterChain::new(s.model, tuning);
