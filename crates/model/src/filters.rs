@@ -2,6 +2,11 @@
 //! sensor, q₄, the ankle posterior as fixed input) and hip (back sensor plus the virtual
 //! yaw sensor, q₅..q₇, ankle and knee posteriors as fixed inputs).
 //!
+//! The virtual yaw sensor (pelvis heading → its standing value) and an ankle counterpart
+//! (tibial heading → its standing value) are firm only while a stance gate is open: every
+//! gyro norm small and the knee near its standing flexion for a short run of steps (quiet
+//! standing between repetitions); during motion the headings come from the gyros.
+//!
 //! The knee filter can also carry the knee's two secondary rotations (Grood–Suntay tibial
 //! internal rotation and adduction, [`crate::kinematics::knee_secondary_axes`]) as states,
 //! so that the thigh's orientation, and with it the hip angles, follow the thigh sensor
@@ -33,11 +38,21 @@ pub struct Tuning {
     pub sigma_gyro: [f64; 3],
     /// Accelerometer measurement noise per filter (ankle, knee, hip), m/s².
     pub sigma_acc: [f64; 3],
-    /// Virtual yaw sensor noise (pelvis heading → 0) per 200 Hz step, rad. The default
-    /// 0.75 rad is a pelvis heading within ±3° over about 1 s (3°·√(1 s / 5 ms)): a
-    /// single-leg squat turns the pelvis by a few degrees, which a per-step σ of 0.15 rad
-    /// (±0.6° per second) forced onto the hip's internal rotation.
+    /// Virtual yaw sensor noise (pelvis heading → its standing value) per 200 Hz step while
+    /// the subject stands still and upright (the stance gate: [`Tuning::still_gyro`],
+    /// [`Tuning::still_knee`], [`Tuning::still_steps`]; the test protocol returns to quiet
+    /// standing facing the start direction), rad. 0.75 rad: within ±3° over 1 s of
+    /// standing. During motion [`Tuning::sigma_yaw_moving`] applies instead.
     pub sigma_yaw: f64,
+    /// Virtual yaw sensor noise per step while the subject moves (stance gate closed), rad.
+    /// A single-leg squat turns the pelvis by a few degrees: an always-on σ of 0.15 rad
+    /// (±0.6° per second) forced that turn onto the hip's internal rotation, and 0.75 rad
+    /// (±3° per second) still cost ≈ 0.8° of hip rotation on exact signals
+    /// (docs/estimator.md). During motion the heading comes from the gyros and, with the
+    /// hip flexed, from gravity in the back sensor; the default 2 rad (±8° over 1 s, ±6°
+    /// over a squat's descent, weaker than the turn it must not force) only bounds the
+    /// drift of gyro errors over many squats (±1° after 60 s).
+    pub sigma_yaw_moving: f64,
     /// Initial standard deviations of angle (rad), rate (rad/s) and acceleration (rad/s²).
     pub p0_sigma: [f64; 3],
     /// Consecutive gated updates after which a filter accepts the measurement anyway.
@@ -51,11 +66,32 @@ pub struct Tuning {
     pub knee2_prior_sigma: [f64; 2],
     /// Time constant over which the prior accumulates, s.
     pub knee2_prior_tau: f64,
-    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR). Default 0:
-    /// the literature's ≈15° (Walker et al. 1988) helps on exact signals but cost hip
-    /// accuracy on the simulator family's held-out sessions (docs/estimator.md).
+    /// Prior tibial internal rotation at 90° flexion, rad (coupling gain k_IR): the start
+    /// value of the online fit ([`Tuning::learn_knee_ir_gain`], default), or the fixed
+    /// gain without it. Default 0: knees differ (5–20° by 90°, knee-kinematics.md), and a
+    /// fixed 15° (Walker et al. 1988) cost accuracy on subjects with less rotation
+    /// (docs/estimator.md).
     pub knee_ir_gain: f64,
+    /// Stance gate: every (bias-corrected) gyro norm below this, rad/s.
+    pub still_gyro: f64,
+    /// Stance gate: estimated flexion within this of its standing value, rad: the knee's
+    /// for the hip's gate, the ankle's for the ankle's.
+    pub still_flexion: f64,
+    /// Stance gate: both conditions held for this many consecutive steps.
+    pub still_steps: u32,
+    /// Ankle internal rotation → its standing value while the stance gate is open (the
+    /// foot does not move, so standing upright again the tibia faces as it stood): σ per
+    /// step, rad (0.3: ±1.2° over 1 s); infinite switches it off.
+    pub sigma_ankle_yaw_still: f64,
+    /// Learn the coupling gain k_IR online (the prior's gain starts at
+    /// [`Tuning::knee_ir_gain`]): a recursive least-squares fit, with forgetting over
+    /// [`KNEE_GAIN_TAU_S`], of the knee filter's tibial rotation against `g(θ)` while the
+    /// knee is flexed beyond 15°, clamped to [`KNEE2_LIMITS_DEG`]'s IR range.
+    pub learn_knee_ir_gain: bool,
 }
+
+/// Forgetting time constant of the online coupling-gain fit, s.
+pub const KNEE_GAIN_TAU_S: f64 = 20.0;
 
 /// The knee the knee filter estimates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -90,6 +126,7 @@ impl Default for Tuning {
             sigma_gyro: [0.1, 0.15, 0.15],
             sigma_acc: [1.0, 1.5, 1.5],
             sigma_yaw: 0.75,
+            sigma_yaw_moving: 2.0,
             p0_sigma: [0.1, 0.5, 5.0],
             max_rejects: 20,
             knee_model: KneeModel::Secondary,
@@ -97,6 +134,11 @@ impl Default for Tuning {
             knee2_prior_sigma: [3.0f64.to_radians(), 3.0f64.to_radians()],
             knee2_prior_tau: 1.0,
             knee_ir_gain: 0.0,
+            still_gyro: 0.1,
+            still_flexion: 10f64.to_radians(),
+            still_steps: 20,
+            sigma_ankle_yaw_still: 0.3,
+            learn_knee_ir_gain: true,
         }
     }
 }
@@ -154,6 +196,14 @@ pub struct FilterChain {
     knee: Ekf<3>,
     knee3: Ekf<9>,
     hip: Ekf<9>,
+    /// Standing pose of the last reset: ankle internal rotation, ankle flexion, knee
+    /// flexion and pelvis heading (rad), the references of the stance-gated aids.
+    stand: [f64; 4],
+    /// Consecutive steps the stance gate's conditions held: the hip's (all sensors) and
+    /// the ankle's (the tibia sensor alone, so that the ankle stays upstream of the rest).
+    still_run: [u32; 2],
+    /// Online coupling-gain fit: Σg², Σ IR·g (with forgetting) and the gain in use, rad.
+    gain_fit: [f64; 3],
 }
 
 /// The ankle filter's measurement: tibia gyro and specific force for the state `x`
@@ -376,7 +426,65 @@ impl FilterChain {
                 e
             },
             hip: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], DT),
+            stand: [0.0; 4],
+            still_run: [0; 2],
+            gain_fit: [0.0, 0.0, tuning.knee_ir_gain],
         }
+    }
+
+    /// The coupling gain the knee prior uses, rad (learned online with
+    /// [`Tuning::learn_knee_ir_gain`]).
+    pub fn knee_ir_gain(&self) -> f64 {
+        self.gain_fit[2]
+    }
+
+    fn fit_gain(&mut self) {
+        let theta = -self.knee3.x[0];
+        if theta < 15f64.to_radians() {
+            return;
+        }
+        let g = coupling(theta);
+        let keep = (-DT / KNEE_GAIN_TAU_S).exp();
+        let f = &mut self.gain_fit;
+        f[0] = f[0] * keep + g * g;
+        f[1] = f[1] * keep + g * self.knee3.x[3];
+        // About half a second of deep flexion before the fit replaces the start value.
+        if f[0] > 50.0 {
+            let (lo, hi) = self.limits_knee3[1];
+            f[2] = (f[1] / f[0]).clamp(lo, hi);
+        }
+    }
+
+    /// Whether the hip's stance gate is open: the subject has stood still (every gyro
+    /// norm below [`Tuning::still_gyro`]) with the knee near its standing flexion
+    /// ([`Tuning::still_flexion`]) for [`Tuning::still_steps`] steps.
+    pub fn standing_still(&self) -> bool {
+        self.still_run[0] >= self.tuning.still_steps
+    }
+
+    /// Whether the ankle's stance gate is open: the tibia sensor alone still, and the
+    /// ankle near its standing flexion, for [`Tuning::still_steps`] steps.
+    pub fn tibia_standing_still(&self) -> bool {
+        self.still_run[1] >= self.tuning.still_steps
+    }
+
+    fn update_still_gates(&mut self, m: &Measurement) {
+        let t = &self.tuning;
+        let slow = |g: &Vector3<f64>| g.norm_squared() < t.still_gyro * t.still_gyro;
+        let knee = if self.secondary() {
+            self.knee3.x[0]
+        } else {
+            self.knee.x[0]
+        };
+        let tibia = m.fresh[0]
+            && slow(&m.gyro[0])
+            && (self.ankle.x[6] - self.stand[1]).abs() < t.still_flexion;
+        let all = tibia
+            && m.fresh.iter().all(|&f| f)
+            && m.gyro.iter().all(slow)
+            && (knee - self.stand[2]).abs() < t.still_flexion;
+        let next = |run: u32, ok: bool| if ok { run.saturating_add(1) } else { 0 };
+        self.still_run = [next(self.still_run[0], all), next(self.still_run[1], tibia)];
     }
 
     /// The model the chain runs on.
@@ -406,6 +514,20 @@ impl FilterChain {
         self.knee.x[0] = q[3];
         self.knee3.x[0] = q[3];
         self.knee3.x[3] = self.tuning.knee_ir_gain * coupling(-q[3]);
+        let zero3 = [0.0; 3];
+        let shank = shank_frame(self.model.side, &[q[0], q[1], q[2]], &zero3, &zero3);
+        let thigh = if self.secondary() {
+            thigh_frame_gs(
+                &self.model,
+                &shank,
+                [q[3], 0.0, 0.0],
+                [[self.knee3.x[3], 0.0, 0.0], [0.0; 3]],
+            )
+        } else {
+            thigh_frame(&self.model, &shank, q[3], 0.0, 0.0)
+        };
+        let pelvis = pelvis_frame(&self.model, &thigh, &[q[4], q[5], q[6]], &zero3, &zero3);
+        self.stand = [q[0], q[2], q[3], pelvis_heading(&pelvis)];
     }
 
     fn secondary(&self) -> bool {
@@ -467,6 +589,9 @@ impl FilterChain {
         let model = self.model;
         let t = self.tuning;
         let side = model.side;
+        self.update_still_gates(m);
+        let still = self.standing_still();
+        let tibia_still = self.tibia_standing_still();
 
         // Ankle.
         self.ankle.predict();
@@ -476,6 +601,14 @@ impl FilterChain {
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
+            if tibia_still && t.sigma_ankle_yaw_still.is_finite() {
+                // The foot does not move: standing still, the tibia faces as it stood.
+                let mut h1 = SMatrix::<f64, 1, 9>::zeros();
+                h1[0] = 1.0;
+                let nu1 = SVector::<f64, 1>::new(self.stand[0] - self.ankle.x[0]);
+                let r1 = SVector::<f64, 1>::new(t.sigma_ankle_yaw_still.powi(2));
+                let _ = self.ankle.update(&nu1, &h1, &r1, f64::INFINITY, 0);
+            }
         }
         report.clamped[0] = Self::clamp(&mut self.ankle, &self.limits[0..3]);
         let (q, qd, qdd) = split3(&self.ankle.x);
@@ -485,7 +618,8 @@ impl FilterChain {
         let thigh = if self.secondary() {
             self.knee3.predict();
             if m.fresh[1] {
-                let (hx, jac) = knee3_measurement(&model, &shank, t.knee_ir_gain, &self.knee3.x);
+                let (hx, jac) =
+                    knee3_measurement(&model, &shank, self.gain_fit[2], &self.knee3.x);
                 let g = &m.gyro[1];
                 let a = &m.accel[1];
                 let nu =
@@ -499,6 +633,9 @@ impl FilterChain {
                 Self::record(out, &mut report, 1);
             }
             report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3);
+            if t.learn_knee_ir_gain && m.fresh[1] {
+                self.fit_gain();
+            }
             let (q, qd, qdd) = split3(&self.knee3.x);
             thigh_frame_gs(
                 &model,
@@ -525,7 +662,8 @@ impl FilterChain {
             )
         };
 
-        // Hip, with the virtual yaw sensor: pelvis heading → 0.
+        // Hip, with the virtual yaw sensor: pelvis heading → its standing value, weakly
+        // during motion and firmly while the stance gate is open.
         self.hip.predict();
         if m.fresh[2] {
             let (hx, jac) = hip_measurement(&model, &thigh, &self.hip.x);
@@ -533,8 +671,13 @@ impl FilterChain {
             let a = &m.accel[2];
             let mut nu =
                 SVector::<f64, 7>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0]) - hx;
-            nu[6] = wrap_pi(-hx[6]);
-            let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], t.sigma_yaw);
+            nu[6] = wrap_pi(self.stand[3] - hx[6]);
+            let sigma_yaw = if still {
+                t.sigma_yaw
+            } else {
+                t.sigma_yaw_moving
+            };
+            let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], sigma_yaw);
             let out = self.hip.update(&nu, &jac, &r, CHI2_999[7], t.max_rejects);
             Self::record(out, &mut report, 2);
         }
