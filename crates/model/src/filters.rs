@@ -618,8 +618,7 @@ impl FilterChain {
         let thigh = if self.secondary() {
             self.knee3.predict();
             if m.fresh[1] {
-                let (hx, jac) =
-                    knee3_measurement(&model, &shank, self.gain_fit[2], &self.knee3.x);
+                let (hx, jac) = knee3_measurement(&model, &shank, self.gain_fit[2], &self.knee3.x);
                 let g = &m.gyro[1];
                 let a = &m.accel[1];
                 let nu =
