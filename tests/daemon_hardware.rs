@@ -542,9 +542,17 @@ fn matrix_of_links_timestamps_and_faults() {
                     r.status["latency_ms"],
                     r.status["recording"]["dropped"],
                 );
+                // A wrong sample is one no sent frame explains. With corruption injected, the
+                // 2.x checksum (a byte sum mod 256) lets a pair of compensating bit flips
+                // through, which no 2.x client can refuse: about one frame in a few thousand
+                // corrupted ones (driver_stream.rs checks each such sample against the wire
+                // bytes). Elsewhere there must be none.
+                let allowed = if cell.fault == Fault::Corrupt { 2 } else { 0 };
                 for (n, _, intact, acc, wrong) in &r.per_sensor {
-                    if *wrong > 0 {
+                    if *wrong > allowed {
                         failures.push(format!("{name}: {n}: {wrong} wrong samples"));
+                    } else if *wrong > 0 {
+                        eprintln!("{name}: {n}: {wrong} checksum collision(s) of corrupted frames");
                     }
                     if (*acc as f64) < 0.98 * *intact as f64 {
                         failures.push(format!(
