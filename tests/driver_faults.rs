@@ -276,6 +276,35 @@ fn check_drift(
     }
 }
 
+/// Waits until every sensor has 320 samples from 1.7 s after the first one on
+/// (check_alignment counts from 1.5 s), over 8 s of host time (most of the 10 s fit window:
+/// the drift fit follows the lower envelope of the arrivals, which a loaded machine delays
+/// at times), and every clock estimate has settled.
+fn wait_for_settled_drift(rec: &Recorder, h: &imupose_threespace::driver::DriverHandle) {
+    rec.wait_for(
+        "8 s of samples from every sensor",
+        Duration::from_secs(60),
+        |r| {
+            let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
+                return false;
+            };
+            SensorId::ALL.iter().all(|&role| {
+                let mine = r
+                    .samples
+                    .iter()
+                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7);
+                let (n, last) = mine.fold((0, t0), |(n, l), s| (n + 1, s.sample.time_s.max(l)));
+                n >= 320 && last >= t0 + 8.0
+            })
+        },
+    );
+    wait_until(
+        "every clock estimate settled",
+        Duration::from_secs(60),
+        || h.all_counters().iter().all(|(_, c)| c.clock_settled),
+    );
+}
+
 /// A dongle with three sensors whose clocks drift by +100, −100 and 0 ppm, with
 /// wireless-style bursty delivery (`--jitter`).
 #[test]
@@ -318,31 +347,7 @@ fn drifting_clocks_align_within_1ms() {
         rec.clone(),
     )
     .expect("driver");
-    // Every sensor has 320 samples from 1.7 s after the first one on (check_alignment
-    // counts from 1.5 s), over 8 s of host time (most of the 10 s fit window: the drift fit
-    // follows the lower envelope of the arrivals, which a loaded machine delays at times).
-    rec.wait_for(
-        "8 s of samples from every sensor",
-        Duration::from_secs(60),
-        |r| {
-            let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
-                return false;
-            };
-            SensorId::ALL.iter().all(|&role| {
-                let mine = r
-                    .samples
-                    .iter()
-                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7);
-                let (n, last) = mine.fold((0, t0), |(n, l), s| (n + 1, s.sample.time_s.max(l)));
-                n >= 320 && last >= t0 + 8.0
-            })
-        },
-    );
-    wait_until(
-        "every clock estimate settled",
-        Duration::from_secs(60),
-        || h.all_counters().iter().all(|(_, c)| c.clock_settled),
-    );
+    wait_for_settled_drift(&rec, &h);
     let counters = h.all_counters();
     h.stop();
     emu.terminate().expect("emulator exits");
@@ -394,31 +399,7 @@ fn drifting_clocks_on_three_ports_align_within_1ms() {
         rec.clone(),
     )
     .expect("driver");
-    // Every sensor has 320 samples from 1.7 s after the first one on (check_alignment
-    // counts from 1.5 s), over 8 s of host time (most of the 10 s fit window: the drift fit
-    // follows the lower envelope of the arrivals, which a loaded machine delays at times).
-    rec.wait_for(
-        "8 s of samples from every sensor",
-        Duration::from_secs(60),
-        |r| {
-            let Some(t0) = r.samples.iter().map(|s| s.sample.time_s).reduce(f64::min) else {
-                return false;
-            };
-            SensorId::ALL.iter().all(|&role| {
-                let mine = r
-                    .samples
-                    .iter()
-                    .filter(|s| s.sample.sensor == role && s.sample.time_s >= t0 + 1.7);
-                let (n, last) = mine.fold((0, t0), |(n, l), s| (n + 1, s.sample.time_s.max(l)));
-                n >= 320 && last >= t0 + 8.0
-            })
-        },
-    );
-    wait_until(
-        "every clock estimate settled",
-        Duration::from_secs(60),
-        || h.all_counters().iter().all(|(_, c)| c.clock_settled),
-    );
+    wait_for_settled_drift(&rec, &h);
     let counters = h.all_counters();
     h.stop();
     let mut sent = Vec::new();
