@@ -38,8 +38,9 @@
 //!    typical steps), or, after a gap (frames missing), when the step to the next frame
 //!    of the same sensor in the same read is: a host stall delays every frame behind it,
 //!    each one step after the other, whereas a timestamp lowered by corruption shortens
-//!    its own step and lengthens the next one. The last frame of a read after a gap has
-//!    nothing to vouch for it.
+//!    its own step and lengthens the next one. The last frame of a read after a gap is
+//!    held instead: it is emitted (before it) when the next accepted frame is one
+//!    ordinary step after it, and refused otherwise.
 //!
 //! Accepted frames feed the clock estimate; rejected ones do not.
 //!
@@ -145,7 +146,8 @@ pub struct GateCounts {
     pub lost: u64,
     /// Re-anchors on a clock that jumped.
     pub clock_resets: u64,
-    /// Chains of late frames accepted on the current estimate.
+    /// Chains of late frames accepted on the current estimate: four in a row, or held
+    /// ones vouched for by the next read.
     pub late_chains: u64,
 }
 
@@ -353,7 +355,8 @@ impl<T: Copy> TimestampGate<T> {
             // lost delivers the frames behind it together, each one step before the next).
             // A timestamp lowered by corruption shortens its own step and lengthens the
             // next one, so neither is ordinary once the error exceeds half a step.
-            let ordinary_to_next = typ > 0.0
+            let after_gap = typ > 0.0 && f64::from(d) > 1.5 * typ + 2.0 * self.cfg.margin_us;
+            let ordinary_to_next = after_gap
                 && next_raw_us.is_some_and(|n| {
                     let to_next = f64::from(n.wrapping_sub(raw_us));
                     to_next >= 0.5 * typ && to_next <= 1.5 * typ + 2.0 * self.cfg.margin_us
@@ -368,16 +371,69 @@ impl<T: Copy> TimestampGate<T> {
         };
         match verdict {
             Ok((us, r_us)) => {
-                self.discard_chain();
+                if self.chain_vouched_by(raw_us) {
+                    // Late frames held since an earlier read (each the last of its read
+                    // after a gap) whose steps to the next, up to this accepted frame, are
+                    // ordinary: the same evidence as a next frame in the same read.
+                    let chain = self.chain;
+                    let n = self.chain_len;
+                    self.chain = [None; REANCHOR_N];
+                    self.chain_len = 0;
+                    self.counts.late_chains += 1;
+                    for c in chain[..n].iter().flatten() {
+                        let last = self.last.expect("anchored");
+                        let dc = c.raw.wrapping_sub(last.raw);
+                        let cus = last.us + u64::from(dc);
+                        self.counts.late_accepted += 1;
+                        self.accept(c.raw, cus, f64::from(dc), c.arrival_s, c.item, out);
+                    }
+                } else {
+                    self.discard_chain();
+                }
                 if r_us > self.bound_us {
                     self.counts.late_accepted += 1;
                 }
                 self.push_resid(r_us);
+                let last = self.last.expect("anchored");
+                let d = raw_us.wrapping_sub(last.raw);
+                debug_assert_eq!(last.us + u64::from(d), us);
                 self.accept(raw_us, us, f64::from(d), arrival_s, item, out);
                 GateOutcome::Accepted
             }
             Err(reason) => self.chain_push(raw_us, arrival_s, reason, item, out),
         }
+    }
+
+    /// True when every held frame was refused only for being behind, the first came after
+    /// a gap, and the steps from each to the next, ending at `raw_us`, are ordinary
+    /// (0.5–1.5 typical steps).
+    fn chain_vouched_by(&self, raw_us: u32) -> bool {
+        let typ = self.typical_step_us;
+        if self.chain_len == 0 || typ <= 0.0 {
+            return false;
+        }
+        let ordinary = |a: u32, b: u32| {
+            let d = f64::from(b.wrapping_sub(a));
+            d >= 0.5 * typ && d <= 1.5 * typ + 2.0 * self.cfg.margin_us
+        };
+        let held = &self.chain[..self.chain_len];
+        // The first held frame came after a gap (frames lost): a timestamp lowered by
+        // corruption shortens its own step instead.
+        let after_gap = match (self.last, held[0]) {
+            (Some(l), Some(c)) => {
+                f64::from(c.raw.wrapping_sub(l.raw)) > 1.5 * typ + 2.0 * self.cfg.margin_us
+            }
+            _ => false,
+        };
+        after_gap
+            && held
+                .iter()
+                .all(|c| c.is_some_and(|c| c.reason == TsReject::Behind))
+            && held.windows(2).all(|w| match (w[0], w[1]) {
+                (Some(a), Some(b)) => ordinary(a.raw, b.raw),
+                _ => false,
+            })
+            && held[self.chain_len - 1].is_some_and(|c| ordinary(c.raw, raw_us))
     }
 
     fn accept(
@@ -578,6 +634,51 @@ mod tests {
         let n = read_together(&mut g, &stamps, arrival);
         assert_eq!(n, stamps.len(), "{:?}", g.counts());
         assert_eq!(g.counts().lost, 1);
+    }
+
+    /// The last frame of a read after a loss, late (the host stalled), is vouched for by
+    /// the next read: it is emitted, in order, before that read's first frame.
+    #[test]
+    fn a_late_last_frame_after_a_loss_is_vouched_for_by_the_next_read() {
+        let (mut g, last) = warmed();
+        let late = last + 20_000; // one frame lost before it
+        let mut got = Vec::new();
+        // Read alone 40 ms after it was stamped (far beyond the ~2.6 ms bound).
+        let out = g.check(late, f64::from(late) * 1e-6 + 0.040, None, late, &mut |a| {
+            got.push(a.raw_us)
+        });
+        assert_eq!(out, GateOutcome::Rejected(TsReject::Behind));
+        assert!(got.is_empty());
+        let next = late + 10_000;
+        g.check(next, f64::from(next) * 1e-6 + 0.001, None, next, &mut |a| {
+            got.push(a.raw_us)
+        });
+        assert_eq!(got, vec![late, next], "{:?}", g.counts());
+        assert_eq!(g.counts().rejected(), 0);
+        assert_eq!((g.counts().gaps, g.counts().lost), (1, 1));
+    }
+
+    /// A late frame after three lost ones with its timestamp lowered by 16 ms (bit 14
+    /// flipped) is not vouched for: its step to the next read's frame is 2.6 typical steps.
+    #[test]
+    fn a_lowered_last_frame_is_not_vouched_for_by_the_next_read() {
+        let (mut g, last) = warmed();
+        let real = last + 40_000;
+        let lowered = real - 16_384;
+        let mut got = Vec::new();
+        g.check(
+            lowered,
+            f64::from(real) * 1e-6 + 0.040,
+            None,
+            lowered,
+            &mut |a| got.push(a.raw_us),
+        );
+        let next = real + 10_000;
+        g.check(next, f64::from(next) * 1e-6 + 0.001, None, next, &mut |a| {
+            got.push(a.raw_us)
+        });
+        assert_eq!(got, vec![next], "{:?}", g.counts());
+        assert_eq!(g.counts().behind, 1);
     }
 
     /// A timestamp lowered by more than half a step below where an ordinary step would
