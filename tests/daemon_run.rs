@@ -201,6 +201,15 @@ fn hardware_source_with_missing_port_stays_up_and_reports_absent_sensors() {
         }
     };
     assert_eq!(status["sensors"]["tibia"]["state"], "absent", "{status}");
+    // The binary installs the heap gauge: status.memory holds live numbers.
+    let mem = &status["memory"];
+    let live = mem["heap_live_bytes"]
+        .as_u64()
+        .expect("heap gauge installed");
+    let peak = mem["heap_peak_bytes"].as_u64().unwrap();
+    assert!(live > 10_000 && live <= peak, "{mem}");
+    assert!(mem["allocations"].as_u64().unwrap() > 100, "{mem}");
+    assert!(mem["rss_kb"].as_u64().unwrap() * 1024 > live, "{mem}");
     daemon.signal("TERM");
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
 }

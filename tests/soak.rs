@@ -96,6 +96,8 @@ struct Seen {
     frames: Vec<(f64, f64, [bool; 3])>,
     last_time_s: f64,
     last_status: Option<serde_json::Value>,
+    /// (uptime_s, status.memory.heap_live_bytes) of every status message.
+    heap: Vec<(f64, u64)>,
 }
 
 /// A reader: reads everything until EOF or `stop`; with `reconnect_every`, reconnects.
@@ -164,7 +166,15 @@ fn reader(
                     "gap" => seen.gap_msgs += 1,
                     "hello" => seen.hellos += 1,
                     "error" => seen.errors += 1,
-                    "status" => seen.last_status = Some(m),
+                    "status" => {
+                        if let (Some(t), Some(h)) = (
+                            m["uptime_s"].as_f64(),
+                            m["memory"]["heap_live_bytes"].as_u64(),
+                        ) {
+                            seen.heap.push((t, h));
+                        }
+                        seen.last_status = Some(m);
+                    }
                     _ => {}
                 }
             }
@@ -580,12 +590,22 @@ fn soak(kind: &str) {
             ));
         }
     }
-    say("  t_s     rss_kB   cpu_%".into());
+    // The daemon's own heap gauge (status.memory), at the newest status before each sample.
+    let heap_at = |t: f64| {
+        seen[0]
+            .heap
+            .iter()
+            .take_while(|h| h.0 <= t)
+            .last()
+            .map(|h| h.1 / 1024)
+    };
+    say("  t_s     rss_kB   heap_kB   cpu_%".into());
     for w in samples.windows(2) {
         let cpu = 100.0 * (w[1].cpu_s - w[0].cpu_s) / (w[1].at_s - w[0].at_s);
+        let heap = heap_at(w[1].at_s).map_or("-".to_string(), |h| h.to_string());
         say(format!(
-            "  {:>6.0} {:>9} {:>7.1}",
-            w[1].at_s, w[1].rss_kb, cpu
+            "  {:>6.0} {:>9} {:>9} {:>7.1}",
+            w[1].at_s, w[1].rss_kb, heap, cpu
         ));
     }
     let base = samples
@@ -598,6 +618,18 @@ fn soak(kind: &str) {
         .map(|s| s.rss_kb)
         .max()
         .unwrap_or(base);
+    let heap_base = heap_at(60.0).unwrap_or(0);
+    let heap_max_after = seen[0]
+        .heap
+        .iter()
+        .filter(|h| h.0 >= 60.0)
+        .map(|h| h.1 / 1024)
+        .max()
+        .unwrap_or(heap_base);
+    let heap_last = seen[0].heap.last().map_or(0, |h| h.1 / 1024);
+    say(format!(
+        "heap (status.memory) at 60 s {heap_base} kB, max after {heap_max_after} kB, last {heap_last} kB"
+    ));
     let total_cpu = samples.last().unwrap().cpu_s - samples[0].cpu_s;
     let span = samples.last().unwrap().at_s - samples[0].at_s;
     say(format!(

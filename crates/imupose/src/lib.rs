@@ -5,6 +5,7 @@ pub mod analysis;
 pub mod cmd;
 pub mod daemon;
 pub mod export;
+pub mod heap;
 pub mod live;
 pub mod logging;
 pub mod recording;

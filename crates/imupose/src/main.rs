@@ -3,6 +3,10 @@
 use clap::{Parser, Subcommand};
 use imupose::cmd;
 
+/// Counts live heap bytes for `status.memory` (see `imupose::heap`).
+#[global_allocator]
+static HEAP: imupose::heap::Gauge = imupose::heap::Gauge;
+
 #[derive(Parser)]
 #[command(
     name = "imupose",

@@ -59,6 +59,7 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
         "sensors": sensors,
         "clients_missed": st.client_missed.load(Relaxed),
         "clients_dropped_slow": st.clients_dropped_slow.load(Relaxed),
+        "memory": memory_json(),
         "recording": {
             "file": st.record_file.lock().map(|f| f.clone()).unwrap_or(None),
             "samples": st.record_written.load(Relaxed),
@@ -68,6 +69,18 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
         },
     });
     format!("{v}\n")
+}
+
+/// `status.memory`: the process's resident set (kB) and, when the binary installed the heap
+/// gauge, the heap's live and peak bytes and allocation count (`imupose::heap`).
+fn memory_json() -> serde_json::Value {
+    let heap = crate::heap::stats();
+    serde_json::json!({
+        "rss_kb": crate::heap::rss_kb(),
+        "heap_live_bytes": heap.map(|h| h.live_bytes),
+        "heap_peak_bytes": heap.map(|h| h.peak_bytes),
+        "allocations": heap.map(|h| h.allocations),
+    })
 }
 
 /// Latencies of the last 1024 frames, microseconds.
