@@ -187,17 +187,28 @@ fn request_sizes_and_counts_are_bounded() {
     drop(open);
 
     // Idle connections that never send a request: at most max_connections (2 × max(4, 8))
-    // at once; the next is answered 503 at once.
-    let t = Instant::now();
-    let idle: Vec<TcpStream> = (0..16)
-        .map(|_| TcpStream::connect(d.http).unwrap())
-        .collect();
-    std::thread::sleep(Duration::from_millis(100));
-    if t.elapsed() < Duration::from_millis(800) {
+    // at once; the next is answered 503 at once. Idle ones are closed after
+    // client_timeout_s (1 s), so an attempt counts only when it took less than 0.8 s; a
+    // loaded machine may need several, and at least one must count.
+    let mut counted = 0;
+    for _ in 0..20 {
+        let t = Instant::now();
+        let idle: Vec<TcpStream> = (0..16)
+            .map(|_| TcpStream::connect(d.http).unwrap())
+            .collect();
+        std::thread::sleep(Duration::from_millis(100));
         let r = get(d.http, "/");
-        assert_eq!(r.status, 503, "{}", r.text());
+        if t.elapsed() < Duration::from_millis(800) {
+            assert_eq!(r.status, 503, "{}", r.text());
+            counted += 1;
+        }
+        drop(idle);
+        if counted > 0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1100)); // the idle ones time out
     }
-    drop(idle);
+    assert!(counted > 0, "no attempt ran within 0.8 s");
     let r = get_ok(d.http, "/", Duration::from_secs(5));
     assert_eq!(r.status, 200);
 }
