@@ -27,6 +27,15 @@ struct FakeOpts {
     /// Unplug after this long, replug after `replug_after`.
     unplug_after: Option<Duration>,
     replug_after: Duration,
+    /// The first this many firmware-version replies have one byte changed.
+    bad_firmware_replies: u32,
+}
+
+/// A frame the fake corrupted: its timestamp, and whether its checksum byte was hit.
+#[derive(Clone, Copy, Debug)]
+struct Corrupted {
+    ts: u32,
+    checksum_byte: bool,
 }
 
 struct Rng(u64);
@@ -54,7 +63,7 @@ fn serve(
     until: Option<Instant>,
     stop: &AtomicBool,
     rng: &mut Rng,
-    corrupted: &Mutex<Vec<u32>>,
+    corrupted: &Mutex<Vec<Corrupted>>,
 ) {
     master.set_timeout(Duration::from_millis(1)).unwrap();
     let mut parser = CommandParser::new(DeviceClass::Usb, DeviceClass::Usb);
@@ -67,6 +76,7 @@ fn serve(
     let clock0 = 3_000_000u32;
     let now_us = || clock0.wrapping_add(t0.elapsed().as_micros() as u32);
     let mut next_ts = 0u32;
+    let mut bad_fw = 0u32;
     let mut buf = [0u8; 256];
     loop {
         if stop.load(Ordering::Relaxed) || until.is_some_and(|u| Instant::now() >= u) {
@@ -81,6 +91,10 @@ fn serve(
             let mut payload: Vec<u8> = Vec::new();
             match c.cmd {
                 cmd::STOP_STREAMING => streaming = false,
+                cmd::GET_FIRMWARE_VERSION if bad_fw < opts.bad_firmware_replies => {
+                    bad_fw += 1;
+                    payload.extend_from_slice(b"2u1Jun2014A0")
+                }
                 cmd::GET_FIRMWARE_VERSION => payload.extend_from_slice(b"21Jun2014A00"),
                 cmd::GET_HARDWARE_VERSION => {
                     payload.extend_from_slice(b"TSS-USB                 00000001")
@@ -134,15 +148,23 @@ fn serve(
             };
             let mut out = Vec::new();
             encode_reply(header, &h, &p, &mut out).unwrap();
-            let mut hit = false;
-            for b in out.iter_mut() {
+            // The checksum byte's place: after status (1), timestamp (4) and echo (1).
+            let f = header.to_u32();
+            let cs_at = (f & 0x08 != 0)
+                .then(|| (f & 1) as usize + 4 * (f >> 1 & 1) as usize + (f >> 2 & 1) as usize);
+            let mut hit = None;
+            for (i, b) in out.iter_mut().enumerate() {
                 if rng.f64() < opts.corrupt_rate {
                     *b ^= 1 << (rng.f64() * 8.0) as u32;
-                    hit = true;
+                    let h = hit.get_or_insert(Corrupted {
+                        ts,
+                        checksum_byte: false,
+                    });
+                    h.checksum_byte |= Some(i) == cs_at;
                 }
             }
-            if hit {
-                corrupted.lock().unwrap().push(ts);
+            if let Some(h) = hit {
+                corrupted.lock().unwrap().push(h);
             }
             if master.write_all(&out).is_err() {
                 return;
@@ -155,7 +177,7 @@ fn spawn_fake(
     link: PathBuf,
     opts: FakeOpts,
     stop: Arc<AtomicBool>,
-) -> (std::thread::JoinHandle<()>, Arc<Mutex<Vec<u32>>>) {
+) -> (std::thread::JoinHandle<()>, Arc<Mutex<Vec<Corrupted>>>) {
     let corrupted = Arc::new(Mutex::new(Vec::new()));
     let c2 = corrupted.clone();
     let (mut master, mut slave) = make_pty(&link);
@@ -261,6 +283,7 @@ fn streams_survives_unplug_and_replug() {
             corrupt_rate: 0.0,
             unplug_after: Some(Duration::from_millis(900)),
             replug_after: Duration::from_millis(500),
+            bad_firmware_replies: 0,
         },
         stop.clone(),
     );
@@ -356,6 +379,43 @@ fn streams_survives_unplug_and_replug() {
 }
 
 #[test]
+fn a_firmware_version_that_is_not_one_is_asked_again() {
+    let dir = temp_dir("fw");
+    let link = dir.join("tty");
+    let stop = Arc::new(AtomicBool::new(false));
+    let (fake, _) = spawn_fake(
+        link.clone(),
+        FakeOpts {
+            serial: 7,
+            corrupt_rate: 0.0,
+            unplug_after: None,
+            replug_after: Duration::ZERO,
+            bad_firmware_replies: 2,
+        },
+        stop.clone(),
+    );
+    let sink = Shared::default();
+    let h = Driver::start(config(&link, None), sink.clone()).unwrap();
+    wait_until(&sink, Duration::from_secs(15), "connected", |l| {
+        l.1.iter()
+            .any(|(_, e)| matches!(e, DriverEvent::Connected { .. }))
+    });
+    h.stop();
+    stop.store(true, Ordering::Relaxed);
+    fake.join().unwrap();
+    let (_, events) = sink.0.lock().unwrap().clone();
+    let fw: Vec<&String> = events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            DriverEvent::Connected { firmware, .. } => Some(firmware),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(fw, vec!["21Jun2014A00"], "{events:#?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn corrupted_bytes_never_become_wrong_samples() {
     let dir = temp_dir("corrupt");
     let link = dir.join("tty");
@@ -367,6 +427,7 @@ fn corrupted_bytes_never_become_wrong_samples() {
             corrupt_rate: 0.003,
             unplug_after: None,
             replug_after: Duration::ZERO,
+            bad_firmware_replies: 0,
         },
         stop.clone(),
     );
@@ -379,7 +440,8 @@ fn corrupted_bytes_never_become_wrong_samples() {
     h.stop();
     stop.store(true, Ordering::Relaxed);
     fake.join().unwrap();
-    let (samples, _) = sink.0.lock().unwrap().clone();
+    let (samples, events) = sink.0.lock().unwrap().clone();
+    let why = format!("{c:?}; events {events:?}");
     let corrupted = corrupted.lock().unwrap().clone();
     assert!(corrupted.len() > 5, "the test must corrupt something");
     assert!(samples.len() > 300, "{} samples", samples.len());
@@ -394,22 +456,29 @@ fn corrupted_bytes_never_become_wrong_samples() {
         .max_by_key(|(_, n)| **n)
         .map(|(p, _)| *p)
         .unwrap();
+    let hit = |ts: u32| corrupted.iter().find(|c| c.ts == ts);
     let mut collisions = 0;
     let mut ts_errors = 0;
+    let mut truth: Vec<(u64, u64)> = Vec::new(); // (accepted, true) sensor times
     for s in &samples {
-        // The frame's true timestamp: the grid point nearest to the one accepted. A
-        // timestamp corrupted by less than the link's jitter can be accepted (the gate
-        // cannot tell it from jitter); it must stay within half a step, i.e. the values
-        // must be those of the nearest grid point.
+        // The frame's true timestamp: the grid point whose gyro code (`gyro_x_of`) the
+        // payload carries, nearest to the one accepted (the nearest grid point if the
+        // payload itself was corrupted: the value check below then judges it).
         let r = ((s.sensor_time_us + 5000 - phase) % 5000) as i64;
-        let err = if r > 2500 { r - 5000 } else { r };
-        let true_us = (s.sensor_time_us as i64 - err) as u64;
-        assert!(err.abs() < 2500, "timestamp off by {err} µs: {s:?}");
+        let nearest = s.sensor_time_us as i64 - if r > 2500 { r - 5000 } else { r };
+        let code = (s.sample.gyro[0] * 1000.0).round() as i64;
+        let true_us = [0, -1, 1, -2, 2, -3, 3]
+            .into_iter()
+            .map(|k| nearest + 5000 * k)
+            .find(|&t| t > 0 && i64::from((t as u32 / 5000) % 1000) == code)
+            .unwrap_or(nearest) as u64;
+        let err = s.sensor_time_us as i64 - true_us as i64;
         let ts = true_us as u32;
         if err != 0 {
-            assert!(corrupted.contains(&ts), "{s:?}");
+            assert!(hit(ts).is_some(), "off by {err} µs: {s:?}; {why}");
             ts_errors += 1;
         }
+        truth.push((s.sensor_time_us, true_us));
         let sent = [gyro_x_of(ts), 0.5, -0.5, 0.0, 0.0, 1.0f32];
         let got = [
             s.sample.gyro[0] as f32,
@@ -421,21 +490,32 @@ fn corrupted_bytes_never_become_wrong_samples() {
         ];
         if got != sent {
             // Only a corruption the 2.x checksum (payload sum mod 256) cannot see may get
-            // through: at least two bytes changed with the same sum, in a corrupted frame.
+            // through: bytes changed with the same sum, or the checksum byte changed along
+            // with the payload, in a corrupted frame.
             let sum = |v: &[f32; 6]| {
                 v.iter()
                     .flat_map(|x| x.to_be_bytes())
                     .fold(0u8, |a, b| a.wrapping_add(b))
             };
             assert!(
-                corrupted.contains(&ts) && sum(&got) == sum(&sent),
-                "wrong sample the checksum would have caught: {s:?}"
+                hit(ts).is_some_and(|c| c.checksum_byte || sum(&got) == sum(&sent)),
+                "wrong sample the checksum would have caught: {s:?}; {why}"
             );
             collisions += 1;
         }
     }
+    // A corrupted timestamp the gate cannot tell from the link's timing (gate.rs, "What
+    // it cannot catch": lowered into the place of frames lost before it, raised by less
+    // than half a step) keeps the sample between its true neighbours: accepted times and
+    // true times are in the same order.
+    for w in truth.windows(2) {
+        assert!(
+            w[1].0 > w[0].0 && w[1].1 > w[0].1,
+            "out of order: {w:?}; {why}"
+        );
+    }
     eprintln!(
-        "{collisions} checksum collisions, {ts_errors} timestamps off by < 2.5 ms, among {} corrupted frames",
+        "{collisions} checksum collisions, {ts_errors} corrupted timestamps accepted in order, among {} corrupted frames",
         corrupted.len()
     );
     assert!(ts_errors * 4 <= corrupted.len(), "{ts_errors}");
@@ -463,6 +543,7 @@ fn wrong_serial_is_refused_and_retried() {
             corrupt_rate: 0.0,
             unplug_after: None,
             replug_after: Duration::ZERO,
+            bad_firmware_replies: 0,
         },
         stop.clone(),
     );

@@ -44,6 +44,18 @@
 //!
 //! Accepted frames feed the clock estimate; rejected ones do not.
 //!
+//! 5. **Confirmed when nothing in its read vouches for it**: after a gap (or a step
+//!    shorter than half the typical one), the last frame of a read is held until the next
+//!    frame, which confirms it when it is forward of it by at least half a typical step
+//!    (after a short step: forward, and at most 1.5 times as long); otherwise it is refused
+//!    ([`TsReject::Unconfirmed`]). A timestamp raised by corruption by less than the
+//!    frame's delivery delay passes rules 1–4 but puts the next frame behind it or too
+//!    close to it. Inside a chain of refused frames, a step shorter than half the typical
+//!    one breaks the chain.
+//!
+//! The typical step is the lower median of the last 16 accepted steps (the smallest of
+//! the first four): losses only lengthen steps.
+//!
 //! **Anchoring.** Before the first accepted frame there is no clock estimate: three
 //! frames whose timestamps move forward and whose offsets (arrival − timestamp) agree
 //! within 150 ms anchor it (and are all accepted). **Clock reset**: four consecutive
@@ -96,7 +108,8 @@ pub enum TsReject {
     Ahead,
     /// Behind its arrival by more than the link's jitter bound, after a gap.
     Behind,
-    /// Before anchoring: did not agree with its neighbours.
+    /// Before anchoring: did not agree with its neighbours; or held after a gap as the
+    /// last frame of its read and not confirmed by the next frame.
     Unconfirmed,
 }
 
@@ -270,7 +283,8 @@ impl<T: Copy> TimestampGate<T> {
         self.bound_us
     }
 
-    /// Typical (median of the last 16) step between accepted timestamps, µs; 0 before any.
+    /// Typical step between accepted timestamps (the lower median of the last 16; the
+    /// smallest of the first four), µs; 0 before any.
     pub fn typical_step_us(&self) -> f64 {
         self.typical_step_us
     }
@@ -372,31 +386,57 @@ impl<T: Copy> TimestampGate<T> {
         match verdict {
             Ok((us, r_us)) => {
                 if self.chain_vouched_by(raw_us) {
-                    // Late frames held since an earlier read (each the last of its read
-                    // after a gap) whose steps to the next, up to this accepted frame, are
-                    // ordinary: the same evidence as a next frame in the same read.
+                    // Frames held since an earlier read (each the last of its read after a
+                    // gap: late ones, or ones waiting for confirmation) whose steps to the
+                    // next, up to this accepted frame, vouch for them: the same evidence as
+                    // a next frame in the same read.
                     let chain = self.chain;
                     let n = self.chain_len;
                     self.chain = [None; REANCHOR_N];
                     self.chain_len = 0;
-                    self.counts.late_chains += 1;
+                    if chain[..n]
+                        .iter()
+                        .flatten()
+                        .any(|c| c.reason == TsReject::Behind)
+                    {
+                        self.counts.late_chains += 1;
+                    }
                     for c in chain[..n].iter().flatten() {
                         let last = self.last.expect("anchored");
                         let dc = c.raw.wrapping_sub(last.raw);
                         let cus = last.us + u64::from(dc);
-                        self.counts.late_accepted += 1;
+                        if c.reason == TsReject::Behind {
+                            self.counts.late_accepted += 1;
+                        }
                         self.accept(c.raw, cus, f64::from(dc), c.arrival_s, c.item, out);
                     }
                 } else {
                     self.discard_chain();
                 }
+                let last = self.last.expect("anchored");
+                let d = raw_us.wrapping_sub(last.raw);
+                debug_assert_eq!(last.us + u64::from(d), us);
+                if next_raw_us.is_none() && typ > 0.0 && !self.ordinary_step(d) {
+                    // After a gap (or a short step), the last frame of a read has no
+                    // neighbour to vouch for its order: a timestamp raised by corruption
+                    // by less than the frame's delivery delay looks like this too. It
+                    // waits for the next frame (the next read): forward of it, and not by
+                    // a short step, confirms it; otherwise it is refused (Unconfirmed).
+                    return match self.chain_push(
+                        raw_us,
+                        arrival_s,
+                        TsReject::Unconfirmed,
+                        item,
+                        out,
+                    ) {
+                        GateOutcome::Rejected(_) => GateOutcome::Held,
+                        o => o,
+                    };
+                }
                 if r_us > self.bound_us {
                     self.counts.late_accepted += 1;
                 }
                 self.push_resid(r_us);
-                let last = self.last.expect("anchored");
-                let d = raw_us.wrapping_sub(last.raw);
-                debug_assert_eq!(last.us + u64::from(d), us);
                 self.accept(raw_us, us, f64::from(d), arrival_s, item, out);
                 GateOutcome::Accepted
             }
@@ -404,36 +444,67 @@ impl<T: Copy> TimestampGate<T> {
         }
     }
 
-    /// True when every held frame was refused only for being behind, the first came after
-    /// a gap, and the steps from each to the next, ending at `raw_us`, are ordinary
-    /// (0.5–1.5 typical steps).
+    /// An ordinary step between two timestamps `d` µs apart: 0.5–1.5 typical steps (plus
+    /// margins).
+    fn ordinary_step(&self, d: u32) -> bool {
+        let typ = self.typical_step_us;
+        typ > 0.0
+            && f64::from(d) >= 0.5 * typ
+            && f64::from(d) <= 1.5 * typ + 2.0 * self.cfg.margin_us
+    }
+
+    /// True when the held frames, in order, are vouched for by their successors, the last
+    /// by `raw_us` (an accepted frame):
+    /// - a frame refused for being late (Behind) needs an ordinary step to the next, and
+    ///   the first held one must have come after a gap (a timestamp lowered by corruption
+    ///   shortens its own step instead);
+    /// - a frame held for confirmation (Unconfirmed) after a gap needs the next to be
+    ///   forward of it by at least half a typical step (a timestamp raised by more than
+    ///   that puts the next one behind it, or too close); after a short step it needs the
+    ///   next step to be forward and at most 1.5 times as long (a faster sensor keeps its
+    ///   short steps; a timestamp lowered by e turns s into s − e, then s + e).
     fn chain_vouched_by(&self, raw_us: u32) -> bool {
         let typ = self.typical_step_us;
+        let Some(last) = self.last else {
+            return false;
+        };
         if self.chain_len == 0 || typ <= 0.0 {
             return false;
         }
-        let ordinary = |a: u32, b: u32| {
-            let d = f64::from(b.wrapping_sub(a));
-            d >= 0.5 * typ && d <= 1.5 * typ + 2.0 * self.cfg.margin_us
-        };
+        let long = |d: u32| d < 1 << 31 && f64::from(d) > 1.5 * typ + 2.0 * self.cfg.margin_us;
         let held = &self.chain[..self.chain_len];
-        // The first held frame came after a gap (frames lost): a timestamp lowered by
-        // corruption shortens its own step instead.
-        let after_gap = match (self.last, held[0]) {
-            (Some(l), Some(c)) => {
-                f64::from(c.raw.wrapping_sub(l.raw)) > 1.5 * typ + 2.0 * self.cfg.margin_us
-            }
-            _ => false,
-        };
-        after_gap
-            && held
-                .iter()
-                .all(|c| c.is_some_and(|c| c.reason == TsReject::Behind))
-            && held.windows(2).all(|w| match (w[0], w[1]) {
-                (Some(a), Some(b)) => ordinary(a.raw, b.raw),
+        let mut prev = last.raw;
+        for (i, c) in held.iter().enumerate() {
+            let Some(c) = c else {
+                return false;
+            };
+            let next = match held.get(i + 1) {
+                Some(Some(n)) => n.raw,
+                Some(None) => return false,
+                None => raw_us,
+            };
+            let own = c.raw.wrapping_sub(prev);
+            let to_next = next.wrapping_sub(c.raw);
+            let ok = match c.reason {
+                TsReject::Behind => (i > 0 || long(own)) && self.ordinary_step(to_next),
+                TsReject::Unconfirmed if long(own) => {
+                    to_next < 1 << 31 && f64::from(to_next) >= 0.5 * typ
+                }
+                // A short step, then one as short (or up to 1.5 times longer): the sensor
+                // sends faster; a timestamp lowered by e makes it s − e, then s + e.
+                TsReject::Unconfirmed => {
+                    to_next != 0
+                        && to_next < 1 << 31
+                        && f64::from(to_next) <= 1.5 * f64::from(own) + 2.0 * self.cfg.margin_us
+                }
                 _ => false,
-            })
-            && held[self.chain_len - 1].is_some_and(|c| ordinary(c.raw, raw_us))
+            };
+            if !ok {
+                return false;
+            }
+            prev = c.raw;
+        }
+        true
     }
 
     fn accept(
@@ -490,7 +561,12 @@ impl<T: Copy> TimestampGate<T> {
             let forward = d != 0 && d < 1 << 31;
             us = prev.us + u64::from(d);
             let offset = |a: f64, u: u64| a * 1e6 - u as f64;
+            // While anchored, a step shorter than half the typical one inside a chain is
+            // a corrupted timestamp (raised, or the next one lowered), not a stall.
+            let short =
+                anchored && self.typical_step_us > 0.0 && f64::from(d) < 0.5 * self.typical_step_us;
             let consistent = forward
+                && !short
                 && f64::from(d) <= (arrival_s - prev.arrival_s) * 1e6 * 1.01 + spread_us
                 && (offset(arrival_s, us) - offset(first.arrival_s, first.us)).abs() <= spread_us;
             if !consistent {
@@ -515,10 +591,12 @@ impl<T: Copy> TimestampGate<T> {
             };
         }
         let n = self.chain_len;
+        // Late frames, or frames held for confirmation followed by late ones (a host stall
+        // after a gap), each forward of the one before (the chain is consistent).
         let all_behind = anchored
-            && self.chain[..n]
-                .iter()
-                .all(|c| c.is_some_and(|c| c.reason == TsReject::Behind));
+            && self.chain[..n].iter().all(|c| {
+                c.is_some_and(|c| matches!(c.reason, TsReject::Behind | TsReject::Unconfirmed))
+            });
         let chain = self.chain;
         self.chain = [None; REANCHOR_N];
         self.chain_len = 0;
@@ -590,7 +668,10 @@ impl<T: Copy> TimestampGate<T> {
         let mut tmp = [0.0f64; STEP_N];
         let s = &mut tmp[..self.steps_len];
         s.copy_from_slice(&self.steps[..self.steps_len]);
-        let k = s.len() / 2;
+        // Losses only lengthen steps: the smallest of the first four steps, then the lower
+        // median. (The upper median of four steps, two of them across a lost frame, was a
+        // double step, and the next single loss then went uncounted.)
+        let k = if s.len() <= 4 { 0 } else { (s.len() - 1) / 2 };
         let (_, m, _) = s.select_nth_unstable_by(k, f64::total_cmp);
         self.typical_step_us = *m;
     }
@@ -658,6 +739,91 @@ mod tests {
         assert_eq!((g.counts().gaps, g.counts().lost), (1, 1));
     }
 
+    /// Reads of one frame each, `delay_s` after each was stamped; returns what was accepted.
+    fn one_per_read(g: &mut TimestampGate<u32>, frames: &[(u32, u32)], delay_s: f64) -> Vec<u32> {
+        let mut got = Vec::new();
+        for &(stamp, real) in frames {
+            g.check(
+                stamp,
+                f64::from(real) * 1e-6 + delay_s,
+                None,
+                stamp,
+                &mut |a| got.push(a.raw_us),
+            );
+        }
+        got
+    }
+
+    /// After a lost frame, a frame whose timestamp was raised by corruption (bits 12–13:
+    /// 4–12 ms) and that arrives last in its read, 15 ms late (a host stall: its raised
+    /// stamp is still not ahead of its arrival): held, then refused when the next frame
+    /// (the next read) lands behind it or less than half a step after it. Every genuine
+    /// frame is kept.
+    #[test]
+    fn a_raised_timestamp_after_a_loss_is_refused_by_the_next_read() {
+        for raise in [6_000u32, 8_192, 12_288] {
+            let (mut g, last) = warmed();
+            let real = last + 20_000; // one frame lost before it
+            let frames = [
+                (real + raise, real),
+                (real + 10_000, real + 10_000),
+                (real + 20_000, real + 20_000),
+            ];
+            // Only the raised frame's read is late.
+            let mut got = one_per_read(&mut g, &frames[..1], 0.015);
+            got.extend(one_per_read(&mut g, &frames[1..], 0.001));
+            let want = vec![real + 10_000, real + 20_000];
+            assert_eq!(got, want, "+{raise}: {:?}", g.counts());
+            assert_eq!(g.counts().rejected(), 1, "+{raise}");
+            // The stall goes on: every read 15 ms late, until four late frames in a row
+            // are taken as a stall; the raised one is still refused.
+            let (mut g, last) = warmed();
+            let real = last + 20_000;
+            let mut frames = vec![(real + raise, real)];
+            frames.extend((1..=5).map(|k| (real + k * 10_000, real + k * 10_000)));
+            let got = one_per_read(&mut g, &frames, 0.015);
+            let want: Vec<u32> = (1..=5).map(|k| real + k * 10_000).collect();
+            assert_eq!(got, want, "+{raise}, stall: {:?}", g.counts());
+            assert_eq!(g.counts().rejected(), 1, "+{raise}, stall");
+            assert_eq!(g.counts().clock_resets, 0);
+        }
+    }
+
+    /// Genuine frames, each last in its read, each after a loss: all kept, in order (each
+    /// waits for the next read).
+    #[test]
+    fn frames_between_losses_are_all_kept() {
+        let (mut g, last) = warmed();
+        let stamps: Vec<u32> = [2u32, 4, 6, 7, 9, 10]
+            .iter()
+            .map(|k| last + k * 10_000)
+            .collect();
+        let frames: Vec<(u32, u32)> = stamps.iter().map(|&t| (t, t)).collect();
+        let got = one_per_read(&mut g, &frames, 0.001);
+        // The last one waits for a frame that does not come yet; the others are out.
+        assert_eq!(got, stamps, "{:?}", g.counts());
+        assert_eq!(g.counts().rejected(), 0);
+        assert_eq!(g.counts().lost, 4);
+    }
+
+    /// Two of the first four steps across a lost frame: the next single loss is still a
+    /// gap (the upper median of those four steps was a double step).
+    #[test]
+    fn losses_among_the_first_steps_are_all_counted() {
+        let mut g = TimestampGate::new(GateConfig {
+            nominal_step_us: 10_000.0,
+            ..GateConfig::default()
+        });
+        // Frame indices sent (10 ms apart); 2, 4 and 7 lost.
+        let ks = [0u32, 1, 3, 5, 6, 8, 9, 10, 11, 12, 13];
+        for &k in &ks {
+            let ts = 1_000_000 + k * 10_000;
+            g.check(ts, f64::from(ts) * 1e-6 + 0.001, None, k, &mut |_| {});
+        }
+        let c = g.counts();
+        assert_eq!((c.gaps, c.lost, c.accepted), (3, 3, 11), "{c:?}");
+    }
+
     /// A late frame after three lost ones with its timestamp lowered by 16 ms (bit 14
     /// flipped) is not vouched for: its step to the next read's frame is 2.6 typical steps.
     #[test]
@@ -673,11 +839,14 @@ mod tests {
             lowered,
             &mut |a| got.push(a.raw_us),
         );
-        let next = real + 10_000;
-        g.check(next, f64::from(next) * 1e-6 + 0.001, None, next, &mut |a| {
-            got.push(a.raw_us)
-        });
-        assert_eq!(got, vec![next], "{:?}", g.counts());
+        // The next two frames, a read each: the first comes after a gap from the last
+        // accepted frame and waits for the second.
+        for next in [real + 10_000, real + 20_000] {
+            g.check(next, f64::from(next) * 1e-6 + 0.001, None, next, &mut |a| {
+                got.push(a.raw_us)
+            });
+        }
+        assert_eq!(got, vec![real + 10_000, real + 20_000], "{:?}", g.counts());
         assert_eq!(g.counts().behind, 1);
     }
 

@@ -486,7 +486,16 @@ impl Worker {
         port: &mut Port,
         dec: &mut Decoder,
     ) -> ConnectResult<(String, String, u32)> {
-        let fw = self.get_plain(port, dec, cmd::GET_FIRMWARE_VERSION, &[], 12)?;
+        // Plain replies carry no checksum: a version that is not one (a corrupted byte)
+        // is asked again, up to three times in all; the last answer is kept (it is only
+        // reported).
+        let mut fw = self.get_plain(port, dec, cmd::GET_FIRMWARE_VERSION, &[], 12)?;
+        for _ in 1..3 {
+            if firmware_plausible(ascii(&fw).trim()) {
+                break;
+            }
+            fw = self.get_plain(port, dec, cmd::GET_FIRMWARE_VERSION, &[], 12)?;
+        }
         let hw = self.get_plain(port, dec, cmd::GET_HARDWARE_VERSION, &[], 32)?;
         let sn = self.get_plain(port, dec, cmd::GET_SERIAL_NUMBER, &[], 4)?;
         let serial = u32_of(&sn).ok_or("short serial number reply")?;
@@ -714,5 +723,57 @@ impl Worker {
         let hw = self.header_cmd(port, dec, request::simple(f, cmd::GET_HARDWARE_VERSION))?;
         self.configure_stream(port, dec, f)?;
         Ok((serial, device_type(&hw)))
+    }
+}
+
+/// True for a firmware version as the 3-Space 2.x reports it (0xDF: `%d%b%Y` and up to
+/// three more letters or digits, e.g. `21Jun2014A00`).
+fn firmware_plausible(s: &str) -> bool {
+    const MONTHS: [&str; 12] = [
+        "Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec",
+    ];
+    let b = s.as_bytes();
+    let day = b.iter().take_while(|c| c.is_ascii_digit()).count();
+    if !(1..=2).contains(&day) || b.len() < day + 7 {
+        return false;
+    }
+    let d = b[..day]
+        .iter()
+        .fold(0u32, |a, c| 10 * a + u32::from(c - b'0'));
+    let month = &b[day..day + 3];
+    let year = &b[day + 3..day + 7];
+    let rest = &b[day + 7..];
+    (1..=31).contains(&d)
+        && MONTHS.iter().any(|m| m.as_bytes() == month)
+        && year.iter().all(u8::is_ascii_digit)
+        && year.starts_with(b"20")
+        && rest.len() <= 3
+        && rest.iter().all(u8::is_ascii_alphanumeric)
+}
+
+#[cfg(test)]
+mod firmware_tests {
+    use super::firmware_plausible;
+
+    #[test]
+    fn firmware_versions_are_told_from_corrupted_ones() {
+        for ok in ["21Jun2014A00", "1Jun2014A00", "25Apr2013A00", "2Feb2016"] {
+            assert!(firmware_plausible(ok), "{ok}");
+        }
+        // One byte changed (soak finding), cut, shifted, or not ASCII text.
+        for bad in [
+            "2u1Jun2014A0",
+            "21Jux2014A00",
+            "21Jun2O14A00",
+            "21Jun19",
+            "",
+            "Jun2014A00",
+            "41Jun2014A00",
+            "21Jun2014A0\u{1}",
+            "21Jun2014A000",
+            "21J\u{fc}n2014A0",
+        ] {
+            assert!(!firmware_plausible(bad), "{bad}");
+        }
     }
 }
