@@ -104,6 +104,11 @@ pub struct Args {
     /// Diagnosis: sensors exactly at their nominal placement.
     #[arg(long)]
     pub no_misplacement: bool,
+    /// Diagnosis: switch single misplacement components off, comma-separated
+    /// (`<sensor>-<angle>` with sensor tibia, thigh, back and angle roll, pitch, yaw, or
+    /// `position`); the other components keep their random draws.
+    #[arg(long, value_delimiter = ',')]
+    pub misplacement_off: Vec<String>,
     /// Virtual yaw sensor noise while moving (stance gate closed), rad per step.
     #[arg(long)]
     pub sigma_yaw_moving: Option<f64>,
@@ -155,6 +160,37 @@ pub fn errors_off(
     Ok(e)
 }
 
+/// Switches the named misplacement components off (`--misplacement-off`). The bound
+/// becomes negligible rather than 0, so the simulator still draws it and every other
+/// random draw of the session stays the same.
+pub fn misplacement_off(
+    mut m: imupose_sim::Misplacement,
+    names: &[String],
+) -> Result<imupose_sim::Misplacement> {
+    const OFF: f64 = 1e-12;
+    for n in names {
+        if n == "position" {
+            m.position = [OFF; 3];
+            continue;
+        }
+        let (sensor, angle) = n.split_once('-').unwrap_or((n, ""));
+        let k = match sensor {
+            "tibia" => 0,
+            "thigh" => 1,
+            "back" => 2,
+            _ => bail!("--misplacement-off {n:?}: unknown sensor"),
+        };
+        let a = match angle {
+            "roll" => 0,
+            "pitch" => 1,
+            "yaw" => 2,
+            _ => bail!("--misplacement-off {n:?}: unknown angle"),
+        };
+        m.orientation[k][a] = OFF;
+    }
+    Ok(m)
+}
+
 /// What an evaluation switches off or on, and the simulated knee.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct EvalOptions {
@@ -188,6 +224,8 @@ pub struct EvalOptions {
     pub straight_knee_axis: bool,
     /// Sensors at their nominal placement (diagnosis).
     pub no_misplacement: bool,
+    /// Misplacement to use instead of the realistic one (diagnosis).
+    pub misplacement: Option<imupose_sim::Misplacement>,
     /// Print per-session results.
     pub per_session: bool,
 }
@@ -262,6 +300,9 @@ pub fn evaluate_dump(
         if ablation.straight_knee_axis {
             cfg.knee_axis_tilt = 0.0;
             cfg.knee_axis_turn = 0.0;
+        }
+        if let Some(mp) = ablation.misplacement {
+            cfg.misplacement = mp;
         }
         if ablation.no_misplacement {
             cfg.misplacement = imupose_sim::Misplacement::NONE;
@@ -412,6 +453,14 @@ pub fn run(args: Args) -> Result<()> {
         no_knee_coupling: args.no_knee_coupling,
         straight_knee_axis: args.straight_knee_axis,
         no_misplacement: args.no_misplacement,
+        misplacement: if args.misplacement_off.is_empty() {
+            None
+        } else {
+            Some(misplacement_off(
+                imupose_sim::Misplacement::realistic(),
+                &args.misplacement_off,
+            )?)
+        },
         per_session: args.per_session,
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),
