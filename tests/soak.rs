@@ -492,7 +492,19 @@ fn soak(kind: &str) {
         ),
     )
     .unwrap();
-    let mut daemon = DaemonProc::spawn(&cfg, &[]);
+    // Diagnosis: IMUPOSE_SOAK_HEAPTRACK=DIR runs the daemon with heaptrack's preload,
+    // writing its raw trace to DIR/heaptrack-KIND.raw (docs/soak.md, "Memory").
+    let trace = std::env::var("IMUPOSE_SOAK_HEAPTRACK")
+        .ok()
+        .map(|d| format!("{d}/heaptrack-{kind}.raw"));
+    let env: Vec<(&str, &str)> = match &trace {
+        Some(t) => vec![
+            ("LD_PRELOAD", "/usr/lib/heaptrack/libheaptrack_preload.so"),
+            ("DUMP_HEAPTRACK_OUTPUT", t.as_str()),
+        ],
+        None => vec![],
+    };
+    let mut daemon = DaemonProc::spawn(&cfg, &env);
     let pid = daemon.child.id();
     let addr = daemon.addr;
     let daemon_start_s = now_s();

@@ -330,7 +330,15 @@ pub(crate) async fn run(
         }
         if !out.is_empty() {
             match write_all_or_stop(&mut wr, &out, timeout, &mut shutdown).await {
-                Ok(()) => out.clear(),
+                Ok(()) => {
+                    out.clear();
+                    // A backlog (up to 64 KiB and a message) grew it: give that back, so
+                    // that memory does not keep each client's worst moment (the soak's RSS
+                    // rose in steps as long-lived clients met longer stalls).
+                    if out.capacity() > 32 * 1024 {
+                        out.shrink_to(16 * 1024);
+                    }
+                }
                 Err(WriteEnd::Stop) => break,
                 Err(WriteEnd::TimedOut) => {
                     shared.stats.clients_dropped_slow.fetch_add(1, Relaxed);
