@@ -882,4 +882,104 @@ mod tests {
             );
         }
     }
+
+    /// Arbitrary streams (deterministic pseudo-random): losses, host stalls, bursts,
+    /// flipped timestamp bits, clock jumps and session resets. The gate never panics,
+    /// every frame is emitted once or counted as refused (or is still held, at most
+    /// four), sensor times strictly increase within a session and mapped host times
+    /// never go back.
+    #[test]
+    fn any_stream_is_accounted_for_and_kept_in_order() {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut rnd = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for round in 0..40 {
+            let mut g = TimestampGate::new(GateConfig {
+                nominal_step_us: if round % 2 == 0 { 5000.0 } else { 0.0 },
+                ..GateConfig::default()
+            });
+            let step = [5_000u32, 11_000, 2_500, 20_000][round % 4];
+            let mut ts = rnd() as u32;
+            let mut t_s = 1.0f64;
+            let (mut fed, mut emitted) = (0u64, 0u64);
+            let mut last_us: Option<u64> = None;
+            let mut last_host = f64::NEG_INFINITY;
+            let mut resets = 0u64;
+            for _ in 0..3000 {
+                // One read: 1–6 frames, some lost before it, delivered late by a stall.
+                let n = 1 + (rnd() % 6) as usize;
+                let mut stamps = Vec::with_capacity(n);
+                for _ in 0..n {
+                    let skip = if rnd() % 20 == 0 { 1 + rnd() % 4 } else { 0 } as u32;
+                    ts = ts.wrapping_add(step * (1 + skip) + (rnd() % 600) as u32);
+                    t_s += f64::from(step * (1 + skip)) * 1e-6;
+                    let mut stamp = ts;
+                    if rnd() % 50 == 0 {
+                        stamp ^= 1 << (rnd() % 32);
+                    }
+                    stamps.push(stamp);
+                }
+                if rnd() % 500 == 0 {
+                    ts = rnd() as u32; // the sensor's clock jumps
+                }
+                let stall = if rnd() % 30 == 0 {
+                    (rnd() % 300) as f64 * 1e-3
+                } else {
+                    0.0
+                };
+                t_s += stall;
+                let arrival = t_s + 0.0005 + (rnd() % 3000) as f64 * 1e-6;
+                for i in 0..n {
+                    fed += 1;
+                    let mut out = Vec::new();
+                    let o = g.check(
+                        stamps[i],
+                        arrival,
+                        stamps.get(i + 1).copied(),
+                        0u8,
+                        &mut |a| out.push(a),
+                    );
+                    if let GateOutcome::Anchored {
+                        clock_reset: true, ..
+                    } = o
+                    {
+                        last_us = None; // sensor time restarts at a clock reset
+                    }
+                    for a in out {
+                        emitted += 1;
+                        assert!(
+                            last_us.is_none_or(|l| a.sensor_us > l),
+                            "round {round}: sensor time went back"
+                        );
+                        assert!(
+                            a.host_time_s >= last_host,
+                            "round {round}: host time went back"
+                        );
+                        last_us = Some(a.sensor_us);
+                        last_host = a.host_time_s;
+                    }
+                }
+                if rnd() % 1000 == 0 {
+                    g.reset(); // a reconnect: a new session
+                    last_us = None;
+                    resets += 1;
+                }
+            }
+            let c = g.counts();
+            assert_eq!(c.accepted, emitted, "round {round}");
+            let held = fed - emitted - c.rejected();
+            assert!(held <= REANCHOR_N as u64, "round {round}: {fed} fed, {c:?}");
+            assert!(
+                emitted * 10 >= fed * 8,
+                "round {round}: {emitted} of {fed}; {c:?}"
+            );
+            if round < 4 {
+                eprintln!("round {round}: {fed} fed, {emitted} emitted, {resets} resets, {c:?}");
+            }
+        }
+    }
 }
