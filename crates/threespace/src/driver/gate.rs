@@ -800,7 +800,8 @@ mod tests {
             .collect();
         let frames: Vec<(u32, u32)> = stamps.iter().map(|&t| (t, t)).collect();
         let got = one_per_read(&mut g, &frames, 0.001);
-        // The last one waits for a frame that does not come yet; the others are out.
+        // Each one after a loss waited for the next read; the last, one ordinary step
+        // after the one before, did not need to.
         assert_eq!(got, stamps, "{:?}", g.counts());
         assert_eq!(g.counts().rejected(), 0);
         assert_eq!(g.counts().lost, 4);
