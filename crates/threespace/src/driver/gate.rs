@@ -335,9 +335,23 @@ impl<T: Copy> TimestampGate<T> {
         item: T,
         out: &mut dyn FnMut(Accepted<T>),
     ) -> GateOutcome {
-        let Some(last) = self.last else {
+        if self.last.is_none() {
             return self.chain_push(raw_us, arrival_s, TsReject::Unconfirmed, item, out);
-        };
+        }
+        // A frame held for confirmation (rule 5) is decided by the next frame of its
+        // sensor, whatever that frame's own verdict (it may be late: a stall).
+        if self.chain_len > 0
+            && self.chain[..self.chain_len]
+                .iter()
+                .all(|c| c.is_some_and(|c| c.reason == TsReject::Unconfirmed))
+        {
+            if self.chain_vouched_by(raw_us) {
+                self.emit_chain(out);
+            } else {
+                self.discard_chain();
+            }
+        }
+        let last = self.last.expect("anchored");
         let d = raw_us.wrapping_sub(last.raw);
         // An ordinary step: between half and 1.5 typical steps (plus margins).
         let typ = self.typical_step_us;
@@ -386,30 +400,10 @@ impl<T: Copy> TimestampGate<T> {
         match verdict {
             Ok((us, r_us)) => {
                 if self.chain_vouched_by(raw_us) {
-                    // Frames held since an earlier read (each the last of its read after a
-                    // gap: late ones, or ones waiting for confirmation) whose steps to the
-                    // next, up to this accepted frame, vouch for them: the same evidence as
-                    // a next frame in the same read.
-                    let chain = self.chain;
-                    let n = self.chain_len;
-                    self.chain = [None; REANCHOR_N];
-                    self.chain_len = 0;
-                    if chain[..n]
-                        .iter()
-                        .flatten()
-                        .any(|c| c.reason == TsReject::Behind)
-                    {
-                        self.counts.late_chains += 1;
-                    }
-                    for c in chain[..n].iter().flatten() {
-                        let last = self.last.expect("anchored");
-                        let dc = c.raw.wrapping_sub(last.raw);
-                        let cus = last.us + u64::from(dc);
-                        if c.reason == TsReject::Behind {
-                            self.counts.late_accepted += 1;
-                        }
-                        self.accept(c.raw, cus, f64::from(dc), c.arrival_s, c.item, out);
-                    }
+                    // Late frames held since an earlier read (each the last of its read
+                    // after a gap) whose steps to the next, up to this accepted frame, are
+                    // ordinary: the same evidence as a next frame in the same read.
+                    self.emit_chain(out);
                 } else {
                     self.discard_chain();
                 }
@@ -505,6 +499,30 @@ impl<T: Copy> TimestampGate<T> {
             prev = c.raw;
         }
         true
+    }
+
+    /// Emits every held frame, in order, on the current estimate.
+    fn emit_chain(&mut self, out: &mut dyn FnMut(Accepted<T>)) {
+        let chain = self.chain;
+        let n = self.chain_len;
+        self.chain = [None; REANCHOR_N];
+        self.chain_len = 0;
+        if chain[..n]
+            .iter()
+            .flatten()
+            .any(|c| c.reason == TsReject::Behind)
+        {
+            self.counts.late_chains += 1;
+        }
+        for c in chain[..n].iter().flatten() {
+            let last = self.last.expect("anchored");
+            let dc = c.raw.wrapping_sub(last.raw);
+            let cus = last.us + u64::from(dc);
+            if c.reason == TsReject::Behind {
+                self.counts.late_accepted += 1;
+            }
+            self.accept(c.raw, cus, f64::from(dc), c.arrival_s, c.item, out);
+        }
     }
 
     fn accept(
@@ -805,6 +823,29 @@ mod tests {
         assert_eq!(got, stamps, "{:?}", g.counts());
         assert_eq!(g.counts().rejected(), 0);
         assert_eq!(g.counts().lost, 4);
+    }
+
+    /// A frame after a loss, last of its read, then a host stall: the next frame arrives
+    /// late. The held frame is confirmed by it all the same, and the late frame, one
+    /// ordinary step after it, is accepted (loop run 5 on 5ab3a4d lost the held frame:
+    /// the late frame was refused as behind and its offset disagreed with the held one).
+    #[test]
+    fn a_held_frame_is_confirmed_by_a_late_next_frame() {
+        let (mut g, last) = warmed();
+        let a = last + 20_000; // one lost before it
+        let mut got = Vec::new();
+        let mut feed = |g: &mut TimestampGate<u32>, ts: u32, delay_s: f64, next: Option<u32>| {
+            g.check(ts, f64::from(ts) * 1e-6 + delay_s, next, ts, &mut |x| {
+                got.push(x.raw_us)
+            });
+        };
+        feed(&mut g, a, 0.001, None);
+        // The stall: the next frame is read alone, 30 ms late; then normal again.
+        feed(&mut g, a + 10_000, 0.030, None);
+        feed(&mut g, a + 20_000, 0.001, None);
+        let want: Vec<u32> = (0..3).map(|k| a + k * 10_000).collect();
+        assert_eq!(got, want, "{:?}", g.counts());
+        assert_eq!(g.counts().rejected(), 0);
     }
 
     /// Two of the first four steps across a lost frame: the next single loss is still a
