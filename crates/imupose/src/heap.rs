@@ -21,6 +21,16 @@ fn grew(bytes: usize) {
     PEAK.fetch_max(live, Relaxed);
 }
 
+/// Counts a fresh allocation of `bytes` when `p` is one; returns `p`.
+fn counted(p: *mut u8, bytes: usize) -> *mut u8 {
+    if !p.is_null() {
+        INSTALLED.store(true, Relaxed);
+        ALLOCS.fetch_add(1, Relaxed);
+        grew(bytes);
+    }
+    p
+}
+
 fn shrank(bytes: usize) {
     LIVE.fetch_sub(bytes as u64, Relaxed);
 }
@@ -30,13 +40,7 @@ fn shrank(bytes: usize) {
 unsafe impl GlobalAlloc for Gauge {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         // SAFETY: same contract as the caller's.
-        let p = unsafe { System.alloc(layout) };
-        if !p.is_null() {
-            INSTALLED.store(true, Relaxed);
-            ALLOCS.fetch_add(1, Relaxed);
-            grew(layout.size());
-        }
-        p
+        counted(unsafe { System.alloc(layout) }, layout.size())
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         // SAFETY: same contract as the caller's.
@@ -45,13 +49,7 @@ unsafe impl GlobalAlloc for Gauge {
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         // SAFETY: same contract as the caller's.
-        let p = unsafe { System.alloc_zeroed(layout) };
-        if !p.is_null() {
-            INSTALLED.store(true, Relaxed);
-            ALLOCS.fetch_add(1, Relaxed);
-            grew(layout.size());
-        }
-        p
+        counted(unsafe { System.alloc_zeroed(layout) }, layout.size())
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         // SAFETY: same contract as the caller's.

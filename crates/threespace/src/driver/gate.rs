@@ -345,19 +345,12 @@ impl<T: Copy> TimestampGate<T> {
                 .iter()
                 .all(|c| c.is_some_and(|c| c.reason == TsReject::Unconfirmed))
         {
-            if self.chain_vouched_by(raw_us) {
-                self.emit_chain(out);
-            } else {
-                self.discard_chain();
-            }
+            self.resolve_chain(raw_us, out);
         }
         let last = self.last.expect("anchored");
         let d = raw_us.wrapping_sub(last.raw);
-        // An ordinary step: between half and 1.5 typical steps (plus margins).
         let typ = self.typical_step_us;
-        let ordinary = typ > 0.0
-            && f64::from(d) >= 0.5 * typ
-            && f64::from(d) <= 1.5 * typ + 2.0 * self.cfg.margin_us;
+        let ordinary = self.ordinary_step(d);
         let verdict = if d == 0 || d >= 1 << 31 {
             Err(TsReject::Backward)
         } else if !ordinary
@@ -385,10 +378,7 @@ impl<T: Copy> TimestampGate<T> {
             // next one, so neither is ordinary once the error exceeds half a step.
             let after_gap = typ > 0.0 && f64::from(d) > 1.5 * typ + 2.0 * self.cfg.margin_us;
             let ordinary_to_next = after_gap
-                && next_raw_us.is_some_and(|n| {
-                    let to_next = f64::from(n.wrapping_sub(raw_us));
-                    to_next >= 0.5 * typ && to_next <= 1.5 * typ + 2.0 * self.cfg.margin_us
-                });
+                && next_raw_us.is_some_and(|n| self.ordinary_step(n.wrapping_sub(raw_us)));
             if r_us < -ahead_tol {
                 Err(TsReject::Ahead)
             } else if r_us > self.bound_us && !ordinary && !ordinary_to_next {
@@ -399,14 +389,10 @@ impl<T: Copy> TimestampGate<T> {
         };
         match verdict {
             Ok((us, r_us)) => {
-                if self.chain_vouched_by(raw_us) {
-                    // Late frames held since an earlier read (each the last of its read
-                    // after a gap) whose steps to the next, up to this accepted frame, are
-                    // ordinary: the same evidence as a next frame in the same read.
-                    self.emit_chain(out);
-                } else {
-                    self.discard_chain();
-                }
+                // Late frames held since an earlier read (each the last of its read after
+                // a gap) whose steps to the next, up to this accepted frame, are ordinary:
+                // the same evidence as a next frame in the same read.
+                self.resolve_chain(raw_us, out);
                 let last = self.last.expect("anchored");
                 let d = raw_us.wrapping_sub(last.raw);
                 debug_assert_eq!(last.us + u64::from(d), us);
@@ -499,6 +485,16 @@ impl<T: Copy> TimestampGate<T> {
             prev = c.raw;
         }
         true
+    }
+
+    /// Held frames vouched for by the frame stamped `raw_us` are emitted, otherwise they
+    /// are counted as refused.
+    fn resolve_chain(&mut self, raw_us: u32, out: &mut dyn FnMut(Accepted<T>)) {
+        if self.chain_vouched_by(raw_us) {
+            self.emit_chain(out);
+        } else {
+            self.discard_chain();
+        }
     }
 
     /// Emits every held frame, in order, on the current estimate.
