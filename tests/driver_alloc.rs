@@ -6,18 +6,20 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use imupose_e2e::alloc::allocations_on_this_thread;
+use imupose_e2e::alloc::{allocations_on_this_thread, arm_trace, disarm_trace, traces};
 use imupose_e2e::proc::wait_until;
 use imupose_e2e::pty::{EmulatorProcess, TempDir};
 use imupose_threespace::driver::{
-    ChannelSink, Driver, DriverConfig, DriverEvent, DriverSample, SampleSink, SensorId,
-    WiredSensor, channel,
+    ChannelSink, Driver, DriverConfig, DriverEvent, DriverSample, Port, ReadOutcome, SampleSink,
+    SensorId, WiredSensor, channel,
 };
 
 #[global_allocator]
 static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
 
 const CAP: usize = 4000;
+/// Samples skipped before steady state (the clock window and first buckets fill).
+const STEADY: usize = 100;
 
 /// Forwards each sample to the crate's [`ChannelSink`] (so its sending path is measured
 /// too), then records (sensor time, allocations so far on this thread, events so far),
@@ -35,6 +37,12 @@ impl SampleSink for AllocProbe {
         if self.rows.len() < CAP {
             self.rows
                 .push((s.sensor_time_us, allocations_on_this_thread(), self.events));
+        }
+        // In steady state, the next allocation on this thread records where it was made.
+        if self.rows.len() > STEADY && self.rows.len() < CAP {
+            arm_trace();
+        } else {
+            disarm_trace();
         }
     }
     fn event(&mut self, _e: DriverEvent) {
@@ -102,7 +110,7 @@ fn reader_thread_does_not_allocate_per_sample() {
     // no allocation at all between one sample and the next.
     // The probe does count on this thread: connecting allocated (strings, events).
     assert!(rows[0].1 > 0, "the allocation counter saw nothing at all");
-    let steady = &rows[100..];
+    let steady = &rows[STEADY..];
     let allocs = steady.last().unwrap().1 - steady[0].1;
     let events = steady.last().unwrap().2 - steady[0].2;
     // Between two samples with no driver event in between (an event, such as a sensor
@@ -116,12 +124,43 @@ fn reader_thread_does_not_allocate_per_sample() {
         "{} steady-state samples, {allocs} allocations on the reader thread, {events} events; {c:?}",
         steady.len()
     );
+    if per_sample != 0 {
+        for (n, trace) in traces() {
+            eprintln!("allocation #{n} on the reader thread in steady state:\n{trace}");
+        }
+    }
     assert_eq!(
         per_sample, 0,
-        "the reader thread allocated in steady state between samples"
+        "the reader thread allocated in steady state between samples (backtraces above)"
     );
     assert!(
         events <= 2,
         "{events} driver events in steady state on a clean link"
     );
+}
+
+/// A read that times out on a silent port allocates nothing (`serialport`'s own timeout
+/// path boxes an error message: two allocations per silent read, which the reader thread
+/// made whenever a sensor paused longer than the read timeout, e.g. a stalled host).
+#[test]
+fn a_read_timeout_on_a_silent_port_does_not_allocate() {
+    let dir = TempDir::new("alloc-silent");
+    let link = dir.join("tibia");
+    // The emulator sends nothing until it is asked to.
+    let _emu = EmulatorProcess::spawn(&link, &["--sensors", "tibia", "--duration", "30"])
+        .expect("emulator");
+    let mut port = Port::open(&link, Duration::from_millis(3)).expect("port");
+    let mut buf = [0u8; 256];
+    let _ = port.read(&mut buf); // first use of the thread's locals, outside the count
+    let before = allocations_on_this_thread();
+    let mut timeouts = 0;
+    for _ in 0..20 {
+        match port.read(&mut buf) {
+            ReadOutcome::Timeout => timeouts += 1,
+            other => panic!("a silent port read {other:?}"),
+        }
+    }
+    let allocs = allocations_on_this_thread() - before;
+    assert_eq!(timeouts, 20);
+    assert_eq!(allocs, 0, "{allocs} allocations in 20 silent reads");
 }

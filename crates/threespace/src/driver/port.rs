@@ -6,6 +6,7 @@
 //! other I/O error except a timeout or an interrupted call.
 
 use std::io::{self, Read, Write};
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -82,13 +83,39 @@ impl Port {
     }
 
     /// Reads what is available into `buf` (blocking at most the read timeout).
+    ///
+    /// Waiting is done here, with `poll(2)`, and `serialport`'s read is called only once
+    /// the descriptor is ready: its own timeout path builds an `io::Error` from a string,
+    /// an allocation on every silent read timeout, which the reader thread must not make
+    /// while a sensor is quiet (found by `tests/driver_alloc.rs` when the emulator stalled).
     pub fn read(&mut self, buf: &mut [u8]) -> ReadOutcome {
+        if !self.wait_readable() {
+            return ReadOutcome::Timeout;
+        }
         match self.inner.read(buf) {
             Ok(0) => ReadOutcome::Disconnected("end of file (device closed)".into()),
             Ok(n) => ReadOutcome::Data(n),
             Err(e) if is_transient(&e) => ReadOutcome::Timeout,
             Err(e) => ReadOutcome::Disconnected(e.to_string()),
         }
+    }
+
+    /// Waits up to the read timeout for the port to become readable (or to report a
+    /// hang-up or error, which the following read turns into its outcome). False on a
+    /// timeout or an interrupted wait. Allocates nothing.
+    fn wait_readable(&self) -> bool {
+        let timeout = self.inner.timeout();
+        // Round up so that a sub-millisecond timeout still waits, and cap at i32::MAX ms.
+        let ms = timeout.as_micros().div_ceil(1000).min(i32::MAX as u128) as libc::c_int;
+        let mut fd = libc::pollfd {
+            fd: self.inner.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd, count 1; the descriptor is owned by `self.inner` and
+        // open for the duration of the call.
+        let rc = unsafe { libc::poll(&mut fd, 1, ms) };
+        rc > 0
     }
 
     /// Writes all of `bytes`; an error means the device is gone.
