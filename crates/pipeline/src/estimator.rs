@@ -190,6 +190,9 @@ struct OnlineKnee {
 /// about two squats (≈ 220 pairs each), then again with about seven squats' worth.
 pub const ONLINE_KNEE_STAGES: [usize; 2] = [450, 1500];
 
+/// A gyro bias (rad/s) and the grid time (s) from which it applies.
+type TimedBias = (f64, [f64; 3]);
+
 /// The estimation pipeline.
 pub struct Pipeline {
     config: PipelineConfig,
@@ -197,7 +200,16 @@ pub struct Pipeline {
     chain: FilterChain,
     still: [StillDetector; 3],
     bias: [[f64; 3]; 3],
+    /// The first quiet standing was detected (its alignment may still be pending).
     standing_found: bool,
+    /// The first quiet standing's alignment has been applied to the filters.
+    settled: bool,
+    /// Per sensor: bias estimates waiting for their grid time (window end, s), oldest
+    /// first. See [`Pipeline::apply_pending`].
+    pending_bias: [[Option<TimedBias>; 2]; 3],
+    /// The first quiet standing: the grid time from which it applies (s) and each
+    /// sensor's mean specific force over its still window (m/s²).
+    pending_standing: Option<(f64, [Vector3<f64>; 3])>,
     out: [JointFrame; OUT_RING],
     out_head: usize,
     out_len: usize,
@@ -240,6 +252,9 @@ impl Pipeline {
             still: [StillDetector::new(); 3],
             bias: [[0.0; 3]; 3],
             standing_found: false,
+            settled: false,
+            pending_bias: [[None; 2]; 3],
+            pending_standing: None,
             out: [empty; OUT_RING],
             out_head: 0,
             out_len: 0,
@@ -286,7 +301,7 @@ impl Pipeline {
     fn collect_knee(&mut self, m: &Measurement, index: i64) {
         let Some(k) = self.knee.as_mut() else { return };
         if k.stage >= ONLINE_KNEE_STAGES.len()
-            || !self.standing_found
+            || !self.settled
             || !(m.fresh[0] && m.fresh[1])
             || index % 2 != 0
         {
@@ -384,34 +399,84 @@ impl Pipeline {
         Some(f)
     }
 
+    /// A still window of sensor `k` completed. What it implies (a gyro bias, the first
+    /// quiet standing) is queued with the window's end time and applied by
+    /// [`apply_pending`](Self::apply_pending) to the first grid frame at or after it, not
+    /// now: live, samples of the three sensors arrive interleaved by the ports and the
+    /// host, so the grid frames already processed when a window completes differ from a
+    /// replay's (time-sorted) order. Applied by grid time, the estimate depends only on
+    /// the samples and their times, and a replay of a recording reproduces the live stream.
     fn on_still(&mut self, k: usize) {
         if !self.config.remove_bias && self.standing_found {
             return;
         }
-        if self.config.remove_bias
-            && let Some((_, g, _)) = self.still[k].latest
-        {
-            self.bias[k] = g;
+        let Some((t_window, g, _)) = self.still[k].latest else {
+            return;
+        };
+        if self.config.remove_bias {
+            let slots = &mut self.pending_bias[k];
+            if slots[1].is_some() {
+                // Two already wait (a sensor far ahead of the others): the oldest is due.
+                if let Some((_, b)) = slots[0] {
+                    self.bias[k] = b;
+                }
+                slots[0] = slots[1];
+                slots[1] = None;
+            }
+            let free = usize::from(slots[0].is_some());
+            slots[free] = Some((t_window, g));
             self.stats.bias_updates += 1;
         }
         if self.standing_found {
             return;
         }
         // First quiet standing: all three still within the last window.
-        let t_now = self.still[k].latest.map(|l| l.0).unwrap_or(f64::NAN);
         let all_still = self.still.iter().all(|d| {
             d.latest
-                .is_some_and(|l| (t_now - l.0).abs() <= BLOCK_S + 1e-9)
+                .is_some_and(|l| (t_window - l.0).abs() <= BLOCK_S + 1e-9)
         });
         if !all_still {
             return;
         }
         self.standing_found = true;
-        let mut model = *self.chain.model();
+        // It applies from the end of the latest of the three windows, whichever sensor's
+        // sample happened to arrive last.
+        let mut t_apply = t_window;
         let mut accel = [Vector3::zeros(); 3];
         for (i, d) in self.still.iter().enumerate() {
-            let a = Vector3::from(d.latest.map(|l| l.2).unwrap_or([0.0; 3]));
-            accel[i] = a;
+            if let Some(l) = d.latest {
+                t_apply = t_apply.max(l.0);
+                accel[i] = Vector3::from(l.2);
+            }
+        }
+        self.pending_standing = Some((t_apply, accel));
+    }
+
+    /// Applies the biases and the first quiet standing whose time has come at grid time
+    /// `t` (s): tilt alignment of the mounts, and the filters restarted from the static
+    /// pose of the standing's accelerometers.
+    fn apply_pending(&mut self, t: f64) {
+        for k in 0..3 {
+            let slots = &mut self.pending_bias[k];
+            while let Some((tb, b)) = slots[0] {
+                if tb > t + 1e-9 {
+                    break;
+                }
+                self.bias[k] = b;
+                slots[0] = slots[1];
+                slots[1] = None;
+            }
+        }
+        let Some((ts, accel)) = self.pending_standing else {
+            return;
+        };
+        if ts > t + 1e-9 {
+            return;
+        }
+        self.pending_standing = None;
+        self.settled = true;
+        let mut model = *self.chain.model();
+        for (i, a) in accel.iter().enumerate() {
             if self.config.align_tilt[i] && a.norm() > 1.0 {
                 let mount = &mut model.mounts[i];
                 let up = mount.rotation * a.normalize();
@@ -426,6 +491,7 @@ impl Pipeline {
     }
 
     fn process(&mut self, g: &GridFrame) {
+        self.apply_pending(g.time_s);
         // A joint's inputs: its sensor and every sensor upstream of it.
         let inputs = [
             g.fresh[0],
@@ -515,7 +581,7 @@ impl Pipeline {
             sensor_fresh: g.fresh,
             joint_fresh,
             joint_valid,
-            settled: self.standing_found,
+            settled: self.settled,
         };
         self.seq += 1;
         self.stats.frames += 1;

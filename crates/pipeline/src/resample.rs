@@ -84,6 +84,8 @@ pub struct ResampleStats {
 pub struct Resampler {
     rings: [Ring; 3],
     next: Option<i64>,
+    /// A grid point has been emitted (the grid's start is fixed).
+    started: bool,
     newest: f64,
     /// Counters.
     pub stats: ResampleStats,
@@ -111,6 +113,7 @@ impl Resampler {
                 len: 0,
             }; 3],
             next: None,
+            started: false,
             newest: f64::NEG_INFINITY,
             stats: ResampleStats::default(),
         }
@@ -127,8 +130,14 @@ impl Resampler {
             self.stats.rejected[k] += 1;
             return false;
         }
-        if self.next.is_none() {
-            self.next = Some((s.time_s / GRID_DT).ceil() as i64);
+        // The grid starts at the earliest sample's time, whichever sensor's sample happens
+        // to arrive first: until a grid point is emitted, an earlier sample moves the start
+        // back (the emitted frames then do not depend on how the sensors interleave).
+        let first = (s.time_s / GRID_DT).ceil() as i64;
+        match self.next {
+            None => self.next = Some(first),
+            Some(k) if !self.started && first < k => self.next = Some(first),
+            Some(_) => {}
         }
         if self.rings[k].push(s) {
             self.stats.overflow[k] += 1;
@@ -195,6 +204,7 @@ impl Resampler {
             }
         }
         self.next = Some(k + 1);
+        self.started = true;
         Some(f)
     }
 }
