@@ -445,7 +445,10 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     if !warnings.is_empty() {
         eprintln!("{name}: warnings: {warnings:?}");
     }
-    let _ = std::fs::remove_dir_all(&d);
+    // IMUPOSE_MATRIX_KEEP=1 keeps each cell's directory (recording, logs) for diagnosis.
+    if std::env::var_os("IMUPOSE_MATRIX_KEEP").is_none() {
+        let _ = std::fs::remove_dir_all(&d);
+    }
     res
 }
 
