@@ -3,10 +3,14 @@
 //! `push` feeds the [`Resampler`]; every grid point it releases goes through gyro-bias
 //! removal and the ankle → knee → hip [`FilterChain`]. Quiet standing (all three sensors
 //! still for [`STILL_WINDOW_S`]) is detected online: each sensor's gyro bias is taken from
-//! its still windows (algorithm.md §0.3), and at the first quiet standing the sensors whose
-//! orientation was not given explicitly have their tilt aligned with gravity (the standing
-//! posture is taken as neutral), after which the filters restart from the static pose.
-//! Replay and the daemon run exactly this code. Fixed-size state: a step allocates nothing.
+//! its still windows (algorithm.md §0.3), and at the first quiet standing the sensors the
+//! recipe selects ([`PipelineConfig::align_tilt`]; all of them by default) have their tilt
+//! aligned with gravity (the standing posture is taken as neutral), after which the filters
+//! restart from the static pose. Both take effect from the grid time at which their still
+//! window ended, so the frames depend only on the samples and their times, not on how the
+//! three sensors' samples interleave on arrival: replay of a recording reproduces the live
+//! stream (`tests/arrival_order.rs`). Replay and the daemon run exactly this code.
+//! Fixed-size state: a step allocates nothing.
 //!
 //! Stale inputs (interfaces: no invented motion). A joint's inputs are its sensor and
 //! every sensor upstream of it (tibia for the ankle; tibia and thigh for the knee; all

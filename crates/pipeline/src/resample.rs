@@ -1,6 +1,6 @@
 //! Resampling of the three irregular sensor streams (~90 ± 10 Hz, jitter, drops) onto one
 //! 200 Hz grid `t_k = k · 5 ms` of the session clock, by linear interpolation between the
-//! two samples that bracket each grid time (as [K] did).
+//! two samples that bracket each grid time (as \[K\] did).
 //!
 //! A grid time is emitted once every sensor has delivered a sample at or after it, or once
 //! the newest sample of any sensor is more than [`MAX_WAIT_S`] past it (a silent sensor

@@ -116,7 +116,7 @@ pub enum KneePrePass {
 /// standing. Then:
 /// - with `recipe.knee_headings`, turns each tibia/thigh mount whose tilt is aligned (its
 ///   orientation was not given explicitly) about the segment's vertical so that the axis
-///   is medio-lateral: the heading that gravity cannot give (the tibia's roll, [K]'s most
+///   is medio-lateral: the heading that gravity cannot give (the tibia's roll, \[K\]'s most
 ///   sensitive parameter);
 /// - with `recipe.knee_hinge`, makes the model's knee a hinge about the identified
 ///   (possibly oblique) axis, so that the thigh's real motion, valgus tilt of the axis
