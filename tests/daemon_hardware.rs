@@ -27,6 +27,13 @@ fn emulate(link: &Path, args: &[&str]) -> EmulatorProcess {
 /// A streamed sample: (seq, time s, angles deg; NaN for `null`, knee fresh).
 type Streamed = (u64, f64, [f64; 7], bool);
 
+/// The live stream equals the replay of the daemon's own recording to within this, °:
+/// the estimator is fed the values the recording stores (`recording::as_recorded`) and
+/// does not depend on how the sensors' samples interleave (`arrival_order.rs`), so only
+/// the two outputs' rounding (0.001°) separates them. (Before both: 0.001–0.05°, with rare
+/// excursions to 0.7° and 6.9° under load.)
+const EXACT_DEG: f64 = 0.01;
+
 fn sample_of(m: &serde_json::Value) -> Streamed {
     let a = m["angles"].as_array().unwrap();
     (
@@ -105,7 +112,7 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
             }
         }
     }
-    if worst >= 0.2 {
+    if worst >= EXACT_DEG {
         eprintln!(
             "{}: largest difference {worst:.3} deg at t = {:.3} s, angle {} (stream from {:.3} s)",
             dir.display(),
@@ -454,7 +461,7 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
 
 /// Runs every cell (a few at a time, each in its own thread) and checks each: ≥ 98 % of
 /// the intact frames the emulator sent accepted, no wrong sample, seq without gaps,
-/// angles = `replay --online-knee` of the daemon's recording within 0.2°, the squat's
+/// angles = `replay --online-knee` of the daemon's recording within [`EXACT_DEG`], the squat's
 /// knee peak within 5° of `replay` of the emulated recording.
 #[test]
 fn matrix_of_links_timestamps_and_faults() {
@@ -572,7 +579,7 @@ fn matrix_of_links_timestamps_and_faults() {
                 // there mean late delivery: the check is then only that the two agree
                 // closely, not exactly.
                 let late = cell.fault != Fault::Unplug && r.stale_frames > 0;
-                let tol = if late { 2.0 } else { 0.2 };
+                let tol = if late { 2.0 } else { EXACT_DEG };
                 if late {
                     eprintln!(
                         "{name}: {} stale frames from late delivery; angles compared within {tol} deg",

@@ -249,6 +249,33 @@ pub struct AngleWriter<W: Write> {
     line: Vec<u8>,
 }
 
+/// `s` as a recording stores it and a replay reads it back: time (s) and gyro (rad/s)
+/// rounded to 6 decimals, accelerometer (m/s²) to 5, bit for bit the value the CSV reader
+/// parses from what [`push_raw_row`] writes. The daemon feeds the estimator these values,
+/// so that a replay of its recording reproduces its live stream exactly: discrete
+/// decisions (a still window, the timestamp of a bias update, a gated update) cannot flip on
+/// a difference in the seventh decimal. Idempotent; allocates nothing.
+pub fn as_recorded(s: &ImuSample) -> ImuSample {
+    ImuSample {
+        sensor: s.sensor,
+        time_s: quantized(s.time_s, 6),
+        gyro: s.gyro.map(|g| quantized(g, 6)),
+        accel: s.accel.map(|a| quantized(a, 5)),
+    }
+}
+
+/// `v` rounded to `decimals` (≤ 9) as [`push_fixed`] writes it, then read back: the nearest
+/// `f64` to `round(v·10^d)/10^d` (one correctly rounded division of two exact values, as the
+/// decimal parser's result), zero without a sign. Non-finite or huge values are unchanged.
+pub fn quantized(v: f64, decimals: u32) -> f64 {
+    let scale = 10f64.powi(decimals as i32);
+    let scaled = (v * scale).round();
+    if !scaled.is_finite() || scaled.abs() >= 9.0e15 {
+        return v;
+    }
+    scaled / scale + 0.0
+}
+
 /// Appends `v` with exactly `decimals` (≤ 9) digits after the point, as `format!("{v:.N}")`
 /// would for finite values of moderate size, except that a value rounding to zero is
 /// written without a sign (`0.0000`, never `-0.0000`); without the formatting machinery
@@ -420,6 +447,68 @@ mod tests {
 
     fn parse(t: &str) -> Result<Recording> {
         Recording::parse_csv(t, Path::new("r.csv"))
+    }
+
+    /// What the daemon feeds its estimator is bit for bit what a replay reads back from
+    /// the recording, over values of every size and sign (and rounding to zero).
+    #[test]
+    fn as_recorded_is_what_the_reader_reads_back() {
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut samples = Vec::new();
+        let mut t = 0.0;
+        for i in 0..20_000 {
+            t += 0.011 * next();
+            let scale = [1e-7, 1e-6, 5e-6, 0.01, 1.0, 30.0, 160.0][i % 7];
+            let mut v = || (2.0 * next() - 1.0) * scale;
+            samples.push(ImuSample {
+                sensor: SensorId::ALL[i % 3],
+                time_s: t + if i % 11 == 0 { 4294.0 } else { 0.0 },
+                gyro: [v(), v(), v()],
+                accel: [v(), v(), v()],
+            });
+        }
+        samples.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        let mut text = format!("{RAW_HEADER}\n").into_bytes();
+        for s in &samples {
+            push_raw_row(&mut text, s);
+        }
+        let read = parse(std::str::from_utf8(&text).unwrap()).unwrap();
+        assert_eq!(read.samples.len(), samples.len());
+        for (r, s) in read.samples.iter().zip(&samples) {
+            let q = as_recorded(s);
+            assert_eq!(q.time_s.to_bits(), r.time_s.to_bits(), "time {}", s.time_s);
+            for j in 0..3 {
+                assert_eq!(
+                    q.gyro[j].to_bits(),
+                    r.gyro[j].to_bits(),
+                    "gyro {}",
+                    s.gyro[j]
+                );
+                assert_eq!(
+                    q.accel[j].to_bits(),
+                    r.accel[j].to_bits(),
+                    "accel {}",
+                    s.accel[j]
+                );
+            }
+            let qq = as_recorded(&q);
+            assert_eq!(
+                qq.gyro.map(f64::to_bits),
+                q.gyro.map(f64::to_bits),
+                "idempotent"
+            );
+            assert_eq!(
+                qq.accel.map(f64::to_bits),
+                q.accel.map(f64::to_bits),
+                "idempotent"
+            );
+        }
     }
 
     const OK: &str = "# c\ntime_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z,extra\n0.0,tibia,0,0,0,9.8,0,0,1\n0.01,thigh,0,0,0,9.8,0,0\n0.005,back,0,0,0,9.8,0,0\n";

@@ -405,6 +405,11 @@ fn estimator_loop(
             ended = true;
         }
         let now = stats.now_ns();
+        // The estimator gets the values the recording stores (6 and 5 decimals), so that a
+        // replay of the recording reproduces this stream exactly.
+        for s in batch.iter_mut() {
+            *s = crate::recording::as_recorded(s);
+        }
         for s in &batch {
             stats.sample_in(s.sensor, now);
             if let Some(r) = rec.as_mut() {
