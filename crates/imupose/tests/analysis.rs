@@ -165,8 +165,8 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         // Not everything is zero: the chain does propagate.
         assert!(r.s[idx("tibia_roll")][1] > 1.0);
         assert!(r.s[idx("tibia_roll")][5] > 1.0);
-        assert!(r.s[idx("thigh_yaw")][3] > 1.0);
-        assert!(r.s[idx("thigh_yaw")][4] > 1.0);
+        assert!(r.s[idx("thigh_roll")][3] > 1.0);
+        assert!(r.s[idx("thigh_roll")][4] > 1.0);
         assert!(r.s[idx("back_roll")][4..7].iter().any(|v| *v > 1.0));
         assert!(r.s[idx("thigh_sensor_to_knee")][3] > 0.0);
         // The same holds with tilt alignment at quiet standing.
@@ -177,10 +177,12 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         }
         assert_eq!(r.s[sub[1]][3], 0.0);
         assert_eq!(r.s[sub[2]][3], 0.0);
-        // With tilt alignment the thigh's heading is turnable. Replay's default recipe (and
-        // so sensitivity's) has no knee stage: a thigh-yaw error reaches the knee. The
-        // opt-in knee pre-pass (`replay --knee-axis`) turns the heading back to the
-        // identified knee axis: the knee is then less sensitive to it.
+        // The thigh's yaw (about its medio-lateral axis) is a tilt: the alignment removes it,
+        // and what reached the knee was the frames before the first quiet standing (1.5 s),
+        // which the provisional alignment on the first still half second now covers too.
+        // Without it (`early_tilt: false`), replay's default recipe (and so sensitivity's)
+        // lets a thigh-yaw error reach the knee; the opt-in knee pre-pass (`replay
+        // --knee-axis`), whose model is tilt-aligned from the first frame, lessens it.
         let r0 = session_sensitivity_with(
             &data,
             &imupose_pipeline::RecipeOptions::default(),
@@ -189,10 +191,21 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         )
         .unwrap();
         assert_eq!(r0.s, r.s, "sensitivity runs replay's default recipe");
+        let late = imupose_pipeline::RecipeOptions {
+            early_tilt: false,
+            ..Default::default()
+        };
+        let r0_late = session_sensitivity_with(&data, &late, &sub, true).unwrap();
+        eprintln!(
+            "{name}: knee sensitivity to thigh_yaw {:.2} % with the provisional alignment, {:.2} % without",
+            r0.s[sub[0]][3], r0_late.s[sub[0]][3]
+        );
+        assert!(r0.s[sub[0]][3] < r0_late.s[sub[0]][3]);
+        let r0 = r0_late;
         assert!(r0.s[sub[0]][3] > 1.0, "{}", r0.s[sub[0]][3]);
         let knee = imupose_pipeline::RecipeOptions {
             knee_axis: true,
-            ..Default::default()
+            ..late
         };
         let r1 = session_sensitivity_with(&data, &knee, &sub, true).unwrap();
         eprintln!(

@@ -68,6 +68,11 @@ pub struct PipelineConfig {
     pub align_tilt: [bool; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
+    /// Before the first quiet standing, align the tilt provisionally as soon as one
+    /// [`BLOCK_S`] block of every sensor is still (with `align_tilt`'s sensors); the first
+    /// quiet standing then aligns again. Without it the frames until then carry the
+    /// placement's tilt errors.
+    pub early_tilt: bool,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -88,6 +93,9 @@ struct StillDetector {
     filled: usize,
     /// Mean gyro (rad/s) and accel (m/s²) of the latest still window.
     latest: Option<(f64, [f64; 3], [f64; 3])>,
+    /// End time (s) and mean accel (m/s²) of the latest block that was still on its own
+    /// (the same thresholds over one [`BLOCK_S`] block): the provisional tilt alignment.
+    latest_block: Option<(f64, [f64; 3])>,
 }
 
 impl StillDetector {
@@ -98,6 +106,7 @@ impl StillDetector {
             block_start: f64::NAN,
             filled: 0,
             latest: None,
+            latest_block: None,
         }
     }
 
@@ -110,6 +119,9 @@ impl StillDetector {
         if s.time_s - self.block_start >= BLOCK_S {
             self.blocks.rotate_left(1);
             self.blocks[BLOCKS - 1] = self.current;
+            if let Some(a) = still_mean(&[self.current]) {
+                self.latest_block = Some((s.time_s, a.1));
+            }
             self.current = Block::default();
             self.block_start = s.time_s;
             self.filled = (self.filled + 1).min(BLOCKS);
@@ -130,29 +142,37 @@ impl StillDetector {
     }
 
     fn evaluate(&mut self, t: f64) -> bool {
-        let mut all = Block::default();
-        for b in &self.blocks {
-            if b.n < 10 {
-                return false;
+        match still_mean(&self.blocks) {
+            Some((g, a)) => {
+                self.latest = Some((t, g, a));
+                true
             }
-            all.n += b.n;
-            for j in 0..3 {
-                all.sum_g[j] += b.sum_g[j];
-                all.sum_a[j] += b.sum_a[j];
-            }
-            all.sum_norm += b.sum_norm;
-            all.sum_norm2 += b.sum_norm2;
-        }
-        let n = all.n as f64;
-        let mean = all.sum_norm / n;
-        let sd = (all.sum_norm2 / n - mean * mean).max(0.0).sqrt();
-        if sd < STILL_GYRO_SD && mean < STILL_GYRO_MAX {
-            self.latest = Some((t, all.sum_g.map(|v| v / n), all.sum_a.map(|v| v / n)));
-            true
-        } else {
-            false
+            None => false,
         }
     }
+}
+
+/// Mean gyro and accel of `blocks` taken together if they are still (gyro-norm SD below
+/// [`STILL_GYRO_SD`], mean norm below [`STILL_GYRO_MAX`], at least 10 samples per block).
+fn still_mean(blocks: &[Block]) -> Option<([f64; 3], [f64; 3])> {
+    let mut all = Block::default();
+    for b in blocks {
+        if b.n < 10 {
+            return None;
+        }
+        all.n += b.n;
+        for j in 0..3 {
+            all.sum_g[j] += b.sum_g[j];
+            all.sum_a[j] += b.sum_a[j];
+        }
+        all.sum_norm += b.sum_norm;
+        all.sum_norm2 += b.sum_norm2;
+    }
+    let n = all.n as f64;
+    let mean = all.sum_norm / n;
+    let sd = (all.sum_norm2 / n - mean * mean).max(0.0).sqrt();
+    (sd < STILL_GYRO_SD && mean < STILL_GYRO_MAX)
+        .then(|| (all.sum_g.map(|v| v / n), all.sum_a.map(|v| v / n)))
 }
 
 /// Counters of the pipeline.
@@ -198,6 +218,8 @@ pub struct Pipeline {
     still: [StillDetector; 3],
     bias: [[f64; 3]; 3],
     standing_found: bool,
+    /// The provisional tilt alignment ([`PipelineConfig::early_tilt`]) was made.
+    early_done: bool,
     out: [JointFrame; OUT_RING],
     out_head: usize,
     out_len: usize,
@@ -240,6 +262,7 @@ impl Pipeline {
             still: [StillDetector::new(); 3],
             bias: [[0.0; 3]; 3],
             standing_found: false,
+            early_done: false,
             out: [empty; OUT_RING],
             out_head: 0,
             out_len: 0,
@@ -345,6 +368,7 @@ impl Pipeline {
         if self.still[k].push(&s) {
             self.on_still(k);
         }
+        self.early_alignment();
         self.finishing = false;
         self.fill();
         true
@@ -407,11 +431,51 @@ impl Pipeline {
             return;
         }
         self.standing_found = true;
-        let mut model = *self.chain.model();
-        let mut accel = [Vector3::zeros(); 3];
-        for (i, d) in self.still.iter().enumerate() {
-            let a = Vector3::from(d.latest.map(|l| l.2).unwrap_or([0.0; 3]));
-            accel[i] = a;
+        let accel = self
+            .still
+            .each_ref()
+            .map(|d| Vector3::from(d.latest.map(|l| l.2).unwrap_or([0.0; 3])));
+        self.align_and_restart(&accel);
+    }
+
+    /// Provisional tilt alignment ([`PipelineConfig::early_tilt`]): before the first quiet
+    /// standing, once the latest single block ([`BLOCK_S`]) of every sensor was still and
+    /// the three end within one block of each other, align with those blocks' gravity and
+    /// restart the filters, so that the frames until the first quiet standing (which
+    /// aligns again from the placement as given) do not carry the tilt misplacement. Once.
+    fn early_alignment(&mut self) {
+        if self.standing_found || self.early_done || !self.config.early_tilt {
+            return;
+        }
+        let Some(t) = self
+            .still
+            .iter()
+            .map(|d| d.latest_block.map(|b| b.0))
+            .try_fold(f64::NEG_INFINITY, |m, t| t.map(|t| m.max(t)))
+        else {
+            return;
+        };
+        if !self
+            .still
+            .iter()
+            .all(|d| d.latest_block.is_some_and(|b| t - b.0 <= BLOCK_S + 1e-9))
+        {
+            return;
+        }
+        self.early_done = true;
+        let accel = self
+            .still
+            .each_ref()
+            .map(|d| Vector3::from(d.latest_block.map(|b| b.1).unwrap_or([0.0; 3])));
+        self.align_and_restart(&accel);
+    }
+
+    /// Tilt-aligns the placement as given ([`PipelineConfig::model`]) with the mean
+    /// specific forces `accel` of a still standing (sensors with
+    /// [`PipelineConfig::align_tilt`]) and restarts the filters from their static pose.
+    fn align_and_restart(&mut self, accel: &[Vector3<f64>; 3]) {
+        let mut model = self.config.model;
+        for (i, a) in accel.iter().enumerate() {
             if self.config.align_tilt[i] && a.norm() > 1.0 {
                 let mount = &mut model.mounts[i];
                 let up = mount.rotation * a.normalize();
@@ -420,7 +484,7 @@ impl Pipeline {
             }
         }
         let mut chain = FilterChain::new(model, self.config.tuning);
-        let q = chain.static_pose(&accel);
+        let q = chain.static_pose(accel);
         chain.reset(&q);
         self.chain = chain;
     }
@@ -526,5 +590,95 @@ impl Pipeline {
         }
         self.out[(self.out_head + self.out_len) % OUT_RING] = frame;
         self.out_len += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::runner::run_offline;
+    use crate::{Placement, Recipe, RecipeOptions};
+    use imupose_model::anthropometrics::nominal_model;
+    use imupose_model::kinematics::Side;
+    use imupose_sim::{Misplacement, SensorErrors, SimConfig, SimSession};
+
+    /// Knee flexion error (deg) of each frame, with its time and `settled` flag.
+    fn knee_errors(sim: &SimSession, early_tilt: bool) -> Vec<(f64, bool, f64)> {
+        let recipe = Recipe::new(
+            &Placement {
+                model: nominal_model(&sim.measures, sim.config.side),
+                explicit: [false; 3],
+                calibrated: false,
+                knee_axis_given: false,
+            },
+            &RecipeOptions {
+                early_tilt,
+                ..RecipeOptions::default()
+            },
+        );
+        let t0 = sim.truth[0].0;
+        let mut out = Vec::new();
+        run_offline(&recipe, &sim.recording, |f| {
+            let i = ((f.time_s - t0) * 200.0).round() as usize;
+            let truth = sim.truth[i.min(sim.truth.len() - 1)].1[3].to_degrees();
+            out.push((f.time_s, f.settled, f.angles_deg[3] - truth));
+        });
+        out
+    }
+
+    /// Exact signals of a hinge knee with the thigh sensor turned on the skin (about the
+    /// medio-lateral axis, ±10°, and the other tilts ±4°): tilt alignment removes it at the
+    /// first quiet standing (1.5 s); before that the nominal mount reads it as knee
+    /// flexion one to one, unless the first still half second aligns it provisionally.
+    /// After the first quiet standing both runs are the same, bit for bit.
+    #[test]
+    fn early_tilt_alignment_removes_the_misplacement_before_the_first_standing() {
+        let mut misplacement = Misplacement::NONE;
+        misplacement.orientation[1] = [0.0, 4f64.to_radians(), 10f64.to_radians()];
+        misplacement.orientation[0] = [0.0, 4f64.to_radians(), 4f64.to_radians()];
+        for side in [Side::Right, Side::Left] {
+            // the first seed whose thigh sensor sits more than 6° off its nominal tilt
+            let sim = (1..)
+                .map(|seed| {
+                    SimSession::generate(&SimConfig {
+                        seed,
+                        side,
+                        misplacement,
+                        errors: SensorErrors::IDEAL,
+                        standing_offset_sd: 0.0,
+                        ..SimConfig::default()
+                    })
+                })
+                .find(|sim| {
+                    let nominal = nominal_model(&sim.measures, side).mounts[1].rotation;
+                    let off = nominal * sim.model.mounts[1].rotation.transpose();
+                    ((off.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos() > 6f64.to_radians()
+                })
+                .unwrap();
+            let late = knee_errors(&sim, false);
+            let early = knee_errors(&sim, true);
+            assert_eq!(late.len(), early.len());
+            let window = |e: &[(f64, bool, f64)]| {
+                e.iter()
+                    .filter(|f| f.0 > 0.6 && !f.1)
+                    .map(|f| f.2.abs())
+                    .fold(0.0, f64::max)
+            };
+            let n_window = early.iter().filter(|f| f.0 > 0.6 && !f.1).count();
+            let (w_late, w_early) = (window(&late), window(&early));
+            assert!(
+                n_window > 100,
+                "{side:?}: {n_window} frames before settling"
+            );
+            assert!(w_late > 2.0, "{side:?}: without it {w_late:.2} deg");
+            assert!(w_early < 0.2, "{side:?}: with it {w_early:.3} deg");
+            for (a, b) in late.iter().zip(&early) {
+                if a.1 {
+                    assert!(b.1 && a.2 == b.2, "{side:?}: settled frames differ");
+                }
+            }
+            eprintln!(
+                "{side:?}: knee flexion error before the first standing, worst {w_late:.2} -> {w_early:.3} deg ({n_window} frames)"
+            );
+        }
     }
 }

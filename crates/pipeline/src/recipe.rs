@@ -49,6 +49,9 @@ pub struct RecipeOptions {
     /// orientations included: it absorbs the accelerometer's bias and cross-axis error,
     /// which a given orientation cannot (docs/estimator.md, ablation).
     pub align_tilt: bool,
+    /// Align the tilt provisionally after half a second of stillness, before the first
+    /// quiet standing (1.5 s) aligns it for good (`--no-early-tilt` turns it off).
+    pub early_tilt: bool,
 }
 
 impl Default for RecipeOptions {
@@ -60,6 +63,7 @@ impl Default for RecipeOptions {
             online_knee: false,
             remove_bias: true,
             align_tilt: true,
+            early_tilt: true,
         }
     }
 }
@@ -102,6 +106,9 @@ pub struct Recipe {
     pub align_tilt: [bool; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
+    /// Align the tilt provisionally on the first still half second (see
+    /// [`PipelineConfig::early_tilt`]).
+    pub early_tilt: bool,
     /// When the knee axis is identified.
     pub knee_stage: KneeStage,
     /// The identified axis turns the tilt-aligned tibia and thigh mounts about the
@@ -113,7 +120,8 @@ pub struct Recipe {
 
 impl Recipe {
     /// Decides the pipeline:
-    /// - tilt alignment on every sensor, explicit ones included (unless turned off);
+    /// - tilt alignment on every sensor, explicit ones included (unless turned off), first
+    ///   provisionally on the first still half second (unless `early_tilt` is off);
     /// - gyro-bias removal (unless turned off);
     /// - the knee stage, only when `knee_axis` asks for it: headings only for tibia and
     ///   thigh mounts from the nominal table (after the calibration protocol they did not
@@ -137,6 +145,7 @@ impl Recipe {
             tuning: options.tuning,
             align_tilt: [options.align_tilt; 3],
             remove_bias: options.remove_bias,
+            early_tilt: options.early_tilt && options.align_tilt,
             knee_stage,
             knee_headings,
             knee_hinge,
@@ -150,6 +159,7 @@ impl Recipe {
             tuning: config.tuning,
             align_tilt: config.align_tilt,
             remove_bias: config.remove_bias,
+            early_tilt: config.early_tilt,
             knee_stage: KneeStage::Off,
             knee_headings: false,
             knee_hinge: false,
@@ -163,6 +173,7 @@ impl Recipe {
             tuning: self.tuning,
             align_tilt: self.align_tilt,
             remove_bias: self.remove_bias,
+            early_tilt: self.early_tilt,
         }
     }
 }
@@ -242,7 +253,13 @@ mod tests {
             ..o
         };
         let r = Recipe::new(&placement(false, false), &raw);
-        assert!(!r.remove_bias && r.align_tilt == [false; 3]);
+        assert!(!r.remove_bias && r.align_tilt == [false; 3] && !r.early_tilt);
+        assert!(Recipe::new(&placement(false, false), &o).early_tilt);
+        let late = RecipeOptions {
+            early_tilt: false,
+            ..o
+        };
+        assert!(!Recipe::new(&placement(false, false), &late).early_tilt);
         // round trip through the estimator's config
         let r = Recipe::new(&placement(false, false), &o);
         let back = Recipe::from_config(r.pipeline_config());

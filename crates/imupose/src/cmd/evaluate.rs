@@ -137,6 +137,13 @@ pub struct Args {
     /// Print each session's mean RMS and hip internal rotation (true placement).
     #[arg(long)]
     pub per_session: bool,
+    /// Ablation: no provisional tilt alignment on the first still half second; the
+    /// frames until the first quiet standing (1.5 s) keep the placement as given.
+    #[arg(long)]
+    pub no_early_tilt: bool,
+    /// Diagnosis: score from this many seconds after the session's start (default 0.5).
+    #[arg(long, default_value_t = 0.5)]
+    pub score_from_s: f64,
 }
 
 /// Switches the named error sources off (`--errors-off`).
@@ -228,6 +235,10 @@ pub struct EvalOptions {
     pub misplacement: Option<imupose_sim::Misplacement>,
     /// Print per-session results.
     pub per_session: bool,
+    /// No provisional tilt alignment before the first quiet standing.
+    pub no_early_tilt: bool,
+    /// Score from this many seconds after the start (0.5 unless a diagnosis asks).
+    pub score_from_s: Option<f64>,
 }
 
 fn dump_table(path: &std::path::Path, table: &AngleTable) -> Result<()> {
@@ -334,9 +345,11 @@ pub fn evaluate_dump(
         ];
         for (m, mut c) in configs.into_iter().enumerate() {
             c.remove_bias &= !ablation.no_bias;
+            c.early_tilt &= !ablation.no_early_tilt;
             // (the true placement gives every orientation explicitly)
             if ablation.no_tilt || (ablation.no_tilt_explicit && m == 0) {
                 c.align_tilt = [false; 3];
+                c.early_tilt = false;
             }
             if m == 2 && ablation.online_knee {
                 let mut p = imupose_pipeline::Pipeline::new(c);
@@ -345,7 +358,7 @@ pub fn evaluate_dump(
                 crate::replay::run_offline(&mut p, &samples, |f| {
                     est.push((f.time_s, f.angles_deg))
                 });
-                let (rms, _) = rms_errors(&est, &truth, 0.5)?;
+                let (rms, _) = rms_errors(&est, &truth, ablation.score_from_s.unwrap_or(0.5))?;
                 for i in 0..7 {
                     sums[m][i] += rms[i];
                 }
@@ -363,7 +376,7 @@ pub fn evaluate_dump(
                 dump_table(&d.join(format!("est-{seed}.csv")), &est)?;
                 dump_table(&d.join(format!("truth-{seed}.csv")), &truth)?;
             }
-            let (rms, _) = rms_errors(&est, &truth, 0.5)?;
+            let (rms, _) = rms_errors(&est, &truth, ablation.score_from_s.unwrap_or(0.5))?;
             for i in 0..7 {
                 sums[m][i] += rms[i];
             }
@@ -462,6 +475,8 @@ pub fn run(args: Args) -> Result<()> {
             )?)
         },
         per_session: args.per_session,
+        no_early_tilt: args.no_early_tilt,
+        score_from_s: Some(args.score_from_s),
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),
             args.knee_axis_turn_deg.to_radians(),

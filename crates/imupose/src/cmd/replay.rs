@@ -54,6 +54,10 @@ pub struct Args {
     /// and seven squats), instead of the default pre-pass over the whole recording.
     #[arg(long)]
     pub online_knee: bool,
+    /// Do not align the tilt provisionally on the first still half second (the frames until
+    /// the first quiet standing then keep the placement as given).
+    #[arg(long)]
+    pub no_early_tilt: bool,
     /// Reference angles (CSV like the output) to print RMS errors against.
     #[arg(long)]
     pub truth: Option<PathBuf>,
@@ -67,6 +71,7 @@ impl Args {
             knee_axis: self.knee_axis && !self.no_knee_axis,
             ideal_knee: self.ideal_knee,
             online_knee: self.online_knee,
+            early_tilt: !self.no_early_tilt,
             ..RecipeOptions::default()
         }
     }
