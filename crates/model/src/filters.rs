@@ -19,7 +19,7 @@
 //! Joint coordinates are those of [`crate::kinematics`] (rad); limits are anatomical
 //! (§1.4) converted with the signs `s_i`. Nothing here allocates.
 
-use nalgebra::{SMatrix, SVector, Vector3};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::ekf::{CHI2_999, DT, Ekf, UpdateOutcome};
 use crate::kinematics::{
@@ -92,6 +92,22 @@ pub struct Tuning {
 
 /// Forgetting time constant of the online coupling-gain fit, s.
 pub const KNEE_GAIN_TAU_S: f64 = 20.0;
+
+/// Bound of the online thigh-mount heading ([`FilterChain::enable_thigh_heading`]), rad.
+pub const THIGH_HEADING_LIMIT: f64 = 20.0 * std::f64::consts::PI / 180.0;
+
+/// Online heading of the thigh mount about the thigh's long axis
+/// ([`FilterChain::enable_thigh_heading`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct HeadingFit {
+    on: bool,
+    /// Normal equations of the joint fit of (k_IR, ψ), with forgetting: A₁₁, A₁₂, A₂₂, b₁, b₂.
+    sums: [f64; 5],
+    /// The heading in use, rad.
+    psi: f64,
+    /// The thigh mount the heading turns (`R_seg←S` before the turn).
+    mount0: Matrix3<f64>,
+}
 
 /// The knee the knee filter estimates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -204,6 +220,8 @@ pub struct FilterChain {
     still_run: [u32; 2],
     /// Online coupling-gain fit: Σg², Σ IR·g (with forgetting) and the gain in use, rad.
     gain_fit: [f64; 3],
+    /// Online thigh-mount heading, when enabled.
+    heading: HeadingFit,
 }
 
 /// The ankle filter's measurement: tibia gyro and specific force for the state `x`
@@ -429,6 +447,76 @@ impl FilterChain {
             stand: [0.0; 4],
             still_run: [0; 2],
             gain_fit: [0.0, 0.0, tuning.knee_ir_gain],
+            heading: HeadingFit {
+                on: false,
+                sums: [0.0; 5],
+                psi: 0.0,
+                mount0: model.mounts[1].rotation,
+            },
+        }
+    }
+
+    /// Estimates the thigh mount's heading about the thigh's long axis online and turns the
+    /// mount by it (for a mount whose orientation is nominal: standing, tilt alignment
+    /// cannot see it). A thigh turned by ψ about its long axis, its heading at rest taken
+    /// by the filters, shows in the knee filter as the small rotation ψ·(t − v) in the
+    /// shank frame (t the thigh's long axis, v the vertical, shank coordinates): tibial
+    /// rotation ψ·(t − v)·a_IR and adduction ψ·(t − v)·a_Add. While the knee is flexed
+    /// beyond 15°, a recursive least-squares fit with forgetting over [`KNEE_GAIN_TAU_S`]
+    /// of the filter's own (IR, Add), plus the heading already applied, against
+    /// (k_IR·g(θ) + ψ·c_IR, ψ·c_Add) gives k_IR and ψ jointly (replacing the gain fit of
+    /// [`Tuning::learn_knee_ir_gain`]); ψ is bounded by [`THIGH_HEADING_LIMIT`]. Secondary
+    /// knee model only. The fit starts from the current mount.
+    pub fn enable_thigh_heading(&mut self) {
+        self.heading = HeadingFit {
+            on: self.secondary(),
+            sums: [0.0; 5],
+            psi: 0.0,
+            mount0: self.model.mounts[1].rotation,
+        };
+    }
+
+    /// The thigh-mount heading in use, rad (0 unless enabled).
+    pub fn thigh_heading(&self) -> f64 {
+        self.heading.psi
+    }
+
+    fn fit_heading(&mut self, shank: &FrameState, thigh: &FrameState) {
+        let theta = -self.knee3.x[0];
+        if theta < 15f64.to_radians() {
+            return;
+        }
+        let rs = &shank.rotation;
+        // (t − v) in shank coordinates.
+        let d = rs.tr_mul(&(thigh.rotation.column(2) - Vector3::z()));
+        let a = knee_secondary_axes(self.model.side);
+        let c = a.map(|ax| f64::from(ax.sign) * d[ax.index]);
+        let g = coupling(theta);
+        let h = &mut self.heading;
+        let y = [
+            self.knee3.x[3] + h.psi * c[0],
+            self.knee3.x[6] + h.psi * c[1],
+        ];
+        let keep = (-DT / KNEE_GAIN_TAU_S).exp();
+        let f = &mut h.sums;
+        f[0] = f[0] * keep + g * g;
+        f[1] = f[1] * keep + g * c[0];
+        f[2] = f[2] * keep + c[0] * c[0] + c[1] * c[1];
+        f[3] = f[3] * keep + g * y[0];
+        f[4] = f[4] * keep + c[0] * y[0] + c[1] * y[1];
+        let det = f[0] * f[2] - f[1] * f[1];
+        if f[0] > 50.0 && f[2] > 5.0 && det > 1e-3 * f[0] * f[2] {
+            let psi = if self.tuning.learn_knee_ir_gain {
+                let (lo, hi) = self.limits_knee3[1];
+                self.gain_fit[2] = ((f[2] * f[3] - f[1] * f[4]) / det).clamp(lo, hi);
+                (f[0] * f[4] - f[1] * f[3]) / det
+            } else {
+                (f[4] - self.gain_fit[2] * f[1]) / f[2]
+            };
+            h.psi = psi.clamp(-THIGH_HEADING_LIMIT, THIGH_HEADING_LIMIT);
+            let (sn, cs) = h.psi.sin_cos();
+            let rz = Matrix3::new(cs, -sn, 0.0, sn, cs, 0.0, 0.0, 0.0, 1.0);
+            self.model.mounts[1].rotation = rz * h.mount0;
         }
     }
 
@@ -496,6 +584,12 @@ impl FilterChain {
     /// covariances, so the estimate carries on without a restart.
     pub fn set_model(&mut self, model: LegModel) {
         self.model = model;
+        if self.heading.on {
+            // the heading in use stays applied on top of the new mount
+            let (sn, cs) = (-self.heading.psi).sin_cos();
+            let rz = Matrix3::new(cs, -sn, 0.0, sn, cs, 0.0, 0.0, 0.0, 1.0);
+            self.heading.mount0 = rz * model.mounts[1].rotation;
+        }
     }
 
     /// The noise parameters in use.
@@ -506,7 +600,9 @@ impl FilterChain {
     /// Restarts all three filters at joint coordinates `q` (rad) at rest, with the
     /// initial covariance of the tuning.
     pub fn reset(&mut self, q: &[f64; N_JOINTS]) {
+        let heading = self.heading;
         *self = FilterChain::new(self.model, self.tuning);
+        self.heading = heading;
         for j in 0..3 {
             self.ankle.x[3 * j] = q[j];
             self.hip.x[3 * j] = q[4 + j];
@@ -632,16 +728,20 @@ impl FilterChain {
                 Self::record(out, &mut report, 1);
             }
             report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3);
-            if t.learn_knee_ir_gain && m.fresh[1] {
+            if t.learn_knee_ir_gain && m.fresh[1] && !self.heading.on {
                 self.fit_gain();
             }
             let (q, qd, qdd) = split3(&self.knee3.x);
-            thigh_frame_gs(
+            let thigh = thigh_frame_gs(
                 &model,
                 &shank,
                 [q[0], qd[0], qdd[0]],
                 [[q[1], qd[1], qdd[1]], [q[2], qd[2], qdd[2]]],
-            )
+            );
+            if self.heading.on && m.fresh[1] {
+                self.fit_heading(&shank, &thigh);
+            }
+            thigh
         } else {
             self.knee.predict();
             if m.fresh[1] {

@@ -73,6 +73,10 @@ pub struct PipelineConfig {
     /// quiet standing then aligns again. Without it the frames until then carry the
     /// placement's tilt errors.
     pub early_tilt: bool,
+    /// From the first quiet standing on, estimate the thigh mount's heading about the
+    /// thigh's long axis online and turn the mount by it
+    /// ([`FilterChain::enable_thigh_heading`]; for a nominal thigh orientation).
+    pub thigh_heading: bool,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -436,6 +440,9 @@ impl Pipeline {
             .each_ref()
             .map(|d| Vector3::from(d.latest.map(|l| l.2).unwrap_or([0.0; 3])));
         self.align_and_restart(&accel);
+        if self.config.thigh_heading {
+            self.chain.enable_thigh_heading();
+        }
     }
 
     /// Provisional tilt alignment ([`PipelineConfig::early_tilt`]): before the first quiet

@@ -52,6 +52,9 @@ pub struct RecipeOptions {
     /// Align the tilt provisionally after half a second of stillness, before the first
     /// quiet standing (1.5 s) aligns it for good (`--no-early-tilt` turns it off).
     pub early_tilt: bool,
+    /// Estimate the heading of a nominal thigh mount about the thigh's long axis online
+    /// (`--thigh-heading`; off by default, docs/estimator.md).
+    pub thigh_heading: bool,
 }
 
 impl Default for RecipeOptions {
@@ -64,6 +67,7 @@ impl Default for RecipeOptions {
             remove_bias: true,
             align_tilt: true,
             early_tilt: true,
+            thigh_heading: false,
         }
     }
 }
@@ -109,6 +113,9 @@ pub struct Recipe {
     /// Align the tilt provisionally on the first still half second (see
     /// [`PipelineConfig::early_tilt`]).
     pub early_tilt: bool,
+    /// Estimate the thigh mount's heading online (see [`PipelineConfig::thigh_heading`]):
+    /// only for a thigh orientation from the nominal table.
+    pub thigh_heading: bool,
     /// When the knee axis is identified.
     pub knee_stage: KneeStage,
     /// The identified axis turns the tilt-aligned tibia and thigh mounts about the
@@ -146,6 +153,10 @@ impl Recipe {
             align_tilt: [options.align_tilt; 3],
             remove_bias: options.remove_bias,
             early_tilt: options.early_tilt && options.align_tilt,
+            thigh_heading: options.thigh_heading
+                && !placement.calibrated
+                && !placement.explicit[1]
+                && options.tuning.knee_model == imupose_model::filters::KneeModel::Secondary,
             knee_stage,
             knee_headings,
             knee_hinge,
@@ -160,6 +171,7 @@ impl Recipe {
             align_tilt: config.align_tilt,
             remove_bias: config.remove_bias,
             early_tilt: config.early_tilt,
+            thigh_heading: config.thigh_heading,
             knee_stage: KneeStage::Off,
             knee_headings: false,
             knee_hinge: false,
@@ -174,6 +186,7 @@ impl Recipe {
             align_tilt: self.align_tilt,
             remove_bias: self.remove_bias,
             early_tilt: self.early_tilt,
+            thigh_heading: self.thigh_heading,
         }
     }
 }
@@ -260,6 +273,25 @@ mod tests {
             ..o
         };
         assert!(!Recipe::new(&placement(false, false), &late).early_tilt);
+        // the thigh heading: asked for, and only for a nominal thigh orientation
+        assert!(!Recipe::new(&placement(false, false), &o).thigh_heading);
+        let th = RecipeOptions {
+            thigh_heading: true,
+            ..o
+        };
+        assert!(Recipe::new(&placement(false, false), &th).thigh_heading);
+        assert!(!Recipe::new(&placement(true, false), &th).thigh_heading);
+        let mut p = placement(false, false);
+        p.explicit[1] = true;
+        assert!(!Recipe::new(&p, &th).thigh_heading);
+        let hinge = RecipeOptions {
+            tuning: Tuning {
+                knee_model: imupose_model::filters::KneeModel::Hinge,
+                ..Tuning::default()
+            },
+            ..th
+        };
+        assert!(!Recipe::new(&placement(false, false), &hinge).thigh_heading);
         // round trip through the estimator's config
         let r = Recipe::new(&placement(false, false), &o);
         let back = Recipe::from_config(r.pipeline_config());

@@ -141,6 +141,10 @@ pub struct Args {
     /// frames until the first quiet standing (1.5 s) keep the placement as given.
     #[arg(long)]
     pub no_early_tilt: bool,
+    /// Nominal mode: estimate the thigh mount's heading about the thigh's long axis online
+    /// (off by default).
+    #[arg(long)]
+    pub thigh_heading: bool,
     /// Diagnosis: score from this many seconds after the session's start (default 0.5).
     #[arg(long, default_value_t = 0.5)]
     pub score_from_s: f64,
@@ -237,6 +241,8 @@ pub struct EvalOptions {
     pub per_session: bool,
     /// No provisional tilt alignment before the first quiet standing.
     pub no_early_tilt: bool,
+    /// Nominal mode: online thigh-mount heading.
+    pub thigh_heading: bool,
     /// Score from this many seconds after the start (0.5 unless a diagnosis asks).
     pub score_from_s: Option<f64>,
 }
@@ -346,6 +352,8 @@ pub fn evaluate_dump(
         for (m, mut c) in configs.into_iter().enumerate() {
             c.remove_bias &= !ablation.no_bias;
             c.early_tilt &= !ablation.no_early_tilt;
+            // (the nominal mode is the one whose thigh orientation is nominal)
+            c.thigh_heading |= ablation.thigh_heading && m == 2;
             // (the true placement gives every orientation explicitly)
             if ablation.no_tilt || (ablation.no_tilt_explicit && m == 0) {
                 c.align_tilt = [false; 3];
@@ -476,6 +484,7 @@ pub fn run(args: Args) -> Result<()> {
         },
         per_session: args.per_session,
         no_early_tilt: args.no_early_tilt,
+        thigh_heading: args.thigh_heading,
         score_from_s: Some(args.score_from_s),
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),

@@ -58,6 +58,11 @@ pub struct Args {
     /// the first quiet standing then keep the placement as given).
     #[arg(long)]
     pub no_early_tilt: bool,
+    /// Estimate a nominal thigh mount's heading about the thigh's long axis online (off by
+    /// default: on the simulator family it absorbs the tibia's heading and costs the hip,
+    /// docs/estimator.md).
+    #[arg(long)]
+    pub thigh_heading: bool,
     /// Reference angles (CSV like the output) to print RMS errors against.
     #[arg(long)]
     pub truth: Option<PathBuf>,
@@ -72,6 +77,7 @@ impl Args {
             ideal_knee: self.ideal_knee,
             online_knee: self.online_knee,
             early_tilt: !self.no_early_tilt,
+            thigh_heading: self.thigh_heading,
             ..RecipeOptions::default()
         }
     }
