@@ -49,6 +49,12 @@ pub struct RecipeOptions {
     /// orientations included: it absorbs the accelerometer's bias and cross-axis error,
     /// which a given orientation cannot (docs/estimator.md, ablation).
     pub align_tilt: bool,
+    /// Align the tilt provisionally after half a second of stillness, before the first
+    /// quiet standing (1.5 s) aligns it for good (`--no-early-tilt` turns it off).
+    pub early_tilt: bool,
+    /// Estimate the heading of a nominal thigh mount about the thigh's long axis online
+    /// (`--thigh-heading`; off by default, docs/estimator.md).
+    pub thigh_heading: bool,
 }
 
 impl Default for RecipeOptions {
@@ -60,6 +66,8 @@ impl Default for RecipeOptions {
             online_knee: false,
             remove_bias: true,
             align_tilt: true,
+            early_tilt: true,
+            thigh_heading: false,
         }
     }
 }
@@ -102,6 +110,12 @@ pub struct Recipe {
     pub align_tilt: [bool; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
+    /// Align the tilt provisionally on the first still half second (see
+    /// [`PipelineConfig::early_tilt`]).
+    pub early_tilt: bool,
+    /// Estimate the thigh mount's heading online (see [`PipelineConfig::thigh_heading`]):
+    /// only for a thigh orientation from the nominal table.
+    pub thigh_heading: bool,
     /// When the knee axis is identified.
     pub knee_stage: KneeStage,
     /// The identified axis turns the tilt-aligned tibia and thigh mounts about the
@@ -113,7 +127,8 @@ pub struct Recipe {
 
 impl Recipe {
     /// Decides the pipeline:
-    /// - tilt alignment on every sensor, explicit ones included (unless turned off);
+    /// - tilt alignment on every sensor, explicit ones included (unless turned off), first
+    ///   provisionally on the first still half second (unless `early_tilt` is off);
     /// - gyro-bias removal (unless turned off);
     /// - the knee stage, only when `knee_axis` asks for it: headings only for tibia and
     ///   thigh mounts from the nominal table (after the calibration protocol they did not
@@ -137,6 +152,11 @@ impl Recipe {
             tuning: options.tuning,
             align_tilt: [options.align_tilt; 3],
             remove_bias: options.remove_bias,
+            early_tilt: options.early_tilt && options.align_tilt,
+            thigh_heading: options.thigh_heading
+                && !placement.calibrated
+                && !placement.explicit[1]
+                && options.tuning.knee_model == imupose_model::filters::KneeModel::Secondary,
             knee_stage,
             knee_headings,
             knee_hinge,
@@ -150,6 +170,8 @@ impl Recipe {
             tuning: config.tuning,
             align_tilt: config.align_tilt,
             remove_bias: config.remove_bias,
+            early_tilt: config.early_tilt,
+            thigh_heading: config.thigh_heading,
             knee_stage: KneeStage::Off,
             knee_headings: false,
             knee_hinge: false,
@@ -163,6 +185,8 @@ impl Recipe {
             tuning: self.tuning,
             align_tilt: self.align_tilt,
             remove_bias: self.remove_bias,
+            early_tilt: self.early_tilt,
+            thigh_heading: self.thigh_heading,
         }
     }
 }
@@ -242,7 +266,32 @@ mod tests {
             ..o
         };
         let r = Recipe::new(&placement(false, false), &raw);
-        assert!(!r.remove_bias && r.align_tilt == [false; 3]);
+        assert!(!r.remove_bias && r.align_tilt == [false; 3] && !r.early_tilt);
+        assert!(Recipe::new(&placement(false, false), &o).early_tilt);
+        let late = RecipeOptions {
+            early_tilt: false,
+            ..o
+        };
+        assert!(!Recipe::new(&placement(false, false), &late).early_tilt);
+        // the thigh heading: asked for, and only for a nominal thigh orientation
+        assert!(!Recipe::new(&placement(false, false), &o).thigh_heading);
+        let th = RecipeOptions {
+            thigh_heading: true,
+            ..o
+        };
+        assert!(Recipe::new(&placement(false, false), &th).thigh_heading);
+        assert!(!Recipe::new(&placement(true, false), &th).thigh_heading);
+        let mut p = placement(false, false);
+        p.explicit[1] = true;
+        assert!(!Recipe::new(&p, &th).thigh_heading);
+        let hinge = RecipeOptions {
+            tuning: Tuning {
+                knee_model: imupose_model::filters::KneeModel::Hinge,
+                ..Tuning::default()
+            },
+            ..th
+        };
+        assert!(!Recipe::new(&placement(false, false), &hinge).thigh_heading);
         // round trip through the estimator's config
         let r = Recipe::new(&placement(false, false), &o);
         let back = Recipe::from_config(r.pipeline_config());

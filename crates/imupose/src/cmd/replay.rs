@@ -54,6 +54,15 @@ pub struct Args {
     /// and seven squats), instead of the default pre-pass over the whole recording.
     #[arg(long)]
     pub online_knee: bool,
+    /// Do not align the tilt provisionally on the first still half second (the frames until
+    /// the first quiet standing then keep the placement as given).
+    #[arg(long)]
+    pub no_early_tilt: bool,
+    /// Estimate a nominal thigh mount's heading about the thigh's long axis online (off by
+    /// default: on the simulator family it absorbs the tibia's heading and costs the hip,
+    /// docs/estimator.md).
+    #[arg(long)]
+    pub thigh_heading: bool,
     /// Reference angles (CSV like the output) to print RMS errors against.
     #[arg(long)]
     pub truth: Option<PathBuf>,
@@ -67,6 +76,8 @@ impl Args {
             knee_axis: self.knee_axis && !self.no_knee_axis,
             ideal_knee: self.ideal_knee,
             online_knee: self.online_knee,
+            early_tilt: !self.no_early_tilt,
+            thigh_heading: self.thigh_heading,
             ..RecipeOptions::default()
         }
     }
