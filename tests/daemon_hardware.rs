@@ -668,6 +668,14 @@ fn a_sensor_unplugged_and_replugged_mid_session() {
                 assert_eq!(joints, [true, false, false], "{m}");
                 phase = 2;
             }
+            // A short stale run before the unplug (under 0.5 s; the unplug lasts 1.5 s
+            // plus the reconnect) is a late delivery of the loaded host, not the unplug:
+            // the stream rightly marked it, and the phase starts over.
+            2 if fresh == [true, true, true] && stale_frames < 100 && nulls == 0 => {
+                eprintln!("a {stale_frames}-frame stale run of the thigh before the unplug");
+                stale_frames = 0;
+                phase = 1;
+            }
             2 if fresh == [true, true, true] => phase = 3,
             _ => {}
         }
