@@ -140,8 +140,9 @@ fn reader_thread_does_not_allocate_per_sample() {
 }
 
 /// A read that times out on a silent port allocates nothing (`serialport`'s own timeout
-/// path boxes an error message: two allocations per silent read, which the reader thread
-/// made whenever a sensor paused longer than the read timeout, e.g. a stalled host).
+/// path boxes an error message: six allocations per silent read, 120 in these 20 before the
+/// fix, which the reader thread made whenever a sensor paused longer than the read
+/// timeout, e.g. a stalled host).
 #[test]
 fn a_read_timeout_on_a_silent_port_does_not_allocate() {
     let dir = TempDir::new("alloc-silent");
