@@ -230,8 +230,6 @@ pub struct Pipeline {
     bias: [[f64; 3]; 3],
     /// The first quiet standing was detected (its alignment may still be pending).
     standing_found: bool,
-    /// The first quiet standing's alignment has been applied to the filters.
-    settled: bool,
     /// Per sensor: bias estimates waiting for their grid time (window end, s), oldest
     /// first. See [`Pipeline::apply_pending`].
     pending_bias: [[Option<TimedBias>; 2]; 3],
@@ -285,7 +283,6 @@ impl Pipeline {
             still: [StillDetector::new(); 3],
             bias: [[0.0; 3]; 3],
             standing_found: false,
-            settled: false,
             pending_bias: [[None; 2]; 3],
             pending_standing: None,
             early_done: false,
@@ -334,9 +331,10 @@ impl Pipeline {
     }
 
     fn collect_knee(&mut self, m: &Measurement, index: i64) {
+        let settled = self.settled();
         let Some(k) = self.knee.as_mut() else { return };
         if k.stage >= ONLINE_KNEE_STAGES.len()
-            || !self.settled
+            || !settled
             || !(m.fresh[0] && m.fresh[1])
             || index % 2 != 0
         {
@@ -521,6 +519,12 @@ impl Pipeline {
         self.pending_early = Some((t, accel));
     }
 
+    /// The first quiet standing's alignment has been applied to the filters (found and
+    /// no longer pending).
+    fn settled(&self) -> bool {
+        self.standing_found && self.pending_standing.is_none()
+    }
+
     /// Applies the biases, the provisional alignment and the first quiet standing whose
     /// time has come at grid time `t` (s).
     fn apply_pending(&mut self, t: f64) {
@@ -540,7 +544,7 @@ impl Pipeline {
         {
             self.pending_early = None;
             // Not once the standing itself has been applied (it supersedes this).
-            if !self.settled {
+            if !self.settled() {
                 self.align_and_restart(&accel);
             }
         }
@@ -551,7 +555,6 @@ impl Pipeline {
             return;
         }
         self.pending_standing = None;
-        self.settled = true;
         self.align_and_restart(&accel);
         if self.config.thigh_heading {
             self.chain.enable_thigh_heading();
@@ -668,7 +671,7 @@ impl Pipeline {
             sensor_fresh: g.fresh,
             joint_fresh,
             joint_valid,
-            settled: self.settled,
+            settled: self.settled(),
         };
         self.seq += 1;
         self.stats.frames += 1;
