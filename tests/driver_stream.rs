@@ -2,7 +2,7 @@
 //! through a dongle and through three wired ports, and corruption at 1e-3 per byte with
 //! every decoded sample checked against the emulator's sent-log.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 use std::time::Duration;
 
@@ -392,15 +392,54 @@ fn lost_wireless_frames_are_counted_exactly() {
             })
             .collect();
         let dropped = window.iter().filter(|f| f.dropped).count() as u64;
-        let runs = window
-            .windows(2)
-            .filter(|w| w[1].dropped && !w[0].dropped)
+        // Sent but not delivered: refused by the timestamp gate. The one kind of genuine
+        // frame it refuses (docs/sensor-timing.md §3, rule 4; `gate::tests::
+        // a_late_frame_between_two_losses_is_refused_and_counted`) is one between two lost
+        // frames that a host stall delivered later than the jitter bound: nothing vouches
+        // for it. Any other refusal fails here.
+        let delivered: HashSet<u32> = mine.iter().map(|s| s.sensor_time_us as u32).collect();
+        let missing: Vec<bool> = window
+            .iter()
+            .map(|f| f.dropped || !delivered.contains(&f.timestamp_us))
+            .collect();
+        let refused: Vec<usize> = (0..window.len())
+            .filter(|&i| missing[i] && !window[i].dropped)
+            .collect();
+        for &i in &refused {
+            let isolated =
+                i > 0 && i + 1 < window.len() && window[i - 1].dropped && window[i + 1].dropped;
+            assert!(
+                isolated,
+                "{role}: a genuine frame refused that is not between two losses: {:?}",
+                window[i]
+            );
+        }
+        let runs = (0..window.len())
+            .filter(|&i| missing[i] && (i == 0 || !missing[i - 1]))
             .count() as u64;
-        eprintln!("drop {role}: {got}/{expected} samples, {dropped} dropped in {runs} gaps; {c:?}");
+        eprintln!(
+            "drop {role}: {got}/{expected} samples, {dropped} dropped, {} refused, in {runs} gaps; {c:?}",
+            refused.len()
+        );
         assert!(dropped >= 10, "{role}: the emulator dropped only {dropped}");
-        assert_eq!(got, expected, "{role}: every frame sent is delivered");
         assert_eq!(
-            c.lost_frames, dropped,
+            got + refused.len(),
+            expected,
+            "{role}: every frame sent is delivered or refused"
+        );
+        assert_eq!(
+            c.timestamp_rejects,
+            refused.len() as u64,
+            "{role}: every refusal counted"
+        );
+        assert!(
+            refused.len() * 100 <= expected,
+            "{role}: {} of {expected} genuine frames refused (more than 1 %)",
+            refused.len()
+        );
+        assert_eq!(
+            c.lost_frames,
+            dropped + refused.len() as u64,
             "{role}: lost frames counted exactly"
         );
         assert_eq!(c.gaps, runs, "{role}: one gap per run of lost frames");

@@ -844,6 +844,39 @@ mod tests {
         assert_eq!(g.counts().rejected(), 0);
     }
 
+    /// The documented limit: a frame between two losses, delivered later than the jitter
+    /// bound (a host stall), has no ordinary step on either side to vouch for it; a
+    /// timestamp lowered by corruption looks the same. It is refused and counted, and the
+    /// two gaps become one (CI on cc67936 lost one genuine frame in 501 this way,
+    /// `driver_stream::lost_wireless_frames_are_counted_exactly`).
+    #[test]
+    fn a_late_frame_between_two_losses_is_refused_and_counted() {
+        let (mut g, last) = warmed();
+        let before = g.counts();
+        let a = last + 20_000; // one lost before it
+        let b = a + 20_000; // one lost after it
+        let mut got = Vec::new();
+        // A read alone, 30 ms late (well beyond the bound); B on time in the next read.
+        g.check(a, f64::from(a) * 1e-6 + 0.030, None, a, &mut |x| {
+            got.push(x.raw_us)
+        });
+        for ts in [b, b + 10_000] {
+            g.check(ts, f64::from(ts) * 1e-6 + 0.001, None, ts, &mut |x| {
+                got.push(x.raw_us)
+            });
+        }
+        assert_eq!(got, vec![b, b + 10_000], "{:?}", g.counts());
+        let c = g.counts();
+        assert_eq!(c.behind - before.behind, 1, "{c:?}");
+        assert_eq!(c.rejected() - before.rejected(), 1, "{c:?}");
+        // One gap of three missing frames: the two lost and the refused one.
+        assert_eq!(
+            (c.gaps - before.gaps, c.lost - before.lost),
+            (1, 3),
+            "{c:?}"
+        );
+    }
+
     /// Two of the first four steps across a lost frame: the next single loss is still a
     /// gap (the upper median of those four steps was a double step).
     #[test]
