@@ -752,9 +752,7 @@ fn soak(kind: &str) {
             .filter(|r| r.sensor.index() == i && r.time_s >= a - 0.1 && r.time_s <= b + 0.1)
             .map(|r| r.time_s)
             .collect();
-        let covered = times.first().is_some_and(|&t| t <= a)
-            && times.last().is_some_and(|&t| t >= b)
-            && times.windows(2).all(|w| w[1] - w[0] <= 0.06);
+        let covered = recorded_throughout(&times, a, b);
         let label = format!(
             "{} stale {:.1}..{:.1} s",
             SENSORS[i],
@@ -867,4 +865,44 @@ fn soak_dongle() {
 #[ignore = "soak: IMUPOSE_SOAK_S=120 cargo test --release --test soak -- --ignored --nocapture"]
 fn soak_wired() {
     soak("wired");
+}
+
+/// The late-delivery rule: a stale run from `a` to `b` (session s) lost nothing when the
+/// sensor's recorded sample times (sorted, s) reach from at or before `a` to at or after
+/// `b` with no hole longer than 60 ms (5 samples at ~90 Hz).
+fn recorded_throughout(times: &[f64], a: f64, b: f64) -> bool {
+    times.first().is_some_and(|&t| t <= a)
+        && times.last().is_some_and(|&t| t >= b)
+        && times.windows(2).all(|w| w[1] - w[0] <= 0.06)
+}
+
+#[test]
+fn a_stale_run_counts_as_late_delivery_only_when_the_recording_covers_it() {
+    let every = |from: f64, to: f64, dt: f64| -> Vec<f64> {
+        let n = ((to - from) / dt).round() as usize;
+        (0..=n).map(|i| from + i as f64 * dt).collect()
+    };
+    // 90 Hz from 9.9 to 12.1 s covers a stale run 10.0–12.0 s.
+    assert!(recorded_throughout(
+        &every(9.9, 12.1, 1.0 / 90.0),
+        10.0,
+        12.0
+    ));
+    // A hole of 0.2 s inside it: frames were lost, not late.
+    let mut holed = every(9.9, 10.8, 1.0 / 90.0);
+    holed.extend(every(11.0, 12.1, 1.0 / 90.0));
+    assert!(!recorded_throughout(&holed, 10.0, 12.0));
+    // Samples that start after the run began, or end before it ended.
+    assert!(!recorded_throughout(
+        &every(10.2, 12.1, 1.0 / 90.0),
+        10.0,
+        12.0
+    ));
+    assert!(!recorded_throughout(
+        &every(9.9, 11.8, 1.0 / 90.0),
+        10.0,
+        12.0
+    ));
+    // Nothing recorded.
+    assert!(!recorded_throughout(&[], 10.0, 12.0));
 }
