@@ -87,6 +87,121 @@ pub fn align(from: &Vector3<f64>, to: &Vector3<f64>) -> Matrix3<f64> {
         .unwrap_or_else(Matrix3::identity)
 }
 
+/// Standard deviation of the standing posture away from neutral assumed by
+/// [`tilt_alignment`], per joint coordinate, rad (1°: the simulator family's, docs/simulator.md;
+/// **[G]**, no figure found for quiet standing between trials).
+pub const STANDING_POSTURE_SD: f64 = 1.0 * std::f64::consts::PI / 180.0;
+
+/// Standard deviation of the tilt an explicitly given mount shows against the
+/// accelerometers, rad: the accelerometer bias as a tilt, 20 mg → 0.020 rad (the middle of
+/// algorithm.md §9.3's range; the given orientation's own error is not added).
+pub const EXPLICIT_MOUNT_TILT_SD: f64 = 0.020;
+
+/// A mount whose tilt is free ([`tilt_alignment`]): nominal or calibrated.
+pub const FREE_MOUNT_SD: f64 = 1.0;
+
+/// Tilt alignment at quiet standing as a joint estimate: the mounts' tilt corrections and
+/// the standing posture, given the three sensors' still accelerometers (`accel`, m/s²,
+/// sensor frames; a non-finite or near-zero one is not used), each mount's prior standard
+/// deviation `mount_sd` (rad: [`FREE_MOUNT_SD`] for a nominal or calibrated mount, which
+/// then takes up its whole disagreement with gravity as before (within 0.05°),
+/// [`EXPLICIT_MOUNT_TILT_SD`]
+/// for an orientation given explicitly, 0 for a mount not to be touched) and the posture's
+/// `posture_sd` (rad per joint coordinate). Returns the corrected mount rotations
+/// (`R_seg←S`).
+///
+/// Why: aligning every mount fully takes the standing as exactly neutral, so the
+/// posture's deviation becomes a constant error of every angle; not aligning an explicit
+/// mount leaves the accelerometer bias as one. The maximum a-posteriori split weighs
+/// the two: minimise `|δᵢ|²/σᵢ² + Σ|qⱼ|²/σ_p²` subject to the sensor's predicted
+/// gravity (mount turned by `δᵢ` in the segment frame, pose `q`) matching its
+/// accelerometer, one sensor at a time down the chain with the joint just upstream of it
+/// (tibia and ankle, thigh and knee, back and hip), solved by Gauss–Newton (three
+/// linearisations each). The rotation about the vertical is unobservable and stays at its
+/// prior (0). Runs once per alignment, off the per-step path.
+pub fn tilt_alignment(
+    model: &crate::kinematics::LegModel,
+    accel: &[Vector3<f64>; 3],
+    mount_sd: [f64; 3],
+    posture_sd: f64,
+) -> [Matrix3<f64>; 3] {
+    use crate::kinematics::{N_JOINTS, sensor_poses};
+    use nalgebra::SMatrix;
+    // Gravity measurement noise, rad (an averaged still window; the model's own error).
+    const MEAS_SD: f64 = 1e-3;
+    let usable = accel.map(|a| a.iter().all(|v| v.is_finite()) && a.norm() > 1.0);
+    let target = accel.map(|a| if a.norm() > 0.0 { a.normalize() } else { a });
+    let mut mounts = model.mounts.map(|m| m.rotation);
+    let turn = |d: &Vector3<f64>| Rotation3::from_scaled_axis(*d).into_inner();
+    let predict = |mounts: &[Matrix3<f64>; 3], q: &[f64; N_JOINTS]| -> [Vector3<f64>; 3] {
+        let mut m = *model;
+        for (dst, r) in m.mounts.iter_mut().zip(mounts) {
+            dst.rotation = *r;
+        }
+        sensor_poses(&m, q).map(|(r, _)| r.transpose() * Vector3::z())
+    };
+    let mut q = [0.0; N_JOINTS];
+    // Accumulated turns of the mounts (small: summed as vectors for the prior).
+    let mut turned = [Vector3::zeros(); 3];
+    // Sensor by sensor down the chain, as the filters run: the tibia's mount with the
+    // ankle's posture, then the thigh's with the knee's (the ankle's kept), then the
+    // back's with the hip's. A sensor never moves what is upstream of it, so downstream
+    // parameters still leave upstream angles exactly unchanged (algorithm.md §7).
+    const STAGES: [(usize, usize); 3] = [(0, 3), (3, 4), (4, N_JOINTS)];
+    for (i, &(j0, j1)) in STAGES.iter().enumerate() {
+        if !usable[i] || mount_sd[i] <= 0.0 {
+            continue;
+        }
+        for _ in 0..3 {
+            let u0 = predict(&mounts, &q)[i];
+            let r = target[i] - u0;
+            // Unknowns: δᵢ (3, the mount's turn in the segment frame:
+            // R_seg←S ← exp([δ]×)·R_seg←S), then this stage's joint coordinates.
+            let n = 3 + (j1 - j0);
+            let mut h = SMatrix::<f64, 3, 6>::zeros();
+            const EPS: f64 = 1e-6;
+            for c in 0..3 {
+                let mut mp = mounts;
+                mp[i] = turn(&Vector3::ith(c, EPS)) * mounts[i];
+                h.set_column(c, &((predict(&mp, &q)[i] - u0) / EPS));
+            }
+            for (c, j) in (j0..j1).enumerate() {
+                let mut qp = q;
+                qp[j] += EPS;
+                h.set_column(3 + c, &((predict(&mounts, &qp)[i] - u0) / EPS));
+            }
+            let mut a = h.transpose() * h / (MEAS_SD * MEAS_SD);
+            let mut b = h.transpose() * r / (MEAS_SD * MEAS_SD);
+            let sd = mount_sd[i];
+            for c in 0..3 {
+                a[(c, c)] += 1.0 / (sd * sd);
+                b[c] -= turned[i][c] / (sd * sd);
+            }
+            for c in 3..6 {
+                if c < n {
+                    let j = j0 + c - 3;
+                    a[(c, c)] += 1.0 / (posture_sd * posture_sd);
+                    b[c] -= q[j] / (posture_sd * posture_sd);
+                } else {
+                    // (unused slot)
+                    a[(c, c)] = 1.0;
+                    b[c] = 0.0;
+                }
+            }
+            let Some(x) = a.cholesky().map(|c| c.solve(&b)) else {
+                break;
+            };
+            let d = Vector3::new(x[0], x[1], x[2]);
+            mounts[i] = turn(&d) * mounts[i];
+            turned[i] += d;
+            for (c, j) in (j0..j1).enumerate() {
+                q[j] += x[3 + c];
+            }
+        }
+    }
+    mounts
+}
+
 /// The still table phase at the start of `s` (one sensor's samples, time-ordered):
 /// returns (number of samples, duration s). Motion onset is the first sample whose gyro
 /// departs by more than 0.03 rad/s from the mean of the first 0.5 s (a bias-independent
@@ -216,6 +331,148 @@ mod tests {
         }
         let exact = Rotation3::from_scaled_axis(w).into_inner();
         assert!((r - exact).amax() < 1e-9);
+    }
+
+    use crate::anthropometrics::{BodyMeasures, Sex, nominal_model};
+    use crate::kinematics::{LegModel, N_JOINTS, Side, sensor_poses};
+
+    fn model(side: Side) -> LegModel {
+        nominal_model(&BodyMeasures::from_height(1.72, Sex::Male), side)
+    }
+
+    /// What each sensor's accelerometer reads at rest in pose `q` with the true `mounts`,
+    /// plus `bias` (m/s², sensor frames).
+    fn still_accel(
+        m: &LegModel,
+        q: &[f64; N_JOINTS],
+        bias: [Vector3<f64>; 3],
+    ) -> [Vector3<f64>; 3] {
+        let poses = sensor_poses(m, q);
+        std::array::from_fn(|i| poses[i].0.transpose() * Vector3::z() * 9.81 + bias[i])
+    }
+
+    fn angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
+        Rotation3::from_matrix_unchecked(a.transpose() * b).angle()
+    }
+
+    fn deg(x: f64) -> f64 {
+        x.to_radians()
+    }
+
+    #[test]
+    fn free_mounts_are_aligned_fully_as_before() {
+        for side in [Side::Right, Side::Left] {
+            let m = model(side);
+            // Mounts tilted by several degrees against a neutral standing.
+            let mut tilted = m;
+            for (i, mt) in tilted.mounts.iter_mut().enumerate() {
+                let d = Vector3::new(deg(3.0 + i as f64), deg(-5.0), deg(2.0));
+                mt.rotation = Rotation3::from_scaled_axis(d).into_inner() * mt.rotation;
+            }
+            let accel = still_accel(&m, &[0.0; N_JOINTS], [Vector3::zeros(); 3]);
+            let got = tilt_alignment(&tilted, &accel, [FREE_MOUNT_SD; 3], STANDING_POSTURE_SD);
+            for i in 0..3 {
+                let up = tilted.mounts[i].rotation * accel[i].normalize();
+                let want = align(&up, &Vector3::z()) * tilted.mounts[i].rotation;
+                let e = angle(&got[i], &want).to_degrees();
+                // (the posture takes a share of about (σ_p/σ_free)² ≈ 3·10⁻⁴)
+                assert!(
+                    e < 0.05,
+                    "{side:?} sensor {i}: {e:.4}° from the exact alignment"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn consistent_explicit_mounts_stay_and_untouched_ones_are_exact() {
+        let m = model(Side::Right);
+        let accel = still_accel(&m, &[0.0; N_JOINTS], [Vector3::zeros(); 3]);
+        let got = tilt_alignment(&m, &accel, [EXPLICIT_MOUNT_TILT_SD; 3], STANDING_POSTURE_SD);
+        for i in 0..3 {
+            assert!(angle(&got[i], &m.mounts[i].rotation) < 1e-6, "sensor {i}");
+        }
+        // A mount with no freedom is returned as given, bit for bit, whatever the others do;
+        // an unusable accelerometer leaves its mount alone and spoils nothing else.
+        let mut bad = accel;
+        bad[2] = Vector3::new(f64::NAN, 0.0, 0.0);
+        // 0.2 m/s² across gravity: a tilt of 1.2°.
+        let across = if accel[1].normalize().x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let bias = accel[1].cross(&across).normalize() * 0.2;
+        bad[1] += bias;
+        let got = tilt_alignment(
+            &m,
+            &bad,
+            [0.0, FREE_MOUNT_SD, EXPLICIT_MOUNT_TILT_SD],
+            STANDING_POSTURE_SD,
+        );
+        assert_eq!(got[0], m.mounts[0].rotation);
+        assert!(got.iter().all(|r| r.iter().all(|v| v.is_finite())));
+        assert!(angle(&got[2], &m.mounts[2].rotation) < 1e-6);
+        let turned = angle(&got[1], &m.mounts[1].rotation);
+        assert!(turned > 0.9 * (0.2 / 9.81), "thigh turned {turned}");
+    }
+
+    /// Explicit (exact) mounts, the subject standing 1–2° off neutral, no bias: full
+    /// alignment would turn every mount by the posture; the joint estimate turns them by
+    /// less. With a bias and a neutral posture it turns them part of the way towards
+    /// gravity (the bias is partly taken for posture): between the two priors.
+    #[test]
+    fn explicit_mounts_weigh_their_tilt_against_the_posture() {
+        for side in [Side::Right, Side::Left] {
+            let m = model(side);
+            let mut q = [0.0; N_JOINTS];
+            // ankle adduction and flexion, knee flexion, hip flexion and adduction (joint
+            // coordinates)
+            for (j, v) in [(1, 1.0), (2, -1.5), (3, 2.0), (4, 1.2), (5, -1.0)] {
+                q[j] = deg(v);
+            }
+            let accel = still_accel(&m, &q, [Vector3::zeros(); 3]);
+            let got = tilt_alignment(&m, &accel, [EXPLICIT_MOUNT_TILT_SD; 3], STANDING_POSTURE_SD);
+            let full = tilt_alignment(&m, &accel, [FREE_MOUNT_SD; 3], STANDING_POSTURE_SD);
+            // The tibia's tilt is all ankle posture (two coordinates, two tilts): the
+            // scalar split σ_b² / (σ_b² + σ_p²) of each. The thigh and the back also see
+            // upstream posture their own joint cannot take up.
+            let (sb, sp) = (EXPLICIT_MOUNT_TILT_SD, STANDING_POSTURE_SD);
+            let w = sb * sb / (sb * sb + sp * sp);
+            for i in 0..3 {
+                let e = angle(&got[i], &m.mounts[i].rotation);
+                let e_full = angle(&full[i], &m.mounts[i].rotation);
+                if i == 0 {
+                    assert!(
+                        (e / e_full - w).abs() < 0.03,
+                        "{side:?} tibia: turned {:.3}° of {:.3}°, expected a share {w:.3}",
+                        e.to_degrees(),
+                        e_full.to_degrees()
+                    );
+                }
+                assert!(
+                    e < 0.9 * e_full && e_full > deg(0.5),
+                    "{side:?} sensor {i}: turned {:.2}° (full alignment {:.2}°)",
+                    e.to_degrees(),
+                    e_full.to_degrees()
+                );
+            }
+            // Bias only: 20 mg on each sensor's x and y.
+            let b = Vector3::new(0.196, -0.196, 0.0);
+            let accel = still_accel(&m, &[0.0; N_JOINTS], [b; 3]);
+            let got = tilt_alignment(&m, &accel, [EXPLICIT_MOUNT_TILT_SD; 3], STANDING_POSTURE_SD);
+            let full = tilt_alignment(&m, &accel, [FREE_MOUNT_SD; 3], STANDING_POSTURE_SD);
+            for i in 0..3 {
+                let e = angle(&got[i], &m.mounts[i].rotation);
+                let e_full = angle(&full[i], &m.mounts[i].rotation);
+                assert!(
+                    e > 0.2 * e_full && e < 0.9 * e_full,
+                    "{side:?} sensor {i}: turned {:.2}° of {:.2}°",
+                    e.to_degrees(),
+                    e_full.to_degrees()
+                );
+            }
+        }
     }
 
     #[test]

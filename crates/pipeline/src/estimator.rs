@@ -70,6 +70,11 @@ pub struct PipelineConfig {
     /// Per sensor: align the mount's tilt with gravity at the first quiet standing (for
     /// orientations that came from the nominal table or the calibration protocol).
     pub align_tilt: [bool; 3],
+    /// Per sensor: prior standard deviation of the aligned mount's tilt, rad
+    /// ([`imupose_model::calibration::tilt_alignment`]): `FREE_MOUNT_SD` aligns it fully
+    /// (nominal and calibrated orientations); `EXPLICIT_MOUNT_TILT_SD` weighs an explicit
+    /// orientation's disagreement with gravity against the standing posture.
+    pub tilt_sd: [f64; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
     /// Before the first quiet standing, align the tilt provisionally as soon as one
@@ -565,13 +570,31 @@ impl Pipeline {
     /// specific forces `accel` of a still standing (sensors with
     /// [`PipelineConfig::align_tilt`]) and restarts the filters from their static pose.
     fn align_and_restart(&mut self, accel: &[Vector3<f64>; 3]) {
+        use imupose_model::calibration::{FREE_MOUNT_SD, STANDING_POSTURE_SD, tilt_alignment};
         let mut model = self.config.model;
-        for (i, a) in accel.iter().enumerate() {
-            if self.config.align_tilt[i] && a.norm() > 1.0 {
-                let mount = &mut model.mounts[i];
-                let up = mount.rotation * a.normalize();
-                mount.rotation =
-                    imupose_model::calibration::align(&up, &Vector3::z()) * mount.rotation;
+        let weighed =
+            (0..3).any(|i| self.config.align_tilt[i] && self.config.tilt_sd[i] < FREE_MOUNT_SD);
+        if weighed {
+            // An explicit orientation: its tilt and the standing posture estimated jointly.
+            let sd = std::array::from_fn(|i| {
+                if self.config.align_tilt[i] {
+                    self.config.tilt_sd[i]
+                } else {
+                    0.0
+                }
+            });
+            let mounts = tilt_alignment(&model, accel, sd, STANDING_POSTURE_SD);
+            for (m, r) in model.mounts.iter_mut().zip(mounts) {
+                m.rotation = r;
+            }
+        } else {
+            for (i, a) in accel.iter().enumerate() {
+                if self.config.align_tilt[i] && a.norm() > 1.0 {
+                    let mount = &mut model.mounts[i];
+                    let up = mount.rotation * a.normalize();
+                    mount.rotation =
+                        imupose_model::calibration::align(&up, &Vector3::z()) * mount.rotation;
+                }
             }
         }
         let mut chain = FilterChain::new(model, self.config.tuning);

@@ -49,6 +49,10 @@ pub struct RecipeOptions {
     /// orientations included: it absorbs the accelerometer's bias and cross-axis error,
     /// which a given orientation cannot (docs/estimator.md, ablation).
     pub align_tilt: bool,
+    /// Weigh an explicit orientation's tilt against the standing posture when aligning
+    /// (`tilt_alignment`) instead of aligning it fully (`--full-tilt-explicit` turns it
+    /// off: the previous default).
+    pub weigh_explicit_tilt: bool,
     /// Align the tilt provisionally after half a second of stillness, before the first
     /// quiet standing (1.5 s) aligns it for good (`--no-early-tilt` turns it off).
     pub early_tilt: bool,
@@ -66,6 +70,7 @@ impl Default for RecipeOptions {
             online_knee: false,
             remove_bias: true,
             align_tilt: true,
+            weigh_explicit_tilt: true,
             early_tilt: true,
             thigh_heading: false,
         }
@@ -108,6 +113,9 @@ pub struct Recipe {
     pub tuning: Tuning,
     /// Per sensor: align the mount's tilt with gravity at the first quiet standing.
     pub align_tilt: [bool; 3],
+    /// Per sensor: prior standard deviation of the mount's tilt, rad (see
+    /// [`PipelineConfig::tilt_sd`]).
+    pub tilt_sd: [f64; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
     /// Align the tilt provisionally on the first still half second (see
@@ -151,6 +159,13 @@ impl Recipe {
             model: placement.model,
             tuning: options.tuning,
             align_tilt: [options.align_tilt; 3],
+            tilt_sd: std::array::from_fn(|i| {
+                if placement.explicit[i] && options.weigh_explicit_tilt {
+                    imupose_model::calibration::EXPLICIT_MOUNT_TILT_SD
+                } else {
+                    imupose_model::calibration::FREE_MOUNT_SD
+                }
+            }),
             remove_bias: options.remove_bias,
             early_tilt: options.early_tilt && options.align_tilt,
             thigh_heading: options.thigh_heading
@@ -169,6 +184,7 @@ impl Recipe {
             model: config.model,
             tuning: config.tuning,
             align_tilt: config.align_tilt,
+            tilt_sd: config.tilt_sd,
             remove_bias: config.remove_bias,
             early_tilt: config.early_tilt,
             thigh_heading: config.thigh_heading,
@@ -184,6 +200,7 @@ impl Recipe {
             model: self.model,
             tuning: self.tuning,
             align_tilt: self.align_tilt,
+            tilt_sd: self.tilt_sd,
             remove_bias: self.remove_bias,
             early_tilt: self.early_tilt,
             thigh_heading: self.thigh_heading,

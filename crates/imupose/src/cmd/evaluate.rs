@@ -60,6 +60,11 @@ pub struct Args {
     /// at the first quiet standing (the previous default).
     #[arg(long)]
     pub no_tilt_explicit: bool,
+    /// Ablation: align explicit orientations' tilt fully at the standing, taking it as
+    /// neutral (the previous default), instead of weighing their tilt against the
+    /// standing posture.
+    #[arg(long)]
+    pub full_tilt_explicit: bool,
     /// Knee filter: process-noise density of the secondary rotations, rad/s^2.5.
     #[arg(long)]
     pub sigma_jerk_knee2: Option<f64>,
@@ -225,6 +230,8 @@ pub struct EvalOptions {
     pub ideal_sensors: bool,
     /// Keep explicit orientations' tilt (no alignment for the true placement).
     pub no_tilt_explicit: bool,
+    /// Align explicit orientations' tilt fully (the previous default).
+    pub full_tilt_explicit: bool,
     /// Sensor errors to use instead of the configuration's (diagnosis).
     pub errors: Option<imupose_sim::SensorErrors>,
     /// Override of the standing posture's spread, rad (diagnosis).
@@ -352,6 +359,9 @@ pub fn evaluate_dump(
         for (m, mut c) in configs.into_iter().enumerate() {
             c.remove_bias &= !ablation.no_bias;
             c.early_tilt &= !ablation.no_early_tilt;
+            if ablation.full_tilt_explicit {
+                c.tilt_sd = [imupose_model::calibration::FREE_MOUNT_SD; 3];
+            }
             // (the nominal mode is the one whose thigh orientation is nominal)
             c.thigh_heading |= ablation.thigh_heading && m == 2;
             // (the true placement gives every orientation explicitly)
@@ -456,6 +466,7 @@ pub fn run(args: Args) -> Result<()> {
         online_knee: args.online_knee,
         hinge_sim: args.hinge_sim,
         no_tilt_explicit: args.no_tilt_explicit,
+        full_tilt_explicit: args.full_tilt_explicit,
         ideal_sensors: match args.noise.as_str() {
             "default" => false,
             "none" => true,

@@ -58,6 +58,11 @@ pub struct Args {
     /// the first quiet standing then keep the placement as given).
     #[arg(long)]
     pub no_early_tilt: bool,
+    /// Align the tilt of orientations the session gives explicitly fully at the first
+    /// quiet standing, taking the standing as neutral (the previous default), instead of
+    /// weighing it against the standing posture (docs/estimator.md).
+    #[arg(long)]
+    pub full_tilt_explicit: bool,
     /// Estimate a nominal thigh mount's heading about the thigh's long axis online (off by
     /// default: on the simulator family it absorbs the tibia's heading and costs the hip,
     /// docs/estimator.md).
@@ -77,6 +82,7 @@ impl Args {
             ideal_knee: self.ideal_knee,
             online_knee: self.online_knee,
             early_tilt: !self.no_early_tilt,
+            weigh_explicit_tilt: !self.full_tilt_explicit,
             thigh_heading: self.thigh_heading,
             ..RecipeOptions::default()
         }
