@@ -389,8 +389,8 @@ mod tests {
         let m = model(Side::Right);
         let accel = still_accel(&m, &[0.0; N_JOINTS], [Vector3::zeros(); 3]);
         let got = tilt_alignment(&m, &accel, [EXPLICIT_MOUNT_TILT_SD; 3], STANDING_POSTURE_SD);
-        for i in 0..3 {
-            assert!(angle(&got[i], &m.mounts[i].rotation) < 1e-6, "sensor {i}");
+        for (i, (g, mt)) in got.iter().zip(&m.mounts).enumerate() {
+            assert!(angle(g, &mt.rotation) < 1e-6, "sensor {i}");
         }
         // A mount with no freedom is returned as given, bit for bit, whatever the others do;
         // an unusable accelerometer leaves its mount alone and spoils nothing else.
