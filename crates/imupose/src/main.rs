@@ -50,8 +50,28 @@ enum Command {
     Export(cmd::export::Args),
 }
 
+/// Offline verbs print their results on stdout; when the reader goes away (`| head`) they
+/// end as Unix filters do, by SIGPIPE, instead of panicking in `println!` (Rust ignores
+/// SIGPIPE so that a write returns `EPIPE`). The daemon and the verbs that hold sockets or
+/// a pseudo-terminal keep that: a client that disconnects is an error they handle.
+fn restore_default_sigpipe() {
+    // SAFETY: called once at the start of `main`, before any thread exists; it only sets
+    // the disposition of SIGPIPE back to the kernel's default.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() {
     let cli = Cli::parse();
+    let holds_connections = match &cli.command {
+        Command::Run(_) | Command::Watch(_) | Command::Session(_) | Command::Emulate(_) => true,
+        Command::Replay(a) => a.serve.is_some(),
+        _ => false,
+    };
+    if !holds_connections {
+        restore_default_sigpipe();
+    }
     // The daemon's log (`RUST_LOG`, journald under systemd): see `imupose::logging`.
     imupose::logging::init();
     let result = match cli.command {
