@@ -47,7 +47,8 @@ pub struct RecipeOptions {
     pub remove_bias: bool,
     /// Align every mount's tilt with gravity at the first quiet standing, explicit
     /// orientations included: it absorbs the accelerometer's bias and cross-axis error,
-    /// which a given orientation cannot (docs/estimator.md, ablation).
+    /// which a given orientation cannot (docs/estimator.md, ablation); an explicit one is
+    /// weighed against the standing posture ([`RecipeOptions::weigh_explicit_tilt`]).
     pub align_tilt: bool,
     /// Weigh an explicit orientation's tilt against the standing posture when aligning
     /// (`tilt_alignment`) instead of aligning it fully (`--full-tilt-explicit` turns it
