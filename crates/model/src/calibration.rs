@@ -100,15 +100,14 @@ pub const EXPLICIT_MOUNT_TILT_SD: f64 = 0.020;
 /// A mount whose tilt is free ([`tilt_alignment`]): nominal or calibrated.
 pub const FREE_MOUNT_SD: f64 = 1.0;
 
-/// Tilt alignment at quiet standing as a joint estimate: the mounts' tilt corrections and
-/// the standing posture, given the three sensors' still accelerometers (`accel`, m/s²,
-/// sensor frames; a non-finite or near-zero one is not used), each mount's prior standard
-/// deviation `mount_sd` (rad: [`FREE_MOUNT_SD`] for a nominal or calibrated mount, which
-/// then takes up its whole disagreement with gravity as before (within 0.05°),
-/// [`EXPLICIT_MOUNT_TILT_SD`]
-/// for an orientation given explicitly, 0 for a mount not to be touched) and the posture's
-/// `posture_sd` (rad per joint coordinate). Returns the corrected mount rotations
-/// (`R_seg←S`).
+/// Tilt alignment at quiet standing that estimates the mounts' tilt corrections together
+/// with the standing posture. Inputs: the three sensors' still accelerometers (`accel`,
+/// m/s², sensor frames; a non-finite or near-zero one is not used); each mount's prior
+/// standard deviation `mount_sd`, rad: [`FREE_MOUNT_SD`] for a nominal or calibrated mount
+/// (it then takes up its whole disagreement with gravity, as plain alignment does, within
+/// 0.05°), [`EXPLICIT_MOUNT_TILT_SD`] for an orientation given explicitly, 0 for a mount not
+/// to be touched; and the posture's `posture_sd`, rad per joint coordinate. Returns the
+/// corrected mount rotations (`R_seg←S`).
 ///
 /// Why: aligning every mount fully takes the standing as exactly neutral, so the
 /// posture's deviation becomes a constant error of every angle; not aligning an explicit
@@ -418,7 +417,7 @@ mod tests {
     }
 
     /// Explicit (exact) mounts, the subject standing 1–2° off neutral, no bias: full
-    /// alignment would turn every mount by the posture; the joint estimate turns them by
+    /// alignment would turn every mount by the posture; the weighed alignment turns them by
     /// less. With a bias and a neutral posture it turns them part of the way towards
     /// gravity (the bias is partly taken for posture): between the two priors.
     #[test]
