@@ -89,7 +89,7 @@ pub fn align(from: &Vector3<f64>, to: &Vector3<f64>) -> Matrix3<f64> {
 
 /// Standard deviation of the standing posture away from neutral assumed by
 /// [`tilt_alignment`], per joint coordinate, rad (1°: the simulator family's, docs/simulator.md;
-/// **[G]**, no figure found for quiet standing between trials).
+/// a guess: no figure found for quiet standing between trials).
 pub const STANDING_POSTURE_SD: f64 = 1.0 * std::f64::consts::PI / 180.0;
 
 /// Standard deviation of the tilt an explicitly given mount shows against the
