@@ -24,12 +24,7 @@ fn pipeline_steps_do_not_allocate() {
     // the daemon's recipe with the (opt-in) online knee-axis identification, which runs
     // inside the measured span too
     let recipe = Recipe::new(
-        &Placement {
-            model,
-            explicit: [false; 3],
-            calibrated: false,
-            knee_axis_given: false,
-        },
+        &Placement::nominal(model),
         &RecipeOptions {
             knee_axis: true,
             ..RecipeOptions::live(Tuning::default())

@@ -226,6 +226,13 @@ pub const ONLINE_KNEE_STAGES: [usize; 2] = [450, 1500];
 /// A gyro bias (rad/s) and the grid time (s) from which it applies.
 type TimedBias = (f64, [f64; 3]);
 
+/// Removes and returns the oldest of two queued biases (the newer one moves up).
+fn take_oldest(slots: &mut [Option<TimedBias>; 2]) -> Option<TimedBias> {
+    let oldest = slots[0].take();
+    slots[0] = slots[1].take();
+    oldest
+}
+
 /// The estimation pipeline.
 pub struct Pipeline {
     config: PipelineConfig,
@@ -456,11 +463,9 @@ impl Pipeline {
             let slots = &mut self.pending_bias[k];
             if slots[1].is_some() {
                 // Two already wait (a sensor far ahead of the others): the oldest is due.
-                if let Some((_, b)) = slots[0] {
+                if let Some((_, b)) = take_oldest(slots) {
                     self.bias[k] = b;
                 }
-                slots[0] = slots[1];
-                slots[1] = None;
             }
             let free = usize::from(slots[0].is_some());
             slots[free] = Some((t_window, g));
@@ -535,13 +540,10 @@ impl Pipeline {
     fn apply_pending(&mut self, t: f64) {
         for k in 0..3 {
             let slots = &mut self.pending_bias[k];
-            while let Some((tb, b)) = slots[0] {
-                if tb > t + 1e-9 {
-                    break;
+            while slots[0].is_some_and(|(tb, _)| tb <= t + 1e-9) {
+                if let Some((_, b)) = take_oldest(slots) {
+                    self.bias[k] = b;
                 }
-                self.bias[k] = b;
-                slots[0] = slots[1];
-                slots[1] = None;
             }
         }
         if let Some((te, accel)) = self.pending_early
@@ -575,7 +577,8 @@ impl Pipeline {
         let weighed =
             (0..3).any(|i| self.config.align_tilt[i] && self.config.tilt_sd[i] < FREE_MOUNT_SD);
         if weighed {
-            // An explicit orientation: its tilt and the standing posture estimated jointly.
+            // An explicit orientation: its tilt weighed against the standing posture, sensor
+            // by sensor down the chain.
             let sd = std::array::from_fn(|i| {
                 if self.config.align_tilt[i] {
                     self.config.tilt_sd[i]
@@ -719,12 +722,7 @@ mod tests {
     /// Knee flexion error (deg) of each frame, with its time and `settled` flag.
     fn knee_errors(sim: &SimSession, early_tilt: bool) -> Vec<(f64, bool, f64)> {
         let recipe = Recipe::new(
-            &Placement {
-                model: nominal_model(&sim.measures, sim.config.side),
-                explicit: [false; 3],
-                calibrated: false,
-                knee_axis_given: false,
-            },
+            &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
             &RecipeOptions {
                 early_tilt,
                 ..RecipeOptions::default()

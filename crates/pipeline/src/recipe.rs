@@ -105,6 +105,19 @@ pub struct Placement {
     pub knee_axis_given: bool,
 }
 
+impl Placement {
+    /// `model` as the nominal table places it: no orientation given explicitly, none
+    /// from the calibration protocol, no knee axis given.
+    pub fn nominal(model: LegModel) -> Placement {
+        Placement {
+            model,
+            explicit: [false; 3],
+            calibrated: false,
+            knee_axis_given: false,
+        }
+    }
+}
+
 /// The pipeline to run: plain data, every decision made (see the module doc).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Recipe {

@@ -56,10 +56,8 @@ fn interleaving_of_the_sensors_does_not_change_the_estimate() {
     for explicit in [false, true] {
         let recipe = Recipe::new(
             &Placement {
-                model: nominal_model(&sim.measures, sim.config.side),
                 explicit: [explicit; 3],
-                calibrated: false,
-                knee_axis_given: false,
+                ..Placement::nominal(nominal_model(&sim.measures, sim.config.side))
             },
             &RecipeOptions::live(Tuning::default()),
         );

@@ -42,12 +42,7 @@ fn still_samples(seconds: f64) -> Vec<ImuSample> {
 fn pipeline() -> Pipeline {
     let measures = BodyMeasures::from_height(1.72, Sex::Female);
     let recipe = Recipe::new(
-        &Placement {
-            model: nominal_model(&measures, Side::Right),
-            explicit: [false; 3],
-            calibrated: false,
-            knee_axis_given: false,
-        },
+        &Placement::nominal(nominal_model(&measures, Side::Right)),
         &RecipeOptions::default(),
     );
     Pipeline::new(recipe.pipeline_config())

@@ -17,12 +17,7 @@ fn session() -> (SimSession, Recipe) {
         ..SimConfig::default()
     });
     let recipe = Recipe::new(
-        &Placement {
-            model: nominal_model(&sim.measures, sim.config.side),
-            explicit: [false; 3],
-            calibrated: false,
-            knee_axis_given: false,
-        },
+        &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
         &RecipeOptions::live(Tuning::default()),
     );
     (sim, recipe)
