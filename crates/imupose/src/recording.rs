@@ -417,6 +417,29 @@ pub fn rms_errors(
     reference: &AngleTable,
     skip_s: f64,
 ) -> Result<([f64; 7], usize)> {
+    let (sum, n) = error_sums(est, reference, skip_s, |e| e * e)?;
+    Ok((sum.map(|s| (s / n as f64).sqrt()), n))
+}
+
+/// Mean signed error per angle (estimate − reference, the reference's units) over the
+/// rows [`rms_errors`] scores, and their number.
+pub fn mean_errors(
+    est: &AngleTable,
+    reference: &AngleTable,
+    skip_s: f64,
+) -> Result<([f64; 7], usize)> {
+    let (sum, n) = error_sums(est, reference, skip_s, |e| e)?;
+    Ok((sum.map(|s| s / n as f64), n))
+}
+
+/// Sums `f(estimate − reference)` per angle over the estimated rows at or after the
+/// reference's start + `skip_s` (s) that match a reference row in time (±0.5 ms).
+fn error_sums(
+    est: &AngleTable,
+    reference: &AngleTable,
+    skip_s: f64,
+    f: impl Fn(f64) -> f64,
+) -> Result<([f64; 7], usize)> {
     let t0 = reference.first().map(|r| r.0).unwrap_or(0.0);
     let mut j = 0;
     let mut sum = [0.0; 7];
@@ -430,7 +453,7 @@ pub fn rms_errors(
         }
         if j < reference.len() && (reference[j].0 - t).abs() <= 5e-4 {
             for i in 0..7 {
-                sum[i] += (a[i] - reference[j].1[i]).powi(2);
+                sum[i] += f(a[i] - reference[j].1[i]);
             }
             n += 1;
         }
@@ -438,7 +461,7 @@ pub fn rms_errors(
     if n == 0 {
         bail!("no estimated row matches a reference row in time (different clocks or lengths?)");
     }
-    Ok((sum.map(|s| (s / n as f64).sqrt()), n))
+    Ok((sum, n))
 }
 
 #[cfg(test)]
@@ -447,6 +470,33 @@ mod tests {
 
     fn parse(t: &str) -> Result<Recording> {
         Recording::parse_csv(t, Path::new("r.csv"))
+    }
+
+    /// The mean and RMS of the same matched rows: a constant error of 0.5 with ±1 about
+    /// it gives mean 0.5 and RMS √1.25; rows before `skip_s` and unmatched ones count in
+    /// neither.
+    #[test]
+    fn mean_and_rms_errors_score_the_same_rows() {
+        let reference: AngleTable = (0..100).map(|i| (i as f64 * 0.005, [1.0; 7])).collect();
+        let mut est: AngleTable = (0..100)
+            .map(|i| {
+                let e = 0.5 + if i % 2 == 0 { 1.0 } else { -1.0 };
+                (i as f64 * 0.005, [1.0 + e; 7])
+            })
+            .collect();
+        // before the skip, and off the reference's clock: neither is scored
+        est[0].1 = [50.0; 7];
+        est.push((0.5023, [-40.0; 7]));
+        let (mean, n) = mean_errors(&est, &reference, 0.004).unwrap();
+        let (rms, n2) = rms_errors(&est, &reference, 0.004).unwrap();
+        assert_eq!((n, n2), (99, 99));
+        for i in 0..7 {
+            // 99 rows from the second: 49 at +1.5, 50 at −0.5
+            let m = (49.0 * 1.5 - 50.0 * 0.5) / 99.0;
+            let r = ((49.0 * 2.25 + 50.0 * 0.25) / 99.0f64).sqrt();
+            assert!((mean[i] - m).abs() < 1e-12 && (rms[i] - r).abs() < 1e-12);
+        }
+        assert!(mean_errors(&est, &[(9.0, [0.0; 7])].into_iter().collect(), 0.0).is_err());
     }
 
     /// What the daemon feeds its estimator is bit for bit what a replay reads back from

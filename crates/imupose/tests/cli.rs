@@ -325,3 +325,60 @@ fn realtime_replay_is_paced_at_recording_speed() {
     // paced: it cannot finish before the recording's own duration (a lower bound only)
     assert!(t.elapsed().as_secs_f64() > 1.0, "{:?}", t.elapsed());
 }
+
+/// The diagnosis flags of `evaluate` reach the simulator: seed 5017 stands with its ankle
+/// internally rotated by 2.3° (unobservable without a foot sensor, so the estimate keeps
+/// a constant error of that size); with that posture switched off the constant part goes.
+#[test]
+fn evaluate_splits_the_error_and_switches_the_standing_posture_off() {
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "evaluate",
+            "--first-seed",
+            "5017",
+            "--sessions",
+            "1",
+            "--split-offsets",
+        ];
+        args.extend_from_slice(extra);
+        let out = bin().args(&args).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // "ankle_internal_rotation    1.04 / 0.54   ..." (true placement first)
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("ankle_internal_rotation") && l.contains(" / "))
+            .unwrap_or_else(|| panic!("no split row in {text}"));
+        let f: Vec<f64> = line
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .collect();
+        assert_eq!(f.len(), 6, "{line}");
+        (f[0], f[1])
+    };
+    let (constant, varying) = run(&[]);
+    assert!(constant > 1.5, "constant ankle IR error {constant}°");
+    let (c_off, v_off) = run(&["--standing-off", "ankle_internal_rotation"]);
+    assert!(c_off < 0.8 * constant - 0.5, "{c_off}° against {constant}°");
+    // (the motion is the same: the varying part barely moves)
+    assert!((v_off - varying).abs() < 0.3, "{v_off}° against {varying}°");
+
+    let out = bin()
+        .args([
+            "evaluate",
+            "--sessions",
+            "1",
+            "--standing-off",
+            "ankle_rotation",
+        ])
+        .output()
+        .unwrap();
+    assert_clean_failure(
+        &out,
+        &["--standing-off", "ankle_rotation", "hip_internal_rotation"],
+    );
+}

@@ -142,6 +142,10 @@ pub struct SimConfig {
     pub drop_rate: f64,
     /// Standard deviation of the standing posture's joint angles away from 0, rad.
     pub standing_offset_sd: f64,
+    /// Per joint coordinate (ankle IR, Add, flexion, knee, hip flexion, Add, IR): its
+    /// standing posture is drawn (diagnosis: `false` stands at 0 with every draw kept, so
+    /// the rest of the session is the same).
+    pub standing_offset_on: [bool; N_JOINTS],
     /// Obliquity of the knee's flexion axis: tilt in the frontal plane (about the anterior
     /// axis) and turn in the transverse plane (about the vertical), rad; 0 = the ideal
     /// medio-lateral hinge of the estimator's default model.
@@ -248,6 +252,7 @@ impl Default for SimConfig {
             rate_hz: (80.0, 100.0),
             drop_rate: 0.01,
             standing_offset_sd: 1.0 * DEG,
+            standing_offset_on: [true; N_JOINTS],
             knee_axis_tilt: 0.0,
             knee_axis_turn: 0.0,
             knee: KneeCoupling::NONE,
@@ -489,7 +494,10 @@ fn sample_times(rng: &mut StdRng, cfg: &SimConfig, duration: f64) -> Vec<f64> {
 }
 
 fn build_motion(rng: &mut StdRng, cfg: &SimConfig) -> Motion {
-    let offsets: [f64; N_JOINTS] = std::array::from_fn(|_| normal(rng, cfg.standing_offset_sd));
+    let offsets: [f64; N_JOINTS] = std::array::from_fn(|i| {
+        let x = normal(rng, cfg.standing_offset_sd);
+        if cfg.standing_offset_on[i] { x } else { 0.0 }
+    });
     // Peak ranges, degrees (algorithm.md §9.1): IR, Add, DF, knee, hip flex (+5° trunk
     // lean), hip add, hip IR.
     let ranges: [(f64, f64); N_JOINTS] = [
@@ -921,6 +929,37 @@ mod tests {
             let fd = (b.q[6] - a.q[6]) / 2e-4;
             assert!((fd - s.joint_state_at(t).qd[6]).abs() < 1e-4);
         }
+    }
+
+    /// Switching one joint's standing posture off zeroes that joint's posture and nothing
+    /// else: the other angles, the motion's timing and the sampling stay as drawn.
+    #[test]
+    fn a_posture_switched_off_stands_at_zero_and_keeps_every_other_draw() {
+        let base = SimConfig {
+            standing_offset_sd: 2.0 * DEG,
+            ..SimConfig::family(5003, Side::Left)
+        };
+        let mut cfg = base;
+        cfg.knee.ir_offset = 0.0;
+        cfg.standing_offset_on[0] = false;
+        cfg.standing_offset_on[6] = false;
+        let (a, b) = (SimSession::generate(&base), SimSession::generate(&cfg));
+        assert_eq!(a.truth.len(), b.truth.len());
+        // (a non-zero posture and offset were drawn for what is switched off)
+        assert!(a.truth[0].1[0].abs() > 0.5 * DEG && a.truth[0].1[6].abs() > 0.5 * DEG);
+        // (what stays of the hip's rotation is the coupling's at the standing's knee angle)
+        assert!(b.truth[0].1[0].abs() < 1e-12 && b.truth[0].1[6].abs() < 0.3 * DEG);
+        for ((ta, xa), (tb, xb)) in a.truth.iter().zip(&b.truth) {
+            assert_eq!(ta, tb);
+            for j in [1, 2, 4, 5] {
+                assert!((xa[j] - xb[j]).abs() < 1e-9, "joint {j} at {ta} s");
+            }
+            // (the knee's contract flexion sees the coupling's offset through the
+            // decomposition, a second-order term)
+            assert!((xa[3] - xb[3]).abs() < 0.02 * DEG, "knee at {ta} s");
+        }
+        let times = |s: &SimSession| s.recording.iter().map(|r| r.time_s).collect::<Vec<_>>();
+        assert_eq!(times(&a), times(&b));
     }
 
     #[test]

@@ -100,6 +100,20 @@ pub struct Args {
     /// angle (default: the simulator's 1°).
     #[arg(long)]
     pub standing_offset_deg: Option<f64>,
+    /// Diagnosis: angles whose standing posture is switched off (they stand at 0; every
+    /// other draw is kept), comma-separated contract names, e.g.
+    /// `ankle_internal_rotation,hip_internal_rotation`.
+    #[arg(long, value_delimiter = ',')]
+    pub standing_off: Vec<String>,
+    /// Diagnosis: family knees without the tibial rotation at full extension (the
+    /// coupling's offset; every other draw is kept).
+    #[arg(long)]
+    pub no_knee_ir_offset: bool,
+    /// Also print, per angle and mode, how much of the error is constant over a session
+    /// (mean over sessions of |mean error|) and how much varies (mean of the error's
+    /// standard deviation about it), degrees.
+    #[arg(long)]
+    pub split_offsets: bool,
     /// Diagnosis: family subjects with a hinge knee (no coupled secondary rotation).
     #[arg(long)]
     pub no_knee_coupling: bool,
@@ -207,6 +221,21 @@ pub fn misplacement_off(
     Ok(m)
 }
 
+/// Parses `--standing-off`: contract angle names, comma-separated.
+pub fn standing_off(names: &[String]) -> Result<[bool; 7]> {
+    let mut off = [false; 7];
+    for n in names {
+        let Some(i) = ANGLE_NAMES.iter().position(|a| a == n) else {
+            bail!(
+                "--standing-off {n:?}: not an angle name (expected one of {})",
+                ANGLE_NAMES.join(", ")
+            );
+        };
+        off[i] = true;
+    }
+    Ok(off)
+}
+
 /// What an evaluation switches off or on, and the simulated knee.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct EvalOptions {
@@ -236,6 +265,12 @@ pub struct EvalOptions {
     pub errors: Option<imupose_sim::SensorErrors>,
     /// Override of the standing posture's spread, rad (diagnosis).
     pub standing_offset: Option<f64>,
+    /// Angles whose standing posture is switched off (diagnosis).
+    pub standing_off: [bool; 7],
+    /// Family knees without the coupling's offset at full extension (diagnosis).
+    pub no_knee_ir_offset: bool,
+    /// Print the constant and varying parts of the error.
+    pub split_offsets: bool,
     /// Family subjects with a hinge knee (diagnosis).
     pub no_knee_coupling: bool,
     /// Family subjects with the ideal flexion axis (diagnosis).
@@ -291,6 +326,8 @@ pub fn evaluate_dump(
     dump: Option<&std::path::Path>,
 ) -> Result<[[f64; 7]; 3]> {
     let mut sums = [[0.0; 7]; 3];
+    // (constant and varying parts of the error, for `split_offsets`)
+    let mut parts = [[[0.0; 7]; 3]; 2];
     let mut n = 0.0;
     for seed in seeds {
         let side = if seed % 2 == 1 {
@@ -317,6 +354,12 @@ pub fn evaluate_dump(
         }
         if let Some(sd) = ablation.standing_offset {
             cfg.standing_offset_sd = sd;
+        }
+        for (on, off) in cfg.standing_offset_on.iter_mut().zip(ablation.standing_off) {
+            *on &= !off;
+        }
+        if ablation.no_knee_ir_offset {
+            cfg.knee.ir_offset = 0.0;
         }
         if ablation.no_knee_coupling {
             cfg.knee = imupose_sim::KneeCoupling::NONE;
@@ -394,9 +437,17 @@ pub fn evaluate_dump(
                 dump_table(&d.join(format!("est-{seed}.csv")), &est)?;
                 dump_table(&d.join(format!("truth-{seed}.csv")), &truth)?;
             }
-            let (rms, _) = rms_errors(&est, &truth, ablation.score_from_s.unwrap_or(0.5))?;
+            let skip = ablation.score_from_s.unwrap_or(0.5);
+            let (rms, _) = rms_errors(&est, &truth, skip)?;
             for i in 0..7 {
                 sums[m][i] += rms[i];
+            }
+            if ablation.split_offsets {
+                let (mean, _) = crate::recording::mean_errors(&est, &truth, skip)?;
+                for i in 0..7 {
+                    parts[0][m][i] += mean[i].abs();
+                    parts[1][m][i] += (rms[i].powi(2) - mean[i].powi(2)).max(0.0).sqrt();
+                }
             }
             if ablation.per_session {
                 println!(
@@ -412,6 +463,23 @@ pub fn evaluate_dump(
     }
     if n == 0.0 {
         bail!("no sessions");
+    }
+    if ablation.split_offsets {
+        println!("error split (deg): constant over a session |mean| / varying sd about it");
+        println!(
+            "{:<24} {:>13} {:>13} {:>13}",
+            "angle", "true", "calibration", "nominal"
+        );
+        for i in 0..7 {
+            let cell = |m: usize| format!("{:.2} / {:.2}", parts[0][m][i] / n, parts[1][m][i] / n);
+            println!(
+                "{:<24} {:>13} {:>13} {:>13}",
+                ANGLE_NAMES[i],
+                cell(0),
+                cell(1),
+                cell(2)
+            );
+        }
     }
     Ok(sums.map(|r| r.map(|v| v / n)))
 }
@@ -482,6 +550,9 @@ pub fn run(args: Args) -> Result<()> {
             )?)
         },
         standing_offset: args.standing_offset_deg.map(f64::to_radians),
+        standing_off: standing_off(&args.standing_off)?,
+        no_knee_ir_offset: args.no_knee_ir_offset,
+        split_offsets: args.split_offsets,
         no_knee_coupling: args.no_knee_coupling,
         straight_knee_axis: args.straight_knee_axis,
         no_misplacement: args.no_misplacement,
