@@ -429,7 +429,24 @@ pub fn evaluate_dump(
                 let headings = m == 2;
                 let axis = m != 0 && ablation.knee_axis;
                 if headings || axis {
-                    crate::replay::refine_knee(&mut c, &samples, headings, axis);
+                    let given = c.model;
+                    let report = crate::replay::refine_knee(&mut c, &samples, headings, axis);
+                    if ablation.per_session && headings {
+                        // The tibia mount's turn about the segment's long axis: what the
+                        // identified axis applied, and what the truth needed.
+                        let turn = |r: &nalgebra::Matrix3<f64>| {
+                            let d = r * given.mounts[0].rotation.transpose();
+                            d[(1, 0)].atan2(d[(0, 0)]).to_degrees()
+                        };
+                        println!(
+                            "seed {seed} nominal tibia heading: needed {:+.2}, identified {}",
+                            turn(&sim.model.mounts[0].rotation),
+                            match report {
+                                Some(_) => format!("{:+.2}", turn(&c.model.mounts[0].rotation)),
+                                None => "none (axis not identifiable)".into(),
+                            }
+                        );
+                    }
                 }
             }
             let est = estimate(c, &samples);
