@@ -4,7 +4,7 @@
 //! `cargo bench -p imupose --bench analysis`
 
 use imupose::analysis::data::{PlacementSource, load_dir};
-use imupose::analysis::sensitivity::{N_PARAMS, session_sensitivity};
+use imupose::analysis::sensitivity::{N_PARAMS, TiltTreatment, session_sensitivity};
 use imupose::analysis::tune::Objective;
 use imupose_model::filters::Tuning;
 use imupose_sim::{SimConfig, SimSession};
@@ -32,7 +32,9 @@ fn session(tag: &str) -> imupose::analysis::data::SessionData {
 fn sensitivity_one_session_49_runs(bencher: divan::Bencher) {
     let data = session("sens");
     let all: Vec<usize> = (0..N_PARAMS).collect();
-    bencher.bench_local(|| session_sensitivity(&data, Tuning::default(), &all, false).unwrap());
+    bencher.bench_local(|| {
+        session_sensitivity(&data, Tuning::default(), &all, TiltTreatment::Replay).unwrap()
+    });
 }
 
 #[divan::bench(sample_count = 10, sample_size = 1)]

@@ -11,8 +11,8 @@ use imupose::analysis::data::{PlacementSource, load_dir, rms};
 use imupose::analysis::optimise::{DeOptions, minimise, nelder_mead};
 use imupose::analysis::progress::Progress;
 use imupose::analysis::sensitivity::{
-    N_PARAMS, PARAMETERS, csv, eq1, markdown, mean_over_sessions, perturb, session_sensitivity,
-    session_sensitivity_with, svg,
+    N_PARAMS, PARAMETERS, TiltTreatment, csv, eq1, markdown, mean_over_sessions, perturb,
+    session_sensitivity, session_sensitivity_with, svg,
 };
 use imupose::analysis::tune::{Bounds, NoiseModel, Objective, Space};
 use imupose::recording::rms_errors;
@@ -150,7 +150,8 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         let d = session_dir(name, seed, side);
         let data = load_dir(&d, PlacementSource::True).unwrap();
         let all: Vec<usize> = (0..N_PARAMS).collect();
-        let r = session_sensitivity(&data, Tuning::default(), &all, false).unwrap();
+        // (replay's default: the explicit orientations' tilt weighed against the posture)
+        let r = session_sensitivity(&data, Tuning::default(), &all, TiltTreatment::Replay).unwrap();
         let idx = |n: &str| PARAMETERS.iter().position(|p| *p == n).unwrap();
         let thigh_and_back = [6, 7, 8, 9, 10, 11, 12, 13, 14, 18, 19, 20, 21, 22, 23];
         for &p in &thigh_and_back {
@@ -169,14 +170,37 @@ fn structural_zeros_hold_exactly_on_both_legs() {
         assert!(r.s[idx("thigh_roll")][4] > 1.0);
         assert!(r.s[idx("back_roll")][4..7].iter().any(|v| *v > 1.0));
         assert!(r.s[idx("thigh_sensor_to_knee")][3] > 0.0);
-        // The same holds with tilt alignment at quiet standing.
+        // The same holds with full tilt alignment at quiet standing and with none, and the
+        // three treatments differ.
         let sub = [idx("thigh_yaw"), idx("back_pitch"), idx("thigh_length")];
-        let r = session_sensitivity(&data, Tuning::default(), &sub, true).unwrap();
-        for a in 0..3 {
-            assert_eq!(r.s[sub[0]][a], 0.0);
+        let mut knee_yaw = Vec::new();
+        for tilt in [
+            TiltTreatment::Full,
+            TiltTreatment::Off,
+            TiltTreatment::Replay,
+        ] {
+            let r = session_sensitivity(&data, Tuning::default(), &sub, tilt).unwrap();
+            for a in 0..3 {
+                assert_eq!(r.s[sub[0]][a], 0.0, "{tilt:?}");
+            }
+            assert_eq!(r.s[sub[1]][3], 0.0, "{tilt:?}");
+            assert_eq!(r.s[sub[2]][3], 0.0, "{tilt:?}");
+            knee_yaw.push(r.s[sub[0]][3]);
         }
-        assert_eq!(r.s[sub[1]][3], 0.0);
-        assert_eq!(r.s[sub[2]][3], 0.0);
+        // (a thigh turned about its flexion axis is a tilt: used as given it reaches the
+        // knee one to one, aligned fully it is gone, weighed against the posture an explicit
+        // orientation keeps part of it, σ_mount 1.15° against σ_posture 1°)
+        eprintln!(
+            "{name}: knee sensitivity to thigh_yaw full / as given / weighed {knee_yaw:.1?} %"
+        );
+        let [full, given, weighed] = knee_yaw[..] else {
+            unreachable!()
+        };
+        assert!(
+            3.0 * full < weighed && 3.0 * weighed < given,
+            "{knee_yaw:?}"
+        );
+        let r = session_sensitivity(&data, Tuning::default(), &sub, TiltTreatment::Replay).unwrap();
         // The thigh's yaw (about its medio-lateral axis) is a tilt: the alignment removes it,
         // and what reached the knee was the frames before the first quiet standing (1.5 s),
         // which the provisional alignment on the first still half second now covers too.
@@ -187,7 +211,7 @@ fn structural_zeros_hold_exactly_on_both_legs() {
             &data,
             &imupose_pipeline::RecipeOptions::default(),
             &sub,
-            true,
+            TiltTreatment::Replay,
         )
         .unwrap();
         assert_eq!(r0.s, r.s, "sensitivity runs replay's default recipe");
@@ -195,7 +219,7 @@ fn structural_zeros_hold_exactly_on_both_legs() {
             early_tilt: false,
             ..Default::default()
         };
-        let r0_late = session_sensitivity_with(&data, &late, &sub, true).unwrap();
+        let r0_late = session_sensitivity_with(&data, &late, &sub, TiltTreatment::Replay).unwrap();
         eprintln!(
             "{name}: knee sensitivity to thigh_yaw {:.2} % with the provisional alignment, {:.2} % without",
             r0.s[sub[0]][3], r0_late.s[sub[0]][3]
@@ -207,7 +231,7 @@ fn structural_zeros_hold_exactly_on_both_legs() {
             knee_axis: true,
             ..late
         };
-        let r1 = session_sensitivity_with(&data, &knee, &sub, true).unwrap();
+        let r1 = session_sensitivity_with(&data, &knee, &sub, TiltTreatment::Replay).unwrap();
         eprintln!(
             "{name}: knee sensitivity to thigh_yaw {:.2} % with the knee pre-pass, {:.2} % without",
             r1.s[sub[0]][3], r0.s[sub[0]][3]
@@ -517,6 +541,41 @@ fn sensitivity_cli_writes_the_three_outputs() {
         let text = std::fs::read_to_string(out_dir.join(f)).unwrap();
         assert!(text.len() > 500, "{f}");
     }
+    // The three tilt treatments give three different studies, each saying which it is;
+    // two at once are refused.
+    let mut tables = Vec::new();
+    for (flag, says) in [
+        (None, "weighed against the standing posture"),
+        (Some("--align-tilt"), "`--align-tilt`"),
+        (Some("--as-given"), "`--as-given`"),
+    ] {
+        let o = tmp("sens-tilt");
+        let mut c = bin();
+        c.arg("sensitivity").arg(&d).arg("--out").arg(&o);
+        c.args(flag);
+        let out = c.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let md = std::fs::read_to_string(o.join("sensitivity.md")).unwrap();
+        assert!(md.contains(says), "{flag:?}: {}", &md[..300.min(md.len())]);
+        tables.push(std::fs::read_to_string(o.join("sensitivity.csv")).unwrap());
+    }
+    assert!(tables[0] != tables[1] && tables[1] != tables[2] && tables[0] != tables[2]);
+    let out = bin()
+        .args(["sensitivity", "--align-tilt", "--as-given", "--out"])
+        .arg(tmp("sens-both"))
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--as-given") && !err.contains("panicked"),
+        "{err}"
+    );
 }
 
 fn copy_dir(from: &Path, to: &Path) {

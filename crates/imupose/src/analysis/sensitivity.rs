@@ -252,23 +252,38 @@ pub struct SessionSensitivity {
     pub delta_deg: [[f64; 7]; N_PARAMS],
 }
 
+/// How a sensitivity run treats the tilt of the session's (explicit) orientations at the
+/// first quiet standing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum TiltTreatment {
+    /// What `replay` does by default: each explicit orientation's tilt is weighed against
+    /// the standing posture (`calibration::tilt_alignment`).
+    #[default]
+    Replay,
+    /// Aligned fully with gravity, the standing taken as neutral, on every sensor: what
+    /// the pipeline does for orientations from the calibration protocol or the nominal
+    /// table (`--align-tilt`).
+    Full,
+    /// Not aligned: the orientations used exactly as given (`--as-given`; the default
+    /// before explicit orientations were aligned).
+    Off,
+}
+
 /// Runs the nominal model and the 48 perturbed ones over a session (in parallel) and
 /// evaluates eq. (1). `params` restricts the parameters run (others get 0 and no runs).
-/// `align_tilt` forces the pipeline's tilt alignment at quiet standing on every sensor
-/// (as for orientations that come from the calibration protocol); otherwise the pipeline
-/// recipe is what `replay` runs on the session by default (no alignment for explicit
-/// orientations; the knee pre-pass, run on each perturbed model as `replay` would).
+/// The pipeline is the recipe `replay` runs on the session by default (the knee pre-pass,
+/// run on each perturbed model as `replay` would), with the tilt treated as `tilt` says.
 pub fn session_sensitivity(
     data: &SessionData,
     tuning: Tuning,
     params: &[usize],
-    align_tilt: bool,
+    tilt: TiltTreatment,
 ) -> Result<SessionSensitivity> {
     let options = RecipeOptions {
         tuning,
         ..RecipeOptions::default()
     };
-    session_sensitivity_with(data, &options, params, align_tilt)
+    session_sensitivity_with(data, &options, params, tilt)
 }
 
 /// [`session_sensitivity`] for the recipe of other `options` (e.g. without the knee stage).
@@ -276,11 +291,19 @@ pub fn session_sensitivity_with(
     data: &SessionData,
     options: &RecipeOptions,
     params: &[usize],
-    align_tilt: bool,
+    tilt: TiltTreatment,
 ) -> Result<SessionSensitivity> {
     let mut base = data.recipe(options);
-    if align_tilt {
-        base.align_tilt = [true; 3];
+    match tilt {
+        TiltTreatment::Replay => {}
+        TiltTreatment::Full => {
+            base.align_tilt = [true; 3];
+            base.tilt_sd = [imupose_model::calibration::FREE_MOUNT_SD; 3];
+        }
+        TiltTreatment::Off => {
+            base.align_tilt = [false; 3];
+            base.early_tilt = false;
+        }
     }
     let measures = data.session.measures;
     let mut jobs: Vec<Option<(usize, f64)>> = vec![None];

@@ -11,8 +11,8 @@ use imupose_pipeline::types::ANGLE_NAMES;
 use crate::analysis::data::{PlacementSource, load_dir};
 use crate::analysis::progress::Progress;
 use crate::analysis::sensitivity::{
-    N_PARAMS, PARAMETERS, SessionSensitivity, csv, joint_means, markdown, mean_over_sessions,
-    ranking, session_sensitivity, svg,
+    N_PARAMS, PARAMETERS, SessionSensitivity, TiltTreatment, csv, joint_means, markdown,
+    mean_over_sessions, ranking, session_sensitivity, svg,
 };
 
 /// Arguments of `imupose sensitivity`.
@@ -27,11 +27,15 @@ pub struct Args {
     /// Filter tuning file (default: the built-in tuning).
     #[arg(long)]
     pub tuning: Option<PathBuf>,
-    /// Align every sensor's tilt with gravity at the first quiet standing (what the
-    /// pipeline does for orientations from the calibration protocol or the nominal table);
-    /// by default explicit orientations are used as given.
-    #[arg(long)]
+    /// Align every sensor's tilt fully with gravity at the first quiet standing, taking
+    /// it as neutral (what the pipeline does for orientations from the calibration
+    /// protocol or the nominal table); by default the explicit orientations' tilt is
+    /// weighed against the standing posture, as `replay` does.
+    #[arg(long, conflicts_with = "as_given")]
     pub align_tilt: bool,
+    /// Use the explicit orientations exactly as given: no tilt alignment at all.
+    #[arg(long)]
+    pub as_given: bool,
 }
 
 /// Runs the verb.
@@ -43,6 +47,13 @@ pub fn run(args: Args) -> Result<()> {
         Some(p) => crate::replay::load_tuning(p)?,
         None => Tuning::default(),
     };
+    let tilt = if args.align_tilt {
+        TiltTreatment::Full
+    } else if args.as_given {
+        TiltTreatment::Off
+    } else {
+        TiltTreatment::Replay
+    };
     let start = Instant::now();
     let all_params: Vec<usize> = (0..N_PARAMS).collect();
     let mut results: Vec<SessionSensitivity> = Vec::new();
@@ -53,7 +64,7 @@ pub fn run(args: Args) -> Result<()> {
         let t = Instant::now();
         let data = load_dir(dir, PlacementSource::True)?;
         sides.push(data.session.side.name());
-        let r = session_sensitivity(&data, tuning, &all_params, args.align_tilt)?;
+        let r = session_sensitivity(&data, tuning, &all_params, tilt)?;
         bar.update(k + 1, "");
         bar.message(&format!(
             "{}: nominal RMS {} deg; 49 runs in {:.2} s",
@@ -83,10 +94,12 @@ pub fn run(args: Args) -> Result<()> {
             .map(|d| format!("`{}`", d.display()))
             .collect::<Vec<_>>()
             .join(", "),
-        if args.align_tilt {
-            " Tilt aligned with gravity at quiet standing (`--align-tilt`)."
-        } else {
-            ""
+        match tilt {
+            TiltTreatment::Full =>
+                " Tilt aligned fully with gravity at quiet standing (`--align-tilt`).",
+            TiltTreatment::Off => " Orientations used as given, no tilt alignment (`--as-given`).",
+            TiltTreatment::Replay =>
+                " Explicit orientations' tilt weighed against the standing posture, as `replay` does.",
         },
         ANGLE_NAMES
             .iter()
