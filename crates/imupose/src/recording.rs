@@ -472,6 +472,36 @@ mod tests {
         Recording::parse_csv(t, Path::new("r.csv"))
     }
 
+    /// Values the fixed-point path cannot take (non-finite, or too large for it) are left
+    /// as they are by `quantized` and written by `format!` by `push_fixed`, and the text
+    /// reads back to the same value: the two agree there too.
+    #[test]
+    fn quantized_and_push_fixed_pass_non_finite_and_huge_values_through() {
+        for v in [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e300,
+            -2.5e16,
+            9.1e9,
+            -9.0e9,
+        ] {
+            let q = quantized(v, 6);
+            assert!(
+                q.to_bits() == v.to_bits() || (q.is_nan() && v.is_nan()),
+                "{v}: {q}"
+            );
+            let mut buf = Vec::new();
+            push_fixed(&mut buf, v, 6);
+            let text = String::from_utf8(buf).unwrap();
+            assert_eq!(text, format!("{v:.6}"));
+            let back: f64 = text.parse().unwrap();
+            assert!(back == v || (back.is_nan() && v.is_nan()), "{v}: {text}");
+        }
+        // (just below the bound the fixed-point path still rounds)
+        assert_eq!(quantized(8.9e8 + 0.123_456_7, 6), 8.9e8 + 0.123_457);
+    }
+
     /// The mean and RMS of the same matched rows: a constant error of 0.5 with ±1 about
     /// it gives mean 0.5 and RMS √1.25; rows before `skip_s` and unmatched ones count in
     /// neither.

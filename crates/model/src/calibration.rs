@@ -383,6 +383,32 @@ mod tests {
         }
     }
 
+    /// A system the solver cannot factor (here a NaN posture σ) leaves every mount exactly
+    /// as given instead of turning it by NaN; an infinite σ (no posture prior) still
+    /// gives finite mounts.
+    #[test]
+    fn an_unsolvable_alignment_leaves_the_mounts_as_given() {
+        let m = model(Side::Left);
+        // Mounts off by a couple of degrees, so that a solvable system would turn them.
+        let accel = still_accel(
+            &m,
+            &[0.0, 0.02, -0.03, 0.0, 0.02, 0.01, 0.0],
+            [Vector3::zeros(); 3],
+        );
+        for posture in [f64::NAN, f64::INFINITY] {
+            let got = tilt_alignment(&m, &accel, [EXPLICIT_MOUNT_TILT_SD; 3], posture);
+            for (i, (g, mt)) in got.iter().zip(&m.mounts).enumerate() {
+                assert!(g.iter().all(|v| v.is_finite()), "{posture}: sensor {i}");
+                if posture.is_nan() {
+                    assert_eq!(*g, mt.rotation, "sensor {i}");
+                }
+            }
+        }
+        // (the same system with a finite σ does turn them)
+        let got = tilt_alignment(&m, &accel, [EXPLICIT_MOUNT_TILT_SD; 3], STANDING_POSTURE_SD);
+        assert!(angle(&got[0], &m.mounts[0].rotation) > 1e-3);
+    }
+
     #[test]
     fn consistent_explicit_mounts_stay_and_untouched_ones_are_exact() {
         let m = model(Side::Right);
