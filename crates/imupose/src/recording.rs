@@ -410,7 +410,7 @@ pub fn read_angles_with(path: &Path, allow_missing: bool) -> Result<(AngleTable,
 }
 
 /// RMS difference per angle (degrees) between `est` and `reference`, matched by time
-/// (within 1 ms), skipping estimates before `skip_s` seconds after the first reference row.
+/// (within ±0.5 ms), skipping estimates before `skip_s` seconds after the first reference row.
 /// Returns the RMS per angle and the number of matched rows.
 pub fn rms_errors(
     est: &AngleTable,

@@ -153,7 +153,9 @@ pub struct Args {
     /// instead of learning it online from the squats.
     #[arg(long)]
     pub fixed_knee_ir_gain: bool,
-    /// Print each session's mean RMS and hip internal rotation (true placement).
+    /// Print each session's mean RMS, hip and ankle internal rotation and knee flexion per
+    /// mode; with --knee-axis also the nominal tibia heading the identified axis applied
+    /// beside the one the true placement needed.
     #[arg(long)]
     pub per_session: bool,
     /// Ablation: no provisional tilt alignment on the first still half second; the
