@@ -12,16 +12,10 @@ use imupose_sim::{SimConfig, SimSession};
 
 use crate::recording::{AngleWriter, Recording};
 
-/// Contract samples from the simulator's samples: the simulator already emits
-/// [`ImuSample`], so this is a copy (kept for callers that hold a slice).
-pub fn to_samples(raw: &[ImuSample]) -> Vec<ImuSample> {
-    raw.to_vec()
-}
-
 /// The built-in squat session (seed 1, default config): what the emulator streams
 /// without a recording.
 pub fn builtin_recording() -> Vec<ImuSample> {
-    to_samples(&SimSession::generate(&SimConfig::default()).recording)
+    SimSession::generate(&SimConfig::default()).recording
 }
 
 /// The session file of a simulated session: subject only, or with the true measures and
@@ -91,13 +85,13 @@ pub fn write_session_dir(s: &SimSession, dir: &Path) -> Result<()> {
         s.config.side.name()
     );
     let rec = Recording {
-        samples: to_samples(&s.recording),
+        samples: s.recording.clone(),
         comments: vec![comment.clone()],
         truncated_tail: false,
     };
     rec.write_csv(&dir.join("recording.csv"))?;
     let cal = Recording {
-        samples: to_samples(&s.calibration),
+        samples: s.calibration.clone(),
         comments: vec![format!("{comment}, calibration protocol")],
         truncated_tail: false,
     };

@@ -13,7 +13,6 @@ use imupose_sim::{SimConfig, SimSession};
 use crate::recording::{AngleTable, rms_errors};
 use crate::replay::{estimate, pipeline_config, run_calibration};
 use crate::session::Session;
-use crate::simulate::to_samples;
 
 /// Arguments of `imupose evaluate`.
 #[derive(clap::Args, Debug)]
@@ -385,9 +384,9 @@ pub fn evaluate_dump(
         let text_min = crate::simulate::session_text(&sim, false);
         let s_true = Session::parse(&text_true, &dir.join("session-true.toml"))?;
         let s_min = Session::parse(&text_min, &dir.join("session.toml"))?;
-        let samples = to_samples(&sim.recording);
+        let samples = sim.recording.clone();
         let cal_rec = crate::recording::Recording {
-            samples: to_samples(&sim.calibration),
+            samples: sim.calibration.clone(),
             ..Default::default()
         };
         let cal = run_calibration(&s_min, &cal_rec, &dir.join("calibration.csv"))?;
