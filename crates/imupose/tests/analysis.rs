@@ -561,6 +561,16 @@ fn sensitivity_cli_writes_the_three_outputs() {
         );
         let md = std::fs::read_to_string(o.join("sensitivity.md")).unwrap();
         assert!(md.contains(says), "{flag:?}: {}", &md[..300.min(md.len())]);
+        // (the heat map's title says it too)
+        let pic = std::fs::read_to_string(o.join("sensitivity.svg")).unwrap();
+        let named = match flag {
+            None => "as replay does",
+            Some(f) => f,
+        };
+        assert!(
+            pic.contains(named),
+            "{flag:?}: the heat map does not say {named:?}"
+        );
         tables.push(std::fs::read_to_string(o.join("sensitivity.csv")).unwrap());
     }
     assert!(tables[0] != tables[1] && tables[1] != tables[2] && tables[0] != tables[2]);

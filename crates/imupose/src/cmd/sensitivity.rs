@@ -118,7 +118,15 @@ pub fn run(args: Args) -> Result<()> {
         "sensitivity.svg",
         svg(
             &mean,
-            &format!("imupose sensitivity, {} session(s)", results.len()),
+            &format!(
+                "imupose sensitivity, {} session(s), {}",
+                results.len(),
+                match tilt {
+                    TiltTreatment::Replay => "tilt weighed as replay does",
+                    TiltTreatment::Full => "tilt aligned fully (--align-tilt)",
+                    TiltTreatment::Off => "orientations as given (--as-given)",
+                }
+            ),
         ),
     )?;
     println!(
