@@ -66,8 +66,14 @@ fn replay(recording: &Path, session: &Path, out: &Path) -> Vec<(f64, [f64; 7])> 
 
 /// `imupose replay --online-knee` (the daemon's own processing) of the daemon's recording
 /// with the same session gives the angles the daemon streamed. Returns the largest
-/// difference, degrees.
-fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], dir: &Path) -> f64 {
+/// difference, degrees, outside the time windows `skip` (s, from–to) and inside them.
+fn compare_with_replay(
+    recording: &Path,
+    session: &Path,
+    streamed: &[Streamed],
+    dir: &Path,
+    skip: &[(f64, f64)],
+) -> (f64, f64) {
     let replayed = replay(recording, session, &dir.join("replayed.csv"));
     let by_time: std::collections::HashMap<i64, [f64; 7]> = replayed
         .iter()
@@ -91,11 +97,13 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         .filter(|s| s.1 < last_recorded - 1.0 && s.1 >= from)
         .collect();
     let mut worst: f64 = 0.0;
+    let mut worst_skipped: f64 = 0.0;
     let mut at = (0.0, 0);
     let mut matched = 0;
     for (_, t, a, _) in streamed.iter().copied() {
         if let Some(r) = by_time.get(&((t / 0.005).round() as i64)) {
             matched += 1;
+            let skipped = skip.iter().any(|(from, to)| (*from..=*to).contains(t));
             for i in 0..7 {
                 // A joint the stream sends as `null` (stale for 1 s, docs/stream.md) is held
                 // in replay's CSV by design: nothing to compare.
@@ -105,7 +113,12 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
                 let d = (a[i] - r[i]).abs();
                 // A value on the stream only (NaN in the replay) counts as infinitely far.
                 let d = if d.is_nan() { f64::INFINITY } else { d };
-                if (a[i].is_finite() || r[i].is_finite()) && d > worst {
+                if !(a[i].is_finite() || r[i].is_finite()) {
+                    continue;
+                }
+                if skipped {
+                    worst_skipped = worst_skipped.max(d);
+                } else if d > worst {
                     worst = d;
                     at = (*t, i);
                 }
@@ -126,7 +139,7 @@ fn compare_with_replay(recording: &Path, session: &Path, streamed: &[Streamed], 
         "{matched} of {}",
         streamed.len()
     );
-    worst
+    (worst, worst_skipped)
 }
 
 // ---------------------------------------------------------------------------------------
@@ -175,10 +188,111 @@ struct CellResult {
     frames: usize,
     /// Streamed frames (after the start) with a sensor not fresh.
     stale_frames: usize,
+    /// Every stale run: (session time of its first frame, s; frames).
+    stale_runs: Vec<(f64, usize)>,
+    /// The stale runs no fault of the cell explains (late delivery by the loaded host).
+    late_runs: Vec<(f64, usize)>,
+    /// Largest difference from the replay inside the windows of `late_runs`, degrees
+    /// (`worst_angle_deg` is outside them).
+    worst_in_late_deg: f64,
     status: serde_json::Value,
 }
 
 const NAMES: [&str; 3] = ["tibia", "thigh", "back"];
+
+/// After a late-delivery stale run the live filters have coasted where the replay had
+/// data; they agree again within [`LATE_DEG`] this long after the run, s.
+const LATE_SETTLE_S: f64 = 1.0;
+/// Outside the late runs' windows a cell with late delivery still agrees with its replay
+/// within this, degrees (what the coasting leaves in the slow states, e.g. the coupling
+/// gain's fit, is small); inside them within [`LATE_IN_DEG`].
+const LATE_DEG: f64 = 0.5;
+/// See [`LATE_DEG`]: the coast itself, a fraction of a second of extrapolated motion.
+const LATE_IN_DEG: f64 = 10.0;
+
+/// A stale run at least this long (0.5 s of frames) is an unplug: the cells' unplug lasts
+/// 1 s plus the reconnect. Late delivery under load gives runs of a few frames.
+const UNPLUG_RUN_FRAMES: usize = 100;
+
+/// The stale runs of `stale` (one flag per streamed frame; runs as index ranges) that an
+/// unplug does not explain: shorter than [`UNPLUG_RUN_FRAMES`] with at least that many
+/// fresh frames between them and any longer run (the unplug and its reconnect may flicker
+/// around it; that is not late delivery).
+fn late_runs(stale: &[bool]) -> Vec<(usize, usize)> {
+    let mut runs = Vec::new();
+    let mut i = 0;
+    while i < stale.len() {
+        if stale[i] {
+            let start = i;
+            while i < stale.len() && stale[i] {
+                i += 1;
+            }
+            runs.push((start, i));
+        } else {
+            i += 1;
+        }
+    }
+    let long: Vec<(usize, usize)> = runs
+        .iter()
+        .copied()
+        .filter(|(a, b)| b - a >= UNPLUG_RUN_FRAMES)
+        .collect();
+    runs.into_iter()
+        .filter(|(a, b)| b - a < UNPLUG_RUN_FRAMES)
+        .filter(|(a, b)| {
+            long.iter().all(|(la, lb)| {
+                a.saturating_sub(*lb) >= UNPLUG_RUN_FRAMES
+                    || la.saturating_sub(*b) >= UNPLUG_RUN_FRAMES
+            })
+        })
+        .collect()
+}
+
+/// Frames in [`late_runs`].
+fn late_stale_frames(stale: &[bool]) -> usize {
+    late_runs(stale).iter().map(|(a, b)| b - a).sum()
+}
+
+/// The stale runs of `stale` as (time of their first frame in `got`, s; length, frames).
+fn stale_runs(stale: &[bool], got: &[Streamed]) -> Vec<(f64, usize)> {
+    let mut out: Vec<(f64, usize)> = Vec::new();
+    for (i, &s) in stale.iter().enumerate() {
+        if !s {
+            continue;
+        }
+        if i > 0 && stale[i - 1] {
+            out.last_mut().unwrap().1 += 1;
+        } else {
+            out.push((got[i].1, 1));
+        }
+    }
+    out
+}
+
+#[test]
+fn late_delivery_is_told_from_an_unplug_by_its_runs() {
+    let frames = |runs: &[(usize, usize)], n: usize| {
+        let mut v = vec![false; n];
+        for &(a, b) in runs {
+            v[a..b].fill(true);
+        }
+        v
+    };
+    // the unplug alone, with a flicker right after its reconnect: no late delivery
+    assert_eq!(
+        late_stale_frames(&frames(&[(500, 760), (780, 783)], 1500)),
+        0
+    );
+    // a 3-frame blip 1 s before the unplug and a 2-frame one well after it: late delivery
+    assert_eq!(
+        late_stale_frames(&frames(&[(300, 303), (500, 760), (1200, 1202)], 1500)),
+        5
+    );
+    // no unplug at all: every short run counts; a long one alone does not
+    assert_eq!(late_stale_frames(&frames(&[(10, 11), (40, 44)], 300)), 5);
+    assert_eq!(late_stale_frames(&frames(&[(10, 200)], 300)), 0);
+    assert_eq!(late_stale_frames(&[]), 0);
+}
 
 /// Emulator arguments of sensor `k` (`sensors` = its `--sensors` list).
 fn emulator_args(cell: &Cell, sensors: &str, k: usize, log: &Path) -> Vec<String> {
@@ -275,6 +389,7 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     let mut warnings = Vec::new();
     let mut started = false;
     let mut stale_frames = 0;
+    let mut stale = Vec::new();
     // Until the emulators' tracks reach 9.6 s (two squats; the unplug cells lose the
     // first one), from the first frame with every sensor fresh.
     while t_emu.elapsed() < Duration::from_secs_f64(9.6) {
@@ -297,6 +412,7 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
                 if started {
                     got.push(sample_of(&m));
                     stale_frames += usize::from(!all_fresh);
+                    stale.push(!all_fresh);
                 }
             }
             _ => {}
@@ -339,6 +455,16 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     let mut res = CellResult {
         frames: got.len(),
         stale_frames,
+        stale_runs: stale_runs(&stale, &got),
+        late_runs: if cell.fault == Fault::Unplug {
+            late_runs(&stale)
+                .into_iter()
+                .map(|(a, b)| (got[a].1, b - a))
+                .collect()
+        } else {
+            // (no other fault makes a sensor stale: every run is late delivery)
+            stale_runs(&stale, &got)
+        },
         status,
         ..Default::default()
     };
@@ -399,7 +525,14 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
         res.per_sensor
             .push((n.to_string(), span.len(), intact, recd.len() - wrong, wrong));
     }
-    res.worst_angle_deg = compare_with_replay(&files[0], &session, &got, &d);
+    // A late run's frames, and the filters' settling after it, are compared loosely.
+    let windows: Vec<(f64, f64)> = res
+        .late_runs
+        .iter()
+        .map(|&(t0, n)| (t0 - 0.01, t0 + n as f64 * 0.005 + LATE_SETTLE_S))
+        .collect();
+    (res.worst_angle_deg, res.worst_in_late_deg) =
+        compare_with_replay(&files[0], &session, &got, &d, &windows);
     // The squat: the replay of the emulated recording peaks at t* (emulator time) inside the
     // session (away from its ends and, for the unplug cells, from the outage); the stream's
     // knee (fresh frames) must peak within 5° of it within ±1 s of t*.
@@ -576,20 +709,25 @@ fn matrix_of_links_timestamps_and_faults() {
                 // loaded test machine delays longer leaves its sensor stale live, while the
                 // replay (sorted by time) has it fresh. Outside the unplug cells no fault
                 // makes a sensor stale (2 % loss never loses 60 ms in a row), so stale frames
-                // there mean late delivery: the check is then only that the two agree
-                // closely, not exactly.
-                let late = cell.fault != Fault::Unplug && r.stale_frames > 0;
-                let tol = if late { 2.0 } else { EXACT_DEG };
+                // there mean late delivery; in the unplug cells, so do short stale runs away
+                // from the unplug's long one (`late_runs`; loop run 5 on `6771b36`: 0.098° at
+                // 3.185 s in wired-grid-unplug, where any stale frame used to count as the
+                // unplug). Within a late run and for [`LATE_SETTLE_S`] after it the live
+                // filters coast where the replay has data ([`LATE_IN_DEG`]); elsewhere the two
+                // agree within [`LATE_DEG`] (before: within 2° everywhere, which the coast
+                // itself exceeded, 2.20° during a 24-frame run at load ≈ 8).
+                let late = !r.late_runs.is_empty();
+                let tol = if late { LATE_DEG } else { EXACT_DEG };
                 if late {
                     eprintln!(
-                        "{name}: {} stale frames from late delivery; angles compared within {tol} deg",
-                        r.stale_frames
+                        "{name}: late delivery (stale runs at s, frames: {:?}): {:.3} deg inside their windows (bound {LATE_IN_DEG}), {:.3} deg outside (bound {tol})",
+                        r.late_runs, r.worst_in_late_deg, r.worst_angle_deg
                     );
                 }
-                if r.worst_angle_deg >= tol {
+                if r.worst_angle_deg >= tol || r.worst_in_late_deg >= LATE_IN_DEG {
                     failures.push(format!(
-                        "{name}: angles differ from replay by {:.3} deg ({} stale frames)",
-                        r.worst_angle_deg, r.stale_frames
+                        "{name}: angles differ from replay by {:.3} deg ({:.3} inside late runs' windows; {} stale frames; runs at s, frames: {:?})",
+                        r.worst_angle_deg, r.worst_in_late_deg, r.stale_frames, r.stale_runs
                     ));
                 }
                 if (r.peak_stream_deg - r.peak_replay_deg).abs() > 5.0 {
