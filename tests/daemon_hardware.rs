@@ -201,12 +201,14 @@ struct CellResult {
 const NAMES: [&str; 3] = ["tibia", "thigh", "back"];
 
 /// After a late-delivery stale run the live filters have coasted where the replay had
-/// data; they agree again within [`LATE_DEG`] this long after the run, s.
-const LATE_SETTLE_S: f64 = 1.0;
+/// data; the window compared loosely ([`LATE_IN_DEG`]) ends this long after the run, s.
+const LATE_SETTLE_S: f64 = 2.0;
 /// Outside the late runs' windows a cell with late delivery still agrees with its replay
-/// within this, degrees (what the coasting leaves in the slow states, e.g. the coupling
-/// gain's fit, is small); inside them within [`LATE_IN_DEG`].
-const LATE_DEG: f64 = 0.5;
+/// within this, degrees: what the coasting leaves in the slow states (the coupling gain's
+/// online fit) does not vanish at once. Measured with the daemon stopped 120–250 ms about
+/// once a second (`tests/support/stall-daemon.sh`, docs/testing.md): up to 2.3° outside
+/// 1 s windows; with 2 s windows 0.001–1.36° outside and up to 8.6° inside (two runs).
+const LATE_DEG: f64 = 2.0;
 /// See [`LATE_DEG`]: the coast itself, a fraction of a second of extrapolated motion.
 const LATE_IN_DEG: f64 = 10.0;
 
@@ -714,8 +716,8 @@ fn matrix_of_links_timestamps_and_faults() {
                 // 3.185 s in wired-grid-unplug, where any stale frame used to count as the
                 // unplug). Within a late run and for [`LATE_SETTLE_S`] after it the live
                 // filters coast where the replay has data ([`LATE_IN_DEG`]); elsewhere the two
-                // agree within [`LATE_DEG`] (before: within 2° everywhere, which the coast
-                // itself exceeded, 2.20° during a 24-frame run at load ≈ 8).
+                // agree within [`LATE_DEG`], the bound that held everywhere before (which the
+                // coast itself exceeded: 2.20° during a 24-frame run at load ≈ 8).
                 let late = !r.late_runs.is_empty();
                 let tol = if late { LATE_DEG } else { EXACT_DEG };
                 if late {
