@@ -217,9 +217,10 @@ const LATE_IN_DEG: f64 = 10.0;
 const UNPLUG_RUN_FRAMES: usize = 100;
 
 /// The stale runs of `stale` (one flag per streamed frame; runs as index ranges) that an
-/// unplug does not explain: shorter than [`UNPLUG_RUN_FRAMES`] with at least that many
-/// fresh frames between them and any longer run (the unplug and its reconnect may flicker
-/// around it; that is not late delivery).
+/// unplug does not explain: those shorter than [`UNPLUG_RUN_FRAMES`]. (Without late
+/// delivery an unplug cell streams one stale run, 312–325 frames in the four cells, and no
+/// flicker around it; under a stall a short run may follow the reconnect closely, and it is
+/// late delivery too.)
 fn late_runs(stale: &[bool]) -> Vec<(usize, usize)> {
     let mut runs = Vec::new();
     let mut i = 0;
@@ -234,19 +235,8 @@ fn late_runs(stale: &[bool]) -> Vec<(usize, usize)> {
             i += 1;
         }
     }
-    let long: Vec<(usize, usize)> = runs
-        .iter()
-        .copied()
-        .filter(|(a, b)| b - a >= UNPLUG_RUN_FRAMES)
-        .collect();
     runs.into_iter()
         .filter(|(a, b)| b - a < UNPLUG_RUN_FRAMES)
-        .filter(|(a, b)| {
-            long.iter().all(|(la, lb)| {
-                a.saturating_sub(*lb) >= UNPLUG_RUN_FRAMES
-                    || la.saturating_sub(*b) >= UNPLUG_RUN_FRAMES
-            })
-        })
         .collect()
 }
 
@@ -280,15 +270,15 @@ fn late_delivery_is_told_from_an_unplug_by_its_runs() {
         }
         v
     };
-    // the unplug alone, with a flicker right after its reconnect: no late delivery
+    // the unplug alone: no late delivery
+    assert_eq!(late_stale_frames(&frames(&[(500, 812)], 1500)), 0);
+    // blips before the unplug, right after its reconnect and well after it: late delivery
     assert_eq!(
-        late_stale_frames(&frames(&[(500, 760), (780, 783)], 1500)),
-        0
-    );
-    // a 3-frame blip 1 s before the unplug and a 2-frame one well after it: late delivery
-    assert_eq!(
-        late_stale_frames(&frames(&[(300, 303), (500, 760), (1200, 1202)], 1500)),
-        5
+        late_stale_frames(&frames(
+            &[(300, 303), (500, 812), (820, 833), (1200, 1202)],
+            1500
+        )),
+        18
     );
     // no unplug at all: every short run counts; a long one alone does not
     assert_eq!(late_stale_frames(&frames(&[(10, 11), (40, 44)], 300)), 5);
@@ -711,13 +701,16 @@ fn matrix_of_links_timestamps_and_faults() {
                 // loaded test machine delays longer leaves its sensor stale live, while the
                 // replay (sorted by time) has it fresh. Outside the unplug cells no fault
                 // makes a sensor stale (2 % loss never loses 60 ms in a row), so stale frames
-                // there mean late delivery; in the unplug cells, so do short stale runs away
-                // from the unplug's long one (`late_runs`; loop run 5 on `6771b36`: 0.098° at
+                // there mean late delivery; in the unplug cells, so do stale runs shorter than
+                // the unplug's (`late_runs`; loop run 5 on `6771b36`: 0.098° at
                 // 3.185 s in wired-grid-unplug, where any stale frame used to count as the
                 // unplug). Within a late run and for [`LATE_SETTLE_S`] after it the live
                 // filters coast where the replay has data ([`LATE_IN_DEG`]); elsewhere the two
                 // agree within [`LATE_DEG`], the bound that held everywhere before (which the
                 // coast itself exceeded: 2.20° during a 24-frame run at load ≈ 8).
+                if cell.fault == Fault::Unplug {
+                    eprintln!("{name}: stale runs at s, frames: {:?}", r.stale_runs);
+                }
                 let late = !r.late_runs.is_empty();
                 let tol = if late { LATE_DEG } else { EXACT_DEG };
                 if late {
