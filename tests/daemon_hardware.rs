@@ -216,53 +216,43 @@ const LATE_IN_DEG: f64 = 10.0;
 /// 1 s plus the reconnect. Late delivery under load gives runs of a few frames.
 const UNPLUG_RUN_FRAMES: usize = 100;
 
-/// The stale runs of `stale` (one flag per streamed frame; runs as index ranges) that an
-/// unplug does not explain: those shorter than [`UNPLUG_RUN_FRAMES`]. (Without late
-/// delivery an unplug cell streams one stale run, 312–325 frames in the four cells, and no
-/// flicker around it; under a stall a short run may follow the reconnect closely, and it is
-/// late delivery too.)
-fn late_runs(stale: &[bool]) -> Vec<(usize, usize)> {
-    let mut runs = Vec::new();
-    let mut i = 0;
-    while i < stale.len() {
-        if stale[i] {
-            let start = i;
-            while i < stale.len() && stale[i] {
-                i += 1;
-            }
-            runs.push((start, i));
-        } else {
-            i += 1;
-        }
-    }
-    runs.into_iter()
-        .filter(|(a, b)| b - a < UNPLUG_RUN_FRAMES)
-        .collect()
-}
-
-/// Frames in [`late_runs`].
-fn late_stale_frames(stale: &[bool]) -> usize {
-    late_runs(stale).iter().map(|(a, b)| b - a).sum()
-}
-
-/// The stale runs of `stale` as (time of their first frame in `got`, s; length, frames).
-fn stale_runs(stale: &[bool], got: &[Streamed]) -> Vec<(f64, usize)> {
-    let mut out: Vec<(f64, usize)> = Vec::new();
+/// The stale runs of `stale` (one flag per streamed frame) as index ranges.
+fn runs(stale: &[bool]) -> Vec<(usize, usize)> {
+    let mut out: Vec<(usize, usize)> = Vec::new();
     for (i, &s) in stale.iter().enumerate() {
-        if !s {
-            continue;
-        }
-        if i > 0 && stale[i - 1] {
-            out.last_mut().unwrap().1 += 1;
-        } else {
-            out.push((got[i].1, 1));
+        match out.last_mut() {
+            Some(r) if s && r.1 == i => r.1 = i + 1,
+            _ if s => out.push((i, i + 1)),
+            _ => {}
         }
     }
     out
 }
 
+/// The stale runs that an unplug does not explain: those shorter than
+/// [`UNPLUG_RUN_FRAMES`]. (Without late delivery an unplug cell streams one stale run,
+/// 312–325 frames in the four cells, and no flicker around it; under a stall a short run
+/// may follow the reconnect closely, and it is late delivery too.)
+fn late_runs(stale: &[bool]) -> Vec<(usize, usize)> {
+    runs(stale)
+        .into_iter()
+        .filter(|(a, b)| b - a < UNPLUG_RUN_FRAMES)
+        .collect()
+}
+
+/// Index ranges as (time of their first frame in `got`, s; length, frames).
+fn timed(runs: Vec<(usize, usize)>, got: &[Streamed]) -> Vec<(f64, usize)> {
+    runs.into_iter().map(|(a, b)| (got[a].1, b - a)).collect()
+}
+
 #[test]
 fn late_delivery_is_told_from_an_unplug_by_its_runs() {
+    let late_frames =
+        |stale: &[bool]| -> usize { late_runs(stale).iter().map(|(a, b)| b - a).sum() };
+    assert_eq!(
+        runs(&[true, true, false, true, false, false, true]),
+        [(0, 2), (3, 4), (6, 7)]
+    );
     let frames = |runs: &[(usize, usize)], n: usize| {
         let mut v = vec![false; n];
         for &(a, b) in runs {
@@ -271,19 +261,19 @@ fn late_delivery_is_told_from_an_unplug_by_its_runs() {
         v
     };
     // the unplug alone: no late delivery
-    assert_eq!(late_stale_frames(&frames(&[(500, 812)], 1500)), 0);
+    assert_eq!(late_frames(&frames(&[(500, 812)], 1500)), 0);
     // blips before the unplug, right after its reconnect and well after it: late delivery
     assert_eq!(
-        late_stale_frames(&frames(
+        late_frames(&frames(
             &[(300, 303), (500, 812), (820, 833), (1200, 1202)],
             1500
         )),
         18
     );
     // no unplug at all: every short run counts; a long one alone does not
-    assert_eq!(late_stale_frames(&frames(&[(10, 11), (40, 44)], 300)), 5);
-    assert_eq!(late_stale_frames(&frames(&[(10, 200)], 300)), 0);
-    assert_eq!(late_stale_frames(&[]), 0);
+    assert_eq!(late_frames(&frames(&[(10, 11), (40, 44)], 300)), 5);
+    assert_eq!(late_frames(&frames(&[(10, 200)], 300)), 0);
+    assert_eq!(late_frames(&[]), 0);
 }
 
 /// Emulator arguments of sensor `k` (`sensors` = its `--sensors` list).
@@ -447,15 +437,12 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     let mut res = CellResult {
         frames: got.len(),
         stale_frames,
-        stale_runs: stale_runs(&stale, &got),
+        stale_runs: timed(runs(&stale), &got),
         late_runs: if cell.fault == Fault::Unplug {
-            late_runs(&stale)
-                .into_iter()
-                .map(|(a, b)| (got[a].1, b - a))
-                .collect()
+            timed(late_runs(&stale), &got)
         } else {
             // (no other fault makes a sensor stale: every run is late delivery)
-            stale_runs(&stale, &got)
+            timed(runs(&stale), &got)
         },
         status,
         ..Default::default()
