@@ -103,9 +103,10 @@ pub const FREE_MOUNT_SD: f64 = 1.0;
 /// Tilt alignment at quiet standing that estimates the mounts' tilt corrections together
 /// with the standing posture. Inputs: the three sensors' still accelerometers (`accel`,
 /// m/s², sensor frames; a non-finite or near-zero one is not used); each mount's prior
-/// standard deviation `mount_sd`, rad: [`FREE_MOUNT_SD`] for a nominal or calibrated mount
-/// (it then takes up its whole disagreement with gravity, as plain alignment does, within
-/// 0.05°), [`EXPLICIT_MOUNT_TILT_SD`] for an orientation given explicitly, 0 for a mount not
+/// standard deviation `mount_sd`, rad: [`FREE_MOUNT_SD`] (or more) for a nominal or
+/// calibrated mount (it then takes up its whole disagreement with gravity: the plain
+/// alignment, exactly, at the posture the sensors upstream found),
+/// [`EXPLICIT_MOUNT_TILT_SD`] for an orientation given explicitly, 0 for a mount not
 /// to be touched; and the posture's `posture_sd`, rad per joint coordinate. Returns the
 /// corrected mount rotations (`R_seg←S`).
 ///
@@ -149,6 +150,26 @@ pub fn tilt_alignment(
     const STAGES: [(usize, usize); 3] = [(0, 3), (3, 4), (4, N_JOINTS)];
     for (i, &(j0, j1)) in STAGES.iter().enumerate() {
         if !usable[i] || mount_sd[i] <= 0.0 {
+            continue;
+        }
+        if mount_sd[i] >= FREE_MOUNT_SD {
+            // A free mount takes up its whole disagreement (the posture's share, about
+            // (σ_p/σ_free)², is nil): the smallest turn that puts the measured gravity on
+            // the segment's up axis at the posture so far (the segment's own joints at 0).
+            let mut m = *model;
+            for (dst, r) in m.mounts.iter_mut().zip(&mounts) {
+                dst.rotation = *r;
+            }
+            let c = crate::kinematics::chain(
+                &m,
+                &crate::kinematics::JointState {
+                    q,
+                    ..Default::default()
+                },
+            );
+            let seg = [c.shank, c.thigh, c.pelvis][i].rotation;
+            let up = mounts[i] * target[i];
+            mounts[i] = align(&up, &(seg.transpose() * Vector3::z())) * mounts[i];
             continue;
         }
         for _ in 0..3 {
@@ -371,14 +392,10 @@ mod tests {
             let accel = still_accel(&m, &[0.0; N_JOINTS], [Vector3::zeros(); 3]);
             let got = tilt_alignment(&tilted, &accel, [FREE_MOUNT_SD; 3], STANDING_POSTURE_SD);
             for i in 0..3 {
+                // bit for bit the plain alignment the pipeline used before
                 let up = tilted.mounts[i].rotation * accel[i].normalize();
                 let want = align(&up, &Vector3::z()) * tilted.mounts[i].rotation;
-                let e = angle(&got[i], &want).to_degrees();
-                // (the posture takes a share of about (σ_p/σ_free)² ≈ 3·10⁻⁴)
-                assert!(
-                    e < 0.05,
-                    "{side:?} sensor {i}: {e:.4}° from the exact alignment"
-                );
+                assert_eq!(got[i], want, "{side:?} sensor {i}");
             }
         }
     }

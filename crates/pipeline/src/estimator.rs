@@ -572,33 +572,20 @@ impl Pipeline {
     /// specific forces `accel` of a still standing (sensors with
     /// [`PipelineConfig::align_tilt`]) and restarts the filters from their static pose.
     fn align_and_restart(&mut self, accel: &[Vector3<f64>; 3]) {
-        use imupose_model::calibration::{FREE_MOUNT_SD, STANDING_POSTURE_SD, tilt_alignment};
+        use imupose_model::calibration::{STANDING_POSTURE_SD, tilt_alignment};
         let mut model = self.config.model;
-        let weighed =
-            (0..3).any(|i| self.config.align_tilt[i] && self.config.tilt_sd[i] < FREE_MOUNT_SD);
-        if weighed {
-            // An explicit orientation: its tilt weighed against the standing posture, sensor
-            // by sensor down the chain.
-            let sd = std::array::from_fn(|i| {
-                if self.config.align_tilt[i] {
-                    self.config.tilt_sd[i]
-                } else {
-                    0.0
-                }
-            });
-            let mounts = tilt_alignment(&model, accel, sd, STANDING_POSTURE_SD);
-            for (m, r) in model.mounts.iter_mut().zip(mounts) {
-                m.rotation = r;
+        // Down the chain: a free mount (nominal, calibrated) aligned fully, an explicit one
+        // weighed against the standing posture, one not to align left as it is.
+        let sd = std::array::from_fn(|i| {
+            if self.config.align_tilt[i] {
+                self.config.tilt_sd[i]
+            } else {
+                0.0
             }
-        } else {
-            for (i, a) in accel.iter().enumerate() {
-                if self.config.align_tilt[i] && a.norm() > 1.0 {
-                    let mount = &mut model.mounts[i];
-                    let up = mount.rotation * a.normalize();
-                    mount.rotation =
-                        imupose_model::calibration::align(&up, &Vector3::z()) * mount.rotation;
-                }
-            }
+        });
+        let mounts = tilt_alignment(&model, accel, sd, STANDING_POSTURE_SD);
+        for (m, r) in model.mounts.iter_mut().zip(mounts) {
+            m.rotation = r;
         }
         let mut chain = FilterChain::new(model, self.config.tuning);
         let q = chain.static_pose(accel);
