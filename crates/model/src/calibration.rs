@@ -222,6 +222,46 @@ pub fn tilt_alignment(
     mounts
 }
 
+/// How [`tilt_alignment`] turns each mount when a sensor's still accelerometer changes:
+/// `d[i][j]` is the turn of mount `i` in its segment frame (rad,
+/// `R_seg←S ← exp([δ]×)·R_seg←S`) per m/s² of change of sensor `j`'s accelerometer (sensor
+/// frame), `δᵢ = Σⱼ d[i][j]·Δaⱼ`, by central differences (±0.01 m/s²) at `accel`; the other
+/// arguments as for [`tilt_alignment`]. The alignment runs down the chain, so `d[i][j]` is 0
+/// for `j > i` (a sensor moves only its own mount and, through the standing posture it
+/// implies, those downstream of it); a mount not aligned gets 0; a change along the
+/// measured gravity turns no mount (the alignment uses its direction). The filters use it
+/// to predict with the mounts the alignment would have made from the accelerometers less
+/// their estimated biases ([`crate::filters::FilterChain::set_bias_coupling`]). Runs 18
+/// alignments, once per alignment, off the per-step path.
+pub fn tilt_alignment_coupling(
+    model: &crate::kinematics::LegModel,
+    accel: &[Vector3<f64>; 3],
+    mount_sd: [f64; 3],
+    posture_sd: f64,
+) -> [[Matrix3<f64>; 3]; 3] {
+    const EPS: f64 = 0.01;
+    let mut d = [[Matrix3::zeros(); 3]; 3];
+    for j in 0..3 {
+        let usable = accel[j].iter().all(|v| v.is_finite()) && accel[j].norm() > 1.0;
+        if !usable {
+            continue;
+        }
+        for c in 0..3 {
+            let mut plus = *accel;
+            let mut minus = *accel;
+            plus[j][c] += EPS;
+            minus[j][c] -= EPS;
+            let mp = tilt_alignment(model, &plus, mount_sd, posture_sd);
+            let mm = tilt_alignment(model, &minus, mount_sd, posture_sd);
+            for i in j..3 {
+                let turn = Rotation3::from_matrix(&(mp[i] * mm[i].transpose())).scaled_axis();
+                d[i][j].set_column(c, &(turn / (2.0 * EPS)));
+            }
+        }
+    }
+    d
+}
+
 /// The still table phase at the start of `s` (one sensor's samples, time-ordered):
 /// returns (number of samples, duration s). Motion onset is the first sample whose gyro
 /// departs by more than 0.03 rad/s from the mean of the first 0.5 s (a bias-independent

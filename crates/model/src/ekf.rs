@@ -1,8 +1,9 @@
 //! A small fixed-size extended Kalman filter: constant-acceleration joint dynamics,
 //! Joseph-form update, Cholesky solves, innovation gating (algorithm.md §4.2, §4.5, §10).
 //!
-//! The state is joint-major: `(q₁, q̇₁, q̈₁, q₂, q̇₂, q̈₂, …)` in rad, rad/s, rad/s².
-//! Everything is stack-allocated (`nalgebra` fixed sizes); a step allocates nothing.
+//! The state is joint-major: `(q₁, q̇₁, q̈₁, q₂, q̇₂, q̈₂, …)` in rad, rad/s, rad/s²,
+//! optionally followed by random-walk states (constant but for a white-noise rate, e.g. an
+//! accelerometer bias in m/s²), [`Ekf::with_walks`]. Everything is stack-allocated (`nalgebra` fixed sizes); a step allocates nothing.
 
 use nalgebra::{SMatrix, SVector};
 
@@ -15,9 +16,10 @@ pub const CHI2_999: [f64; 9] = [
 ];
 
 /// Largest state handled by [`Ekf::update`]'s padded work array.
-const PAD: usize = 10;
+const PAD: usize = 12;
 
-/// A filter over `NX / 3` joints.
+/// A filter over [`Ekf::joints`] joints (states `0..3·joints`) followed by random-walk
+/// states.
 #[derive(Clone, Copy, Debug)]
 pub struct Ekf<const NX: usize> {
     /// State estimate, joint-major (rad, rad/s, rad/s²).
@@ -26,6 +28,8 @@ pub struct Ekf<const NX: usize> {
     pub p: SMatrix<f64, NX, NX>,
     f: SMatrix<f64, NX, NX>,
     q: SMatrix<f64, NX, NX>,
+    /// Number of joints (the states after theirs are random walks).
+    joints: usize,
     /// Consecutive updates skipped by the gate.
     pub rejected_in_row: u32,
 }
@@ -59,14 +63,25 @@ pub fn joint_process_noise(sigma: f64, dt: f64) -> [[f64; 3]; 3] {
 }
 
 impl<const NX: usize> Ekf<NX> {
-    /// Number of joints.
-    pub const JOINTS: usize = NX / 3;
-
-    /// A filter at `x0` with covariance diag per joint of `(σ_q², σ_q̇², σ_q̈²)` = `p0_diag`,
-    /// joint process-noise densities `sigma_jerk` (rad/s^2.5, one per joint) and step `dt` (s).
+    /// A filter of joints only (`NX / 3` of them) at `x0` with covariance diag per joint of
+    /// `(σ_q², σ_q̇², σ_q̈²)` = `p0_diag`, joint process-noise densities `sigma_jerk`
+    /// (rad/s^2.5, one per joint) and step `dt` (s).
     pub fn new(x0: SVector<f64, NX>, p0_diag: [f64; 3], sigma_jerk: &[f64], dt: f64) -> Self {
-        assert_eq!(NX % 3, 0);
-        assert_eq!(sigma_jerk.len(), NX / 3);
+        Self::with_walks(x0, p0_diag, sigma_jerk, &[], dt)
+    }
+
+    /// As [`Ekf::new`], with one random-walk state after the joints per entry of `walks`:
+    /// (initial standard deviation, rate density in units of the state per √s). The walk
+    /// states are constant in the prediction and gain `density²·dt` of variance per step.
+    pub fn with_walks(
+        x0: SVector<f64, NX>,
+        p0_diag: [f64; 3],
+        sigma_jerk: &[f64],
+        walks: &[(f64, f64)],
+        dt: f64,
+    ) -> Self {
+        assert_eq!(3 * sigma_jerk.len() + walks.len(), NX);
+        let joints = sigma_jerk.len();
         let mut f = SMatrix::<f64, NX, NX>::zeros();
         let mut q = SMatrix::<f64, NX, NX>::zeros();
         let mut p = SMatrix::<f64, NX, NX>::zeros();
@@ -81,26 +96,55 @@ impl<const NX: usize> Ekf<NX> {
                 }
             }
         }
+        for (k, &(sd, density)) in walks.iter().enumerate() {
+            let i = 3 * joints + k;
+            f[(i, i)] = 1.0;
+            p[(i, i)] = sd * sd;
+            q[(i, i)] = density * density * dt;
+        }
         Ekf {
             x: x0,
             p,
             f,
             q,
+            joints,
             rejected_in_row: 0,
         }
     }
 
+    /// This filter with the random-walk states of `other` (values, variances and their
+    /// covariances among themselves) in place of its own; no correlation with the joints.
+    pub fn keeping_walks_of(mut self, other: &Self) -> Self {
+        let w = 3 * self.joints;
+        for r in w..NX {
+            self.x[r] = other.x[r];
+            for c in 0..NX {
+                let v = if c >= w { other.p[(r, c)] } else { 0.0 };
+                self.p[(r, c)] = v;
+                self.p[(c, r)] = v;
+            }
+        }
+        self
+    }
+
+    /// Number of joints; the states after `3·joints` are random walks.
+    pub fn joints(&self) -> usize {
+        self.joints
+    }
+
     /// Time update: `x ← F x`, `P ← F P Fᵀ + Q`.
     ///
-    /// `F` is block-diagonal with one upper-triangular 3×3 block per joint, so `F P Fᵀ` is
-    /// done as row and column operations in O(NX²) instead of two dense products.
+    /// `F` is block-diagonal with one upper-triangular 3×3 block per joint (and the identity
+    /// for the random walks), so `F P Fᵀ` is done as row and column operations in O(NX²)
+    /// instead of two dense products.
     #[inline]
     pub fn predict(&mut self) {
         let (dt, half) = (self.f[(0, 1)], self.f[(0, 2)]);
         // column-major arrays: p[c][r] = P(r, c)
         let p = &mut self.p.data.0;
         let q = &self.q.data.0;
-        for j in 0..NX / 3 {
+        let joints = self.joints;
+        for j in 0..joints {
             let b = 3 * j;
             self.x[b] += dt * self.x[b + 1] + half * self.x[b + 2];
             self.x[b + 1] += dt * self.x[b + 2];
@@ -118,13 +162,16 @@ impl<const NX: usize> Ekf<NX> {
                 c1[r] += dt * p2;
             }
         }
-        // Q is block-diagonal
-        for j in 0..NX / 3 {
+        // Q is block-diagonal (diagonal for the walks)
+        for j in 0..joints {
             for c in 3 * j..3 * j + 3 {
                 for r in 3 * j..3 * j + 3 {
                     p[c][r] += q[c][r];
                 }
             }
+        }
+        for c in 3 * joints..NX {
+            p[c][c] += q[c][c];
         }
     }
 
@@ -261,6 +308,49 @@ mod tests {
         f.predict();
         assert!((f.x - x).amax() < 1e-14);
         assert!((f.p - p).amax() < 1e-14);
+    }
+
+    #[test]
+    fn structured_predict_with_walks_equals_the_dense_product() {
+        let mut f = Ekf::<11>::with_walks(
+            SVector::from_fn(|i, _| i as f64 * 0.1),
+            [0.3, 0.7, 1.1],
+            &[2.0, 3.0, 5.0],
+            &[(0.2, 0.01), (0.3, 0.02)],
+            DT,
+        );
+        assert_eq!(f.joints(), 3);
+        assert_eq!(f.p[(10, 10)], 0.09);
+        for i in 0..11 {
+            for j in 0..11 {
+                f.p[(i, j)] += 0.01 * ((i * 7 + j * 3) % 5) as f64 * if i == j { 1.0 } else { 0.1 };
+            }
+        }
+        f.p = (f.p + f.p.transpose()) * 0.5;
+        let (x, p) = (f.f * f.x, f.f * f.p * f.f.transpose() + f.q);
+        f.predict();
+        assert!((f.x - x).amax() < 1e-14);
+        assert!((f.p - p).amax() < 1e-14);
+        // the walks keep their value and gain density²·dt
+        assert_eq!(f.x[9], 0.9);
+        assert!((f.q[(10, 10)] - 0.02f64.powi(2) * DT).abs() < 1e-18);
+    }
+
+    #[test]
+    fn a_walk_state_learns_a_constant_offset_of_the_measurement() {
+        // One joint held at 0 by a prior, measured with an unknown offset 0.3 on a second row.
+        let mut f = Ekf::<4>::with_walks(SVector::zeros(), [1e-6; 3], &[0.01], &[(1.0, 0.0)], DT);
+        let mut h = SMatrix::<f64, 2, 4>::zeros();
+        h[(0, 0)] = 1.0;
+        h[(1, 0)] = 1.0;
+        h[(1, 3)] = 1.0;
+        let r = SVector::<f64, 2>::new(1e-6, 1e-2);
+        for _ in 0..2000 {
+            f.predict();
+            let nu = SVector::<f64, 2>::new(-f.x[0], 0.3 - f.x[0] - f.x[3]);
+            assert_eq!(f.update(&nu, &h, &r, 1e9, 0), UpdateOutcome::Applied);
+        }
+        assert!((f.x[3] - 0.3).abs() < 0.01, "offset {}", f.x[3]);
     }
 
     #[test]

@@ -23,7 +23,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
 use crate::ekf::{CHI2_999, DT, Ekf, UpdateOutcome};
 use crate::kinematics::{
-    FrameState, JointAxis, JointState, LegModel, N_JOINTS, SIGNS, knee_secondary_axes,
+    FrameState, JointAxis, JointState, LegModel, Mount, N_JOINTS, SIGNS, knee_secondary_axes,
     pelvis_frame, pelvis_heading, pelvis_heading_derivative, shank_frame, signals_jacobian,
     thigh_frame, thigh_frame_gs,
 };
@@ -88,7 +88,29 @@ pub struct Tuning {
     /// [`KNEE_GAIN_TAU_S`], of the knee filter's tibial rotation against `g(θ)` while the
     /// knee is flexed beyond 15°, clamped to [`KNEE2_LIMITS_DEG`]'s IR range.
     pub learn_knee_ir_gain: bool,
+    /// Prior standard deviation of each accelerometer's bias, per sensor axis, m/s²: each
+    /// filter carries its sensor's bias as three random-walk states, and the bias moves the
+    /// sensor's mount as re-aligning its tilt with the corrected accelerometer would
+    /// ([`FilterChain::set_bias_coupling`]). 0 switches the estimate off. Default 20 mg
+    /// (0.196 m/s²): algorithm.md §9.3's constant bias of consumer MEMS of the 3-Space class.
+    pub accel_bias_sd: f64,
+    /// Rate density of the accelerometer bias random walk, m/s²/√s. Default 0.1 mg/√s
+    /// (algorithm.md §9.3).
+    pub accel_bias_walk: f64,
 }
+
+/// One g, m/s² (the milli-g of sensor data sheets: 1 mg = 9.806 65e-3 m/s²).
+pub const STANDARD_GRAVITY: f64 = 9.80665;
+
+/// Bound of the accelerometer bias estimates, in prior standard deviations
+/// ([`Tuning::accel_bias_sd`]): 5σ (100 mg at the default) is no longer a bias but a fault.
+pub const ACCEL_BIAS_LIMIT_SD: f64 = 5.0;
+
+/// First state of the accelerometer bias in the ankle, secondary-knee and hip filters.
+const BIAS: usize = 9;
+
+/// First state of the accelerometer bias in the hinge-knee filter.
+const BIAS_HINGE: usize = 3;
 
 /// Forgetting time constant of the online coupling-gain fit, s.
 pub const KNEE_GAIN_TAU_S: f64 = 20.0;
@@ -155,6 +177,8 @@ impl Default for Tuning {
             still_steps: 20,
             sigma_ankle_yaw_still: 0.3,
             learn_knee_ir_gain: true,
+            accel_bias_sd: 20e-3 * STANDARD_GRAVITY,
+            accel_bias_walk: 0.1e-3 * STANDARD_GRAVITY,
         }
     }
 }
@@ -208,10 +232,10 @@ pub struct FilterChain {
     tuning: Tuning,
     limits: [(f64, f64); N_JOINTS],
     limits_knee3: [(f64, f64); 3],
-    ankle: Ekf<9>,
-    knee: Ekf<3>,
-    knee3: Ekf<9>,
-    hip: Ekf<9>,
+    ankle: Ekf<12>,
+    knee: Ekf<6>,
+    knee3: Ekf<12>,
+    hip: Ekf<12>,
     /// Standing pose of the last reset: ankle internal rotation, ankle flexion, knee
     /// flexion and pelvis heading (rad), the references of the stance-gated aids.
     stand: [f64; 4],
@@ -222,16 +246,21 @@ pub struct FilterChain {
     gain_fit: [f64; 3],
     /// Online thigh-mount heading, when enabled.
     heading: HeadingFit,
+    /// The mounts' turns (segment frame, rad) per unit change of the sensors'
+    /// accelerometers (m/s², sensor frames) in the tilt alignment, `[mount][sensor]`
+    /// ([`FilterChain::set_bias_coupling`]).
+    bias_coupling: [[Matrix3<f64>; 3]; 3],
 }
 
 /// The ankle filter's measurement: tibia gyro and specific force for the state `x`
 /// (q₁..q₃ joint-major), and its Jacobian in closed form
 /// ([`crate::kinematics::signals_jacobian`]); also the shank frame.
 #[inline]
-fn ankle_measurement(
+fn ankle_measurement<const NX: usize>(
     model: &LegModel,
-    x: &SVector<f64, 9>,
-) -> (SVector<f64, 6>, SMatrix<f64, 6, 9>, FrameState) {
+    mount: &Mount,
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, 6>, SMatrix<f64, 6, NX>, FrameState) {
     let a = crate::kinematics::axes(model.side);
     let j = signals_jacobian(
         &FrameState::base(),
@@ -241,9 +270,9 @@ fn ankle_measurement(
             JointAxis::Coord(a[2]),
         ],
         &[joint(x, 0), joint(x, 1), joint(x, 2)],
-        &model.mounts[0],
+        mount,
     );
-    let mut jac = SMatrix::<f64, 6, 9>::zeros();
+    let mut jac = SMatrix::<f64, 6, NX>::zeros();
     for (k, cols) in j.cols.iter().enumerate() {
         set_cols(&mut jac, 3 * k, cols);
     }
@@ -252,18 +281,19 @@ fn ankle_measurement(
 
 /// The hinge knee filter's measurement (thigh sensor; `x` = q₄, q̇₄, q̈₄) and its Jacobian.
 #[inline]
-fn knee_measurement(
+fn knee_measurement<const NX: usize>(
     model: &LegModel,
+    mount: &Mount,
     shank: &FrameState,
-    x: &SVector<f64, 3>,
-) -> (SVector<f64, 6>, SMatrix<f64, 6, 3>) {
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, 6>, SMatrix<f64, 6, NX>) {
     let j = signals_jacobian(
         &shank.translate(&model.knee_vector()),
         &[JointAxis::knee(model)],
         &[[x[0], x[1], x[2]]],
-        &model.mounts[1],
+        mount,
     );
-    let mut jac = SMatrix::<f64, 6, 3>::zeros();
+    let mut jac = SMatrix::<f64, 6, NX>::zeros();
     set_cols(&mut jac, 0, &j.cols[0]);
     (SVector::<f64, 6>::from(j.signals), jac)
 }
@@ -272,12 +302,13 @@ fn knee_measurement(
 /// rotation − k_IR·g(flexion), adduction), for `x` = (flexion, IR, Add) joint-major; the
 /// chain turns IR, Add, then flexion ([`thigh_frame_gs`]). With its Jacobian.
 #[inline]
-fn knee3_measurement(
+fn knee3_measurement<const NX: usize>(
     model: &LegModel,
+    mount: &Mount,
     shank: &FrameState,
     gain: f64,
-    x: &SVector<f64, 9>,
-) -> (SVector<f64, 8>, SMatrix<f64, 8, 9>) {
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, 8>, SMatrix<f64, 8, NX>) {
     let a = knee_secondary_axes(model.side);
     let j = signals_jacobian(
         &shank.translate(&model.knee_vector()),
@@ -287,9 +318,9 @@ fn knee3_measurement(
             JointAxis::knee(model),
         ],
         &[joint(x, 1), joint(x, 2), joint(x, 0)],
-        &model.mounts[1],
+        mount,
     );
-    let mut jac = SMatrix::<f64, 8, 9>::zeros();
+    let mut jac = SMatrix::<f64, 8, NX>::zeros();
     set_cols(&mut jac, 0, &j.cols[2]);
     set_cols(&mut jac, 3, &j.cols[0]);
     set_cols(&mut jac, 6, &j.cols[1]);
@@ -313,11 +344,12 @@ fn knee3_measurement(
 /// The hip filter's measurement: back sensor, then the pelvis heading (the virtual yaw
 /// sensor), for `x` = q₅..q₇ joint-major, with its Jacobian.
 #[inline]
-fn hip_measurement(
+fn hip_measurement<const NX: usize>(
     model: &LegModel,
+    mount: &Mount,
     thigh: &FrameState,
-    x: &SVector<f64, 9>,
-) -> (SVector<f64, 7>, SMatrix<f64, 7, 9>) {
+    x: &SVector<f64, NX>,
+) -> (SVector<f64, 7>, SMatrix<f64, 7, NX>) {
     let a = crate::kinematics::axes(model.side);
     let j = signals_jacobian(
         &thigh.translate(&model.hip_vector()),
@@ -327,9 +359,9 @@ fn hip_measurement(
             JointAxis::Coord(a[6]),
         ],
         &[joint(x, 0), joint(x, 1), joint(x, 2)],
-        &model.mounts[2],
+        mount,
     );
-    let mut jac = SMatrix::<f64, 7, 9>::zeros();
+    let mut jac = SMatrix::<f64, 7, NX>::zeros();
     for (k, cols) in j.cols.iter().enumerate() {
         set_cols(&mut jac, 3 * k, cols);
         jac[(6, 3 * k)] = pelvis_heading_derivative(&j.frame, &j.axes[k]);
@@ -377,7 +409,8 @@ fn set_cols<const NZ: usize, const NX: usize>(
     }
 }
 
-fn split3(x: &SVector<f64, 9>) -> ([f64; 3], [f64; 3], [f64; 3]) {
+/// The first three joints of a joint-major state: angles, rates, accelerations.
+fn split3<const NX: usize>(x: &SVector<f64, NX>) -> ([f64; 3], [f64; 3], [f64; 3]) {
     ([x[0], x[3], x[6]], [x[1], x[4], x[7]], [x[2], x[5], x[8]])
 }
 
@@ -387,6 +420,62 @@ fn signals6(f: &FrameState, mount: &crate::kinematics::Mount) -> SVector<f64, 6>
     SVector::<f64, 6>::new(
         s.gyro.x, s.gyro.y, s.gyro.z, s.accel.x, s.accel.y, s.accel.z,
     )
+}
+
+/// The mount in use for accelerometer bias estimates: `mount` turned by `turn` (rad, segment
+/// frame: `−Σⱼ D[i][j]·bⱼ`, [`FilterChain::set_bias_coupling`]), as re-aligning the tilt with
+/// the accelerometers less their biases would turn it.
+#[inline]
+fn biased_mount(mount: &Mount, turn: &Vector3<f64>) -> Mount {
+    let turn = *turn;
+    if turn == Vector3::zeros() {
+        return *mount;
+    }
+    Mount {
+        rotation: nalgebra::Rotation3::from_scaled_axis(turn).into_inner() * mount.rotation,
+        position: mount.position,
+    }
+}
+
+/// Adds the accelerometer bias `b` (m/s², sensor frame) to the predicted specific force of
+/// `hx` (rows 3..6; rows 0..6 the signals predicted with `mount`, the [`biased_mount`] turned
+/// by `turn`, rad) and writes the signals' derivative in `b` into columns `c0..c0 + 3`: the
+/// bias itself plus the mount's turn, `−D` per unit of bias, which moves a predicted signal
+/// `y` by `−[y]× Rᵀ J(turn) D` (`R` the mount's `R_seg←S`, `J` the left Jacobian of
+/// SO(3): a change of the turn's vector is a turn of `J·change` on top of it).
+#[inline]
+fn add_bias<const NZ: usize, const NX: usize>(
+    hx: &mut SVector<f64, NZ>,
+    jac: &mut SMatrix<f64, NZ, NX>,
+    c0: usize,
+    b: &Vector3<f64>,
+    mount: &Mount,
+    turn: &Vector3<f64>,
+    d: &Matrix3<f64>,
+) {
+    let w = turn.cross_matrix();
+    let th2 = turn.norm_squared();
+    // J = I + (1 − cos θ)/θ² [δ]× + (θ − sin θ)/θ³ [δ]×², by its series for the small turns here
+    let (c1, c2) = if th2 < 1e-4 {
+        (0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0)
+    } else {
+        let th = th2.sqrt();
+        ((1.0 - th.cos()) / th2, (th - th.sin()) / (th2 * th))
+    };
+    let jl = Matrix3::identity() + w * c1 + w * w * c2;
+    let rtd = mount.rotation.tr_mul(&(jl * d));
+    for (r0, accel) in [(0, false), (3, true)] {
+        let y = Vector3::new(hx[r0], hx[r0 + 1], hx[r0 + 2]);
+        let m = -(y.cross_matrix() * rtd);
+        for r in 0..3 {
+            for c in 0..3 {
+                jac[(r0 + r, c0 + c)] = m[(r, c)] + if accel && r == c { 1.0 } else { 0.0 };
+            }
+        }
+    }
+    for r in 0..3 {
+        hx[3 + r] += b[r];
+    }
 }
 
 fn z6(gyro: &Vector3<f64>, accel: &Vector3<f64>) -> SVector<f64, 6> {
@@ -415,6 +504,12 @@ impl FilterChain {
     /// A chain for `model` with noise `tuning`, started at neutral standing (q = 0).
     pub fn new(model: LegModel, tuning: Tuning) -> FilterChain {
         let p0 = tuning.p0_sigma.map(|s| s * s);
+        let walk = if tuning.accel_bias_sd > 0.0 {
+            (tuning.accel_bias_sd, tuning.accel_bias_walk)
+        } else {
+            (0.0, 0.0)
+        };
+        let walks = [walk; 3];
         FilterChain {
             model,
             tuning,
@@ -424,10 +519,10 @@ impl FilterChain {
                 let d = |v: (f64, f64)| (v.0.to_radians(), v.1.to_radians());
                 [l[3], d(KNEE2_LIMITS_DEG[0]), d(KNEE2_LIMITS_DEG[1])]
             },
-            ankle: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[0]; 3], DT),
-            knee: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[1]], DT),
+            ankle: Ekf::with_walks(SVector::zeros(), p0, &[tuning.sigma_jerk[0]; 3], &walks, DT),
+            knee: Ekf::with_walks(SVector::zeros(), p0, &[tuning.sigma_jerk[1]], &walks, DT),
             knee3: {
-                let mut e = Ekf::new(
+                let mut e = Ekf::with_walks(
                     SVector::zeros(),
                     p0,
                     &[
@@ -435,6 +530,7 @@ impl FilterChain {
                         tuning.sigma_jerk_knee2,
                         tuning.sigma_jerk_knee2,
                     ],
+                    &walks,
                     DT,
                 );
                 for j in 1..3 {
@@ -443,7 +539,7 @@ impl FilterChain {
                 }
                 e
             },
-            hip: Ekf::new(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], DT),
+            hip: Ekf::with_walks(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], &walks, DT),
             stand: [0.0; 4],
             still_run: [0; 2],
             gain_fit: [0.0, 0.0, tuning.knee_ir_gain],
@@ -453,7 +549,57 @@ impl FilterChain {
                 psi: 0.0,
                 mount0: model.mounts[1].rotation,
             },
+            bias_coupling: [[Matrix3::zeros(); 3]; 3],
         }
+    }
+
+    /// Sets how the tilt alignment that made the model's mounts turns them when the
+    /// sensors' standing accelerometers change: `d[i][j]`, the turn of mount `i` (tibia,
+    /// thigh, back) in its segment frame (rad) per m/s² of change of sensor `j`'s
+    /// accelerometer in its frame, 0 for `j > i`
+    /// ([`crate::calibration::tilt_alignment_coupling`]; 0 for a mount that was not
+    /// aligned). Each filter then predicts with the mount that re-aligning with the
+    /// accelerometers less their estimated biases (its own, and the upstream filters'
+    /// posteriors) would give, so that a bias and the tilt it was taken up as at the
+    /// standing do not count twice. Keeps the states.
+    pub fn set_bias_coupling(&mut self, d: [[Matrix3<f64>; 3]; 3]) {
+        self.bias_coupling = d;
+    }
+
+    /// The accelerometer biases in use, per sensor (tibia, thigh, back), m/s², sensor frames.
+    pub fn accel_bias(&self) -> [Vector3<f64>; 3] {
+        let knee = if self.secondary() {
+            self.knee3.x.fixed_rows::<3>(BIAS).into_owned()
+        } else {
+            self.knee.x.fixed_rows::<3>(BIAS_HINGE).into_owned()
+        };
+        [
+            self.ankle.x.fixed_rows::<3>(BIAS).into_owned(),
+            knee,
+            self.hip.x.fixed_rows::<3>(BIAS).into_owned(),
+        ]
+    }
+
+    /// The mounts the filters predict with (the model's, turned for the bias estimates:
+    /// [`FilterChain::set_bias_coupling`]).
+    pub fn mounts_in_use(&self) -> [Mount; 3] {
+        let b = self.accel_bias();
+        std::array::from_fn(|i| self.mount_for(i, &b).0)
+    }
+
+    /// Sensor `i`'s mount for the biases `b` (its own and those upstream of it), and the
+    /// turn (rad, segment frame) that made it from the model's.
+    fn mount_for(&self, i: usize, b: &[Vector3<f64>; 3]) -> (Mount, Vector3<f64>) {
+        let d = &self.bias_coupling[i];
+        let mut turn = Vector3::zeros();
+        for j in 0..=i {
+            turn -= d[j] * b[j];
+        }
+        (biased_mount(&self.model.mounts[i], &turn), turn)
+    }
+
+    fn bias_on(&self) -> bool {
+        self.tuning.accel_bias_sd > 0.0
     }
 
     /// Estimates the thigh mount's heading about the thigh's long axis online and turns the
@@ -600,9 +746,10 @@ impl FilterChain {
     /// Restarts all three filters at joint coordinates `q` (rad) at rest, with the
     /// initial covariance of the tuning.
     pub fn reset(&mut self, q: &[f64; N_JOINTS]) {
-        let heading = self.heading;
+        let (heading, bias_coupling) = (self.heading, self.bias_coupling);
         *self = FilterChain::new(self.model, self.tuning);
         self.heading = heading;
+        self.bias_coupling = bias_coupling;
         for j in 0..3 {
             self.ankle.x[3 * j] = q[j];
             self.hip.x[3 * j] = q[4 + j];
@@ -690,16 +837,32 @@ impl FilterChain {
         let tibia_still = self.tibia_standing_still();
 
         // Ankle.
+        let bias_on = self.bias_on();
         self.ankle.predict();
         if m.fresh[0] {
-            let (hx, jac, _) = ankle_measurement(&model, &self.ankle.x);
+            let b = self.ankle.x.fixed_rows::<3>(BIAS).into_owned();
+            let mut all = self.accel_bias();
+            all[0] = b;
+            let (mount, turn) = self.mount_for(0, &all);
+            let (mut hx, mut jac, _) = ankle_measurement(&model, &mount, &self.ankle.x);
+            if bias_on {
+                add_bias(
+                    &mut hx,
+                    &mut jac,
+                    BIAS,
+                    &b,
+                    &mount,
+                    &turn,
+                    &self.bias_coupling[0][0],
+                );
+            }
             let nu = z6(&m.gyro[0], &m.accel[0]) - hx;
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
             if tibia_still && t.sigma_ankle_yaw_still.is_finite() {
                 // The foot does not move: standing still, the tibia faces as it stood.
-                let mut h1 = SMatrix::<f64, 1, 9>::zeros();
+                let mut h1 = SMatrix::<f64, 1, 12>::zeros();
                 h1[0] = 1.0;
                 let nu1 = SVector::<f64, 1>::new(self.stand[0] - self.ankle.x[0]);
                 let r1 = SVector::<f64, 1>::new(t.sigma_ankle_yaw_still.powi(2));
@@ -714,7 +877,21 @@ impl FilterChain {
         let thigh = if self.secondary() {
             self.knee3.predict();
             if m.fresh[1] {
-                let (hx, jac) = knee3_measurement(&model, &shank, self.gain_fit[2], &self.knee3.x);
+                let b = self.knee3.x.fixed_rows::<3>(BIAS).into_owned();
+                let (mount, turn) = self.mount_for(1, &self.accel_bias());
+                let (mut hx, mut jac) =
+                    knee3_measurement(&model, &mount, &shank, self.gain_fit[2], &self.knee3.x);
+                if bias_on {
+                    add_bias(
+                        &mut hx,
+                        &mut jac,
+                        BIAS,
+                        &b,
+                        &mount,
+                        &turn,
+                        &self.bias_coupling[1][1],
+                    );
+                }
                 let g = &m.gyro[1];
                 let a = &m.accel[1];
                 let nu =
@@ -745,7 +922,20 @@ impl FilterChain {
         } else {
             self.knee.predict();
             if m.fresh[1] {
-                let (hx, jac) = knee_measurement(&model, &shank, &self.knee.x);
+                let b = self.knee.x.fixed_rows::<3>(BIAS_HINGE).into_owned();
+                let (mount, turn) = self.mount_for(1, &self.accel_bias());
+                let (mut hx, mut jac) = knee_measurement(&model, &mount, &shank, &self.knee.x);
+                if bias_on {
+                    add_bias(
+                        &mut hx,
+                        &mut jac,
+                        BIAS_HINGE,
+                        &b,
+                        &mount,
+                        &turn,
+                        &self.bias_coupling[1][1],
+                    );
+                }
                 let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
@@ -765,7 +955,20 @@ impl FilterChain {
         // during motion and firmly while the stance gate is open.
         self.hip.predict();
         if m.fresh[2] {
-            let (hx, jac) = hip_measurement(&model, &thigh, &self.hip.x);
+            let b = self.hip.x.fixed_rows::<3>(BIAS).into_owned();
+            let (mount, turn) = self.mount_for(2, &self.accel_bias());
+            let (mut hx, mut jac) = hip_measurement(&model, &mount, &thigh, &self.hip.x);
+            if bias_on {
+                add_bias(
+                    &mut hx,
+                    &mut jac,
+                    BIAS,
+                    &b,
+                    &mount,
+                    &turn,
+                    &self.bias_coupling[2][2],
+                );
+            }
             let g = &m.gyro[2];
             let a = &m.accel[2];
             let mut nu =
@@ -781,18 +984,32 @@ impl FilterChain {
             Self::record(out, &mut report, 2);
         }
         report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7]);
+        if bias_on {
+            let limit = ACCEL_BIAS_LIMIT_SD * t.accel_bias_sd;
+            Self::clamp_walks(&mut self.ankle, limit);
+            Self::clamp_walks(&mut self.knee, limit);
+            Self::clamp_walks(&mut self.knee3, limit);
+            Self::clamp_walks(&mut self.hip, limit);
+        }
         report
+    }
+
+    /// Bounds a filter's random-walk states (the accelerometer biases) to ±`limit`.
+    fn clamp_walks<const NX: usize>(ekf: &mut Ekf<NX>, limit: f64) {
+        for i in 3 * ekf.joints()..NX {
+            ekf.x[i] = ekf.x[i].clamp(-limit, limit);
+        }
     }
 
     /// Coasting over stale inputs without inventing motion: scales the rate and
     /// acceleration states (rad/s, rad/s²) of each filter (ankle, knee, hip) by
     /// `factor[i]` (1 = unchanged, 0 = stopped) and keeps the angles. Meant for
     /// predict-only steps; the covariances stay as the predictions grew them, so the
-    /// returning measurement is weighted as uncertain. Generic over the filters' sizes.
+    /// returning measurement is weighted as uncertain. The accelerometer biases are kept.
     pub fn damp_rates(&mut self, factor: [f64; 3]) {
         fn damp<const NX: usize>(ekf: &mut Ekf<NX>, f: f64) {
             if f != 1.0 {
-                for j in 0..NX / 3 {
+                for j in 0..ekf.joints() {
                     ekf.x[3 * j + 1] *= f;
                     ekf.x[3 * j + 2] *= f;
                 }
@@ -806,28 +1023,36 @@ impl FilterChain {
 
     /// Restarts one filter (0 ankle, 1 knee, 2 hip) as [`FilterChain::reset`] would, at
     /// joint coordinates `q` (rad; only that filter's are used) at rest with the tuning's
-    /// initial covariance; the other filters keep their states (re-acquiring a sensor
-    /// after a long gap without restarting the chain).
+    /// initial covariance, but for its accelerometer bias estimate (kept, with its
+    /// variance); the other filters keep their states (re-acquiring a sensor after a long
+    /// gap without restarting the chain).
     pub fn restart_filter(&mut self, filter: usize, q: &[f64; N_JOINTS]) {
         let mut fresh = self.clone();
         fresh.reset(q);
+        // The sensor is the same: its accelerometer bias estimate carries over.
         match filter {
-            0 => self.ankle = fresh.ankle,
+            0 => self.ankle = fresh.ankle.keeping_walks_of(&self.ankle),
             1 => {
-                self.knee = fresh.knee;
-                self.knee3 = fresh.knee3;
+                self.knee = fresh.knee.keeping_walks_of(&self.knee);
+                self.knee3 = fresh.knee3.keeping_walks_of(&self.knee3);
             }
-            _ => self.hip = fresh.hip,
+            _ => self.hip = fresh.hip.keeping_walks_of(&self.hip),
         }
     }
 
-    /// A static pose from the three accelerometers (sensor frames, m/s²), by Gauss–Newton on
+    /// A static pose from the three accelerometers (sensor frames, m/s², less the biases
+    /// estimated so far, with the mounts in use: [`FilterChain::mounts_in_use`]), by Gauss–Newton on
     /// the gravity direction: ankle adduction and flexion from the tibia, knee from the
     /// thigh, hip flexion and adduction from the back; the rotations about the vertical
     /// (ankle and hip internal rotation), which gravity cannot see, stay 0. Returns joint
     /// coordinates, rad, clamped to the limits.
     pub fn static_pose(&self, accel: &[Vector3<f64>; 3]) -> [f64; N_JOINTS] {
-        let model = self.model;
+        // With the mounts in use and the accelerometers less their estimated biases.
+        let mut model = self.model;
+        model.mounts = self.mounts_in_use();
+        let bias = self.accel_bias();
+        let accel: [Vector3<f64>; 3] = std::array::from_fn(|i| accel[i] - bias[i]);
+        let accel = &accel;
         let zero3 = [0.0; 3];
         let mut q = [0.0; N_JOINTS];
         // Generic damped Gauss–Newton over the free coordinates `free` of `q`.

@@ -19,7 +19,14 @@ fn thigh_heading_run(side: Side, psi: f64, estimate: bool) -> (f64, f64, f64) {
     let (sn, cs) = psi.sin_cos();
     let rz = nalgebra::Matrix3::new(cs, -sn, 0.0, sn, cs, 0.0, 0.0, 0.0, 1.0);
     truth_model.mounts[1].rotation = rz * s.model.mounts[1].rotation;
-    let mut f = FilterChain::new(s.model, Tuning::default());
+    // The heading fit alone: the accelerometer-bias states, which take up part of a mount
+    // error (2° of this 10° turn on exact signals), are off; `imupose evaluate
+    // --thigh-heading` measures the two together on the family.
+    let tuning = Tuning {
+        accel_bias_sd: 0.0,
+        ..Tuning::default()
+    };
+    let mut f = FilterChain::new(s.model, tuning);
     f.reset(&s.joint_state_at(0.0).q);
     if estimate {
         f.enable_thigh_heading();

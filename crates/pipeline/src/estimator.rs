@@ -572,7 +572,9 @@ impl Pipeline {
     /// specific forces `accel` of a still standing (sensors with
     /// [`PipelineConfig::align_tilt`]) and restarts the filters from their static pose.
     fn align_and_restart(&mut self, accel: &[Vector3<f64>; 3]) {
-        use imupose_model::calibration::{STANDING_POSTURE_SD, tilt_alignment};
+        use imupose_model::calibration::{
+            STANDING_POSTURE_SD, tilt_alignment, tilt_alignment_coupling,
+        };
         let mut model = self.config.model;
         // Down the chain: a free mount (nominal, calibrated) aligned fully, an explicit one
         // weighed against the standing posture, one not to align left as it is.
@@ -588,6 +590,17 @@ impl Pipeline {
             m.rotation = r;
         }
         let mut chain = FilterChain::new(model, self.config.tuning);
+        if self.config.tuning.accel_bias_sd > 0.0 {
+            // The accelerometer bias the filters estimate moves each mount as this
+            // alignment would have moved it.
+            let given = self.config.model;
+            chain.set_bias_coupling(tilt_alignment_coupling(
+                &given,
+                accel,
+                sd,
+                STANDING_POSTURE_SD,
+            ));
+        }
         let q = chain.static_pose(accel);
         chain.reset(&q);
         self.chain = chain;

@@ -146,6 +146,9 @@ pub struct SimConfig {
     /// standing posture is drawn (diagnosis: `false` stands at 0 with every draw kept, so
     /// the rest of the session is the same).
     pub standing_offset_on: [bool; N_JOINTS],
+    /// Per sensor (tibia, thigh, back): its accelerometer bias is drawn (diagnosis: `false`
+    /// zeroes the drawn bias, its random walk kept, so the rest of the session is the same).
+    pub accel_bias_on: [bool; 3],
     /// Obliquity of the knee's flexion axis: tilt in the frontal plane (about the anterior
     /// axis) and turn in the transverse plane (about the vertical), rad; 0 = the ideal
     /// medio-lateral hinge of the estimator's default model.
@@ -253,6 +256,7 @@ impl Default for SimConfig {
             drop_rate: 0.01,
             standing_offset_sd: 1.0 * DEG,
             standing_offset_on: [true; N_JOINTS],
+            accel_bias_on: [true; 3],
             knee_axis_tilt: 0.0,
             knee_axis_turn: 0.0,
             knee: KneeCoupling::NONE,
@@ -692,8 +696,13 @@ impl SimSession {
             model.knee_axis = (r * Vector3::y()).normalize();
         }
         let motion = build_motion(&mut rng, cfg);
-        let mut errors: [ErrorState; 3] =
-            std::array::from_fn(|_| draw_errors(&mut rng, &cfg.errors));
+        let mut errors: [ErrorState; 3] = std::array::from_fn(|k| {
+            let mut e = draw_errors(&mut rng, &cfg.errors);
+            if !cfg.accel_bias_on[k] {
+                e.accel_bias = Vector3::zeros();
+            }
+            e
+        });
 
         // Table pose: sensors flat, x forward, z up, with a random heading within ±20°.
         let table_rotation =

@@ -168,6 +168,17 @@ pub struct Args {
     /// Diagnosis: score from this many seconds after the session's start (default 0.5).
     #[arg(long, default_value_t = 0.5)]
     pub score_from_s: f64,
+    /// Diagnosis: sensors whose constant accelerometer bias is switched off (drawn, then
+    /// zeroed; every other draw kept), comma-separated: tibia, thigh, back.
+    #[arg(long, value_delimiter = ',')]
+    pub accel_bias_off: Vec<String>,
+    /// Filters: prior standard deviation of the accelerometer biases they estimate, mg per
+    /// axis (default 20, algorithm.md §9.3; 0: ablation, no bias estimate).
+    #[arg(long)]
+    pub accel_bias_mg: Option<f64>,
+    /// Filters: rate density of the accelerometer bias random walk, mg/√s (default 0.1).
+    #[arg(long)]
+    pub accel_bias_walk_mg: Option<f64>,
 }
 
 /// Switches the named error sources off (`--errors-off`).
@@ -222,6 +233,19 @@ pub fn misplacement_off(
     Ok(m)
 }
 
+/// The sensors named (`tibia`, `thigh`, `back`) in a list given to `flag`.
+pub fn sensors_named(names: &[String], flag: &str) -> Result<[bool; 3]> {
+    const NAMES: [&str; 3] = ["tibia", "thigh", "back"];
+    let mut on = [false; 3];
+    for n in names {
+        match NAMES.iter().position(|s| s == n) {
+            Some(i) => on[i] = true,
+            None => bail!("{flag} {n:?}: expected tibia, thigh or back"),
+        }
+    }
+    Ok(on)
+}
+
 /// Parses `--standing-off`: contract angle names, comma-separated.
 pub fn standing_off(names: &[String]) -> Result<[bool; 7]> {
     let mut off = [false; 7];
@@ -268,6 +292,8 @@ pub struct EvalOptions {
     pub standing_offset: Option<f64>,
     /// Angles whose standing posture is switched off (diagnosis).
     pub standing_off: [bool; 7],
+    /// Sensors (tibia, thigh, back) whose accelerometer bias the simulator zeroes.
+    pub accel_bias_off: [bool; 3],
     /// Family knees without the coupling's offset at full extension (diagnosis).
     pub no_knee_ir_offset: bool,
     /// Print the constant and varying parts of the error.
@@ -357,6 +383,9 @@ pub fn evaluate_dump(
             cfg.standing_offset_sd = sd;
         }
         for (on, off) in cfg.standing_offset_on.iter_mut().zip(ablation.standing_off) {
+            *on &= !off;
+        }
+        for (on, off) in cfg.accel_bias_on.iter_mut().zip(ablation.accel_bias_off) {
             *on &= !off;
         }
         if ablation.no_knee_ir_offset {
@@ -544,6 +573,19 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(v) = args.sigma_jerk_knee2 {
         tuning.sigma_jerk_knee2 = v;
     }
+    let mg = imupose_model::filters::STANDARD_GRAVITY * 1e-3;
+    if let Some(v) = args.accel_bias_mg {
+        if !(v.is_finite() && v >= 0.0) {
+            bail!("--accel-bias-mg {v}: expected a finite value ≥ 0");
+        }
+        tuning.accel_bias_sd = v * mg;
+    }
+    if let Some(v) = args.accel_bias_walk_mg {
+        if !(v.is_finite() && v >= 0.0) {
+            bail!("--accel-bias-walk-mg {v}: expected a finite value ≥ 0");
+        }
+        tuning.accel_bias_walk = v * mg;
+    }
     let ablation = EvalOptions {
         no_bias: args.no_bias,
         no_tilt: args.no_tilt,
@@ -569,6 +611,7 @@ pub fn run(args: Args) -> Result<()> {
         },
         standing_offset: args.standing_offset_deg.map(f64::to_radians),
         standing_off: standing_off(&args.standing_off)?,
+        accel_bias_off: sensors_named(&args.accel_bias_off, "--accel-bias-off")?,
         no_knee_ir_offset: args.no_knee_ir_offset,
         split_offsets: args.split_offsets,
         no_knee_coupling: args.no_knee_coupling,

@@ -87,7 +87,7 @@ fn ankle_jacobian_equals_finite_differences() {
                 let (q, qd, qdd) = split3(x);
                 signals6(&shank_frame(model.side, &q, &qd, &qdd), &model.mounts[0])
             };
-            let (hx, jac, frame) = ankle_measurement(&model, &x);
+            let (hx, jac, frame) = ankle_measurement(&model, &model.mounts[0], &x);
             assert_close("ankle h", &hx, &h(&x), 1e-12);
             let (q, qd, qdd) = split3(&x);
             assert_eq!(frame, shank_frame(model.side, &q, &qd, &qdd));
@@ -108,7 +108,7 @@ fn hinge_knee_jacobian_equals_finite_differences() {
                     &model.mounts[1],
                 )
             };
-            let (hx, jac) = knee_measurement(&model, &shank, &x);
+            let (hx, jac) = knee_measurement(&model, &model.mounts[1], &shank, &x);
             assert_close("knee h", &hx, &h(&x), 1e-12);
             assert_close("knee J", &jac, &central(&x, h), 1e-6);
         }
@@ -142,7 +142,7 @@ fn secondary_knee_jacobian_equals_finite_differences() {
                     q[2],
                 ])
             };
-            let (hx, jac) = knee3_measurement(&model, &shank, gain, &x);
+            let (hx, jac) = knee3_measurement(&model, &model.mounts[1], &shank, gain, &x);
             assert_close("knee3 h", &hx, &h(&x), 1e-12);
             assert_close("knee3 J", &jac, &central(&x, h), 1e-6);
             if gain != 0.0 {
@@ -172,9 +172,49 @@ fn hip_jacobian_equals_finite_differences() {
                     pelvis_heading(&pelvis),
                 ])
             };
-            let (hx, jac) = hip_measurement(&model, &thigh, &x);
+            let (hx, jac) = hip_measurement(&model, &model.mounts[2], &thigh, &x);
             assert_close("hip h", &hx, &h(&x), 1e-12);
             assert_close("hip J", &jac, &central(&x, h), 1e-6);
+        }
+    }
+}
+
+/// The accelerometer-bias columns: the bias itself plus the mount turned by `−D·b` (and by
+/// an upstream sensor's share), against central differences of the direct way (turn the
+/// mount, predict, add the bias), at a bias and turn away from 0.
+#[test]
+fn accel_bias_jacobian_equals_finite_differences() {
+    for model in models() {
+        for seed in [0.0, 1.0, 2.5] {
+            let d = Matrix3::from_fn(|r, c| 0.04 * ((r * 3 + c) as f64 + seed).sin());
+            let upstream = Vector3::new(0.03, -0.02, 0.05);
+            let x = SVector::<f64, 12>::from_fn(|i, _| {
+                if i < 9 {
+                    state(seed)[i]
+                } else {
+                    [0.15, -0.2, 0.1][i - 9] * (1.0 + seed)
+                }
+            });
+            let turn_of = |x: &SVector<f64, 12>| -(d * Vector3::new(x[9], x[10], x[11])) + upstream;
+            let h = |x: &SVector<f64, 12>| {
+                let m = biased_mount(&model.mounts[0], &turn_of(x));
+                let (q, qd, qdd) = split3(x);
+                let mut s = signals6(&shank_frame(model.side, &q, &qd, &qdd), &m);
+                for r in 0..3 {
+                    s[3 + r] += x[9 + r];
+                }
+                s
+            };
+            let turn = turn_of(&x);
+            let mount = biased_mount(&model.mounts[0], &turn);
+            let (mut hx, mut jac, _) = ankle_measurement(&model, &mount, &x);
+            let b = Vector3::new(x[9], x[10], x[11]);
+            add_bias(&mut hx, &mut jac, 9, &b, &mount, &turn, &d);
+            assert_close("bias h", &hx, &h(&x), 1e-12);
+            let fd = central(&x, h);
+            assert_close("bias J", &jac, &fd, 1e-6);
+            // the bias columns are not trivially the identity
+            assert!((jac[(0, 9)]).abs() > 1e-3, "{}", jac[(0, 9)]);
         }
     }
 }
