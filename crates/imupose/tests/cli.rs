@@ -382,3 +382,79 @@ fn evaluate_splits_the_error_and_switches_the_standing_posture_off() {
         &["--standing-off", "ankle_rotation", "hip_internal_rotation"],
     );
 }
+
+/// The filters' accelerometer-bias states (on by default) against the ablation
+/// `--accel-bias-mg 0`, on four family sessions whose only sensor error is the constant
+/// accelerometer bias (20 mg per axis): every placement mode's mean RMS error drops by
+/// 0.05–0.07° (measured; asserted: by more than 0.03°), hip flexion by 0.3° in the true
+/// placement. With the bias switched off in the simulator as well, the estimate is nearly
+/// the ablation. Bad values and sensor names are refused in one line.
+#[test]
+fn evaluate_estimates_the_accelerometer_bias() {
+    let means = |extra: &[&str]| -> ([f64; 3], f64) {
+        let mut args = vec![
+            "evaluate",
+            "--sessions",
+            "4",
+            "--errors-off",
+            "gyro-noise,accel-noise,gyro-bias,gyro-walk,accel-walk,scale,cross-axis",
+        ];
+        args.extend_from_slice(extra);
+        let out = bin().args(&args).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let row = |name: &str| -> Vec<f64> {
+            let line = text
+                .lines()
+                .find(|l| l.starts_with(name))
+                .unwrap_or_else(|| panic!("no {name} row in {text}"));
+            line.split_whitespace()
+                .filter_map(|w| w.parse().ok())
+                .collect()
+        };
+        let m = row("mean");
+        assert_eq!(m.len(), 3, "{text}");
+        ([m[0], m[1], m[2]], row("hip_flexion")[0])
+    };
+    let (on, hip_on) = means(&[]);
+    let (off, hip_off) = means(&["--accel-bias-mg", "0"]);
+    for k in 0..3 {
+        assert!(
+            on[k] < off[k] - 0.03,
+            "mode {k}: {} against {}",
+            on[k],
+            off[k]
+        );
+    }
+    assert!(
+        hip_on < hip_off - 0.15,
+        "hip flexion {hip_on} against {hip_off}"
+    );
+    // Nothing to learn: the estimate changes little.
+    let all = ["--accel-bias-off", "tibia,thigh,back"];
+    let (none_on, _) = means(&all);
+    let (none_off, _) = means(&[&all[..], &["--accel-bias-mg", "0"]].concat());
+    for k in 0..3 {
+        assert!(
+            (none_on[k] - none_off[k]).abs() < 0.05,
+            "mode {k}: {} against {}",
+            none_on[k],
+            none_off[k]
+        );
+    }
+    for (flag, value, expect) in [
+        ("--accel-bias-mg", "-1", "-1"),
+        ("--accel-bias-walk-mg", "NaN", "NaN"),
+        ("--accel-bias-off", "knee", "tibia, thigh or back"),
+    ] {
+        let out = bin()
+            .args(["evaluate", "--sessions", "1", flag, value])
+            .output()
+            .unwrap();
+        assert_clean_failure(&out, &[flag, expect]);
+    }
+}

@@ -412,7 +412,10 @@ mod tests {
     }
 
     fn angle(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
-        Rotation3::from_matrix_unchecked(a.transpose() * b).angle()
+        // (clamped: rounding can put the cosine of a nil angle just above 1)
+        (((a.transpose() * b).trace() - 1.0) / 2.0)
+            .clamp(-1.0, 1.0)
+            .acos()
     }
 
     fn deg(x: f64) -> f64 {
@@ -497,6 +500,72 @@ mod tests {
         assert!(angle(&got[2], &m.mounts[2].rotation) < 1e-6);
         let turned = angle(&got[1], &m.mounts[1].rotation);
         assert!(turned > 0.9 * (0.2 / 9.81), "thigh turned {turned}");
+    }
+
+    /// The coupling predicts the re-alignment: aligning with the accelerometers less a
+    /// bias `b` (20 mg on a sensor) gives the mounts turned by `−Σⱼ D[i][j]·bⱼ`, to second
+    /// order (within 3 % of the turn, and the turn is ≥ 0.3°), for free and explicit mounts,
+    /// both legs, on a standing 1–2° off neutral. Down the chain only (`D[i][j] = 0` for
+    /// `j > i`), a mount not aligned never turns, and a change along gravity turns nothing.
+    #[test]
+    fn the_coupling_predicts_the_realignment() {
+        for side in [Side::Right, Side::Left] {
+            let m = model(side);
+            let mut q = [0.0; N_JOINTS];
+            for (j, v) in [(1, 1.0), (2, -1.5), (3, 2.0), (4, 1.2), (5, -1.0)] {
+                q[j] = deg(v);
+            }
+            let accel = still_accel(&m, &q, [Vector3::new(0.1, -0.15, 0.05); 3]);
+            for sd in [
+                [FREE_MOUNT_SD; 3],
+                [EXPLICIT_MOUNT_TILT_SD; 3],
+                [0.0, 1.0, 0.02],
+            ] {
+                let d = tilt_alignment_coupling(&m, &accel, sd, STANDING_POSTURE_SD);
+                let base = tilt_alignment(&m, &accel, sd, STANDING_POSTURE_SD);
+                for i in 0..3 {
+                    for j in i + 1..3 {
+                        assert_eq!(d[i][j], Matrix3::zeros(), "{side:?} {sd:?} {i} {j}");
+                    }
+                    // along the measured gravity: no turn (relative to the turn per m/s²
+                    // across it, ≈ 1/g)
+                    let along = d[i][i] * accel[i].normalize();
+                    assert!(along.norm() < 1e-4, "{side:?} {sd:?} sensor {i}: {along}");
+                }
+                if sd[0] == 0.0 {
+                    assert_eq!(d[0][0], Matrix3::zeros());
+                }
+                for k in 0..3 {
+                    let mut b = [Vector3::zeros(); 3];
+                    b[k] = accel[k].cross(&Vector3::new(0.3, 1.0, -0.2)).normalize() * 0.196;
+                    let moved: [Vector3<f64>; 3] = std::array::from_fn(|i| accel[i] - b[i]);
+                    let got = tilt_alignment(&m, &moved, sd, STANDING_POSTURE_SD);
+                    for i in 0..3 {
+                        let mut turn = Vector3::zeros();
+                        for (j, bj) in b.iter().enumerate() {
+                            turn -= d[i][j] * bj;
+                        }
+                        let want = Rotation3::from_scaled_axis(turn).into_inner() * base[i];
+                        let actual = angle(&got[i], &base[i]);
+                        let miss = angle(&got[i], &want);
+                        if sd[i] == 0.0 {
+                            assert_eq!(got[i], base[i], "{side:?} {sd:?}");
+                            continue;
+                        }
+                        if i == k {
+                            assert!(actual > deg(0.3), "{side:?} {sd:?} {i}: {actual}");
+                        }
+                        assert!(
+                            miss <= 0.03 * actual + 1e-6,
+                            "{side:?} {sd:?} bias on {k}, mount {i}: turned {:.4}°, predicted \
+                             within {:.4}°",
+                            actual.to_degrees(),
+                            miss.to_degrees()
+                        );
+                    }
+                }
+            }
+        }
     }
 
     /// Explicit (exact) mounts, the subject standing 1–2° off neutral, no bias: full

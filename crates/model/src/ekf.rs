@@ -354,6 +354,36 @@ mod tests {
     }
 
     #[test]
+    fn keeping_walks_takes_their_block_and_nothing_else() {
+        let mk = |s: f64| {
+            let mut f = Ekf::<5>::with_walks(
+                SVector::from_fn(|i, _| s * (i + 1) as f64),
+                [1.0; 3],
+                &[1.0],
+                &[(0.5, 0.0), (0.7, 0.0)],
+                DT,
+            );
+            f.p = SMatrix::from_fn(|r, c| {
+                s * (1.0 + (r + c) as f64) + if r == c { 10.0 } else { 0.0 }
+            });
+            f
+        };
+        let (a, b) = (mk(1.0), mk(2.0));
+        let k = a.keeping_walks_of(&b);
+        for r in 0..5 {
+            assert_eq!(k.x[r], if r >= 3 { b.x[r] } else { a.x[r] });
+            for c in 0..5 {
+                let want = match (r >= 3, c >= 3) {
+                    (true, true) => b.p[(r, c)],
+                    (false, false) => a.p[(r, c)],
+                    _ => 0.0,
+                };
+                assert_eq!(k.p[(r, c)], want, "({r}, {c})");
+            }
+        }
+    }
+
+    #[test]
     fn gate_rejects_outliers_then_reacquires() {
         let mut f = Ekf::<3>::new(SVector::zeros(), [1e-4, 1e-4, 1e-4], &[0.1], DT);
         let h = SMatrix::<f64, 1, 3>::new(1.0, 0.0, 0.0);

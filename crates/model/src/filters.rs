@@ -93,6 +93,11 @@ pub struct Tuning {
     /// sensor's mount as re-aligning its tilt with the corrected accelerometer would
     /// ([`FilterChain::set_bias_coupling`]). 0 switches the estimate off. Default 20 mg
     /// (0.196 m/s²): algorithm.md §9.3's constant bias of consumer MEMS of the 3-Space class.
+    /// The thigh sensor's component along the knee axis starts at a prior of 0 (its random
+    /// walk only): with the mount turn it implies, it is a second explanation of the knee's
+    /// adduction, which the knee filter carries as a state under a prior that makes the bias
+    /// the cheaper one (exact signals of a Walker knee: it took up 9 mg and put 0.3° into
+    /// hip adduction, docs/estimator.md).
     pub accel_bias_sd: f64,
     /// Rate density of the accelerometer bias random walk, m/s²/√s. Default 0.1 mg/√s
     /// (algorithm.md §9.3).
@@ -510,7 +515,7 @@ impl FilterChain {
             (0.0, 0.0)
         };
         let walks = [walk; 3];
-        FilterChain {
+        let mut chain = FilterChain {
             model,
             tuning,
             limits: joint_limits(),
@@ -550,7 +555,20 @@ impl FilterChain {
                 mount0: model.mounts[1].rotation,
             },
             bias_coupling: [[Matrix3::zeros(); 3]; 3],
+        };
+        // The thigh's bias prior without its component along the knee axis (sensor frame).
+        let u = model.mounts[1].rotation.tr_mul(&model.knee_axis);
+        if u.norm() > 0.0 {
+            let u = u.normalize();
+            let block = (Matrix3::identity() - u * u.transpose()) * (walk.0 * walk.0);
+            for r in 0..3 {
+                for c in 0..3 {
+                    chain.knee3.p[(BIAS + r, BIAS + c)] = block[(r, c)];
+                    chain.knee.p[(BIAS_HINGE + r, BIAS_HINGE + c)] = block[(r, c)];
+                }
+            }
         }
+        chain
     }
 
     /// Sets how the tilt alignment that made the model's mounts turns them when the

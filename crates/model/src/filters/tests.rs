@@ -51,3 +51,64 @@ fn joint_limits_clamp_and_zero_rates() {
     assert!((s.q[3] + 140f64.to_radians()).abs() < 1e-12);
     assert_eq!(s.qd[3], 0.0);
 }
+
+/// Standing still with an accelerometer reading 0.15 m/s² too long along gravity (what no
+/// mount turn can explain), the filters learn it as that sensor's bias; re-acquiring the
+/// sensor (`restart_filter`) keeps the estimate; with the estimate off it stays exactly 0.
+#[test]
+fn a_standing_bias_along_gravity_is_learned_and_survives_a_restart() {
+    let m = nominal_model(&BodyMeasures::from_height(1.7, Sex::Male), Side::Left);
+    let js = JointState::from_anatomical(&[0.0; 7], &[0.0; 7], &[0.0; 7]);
+    let sig = sensor_signals(&m, &js);
+    let run = |tuning: Tuning| {
+        let mut f = FilterChain::new(m, tuning);
+        f.reset(&js.q);
+        let extra = sig[0].accel.normalize() * 0.15;
+        let meas = Measurement {
+            gyro: [sig[0].gyro, sig[1].gyro, sig[2].gyro],
+            accel: [sig[0].accel + extra, sig[1].accel, sig[2].accel],
+            fresh: [true; 3],
+        };
+        for _ in 0..4000 {
+            f.step(&meas);
+        }
+        (f, extra)
+    };
+    let (mut f, extra) = run(Tuning::default());
+    let b = f.accel_bias();
+    assert!((b[0] - extra).norm() < 0.02, "tibia {b:?} against {extra}");
+    assert!(b[1].norm() < 0.02 && b[2].norm() < 0.02, "{b:?}");
+    f.restart_filter(0, &js.q);
+    assert_eq!(f.accel_bias(), b);
+    f.restart_filter(1, &js.q);
+    f.restart_filter(2, &js.q);
+    assert_eq!(f.accel_bias(), b);
+    let (off, _) = run(Tuning {
+        accel_bias_sd: 0.0,
+        ..Tuning::default()
+    });
+    assert_eq!(off.accel_bias(), [Vector3::zeros(); 3]);
+}
+
+/// The thigh's bias prior has no component along the knee axis (sensor frame), both knee
+/// models, an oblique axis and a turned mount; the other two directions keep the full prior.
+#[test]
+fn the_thigh_bias_prior_leaves_out_the_knee_axis() {
+    let mut m = nominal_model(&BodyMeasures::from_height(1.7, Sex::Male), Side::Right);
+    m.knee_axis = Vector3::new(0.1, 1.0, -0.05).normalize();
+    m.mounts[1].rotation =
+        *nalgebra::Rotation3::from_euler_angles(0.3, -0.2, 0.9).matrix() * m.mounts[1].rotation;
+    let f = FilterChain::new(m, Tuning::default());
+    let u = m.mounts[1].rotation.tr_mul(&m.knee_axis);
+    let s2 = Tuning::default().accel_bias_sd.powi(2);
+    for p in [
+        f.knee3.p.fixed_view::<3, 3>(9, 9).into_owned(),
+        f.knee.p.fixed_view::<3, 3>(3, 3).into_owned(),
+    ] {
+        assert!((p * u).norm() < 1e-12 * s2, "{p}");
+        let w = u.cross(&Vector3::x()).normalize();
+        assert!((w.dot(&(p * w)) - s2).abs() < 1e-12, "{p}");
+    }
+    let a = f.ankle.p.fixed_view::<3, 3>(9, 9).into_owned();
+    assert_eq!(a, Matrix3::identity() * s2);
+}
