@@ -524,8 +524,8 @@ mod tests {
                 let d = tilt_alignment_coupling(&m, &accel, sd, STANDING_POSTURE_SD);
                 let base = tilt_alignment(&m, &accel, sd, STANDING_POSTURE_SD);
                 for i in 0..3 {
-                    for j in i + 1..3 {
-                        assert_eq!(d[i][j], Matrix3::zeros(), "{side:?} {sd:?} {i} {j}");
+                    for (j, dij) in d[i].iter().enumerate().skip(i + 1) {
+                        assert_eq!(*dij, Matrix3::zeros(), "{side:?} {sd:?} {i} {j}");
                     }
                     // along the measured gravity: no turn (relative to the turn per m/s²
                     // across it, ≈ 1/g)
