@@ -410,7 +410,10 @@ fn evaluate_estimates_the_accelerometer_bias() {
         let row = |name: &str| -> Vec<f64> {
             let line = text
                 .lines()
-                .find(|l| l.starts_with(name))
+                .find(|l| {
+                    let mut w = l.split_whitespace();
+                    w.next() == Some(name) && w.next().is_some_and(|v| v.parse::<f64>().is_ok())
+                })
                 .unwrap_or_else(|| panic!("no {name} row in {text}"));
             line.split_whitespace()
                 .filter_map(|w| w.parse().ok())
@@ -452,7 +455,7 @@ fn evaluate_estimates_the_accelerometer_bias() {
         ("--accel-bias-off", "knee", "tibia, thigh or back"),
     ] {
         let out = bin()
-            .args(["evaluate", "--sessions", "1", flag, value])
+            .args(["evaluate", "--sessions", "1", &format!("{flag}={value}")])
             .output()
             .unwrap();
         assert_clean_failure(&out, &[flag, expect]);
