@@ -22,13 +22,18 @@ struct RawTuning {
     sigma_gyro: Option<[f64; 3]>,
     sigma_acc: Option<[f64; 3]>,
     sigma_yaw: Option<f64>,
+    accel_bias_mg: Option<f64>,
+    accel_bias_walk_mg: Option<f64>,
     /// Free-form provenance written by `imupose tune`.
     #[allow(dead_code)]
     comment: Option<String>,
 }
 
 /// Reads a tuning file (TOML: `sigma_jerk`, `sigma_gyro`, `sigma_acc` as [ankle, knee,
-/// hip] and `sigma_yaw`; units rad/s^2.5, rad/s, m/s², rad); absent keys keep defaults.
+/// hip] and `sigma_yaw`; units rad/s^2.5, rad/s, m/s², rad; `accel_bias_mg`, the prior
+/// standard deviation of the accelerometer biases the filters estimate, mg per axis, 0 to
+/// switch the estimate off, and `accel_bias_walk_mg`, their random walk, mg/√s); absent
+/// keys keep defaults.
 pub fn load_tuning(path: &Path) -> Result<Tuning> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read tuning file", path.display()))?;
@@ -65,18 +70,40 @@ pub fn parse_tuning(text: &str, path: &Path) -> Result<Tuning> {
         positive(&[v], "sigma_yaw")?;
         t.sigma_yaw = v;
     }
+    let mg = imupose_model::filters::STANDARD_GRAVITY * 1e-3;
+    for (v, key, dst) in [
+        (raw.accel_bias_mg, "accel_bias_mg", &mut t.accel_bias_sd),
+        (
+            raw.accel_bias_walk_mg,
+            "accel_bias_walk_mg",
+            &mut t.accel_bias_walk,
+        ),
+    ] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(anyhow!(
+                    "{}: {key} must be finite and at least 0",
+                    path.display()
+                ));
+            }
+            *dst = v * mg;
+        }
+    }
     Ok(t)
 }
 
 /// Writes a tuning file that [`load_tuning`] reads.
 pub fn tuning_toml(t: &Tuning, comment: &str) -> String {
     let a = |v: [f64; 3]| format!("[{:.6e}, {:.6e}, {:.6e}]", v[0], v[1], v[2]);
+    let mg = imupose_model::filters::STANDARD_GRAVITY * 1e-3;
     format!(
-        "# imupose filter noise parameters ([ankle, knee, hip]); units rad/s^2.5, rad/s, m/s^2, rad\ncomment = {comment:?}\nsigma_jerk = {}\nsigma_gyro = {}\nsigma_acc = {}\nsigma_yaw = {:.6e}\n",
+        "# imupose filter noise parameters ([ankle, knee, hip]); units rad/s^2.5, rad/s, m/s^2, rad; accelerometer bias mg, mg/s^0.5\ncomment = {comment:?}\nsigma_jerk = {}\nsigma_gyro = {}\nsigma_acc = {}\nsigma_yaw = {:.6e}\naccel_bias_mg = {:.6e}\naccel_bias_walk_mg = {:.6e}\n",
         a(t.sigma_jerk),
         a(t.sigma_gyro),
         a(t.sigma_acc),
-        t.sigma_yaw
+        t.sigma_yaw,
+        t.accel_bias_sd / mg,
+        t.accel_bias_walk / mg
     )
 }
 
@@ -227,6 +254,20 @@ mod tests {
         let text = tuning_toml(&t, "test");
         let back = parse_tuning(&text, Path::new("t.toml")).unwrap();
         assert!((back.sigma_yaw - 0.3).abs() < 1e-9);
+        assert!((back.accel_bias_sd / t.accel_bias_sd - 1.0).abs() < 1e-6);
+        assert!((back.accel_bias_walk / t.accel_bias_walk - 1.0).abs() < 1e-6);
+        // the bias estimate switched off, and a bad value named
+        let off = parse_tuning("accel_bias_mg = 0\n", Path::new("t.toml")).unwrap();
+        assert_eq!(off.accel_bias_sd, 0.0);
+        assert_eq!(off.sigma_yaw, Tuning::default().sigma_yaw);
+        let e = format!(
+            "{:#}",
+            parse_tuning("accel_bias_walk_mg = -0.5\n", Path::new("t.toml")).unwrap_err()
+        );
+        assert!(
+            e.contains("t.toml") && e.contains("accel_bias_walk_mg"),
+            "{e}"
+        );
         assert!((back.sigma_jerk[2] - 40.0).abs() < 1e-9);
         let e = format!(
             "{:#}",
