@@ -971,6 +971,34 @@ mod tests {
         assert_eq!(times(&a), times(&b));
     }
 
+    /// A sensor's accelerometer bias switched off: that sensor's specific force moves by one
+    /// constant vector of the size the family draws (20 mg per axis, the bias's walk kept),
+    /// every other signal, sensor and sample time stays bit for bit.
+    #[test]
+    fn an_accelerometer_bias_switched_off_keeps_every_other_draw() {
+        let base = SimConfig::family(5002, Side::Right);
+        let mut cfg = base;
+        cfg.accel_bias_on[1] = false;
+        let (a, b) = (SimSession::generate(&base), SimSession::generate(&cfg));
+        assert_eq!(a.recording.len(), b.recording.len());
+        let mut offset: Option<Vector3<f64>> = None;
+        for (ra, rb) in a.recording.iter().zip(&b.recording) {
+            assert_eq!(
+                (ra.sensor, ra.time_s, ra.gyro),
+                (rb.sensor, rb.time_s, rb.gyro)
+            );
+            if ra.sensor != SensorId::Thigh {
+                assert_eq!(ra.accel, rb.accel);
+                continue;
+            }
+            let d = Vector3::from(ra.accel) - Vector3::from(rb.accel);
+            let o = *offset.get_or_insert(d);
+            assert!((d - o).norm() < 1e-9, "{d} against {o}");
+        }
+        let o = offset.expect("thigh samples");
+        assert!(o.norm() > 0.05 && o.amax() < 5.0 * 20.0 * MG, "{o}");
+    }
+
     #[test]
     fn ideal_standing_accelerometer_reads_gravity() {
         let cfg = SimConfig {
