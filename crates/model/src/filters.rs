@@ -580,8 +580,17 @@ impl FilterChain {
     /// accelerometers less their estimated biases (its own, and the upstream filters'
     /// posteriors) would give, so that a bias and the tilt it was taken up as at the
     /// standing do not count twice. Keeps the states.
+    /// A non-finite block is taken as 0 (that mount then stays as aligned).
     pub fn set_bias_coupling(&mut self, d: [[Matrix3<f64>; 3]; 3]) {
-        self.bias_coupling = d;
+        self.bias_coupling = d.map(|row| {
+            row.map(|m| {
+                if m.iter().all(|v| v.is_finite()) {
+                    m
+                } else {
+                    Matrix3::zeros()
+                }
+            })
+        });
     }
 
     /// The accelerometer biases in use, per sensor (tibia, thigh, back), m/s², sensor frames.

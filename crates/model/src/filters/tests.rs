@@ -112,3 +112,36 @@ fn the_thigh_bias_prior_leaves_out_the_knee_axis() {
     let a = f.ankle.p.fixed_view::<3, 3>(9, 9).into_owned();
     assert_eq!(a, Matrix3::identity() * s2);
 }
+
+/// A non-finite coupling block is taken as 0: the mount stays as given and every estimate
+/// stays finite.
+#[test]
+fn a_non_finite_bias_coupling_is_ignored() {
+    let m = nominal_model(&BodyMeasures::from_height(1.7, Sex::Male), Side::Right);
+    let mut f = FilterChain::new(m, Tuning::default());
+    let mut d = [[Matrix3::identity() * 0.05; 3]; 3];
+    d[1][1][(0, 2)] = f64::NAN;
+    f.set_bias_coupling(d);
+    assert_eq!(f.bias_coupling[1][1], Matrix3::zeros());
+    assert_eq!(f.bias_coupling[1][0], Matrix3::identity() * 0.05);
+    let js = JointState::from_anatomical(&[0.0; 7], &[0.0; 7], &[0.0; 7]);
+    let sig = sensor_signals(&m, &js);
+    let meas = Measurement {
+        gyro: [sig[0].gyro, sig[1].gyro, sig[2].gyro],
+        accel: [
+            sig[0].accel * 1.01,
+            sig[1].accel * 1.01,
+            sig[2].accel * 1.01,
+        ],
+        fresh: [true; 3],
+    };
+    for _ in 0..400 {
+        f.step(&meas);
+    }
+    assert!(f.state().q.iter().all(|v| v.is_finite()));
+    assert!(
+        f.mounts_in_use()
+            .iter()
+            .all(|mt| mt.rotation.iter().all(|v| v.is_finite()))
+    );
+}
