@@ -579,8 +579,8 @@ impl FilterChain {
     /// aligned). Each filter then predicts with the mount that re-aligning with the
     /// accelerometers less their estimated biases (its own, and the upstream filters'
     /// posteriors) would give, so that a bias and the tilt it was taken up as at the
-    /// standing do not count twice. Keeps the states.
-    /// A non-finite block is taken as 0 (that mount then stays as aligned).
+    /// standing do not count twice. Keeps the states. A non-finite block is taken as 0
+    /// (that mount then stays as aligned).
     pub fn set_bias_coupling(&mut self, d: [[Matrix3<f64>; 3]; 3]) {
         self.bias_coupling = d.map(|row| {
             row.map(|m| {
@@ -868,9 +868,7 @@ impl FilterChain {
         self.ankle.predict();
         if m.fresh[0] {
             let b = self.ankle.x.fixed_rows::<3>(BIAS).into_owned();
-            let mut all = self.accel_bias();
-            all[0] = b;
-            let (mount, turn) = self.mount_for(0, &all);
+            let (mount, turn) = self.mount_for(0, &self.accel_bias());
             let (mut hx, mut jac, _) = ankle_measurement(&model, &mount, &self.ankle.x);
             if bias_on {
                 add_bias(
