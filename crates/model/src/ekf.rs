@@ -3,7 +3,8 @@
 //!
 //! The state is joint-major: `(q₁, q̇₁, q̈₁, q₂, q̇₂, q̈₂, …)` in rad, rad/s, rad/s²,
 //! optionally followed by random-walk states (constant but for a white-noise rate, e.g. an
-//! accelerometer bias in m/s²), [`Ekf::with_walks`]. Everything is stack-allocated (`nalgebra` fixed sizes); a step allocates nothing.
+//! accelerometer bias in m/s²), [`Ekf::with_walks`]. Everything is stack-allocated
+//! (`nalgebra` fixed sizes); a step allocates nothing.
 
 use nalgebra::{SMatrix, SVector};
 
