@@ -386,8 +386,8 @@ fn evaluate_splits_the_error_and_switches_the_standing_posture_off() {
 /// The filters' accelerometer-bias states (on by default) against the ablation
 /// `--accel-bias-mg 0`, on four family sessions whose only sensor error is the constant
 /// accelerometer bias (20 mg per axis): every placement mode's mean RMS error drops by
-/// 0.05–0.07° (measured; asserted: by more than 0.03°), hip flexion by 0.3° in the true
-/// placement. With the bias switched off in the simulator as well, the estimate is nearly
+/// 0.04–0.07° (measured; asserted: by more than 0.03°), hip flexion by 0.28° in the true
+/// placement (asserted: by more than 0.15°). With the bias switched off in the simulator as well, the estimate is nearly
 /// the ablation. Bad values and sensor names are refused in one line.
 #[test]
 fn evaluate_estimates_the_accelerometer_bias() {
