@@ -20,8 +20,9 @@ fn thigh_heading_run(side: Side, psi: f64, estimate: bool) -> (f64, f64, f64) {
     let rz = nalgebra::Matrix3::new(cs, -sn, 0.0, sn, cs, 0.0, 0.0, 0.0, 1.0);
     truth_model.mounts[1].rotation = rz * s.model.mounts[1].rotation;
     // The heading fit alone: the accelerometer-bias states, which take up part of a mount
-    // error (2° of this 10° turn on exact signals), are off; `imupose evaluate
-    // --thigh-heading` measures the two together on the family.
+    // error, are off (with them, on these exact signals and a 10° turn, the heading reaches
+    // 11.6° but the fit makes knee flexion worse, 0.66° → 1.28° RMS); `imupose evaluate
+    // --thigh-heading` measures the two together on the family (an opt-in).
     let tuning = Tuning {
         accel_bias_sd: 0.0,
         ..Tuning::default()
