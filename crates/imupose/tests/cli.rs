@@ -62,6 +62,18 @@ fn replay_of_the_bundled_demo_writes_the_contract_csv() {
         stdout.contains("knee_flexion") && stdout.contains("mean rms error"),
         "{stdout}"
     );
+    // the filters' accelerometer-bias estimates, three sensors, none at its bound
+    let bias = stdout
+        .lines()
+        .find(|l| l.starts_with("accelerometer bias estimates (mg, sensor axes):"))
+        .unwrap_or_else(|| panic!("no bias line in {stdout}"));
+    let mg: Vec<f64> = bias
+        .split(['[', ']', ','])
+        .filter_map(|w| w.trim().parse().ok())
+        .collect();
+    assert_eq!(mg.len(), 9, "{bias}");
+    assert!(mg.iter().all(|v| v.abs() < 100.0), "{bias}");
+    assert!(!stdout.contains("warning:"), "{stdout}");
     let text = std::fs::read_to_string(&out_csv).unwrap();
     let mut lines = text.lines();
     assert_eq!(

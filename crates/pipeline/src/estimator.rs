@@ -390,6 +390,17 @@ impl Pipeline {
         self.bias
     }
 
+    /// The filters' noise parameters in use.
+    pub fn tuning(&self) -> &imupose_model::filters::Tuning {
+        &self.config.tuning
+    }
+
+    /// Accelerometer biases the filters estimate, m/s², per sensor (tibia, thigh, back),
+    /// sensor frames ([`FilterChain::accel_bias`]).
+    pub fn accel_bias(&self) -> [[f64; 3]; 3] {
+        self.chain.accel_bias().map(|b| [b.x, b.y, b.z])
+    }
+
     /// Resampler counters.
     pub fn resample_stats(&self) -> &crate::resample::ResampleStats {
         &self.resampler.stats

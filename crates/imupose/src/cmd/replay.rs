@@ -7,6 +7,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use imupose_model::filters::{ACCEL_BIAS_LIMIT_SD, STANDARD_GRAVITY, Tuning};
 use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
 use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
@@ -255,7 +256,48 @@ pub fn run(args: Args) -> Result<()> {
         "stale grid points per sensor {:?}, gated updates per filter {:?}",
         rs.stale, ps.rejected
     );
+    print!(
+        "{}",
+        accel_bias_lines(&runner.pipeline().accel_bias(), runner.pipeline().tuning())
+    );
     Ok(())
+}
+
+/// The summary's accelerometer-bias lines: the filters' final estimates per sensor (mg,
+/// sensor axes) and, for an estimate at its bound ([`ACCEL_BIAS_LIMIT_SD`] prior standard
+/// deviations), a warning: a bias that large is a fault of the sensor or of its mounting,
+/// not a bias. Nothing when the estimate is off.
+pub fn accel_bias_lines(bias: &[[f64; 3]; 3], tuning: &Tuning) -> String {
+    use std::fmt::Write as _;
+    if tuning.accel_bias_sd <= 0.0 {
+        return String::new();
+    }
+    let mg = STANDARD_GRAVITY * 1e-3;
+    let mut out = String::from("accelerometer bias estimates (mg, sensor axes):");
+    for (name, b) in ["tibia", "thigh", "back"].iter().zip(bias) {
+        write!(
+            out,
+            " {name} [{:.1}, {:.1}, {:.1}]",
+            b[0] / mg,
+            b[1] / mg,
+            b[2] / mg
+        )
+        .unwrap();
+    }
+    out.push('\n');
+    let limit = ACCEL_BIAS_LIMIT_SD * tuning.accel_bias_sd;
+    for (name, b) in ["tibia", "thigh", "back"].iter().zip(bias) {
+        if b.iter().any(|v| v.abs() >= limit * (1.0 - 1e-9)) {
+            writeln!(
+                out,
+                "warning: the {name} accelerometer's bias estimate is at its bound ({:.0} mg): \
+                 check the sensor and its strap",
+                limit / mg
+            )
+            .unwrap();
+        }
+    }
+    out
 }
 
 struct Summary {
@@ -284,5 +326,41 @@ impl Summary {
             self.max[i] = self.max[i].max(v);
             self.sum[i] += v;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bias_lines_list_every_sensor_and_warn_at_the_bound() {
+        let t = Tuning::default();
+        let mg = STANDARD_GRAVITY * 1e-3;
+        let ok = accel_bias_lines(&[[0.1, -0.05, 0.0], [0.0; 3], [0.02, 0.0, -0.1]], &t);
+        assert_eq!(
+            ok,
+            format!(
+                "accelerometer bias estimates (mg, sensor axes): tibia [{:.1}, {:.1}, 0.0] \
+                 thigh [0.0, 0.0, 0.0] back [{:.1}, 0.0, {:.1}]\n",
+                0.1 / mg,
+                -0.05 / mg,
+                0.02 / mg,
+                -0.1 / mg
+            )
+        );
+        let limit = ACCEL_BIAS_LIMIT_SD * t.accel_bias_sd;
+        let bad = accel_bias_lines(&[[0.0; 3], [0.0, -limit, 0.0], [0.0; 3]], &t);
+        let warnings: Vec<&str> = bad.lines().filter(|l| l.starts_with("warning:")).collect();
+        assert_eq!(warnings.len(), 1, "{bad}");
+        assert!(
+            warnings[0].contains("thigh") && warnings[0].contains("100 mg"),
+            "{bad}"
+        );
+        let off = Tuning {
+            accel_bias_sd: 0.0,
+            ..Tuning::default()
+        };
+        assert_eq!(accel_bias_lines(&[[0.0; 3]; 3], &off), "");
     }
 }
