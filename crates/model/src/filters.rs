@@ -483,6 +483,43 @@ fn add_bias<const NZ: usize, const NX: usize>(
     }
 }
 
+/// A sensor's mount for the filters' bias estimates, with what [`add_bias`] needs.
+struct SensorBias {
+    /// The mount turned for the biases ([`biased_mount`]).
+    mount: Mount,
+    /// The turn, rad, segment frame.
+    turn: Vector3<f64>,
+    /// The sensor's own bias estimate, m/s², sensor frame.
+    bias: Vector3<f64>,
+    /// Its own block of the coupling, rad per m/s².
+    coupling: Matrix3<f64>,
+    /// Whether the bias is estimated at all.
+    on: bool,
+}
+
+impl SensorBias {
+    /// [`add_bias`] into `hx` and `jac`'s columns from `c0`, when the bias is estimated.
+    #[inline]
+    fn apply<const NZ: usize, const NX: usize>(
+        &self,
+        hx: &mut SVector<f64, NZ>,
+        jac: &mut SMatrix<f64, NZ, NX>,
+        c0: usize,
+    ) {
+        if self.on {
+            add_bias(
+                hx,
+                jac,
+                c0,
+                &self.bias,
+                &self.mount,
+                &self.turn,
+                &self.coupling,
+            );
+        }
+    }
+}
+
 fn z6(gyro: &Vector3<f64>, accel: &Vector3<f64>) -> SVector<f64, 6> {
     SVector::<f64, 6>::new(gyro.x, gyro.y, gyro.z, accel.x, accel.y, accel.z)
 }
@@ -623,6 +660,20 @@ impl FilterChain {
             turn -= d[j] * b[j];
         }
         (biased_mount(&self.model.mounts[i], &turn), turn)
+    }
+
+    /// Sensor `i`'s mount and bias for its filter's measurement, from the current estimates
+    /// (its own filter's prior, the upstream filters' posteriors).
+    fn sensor_bias(&self, i: usize) -> SensorBias {
+        let b = self.accel_bias();
+        let (mount, turn) = self.mount_for(i, &b);
+        SensorBias {
+            mount,
+            turn,
+            bias: b[i],
+            coupling: self.bias_coupling[i][i],
+            on: self.bias_on(),
+        }
     }
 
     fn bias_on(&self) -> bool {
@@ -864,23 +915,11 @@ impl FilterChain {
         let tibia_still = self.tibia_standing_still();
 
         // Ankle.
-        let bias_on = self.bias_on();
         self.ankle.predict();
         if m.fresh[0] {
-            let b = self.ankle.x.fixed_rows::<3>(BIAS).into_owned();
-            let (mount, turn) = self.mount_for(0, &self.accel_bias());
-            let (mut hx, mut jac, _) = ankle_measurement(&model, &mount, &self.ankle.x);
-            if bias_on {
-                add_bias(
-                    &mut hx,
-                    &mut jac,
-                    BIAS,
-                    &b,
-                    &mount,
-                    &turn,
-                    &self.bias_coupling[0][0],
-                );
-            }
+            let sb = self.sensor_bias(0);
+            let (mut hx, mut jac, _) = ankle_measurement(&model, &sb.mount, &self.ankle.x);
+            sb.apply(&mut hx, &mut jac, BIAS);
             let nu = z6(&m.gyro[0], &m.accel[0]) - hx;
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
@@ -902,21 +941,10 @@ impl FilterChain {
         let thigh = if self.secondary() {
             self.knee3.predict();
             if m.fresh[1] {
-                let b = self.knee3.x.fixed_rows::<3>(BIAS).into_owned();
-                let (mount, turn) = self.mount_for(1, &self.accel_bias());
+                let sb = self.sensor_bias(1);
                 let (mut hx, mut jac) =
-                    knee3_measurement(&model, &mount, &shank, self.gain_fit[2], &self.knee3.x);
-                if bias_on {
-                    add_bias(
-                        &mut hx,
-                        &mut jac,
-                        BIAS,
-                        &b,
-                        &mount,
-                        &turn,
-                        &self.bias_coupling[1][1],
-                    );
-                }
+                    knee3_measurement(&model, &sb.mount, &shank, self.gain_fit[2], &self.knee3.x);
+                sb.apply(&mut hx, &mut jac, BIAS);
                 let g = &m.gyro[1];
                 let a = &m.accel[1];
                 let nu =
@@ -947,20 +975,9 @@ impl FilterChain {
         } else {
             self.knee.predict();
             if m.fresh[1] {
-                let b = self.knee.x.fixed_rows::<3>(BIAS_HINGE).into_owned();
-                let (mount, turn) = self.mount_for(1, &self.accel_bias());
-                let (mut hx, mut jac) = knee_measurement(&model, &mount, &shank, &self.knee.x);
-                if bias_on {
-                    add_bias(
-                        &mut hx,
-                        &mut jac,
-                        BIAS_HINGE,
-                        &b,
-                        &mount,
-                        &turn,
-                        &self.bias_coupling[1][1],
-                    );
-                }
+                let sb = self.sensor_bias(1);
+                let (mut hx, mut jac) = knee_measurement(&model, &sb.mount, &shank, &self.knee.x);
+                sb.apply(&mut hx, &mut jac, BIAS_HINGE);
                 let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
@@ -980,20 +997,9 @@ impl FilterChain {
         // during motion and firmly while the stance gate is open.
         self.hip.predict();
         if m.fresh[2] {
-            let b = self.hip.x.fixed_rows::<3>(BIAS).into_owned();
-            let (mount, turn) = self.mount_for(2, &self.accel_bias());
-            let (mut hx, mut jac) = hip_measurement(&model, &mount, &thigh, &self.hip.x);
-            if bias_on {
-                add_bias(
-                    &mut hx,
-                    &mut jac,
-                    BIAS,
-                    &b,
-                    &mount,
-                    &turn,
-                    &self.bias_coupling[2][2],
-                );
-            }
+            let sb = self.sensor_bias(2);
+            let (mut hx, mut jac) = hip_measurement(&model, &sb.mount, &thigh, &self.hip.x);
+            sb.apply(&mut hx, &mut jac, BIAS);
             let g = &m.gyro[2];
             let a = &m.accel[2];
             let mut nu =
@@ -1009,7 +1015,7 @@ impl FilterChain {
             Self::record(out, &mut report, 2);
         }
         report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7]);
-        if bias_on {
+        if self.bias_on() {
             let limit = ACCEL_BIAS_LIMIT_SD * t.accel_bias_sd;
             Self::clamp_walks(&mut self.ankle, limit);
             Self::clamp_walks(&mut self.knee, limit);
