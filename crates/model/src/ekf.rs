@@ -291,16 +291,11 @@ mod tests {
         assert!((f.p - f.p.transpose()).amax() == 0.0);
     }
 
-    #[test]
-    fn structured_predict_equals_the_dense_product() {
-        let mut f = Ekf::<9>::new(
-            SVector::from_fn(|i, _| i as f64 * 0.1),
-            [0.3, 0.7, 1.1],
-            &[2.0, 3.0, 5.0],
-            DT,
-        );
-        for i in 0..9 {
-            for j in 0..9 {
+    /// `f` with a dense symmetric covariance, predicted both ways: the structured
+    /// `predict` against `F P Fᵀ + Q`; returns the predicted filter.
+    fn predict_against_the_dense_product<const NX: usize>(mut f: Ekf<NX>) -> Ekf<NX> {
+        for i in 0..NX {
+            for j in 0..NX {
                 f.p[(i, j)] += 0.01 * ((i * 7 + j * 3) % 5) as f64 * if i == j { 1.0 } else { 0.1 };
             }
         }
@@ -309,11 +304,22 @@ mod tests {
         f.predict();
         assert!((f.x - x).amax() < 1e-14);
         assert!((f.p - p).amax() < 1e-14);
+        f
+    }
+
+    #[test]
+    fn structured_predict_equals_the_dense_product() {
+        predict_against_the_dense_product(Ekf::<9>::new(
+            SVector::from_fn(|i, _| i as f64 * 0.1),
+            [0.3, 0.7, 1.1],
+            &[2.0, 3.0, 5.0],
+            DT,
+        ));
     }
 
     #[test]
     fn structured_predict_with_walks_equals_the_dense_product() {
-        let mut f = Ekf::<11>::with_walks(
+        let f = Ekf::<11>::with_walks(
             SVector::from_fn(|i, _| i as f64 * 0.1),
             [0.3, 0.7, 1.1],
             &[2.0, 3.0, 5.0],
@@ -322,16 +328,7 @@ mod tests {
         );
         assert_eq!(f.joints(), 3);
         assert_eq!(f.p[(10, 10)], 0.09);
-        for i in 0..11 {
-            for j in 0..11 {
-                f.p[(i, j)] += 0.01 * ((i * 7 + j * 3) % 5) as f64 * if i == j { 1.0 } else { 0.1 };
-            }
-        }
-        f.p = (f.p + f.p.transpose()) * 0.5;
-        let (x, p) = (f.f * f.x, f.f * f.p * f.f.transpose() + f.q);
-        f.predict();
-        assert!((f.x - x).amax() < 1e-14);
-        assert!((f.p - p).amax() < 1e-14);
+        let f = predict_against_the_dense_product(f);
         // the walks keep their value and gain density²·dt
         assert_eq!(f.x[9], 0.9);
         assert!((f.q[(10, 10)] - 0.02f64.powi(2) * DT).abs() < 1e-18);
