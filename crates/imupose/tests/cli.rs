@@ -12,6 +12,18 @@ fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
+/// `imupose` run with `args`, which must succeed: its standard output.
+fn stdout_of(args: &[&str]) -> String {
+    let out = bin().args(args).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
 fn tmp(name: &str) -> PathBuf {
     // pid + test name + counter: unique even if a test asks twice.
     static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
@@ -353,13 +365,7 @@ fn evaluate_splits_the_error_and_switches_the_standing_posture_off() {
             "--split-offsets",
         ];
         args.extend_from_slice(extra);
-        let out = bin().args(&args).output().unwrap();
-        let text = String::from_utf8_lossy(&out.stdout).into_owned();
-        assert!(
-            out.status.success(),
-            "{text}{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let text = stdout_of(&args);
         // "ankle_internal_rotation    1.04 / 0.54   ..." (true placement first)
         let line = text
             .lines()
@@ -399,8 +405,9 @@ fn evaluate_splits_the_error_and_switches_the_standing_posture_off() {
 /// `--accel-bias-mg 0`, on four family sessions whose only sensor error is the constant
 /// accelerometer bias (20 mg per axis): every placement mode's mean RMS error drops by
 /// 0.04–0.07° (measured; asserted: by more than 0.03°), hip flexion by 0.28° in the true
-/// placement (asserted: by more than 0.15°). With the bias switched off in the simulator as well, the estimate is nearly
-/// the ablation. Bad values and sensor names are refused in one line.
+/// placement (asserted: by more than 0.15°). With the bias switched off in the simulator
+/// as well, the estimate is nearly the ablation. Bad values and sensor names are refused
+/// in one line.
 #[test]
 fn evaluate_estimates_the_accelerometer_bias() {
     let means = |extra: &[&str]| -> ([f64; 3], f64) {
@@ -412,13 +419,7 @@ fn evaluate_estimates_the_accelerometer_bias() {
             "gyro-noise,accel-noise,gyro-bias,gyro-walk,accel-walk,scale,cross-axis",
         ];
         args.extend_from_slice(extra);
-        let out = bin().args(&args).output().unwrap();
-        let text = String::from_utf8_lossy(&out.stdout).into_owned();
-        assert!(
-            out.status.success(),
-            "{text}{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let text = stdout_of(&args);
         let row = |name: &str| -> Vec<f64> {
             let line = text
                 .lines()
