@@ -535,6 +535,18 @@ mod tests {
                 if sd[0] == 0.0 {
                     assert_eq!(d[0][0], Matrix3::zeros());
                 }
+                // an unusable accelerometer turns nothing and spoils no other block
+                let mut bad = accel;
+                bad[2] = Vector3::new(f64::NAN, 0.0, 9.8);
+                let d_bad = tilt_alignment_coupling(&m, &bad, sd, STANDING_POSTURE_SD);
+                assert_eq!(d_bad[2][2], Matrix3::zeros(), "{side:?} {sd:?}");
+                assert!(
+                    d_bad
+                        .iter()
+                        .flatten()
+                        .all(|b| b.iter().all(|v| v.is_finite()))
+                );
+                assert_eq!(d_bad[1], d[1], "{side:?} {sd:?}");
                 for k in 0..3 {
                     let mut b = [Vector3::zeros(); 3];
                     b[k] = accel[k].cross(&Vector3::new(0.3, 1.0, -0.2)).normalize() * 0.196;

@@ -145,3 +145,31 @@ fn a_non_finite_bias_coupling_is_ignored() {
             .all(|mt| mt.rotation.iter().all(|v| v.is_finite()))
     );
 }
+
+/// An accelerometer 2 m/s² off along gravity (200 mg, beyond any bias): the estimate stops at
+/// its bound, 5σ per axis, and the angles stay finite.
+#[test]
+fn a_bias_beyond_the_bound_is_held_at_it() {
+    let m = nominal_model(&BodyMeasures::from_height(1.7, Sex::Male), Side::Right);
+    let js = JointState::from_anatomical(&[0.0; 7], &[0.0; 7], &[0.0; 7]);
+    let sig = sensor_signals(&m, &js);
+    let mut f = FilterChain::new(m, Tuning::default());
+    f.reset(&js.q);
+    let meas = Measurement {
+        gyro: [sig[0].gyro, sig[1].gyro, sig[2].gyro],
+        accel: [
+            sig[0].accel + sig[0].accel.normalize() * 2.0,
+            sig[1].accel,
+            sig[2].accel,
+        ],
+        fresh: [true; 3],
+    };
+    for _ in 0..4000 {
+        f.step(&meas);
+    }
+    let limit = ACCEL_BIAS_LIMIT_SD * Tuning::default().accel_bias_sd;
+    let b = f.accel_bias()[0];
+    assert!(b.amax() <= limit, "{b} beyond {limit}");
+    assert_eq!(b.amax(), limit, "{b}: not at the bound {limit}");
+    assert!(f.state().q.iter().all(|v| v.is_finite()));
+}
