@@ -186,8 +186,6 @@ struct CellResult {
     peak_stream_deg: f64,
     peak_replay_deg: f64,
     frames: usize,
-    /// Streamed frames (after the start) with a sensor not fresh.
-    stale_frames: usize,
     /// Every stale run: (session time of its first frame, s; frames).
     stale_runs: Vec<(f64, usize)>,
     /// The stale runs no fault of the cell explains (late delivery by the loaded host).
@@ -370,7 +368,6 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     let mut status = serde_json::Value::Null;
     let mut warnings = Vec::new();
     let mut started = false;
-    let mut stale_frames = 0;
     let mut stale = Vec::new();
     // Until the emulators' tracks reach 9.6 s (two squats; the unplug cells lose the
     // first one), from the first frame with every sensor fresh.
@@ -393,7 +390,6 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
                 started |= all_fresh;
                 if started {
                     got.push(sample_of(&m));
-                    stale_frames += usize::from(!all_fresh);
                     stale.push(!all_fresh);
                 }
             }
@@ -436,7 +432,6 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     }
     let mut res = CellResult {
         frames: got.len(),
-        stale_frames,
         stale_runs: timed(runs(&stale), &got),
         late_runs: if cell.fault == Fault::Unplug {
             timed(late_runs(&stale), &got)
@@ -709,7 +704,7 @@ fn matrix_of_links_timestamps_and_faults() {
                 if r.worst_angle_deg >= tol || r.worst_in_late_deg >= LATE_IN_DEG {
                     failures.push(format!(
                         "{name}: angles differ from replay by {:.3} deg ({:.3} inside late runs' windows; {} stale frames; runs at s, frames: {:?})",
-                        r.worst_angle_deg, r.worst_in_late_deg, r.stale_frames, r.stale_runs
+                        r.worst_angle_deg, r.worst_in_late_deg, r.stale_runs.iter().map(|r| r.1).sum::<usize>(), r.stale_runs
                     ));
                 }
                 if (r.peak_stream_deg - r.peak_replay_deg).abs() > 5.0 {
