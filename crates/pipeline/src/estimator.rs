@@ -604,9 +604,8 @@ impl Pipeline {
         if self.config.tuning.accel_bias_sd > 0.0 {
             // The accelerometer bias the filters estimate moves each mount as this
             // alignment would have moved it.
-            let given = self.config.model;
             chain.set_bias_coupling(tilt_alignment_coupling(
-                &given,
+                &self.config.model,
                 accel,
                 sd,
                 STANDING_POSTURE_SD,
