@@ -27,6 +27,7 @@ fn frame(seq: u64) -> JointFrame {
         joint_fresh: [true; 3],
         joint_valid: [true; 3],
         settled: true,
+        in_model: true,
     }
 }
 

@@ -25,6 +25,7 @@ fn frame(seq: u64) -> JointFrame {
         joint_fresh: [true, false, false],
         joint_valid: [true; 3],
         settled: true,
+        in_model: true,
     }
 }
 

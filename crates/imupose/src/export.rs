@@ -210,6 +210,7 @@ pub fn export(
                         joint_fresh: [true; 3],
                         joint_valid: [true; 3],
                         settled: true,
+                        in_model: true,
                     })?;
                 }
                 aw.finish()?;

@@ -728,6 +728,7 @@ mod tests {
             joint_fresh: [true; 3],
             joint_valid: [true; 3],
             settled: true,
+            in_model: true,
         };
         out.write(&f).unwrap();
         let text = String::from_utf8(out.finish().unwrap()).unwrap();

@@ -111,6 +111,7 @@ pub fn write_session_dir(s: &SimSession, dir: &Path) -> Result<()> {
             joint_fresh: [true; 3],
             joint_valid: [true; 3],
             settled: true,
+            in_model: true,
         };
         w.write(&f)?;
     }

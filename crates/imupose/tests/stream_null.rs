@@ -15,6 +15,7 @@ fn frame(valid: [bool; 3]) -> JointFrame {
         joint_fresh: [true, false, false],
         joint_valid: valid,
         settled: true,
+        in_model: true,
     }
 }
 

@@ -238,8 +238,14 @@ function onMessage(m) {
       while (state.t.length && state.t[0] < t - WINDOW_S) { state.t.shift(); for (const s of state.a) s.shift(); }
       state.last = m; state.samples++;
       state.settled = !!m.settled;
-      const p = legPoints(m.angles, state.leg);
-      trackRep(t, m.angles, fppa(p, state.leg));
+      // (absent from older daemons: in the model)
+      const out = m.in_model === false;
+      if (out !== !!state.outOfModel) { state.outOfModel = out; renderBanner(); }
+      // Repetitions are counted only from motion the model describes.
+      if (!out) {
+        const p = legPoints(m.angles, state.leg);
+        trackRep(t, m.angles, fppa(p, state.leg));
+      }
       break;
     }
     case "status":
@@ -276,6 +282,7 @@ function renderBanner() {
   const b = $("banner");
   const parts = [];
   if (state.stale && state.stale.length) parts.push(`Sensor stale: ${state.stale.join(", ")}: angles downstream are predicted only.`);
+  if (state.outOfModel) parts.push("Out of the model (the foot left the floor: walking, turning): angles are not valid until the patient stands still for a moment.");
   if (state.warning) parts.push(`Warning: ${state.warning}`);
   b.textContent = parts.join("  ·  ");
   b.classList.toggle("hidden", parts.length === 0);

@@ -220,7 +220,7 @@ pub struct Measurement {
 }
 
 /// What the chain did with one frame.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct StepReport {
     /// Per filter (ankle, knee, hip): the measurement was used.
     pub updated: [bool; 3],
@@ -228,6 +228,10 @@ pub struct StepReport {
     pub rejected: [bool; 3],
     /// Per filter: a joint limit was hit and clamped.
     pub clamped: [bool; 3],
+    /// Per filter: the sensor update's normalised innovation squared per measurement
+    /// dimension (`νᵀS⁻¹ν / NZ`, dimensionless, ≈ 1 on average when the model and its
+    /// noise hold; 0 when the sensor was stale, NaN when the update was singular).
+    pub nis: [f64; 3],
 }
 
 /// The ankle → knee → hip filter chain.
@@ -924,6 +928,7 @@ impl FilterChain {
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
+            report.nis[0] = self.ankle.nis / 6.0;
             if tibia_still && t.sigma_ankle_yaw_still.is_finite() {
                 // The foot does not move: standing still, the tibia faces as it stood.
                 let mut h1 = SMatrix::<f64, 1, 12>::zeros();
@@ -956,6 +961,7 @@ impl FilterChain {
                 r[7] = (t.knee2_prior_sigma[1] * per_step).powi(2);
                 let out = self.knee3.update(&nu, &jac, &r, CHI2_999[8], t.max_rejects);
                 Self::record(out, &mut report, 1);
+                report.nis[1] = self.knee3.nis / 8.0;
             }
             report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3);
             if t.learn_knee_ir_gain && m.fresh[1] && !self.heading.on {
@@ -982,6 +988,7 @@ impl FilterChain {
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
                 Self::record(out, &mut report, 1);
+                report.nis[1] = self.knee.nis / 6.0;
             }
             report.clamped[1] = Self::clamp(&mut self.knee, &self.limits[3..4]);
             thigh_frame(
@@ -1013,6 +1020,7 @@ impl FilterChain {
             let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], sigma_yaw);
             let out = self.hip.update(&nu, &jac, &r, CHI2_999[7], t.max_rejects);
             Self::record(out, &mut report, 2);
+            report.nis[2] = self.hip.nis / 7.0;
         }
         report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7]);
         if self.bias_on() {
@@ -1069,6 +1077,34 @@ impl FilterChain {
             }
             _ => self.hip = fresh.hip.keeping_walks_of(&self.hip),
         }
+    }
+
+    /// Restarts all three filters at joint coordinates `q` (rad) at rest, with the tuning's
+    /// initial covariance, as [`FilterChain::reset`] would, but keeping what the chain has
+    /// learned of the sensors and the knee: the accelerometer-bias estimates (with their
+    /// variances), the knee coupling gain's fit and the thigh heading. The standing
+    /// references (the stance gates' flexions, the ankle's and the pelvis's standing
+    /// headings) become those of `q`: a new standing after motion the model does not
+    /// describe (walking, a turn).
+    pub fn restart_all(&mut self, q: &[f64; N_JOINTS]) {
+        let mut fresh = self.clone();
+        fresh.reset(q);
+        self.ankle = fresh.ankle.keeping_walks_of(&self.ankle);
+        self.knee = fresh.knee.keeping_walks_of(&self.knee);
+        self.knee3 = fresh.knee3.keeping_walks_of(&self.knee3);
+        self.hip = fresh.hip.keeping_walks_of(&self.hip);
+        self.stand = fresh.stand;
+        self.still_run = [0; 2];
+    }
+
+    /// Takes the accelerometer-bias estimates (values and variances, no correlation with
+    /// the joints) of `other`, e.g. an earlier copy of this chain, in place of the current
+    /// ones; the joint states are kept.
+    pub fn restore_accel_bias_of(&mut self, other: &FilterChain) {
+        self.ankle = self.ankle.keeping_walks_of(&other.ankle);
+        self.knee = self.knee.keeping_walks_of(&other.knee);
+        self.knee3 = self.knee3.keeping_walks_of(&other.knee3);
+        self.hip = self.hip.keeping_walks_of(&other.hip);
     }
 
     /// A static pose from the three accelerometers (sensor frames, m/s², less the biases

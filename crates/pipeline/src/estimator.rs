@@ -44,6 +44,23 @@ pub const STILL_GYRO_SD: f64 = 0.02;
 /// above any bias).
 pub const STILL_GYRO_MAX: f64 = 0.05;
 const OUT_RING: usize = 256;
+/// Motion the model does not describe: a filter whose mean normalised innovation squared
+/// per dimension ([`StepReport::nis`], averaged over [`MODEL_NIS_TAU_S`]) exceeds this is
+/// out of the model (dimensionless). Measured (docs/estimator.md, "Motion the model does
+/// not describe"): ≤ 0.013 in 60 simulated squat sessions once moving, ≤ 0.021 in a real
+/// trial's quiet standing, 0.1 reached 0.35 s after its walking began.
+pub const MODEL_NIS_MAX: f64 = 0.1;
+/// One step's normalised innovation squared per dimension counts at most this much, so
+/// that a single wild sample cannot start an episode (dimensionless).
+pub const MODEL_NIS_CAP: f64 = 1.0;
+/// Time constant of the innovation mean, s.
+pub const MODEL_NIS_TAU_S: f64 = 0.25;
+/// While the model holds the chain is copied this often, s; an episode's end restores the
+/// sensor biases from the older copy (taken 0.5–1 s before the episode was detected).
+pub const MODEL_SNAPSHOT_S: f64 = 0.5;
+/// An episode that calms down without a quiet standing (every mean below a quarter of
+/// [`MODEL_NIS_MAX`] this long) ends without a restart, s.
+pub const MODEL_CALM_S: f64 = 2.0;
 
 /// Time constant of the decay of a stale joint's rates and accelerations, s.
 pub const STALE_RATE_TAU_S: f64 = 0.02;
@@ -203,6 +220,13 @@ pub struct PipelineStats {
     pub bias_updates: u64,
     /// Per filter: restarts from the static pose after a long gap of its inputs.
     pub reacquired: [u64; 3],
+    /// Episodes of motion the model does not describe ([`MODEL_NIS_MAX`]).
+    pub model_episodes: u64,
+    /// Of them, ended by a restart at a quiet standing ([`Pipeline`], "Motion the model
+    /// does not describe").
+    pub model_recoveries: u64,
+    /// Frames produced while out of the model (their joints are not fresh).
+    pub out_of_model_frames: u64,
 }
 
 /// Online identification of the knee axis (see [`Pipeline::enable_online_knee`]).
@@ -266,6 +290,20 @@ pub struct Pipeline {
     hold_steps: [u32; 3],
     /// Per joint: its inputs were stale for [`INVALID_AFTER_S`] and it is not re-acquired.
     invalid: [bool; 3],
+    /// Per filter: exponential mean of the update's normalised innovation squared per
+    /// dimension ([`StepReport::nis`], capped at [`MODEL_NIS_CAP`]; time constant
+    /// [`MODEL_NIS_TAU_S`]).
+    nis_mean: [f64; 3],
+    /// Out of the model since this grid time (s).
+    out_of_model: Option<f64>,
+    /// Consecutive steps out of the model with every mean below a quarter of
+    /// [`MODEL_NIS_MAX`].
+    calm_steps: u32,
+    /// Copies of the chain taken every [`MODEL_SNAPSHOT_S`] while the model held (older
+    /// first): what an episode's end restores the sensor biases from.
+    snapshots: Box<[FilterChain; 2]>,
+    /// Steps since the latest snapshot.
+    snapshot_age: u32,
     /// Counters.
     pub stats: PipelineStats,
 }
@@ -287,11 +325,13 @@ impl Pipeline {
             joint_fresh: [false; 3],
             joint_valid: [false; 3],
             settled: false,
+            in_model: true,
         };
+        let chain0 = FilterChain::new(config.model, config.tuning);
         Pipeline {
             config,
             resampler: Resampler::new(),
-            chain: FilterChain::new(config.model, config.tuning),
+            chain: chain0.clone(),
             still: [StillDetector::new(); 3],
             bias: [[0.0; 3]; 3],
             standing_found: false,
@@ -308,6 +348,11 @@ impl Pipeline {
             stale_steps: [0; 3],
             hold_steps: [0; 3],
             invalid: [false; 3],
+            nis_mean: [0.0; 3],
+            out_of_model: None,
+            calm_steps: 0,
+            snapshots: Box::new([chain0.clone(), chain0]),
+            snapshot_age: 0,
             stats: PipelineStats::default(),
         }
     }
@@ -613,11 +658,107 @@ impl Pipeline {
         }
         let q = chain.static_pose(accel);
         chain.reset(&q);
+        self.snapshots[0].clone_from(&chain);
+        self.snapshots[1].clone_from(&chain);
+        self.snapshot_age = 0;
         self.chain = chain;
+    }
+
+    /// Watches the filters' innovations for motion the model does not describe (the foot
+    /// leaving the ground: walking, a turn, a stumble). An episode starts when one filter's
+    /// mean normalised innovation ([`MODEL_NIS_MAX`]) is exceeded after the first quiet
+    /// standing; its frames are not fresh and carry `in_model = false`. It ends at the next
+    /// quiet standing ([`Pipeline::recover_at_standing`]), or, if the innovations calm down
+    /// for [`MODEL_CALM_S`] first, without a restart; either way the accelerometer biases
+    /// (which the episode would otherwise have bent to its motion) are restored from the
+    /// copy of the chain taken 0.5–1 s before it was detected. While the model holds, the
+    /// chain is copied every [`MODEL_SNAPSHOT_S`].
+    fn watch_model(&mut self, rep: &StepReport, t: f64) {
+        let alpha = crate::resample::GRID_DT / MODEL_NIS_TAU_S;
+        for (m, &v) in self.nis_mean.iter_mut().zip(&rep.nis) {
+            let v = if v.is_nan() {
+                MODEL_NIS_CAP
+            } else {
+                v.min(MODEL_NIS_CAP)
+            };
+            *m += alpha * (v - *m);
+        }
+        let worst = self.nis_mean.iter().fold(0.0_f64, |a, &b| a.max(b));
+        if !self.settled() {
+            return;
+        }
+        if self.out_of_model.is_some() {
+            self.calm_steps = if worst < 0.25 * MODEL_NIS_MAX {
+                self.calm_steps + 1
+            } else {
+                0
+            };
+            if self.calm_steps >= steps(MODEL_CALM_S) {
+                self.chain.restore_accel_bias_of(&self.snapshots[0]);
+                self.out_of_model = None;
+                self.snapshot_age = 0;
+            }
+            return;
+        }
+        if worst > MODEL_NIS_MAX {
+            self.out_of_model = Some(t);
+            self.calm_steps = 0;
+            self.stats.model_episodes += 1;
+            return;
+        }
+        self.snapshot_age += 1;
+        if self.snapshot_age >= steps(MODEL_SNAPSHOT_S) && worst < 0.5 * MODEL_NIS_MAX {
+            let [older, newer] = &mut *self.snapshots;
+            older.clone_from(newer);
+            newer.clone_from(&self.chain);
+            self.snapshot_age = 0;
+        }
+    }
+
+    /// Ends an episode out of the model at the first quiet standing after it was detected:
+    /// one [`BLOCK_S`] block of every sensor still, the three ending within one block of
+    /// each other and after the detection, and due at grid time `t` (s). The chain is
+    /// taken from the copy before the episode (its biases, the knee coupling fit, the
+    /// model in use kept) and restarted from the static pose of those blocks' gravity, with
+    /// that standing as the new reference ([`FilterChain::restart_all`]).
+    fn recover_at_standing(&mut self, t: f64) {
+        let Some(since) = self.out_of_model else {
+            return;
+        };
+        let mut end = f64::NEG_INFINITY;
+        let mut accel = [Vector3::zeros(); 3];
+        for (i, d) in self.still.iter().enumerate() {
+            match d.latest_block {
+                Some((te, a)) if te > since && te <= t + 1e-9 => {
+                    end = end.max(te);
+                    accel[i] = Vector3::from(a);
+                }
+                _ => return,
+            }
+        }
+        if !self
+            .still
+            .iter()
+            .all(|d| d.latest_block.is_some_and(|b| end - b.0 <= BLOCK_S + 1e-9))
+        {
+            return;
+        }
+        let mut chain = self.snapshots[0].clone();
+        if chain.model() != self.chain.model() {
+            chain.set_model(*self.chain.model());
+        }
+        let q = chain.static_pose(&accel);
+        chain.restart_all(&q);
+        self.chain = chain;
+        self.nis_mean = [0.0; 3];
+        self.out_of_model = None;
+        self.snapshot_age = 0;
+        self.stats.model_recoveries += 1;
     }
 
     fn process(&mut self, g: &GridFrame) {
         self.apply_pending(g.time_s);
+        self.recover_at_standing(g.time_s);
         // A joint's inputs: its sensor and every sensor upstream of it.
         let inputs = [
             g.fresh[0],
@@ -657,6 +798,7 @@ impl Pipeline {
             self.stats.rejected[i] += rep.rejected[i] as u64;
             self.stats.clamped[i] += rep.clamped[i] as u64;
         }
+        self.watch_model(&rep, g.time_s);
         // Stale inputs: the prediction coasts to a stop.
         if !(inputs[0] && inputs[1] && inputs[2]) {
             let mut factor = [1.0; 3];
@@ -677,6 +819,8 @@ impl Pipeline {
         let (a, v, acc) = contract_angles(self.chain.model(), &s);
         let deg = |x: [f64; N_JOINTS]| -> [f64; 7] { x.map(f64::to_degrees) };
         let angles_deg = deg(a);
+        let in_model = self.out_of_model.is_none();
+        self.stats.out_of_model_frames += u64::from(!in_model);
         let mut joint_fresh = [false; 3];
         let mut joint_valid = [false; 3];
         let mut upstream = true;
@@ -685,8 +829,12 @@ impl Pipeline {
                 let (lo, hi) = ANATOMICAL_LIMITS_DEG[i];
                 angles_deg[i] >= lo - 1e-9 && angles_deg[i] <= hi + 1e-9
             });
-            let ok =
-                inputs[j] && rep.updated[j] && !rep.clamped[j] && within && self.hold_steps[j] == 0;
+            let ok = inputs[j]
+                && rep.updated[j]
+                && !rep.clamped[j]
+                && within
+                && self.hold_steps[j] == 0
+                && in_model;
             upstream &= ok;
             joint_fresh[j] = upstream;
             self.hold_steps[j] = self.hold_steps[j].saturating_sub(u32::from(inputs[j]));
@@ -708,6 +856,7 @@ impl Pipeline {
             joint_fresh,
             joint_valid,
             settled: self.settled(),
+            in_model,
         };
         self.seq += 1;
         self.stats.frames += 1;

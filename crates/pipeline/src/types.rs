@@ -48,4 +48,9 @@ pub struct JointFrame {
     /// tilt aligned, filters restarted from the static pose); before that the angles rest
     /// on the uncorrected placement and are only indicative.
     pub settled: bool,
+    /// False while the filters' innovations say the subject moves in a way the model does
+    /// not describe (the foot off the ground: walking, turning, a stumble), from its
+    /// detection until the next quiet standing restarts the filters; such frames' joints
+    /// are not fresh and their angles are not to be trusted.
+    pub in_model: bool,
 }

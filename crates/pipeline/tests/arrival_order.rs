@@ -15,6 +15,8 @@ use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
 use imupose_sim::{SimConfig, SimSession};
 
+mod common;
+
 fn run(recipe: &Recipe, samples: &[ImuSample]) -> Vec<JointFrame> {
     let mut out = Vec::new();
     run_offline(recipe, samples, |f| out.push(*f));
@@ -84,6 +86,41 @@ fn interleaving_of_the_sensors_does_not_change_the_estimate() {
                         b.angles_deg[i]
                     );
                 }
+            }
+        }
+    }
+}
+
+#[test]
+fn interleaving_does_not_change_an_episode_out_of_the_model() {
+    // Its start (from the innovations, by grid time) and its end (a quiet standing's
+    // still blocks, checked by grid time) are the same however the samples arrive.
+    let sim = SimSession::generate(&SimConfig {
+        squats: 2,
+        ..SimConfig::default()
+    });
+    let (sorted, _, _) = common::with_walk(&sim, 4.0, 1.57, 3.0);
+    let recipe = Recipe::new(
+        &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+        &RecipeOptions::live(Tuning::default()),
+    );
+    let reference = run(&recipe, &sorted);
+    assert!(reference.iter().any(|f| !f.in_model), "an episode");
+    assert!(reference.last().unwrap().in_model, "ended");
+    for (batch, lag) in [
+        ([1, 4, 2], [0.0, 0.03, 0.02]),
+        ([5, 5, 1], [0.02, 0.025, 0.0]),
+    ] {
+        let live = run(&recipe, &as_delivered(&sorted, batch, lag));
+        assert_eq!(live.len(), reference.len(), "batches {batch:?}");
+        for (a, b) in live.iter().zip(&reference) {
+            assert_eq!(a.in_model, b.in_model, "in_model at t = {}", a.time_s);
+            for i in 0..7 {
+                assert!(
+                    (a.angles_deg[i] - b.angles_deg[i]).abs() < 1e-9,
+                    "batches {batch:?}: angle {i} at t = {:.3} s",
+                    a.time_s
+                );
             }
         }
     }

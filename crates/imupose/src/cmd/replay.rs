@@ -256,6 +256,15 @@ pub fn run(args: Args) -> Result<()> {
         "stale grid points per sensor {:?}, gated updates per filter {:?}",
         rs.stale, ps.rejected
     );
+    if ps.model_episodes > 0 {
+        println!(
+            "motion the model does not describe (the foot off the ground): {} episode(s), \
+             {:.2} s of frames not fresh, {} ended by a restart at a quiet standing",
+            ps.model_episodes,
+            ps.out_of_model_frames as f64 * imupose_pipeline::resample::GRID_DT,
+            ps.model_recoveries
+        );
+    }
     print!(
         "{}",
         accel_bias_lines(&runner.pipeline().accel_bias(), runner.pipeline().tuning())

@@ -43,6 +43,8 @@ struct View {
     velocities: Vec<Option<f64>>,
     sensor_fresh: [bool; 3],
     joint_fresh: [bool; 3],
+    /// The latest sample was out of the model (`in_model` false).
+    out_of_model: bool,
     sensor_state: [String; 3],
     clients: u64,
     latency: (f64, f64),
@@ -91,6 +93,7 @@ impl View {
                 self.velocities = s.velocities.clone();
                 self.sensor_fresh = bools(&s.sensor_fresh);
                 self.joint_fresh = bools(&s.joint_fresh);
+                self.out_of_model = !s.in_model;
                 self.samples += 1;
                 true
             }
@@ -152,6 +155,9 @@ impl View {
             );
         }
         let _ = write!(l, " stale={}", self.stale_list());
+        if self.out_of_model {
+            l.push_str(" model=out");
+        }
         l
     }
 
@@ -210,6 +216,12 @@ impl View {
             .map(|(i, j)| format!("{j} {}", if self.joint_fresh[i] { "ok" } else { "STALE" }))
             .collect();
         let _ = writeln!(s, "joints:  {}\x1b[K", joints.join("   "));
+        if self.out_of_model {
+            let _ = writeln!(
+                s,
+                "OUT OF THE MODEL (the foot left the floor: walking, turning): angles not valid until the patient stands still\x1b[K"
+            );
+        }
         let _ = writeln!(
             s,
             "clients {}   latency p50 {:.1} ms  p99 {:.1} ms   missed {}\x1b[K",
@@ -368,5 +380,17 @@ mod tests {
         let t = v.table("x");
         assert!(t.contains("thigh STALE"), "{t}");
         assert!(t.contains("knee STALE"), "{t}");
+        assert!(!t.contains("OUT OF THE MODEL"), "{t}");
+        let s = Message::parse(
+            br#"{"type":"sample","seq":41,"time_s":0.205,"angles":[1,2,3,45.5,5,6,7],"velocities":[0,0,0,0,0,0,0],"sensor_fresh":[true,true,true],"joint_fresh":[false,false,false],"settled":true,"in_model":false}"#,
+        )
+        .unwrap();
+        assert!(v.apply(&s));
+        assert!(
+            v.plain_line().ends_with("stale=none model=out"),
+            "{}",
+            v.plain_line()
+        );
+        assert!(v.table("x").contains("OUT OF THE MODEL"));
     }
 }

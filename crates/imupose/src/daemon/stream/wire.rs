@@ -136,6 +136,14 @@ pub struct Sample {
     pub joint_fresh: Vec<bool>,
     /// The first quiet standing has been found.
     pub settled: bool,
+    /// The subject's motion is one the model describes (false: the foot off the ground,
+    /// until the next quiet standing; docs/stream.md). Absent from older servers: true.
+    #[serde(default = "yes")]
+    pub in_model: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// `status`: the parts clients use (every other field is kept in `extra`).
@@ -282,9 +290,14 @@ pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
     buf.extend_from_slice(b",\"joint_fresh\":");
     bool_list(buf, &f.joint_fresh);
     buf.extend_from_slice(if f.settled {
-        b",\"settled\":true}\n"
+        b",\"settled\":true"
     } else {
-        b",\"settled\":false}\n"
+        b",\"settled\":false"
+    });
+    buf.extend_from_slice(if f.in_model {
+        b",\"in_model\":true}\n"
+    } else {
+        b",\"in_model\":false}\n"
     });
 }
 
@@ -336,6 +349,7 @@ mod tests {
             joint_fresh: [true, false, false],
             joint_valid: [true; 3],
             settled: true,
+            in_model: true,
         }
     }
 
@@ -402,6 +416,24 @@ mod tests {
         assert_eq!(s.angles[3], Some(40.0));
         assert_eq!(s.sensor_fresh, vec![true, false, true]);
         assert!(s.settled);
+        assert!(s.in_model);
+        buf.clear();
+        write_sample(
+            &mut buf,
+            &JointFrame {
+                in_model: false,
+                ..frame(10)
+            },
+        );
+        let Message::Sample(s) = Message::parse(&buf).unwrap() else {
+            panic!("not a sample")
+        };
+        assert!(!s.in_model, "out of the model is carried");
+        let old = br#"{"type":"sample","seq":3,"time_s":0.015,"angles":[0,0,0,0,0,0,0],"velocities":[0,0,0,0,0,0,0],"sensor_fresh":[true,true,true],"joint_fresh":[true,true,true],"settled":true}"#;
+        let Message::Sample(s) = Message::parse(old).unwrap() else {
+            panic!("not a sample")
+        };
+        assert!(s.in_model, "a server without the field: in the model");
         let Message::Hello(h) =
             Message::parse(hello_line("right", 20, Some("S1")).as_bytes()).unwrap()
         else {

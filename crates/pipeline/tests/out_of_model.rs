@@ -1,0 +1,179 @@
+//! Motion the model does not describe. The chain is rooted at a foot fixed to the floor; a
+//! patient who walks to the next station, turns or stumbles breaks that. A real trial
+//! (walking and a 180° turn after quiet standing) drove the filters to their joint limits
+//! and the accelerometer-bias estimates to 90 mg, and the final standing still read 5–7° off
+//! (docs/estimator.md, "Motion the model does not describe"). Here the pipeline must notice
+//! such motion, mark its frames, keep the sensor biases it had learned, and start again at
+//! the next quiet standing, while never flagging a squat session.
+//!
+//! The out-of-model segment (`common::with_walk`): the body turning about the vertical at
+//! up to 90 °/s, swaying and bouncing (±3 m/s² horizontally at 1 Hz, ±2 m/s² vertically at
+//! 2 Hz) with the legs swinging at 1 Hz: the foot moves.
+
+use imupose_model::anthropometrics::nominal_model;
+use imupose_model::filters::Tuning;
+use imupose_model::kinematics::Side;
+use imupose_pipeline::estimator::{MODEL_CALM_S, PipelineStats};
+use imupose_pipeline::runner::run_offline;
+use imupose_pipeline::types::{ImuSample, JointFrame};
+use imupose_pipeline::{Placement, Recipe, RecipeOptions};
+use imupose_sim::{SimConfig, SimSession};
+use nalgebra::Vector3;
+
+mod common;
+use common::with_walk;
+
+fn recipe(sim: &SimSession) -> Recipe {
+    Recipe::new(
+        &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+        &RecipeOptions::live(Tuning::default()),
+    )
+}
+
+struct Run {
+    frames: Vec<JointFrame>,
+    stats: PipelineStats,
+    accel_bias: [[f64; 3]; 3],
+}
+
+fn run(recipe: &Recipe, samples: &[ImuSample]) -> Run {
+    let mut frames = Vec::new();
+    let r = run_offline(recipe, samples, |f| frames.push(*f));
+    Run {
+        frames,
+        stats: r.pipeline().stats,
+        accel_bias: r.pipeline().accel_bias(),
+    }
+}
+
+fn frame_at(frames: &[JointFrame], t: f64) -> &JointFrame {
+    frames
+        .iter()
+        .min_by(|a, b| (a.time_s - t).abs().total_cmp(&(b.time_s - t).abs()))
+        .unwrap()
+}
+
+#[test]
+fn squat_sessions_are_never_out_of_the_model() {
+    // Both legs, the family's bodies, soft tissue and sensor errors.
+    for seed in [5100, 5101, 5102, 5103] {
+        let side = if seed % 2 == 0 {
+            Side::Right
+        } else {
+            Side::Left
+        };
+        let sim = SimSession::generate(&SimConfig::family(seed, side));
+        let r = run(&recipe(&sim), &sim.recording);
+        assert_eq!(r.stats.model_episodes, 0, "seed {seed}: {:?}", r.stats);
+        assert!(r.frames.iter().all(|f| f.in_model), "seed {seed}");
+    }
+}
+
+#[test]
+fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
+    let sim = SimSession::generate(&SimConfig {
+        squats: 3,
+        ..SimConfig::default()
+    });
+    let recipe = recipe(&sim);
+    let before = run(&recipe, &sim.recording);
+    let (samples, t_walk, t_stand) = with_walk(&sim, 6.0, 1.57, 3.0);
+    let r = run(&recipe, &samples);
+    assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
+    assert_eq!(r.stats.model_recoveries, 1, "{:?}", r.stats);
+
+    // Detected within 0.5 s of the walk's start; every frame from there to the restart
+    // is out of the model, and none of its joints is fresh.
+    let first_out = r.frames.iter().find(|f| !f.in_model).unwrap().time_s;
+    assert!(
+        first_out > t_walk && first_out < t_walk + 0.5,
+        "detected at {first_out:.3} s, the walk began at {t_walk:.3} s"
+    );
+    let back_in = r
+        .frames
+        .iter()
+        .find(|f| f.time_s > first_out && f.in_model)
+        .unwrap()
+        .time_s;
+    assert!(
+        back_in > t_stand + 0.4 && back_in < t_stand + 1.5,
+        "restarted at {back_in:.3} s, standing from {t_stand:.3} s"
+    );
+    for f in r
+        .frames
+        .iter()
+        .filter(|f| f.time_s >= first_out && f.time_s < back_in)
+    {
+        assert!(
+            !f.in_model && f.joint_fresh == [false; 3],
+            "t = {}",
+            f.time_s
+        );
+    }
+    assert_eq!(
+        r.stats.out_of_model_frames,
+        r.frames.iter().filter(|f| !f.in_model).count() as u64
+    );
+
+    // The biases are those learned before the walk (to 1 mg), not the walk's.
+    for k in 0..3 {
+        for i in 0..3 {
+            let d = (r.accel_bias[k][i] - before.accel_bias[k][i]).abs();
+            assert!(d < 0.01, "sensor {k} axis {i}: bias moved by {d} m/s²");
+        }
+    }
+    // The standing after it reads as the standing before it (the same pose).
+    // (0.1 s before the end: the very last grid points lack a sensor's next sample)
+    let end = frame_at(&r.frames, r.frames.last().unwrap().time_s - 0.1);
+    let start = frame_at(&r.frames, 1.9);
+    assert!(start.settled && end.in_model);
+    for i in 0..7 {
+        let d = (end.angles_deg[i] - start.angles_deg[i]).abs();
+        assert!(
+            d < 0.5,
+            "angle {i}: {:.2}° at the end against {:.2}° at the first standing",
+            end.angles_deg[i],
+            start.angles_deg[i]
+        );
+    }
+    assert_eq!(end.joint_fresh, [true; 3]);
+}
+
+#[test]
+fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
+    // A stumble: one second of the sway and leg swing without a turn, then standing again but never still long
+    // enough for a quiet standing (the gyro of the back sensor keeps a slow sway of
+    // 0.1 rad/s, above the still threshold, which the model describes).
+    let sim = SimSession::generate(&SimConfig {
+        squats: 3,
+        ..SimConfig::default()
+    });
+    let recipe = recipe(&sim);
+    let (mut samples, t_walk, _) = with_walk(&sim, 1.0, 0.0, 4.0);
+    for s in samples.iter_mut().filter(|s| s.time_s > t_walk + 1.0) {
+        let k = s.sensor.index();
+        let r = sim.model.mounts[k].rotation.transpose();
+        // all three sway together about the ankle's flexion axis: a slow rock the
+        // fixed-foot model describes (small, ±0.5°), not still
+        let w = r * Vector3::y() * 0.1 * (2.0 * std::f64::consts::PI * s.time_s).sin();
+        for i in 0..3 {
+            s.gyro[i] += w[i];
+        }
+    }
+    let r = run(&recipe, &samples);
+    assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
+    assert_eq!(r.stats.model_recoveries, 0, "{:?}", r.stats);
+    let first_out = r.frames.iter().find(|f| !f.in_model).unwrap().time_s;
+    let back_in = r
+        .frames
+        .iter()
+        .find(|f| f.time_s > first_out && f.in_model)
+        .expect("the episode ends")
+        .time_s;
+    assert!(
+        back_in - first_out >= MODEL_CALM_S,
+        "ended {:.2} s after it began",
+        back_in - first_out
+    );
+    assert!(r.frames.last().unwrap().in_model);
+}
