@@ -226,22 +226,49 @@ fn recording_with_a_silent_thigh(dir: &std::path::Path) -> std::path::PathBuf {
     p
 }
 
-#[test]
-fn dashboard_in_headless_chromium() {
+/// chromedriver and chromium, or `None` (said loudly; a failure under CI=true).
+fn browser_tools(test: &str) -> Option<(String, String)> {
     let (Some(chromedriver), Some(chromium)) = (
         find_on_path(&["chromedriver"]),
         find_on_path(&["chromium", "chromium-browser", "google-chrome"]),
     ) else {
-        let msg = "\n\n==================== BROWSER TEST NOT RUN ====================\n\
-             dashboard_in_headless_chromium needs `chromium` and `chromedriver` on PATH.\n\
+        let msg = format!(
+            "\n\n==================== BROWSER TEST NOT RUN ====================\n\
+             {test} needs `chromium` and `chromedriver` on PATH.\n\
              Install them with:  apt-get update && apt-get install -y chromium chromium-driver\n\
              (.ci/run does this.)\n\
-             ==============================================================\n";
+             ==============================================================\n"
+        );
         eprintln!("{msg}");
         assert!(
             std::env::var("CI").as_deref() != Ok("true"),
             "no browser under CI=true: {msg}"
         );
+        return None;
+    };
+    Some((chromedriver, chromium))
+}
+
+/// The dashboard of `d` in `b` at a 1366×768 viewport.
+fn open_dashboard(b: &Driver, d: &WebDaemon) {
+    let chrome = b.js(
+        "return [window.outerWidth - window.innerWidth, window.outerHeight - window.innerHeight]",
+    );
+    b.call(
+        "POST",
+        &b.s("/window/rect"),
+        Some(json!({"width": 1366 + chrome[0].as_i64().unwrap(), "height": 768 + chrome[1].as_i64().unwrap()})),
+    );
+    b.call(
+        "POST",
+        &b.s("/url"),
+        Some(json!({"url": format!("http://{}/", d.http)})),
+    );
+}
+
+#[test]
+fn dashboard_in_headless_chromium() {
+    let Some((chromedriver, chromium)) = browser_tools("dashboard_in_headless_chromium") else {
         return;
     };
     let dir = temp_dir("dashboard-browser");
@@ -259,20 +286,7 @@ fn dashboard_in_headless_chromium() {
     .unwrap();
     let d = WebDaemon::spawn(&cfg);
     let b = Driver::start(&chromedriver, &chromium);
-    // A 1366×768 viewport.
-    let chrome = b.js(
-        "return [window.outerWidth - window.innerWidth, window.outerHeight - window.innerHeight]",
-    );
-    b.call(
-        "POST",
-        &b.s("/window/rect"),
-        Some(json!({"width": 1366 + chrome[0].as_i64().unwrap(), "height": 768 + chrome[1].as_i64().unwrap()})),
-    );
-    b.call(
-        "POST",
-        &b.s("/url"),
-        Some(json!({"url": format!("http://{}/", d.http)})),
-    );
+    open_dashboard(&b, &d);
 
     // The seven angle labels.
     b.wait_for(
@@ -372,4 +386,65 @@ fn dashboard_in_headless_chromium() {
         Duration::from_secs(10),
     );
     b.screenshot(&shots.join("dashboard-new-session.png"));
+}
+
+#[test]
+fn dashboard_marks_walking_out_of_the_model() {
+    let Some((chromedriver, chromium)) = browser_tools("dashboard_marks_walking_out_of_the_model")
+    else {
+        return;
+    };
+    // One squat, 3 s of walking and turning, 3 s of quiet standing, looped.
+    let dir = temp_dir("dashboard-walk");
+    let status = Command::new(imupose_e2e::imupose_bin())
+        .args(["simulate", "--squats", "1", "--walk-s", "3", "--out"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let cfg = dir.join("imupose.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "session = {:?}\n[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"\n[replay]\nrecording = {:?}\nrealtime = true\nloop = true\n",
+            dir.join("session.toml").display().to_string(),
+            dir.join("recording.csv").display().to_string()
+        ),
+    )
+    .unwrap();
+    let d = WebDaemon::spawn(&cfg);
+    let b = Driver::start(&chromedriver, &chromium);
+    open_dashboard(&b, &d);
+    b.wait_for(
+        "the out-of-model banner while walking",
+        r#"const b = document.getElementById('banner');
+           return !b.classList.contains('hidden') && b.textContent.includes('Out of the model');"#,
+        Duration::from_secs(30),
+    );
+    let shots = imupose_e2e::repo_root().join("target");
+    b.screenshot(&shots.join("dashboard-out-of-model.png"));
+    // The angle rows are greyed (no joint fresh) and show no number.
+    assert_eq!(
+        b.js("return [...document.querySelectorAll('#angles tr')].filter(r => r.classList.contains('stale') && r.cells[1].textContent === '–').length"),
+        json!(7)
+    );
+    b.wait_for(
+        "the banner gone after the quiet standing",
+        "return document.getElementById('banner').classList.contains('hidden')",
+        Duration::from_secs(15),
+    );
+    // The daemon's status counts the episode.
+    let mut c = imupose_e2e::daemon::Client::connect(d.proc.addr, None);
+    let status = loop {
+        let m = c.msg();
+        if m["type"] == "status" {
+            break m;
+        }
+    };
+    assert!(
+        status["estimator"]["episodes_out_of_model"].as_u64() >= Some(1),
+        "{status}"
+    );
+    assert!(status["estimator"]["frames_out_of_model"].as_u64() > Some(100));
 }

@@ -474,3 +474,38 @@ fn evaluate_estimates_the_accelerometer_bias() {
         assert_clean_failure(&out, &[flag, expect]);
     }
 }
+
+#[test]
+fn simulate_with_a_walk_then_replay_reports_the_episode() {
+    let d = tmp("walk");
+    let dir = d.display().to_string();
+    let sim = stdout_of(&["simulate", "--squats", "1", "--walk-s", "3", "--out", &dir]);
+    assert!(sim.contains("walking and turning from"), "{sim}");
+    let rec = d.join("recording.csv").display().to_string();
+    let session = d.join("session.toml").display().to_string();
+    let out = d.join("a.csv").display().to_string();
+    let replay = stdout_of(&["replay", &rec, "--session", &session, "--out", &out]);
+    assert!(
+        replay.contains("1 episode(s)") && replay.contains("1 ended by a restart"),
+        "{replay}"
+    );
+    // Without the walk: no episode, no line.
+    let plain = tmp("nowalk");
+    let pdir = plain.display().to_string();
+    stdout_of(&["simulate", "--squats", "1", "--out", &pdir]);
+    let replay = stdout_of(&[
+        "replay",
+        &plain.join("recording.csv").display().to_string(),
+        "--session",
+        &plain.join("session.toml").display().to_string(),
+        "--out",
+        &plain.join("a.csv").display().to_string(),
+    ]);
+    assert!(!replay.contains("episode"), "{replay}");
+    let bad = bin()
+        .args(["simulate", "--walk-s", "601", "--out"])
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert_clean_failure(&bad, &["--walk-s", "601"]);
+}

@@ -233,13 +233,14 @@ function onMessage(m) {
       break;
     case "sample": {
       const t = m.time_s;
+      // (absent from older daemons: in the model)
+      const out = m.in_model === false;
       state.t.push(t);
-      for (let i = 0; i < 7; i++) state.a[i].push(m.angles[i]);
+      // Out of the model the angles are not measurements: the plots show a gap.
+      for (let i = 0; i < 7; i++) state.a[i].push(out ? null : m.angles[i]);
       while (state.t.length && state.t[0] < t - WINDOW_S) { state.t.shift(); for (const s of state.a) s.shift(); }
       state.last = m; state.samples++;
       state.settled = !!m.settled;
-      // (absent from older daemons: in the model)
-      const out = m.in_model === false;
       if (out !== !!state.outOfModel) { state.outOfModel = out; renderBanner(); }
       // Repetitions are counted only from motion the model describes.
       if (!out) {
@@ -318,15 +319,19 @@ function frame(now) {
   if (!m) return;
   for (const p of plots) p.u.setData([state.t.slice()].concat(p.g.idx.map((i) => state.a[i].slice())));
   const fresh = m.joint_fresh || [true, true, true];
+  const out = m.in_model === false;
   ANGLES.forEach((n, i) => {
-    const v = m.angles[i];
+    const v = out ? null : m.angles[i];
     angleRows[i].cells[1].textContent = v == null ? "–" : v.toFixed(1) + "°";
     const joint = i < 3 ? 0 : i === 3 ? 1 : 2;
     angleRows[i].classList.toggle("stale", !fresh[joint]);
   });
-  const p = legPoints(m.angles, state.leg);
-  drawFigure($("fig-sagittal"), p, "sagittal", state.leg);
-  drawFigure($("fig-frontal"), p, "frontal", state.leg);
+  // Out of the model the figures keep the last pose the model described.
+  if (!out) {
+    const p = legPoints(m.angles, state.leg);
+    drawFigure($("fig-sagittal"), p, "sagittal", state.leg);
+    drawFigure($("fig-frontal"), p, "frontal", state.leg);
+  }
   $("time").textContent = m.time_s.toFixed(1);
   const st = $("settled");
   st.textContent = state.settled ? "settled" : "not settled";

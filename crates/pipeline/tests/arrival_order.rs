@@ -15,8 +15,6 @@ use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
 use imupose_sim::{SimConfig, SimSession};
 
-mod common;
-
 fn run(recipe: &Recipe, samples: &[ImuSample]) -> Vec<JointFrame> {
     let mut out = Vec::new();
     run_offline(recipe, samples, |f| out.push(*f));
@@ -99,7 +97,7 @@ fn interleaving_does_not_change_an_episode_out_of_the_model() {
         squats: 2,
         ..SimConfig::default()
     });
-    let (sorted, _, _) = common::with_walk(&sim, 4.0, 1.57, 3.0);
+    let (sorted, _, _) = sim.with_walk(4.0, 1.57, 3.0);
     let recipe = Recipe::new(
         &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
         &RecipeOptions::live(Tuning::default()),

@@ -6,7 +6,7 @@
 //! such motion, mark its frames, keep the sensor biases it had learned, and start again at
 //! the next quiet standing, while never flagging a squat session.
 //!
-//! The out-of-model segment (`common::with_walk`): the body turning about the vertical at
+//! The out-of-model segment (`SimSession::with_walk`): the body turning about the vertical at
 //! up to 90 °/s, swaying and bouncing (±3 m/s² horizontally at 1 Hz, ±2 m/s² vertically at
 //! 2 Hz) with the legs swinging at 1 Hz: the foot moves.
 
@@ -19,9 +19,6 @@ use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
 use imupose_sim::{SimConfig, SimSession};
 use nalgebra::Vector3;
-
-mod common;
-use common::with_walk;
 
 fn recipe(sim: &SimSession) -> Recipe {
     Recipe::new(
@@ -77,7 +74,7 @@ fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
     });
     let recipe = recipe(&sim);
     let before = run(&recipe, &sim.recording);
-    let (samples, t_walk, t_stand) = with_walk(&sim, 6.0, 1.57, 3.0);
+    let (samples, t_walk, t_stand) = sim.with_walk(6.0, 1.57, 3.0);
     let r = run(&recipe, &samples);
     assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
     assert_eq!(r.stats.model_recoveries, 1, "{:?}", r.stats);
@@ -149,7 +146,7 @@ fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
         ..SimConfig::default()
     });
     let recipe = recipe(&sim);
-    let (mut samples, t_walk, _) = with_walk(&sim, 1.0, 0.0, 4.0);
+    let (mut samples, t_walk, _) = sim.with_walk(1.0, 0.0, 4.0);
     for s in samples.iter_mut().filter(|s| s.time_s > t_walk + 1.0) {
         let k = s.sensor.index();
         let r = sim.model.mounts[k].rotation.transpose();

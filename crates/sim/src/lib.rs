@@ -869,6 +869,113 @@ impl SimSession {
     }
 }
 
+/// Motion the leg model does not describe, for tests and diagnosis of the estimator's
+/// out-of-model handling (docs/simulator.md, "Walking").
+impl SimSession {
+    /// Each sensor's mean gyro and accel over the session's first second (quiet standing).
+    fn standing_means(&self) -> [([f64; 3], [f64; 3]); 3] {
+        std::array::from_fn(|k| {
+            let xs: Vec<_> = self
+                .recording
+                .iter()
+                .filter(|s| s.sensor.index() == k && s.time_s < 1.0)
+                .collect();
+            let n = xs.len() as f64;
+            let mut g = [0.0; 3];
+            let mut a = [0.0; 3];
+            for s in &xs {
+                for i in 0..3 {
+                    g[i] += s.gyro[i] / n;
+                    a[i] += s.accel[i] / n;
+                }
+            }
+            (g, a)
+        })
+    }
+
+    /// `seconds` of samples from `t0` (s): the standing pose, still if `moving` is false,
+    /// else the walk of [`SimSession::with_walk`] turning at up to `turn` rad/s.
+    fn walk_segment(&self, t0: f64, seconds: f64, moving: bool, turn: f64) -> Vec<ImuSample> {
+        let means = self.standing_means();
+        let mut out = Vec::new();
+        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut noise = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let n = (seconds * 100.0).round() as usize;
+        for i in 0..n {
+            for (k, &sensor) in SensorId::ALL.iter().enumerate() {
+                let t = t0 + i as f64 * 0.01 + k as f64 * 0.003;
+                let (g0, a0) = means[k];
+                // world (= segment at the standing) axes in this sensor's frame
+                let r = self.model.mounts[k].rotation.transpose();
+                let (fwd, up) = (r * Vector3::x(), r * Vector3::z());
+                let mut g = Vector3::from(g0);
+                let mut a = Vector3::from(a0);
+                if moving {
+                    use std::f64::consts::PI;
+                    let tau = t - t0;
+                    let yaw_rate = turn * (PI * tau / seconds).sin();
+                    g += up * yaw_rate;
+                    // specific force in the world: gravity (as stood) plus the sway
+                    let sway =
+                        fwd * 3.0 * (2.0 * PI * tau).sin() + up * 2.0 * (4.0 * PI * tau).sin();
+                    // the legs swing about their medio-lateral axes at 1 Hz (tibia ±17°,
+                    // thigh ±23°), the pelvis does not: the sensor turns with its segment
+                    let amp = [0.3, 0.4, 0.0][k];
+                    let phi = amp * (2.0 * PI * tau).sin();
+                    let dphi = amp * 2.0 * PI * (2.0 * PI * tau).cos();
+                    let side = r * Vector3::y();
+                    g += side * dphi;
+                    let swing = Rotation3::from_axis_angle(&Vector3::y_axis(), phi);
+                    let world =
+                        self.model.mounts[k].rotation * Vector3::from(a0) + r.transpose() * sway;
+                    a = r * (swing.inverse() * world);
+                }
+                out.push(ImuSample {
+                    sensor,
+                    time_s: t,
+                    gyro: [
+                        g.x + 0.01 * noise(),
+                        g.y + 0.01 * noise(),
+                        g.z + 0.01 * noise(),
+                    ],
+                    accel: [
+                        a.x + 0.04 * noise(),
+                        a.y + 0.04 * noise(),
+                        a.z + 0.04 * noise(),
+                    ],
+                });
+            }
+        }
+        out
+    }
+
+    /// The session's recording, then `walk_s` seconds of a walk-like motion the leg model
+    /// does not describe, then `stand_s` seconds of quiet standing in the session's first
+    /// pose; returns the time-ordered samples and the walk's and the standing's start
+    /// times (s). The walk: the body turning about the vertical (up to `turn` rad/s, a
+    /// half-sine over the walk) and swaying (±3 m/s² forward at 1 Hz, ±2 m/s² vertically at
+    /// 2 Hz, directions fixed in the body), the legs swinging about their medio-lateral
+    /// axes at 1 Hz (tibia ±17°, thigh ±23°) with their sensors' gravity turning with them
+    /// (the turn and the swing composed to first order in the gyro); 100 Hz per sensor, a
+    /// little deterministic noise (±0.005 rad/s, ±0.02 m/s²). Quiet standing is taken from
+    /// the session's first second.
+    pub fn with_walk(&self, walk_s: f64, turn: f64, stand_s: f64) -> (Vec<ImuSample>, f64, f64) {
+        let mut samples = self.recording.clone();
+        samples.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        let t_walk = samples.last().map_or(0.0, |s| s.time_s + 0.01);
+        samples.extend(self.walk_segment(t_walk, walk_s, true, turn));
+        let t_stand = t_walk + walk_s;
+        samples.extend(self.walk_segment(t_stand, stand_s, false, 0.0));
+        samples.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        (samples, t_walk, t_stand)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

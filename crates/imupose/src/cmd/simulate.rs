@@ -51,6 +51,11 @@ pub struct Args {
     /// replaces --height, --sex, --soft-tissue-deg and the knee-axis flags.
     #[arg(long)]
     pub family: bool,
+    /// After the squats, this many seconds of walking and turning (motion the leg model
+    /// does not describe: docs/simulator.md, "Walking"), then 3 s of quiet standing; the
+    /// truth covers the squats only.
+    #[arg(long, default_value_t = 0.0)]
+    pub walk_s: f64,
 }
 
 /// Builds the simulator configuration from the arguments.
@@ -90,6 +95,9 @@ pub fn config(a: &Args) -> Result<SimConfig> {
             "--drop-rate must be in [0, 0.5), --squats in 1..=1000, --soft-tissue-deg in [0, 20]"
         );
     }
+    if !(0.0..=600.0).contains(&a.walk_s) {
+        bail!("--walk-s {} is out of range (0 to 600 s)", a.walk_s);
+    }
     if a.family {
         return Ok(SimConfig {
             misplacement,
@@ -115,10 +123,22 @@ pub fn config(a: &Args) -> Result<SimConfig> {
     })
 }
 
+/// `--walk-s`: the turn's peak rate, rad/s (90 °/s), and the quiet standing after it, s.
+const WALK_TURN_RAD_S: f64 = 1.57;
+const WALK_STAND_S: f64 = 3.0;
+
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
     let cfg = config(&args)?;
-    let s = SimSession::generate(&cfg);
+    let mut s = SimSession::generate(&cfg);
+    if args.walk_s > 0.0 {
+        let (samples, t_walk, t_stand) = s.with_walk(args.walk_s, WALK_TURN_RAD_S, WALK_STAND_S);
+        s.recording = samples;
+        println!(
+            "walking and turning from {t_walk:.2} s, quiet standing from {t_stand:.2} s to {:.2} s",
+            t_stand + WALK_STAND_S
+        );
+    }
     crate::simulate::write_session_dir(&s, &args.out)?;
     println!(
         "simulated {} s of {} squats ({} leg, seed {}) into {}",

@@ -57,6 +57,12 @@ pub struct Stats {
     pub frames_produced: AtomicU64,
     /// Frames lost between the estimator and the network thread (full ring).
     pub frames_dropped: AtomicU64,
+    /// The newest frame was in the model (`JointFrame::in_model`).
+    pub in_model: AtomicBool,
+    /// Frames out of the model (the subject walking, turning: the foot off the floor).
+    pub frames_out_of_model: AtomicU64,
+    /// Episodes out of the model (each run of such frames).
+    pub model_episodes: AtomicU64,
     /// Frames serialised and fanned out to clients.
     pub frames_sent: AtomicU64,
     /// [`Stats::now_ns`] when the newest frame was produced, 0 = none yet.
@@ -103,6 +109,9 @@ impl Stats {
             }),
             frames_produced: AtomicU64::new(0),
             frames_dropped: AtomicU64::new(0),
+            in_model: AtomicBool::new(true),
+            frames_out_of_model: AtomicU64::new(0),
+            model_episodes: AtomicU64::new(0),
             frames_sent: AtomicU64::new(0),
             last_frame_ns: AtomicU64::new(0),
             clients: AtomicUsize::new(0),

@@ -141,6 +141,14 @@ impl FramePublisher {
         let now = self.stats.now_ns();
         self.stats.frames_produced.fetch_add(1, Relaxed);
         self.stats.last_frame_ns.store(now, Relaxed);
+        if frame.in_model {
+            self.stats.in_model.store(true, Relaxed);
+        } else {
+            self.stats.frames_out_of_model.fetch_add(1, Relaxed);
+            if self.stats.in_model.swap(false, Relaxed) {
+                self.stats.model_episodes.fetch_add(1, Relaxed);
+            }
+        }
         match self.tx.push(FrameMsg {
             frame: *frame,
             input_ns,
