@@ -58,8 +58,11 @@ pub const MODEL_NIS_TAU_S: f64 = 0.25;
 /// While the model holds the chain is copied this often, s; an episode's end restores the
 /// sensor biases from the older copy (taken 0.5–1 s before the episode was detected).
 pub const MODEL_SNAPSHOT_S: f64 = 0.5;
+/// A still pose ends an episode only if it is a standing: every angle gravity sees (ankle
+/// adduction and flexion, knee flexion, hip flexion and adduction) within this of zero, deg.
+pub const RECOVERY_POSE_MAX_DEG: f64 = 20.0;
 /// An episode that calms down without a quiet standing (every mean below a quarter of
-/// [`MODEL_NIS_MAX`] this long) ends without a restart, s.
+/// [`MODEL_NIS_MAX`] and no joint at its limit, this long) ends without a restart, s.
 pub const MODEL_CALM_S: f64 = 2.0;
 
 /// Time constant of the decay of a stale joint's rates and accelerations, s.
@@ -297,13 +300,15 @@ pub struct Pipeline {
     /// Out of the model since this grid time (s).
     out_of_model: Option<f64>,
     /// Consecutive steps out of the model with every mean below a quarter of
-    /// [`MODEL_NIS_MAX`].
+    /// [`MODEL_NIS_MAX`] and no joint at its limit.
     calm_steps: u32,
     /// Copies of the chain taken every [`MODEL_SNAPSHOT_S`] while the model held (older
     /// first): what an episode's end restores the sensor biases from.
     snapshots: Box<[FilterChain; 2]>,
     /// Steps since the latest snapshot.
     snapshot_age: u32,
+    /// End time (s) of the latest set of still blocks a recovery was tried on.
+    recovery_tried: f64,
     /// Counters.
     pub stats: PipelineStats,
 }
@@ -353,6 +358,7 @@ impl Pipeline {
             calm_steps: 0,
             snapshots: Box::new([chain0.clone(), chain0]),
             snapshot_age: 0,
+            recovery_tried: f64::NEG_INFINITY,
             stats: PipelineStats::default(),
         }
     }
@@ -669,7 +675,7 @@ impl Pipeline {
     /// mean normalised innovation ([`MODEL_NIS_MAX`]) is exceeded after the first quiet
     /// standing; its frames are not fresh and carry `in_model = false`. It ends at the next
     /// quiet standing ([`Pipeline::recover_at_standing`]), or, if the innovations calm down
-    /// for [`MODEL_CALM_S`] first, without a restart; either way the accelerometer biases
+    /// (and no joint is at its limit) for [`MODEL_CALM_S`] first, without a restart; either way the accelerometer biases
     /// (which the episode would otherwise have bent to its motion) are restored from the
     /// copy of the chain taken 0.5–1 s before it was detected. While the model holds, the
     /// chain is copied every [`MODEL_SNAPSHOT_S`].
@@ -688,7 +694,8 @@ impl Pipeline {
             return;
         }
         if self.out_of_model.is_some() {
-            self.calm_steps = if worst < 0.25 * MODEL_NIS_MAX {
+            let clamped = rep.clamped.iter().any(|&c| c);
+            self.calm_steps = if worst < 0.25 * MODEL_NIS_MAX && !clamped {
                 self.calm_steps + 1
             } else {
                 0
@@ -717,7 +724,8 @@ impl Pipeline {
 
     /// Ends an episode out of the model at the first quiet standing after it was detected:
     /// one [`BLOCK_S`] block of every sensor still, the three ending within one block of
-    /// each other and after the detection, and due at grid time `t` (s). The chain is
+    /// each other and after the detection, due at grid time `t` (s), and a standing pose
+    /// ([`RECOVERY_POSE_MAX_DEG`]; a still seated pose is not one). The chain is
     /// taken from the copy before the episode (its biases, the knee coupling fit, the
     /// model in use kept) and restarted from the static pose of those blocks' gravity, with
     /// that standing as the new reference ([`FilterChain::restart_all`]).
@@ -736,18 +744,27 @@ impl Pipeline {
                 _ => return,
             }
         }
-        if !self
-            .still
-            .iter()
-            .all(|d| d.latest_block.is_some_and(|b| end - b.0 <= BLOCK_S + 1e-9))
+        if end <= self.recovery_tried
+            || !self
+                .still
+                .iter()
+                .all(|d| d.latest_block.is_some_and(|b| end - b.0 <= BLOCK_S + 1e-9))
         {
             return;
         }
+        // Each set of blocks is tried once.
+        self.recovery_tried = end;
         let mut chain = self.snapshots[0].clone();
         if chain.model() != self.chain.model() {
             chain.set_model(*self.chain.model());
         }
         let q = chain.static_pose(&accel);
+        // Still, but not standing (sitting, a held squat): not the reference to restart
+        // from; wait for a standing.
+        let limit = RECOVERY_POSE_MAX_DEG.to_radians();
+        if [1, 2, 3, 4, 5].iter().any(|&i| q[i].abs() > limit) {
+            return;
+        }
         chain.restart_all(&q);
         self.chain = chain;
         self.nis_mean = [0.0; 3];

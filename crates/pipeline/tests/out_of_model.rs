@@ -174,3 +174,38 @@ fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
     );
     assert!(r.frames.last().unwrap().in_model);
 }
+
+#[test]
+fn a_still_seated_pose_after_the_walk_is_not_taken_for_the_standing() {
+    // After the walk, 2 s still with the thigh horizontal (seated: knee and hip at 80°),
+    // then the standing: the restart waits for the standing.
+    let sim = SimSession::generate(&SimConfig {
+        squats: 2,
+        ..SimConfig::default()
+    });
+    let recipe = recipe(&sim);
+    let (mut samples, _, t_stand) = sim.with_walk(4.0, 1.57, 4.0);
+    let thigh = sim.model.mounts[1].rotation;
+    let seat = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 80f64.to_radians());
+    for s in samples
+        .iter_mut()
+        .filter(|s| s.sensor.index() == 1 && s.time_s >= t_stand && s.time_s < t_stand + 2.0)
+    {
+        let a = thigh.transpose() * (seat.inverse() * (thigh * Vector3::from(s.accel)));
+        s.accel = [a.x, a.y, a.z];
+    }
+    let r = run(&recipe, &samples);
+    assert_eq!(r.stats.model_recoveries, 1, "{:?}", r.stats);
+    let first_out = r.frames.iter().find(|f| !f.in_model).unwrap().time_s;
+    let back_in = r
+        .frames
+        .iter()
+        .find(|f| f.time_s > first_out && f.in_model)
+        .unwrap()
+        .time_s;
+    assert!(
+        back_in > t_stand + 2.4 && back_in < t_stand + 3.5,
+        "restarted at {back_in:.3} s; seated from {t_stand:.3} s, standing from {:.3} s",
+        t_stand + 2.0
+    );
+}
