@@ -466,6 +466,8 @@ fn evaluate_estimates_the_accelerometer_bias() {
         ("--accel-bias-mg", "-1", "-1"),
         ("--accel-bias-walk-mg", "NaN", "NaN"),
         ("--accel-bias-off", "knee", "tibia, thigh or back"),
+        ("--postural-sway-deg", "9", "0 to 5 degrees"),
+        ("--postural-sway-deg", "NaN", "0 to 5 degrees"),
     ] {
         let out = bin()
             .args(["evaluate", "--sessions", "1", &format!("{flag}={value}")])

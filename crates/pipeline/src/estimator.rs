@@ -38,6 +38,11 @@ use crate::types::{ImuSample, JOINT_ANGLES, JointFrame};
 pub const STILL_WINDOW_S: f64 = 1.5;
 const BLOCK_S: f64 = 0.5;
 const BLOCKS: usize = 3;
+/// A gyro bias is the mean over the whole run of still windows, not the latest window
+/// alone: postural sway is a bounded angle, so its share of a mean rate falls as 1/T. Older
+/// blocks of the run count less, with this time constant, s (docs/estimator.md, "Quiet
+/// standing sways").
+pub const BIAS_RUN_TAU_S: f64 = 10.0;
 /// Gyro-norm standard deviation below which a window is still, rad/s.
 pub const STILL_GYRO_SD: f64 = 0.02;
 /// Gyro norm above which a window is not still whatever its spread, rad/s (≈ 3 °/s, far
@@ -97,6 +102,10 @@ pub struct PipelineConfig {
     pub tilt_sd: [f64; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
+    /// Take each gyro bias as the mean over the whole run of consecutive still windows
+    /// (older blocks weighted down, [`BIAS_RUN_TAU_S`]) instead of the latest window alone:
+    /// postural sway's share of a window's mean rate falls as 1/T.
+    pub bias_over_run: bool,
     /// Before the first quiet standing, align the tilt provisionally as soon as one
     /// [`BLOCK_S`] block of every sensor is still (with `align_tilt`'s sensors); the first
     /// quiet standing then aligns again. Without it the frames until then carry the
@@ -129,6 +138,12 @@ struct StillDetector {
     /// End time (s) and mean accel (m/s²) of the latest block that was still on its own
     /// (the same thresholds over one [`BLOCK_S`] block): the provisional tilt alignment.
     latest_block: Option<(f64, [f64; 3])>,
+    /// The gyro sum over the current run of consecutive still windows, each block weighted
+    /// by its age (time constant [`BIAS_RUN_TAU_S`]): (weighted samples, weighted sums
+    /// rad/s); `None` when the latest window was not still.
+    run: Option<(f64, [f64; 3])>,
+    /// Mean gyro (rad/s) over the run of the latest still window.
+    latest_run_g: [f64; 3],
 }
 
 impl StillDetector {
@@ -140,6 +155,8 @@ impl StillDetector {
             filled: 0,
             latest: None,
             latest_block: None,
+            run: None,
+            latest_run_g: [0.0; 3],
         }
     }
 
@@ -174,13 +191,40 @@ impl StillDetector {
         completed
     }
 
+    /// The window of the last [`BLOCKS`] blocks: if still, its mean gyro and gravity, and
+    /// the mean gyro over the whole run of still windows it continues (older blocks
+    /// weighted down with [`BIAS_RUN_TAU_S`]).
     fn evaluate(&mut self, t: f64) -> bool {
         match still_mean(&self.blocks) {
             Some((g, a)) => {
+                let (w, sum) = match self.run {
+                    // the run goes on: age it by a block and add the newest block
+                    Some((w, sum)) => {
+                        let keep = (-BLOCK_S / BIAS_RUN_TAU_S).exp();
+                        let b = &self.blocks[BLOCKS - 1];
+                        (
+                            w * keep + f64::from(b.n),
+                            std::array::from_fn(|j| sum[j] * keep + b.sum_g[j]),
+                        )
+                    }
+                    // a new run: this window's blocks
+                    None => {
+                        let n = self.blocks.iter().map(|b| f64::from(b.n)).sum();
+                        let sum = std::array::from_fn(|j| {
+                            self.blocks.iter().map(|b| b.sum_g[j]).sum::<f64>()
+                        });
+                        (n, sum)
+                    }
+                };
+                self.run = Some((w, sum));
+                self.latest_run_g = sum.map(|x| x / w);
                 self.latest = Some((t, g, a));
                 true
             }
-            None => false,
+            None => {
+                self.run = None;
+                false
+            }
         }
     }
 }
@@ -518,8 +562,13 @@ impl Pipeline {
         if !self.config.remove_bias && self.standing_found {
             return;
         }
-        let Some((t_window, g, _)) = self.still[k].latest else {
+        let Some((t_window, window_g, _)) = self.still[k].latest else {
             return;
+        };
+        let g = if self.config.bias_over_run {
+            self.still[k].latest_run_g
+        } else {
+            window_g
         };
         if self.config.remove_bias {
             let slots = &mut self.pending_bias[k];
@@ -969,5 +1018,78 @@ mod tests {
                 "{side:?}: knee flexion error before the first standing, worst {w_late:.2} -> {w_early:.3} deg ({n_window} frames)"
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod bias_run_tests {
+    use super::*;
+    use crate::types::SensorId;
+
+    /// 20 s of a still sensor with gyro bias `b` and a postural sway about one axis (a
+    /// bounded angle of ±0.3° at 0.35 Hz, so its rate peaks at 13 mrad/s), 100 Hz: the
+    /// worst bias error over the still windows after the first 5 s, rad/s, for the latest
+    /// window alone and for the run.
+    fn worst_errors() -> (f64, f64) {
+        let b = [0.004, -0.002, 0.003];
+        let mut d = StillDetector::new();
+        let (mut window, mut run) = (0.0_f64, 0.0_f64);
+        for i in 0..2000 {
+            let t = i as f64 * 0.01;
+            let w = 0.3_f64.to_radians() * 2.2 * (2.2 * t).cos();
+            let s = ImuSample {
+                sensor: SensorId::Tibia,
+                time_s: t,
+                gyro: [b[0], b[1] + w, b[2]],
+                accel: [9.81, 0.0, 0.0],
+            };
+            if d.push(&s) && t > 5.0 {
+                let (_, g, _) = d.latest.unwrap();
+                let e = |m: [f64; 3]| (0..3).map(|j| (m[j] - b[j]).abs()).fold(0.0, f64::max);
+                window = window.max(e(g));
+                run = run.max(e(d.latest_run_g));
+            }
+        }
+        (window, run)
+    }
+
+    #[test]
+    fn the_run_mean_removes_most_of_the_sway_from_the_bias() {
+        let (window, run) = worst_errors();
+        eprintln!("worst bias error: window {window:.5}, run {run:.5} rad/s");
+        // the window's mean rate carries up to Δθ/1.5 s of the sway
+        assert!(window > 2e-3, "window error {window} rad/s");
+        assert!(
+            run < window / 3.0,
+            "run {run} against window {window} rad/s"
+        );
+    }
+
+    #[test]
+    fn a_movement_starts_a_new_run() {
+        let mut d = StillDetector::new();
+        let mut push = |t: f64, g: [f64; 3]| {
+            d.push(&ImuSample {
+                sensor: SensorId::Tibia,
+                time_s: t,
+                gyro: g,
+                accel: [9.81, 0.0, 0.0],
+            })
+        };
+        // 5 s still at bias 0.01, 1 s of motion, 5 s still at bias 0.02 (a new run)
+        for i in 0..500 {
+            push(i as f64 * 0.01, [0.01, 0.0, 0.0]);
+        }
+        for i in 500..600 {
+            push(i as f64 * 0.01, [0.0, 1.0, 0.0]);
+        }
+        for i in 600..1100 {
+            push(i as f64 * 0.01, [0.02, 0.0, 0.0]);
+        }
+        assert!(
+            (d.latest_run_g[0] - 0.02).abs() < 1e-9,
+            "{:?}",
+            d.latest_run_g
+        );
     }
 }

@@ -45,6 +45,10 @@ pub struct RecipeOptions {
     pub online_knee: bool,
     /// Remove the gyro biases measured in still windows.
     pub remove_bias: bool,
+    /// Take each gyro bias as the mean over the whole run of still windows
+    /// ([`PipelineConfig::bias_over_run`]; `--bias-window-only` turns it off: the previous
+    /// default).
+    pub bias_over_run: bool,
     /// Align every mount's tilt with gravity at the first quiet standing, explicit
     /// orientations included: it absorbs the accelerometer's bias and cross-axis error,
     /// which a given orientation cannot (docs/estimator.md, ablation); an explicit one is
@@ -70,6 +74,7 @@ impl Default for RecipeOptions {
             ideal_knee: false,
             online_knee: false,
             remove_bias: true,
+            bias_over_run: true,
             align_tilt: true,
             weigh_explicit_tilt: true,
             early_tilt: true,
@@ -132,6 +137,9 @@ pub struct Recipe {
     pub tilt_sd: [f64; 3],
     /// Remove gyro biases measured during still windows.
     pub remove_bias: bool,
+    /// Gyro biases over the whole run of still windows (see
+    /// [`PipelineConfig::bias_over_run`]).
+    pub bias_over_run: bool,
     /// Align the tilt provisionally on the first still half second (see
     /// [`PipelineConfig::early_tilt`]).
     pub early_tilt: bool,
@@ -181,6 +189,7 @@ impl Recipe {
                 }
             }),
             remove_bias: options.remove_bias,
+            bias_over_run: options.bias_over_run,
             early_tilt: options.early_tilt && options.align_tilt,
             thigh_heading: options.thigh_heading
                 && !placement.calibrated
@@ -200,6 +209,7 @@ impl Recipe {
             align_tilt: config.align_tilt,
             tilt_sd: config.tilt_sd,
             remove_bias: config.remove_bias,
+            bias_over_run: config.bias_over_run,
             early_tilt: config.early_tilt,
             thigh_heading: config.thigh_heading,
             knee_stage: KneeStage::Off,
@@ -216,6 +226,7 @@ impl Recipe {
             align_tilt: self.align_tilt,
             tilt_sd: self.tilt_sd,
             remove_bias: self.remove_bias,
+            bias_over_run: self.bias_over_run,
             early_tilt: self.early_tilt,
             thigh_heading: self.thigh_heading,
         }

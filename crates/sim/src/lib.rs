@@ -157,6 +157,12 @@ pub struct SimConfig {
     pub knee_axis_turn: f64,
     /// Secondary knee motion coupled to flexion ([`KneeCoupling::NONE`]: a hinge).
     pub knee: KneeCoupling,
+    /// Postural sway through the whole session: RMS of the ankle-flexion sway, rad (ankle
+    /// adduction and hip flexion sway half as much, hip adduction 0.3×), each the sum of
+    /// three sinusoids of 0.1–0.8 Hz; 0 = none. Drawn from its own random stream, so the
+    /// session's other draws do not depend on it (docs/simulator.md, "Quiet standing
+    /// sways").
+    pub postural_sway: f64,
 }
 
 /// The knee's secondary rotations as functions of (contract) knee flexion θ, Grood–Suntay:
@@ -260,6 +266,7 @@ impl Default for SimConfig {
             knee_axis_tilt: 0.0,
             knee_axis_turn: 0.0,
             knee: KneeCoupling::NONE,
+            postural_sway: 0.0,
         }
     }
 }
@@ -306,12 +313,15 @@ impl SimConfig {
             u(&mut rng, 2.0, 6.0) * DEG,
             u(&mut rng, 0.5, 1.5) * DEG,
         ];
+        // (drawn last: the draws above stay those of the family before the sway)
+        let postural_sway = u(&mut rng, 0.1, 0.4) * DEG;
         SimConfig {
             seed,
             side,
             height,
             sex,
             soft_tissue,
+            postural_sway,
             knee_axis_tilt: tilt,
             knee_axis_turn: turn,
             knee,
@@ -350,6 +360,8 @@ struct Motion {
     cycles: Vec<(f64, f64, [f64; N_JOINTS])>,
     /// Coloured noise: per angle, sinusoids (amplitude rad, angular frequency rad/s, phase).
     wobble: Vec<[(f64, f64, f64); 4]>,
+    /// Postural sway, all the time: per angle, sinusoids as `wobble`'s.
+    sway: [[(f64, f64, f64); 3]; N_JOINTS],
     duration: f64,
 }
 
@@ -359,6 +371,14 @@ impl Motion {
         let mut a = self.offsets;
         let mut v = [0.0; N_JOINTS];
         let mut acc = [0.0; N_JOINTS];
+        for (i, waves) in self.sway.iter().enumerate() {
+            for &(amp, w, ph) in waves {
+                let (sn, cs) = (w * t + ph).sin_cos();
+                a[i] += amp * sn;
+                v[i] += amp * w * cs;
+                acc[i] -= amp * w * w * sn;
+            }
+        }
         for &(start, period, amp) in &self.cycles {
             let tau = t - start;
             if tau <= 0.0 || tau >= period {
@@ -537,10 +557,26 @@ fn build_motion(rng: &mut StdRng, cfg: &SimConfig) -> Motion {
             })
         })
         .collect();
+    // Postural sway, from its own stream: per angle three sinusoids of 0.1–0.8 Hz whose
+    // amplitudes give the angle's RMS (ankle flexion `postural_sway`, ankle adduction and
+    // hip flexion half of it, hip adduction 0.3 of it).
+    let mut sway_rng = StdRng::seed_from_u64(cfg.seed ^ 0x7377_6179_5f5f_5f31);
+    let share = [0.0, 0.5, 1.0, 0.0, 0.5, 0.3, 0.0];
+    let sway = std::array::from_fn(|i| {
+        std::array::from_fn(|_| {
+            (
+                // three sinusoids of amplitude A have RMS A·√(3/2)
+                cfg.postural_sway * share[i] / 1.5f64.sqrt(),
+                std::f64::consts::TAU * sway_rng.random_range(0.1..0.8),
+                sway_rng.random_range(0.0..std::f64::consts::TAU),
+            )
+        })
+    });
     Motion {
         offsets,
         cycles,
         wobble,
+        sway,
         duration,
     }
 }
@@ -1118,5 +1154,53 @@ mod tests {
         assert!((n - GRAVITY).abs() < 0.05, "{n}");
         let g = Vector3::from(first.gyro).norm();
         assert!(g < 0.05, "{g}");
+    }
+}
+
+#[cfg(test)]
+mod sway_tests {
+    use super::*;
+
+    #[test]
+    fn postural_sway_moves_only_the_swaying_angles_by_its_rms() {
+        // (a long session: the RMS of three sinusoids of random frequency settles)
+        let with = SimConfig {
+            postural_sway: 0.3 * DEG,
+            squats: 40,
+            ..SimConfig::family(5000, Side::Right)
+        };
+        let without = SimConfig {
+            postural_sway: 0.0,
+            ..with
+        };
+        let (a, b) = (SimSession::generate(&with), SimSession::generate(&without));
+        assert_eq!(
+            a.model, b.model,
+            "the other draws do not depend on the sway"
+        );
+        assert_eq!(a.truth.len(), b.truth.len());
+        let mut sum2 = [0.0; N_JOINTS];
+        for ((_, x), (_, y)) in a.truth.iter().zip(&b.truth) {
+            for i in 0..N_JOINTS {
+                sum2[i] += (x[i] - y[i]).powi(2);
+            }
+        }
+        let rms = sum2.map(|s| (s / a.truth.len() as f64).sqrt() / DEG);
+        for i in [0, 3] {
+            assert_eq!(rms[i], 0.0, "angle {i} does not sway");
+        }
+        // (hip rotation only through the hip's share of the knee's rotation, which follows
+        // the swaying joints' frames)
+        assert!(rms[6] < 0.01, "hip IR {}°", rms[6]);
+        // ankle flexion 0.3° RMS, adduction and hip flexion half, hip adduction 0.3×
+        // (within 35 %)
+        for (i, share) in [(2, 1.0), (1, 0.5), (4, 0.5), (5, 0.3)] {
+            let want = 0.3 * share;
+            assert!(
+                (rms[i] - want).abs() < 0.35 * want,
+                "angle {i}: {:.3}° RMS, want {want:.3}°",
+                rms[i]
+            );
+        }
     }
 }

@@ -70,6 +70,14 @@ pub struct Args {
     /// Ablation: do not remove gyro biases measured during still windows.
     #[arg(long)]
     pub no_bias: bool,
+    /// Ablation: take each gyro bias from the latest still window alone (1.5 s), not over
+    /// the whole run of still windows (the previous default).
+    #[arg(long)]
+    pub bias_window_only: bool,
+    /// Diagnosis: postural sway, RMS of the ankle-flexion sway in degrees (default: the
+    /// family's per-subject draw U(0.1°, 0.4°); 0 with --hinge-sim); 0 switches it off.
+    #[arg(long)]
+    pub postural_sway_deg: Option<f64>,
     /// Ablation: do not align the tilt of nominal or calibrated sensors at quiet standing.
     #[arg(long)]
     pub no_tilt: bool,
@@ -266,6 +274,10 @@ pub fn standing_off(names: &[String]) -> Result<[bool; 7]> {
 pub struct EvalOptions {
     /// Keep gyro biases.
     pub no_bias: bool,
+    /// Gyro biases from the latest still window alone.
+    pub bias_window_only: bool,
+    /// Override of the postural sway (RMS of ankle flexion), rad.
+    pub postural_sway: Option<f64>,
     /// No tilt alignment.
     pub no_tilt: bool,
     /// No knee-axis heading refinement.
@@ -407,6 +419,9 @@ pub fn evaluate_dump(
         if let Some(st) = ablation.soft_tissue {
             cfg.soft_tissue = [st; 3];
         }
+        if let Some(sw) = ablation.postural_sway {
+            cfg.postural_sway = sw;
+        }
         let sim = SimSession::generate(&cfg);
         let dir = std::env::temp_dir();
         let text_true = crate::simulate::session_text(&sim, true);
@@ -431,6 +446,7 @@ pub fn evaluate_dump(
         ];
         for (m, mut c) in configs.into_iter().enumerate() {
             c.remove_bias &= !ablation.no_bias;
+            c.bias_over_run &= !ablation.bias_window_only;
             c.early_tilt &= !ablation.no_early_tilt;
             if ablation.full_tilt_explicit {
                 c.tilt_sd = [imupose_model::calibration::FREE_MOUNT_SD; 3];
@@ -588,6 +604,13 @@ pub fn run(args: Args) -> Result<()> {
     }
     let ablation = EvalOptions {
         no_bias: args.no_bias,
+        bias_window_only: args.bias_window_only,
+        postural_sway: match args.postural_sway_deg {
+            Some(d) if !(0.0..=5.0).contains(&d) => {
+                bail!("--postural-sway-deg {d}: expected 0 to 5 degrees")
+            }
+            d => d.map(f64::to_radians),
+        },
         no_tilt: args.no_tilt,
         no_knee_axis: !args.knee_axis,
         knee_axis: args.identified_hinge,
