@@ -702,3 +702,37 @@ fn a_request_line_without_end_is_cut_off_and_the_stream_goes_on() {
         last = seq;
     }
 }
+
+#[test]
+fn status_reports_the_estimator_and_its_accelerometer_biases() {
+    let d = temp_dir("run-estimator-status");
+    let cfg = write_replay_config(&d, true, true, "[serve]\ntcp = \"127.0.0.1:0\"\n");
+    let daemon = DaemonProc::spawn(&cfg, &[]);
+    let mut c = Client::connect(daemon.addr, None);
+    // The estimates are published a few times a second once the estimator runs.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        assert!(Instant::now() < deadline, "no status with bias estimates");
+        let m = c.msg();
+        if m["type"] == "status" && !m["estimator"]["accel_bias_mg"].is_null() {
+            break m;
+        }
+    };
+    let e = &status["estimator"];
+    assert_eq!(e["in_model"], true, "{e}");
+    assert_eq!(e["episodes_out_of_model"], 0, "{e}");
+    assert!(
+        e["accel_bias_at_bound"]
+            .as_array()
+            .is_some_and(|a| a.is_empty()),
+        "{e}"
+    );
+    for name in ["tibia", "thigh", "back"] {
+        let v = e["accel_bias_mg"][name].as_array().expect(name);
+        assert_eq!(v.len(), 3, "{e}");
+        for x in v {
+            let x = x.as_f64().expect("a number");
+            assert!(x.abs() < 100.0, "{name}: {x} mg");
+        }
+    }
+}

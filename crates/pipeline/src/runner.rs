@@ -26,6 +26,22 @@ pub trait Estimator {
     fn pop(&mut self) -> Option<JointFrame>;
     /// End of input: emit what waits for lagging sensors.
     fn finish(&mut self) {}
+    /// The accelerometer biases the filters estimate (m/s², per sensor tibia, thigh, back,
+    /// sensor axes) and the bound they are held within (m/s²), if this estimator has them.
+    fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
+        None
+    }
+}
+
+/// [`Estimator::accel_bias`] of a pipeline.
+fn pipeline_accel_bias(p: &Pipeline) -> Option<([[f64; 3]; 3], f64)> {
+    let t = p.tuning();
+    (t.accel_bias_sd > 0.0).then(|| {
+        (
+            p.accel_bias(),
+            imupose_model::filters::ACCEL_BIAS_LIMIT_SD * t.accel_bias_sd,
+        )
+    })
 }
 
 impl Estimator for Pipeline {
@@ -38,6 +54,9 @@ impl Estimator for Pipeline {
     fn finish(&mut self) {
         Pipeline::finish(self)
     }
+    fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
+        pipeline_accel_bias(self)
+    }
 }
 
 impl<E: Estimator + ?Sized> Estimator for Box<E> {
@@ -49,6 +68,9 @@ impl<E: Estimator + ?Sized> Estimator for Box<E> {
     }
     fn finish(&mut self) {
         (**self).finish()
+    }
+    fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
+        (**self).accel_bias()
     }
 }
 
@@ -290,6 +312,9 @@ impl Estimator for Runner {
     }
     fn finish(&mut self) {
         self.pipeline.finish()
+    }
+    fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
+        pipeline_accel_bias(&self.pipeline)
     }
 }
 

@@ -41,9 +41,15 @@ fn still_samples(seconds: f64) -> Vec<ImuSample> {
 
 fn pipeline() -> Pipeline {
     let measures = BodyMeasures::from_height(1.72, Sex::Female);
+    // Each window's own mean, so that every queued bias names its window: the queue is
+    // what is tested here (the default mean over the whole still run is tested in
+    // `estimator::bias_run_tests`).
     let recipe = Recipe::new(
         &Placement::nominal(nominal_model(&measures, Side::Right)),
-        &RecipeOptions::default(),
+        &RecipeOptions {
+            bias_over_run: false,
+            ..RecipeOptions::default()
+        },
     );
     Pipeline::new(recipe.pipeline_config())
 }

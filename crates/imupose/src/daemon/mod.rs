@@ -389,6 +389,7 @@ fn estimator_loop(
     let mut tap: Option<SampleTx> = None;
     let paced = src.paced();
     let mut ended = false;
+    let mut bias_at = 0_u64;
     while !ended {
         if let Some(c) = &control {
             // A new patient session (POST /api/session) or the calibration tap.
@@ -441,6 +442,13 @@ fn estimator_loop(
         if ended {
             // The source ended: flush what waits for lagging sensors.
             let _ = drive_end(&mut est, &mut publish);
+        }
+        // The bias estimates for `status`, a few times a second (18 atomic stores).
+        if now.saturating_sub(bias_at) > 200_000_000 {
+            bias_at = now;
+            if let Some((b, bound)) = est.accel_bias() {
+                stats.set_accel_bias(&b, bound);
+            }
         }
         live.0.beat();
     }

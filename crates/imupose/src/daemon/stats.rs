@@ -63,6 +63,11 @@ pub struct Stats {
     pub frames_out_of_model: AtomicU64,
     /// Episodes out of the model (each run of such frames).
     pub model_episodes: AtomicU64,
+    /// The filters' accelerometer-bias estimates, m/s² as `f64` bits, sensor-major
+    /// (tibia, thigh, back × sensor x, y, z); NaN until the estimator reports them.
+    pub accel_bias_bits: [AtomicU64; 9],
+    /// The bound those estimates are held within, m/s² as `f64` bits (NaN: none).
+    pub accel_bias_bound_bits: AtomicU64,
     /// Frames serialised and fanned out to clients.
     pub frames_sent: AtomicU64,
     /// [`Stats::now_ns`] when the newest frame was produced, 0 = none yet.
@@ -112,6 +117,8 @@ impl Stats {
             in_model: AtomicBool::new(true),
             frames_out_of_model: AtomicU64::new(0),
             model_episodes: AtomicU64::new(0),
+            accel_bias_bits: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
+            accel_bias_bound_bits: AtomicU64::new(f64::NAN.to_bits()),
             frames_sent: AtomicU64::new(0),
             last_frame_ns: AtomicU64::new(0),
             clients: AtomicUsize::new(0),
@@ -126,6 +133,47 @@ impl Stats {
             record_file: Mutex::new(None),
             record_error: Mutex::new(None),
         }
+    }
+
+    /// Keeps the estimator's accelerometer-bias estimates (m/s², per sensor) and their
+    /// bound (m/s²) for `status`.
+    pub fn set_accel_bias(&self, bias: &[[f64; 3]; 3], bound: f64) {
+        for (k, b) in bias.iter().enumerate() {
+            for (j, v) in b.iter().enumerate() {
+                self.accel_bias_bits[3 * k + j].store(v.to_bits(), Relaxed);
+            }
+        }
+        self.accel_bias_bound_bits.store(bound.to_bits(), Relaxed);
+    }
+
+    /// `status.estimator`: whether the newest frame was in the model, the episodes out of
+    /// it, and the accelerometer-bias estimates (mg, sensor axes, 1 decimal; `null` until
+    /// known) with the sensors whose estimate sits at its bound.
+    pub fn estimator_json(&self) -> serde_json::Value {
+        let bound = f64::from_bits(self.accel_bias_bound_bits.load(Relaxed));
+        let mut bias = serde_json::Map::new();
+        let mut at_bound = Vec::new();
+        for id in SensorId::ALL {
+            let k = id.index();
+            let v: [f64; 3] = std::array::from_fn(|j| {
+                f64::from_bits(self.accel_bias_bits[3 * k + j].load(Relaxed))
+            });
+            if v.iter().all(|x| x.is_finite()) {
+                let mg =
+                    v.map(|x| (x / imupose_model::filters::STANDARD_GRAVITY * 1e4).round() / 10.0);
+                bias.insert(id.name().into(), serde_json::json!(mg));
+                if bound.is_finite() && v.iter().any(|x| x.abs() >= bound * (1.0 - 1e-9)) {
+                    at_bound.push(id.name());
+                }
+            }
+        }
+        serde_json::json!({
+            "in_model": self.in_model.load(Relaxed),
+            "episodes_out_of_model": self.model_episodes.load(Relaxed),
+            "frames_out_of_model": self.frames_out_of_model.load(Relaxed),
+            "accel_bias_mg": if bias.is_empty() { serde_json::Value::Null } else { bias.into() },
+            "accel_bias_at_bound": at_bound,
+        })
     }
 
     /// Nanoseconds since this `Stats` was created (monotonic), never 0.
@@ -431,5 +479,38 @@ mod tests {
         assert!(msgs[3].contains("only"), "{msgs:?}");
         let a = f64::from_bits(st.sensors[2].acceptance_5s_bits.load(Relaxed));
         assert!((a - 100.0 / 120.0).abs() < 1e-9, "{a}");
+    }
+
+    #[test]
+    fn estimator_block_reports_biases_in_mg_and_those_at_the_bound() {
+        let st = Stats::new();
+        let e = st.estimator_json();
+        assert!(
+            e["accel_bias_mg"].is_null(),
+            "unknown before the estimator reports: {e}"
+        );
+        assert_eq!(e["in_model"], true);
+        let g = imupose_model::filters::STANDARD_GRAVITY;
+        let bound = 0.1 * g;
+        st.set_accel_bias(
+            &[
+                [0.0105 * g, -0.002 * g, 0.0],
+                [bound, 0.0, 0.0],
+                [0.0, 0.0, -0.05 * g],
+            ],
+            bound,
+        );
+        let e = st.estimator_json();
+        assert_eq!(
+            e["accel_bias_mg"]["tibia"],
+            serde_json::json!([10.5, -2.0, 0.0]),
+            "{e}"
+        );
+        assert_eq!(e["accel_bias_mg"]["back"][2], -50.0, "{e}");
+        assert_eq!(
+            e["accel_bias_at_bound"],
+            serde_json::json!(["thigh"]),
+            "{e}"
+        );
     }
 }

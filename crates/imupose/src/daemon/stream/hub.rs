@@ -55,11 +55,7 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
             "sent": st.frames_sent.load(Relaxed),
             "dropped": st.frames_dropped.load(Relaxed),
         },
-        "estimator": {
-            "in_model": st.in_model.load(Relaxed),
-            "episodes_out_of_model": st.model_episodes.load(Relaxed),
-            "frames_out_of_model": st.frames_out_of_model.load(Relaxed),
-        },
+        "estimator": st.estimator_json(),
         "latency_ms": {"p50": p50 as f64 / 1000.0, "p99": p99 as f64 / 1000.0},
         "sensors": sensors,
         "clients_missed": st.client_missed.load(Relaxed),
