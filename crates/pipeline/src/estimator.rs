@@ -910,7 +910,8 @@ impl Pipeline {
             } else if inputs[j] && self.hold_steps[j] == 0 {
                 self.invalid[j] = false;
             }
-            joint_valid[j] = !self.invalid[j];
+            // Out of the model nothing is valid: the stream sends null, not a 130° hip.
+            joint_valid[j] = !self.invalid[j] && in_model;
         }
         let frame = JointFrame {
             seq: self.seq,

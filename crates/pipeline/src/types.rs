@@ -41,8 +41,9 @@ pub struct JointFrame {
     /// marks its angles stale (held, not moving, when the inputs are stale).
     pub joint_fresh: [bool; 3],
     /// Per joint: false from [`crate::estimator::INVALID_AFTER_S`] (1 s) of stale inputs
-    /// until the filter has re-acquired them: its angles (held numbers here) are not to be
-    /// shown; the live stream sends them as `null`.
+    /// until the filter has re-acquired them, and for every joint while out of the model
+    /// ([`JointFrame::in_model`]): its angles (numbers here) are not to be shown; the live
+    /// stream sends them as `null`.
     pub joint_valid: [bool; 3],
     /// True once the estimator has found the first quiet standing (gyro biases measured,
     /// tilt aligned, filters restarted from the static pose); before that the angles rest
@@ -51,6 +52,6 @@ pub struct JointFrame {
     /// False while the filters' innovations say the subject moves in a way the model does
     /// not describe (the foot off the ground: walking, turning, a stumble), from its
     /// detection until the next quiet standing restarts the filters; such frames' joints
-    /// are not fresh and their angles are not to be trusted.
+    /// are neither fresh nor valid (the stream sends their angles as `null`).
     pub in_model: bool,
 }

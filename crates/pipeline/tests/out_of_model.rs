@@ -102,7 +102,7 @@ fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
         .filter(|f| f.time_s >= first_out && f.time_s < back_in)
     {
         assert!(
-            !f.in_model && f.joint_fresh == [false; 3],
+            !f.in_model && f.joint_fresh == [false; 3] && f.joint_valid == [false; 3],
             "t = {}",
             f.time_s
         );
@@ -134,6 +134,7 @@ fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
         );
     }
     assert_eq!(end.joint_fresh, [true; 3]);
+    assert_eq!(end.joint_valid, [true; 3]);
 }
 
 #[test]
