@@ -722,12 +722,13 @@ impl Pipeline {
     /// Watches the filters' innovations for motion the model does not describe (the foot
     /// leaving the ground: walking, a turn, a stumble). An episode starts when one filter's
     /// mean normalised innovation ([`MODEL_NIS_MAX`]) is exceeded after the first quiet
-    /// standing; its frames are not fresh and carry `in_model = false`. It ends at the next
-    /// quiet standing ([`Pipeline::recover_at_standing`]), or, if the innovations calm down
-    /// (and no joint is at its limit) for [`MODEL_CALM_S`] first, without a restart; either way the accelerometer biases
-    /// (which the episode would otherwise have bent to its motion) are restored from the
-    /// copy of the chain taken 0.5–1 s before it was detected. While the model holds, the
-    /// chain is copied every [`MODEL_SNAPSHOT_S`].
+    /// standing; its frames are neither fresh nor valid and carry `in_model = false`. It
+    /// ends at the next quiet standing ([`Pipeline::recover_at_standing`]), or, if the
+    /// innovations calm down (and no joint is at its limit) for [`MODEL_CALM_S`] first,
+    /// without a restart; either way the accelerometer biases (which the episode would
+    /// otherwise have bent to its motion) are restored from the copy of the chain taken
+    /// 0.5–1 s before it was detected. While the model holds, the chain is copied every
+    /// [`MODEL_SNAPSHOT_S`].
     fn watch_model(&mut self, rep: &StepReport, t: f64) {
         let alpha = crate::resample::GRID_DT / MODEL_NIS_TAU_S;
         for (m, &v) in self.nis_mean.iter_mut().zip(&rep.nis) {
