@@ -188,7 +188,8 @@ impl Default for Tuning {
     }
 }
 
-/// Anatomical joint limits, rad (algorithm.md §1.4), contract order.
+/// Anatomical joint limits, degrees (algorithm.md §1.4), contract order; the filters clamp
+/// their joints to them ([`joint_limits`]).
 pub const ANATOMICAL_LIMITS_DEG: [(f64, f64); N_JOINTS] = [
     (-30.0, 30.0),
     (-30.0, 30.0),

@@ -2,6 +2,14 @@
 //! the smoothed knee-flexion signal, a minimum separation between peaks, and each
 //! repetition's start and end where the knee comes back to its standing level.
 
+/// The first angle (contract order) that sits at one of the estimator's joint limits
+/// ([`imupose_model::filters::ANATOMICAL_LIMITS_DEG`], within 0.01°), if any.
+fn at_joint_limit(a: &[f64; 7]) -> Option<usize> {
+    a.iter()
+        .zip(imupose_model::filters::ANATOMICAL_LIMITS_DEG)
+        .position(|(v, (lo, hi))| (v - lo).abs() < 0.01 || (v - hi).abs() < 0.01)
+}
+
 /// Detection parameters. Angles in degrees, times in seconds.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DetectParams {
@@ -432,6 +440,20 @@ pub fn detect(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Detection> {
                 });
                 continue;
             }
+            // An angle at one of the estimator's joint limits is a value the filters were
+            // clamped to, not a measurement (a walk or a turn drives them there,
+            // docs/estimator.md "Motion the model does not describe").
+            if let Some(i) = (s0 + a..=s0 + b).find_map(|i| at_joint_limit(&grid.angles[i])) {
+                rejected.push(Rejected {
+                    time_s: t_peak,
+                    knee_deg: h,
+                    reason: format!(
+                        "{} reaches the estimator's joint limit (a clamped value, not a measurement)",
+                        imupose_pipeline::types::ANGLE_NAMES[i].replace('_', " ")
+                    ),
+                });
+                continue;
+            }
             reps.push(RepWindow {
                 start: s0 + a,
                 peak: s0 + pk,
@@ -528,6 +550,32 @@ mod tests {
                 (t, [0.0, 0.0, k * 0.3, k, k * 0.7, k * 0.1, 0.0])
             })
             .collect()
+    }
+
+    #[test]
+    fn a_repetition_at_a_joint_limit_is_not_counted() {
+        // The second of three: hip flexion clamped at the estimator's 130° for 0.1 s, as
+        // the filters do when the patient walks.
+        let mut rows = session(&[70.0, 80.0, 75.0], 3.5, 3.0, 2.0);
+        for r in rows.iter_mut().filter(|r| (8.2..8.3).contains(&r.0)) {
+            r.1[4] = 130.0;
+        }
+        let d = detect(&rows, &DetectParams::default()).unwrap();
+        assert_eq!(d.reps.len(), 2, "{:?}", d.rejected);
+        assert_eq!(d.rejected.len(), 1, "{:?}", d.rejected);
+        assert!(
+            d.rejected[0]
+                .reason
+                .contains("hip flexion reaches the estimator's joint limit"),
+            "{:?}",
+            d.rejected
+        );
+        // 129.9° is a measurement
+        for r in rows.iter_mut().filter(|r| (8.2..8.3).contains(&r.0)) {
+            r.1[4] = 129.9;
+        }
+        let d = detect(&rows, &DetectParams::default()).unwrap();
+        assert_eq!(d.reps.len(), 3, "{:?}", d.rejected);
     }
 
     #[test]
