@@ -422,7 +422,7 @@ pub fn detect(rows: &[(f64, [f64; 7])], p: &DetectParams) -> Option<Detection> {
                     time_s: t_peak,
                     knee_deg: h,
                     reason: format!(
-                        "implausible duration {dur:.2} s (expected {:.1} to {:.0} s)",
+                        "implausible duration {dur:.3} s (expected {:.1} to {:.0} s)",
                         p.min_duration_s, p.max_duration_s
                     ),
                 });
