@@ -436,7 +436,13 @@ pub fn render(r: &Report) -> String {
         },
         reps.len()
     );
-    if reps.is_empty() {
+    if reps.is_empty() && !r.detection.rejected.is_empty() {
+        let _ = write!(
+            o,
+            r#"<div class="warn"><b>No repetition counted.</b> {} peak(s) of knee flexion were found and none could be counted: the reasons are listed under the session plot.</div>"#,
+            r.detection.rejected.len()
+        );
+    } else if reps.is_empty() {
         let _ = write!(
             o,
             r#"<div class="warn"><b>No complete repetition found.</b> Knee flexion ranged from {} to {}° (a repetition needs a peak at least {}° above standing and a return to standing on both sides).</div>"#,

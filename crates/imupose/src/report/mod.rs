@@ -611,4 +611,35 @@ mod tests {
         );
         assert_eq!(leg_in_comments(["legacy"].into_iter()), None);
     }
+
+    #[test]
+    fn peaks_all_rejected_are_said_so_not_called_no_repetition_found() {
+        // Two squats, each with hip flexion clamped at the estimator's limit.
+        let rows: Vec<(f64, [f64; 7])> = (0..2400)
+            .map(|i| {
+                let t = i as f64 * 0.005;
+                let b = |c: f64| (-((t - c) / 0.6).powi(2)).exp();
+                let k = 70.0 * (b(4.0) + b(8.0));
+                let hip = if k > 60.0 { 130.0 } else { 0.6 * k };
+                (t, [0.0, 0.0, 0.3 * k, k, hip, 0.0, 0.0])
+            })
+            .collect();
+        let r = analyse(
+            &rows,
+            &ReportMeta::for_side(Side::Right),
+            &DetectParams::default(),
+        )
+        .unwrap();
+        assert!(
+            r.reps.is_empty() && r.detection.rejected.len() == 2,
+            "{:?}",
+            r.detection.rejected
+        );
+        let html = super::html::render(&r);
+        assert!(
+            html.contains("No repetition counted.</b> 2 peak(s)"),
+            "banner"
+        );
+        assert!(!html.contains("No complete repetition found"));
+    }
 }
