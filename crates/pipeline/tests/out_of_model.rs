@@ -43,6 +43,21 @@ fn run(recipe: &Recipe, samples: &[ImuSample]) -> Run {
     }
 }
 
+/// The first frame out of the model and the first one back in after it (grid times, s).
+fn episode(frames: &[JointFrame]) -> (f64, f64) {
+    let first_out = frames
+        .iter()
+        .find(|f| !f.in_model)
+        .expect("an episode")
+        .time_s;
+    let back_in = frames
+        .iter()
+        .find(|f| f.time_s > first_out && f.in_model)
+        .expect("the episode ends")
+        .time_s;
+    (first_out, back_in)
+}
+
 fn frame_at(frames: &[JointFrame], t: f64) -> &JointFrame {
     frames
         .iter()
@@ -80,18 +95,12 @@ fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
     assert_eq!(r.stats.model_recoveries, 1, "{:?}", r.stats);
 
     // Detected within 0.5 s of the walk's start; every frame from there to the restart
-    // is out of the model, and none of its joints is fresh.
-    let first_out = r.frames.iter().find(|f| !f.in_model).unwrap().time_s;
+    // is out of the model, and none of its joints is fresh or valid.
+    let (first_out, back_in) = episode(&r.frames);
     assert!(
         first_out > t_walk && first_out < t_walk + 0.5,
         "detected at {first_out:.3} s, the walk began at {t_walk:.3} s"
     );
-    let back_in = r
-        .frames
-        .iter()
-        .find(|f| f.time_s > first_out && f.in_model)
-        .unwrap()
-        .time_s;
     assert!(
         back_in > t_stand + 0.4 && back_in < t_stand + 1.5,
         "restarted at {back_in:.3} s, standing from {t_stand:.3} s"
@@ -139,9 +148,9 @@ fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
 
 #[test]
 fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
-    // A stumble: one second of the sway and leg swing without a turn, then standing again but never still long
-    // enough for a quiet standing (the gyro of the back sensor keeps a slow sway of
-    // 0.1 rad/s, above the still threshold, which the model describes).
+    // A stumble: one second of the sway and leg swing without a turn, then standing
+    // again but never still long enough for a quiet standing (a slow rock of 0.1 rad/s,
+    // above the still threshold, which the model describes).
     let sim = SimSession::generate(&SimConfig {
         squats: 3,
         ..SimConfig::default()
@@ -161,13 +170,7 @@ fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
     let r = run(&recipe, &samples);
     assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
     assert_eq!(r.stats.model_recoveries, 0, "{:?}", r.stats);
-    let first_out = r.frames.iter().find(|f| !f.in_model).unwrap().time_s;
-    let back_in = r
-        .frames
-        .iter()
-        .find(|f| f.time_s > first_out && f.in_model)
-        .expect("the episode ends")
-        .time_s;
+    let (first_out, back_in) = episode(&r.frames);
     assert!(
         back_in - first_out >= MODEL_CALM_S,
         "ended {:.2} s after it began",
@@ -197,13 +200,7 @@ fn a_still_seated_pose_after_the_walk_is_not_taken_for_the_standing() {
     }
     let r = run(&recipe, &samples);
     assert_eq!(r.stats.model_recoveries, 1, "{:?}", r.stats);
-    let first_out = r.frames.iter().find(|f| !f.in_model).unwrap().time_s;
-    let back_in = r
-        .frames
-        .iter()
-        .find(|f| f.time_s > first_out && f.in_model)
-        .unwrap()
-        .time_s;
+    let (_, back_in) = episode(&r.frames);
     assert!(
         back_in > t_stand + 2.4 && back_in < t_stand + 3.5,
         "restarted at {back_in:.3} s; seated from {t_stand:.3} s, standing from {:.3} s",
