@@ -32,6 +32,19 @@ fn frame(seq: u64) -> JointFrame {
 }
 
 /// Publishes frames at 200 Hz until `stop`.
+/// A stream client whose socket's receive buffer is 4 KiB (set before connecting, which
+/// also turns the kernel's receive autotuning off for it).
+fn small_buffer_client(addr: std::net::SocketAddr) -> Client {
+    let sock = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    sock.connect(&addr.into()).unwrap();
+    let s: std::net::TcpStream = sock.into();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    Client {
+        rd: std::io::BufReader::new(s),
+    }
+}
+
 fn producer(
     mut p: FramePublisher,
     stats: Arc<Stats>,
@@ -74,8 +87,10 @@ fn fifty_clients_and_one_stalled_client() {
     let stop = Arc::new(AtomicBool::new(false));
     let prod = producer(publ, stats.clone(), stop.clone());
 
-    // The stalled client: reads hello, then nothing for 6 s.
-    let mut stalled = Client::connect(addr, None);
+    // The stalled client: reads hello, then nothing for 6 s. Its receive buffer is fixed
+    // small: with the kernel's autotuning a loopback socket once held the whole stall
+    // (at load 3), no gap came, and the loop below read the live stream for 11 minutes.
+    let mut stalled = small_buffer_client(addr);
     assert_eq!(stalled.msg()["type"], "hello");
 
     let n = 50;
@@ -116,10 +131,15 @@ fn fifty_clients_and_one_stalled_client() {
         Duration::from_secs(120),
         || stats.frames_produced.load(Ordering::Relaxed) >= from + 1200,
     );
-    // The stalled client wakes up: it gets what the kernel buffered, then a gap line.
+    // The stalled client wakes up: it gets what the kernel buffered, then a gap line
+    // (within the frames published so far: a bound, so a missing gap fails, not hangs).
+    let bound = stats.frames_produced.load(Ordering::Relaxed) + 1000;
     let mut last_seq: Option<u64> = None;
+    let mut read = 0u64;
     let gap = loop {
         let m = stalled.msg();
+        read += 1;
+        assert!(read < bound, "no gap line in {read} messages");
         match m["type"].as_str() {
             Some("sample") => last_seq = m["seq"].as_u64(),
             Some("gap") => break m,
