@@ -710,14 +710,13 @@ fn status_reports_the_estimator_and_its_accelerometer_biases() {
     let daemon = DaemonProc::spawn(&cfg, &[]);
     let mut c = Client::connect(daemon.addr, None);
     // The estimates are published a few times a second once the estimator runs.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let status = loop {
-        assert!(Instant::now() < deadline, "no status with bias estimates");
-        let m = c.msg();
-        if m["type"] == "status" && !m["estimator"]["accel_bias_mg"].is_null() {
-            break m;
-        }
-    };
+    let status = next_matching(
+        &mut c,
+        Duration::from_secs(20),
+        |_| {},
+        |m| m["type"] == "status" && !m["estimator"]["accel_bias_mg"].is_null(),
+    )
+    .expect("a status with bias estimates");
     let e = &status["estimator"];
     assert_eq!(e["in_model"], true, "{e}");
     assert_eq!(e["episodes_out_of_model"], 0, "{e}");

@@ -11,7 +11,10 @@ use std::net::{SocketAddr, TcpListener};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{demo_files, temp_dir};
+use imupose_e2e::daemon::{demo_files, temp_dir, write_replay_config_of};
+
+/// The daemon's stream and dashboard on ephemeral loopback ports.
+const SERVE: &str = "[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"";
 use imupose_e2e::http::{WebDaemon, get, request};
 use serde_json::{Value, json};
 
@@ -274,16 +277,7 @@ fn dashboard_in_headless_chromium() {
     let dir = temp_dir("dashboard-browser");
     let rec = recording_with_a_silent_thigh(&dir);
     let (_, session) = demo_files();
-    let cfg = dir.join("imupose.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "session = {:?}\n[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"\n[replay]\nrecording = {:?}\nrealtime = true\nloop = true\n",
-            session.display().to_string(),
-            rec.display().to_string()
-        ),
-    )
-    .unwrap();
+    let cfg = write_replay_config_of(&dir, &rec, &session, true, true, SERVE);
     let d = WebDaemon::spawn(&cfg);
     let b = Driver::start(&chromedriver, &chromium);
     open_dashboard(&b, &d);
@@ -403,16 +397,14 @@ fn dashboard_marks_walking_out_of_the_model() {
         .status()
         .unwrap();
     assert!(status.success());
-    let cfg = dir.join("imupose.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "session = {:?}\n[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"\n[replay]\nrecording = {:?}\nrealtime = true\nloop = true\n",
-            dir.join("session.toml").display().to_string(),
-            dir.join("recording.csv").display().to_string()
-        ),
-    )
-    .unwrap();
+    let cfg = write_replay_config_of(
+        &dir,
+        &dir.join("recording.csv"),
+        &dir.join("session.toml"),
+        true,
+        true,
+        SERVE,
+    );
     let d = WebDaemon::spawn(&cfg);
     let b = Driver::start(&chromedriver, &chromium);
     open_dashboard(&b, &d);
@@ -436,12 +428,13 @@ fn dashboard_marks_walking_out_of_the_model() {
     );
     // The daemon's status counts the episode.
     let mut c = imupose_e2e::daemon::Client::connect(d.proc.addr, None);
-    let status = loop {
-        let m = c.msg();
-        if m["type"] == "status" {
-            break m;
-        }
-    };
+    let status = imupose_e2e::proc::next_matching(
+        &mut c,
+        Duration::from_secs(10),
+        |_| {},
+        |m| m["type"] == "status",
+    )
+    .expect("a status");
     assert!(
         status["estimator"]["episodes_out_of_model"].as_u64() >= Some(1),
         "{status}"

@@ -29,6 +29,18 @@ pub fn demo_files() -> (PathBuf, PathBuf) {
 /// ephemeral loopback port, plus `extra` TOML appended (extra tables/keys).
 pub fn write_replay_config(dir: &Path, realtime: bool, looping: bool, extra: &str) -> PathBuf {
     let (rec, session) = demo_files();
+    write_replay_config_of(dir, &rec, &session, realtime, looping, extra)
+}
+
+/// As [`write_replay_config`], replaying `rec` with `session` instead of the demo.
+pub fn write_replay_config_of(
+    dir: &Path,
+    rec: &Path,
+    session: &Path,
+    realtime: bool,
+    looping: bool,
+    extra: &str,
+) -> PathBuf {
     let text = format!(
         "session = {session:?}\n{extra}\n[replay]\nrecording = {rec:?}\nrealtime = {realtime}\nloop = {looping}\n",
         session = session.display().to_string(),
