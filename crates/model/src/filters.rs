@@ -111,6 +111,12 @@ pub const STANDARD_GRAVITY: f64 = 9.80665;
 /// ([`Tuning::accel_bias_sd`]): 5σ (100 mg at the default) is no longer a bias but a fault.
 pub const ACCEL_BIAS_LIMIT_SD: f64 = 5.0;
 
+/// Whether an accelerometer-bias estimate (m/s², per axis) sits at `bound` (m/s²,
+/// [`Tuning::accel_bias_bound`]), where the filters hold it.
+pub fn at_accel_bias_bound(bias: &[f64; 3], bound: f64) -> bool {
+    bias.iter().any(|v| v.abs() >= bound * (1.0 - 1e-9))
+}
+
 /// First state of the accelerometer bias in the ankle, secondary-knee and hip filters.
 const BIAS: usize = 9;
 
@@ -161,6 +167,15 @@ pub fn coupling(theta: f64) -> f64 {
 /// Bounds of the secondary knee rotations (tibial IR, adduction), degrees
 /// (knee-kinematics.md: IR 5–20° by 90°, Add rarely beyond ±6°).
 pub const KNEE2_LIMITS_DEG: [(f64, f64); 2] = [(-10.0, 25.0), (-8.0, 8.0)];
+
+impl Tuning {
+    /// The bound the accelerometer-bias estimates are held within, m/s²
+    /// ([`ACCEL_BIAS_LIMIT_SD`] prior standard deviations); `None` when they are not
+    /// estimated.
+    pub fn accel_bias_bound(&self) -> Option<f64> {
+        (self.accel_bias_sd > 0.0).then_some(ACCEL_BIAS_LIMIT_SD * self.accel_bias_sd)
+    }
+}
 
 impl Default for Tuning {
     fn default() -> Self {
@@ -1024,8 +1039,7 @@ impl FilterChain {
             report.nis[2] = self.hip.nis / 7.0;
         }
         report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7]);
-        if self.bias_on() {
-            let limit = ACCEL_BIAS_LIMIT_SD * t.accel_bias_sd;
+        if let Some(limit) = t.accel_bias_bound() {
             Self::clamp_walks(&mut self.ankle, limit);
             Self::clamp_walks(&mut self.knee, limit);
             Self::clamp_walks(&mut self.knee3, limit);

@@ -35,13 +35,9 @@ pub trait Estimator {
 
 /// [`Estimator::accel_bias`] of a pipeline.
 fn pipeline_accel_bias(p: &Pipeline) -> Option<([[f64; 3]; 3], f64)> {
-    let t = p.tuning();
-    (t.accel_bias_sd > 0.0).then(|| {
-        (
-            p.accel_bias(),
-            imupose_model::filters::ACCEL_BIAS_LIMIT_SD * t.accel_bias_sd,
-        )
-    })
+    p.tuning()
+        .accel_bias_bound()
+        .map(|bound| (p.accel_bias(), bound))
 }
 
 impl Estimator for Pipeline {

@@ -7,7 +7,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use imupose_model::filters::{ACCEL_BIAS_LIMIT_SD, STANDARD_GRAVITY, Tuning};
+use imupose_model::filters::{STANDARD_GRAVITY, Tuning, at_accel_bias_bound};
 use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
 use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
@@ -273,14 +273,14 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 /// The summary's accelerometer-bias lines: the filters' final estimates per sensor (mg,
-/// sensor axes) and, for an estimate at its bound ([`ACCEL_BIAS_LIMIT_SD`] prior standard
+/// sensor axes) and, for an estimate at its bound ([`Tuning::accel_bias_bound`]: 5 prior standard
 /// deviations), a warning: a bias that large is a fault of the sensor or of its mounting,
 /// not a bias. Nothing when the estimate is off.
 pub fn accel_bias_lines(bias: &[[f64; 3]; 3], tuning: &Tuning) -> String {
     use std::fmt::Write as _;
-    if tuning.accel_bias_sd <= 0.0 {
+    let Some(limit) = tuning.accel_bias_bound() else {
         return String::new();
-    }
+    };
     let mg = STANDARD_GRAVITY * 1e-3;
     let mut out = String::from("accelerometer bias estimates (mg, sensor axes):");
     for (name, b) in ["tibia", "thigh", "back"].iter().zip(bias) {
@@ -294,9 +294,8 @@ pub fn accel_bias_lines(bias: &[[f64; 3]; 3], tuning: &Tuning) -> String {
         .unwrap();
     }
     out.push('\n');
-    let limit = ACCEL_BIAS_LIMIT_SD * tuning.accel_bias_sd;
     for (name, b) in ["tibia", "thigh", "back"].iter().zip(bias) {
-        if b.iter().any(|v| v.abs() >= limit * (1.0 - 1e-9)) {
+        if at_accel_bias_bound(b, limit) {
             writeln!(
                 out,
                 "warning: the {name} accelerometer's bias estimate is at its bound ({:.0} mg): \
@@ -341,6 +340,7 @@ impl Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use imupose_model::filters::ACCEL_BIAS_LIMIT_SD;
 
     #[test]
     fn the_bias_lines_list_every_sensor_and_warn_at_the_bound() {

@@ -162,7 +162,7 @@ impl Stats {
                 let mg =
                     v.map(|x| (x / imupose_model::filters::STANDARD_GRAVITY * 1e4).round() / 10.0);
                 bias.insert(id.name().into(), serde_json::json!(mg));
-                if bound.is_finite() && v.iter().any(|x| x.abs() >= bound * (1.0 - 1e-9)) {
+                if bound.is_finite() && imupose_model::filters::at_accel_bias_bound(&v, bound) {
                     at_bound.push(id.name());
                 }
             }
