@@ -207,3 +207,34 @@ fn a_still_seated_pose_after_the_walk_is_not_taken_for_the_standing() {
         t_stand + 2.0
     );
 }
+
+#[test]
+fn a_walk_does_not_feed_the_online_knee_axis() {
+    // The daemon's recipe with the online knee-axis headings: the gyro pairs of a walk
+    // are not knee flexion about a fixed foot and must not enter the fit.
+    let sim = SimSession::generate(&SimConfig {
+        squats: 2,
+        ..SimConfig::default()
+    });
+    let recipe = Recipe::new(
+        &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+        &RecipeOptions {
+            knee_axis: true,
+            ..RecipeOptions::live(Tuning::default())
+        },
+    );
+    let headings = |samples: &[ImuSample]| {
+        let r = run_offline(&recipe, samples, |_| {});
+        (r.pipeline().online_knee_headings(), *r.pipeline().model())
+    };
+    let (before, model) = headings(&sim.recording);
+    // (20 s of walking: more gyro pairs than the fit's second stage waits for; when they
+    // entered it, the headings moved by 0.7°)
+    let (samples, _, _) = sim.with_walk(20.0, 1.57, 3.0);
+    let (after, model_after) = headings(&samples);
+    assert_eq!(
+        before, after,
+        "the headings identified before the walk stay"
+    );
+    assert_eq!(model, model_after);
+}
