@@ -438,13 +438,12 @@ impl Pipeline {
     }
 
     fn collect_knee(&mut self, m: &Measurement, index: i64) {
-        let settled = self.settled();
-        // (out of the model the gyro pairs are not knee flexion about a fixed foot)
-        let in_model = self.out_of_model.is_none();
+        // Settled, and in the model (out of it the gyro pairs are not knee flexion about a
+        // fixed foot).
+        let collecting = self.settled() && self.out_of_model.is_none();
         let Some(k) = self.knee.as_mut() else { return };
         if k.stage >= ONLINE_KNEE_STAGES.len()
-            || !settled
-            || !in_model
+            || !collecting
             || !(m.fresh[0] && m.fresh[1])
             || index % 2 != 0
         {
