@@ -686,13 +686,22 @@ fn hip_counter_rotation(model: &LegModel, knee: &KneeCoupling, motion: &Motion, 
 /// Axis of the soft-tissue extra rotation of sensor `k`, in the segment frame (x anterior,
 /// y left, z up): thigh clusters rotate mainly about the medio-lateral axis in step with
 /// flexion, with some axial rotation (Barré et al. 2017; Akbarshahi et al. 2010); the
-/// shank's artefact is smaller and mostly axial; the sacrum's is small.
-fn soft_tissue_axis(k: usize) -> Vector3<f64> {
-    match k {
-        0 => Vector3::new(0.2, 0.3, 1.0).normalize(),
-        1 => Vector3::new(0.2, 1.0, 0.4).normalize(),
-        _ => Vector3::new(0.3, 1.0, 0.2).normalize(),
-    }
+/// shank's artefact is smaller and mostly axial; the sacrum's is small. Given for the
+/// right leg; the left leg's is its mirror image in the sagittal plane (a rotation axis
+/// is a pseudovector: (x, y, z) → (−x, y, −z), the same angle), so that an artefact turns
+/// both legs the same way anatomically (internally, say) and not the same way in the
+/// room.
+fn soft_tissue_axis(k: usize, side: Side) -> Vector3<f64> {
+    let right = match k {
+        0 => Vector3::new(0.2, 0.3, 1.0),
+        1 => Vector3::new(0.2, 1.0, 0.4),
+        _ => Vector3::new(0.3, 1.0, 0.2),
+    };
+    let u = match side {
+        Side::Right => right,
+        Side::Left => Vector3::new(-right.x, right.y, -right.z),
+    };
+    u.normalize()
 }
 
 impl SimSession {
@@ -813,7 +822,7 @@ impl SimSession {
         }
         // Extra rotation R_st = Rot(u, φ) in the sensor frame, φ = soft_tissue · knee/90°,
         // about the segment-frame axis expressed in the sensor frame.
-        let u = model.mounts[k].rotation.transpose() * soft_tissue_axis(k);
+        let u = model.mounts[k].rotation.transpose() * soft_tissue_axis(k, cfg.side);
         let scale = cfg.soft_tissue[k] / (90.0 * DEG);
         let (phi, phid) = (scale * a[3], scale * v[3]);
         let rst = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(u), phi).into_inner();
