@@ -366,6 +366,13 @@ fn evaluate_splits_the_error_and_switches_the_standing_posture_off() {
         ];
         args.extend_from_slice(extra);
         let text = stdout_of(&args);
+        // A squat session never leaves the model, in any placement.
+        assert!(
+            text.contains(
+                "frames out of the model (true / calibration / nominal; squats: none expected): 0 / 0 / 0"
+            ),
+            "{text}"
+        );
         // "ankle_internal_rotation    1.04 / 0.54   ..." (true placement first)
         let line = text
             .lines()

@@ -902,14 +902,34 @@ impl FilterChain {
         s
     }
 
-    fn clamp<const NX: usize>(ekf: &mut Ekf<NX>, limits: &[(f64, f64)]) -> bool {
+    /// Holds each joint angle within its limits; true if one was outside. Joints before
+    /// `soft_from` meet a hard stop: the angle is set to the limit and its rate and
+    /// acceleration to zero (a joint at its anatomical limit stops). From `soft_from` on
+    /// (the knee's secondary rotations, bounded by physiology but pushed against their
+    /// bounds by misplacement and soft tissue, not by a stop), the estimate is projected
+    /// onto the bound along its covariance (Simon & Chia 2002, estimate projection: every
+    /// state moves by its covariance with the angle over the angle's variance), so that
+    /// the rates stay consistent with the gyros: zeroing them while the measurements kept
+    /// pushing raised the knee filter's innovations tenfold on a simulated nominal session
+    /// and started a false episode out of the model.
+    fn clamp<const NX: usize>(ekf: &mut Ekf<NX>, limits: &[(f64, f64)], soft_from: usize) -> bool {
         let mut hit = false;
         for (j, &(lo, hi)) in limits.iter().enumerate() {
-            let q = ekf.x[3 * j];
+            let i = 3 * j;
+            let q = ekf.x[i];
             if q < lo || q > hi {
-                ekf.x[3 * j] = q.clamp(lo, hi);
-                ekf.x[3 * j + 1] = 0.0;
-                ekf.x[3 * j + 2] = 0.0;
+                let bound = q.clamp(lo, hi);
+                let pii = ekf.p[(i, i)];
+                if j >= soft_from && pii > 0.0 && pii.is_finite() {
+                    let dq = bound - q;
+                    for r in 0..NX {
+                        ekf.x[r] += ekf.p[(r, i)] / pii * dq;
+                    }
+                } else {
+                    ekf.x[i + 1] = 0.0;
+                    ekf.x[i + 2] = 0.0;
+                }
+                ekf.x[i] = bound;
                 hit = true;
             }
         }
@@ -954,7 +974,7 @@ impl FilterChain {
                 let _ = self.ankle.update(&nu1, &h1, &r1, f64::INFINITY, 0);
             }
         }
-        report.clamped[0] = Self::clamp(&mut self.ankle, &self.limits[0..3]);
+        report.clamped[0] = Self::clamp(&mut self.ankle, &self.limits[0..3], 3);
         let (q, qd, qdd) = split3(&self.ankle.x);
         let shank = shank_frame(side, &q, &qd, &qdd);
 
@@ -979,7 +999,7 @@ impl FilterChain {
                 Self::record(out, &mut report, 1);
                 report.nis[1] = self.knee3.nis / 8.0;
             }
-            report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3);
+            report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3, 1);
             if t.learn_knee_ir_gain && m.fresh[1] && !self.heading.on {
                 self.fit_gain();
             }
@@ -1006,7 +1026,7 @@ impl FilterChain {
                 Self::record(out, &mut report, 1);
                 report.nis[1] = self.knee.nis / 6.0;
             }
-            report.clamped[1] = Self::clamp(&mut self.knee, &self.limits[3..4]);
+            report.clamped[1] = Self::clamp(&mut self.knee, &self.limits[3..4], 1);
             thigh_frame(
                 &model,
                 &shank,
@@ -1038,7 +1058,7 @@ impl FilterChain {
             Self::record(out, &mut report, 2);
             report.nis[2] = self.hip.nis / 7.0;
         }
-        report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7]);
+        report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7], 3);
         if let Some(limit) = t.accel_bias_bound() {
             Self::clamp_walks(&mut self.ankle, limit);
             Self::clamp_walks(&mut self.knee, limit);

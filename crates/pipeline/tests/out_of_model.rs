@@ -81,6 +81,25 @@ fn squat_sessions_are_never_out_of_the_model() {
     }
 }
 
+/// Family seed 5019 (left leg) with the nominal placement, as `imupose evaluate` runs it:
+/// misplacement and soft tissue push the knee's adduction against its 8° bound at every
+/// descent. A hard stop there (angle held, rates zeroed) raised the knee filter's mean
+/// innovation from 0.004 to 0.1 within 0.05 s and flagged 2.7 s of squatting as out of
+/// the model; the secondary rotations are now projected onto their bounds
+/// (`filters`, `FilterChain` clamp).
+#[test]
+fn a_knee_rotation_at_its_bound_is_not_taken_for_a_walk() {
+    let sim = SimSession::generate(&SimConfig::family(5019, Side::Left));
+    let recipe = Recipe::new(
+        &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+        &RecipeOptions::default(),
+    );
+    let r = run(&recipe, &sim.recording);
+    assert!(r.stats.clamped[1] > 0, "the bound is met: {:?}", r.stats);
+    assert_eq!(r.stats.model_episodes, 0, "{:?}", r.stats);
+    assert!(r.frames.iter().all(|f| f.in_model));
+}
+
 #[test]
 fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
     let sim = SimSession::generate(&SimConfig {

@@ -11,7 +11,7 @@ use imupose_pipeline::types::ANGLE_NAMES;
 use imupose_sim::{SimConfig, SimSession};
 
 use crate::recording::{AngleTable, rms_errors};
-use crate::replay::{estimate, pipeline_config, run_calibration};
+use crate::replay::{pipeline_config, run_calibration};
 use crate::session::Session;
 
 /// Arguments of `imupose evaluate`.
@@ -368,6 +368,8 @@ pub fn evaluate_dump(
     // (constant and varying parts of the error, for `split_offsets`)
     let mut parts = [[[0.0; 7]; 3]; 2];
     let mut n = 0.0;
+    // Frames the out-of-model detector flagged, per mode: squat sessions should have none.
+    let mut out_of_model = [0u64; 3];
     for seed in seeds {
         let side = if seed % 2 == 1 {
             Side::Left
@@ -495,7 +497,13 @@ pub fn evaluate_dump(
                     }
                 }
             }
-            let est = estimate(c, &samples);
+            let mut est = Vec::with_capacity(samples.len() * 3 / 4);
+            let run = imupose_pipeline::runner::run_offline(
+                &imupose_pipeline::Recipe::from_config(c),
+                &samples,
+                |f| est.push((f.time_s, f.angles_deg)),
+            );
+            out_of_model[m] += run.pipeline().stats.out_of_model_frames;
             if let (Some(d), 0) = (dump, m) {
                 dump_table(&d.join(format!("est-{seed}.csv")), &est)?;
                 dump_table(&d.join(format!("truth-{seed}.csv")), &truth)?;
@@ -527,6 +535,10 @@ pub fn evaluate_dump(
     if n == 0.0 {
         bail!("no sessions");
     }
+    println!(
+        "frames out of the model (true / calibration / nominal; squats: none expected): {} / {} / {}",
+        out_of_model[0], out_of_model[1], out_of_model[2]
+    );
     if ablation.split_offsets {
         println!("error split (deg): constant over a session |mean| / varying sd about it");
         println!(
