@@ -181,8 +181,8 @@ impl Default for Tuning {
     fn default() -> Self {
         Tuning {
             sigma_jerk: [30.0, 30.0, 30.0],
-            sigma_gyro: [0.1, 0.15, 0.15],
-            sigma_acc: [1.0, 1.5, 1.5],
+            sigma_gyro: DEFAULT_SIGMA_GYRO,
+            sigma_acc: DEFAULT_SIGMA_ACC,
             sigma_yaw: 0.75,
             sigma_yaw_moving: 2.0,
             p0_sigma: [0.1, 0.5, 5.0],
@@ -248,6 +248,33 @@ pub struct StepReport {
     /// dimension (`νᵀS⁻¹ν / NZ`, dimensionless, ≈ 1 on average when the model and its
     /// noise hold; 0 when the sensor was stale, NaN when the update was singular).
     pub nis: [f64; 3],
+    /// Per filter: the sensor's innovation before the update (gyro and accelerometer, six
+    /// components), squared and averaged, in units of the default tuning's measurement
+    /// noise ([`RESIDUAL_SCALE`]; dimensionless). Unlike [`StepReport::nis`] it does not
+    /// depend on the tuning in use: a tuned file with smaller noise (`imupose tune`) makes
+    /// every NIS larger for the same motion, this not. 0 when the sensor was stale.
+    pub residual: [f64; 3],
+}
+
+/// The default tuning's gyro measurement noise per filter (ankle, knee, hip), rad/s.
+pub const DEFAULT_SIGMA_GYRO: [f64; 3] = [0.1, 0.15, 0.15];
+/// The default tuning's accelerometer measurement noise per filter, m/s².
+pub const DEFAULT_SIGMA_ACC: [f64; 3] = [1.0, 1.5, 1.5];
+
+/// The reference noise of [`StepReport::residual`] per filter (ankle, knee, hip): the
+/// default tuning's gyro (rad/s) and accelerometer (m/s²) noise.
+pub const RESIDUAL_SCALE: [(f64, f64); 3] = [
+    (DEFAULT_SIGMA_GYRO[0], DEFAULT_SIGMA_ACC[0]),
+    (DEFAULT_SIGMA_GYRO[1], DEFAULT_SIGMA_ACC[1]),
+    (DEFAULT_SIGMA_GYRO[2], DEFAULT_SIGMA_ACC[2]),
+];
+
+/// [`StepReport::residual`] of one innovation whose first six components are the gyro and
+/// accelerometer ones.
+fn residual<const NZ: usize>(nu: &SVector<f64, NZ>, (sg, sa): (f64, f64)) -> f64 {
+    let g = (nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]) / (sg * sg);
+    let a = (nu[3] * nu[3] + nu[4] * nu[4] + nu[5] * nu[5]) / (sa * sa);
+    (g + a) / 6.0
 }
 
 /// The ankle → knee → hip filter chain.
@@ -961,6 +988,7 @@ impl FilterChain {
             let (mut hx, mut jac, _) = ankle_measurement(&model, &sb.mount, &self.ankle.x);
             sb.apply(&mut hx, &mut jac, BIAS);
             let nu = z6(&m.gyro[0], &m.accel[0]) - hx;
+            report.residual[0] = residual(&nu, RESIDUAL_SCALE[0]);
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
@@ -991,6 +1019,7 @@ impl FilterChain {
                 let nu =
                     SVector::<f64, 8>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0, 0.0])
                         - hx;
+                report.residual[1] = residual(&nu, RESIDUAL_SCALE[1]);
                 let per_step = (t.knee2_prior_tau / DT).max(1.0).sqrt();
                 let mut r = r_diag::<8>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 r[6] = (t.knee2_prior_sigma[0] * per_step).powi(2);
@@ -1021,6 +1050,7 @@ impl FilterChain {
                 let (mut hx, mut jac) = knee_measurement(&model, &sb.mount, &shank, &self.knee.x);
                 sb.apply(&mut hx, &mut jac, BIAS_HINGE);
                 let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
+                report.residual[1] = residual(&nu, RESIDUAL_SCALE[1]);
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
                 Self::record(out, &mut report, 1);
@@ -1048,6 +1078,7 @@ impl FilterChain {
             let mut nu =
                 SVector::<f64, 7>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0]) - hx;
             nu[6] = wrap_pi(self.stand[3] - hx[6]);
+            report.residual[2] = residual(&nu, RESIDUAL_SCALE[2]);
             let sigma_yaw = if still {
                 t.sigma_yaw
             } else {

@@ -49,14 +49,17 @@ pub const STILL_GYRO_SD: f64 = 0.02;
 /// above any bias).
 pub const STILL_GYRO_MAX: f64 = 0.05;
 const OUT_RING: usize = 256;
-/// Motion the model does not describe: a filter whose mean normalised innovation squared
-/// per dimension ([`StepReport::nis`], averaged over [`MODEL_NIS_TAU_S`]) exceeds this is
-/// out of the model (dimensionless). Measured (docs/estimator.md, "Motion the model does
-/// not describe"): ≤ 0.013 in 60 simulated squat sessions once moving, ≤ 0.021 in a real
-/// trial's quiet standing, 0.1 reached 0.35 s after its walking began.
-pub const MODEL_NIS_MAX: f64 = 0.1;
-/// One step's normalised innovation squared per dimension counts at most this much, so
-/// that a single wild sample cannot start an episode (dimensionless).
+/// Motion the model does not describe: a filter whose mean squared innovation per
+/// dimension, in units of the default measurement noise ([`StepReport::residual`], averaged
+/// over [`MODEL_NIS_TAU_S`]), exceeds this is out of the model (dimensionless). Measured
+/// (docs/estimator.md, "Motion the model does not describe"): ≤ 0.020 in 100 simulated
+/// family sessions × 3 placements once moving, also with a tuning 5× tighter (≤ 0.036 with
+/// one 3× looser), ≤ 0.030 in a real trial's quiet standing; 0.12 reached 0.34 s after its
+/// walking began. (Until 2026-12-21 the filters' own NIS, which a tuned file scales: a
+/// tuning of `imupose tune`'s kind flagged squats as walking.)
+pub const MODEL_NIS_MAX: f64 = 0.12;
+/// One step's squared innovation per dimension ([`StepReport::residual`]) counts at most
+/// this much, so that a single wild sample cannot start an episode (dimensionless).
 pub const MODEL_NIS_CAP: f64 = 1.0;
 /// Time constant of the innovation mean, s.
 pub const MODEL_NIS_TAU_S: f64 = 0.25;
@@ -337,10 +340,12 @@ pub struct Pipeline {
     hold_steps: [u32; 3],
     /// Per joint: its inputs were stale for [`INVALID_AFTER_S`] and it is not re-acquired.
     invalid: [bool; 3],
-    /// Per filter: exponential mean of the update's normalised innovation squared per
-    /// dimension ([`StepReport::nis`], capped at [`MODEL_NIS_CAP`]; time constant
-    /// [`MODEL_NIS_TAU_S`]).
+    /// Per filter: exponential mean of the sensor's squared innovation per dimension in
+    /// units of the default noise ([`StepReport::residual`], capped at [`MODEL_NIS_CAP`];
+    /// time constant [`MODEL_NIS_TAU_S`]).
     nis_mean: [f64; 3],
+    /// The largest of those means while the model held (after the first quiet standing).
+    nis_peak: f64,
     /// Out of the model since this grid time (s).
     out_of_model: Option<f64>,
     /// Consecutive steps out of the model with every mean below a quarter of
@@ -398,6 +403,7 @@ impl Pipeline {
             hold_steps: [0; 3],
             invalid: [false; 3],
             nis_mean: [0.0; 3],
+            nis_peak: 0.0,
             out_of_model: None,
             calm_steps: 0,
             snapshots: Box::new([chain0.clone(), chain0]),
@@ -490,6 +496,13 @@ impl Pipeline {
     /// The filters' noise parameters in use.
     pub fn tuning(&self) -> &imupose_model::filters::Tuning {
         &self.config.tuning
+    }
+
+    /// The largest mean squared innovation (dimensionless, per dimension,
+    /// [`StepReport::residual`]; an episode starts above [`MODEL_NIS_MAX`]) seen while the
+    /// model held, after the first quiet standing: how close the run came to an episode.
+    pub fn model_nis_peak(&self) -> f64 {
+        self.nis_peak
     }
 
     /// Accelerometer biases the filters estimate, m/s², per sensor (tibia, thigh, back),
@@ -723,7 +736,7 @@ impl Pipeline {
 
     /// Watches the filters' innovations for motion the model does not describe (the foot
     /// leaving the ground: walking, a turn, a stumble). An episode starts when one filter's
-    /// mean normalised innovation ([`MODEL_NIS_MAX`]) is exceeded after the first quiet
+    /// mean squared innovation ([`MODEL_NIS_MAX`]) is exceeded after the first quiet
     /// standing; its frames are neither fresh nor valid and carry `in_model = false`. It
     /// ends at the next quiet standing ([`Pipeline::recover_at_standing`]), or, if the
     /// innovations calm down (and no joint is at its limit) for [`MODEL_CALM_S`] first,
@@ -733,7 +746,7 @@ impl Pipeline {
     /// [`MODEL_SNAPSHOT_S`].
     fn watch_model(&mut self, rep: &StepReport, t: f64) {
         let alpha = crate::resample::GRID_DT / MODEL_NIS_TAU_S;
-        for (m, &v) in self.nis_mean.iter_mut().zip(&rep.nis) {
+        for (m, &v) in self.nis_mean.iter_mut().zip(&rep.residual) {
             let v = if v.is_nan() {
                 MODEL_NIS_CAP
             } else {
@@ -759,6 +772,7 @@ impl Pipeline {
             }
             return;
         }
+        self.nis_peak = self.nis_peak.max(worst);
         if worst > MODEL_NIS_MAX {
             self.out_of_model = Some(t);
             self.calm_steps = 0;

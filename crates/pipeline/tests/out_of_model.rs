@@ -100,6 +100,47 @@ fn a_knee_rotation_at_its_bound_is_not_taken_for_a_walk() {
     assert!(r.frames.iter().all(|f| f.in_model));
 }
 
+/// A tuning file of the kind `imupose tune` writes (measurement noise 5× below the
+/// default's): the filters' NIS grows with it for the same motion, and with the NIS as the
+/// statistic family seed 5108 spent 7.3 s of squatting out of the model. The detector
+/// measures innovations against the default noise instead (`StepReport::residual`): no
+/// episode in the squats, and a walk is still caught within 0.5 s.
+#[test]
+fn a_tuned_file_neither_flags_squats_nor_misses_a_walk() {
+    let tuning = Tuning {
+        sigma_jerk: [80.0, 120.0, 60.0],
+        sigma_gyro: [0.02, 0.03, 0.02],
+        sigma_acc: [0.5, 0.6, 0.5],
+        sigma_yaw: 0.05,
+        ..Tuning::default()
+    };
+    let tuned = |sim: &SimSession| {
+        Recipe::new(
+            &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+            &RecipeOptions {
+                tuning,
+                ..RecipeOptions::default()
+            },
+        )
+    };
+    let sim = SimSession::generate(&SimConfig::family(5108, Side::Right));
+    let r = run(&tuned(&sim), &sim.recording);
+    assert_eq!(r.stats.model_episodes, 0, "{:?}", r.stats);
+
+    let sim = SimSession::generate(&SimConfig {
+        squats: 2,
+        ..SimConfig::default()
+    });
+    let (samples, t_walk, _) = sim.with_walk(4.0, 1.57, 3.0);
+    let r = run(&tuned(&sim), &samples);
+    assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
+    let (first_out, _) = episode(&r.frames);
+    assert!(
+        first_out > t_walk && first_out < t_walk + 0.5,
+        "detected at {first_out:.3} s, the walk began at {t_walk:.3} s"
+    );
+}
+
 #[test]
 fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
     let sim = SimSession::generate(&SimConfig {

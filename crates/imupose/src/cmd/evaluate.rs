@@ -370,6 +370,7 @@ pub fn evaluate_dump(
     let mut n = 0.0;
     // Frames the out-of-model detector flagged, per mode: squat sessions should have none.
     let mut out_of_model = [0u64; 3];
+    let mut nis_peak = [0.0_f64; 3];
     for seed in seeds {
         let side = if seed % 2 == 1 {
             Side::Left
@@ -504,6 +505,7 @@ pub fn evaluate_dump(
                 |f| est.push((f.time_s, f.angles_deg)),
             );
             out_of_model[m] += run.pipeline().stats.out_of_model_frames;
+            nis_peak[m] = nis_peak[m].max(run.pipeline().model_nis_peak());
             if let (Some(d), 0) = (dump, m) {
                 dump_table(&d.join(format!("est-{seed}.csv")), &est)?;
                 dump_table(&d.join(format!("truth-{seed}.csv")), &truth)?;
@@ -538,6 +540,13 @@ pub fn evaluate_dump(
     println!(
         "frames out of the model (true / calibration / nominal; squats: none expected): {} / {} / {}",
         out_of_model[0], out_of_model[1], out_of_model[2]
+    );
+    println!(
+        "largest innovation mean in the model (an episode starts above {}): {:.3} / {:.3} / {:.3}",
+        imupose_pipeline::estimator::MODEL_NIS_MAX,
+        nis_peak[0],
+        nis_peak[1],
+        nis_peak[2]
     );
     if ablation.split_offsets {
         println!("error split (deg): constant over a session |mean| / varying sd about it");
