@@ -1037,6 +1037,45 @@ mod tests {
             );
         }
     }
+
+    /// The restart at the standing after a walk takes the chain from the copy made before
+    /// the walk, but the model in use at the restart (the online knee stage or a tilt
+    /// alignment may have changed it since the copy): here the thigh mount turned by 2°
+    /// during the walk stays turned.
+    #[test]
+    fn a_restart_keeps_the_model_in_use_not_the_copys() {
+        let sim = SimSession::generate(&SimConfig {
+            squats: 2,
+            ..SimConfig::default()
+        });
+        let (samples, _, _) = sim.with_walk(4.0, 1.57, 3.0);
+        let recipe = Recipe::new(
+            &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+            &RecipeOptions::default(),
+        );
+        let mut p = super::Pipeline::new(recipe.pipeline_config());
+        let mut changed = None;
+        for s in &samples {
+            p.push(*s);
+            while p.pop().is_some() {}
+            if changed.is_none() && p.out_of_model.is_some() {
+                let mut m = *p.chain.model();
+                let turn = nalgebra::Rotation3::from_axis_angle(
+                    &nalgebra::Vector3::z_axis(),
+                    2f64.to_radians(),
+                );
+                m.mounts[1].rotation = turn.into_inner() * m.mounts[1].rotation;
+                assert_ne!(&m, p.snapshots[0].model());
+                p.chain.set_model(m);
+                changed = Some(m);
+            }
+        }
+        p.finish();
+        while p.pop().is_some() {}
+        assert_eq!(p.stats.model_episodes, 1, "{:?}", p.stats);
+        assert_eq!(p.stats.model_recoveries, 1, "{:?}", p.stats);
+        assert_eq!(p.model(), &changed.expect("an episode"));
+    }
 }
 
 #[cfg(test)]
@@ -1109,5 +1148,66 @@ mod bias_run_tests {
             "{:?}",
             d.latest_run_g
         );
+    }
+
+    /// The pipeline takes the run's mean by default and the latest window's with
+    /// `bias_over_run` off (`evaluate --bias-window-only`): three sensors standing still
+    /// for 20 s, each with its bias and the sway of [`worst_errors`]; the bias in use at the
+    /// end is off by less than 1.5 mrad/s with the run, by more than 2 with the window.
+    #[test]
+    fn the_pipeline_uses_the_run_or_the_window_as_configured() {
+        let b = [
+            [0.004, -0.002, 0.003],
+            [-0.003, 0.001, 0.002],
+            [0.002, 0.003, -0.001],
+        ];
+        let run = |over_run: bool| {
+            let model = imupose_model::anthropometrics::nominal_model(
+                &imupose_model::anthropometrics::BodyMeasures::from_height(
+                    1.75,
+                    imupose_model::anthropometrics::Sex::Male,
+                ),
+                imupose_model::kinematics::Side::Right,
+            );
+            let recipe = crate::Recipe::new(
+                &crate::Placement::nominal(model),
+                &crate::RecipeOptions {
+                    bias_over_run: over_run,
+                    ..crate::RecipeOptions::default()
+                },
+            );
+            let mut p = Pipeline::new(recipe.pipeline_config());
+            let mut worst = 0.0_f64;
+            for i in 0..2000 {
+                let t = i as f64 * 0.01;
+                let w = 0.3_f64.to_radians() * 2.2 * (2.2 * t).cos();
+                for (k, sensor) in [SensorId::Tibia, SensorId::Thigh, SensorId::Back]
+                    .into_iter()
+                    .enumerate()
+                {
+                    // gravity along each sensor's nominal up, so the pose is the standing
+                    let up = model.mounts[k].rotation.transpose() * Vector3::z() * 9.81;
+                    p.push(ImuSample {
+                        sensor,
+                        time_s: t + 0.001 * k as f64,
+                        gyro: [b[k][0], b[k][1] + w, b[k][2]],
+                        accel: [up.x, up.y, up.z],
+                    });
+                }
+                while p.pop().is_some() {}
+                if t > 10.0 {
+                    for k in 0..3 {
+                        for j in 0..3 {
+                            worst = worst.max((p.gyro_bias()[k][j] - b[k][j]).abs());
+                        }
+                    }
+                }
+            }
+            worst
+        };
+        let (with_run, with_window) = (run(true), run(false));
+        eprintln!("worst bias error after 10 s: run {with_run:.5}, window {with_window:.5} rad/s");
+        assert!(with_run < 1.5e-3, "run {with_run} rad/s");
+        assert!(with_window > 2e-3, "window {with_window} rad/s");
     }
 }
