@@ -1196,9 +1196,9 @@ mod bias_run_tests {
                 }
                 while p.pop().is_some() {}
                 if t > 10.0 {
-                    for k in 0..3 {
-                        for j in 0..3 {
-                            worst = worst.max((p.gyro_bias()[k][j] - b[k][j]).abs());
+                    for (got, want) in p.gyro_bias().iter().zip(&b) {
+                        for (g, w) in got.iter().zip(want) {
+                            worst = worst.max((g - w).abs());
                         }
                     }
                 }
