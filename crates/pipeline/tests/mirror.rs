@@ -63,3 +63,59 @@ fn soft_tissue_turns_both_legs_alike() {
         );
     }
 }
+
+/// Per-angle mean signed error and RMS error (degrees) of one family subject with exact
+/// signals and sensors where the nominal table puts them, true placement.
+fn family_errors(side: Side) -> [(f64, f64); 7] {
+    let sim = SimSession::generate(&SimConfig {
+        errors: SensorErrors::IDEAL,
+        misplacement: Misplacement::NONE,
+        ..SimConfig::family(5000, side)
+    });
+    let placement = Placement {
+        model: sim.model,
+        explicit: [true; 3],
+        calibrated: false,
+        knee_axis_given: true,
+    };
+    let recipe = Recipe::new(&placement, &RecipeOptions::live(Tuning::default()));
+    let t0 = sim.truth[0].0;
+    let mut sums = [(0.0, 0.0); 7];
+    let mut n = 0.0;
+    run_offline(&recipe, &sim.recording, |f| {
+        let i = (((f.time_s - t0) * 200.0).round() as usize).min(sim.truth.len() - 1);
+        let truth = sim.truth[i].1.map(f64::to_degrees);
+        if f.settled {
+            for (s, (e, t)) in sums.iter_mut().zip(f.angles_deg.iter().zip(truth)) {
+                s.0 += e - t;
+                s.1 += (e - t).powi(2);
+            }
+            n += 1.0;
+        }
+    });
+    sums.map(|(s, s2)| (s / n, (s2 / n).sqrt()))
+}
+
+/// The whole family subject (coupled knee, oblique axis, standing posture, sway, soft
+/// tissue) on either leg: the same errors, angle by angle, since every draw is the same
+/// and the contract's angles keep their clinical meaning on both sides. (With the knee
+/// axis's obliquity unmirrored, as until 2026-12-21, hip flexion differed by 0.07° and
+/// hip rotation by 0.09°.)
+#[test]
+fn a_family_subject_scores_the_same_on_either_leg() {
+    let (r, l) = (family_errors(Side::Right), family_errors(Side::Left));
+    for i in 0..7 {
+        eprintln!(
+            "angle {i}: mean {:+.3} / {:+.3}, RMS {:.3} / {:.3} deg (right / left)",
+            r[i].0, l[i].0, r[i].1, l[i].1
+        );
+    }
+    for i in 0..7 {
+        assert!(
+            (r[i].0 - l[i].0).abs() < 0.01 && (r[i].1 - l[i].1).abs() < 0.01,
+            "angle {i}: right {:?}, left {:?}",
+            r[i],
+            l[i]
+        );
+    }
+}

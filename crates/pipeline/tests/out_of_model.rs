@@ -81,15 +81,16 @@ fn squat_sessions_are_never_out_of_the_model() {
     }
 }
 
-/// Family seed 5019 (left leg) with the nominal placement, as `imupose evaluate` runs it:
-/// misplacement and soft tissue push the knee's adduction against its 8° bound at every
-/// descent. A hard stop there (angle held, rates zeroed) raised the knee filter's mean
-/// innovation from 0.004 to 0.1 within 0.05 s and flagged 2.7 s of squatting as out of
-/// the model; the secondary rotations are now projected onto their bounds
-/// (`filters`, `FilterChain` clamp).
+/// Family seed 5001 (left leg) with the nominal placement, as `imupose evaluate` runs it:
+/// misplacement and soft tissue push the knee's adduction against its 8° bound at the
+/// descents (724 clamped steps). A hard stop there (angle held, rates zeroed, as before
+/// 2026-12-21) made the gyros disagree with the zeroed rates at every step: 4 episodes,
+/// 11.4 s of squatting flagged out of the model (seed 5019 before the knee axis was
+/// mirrored: the knee filter's mean from 0.004 to 0.1 within 0.05 s). The secondary
+/// rotations are now projected onto their bounds (`FilterChain` clamp).
 #[test]
 fn a_knee_rotation_at_its_bound_is_not_taken_for_a_walk() {
-    let sim = SimSession::generate(&SimConfig::family(5019, Side::Left));
+    let sim = SimSession::generate(&SimConfig::family(5001, Side::Left));
     let recipe = Recipe::new(
         &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
         &RecipeOptions::default(),

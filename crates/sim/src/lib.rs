@@ -150,8 +150,9 @@ pub struct SimConfig {
     /// zeroes the drawn bias, its random walk kept, so the rest of the session is the same).
     pub accel_bias_on: [bool; 3],
     /// Obliquity of the knee's flexion axis: tilt in the frontal plane (about the anterior
-    /// axis) and turn in the transverse plane (about the vertical), rad; 0 = the ideal
-    /// medio-lateral hinge of the estimator's default model.
+    /// axis) and turn in the transverse plane (about the vertical), rad, as on a right leg;
+    /// a left leg's is its mirror image (both negated in the shared segment frame, since
+    /// 2026-12-21); 0 = the ideal medio-lateral hinge of the estimator's default model.
     pub knee_axis_tilt: f64,
     /// See `knee_axis_tilt`.
     pub knee_axis_turn: f64,
@@ -736,8 +737,14 @@ impl SimSession {
             );
         }
         if cfg.knee_axis_tilt != 0.0 || cfg.knee_axis_turn != 0.0 {
-            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), cfg.knee_axis_turn)
-                * Rotation3::from_axis_angle(&Vector3::x_axis(), cfg.knee_axis_tilt);
+            // Anatomical: the left knee's obliquity is the mirror image of the right's
+            // (rotations about x and z negate, as the contract's angles do).
+            let mirror = match cfg.side {
+                Side::Right => 1.0,
+                Side::Left => -1.0,
+            };
+            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), mirror * cfg.knee_axis_turn)
+                * Rotation3::from_axis_angle(&Vector3::x_axis(), mirror * cfg.knee_axis_tilt);
             model.knee_axis = (r * Vector3::y()).normalize();
         }
         let motion = build_motion(&mut rng, cfg);

@@ -468,6 +468,8 @@ pub fn evaluate_dump(
                 crate::replay::run_offline(&mut p, &samples, |f| {
                     est.push((f.time_s, f.angles_deg))
                 });
+                out_of_model[m] += p.stats.out_of_model_frames;
+                nis_peak[m] = nis_peak[m].max(p.model_nis_peak());
                 let (rms, _) = rms_errors(&est, &truth, ablation.score_from_s.unwrap_or(0.5))?;
                 for i in 0..7 {
                     sums[m][i] += rms[i];
