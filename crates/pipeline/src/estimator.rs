@@ -53,7 +53,7 @@ const OUT_RING: usize = 256;
 /// dimension, in units of the default measurement noise ([`StepReport::residual`], averaged
 /// over [`MODEL_NIS_TAU_S`]), exceeds this is out of the model (dimensionless). Measured
 /// (docs/estimator.md, "Motion the model does not describe"): ≤ 0.020 in 100 simulated
-/// family sessions × 3 placements once moving, also with a tuning 5× tighter (≤ 0.036 with
+/// family sessions × 3 placements once moving, also with a tuning 5× tighter (≤ 0.031 with
 /// one 3× looser), ≤ 0.030 in a real trial's quiet standing; 0.12 reached 0.34 s after its
 /// walking began. (Until 2026-12-21 the filters' own NIS, which a tuned file scales: a
 /// tuning of `imupose tune`'s kind flagged squats as walking.)
