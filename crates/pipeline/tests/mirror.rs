@@ -9,8 +9,28 @@
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::Side;
 use imupose_pipeline::runner::run_offline;
+use imupose_pipeline::types::JointFrame;
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
 use imupose_sim::{Misplacement, SensorErrors, SimConfig, SimSession};
+
+/// Runs the estimator with the true placement over `sim` and hands each settled frame to
+/// `f` with the true angles at its time (degrees).
+fn run_true(sim: &SimSession, mut f: impl FnMut(&JointFrame, [f64; 7])) {
+    let placement = Placement {
+        model: sim.model,
+        explicit: [true; 3],
+        calibrated: false,
+        knee_axis_given: true,
+    };
+    let recipe = Recipe::new(&placement, &RecipeOptions::live(Tuning::default()));
+    let t0 = sim.truth[0].0;
+    run_offline(&recipe, &sim.recording, |frame| {
+        let i = (((frame.time_s - t0) * 200.0).round() as usize).min(sim.truth.len() - 1);
+        if frame.settled {
+            f(frame, sim.truth[i].1.map(f64::to_degrees));
+        }
+    });
+}
 
 /// Mean signed error (estimate − truth, degrees) of hip and ankle internal rotation over
 /// the frames with the knee flexed beyond 45°, with the true placement, exact signals and
@@ -25,19 +45,9 @@ fn deep_rotation_errors(side: Side) -> (f64, f64) {
         soft_tissue: [3f64.to_radians(), 5f64.to_radians(), 0.0],
         ..SimConfig::default()
     });
-    let placement = Placement {
-        model: sim.model,
-        explicit: [true; 3],
-        calibrated: false,
-        knee_axis_given: true,
-    };
-    let recipe = Recipe::new(&placement, &RecipeOptions::live(Tuning::default()));
-    let t0 = sim.truth[0].0;
     let (mut hip, mut ankle, mut n) = (0.0, 0.0, 0.0);
-    run_offline(&recipe, &sim.recording, |f| {
-        let i = (((f.time_s - t0) * 200.0).round() as usize).min(sim.truth.len() - 1);
-        let truth = sim.truth[i].1.map(f64::to_degrees);
-        if f.settled && truth[3] > 45.0 {
+    run_true(&sim, |f, truth| {
+        if truth[3] > 45.0 {
             hip += f.angles_deg[6] - truth[6];
             ankle += f.angles_deg[0] - truth[0];
             n += 1.0;
@@ -72,26 +82,14 @@ fn family_errors(side: Side) -> [(f64, f64); 7] {
         misplacement: Misplacement::NONE,
         ..SimConfig::family(5000, side)
     });
-    let placement = Placement {
-        model: sim.model,
-        explicit: [true; 3],
-        calibrated: false,
-        knee_axis_given: true,
-    };
-    let recipe = Recipe::new(&placement, &RecipeOptions::live(Tuning::default()));
-    let t0 = sim.truth[0].0;
     let mut sums = [(0.0, 0.0); 7];
     let mut n = 0.0;
-    run_offline(&recipe, &sim.recording, |f| {
-        let i = (((f.time_s - t0) * 200.0).round() as usize).min(sim.truth.len() - 1);
-        let truth = sim.truth[i].1.map(f64::to_degrees);
-        if f.settled {
-            for (s, (e, t)) in sums.iter_mut().zip(f.angles_deg.iter().zip(truth)) {
-                s.0 += e - t;
-                s.1 += (e - t).powi(2);
-            }
-            n += 1.0;
+    run_true(&sim, |f, truth| {
+        for (s, (e, t)) in sums.iter_mut().zip(f.angles_deg.iter().zip(truth)) {
+            s.0 += e - t;
+            s.1 += (e - t).powi(2);
         }
+        n += 1.0;
     });
     sums.map(|(s, s2)| (s / n, (s2 / n).sqrt()))
 }
