@@ -720,6 +720,12 @@ fn status_reports_the_estimator_and_its_accelerometer_biases() {
     let e = &status["estimator"];
     assert_eq!(e["in_model"], true, "{e}");
     assert_eq!(e["episodes_out_of_model"], 0, "{e}");
+    // How close the squats came to an episode: well below the limit.
+    let (peak, limit) = (
+        e["innovation_peak"].as_f64().expect("innovation_peak"),
+        e["innovation_limit"].as_f64().expect("innovation_limit"),
+    );
+    assert!(peak >= 0.0 && peak < 0.5 * limit, "{e}");
     assert!(
         e["accel_bias_at_bound"]
             .as_array()

@@ -31,6 +31,12 @@ pub trait Estimator {
     fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
         None
     }
+    /// The largest mean squared innovation seen while the model held
+    /// ([`Pipeline::model_nis_peak`], dimensionless; an episode out of the model starts
+    /// above [`crate::estimator::MODEL_NIS_MAX`]), if this estimator watches for one.
+    fn innovation_peak(&self) -> Option<f64> {
+        None
+    }
 }
 
 /// [`Estimator::accel_bias`] of a pipeline.
@@ -53,6 +59,9 @@ impl Estimator for Pipeline {
     fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
         pipeline_accel_bias(self)
     }
+    fn innovation_peak(&self) -> Option<f64> {
+        Some(self.model_nis_peak())
+    }
 }
 
 impl<E: Estimator + ?Sized> Estimator for Box<E> {
@@ -67,6 +76,9 @@ impl<E: Estimator + ?Sized> Estimator for Box<E> {
     }
     fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
         (**self).accel_bias()
+    }
+    fn innovation_peak(&self) -> Option<f64> {
+        (**self).innovation_peak()
     }
 }
 
@@ -311,6 +323,9 @@ impl Estimator for Runner {
     }
     fn accel_bias(&self) -> Option<([[f64; 3]; 3], f64)> {
         pipeline_accel_bias(&self.pipeline)
+    }
+    fn innovation_peak(&self) -> Option<f64> {
+        Some(self.pipeline.model_nis_peak())
     }
 }
 

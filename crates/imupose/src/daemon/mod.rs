@@ -449,6 +449,9 @@ fn estimator_loop(
             if let Some((b, bound)) = est.accel_bias() {
                 stats.set_accel_bias(&b, bound);
             }
+            if let Some(peak) = est.innovation_peak() {
+                stats.set_innovation_peak(peak);
+            }
         }
         live.0.beat();
     }

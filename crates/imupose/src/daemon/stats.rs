@@ -68,6 +68,8 @@ pub struct Stats {
     pub accel_bias_bits: [AtomicU64; 9],
     /// The bound those estimates are held within, m/s² as `f64` bits (NaN: none).
     pub accel_bias_bound_bits: AtomicU64,
+    /// The largest mean squared innovation seen in the model, `f64` bits (NaN: not yet).
+    pub innovation_peak_bits: AtomicU64,
     /// Frames serialised and fanned out to clients.
     pub frames_sent: AtomicU64,
     /// [`Stats::now_ns`] when the newest frame was produced, 0 = none yet.
@@ -119,6 +121,7 @@ impl Stats {
             model_episodes: AtomicU64::new(0),
             accel_bias_bits: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
             accel_bias_bound_bits: AtomicU64::new(f64::NAN.to_bits()),
+            innovation_peak_bits: AtomicU64::new(f64::NAN.to_bits()),
             frames_sent: AtomicU64::new(0),
             last_frame_ns: AtomicU64::new(0),
             clients: AtomicUsize::new(0),
@@ -144,6 +147,13 @@ impl Stats {
             }
         }
         self.accel_bias_bound_bits.store(bound.to_bits(), Relaxed);
+    }
+
+    /// Keeps the largest mean squared innovation the estimator saw while the model held
+    /// (dimensionless, [`imupose_pipeline::runner::Estimator::innovation_peak`]) for
+    /// `status`.
+    pub fn set_innovation_peak(&self, peak: f64) {
+        self.innovation_peak_bits.store(peak.to_bits(), Relaxed);
     }
 
     /// `status.estimator`: whether the newest frame was in the model, the episodes out of
@@ -173,6 +183,10 @@ impl Stats {
             "frames_out_of_model": self.frames_out_of_model.load(Relaxed),
             "accel_bias_mg": if bias.is_empty() { serde_json::Value::Null } else { bias.into() },
             "accel_bias_at_bound": at_bound,
+            "innovation_peak": Some(f64::from_bits(self.innovation_peak_bits.load(Relaxed)))
+                .filter(|v| v.is_finite())
+                .map(|v| (v * 1e4).round() / 1e4),
+            "innovation_limit": imupose_pipeline::estimator::MODEL_NIS_MAX,
         })
     }
 
@@ -510,6 +524,15 @@ mod tests {
         assert_eq!(
             e["accel_bias_at_bound"],
             serde_json::json!(["thigh"]),
+            "{e}"
+        );
+        assert!(e["innovation_peak"].is_null(), "{e}");
+        st.set_innovation_peak(0.012_34);
+        let e = st.estimator_json();
+        assert_eq!(e["innovation_peak"], 0.0123, "{e}");
+        assert_eq!(
+            e["innovation_limit"],
+            imupose_pipeline::estimator::MODEL_NIS_MAX,
             "{e}"
         );
     }
