@@ -510,7 +510,21 @@ fn simulate_with_a_walk_then_replay_reports_the_episode() {
         "--out",
         &plain.join("a.csv").display().to_string(),
     ]);
-    assert!(!replay.contains("episode"), "{replay}");
+    assert!(!replay.contains("(the foot off the ground)"), "{replay}");
+    // ...and the margin it kept: "largest innovation mean in the model 0.0081 (an episode
+    // starts above 0.12)".
+    let line = replay
+        .lines()
+        .find(|l| l.starts_with("largest innovation mean in the model"))
+        .unwrap_or_else(|| panic!("no margin line in {replay}"));
+    let words: Vec<f64> = line
+        .split(|c: char| c.is_whitespace() || c == '(' || c == ')')
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    assert!(
+        words.len() == 2 && words[0] >= 0.0 && words[0] < 0.5 * words[1],
+        "{line}"
+    );
     let bad = bin()
         .args(["simulate", "--walk-s", "601", "--out"])
         .arg(&d)

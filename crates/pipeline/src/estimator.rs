@@ -54,7 +54,7 @@ const OUT_RING: usize = 256;
 /// over [`MODEL_NIS_TAU_S`]), exceeds this is out of the model (dimensionless). Measured
 /// (docs/estimator.md, "Motion the model does not describe"): ≤ 0.020 in 100 simulated
 /// family sessions × 3 placements once moving, also with a tuning 5× tighter (≤ 0.031 with
-/// one 3× looser), ≤ 0.030 in a real trial's quiet standing; 0.12 reached 0.34 s after its
+/// one 3× looser), ≤ 0.031 in a real trial's quiet standing; 0.12 reached 0.34 s after its
 /// walking began. (Until 2026-12-21 the filters' own NIS, which a tuned file scales: a
 /// tuning of `imupose tune`'s kind flagged squats as walking.)
 pub const MODEL_NIS_MAX: f64 = 0.12;
@@ -344,8 +344,15 @@ pub struct Pipeline {
     /// units of the default noise ([`StepReport::residual`], capped at [`MODEL_NIS_CAP`];
     /// time constant [`MODEL_NIS_TAU_S`]).
     nis_mean: [f64; 3],
-    /// The largest of those means while the model held (after the first quiet standing).
+    /// The largest of those means while the model held (after the first quiet standing),
+    /// committed as the chain copies age: the part of the motion the model is known to
+    /// have described.
     nis_peak: f64,
+    /// The largest mean since the newer chain copy, and between the older and the newer
+    /// one: committed to `nis_peak` when the copies turn over, dropped when an episode
+    /// starts (its first 0.5–1 s, before the detection, was already motion the model did
+    /// not describe: the restart takes the older copy for the same reason).
+    nis_pending: [f64; 2],
     /// Out of the model since this grid time (s).
     out_of_model: Option<f64>,
     /// Consecutive steps out of the model with every mean below a quarter of
@@ -404,6 +411,7 @@ impl Pipeline {
             invalid: [false; 3],
             nis_mean: [0.0; 3],
             nis_peak: 0.0,
+            nis_pending: [0.0; 2],
             out_of_model: None,
             calm_steps: 0,
             snapshots: Box::new([chain0.clone(), chain0]),
@@ -501,6 +509,9 @@ impl Pipeline {
     /// The largest mean squared innovation (dimensionless, per dimension,
     /// [`StepReport::residual`]; an episode starts above [`MODEL_NIS_MAX`]) seen while the
     /// model held, after the first quiet standing: how close the run came to an episode.
+    /// Committed 0.5–1 s late ([`MODEL_SNAPSHOT_S`]), when the chain copies turn over, so
+    /// that the rise of the innovations in the moments before an episode is detected does
+    /// not count as motion the model described; the last second of a run is not counted.
     pub fn model_nis_peak(&self) -> f64 {
         self.nis_peak
     }
@@ -772,19 +783,22 @@ impl Pipeline {
             }
             return;
         }
-        self.nis_peak = self.nis_peak.max(worst);
         if worst > MODEL_NIS_MAX {
             self.out_of_model = Some(t);
             self.calm_steps = 0;
             self.stats.model_episodes += 1;
+            self.nis_pending = [0.0; 2];
             return;
         }
+        self.nis_pending[0] = self.nis_pending[0].max(worst);
         self.snapshot_age += 1;
         if self.snapshot_age >= steps(MODEL_SNAPSHOT_S) && worst < 0.5 * MODEL_NIS_MAX {
             let [older, newer] = &mut *self.snapshots;
             older.clone_from(newer);
             newer.clone_from(&self.chain);
             self.snapshot_age = 0;
+            self.nis_peak = self.nis_peak.max(self.nis_pending[1]);
+            self.nis_pending = [0.0, self.nis_pending[0]];
         }
     }
 

@@ -13,7 +13,7 @@
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::Side;
-use imupose_pipeline::estimator::{MODEL_CALM_S, PipelineStats};
+use imupose_pipeline::estimator::{MODEL_CALM_S, MODEL_NIS_MAX, PipelineStats};
 use imupose_pipeline::runner::run_offline;
 use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
@@ -31,6 +31,8 @@ struct Run {
     frames: Vec<JointFrame>,
     stats: PipelineStats,
     accel_bias: [[f64; 3]; 3],
+    /// `Pipeline::model_nis_peak`.
+    peak: f64,
 }
 
 fn run(recipe: &Recipe, samples: &[ImuSample]) -> Run {
@@ -40,6 +42,7 @@ fn run(recipe: &Recipe, samples: &[ImuSample]) -> Run {
         frames,
         stats: r.pipeline().stats,
         accel_bias: r.pipeline().accel_bias(),
+        peak: r.pipeline().model_nis_peak(),
     }
 }
 
@@ -154,6 +157,14 @@ fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
     let r = run(&recipe, &samples);
     assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
     assert_eq!(r.stats.model_recoveries, 1, "{:?}", r.stats);
+    // The margin the squats kept is reported, not the walk's rise before its detection
+    // (committed once the chain copies age: 0.109 here if counted at once).
+    assert!(
+        r.peak > 0.0 && r.peak < 0.5 * MODEL_NIS_MAX && (r.peak - before.peak).abs() < 1e-3,
+        "peak {} with the walk, {} without",
+        r.peak,
+        before.peak
+    );
 
     // Detected within 0.5 s of the walk's start; every frame from there to the restart
     // is out of the model, and none of its joints is fresh or valid.

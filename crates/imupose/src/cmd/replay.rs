@@ -265,6 +265,11 @@ pub fn run(args: Args) -> Result<()> {
             ps.model_recoveries
         );
     }
+    println!(
+        "largest innovation mean in the model {:.4} (an episode starts above {})",
+        runner.pipeline().model_nis_peak(),
+        imupose_pipeline::estimator::MODEL_NIS_MAX
+    );
     print!(
         "{}",
         accel_bias_lines(&runner.pipeline().accel_bias(), runner.pipeline().tuning())
