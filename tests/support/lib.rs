@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-/// Path of the built `imupose` binary (target/<profile>/imupose), found next to the test
-/// executable (target/<profile>/deps/<test>).
+/// Path of the built `imupose` binary (`target/<profile>/imupose`), found next to the test
+/// executable (`target/<profile>/deps/<test>`).
 pub fn imupose_bin() -> PathBuf {
     let exe = std::env::current_exe().expect("current_exe");
     let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");

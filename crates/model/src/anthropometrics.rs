@@ -22,7 +22,7 @@ pub struct BodyMeasures {
     pub tibia_length: f64,
     /// Knee centre to hip centre, m (Winter: 0.245 H).
     pub thigh_length: f64,
-    /// Pelvic width PW (inter-ASIS), m (Winter's hip width 0.191 H, as [K] used).
+    /// Pelvic width PW (inter-ASIS), m (Winter's hip width 0.191 H, as \[K\] used).
     pub pelvic_width: f64,
     /// Pelvic depth PD (mid-ASIS to mid-PSIS), m.
     pub pelvic_depth: f64,

@@ -40,7 +40,7 @@ pub struct Tuning {
     pub sigma_acc: [f64; 3],
     /// Virtual yaw sensor noise (pelvis heading → its standing value) per 200 Hz step while
     /// the subject stands still and upright (the stance gate: [`Tuning::still_gyro`],
-    /// [`Tuning::still_knee`], [`Tuning::still_steps`]; the test protocol returns to quiet
+    /// [`Tuning::still_flexion`], [`Tuning::still_steps`]; the test protocol returns to quiet
     /// standing facing the start direction), rad. 0.75 rad: within ±3° over 1 s of
     /// standing. During motion [`Tuning::sigma_yaw_moving`] applies instead.
     pub sigma_yaw: f64,

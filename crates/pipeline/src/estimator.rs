@@ -110,7 +110,7 @@ pub struct PipelineConfig {
     /// postural sway's share of a window's mean rate falls as 1/T.
     pub bias_over_run: bool,
     /// Before the first quiet standing, align the tilt provisionally as soon as one
-    /// [`BLOCK_S`] block of every sensor is still (with `align_tilt`'s sensors); the first
+    /// `BLOCK_S` (0.5 s) block of every sensor is still (with `align_tilt`'s sensors); the first
     /// quiet standing then aligns again. Without it the frames until then carry the
     /// placement's tilt errors.
     pub early_tilt: bool,

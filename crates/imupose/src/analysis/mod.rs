@@ -1,5 +1,5 @@
 //! Offline analysis over session directories that carry reference angles: the parameter
-//! sensitivity study of [K] §2.3 (`imupose sensitivity`) and the optimisation of the
+//! sensitivity study of \[K\] §2.3 (`imupose sensitivity`) and the optimisation of the
 //! filters' noise parameters of algorithm.md §4.7 (`imupose tune`).
 
 pub mod data;

@@ -1,5 +1,5 @@
 //! One-at-a-time sensitivity of the joint-angle errors to the 24 model parameters of
-//! [K] (algorithm.md §7, eq. 1), and its tables and picture.
+//! \[K\] (algorithm.md §7, eq. 1), and its tables and picture.
 //!
 //! Each parameter is perturbed by ±5 % of its value in `session-true.toml`; parameters whose
 //! nominal value is zero (offsets and sensor orientation offsets) by an absolute ±5 mm or
@@ -24,7 +24,7 @@ use imupose_pipeline::RecipeOptions;
 /// Number of parameters.
 pub const N_PARAMS: usize = 24;
 
-/// Parameter names, in the order of [K] Tables 2–3 (rows of `sensitivity.csv`).
+/// Parameter names, in the order of \[K\] Tables 2–3 (rows of `sensitivity.csv`).
 pub const PARAMETERS: [&str; N_PARAMS] = [
     "tibia_sensor_to_knee",
     "calf_circumference",
@@ -80,7 +80,7 @@ pub const PAPER_LABELS: [&str; N_PARAMS] = [
     "Yaw-bac",
 ];
 
-/// [K] Tables 2 and 3, %, contract angle order (ankle IR, Abd/Add, Flex, knee, hip Flex,
+/// \[K\] Tables 2 and 3, %, contract angle order (ankle IR, Abd/Add, Flex, knee, hip Flex,
 /// Abd/Add, IR), for the side-by-side comparison.
 pub const PAPER: [[f64; 7]; N_PARAMS] = [
     [3.4, 15.1, 5.8, 3.1, 2.7, 12.9, 30.8],
@@ -156,7 +156,7 @@ fn radial(p: &Vector3<f64>, fallback: Vector3<f64>) -> Vector3<f64> {
 ///   moves only the hip (the thigh sensor is measured from the knee, the back sensor from
 ///   the hip); circumferences move the sensor radially by `ΔC/2π`;
 /// - `*_sensor_z`: the sensor's medio-lateral (y) position ±5 mm;
-/// - `knee_offset_y/z`, `hip_offset_y/z` ([K]'s Y_r, Z_r in the DH link frame, y = −A,
+/// - `knee_offset_y/z`, `hip_offset_y/z` (\[K\]'s Y_r, Z_r in the DH link frame, y = −A,
 ///   z = +L): the knee (hip) centre ∓5 mm anterior or ±5 mm left;
 /// - PW, PD, LL: ±5 %, the back sensor moved by the change of the Harrington position
 ///   `back_sensor_position(m′) − back_sensor_position(m)`;
@@ -409,7 +409,7 @@ pub fn ranking(s: &[[f64; 7]; N_PARAMS]) -> Vec<(usize, f64)> {
     r
 }
 
-/// `sensitivity.md`: the layout of [K] Tables 2 (ankle and knee) and 3 (hip), then the
+/// `sensitivity.md`: the layout of \[K\] Tables 2 (ankle and knee) and 3 (hip), then the
 /// overall ranking beside the paper's. `header` describes the sessions.
 pub fn markdown(s: &[[f64; 7]; N_PARAMS], delta: &[[f64; 7]; N_PARAMS], header: &str) -> String {
     let mut t = String::new();

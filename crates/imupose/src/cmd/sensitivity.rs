@@ -1,5 +1,5 @@
 //! `imupose sensitivity`: one-at-a-time ±5 % sensitivity of the joint-angle errors to the
-//! 24 model parameters ([K] §2.3, algorithm.md §7) over sessions with reference angles.
+//! 24 model parameters (\[K\] §2.3, algorithm.md §7) over sessions with reference angles.
 
 use std::path::PathBuf;
 use std::time::Instant;

@@ -215,7 +215,8 @@ pub struct DriverConfig {
     /// of the clock estimate a frame may arrive, and what is added to the learned jitter
     /// bound ([`GateConfig::margin_us`]).
     pub timestamp_tolerance_us: f64,
-    /// Epoch of [`DriverSample::host_time_s`]; `None` = the instant [`Driver::start`] runs.
+    /// Epoch of the samples' times ([`DriverSample::sample`]'s `time_s`); `None` = the
+    /// instant [`Driver::start`] runs.
     pub epoch: Option<Instant>,
     /// `SCHED_FIFO` priority (1..=99) of the reader threads; 0 (default) = normal
     /// scheduling. Falls back to a negative nice value when not permitted

@@ -17,7 +17,7 @@
 //! still buffered. A client whose socket accepts no bytes for `client_timeout_s` is
 //! disconnected. Neither ever slows the estimator or the other clients. See docs/stream.md.
 //!
-//! Modules: [`wire`] (message shapes and their serialisation), [`hub`] (fan-out, status,
+//! Modules: [`wire`] (message shapes and their serialisation), `hub` (fan-out, status,
 //! lag accounting), [`client`] (one task per connection: requests, decimation, writes;
 //! TCP here, SSE and WebSocket through `daemon::http`).
 
