@@ -714,7 +714,11 @@ fn status_reports_the_estimator_and_its_accelerometer_biases() {
         &mut c,
         Duration::from_secs(20),
         |_| {},
-        |m| m["type"] == "status" && !m["estimator"]["accel_bias_mg"].is_null(),
+        |m| {
+            m["type"] == "status"
+                && !m["estimator"]["accel_bias_mg"].is_null()
+                && !m["estimator"]["innovation_peak"].is_null()
+        },
     )
     .expect("a status with bias estimates");
     let e = &status["estimator"];

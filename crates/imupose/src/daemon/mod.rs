@@ -446,11 +446,11 @@ fn estimator_loop(
         // The bias estimates for `status`, a few times a second (18 atomic stores).
         if now.saturating_sub(bias_at) > 200_000_000 {
             bias_at = now;
-            if let Some((b, bound)) = est.accel_bias() {
-                stats.set_accel_bias(&b, bound);
-            }
             if let Some(peak) = est.innovation_peak() {
                 stats.set_innovation_peak(peak);
+            }
+            if let Some((b, bound)) = est.accel_bias() {
+                stats.set_accel_bias(&b, bound);
             }
         }
         live.0.beat();
