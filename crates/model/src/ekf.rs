@@ -33,10 +33,6 @@ pub struct Ekf<const NX: usize> {
     joints: usize,
     /// Consecutive updates skipped by the gate.
     pub rejected_in_row: u32,
-    /// Normalised innovation squared of the latest update (`νᵀS⁻¹ν`, dimensionless; χ²
-    /// with the measurement's dimension when the model holds), gated or not; NaN after a
-    /// singular one.
-    pub nis: f64,
 }
 
 /// What an update did.
@@ -114,7 +110,6 @@ impl<const NX: usize> Ekf<NX> {
             q,
             joints,
             rejected_in_row: 0,
-            nis: 0.0,
         }
     }
 
@@ -229,7 +224,6 @@ impl<const NX: usize> Ekf<NX> {
             }
             let v = nu[i] - hdx;
             if !s.is_finite() || s <= 0.0 || !v.is_finite() {
-                self.nis = f64::NAN;
                 return UpdateOutcome::Singular;
             }
             d2 += v * v / s;
@@ -242,7 +236,6 @@ impl<const NX: usize> Ekf<NX> {
                 }
             }
         }
-        self.nis = d2;
         if !d2.is_finite() {
             return UpdateOutcome::Singular;
         }

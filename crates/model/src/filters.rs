@@ -244,15 +244,12 @@ pub struct StepReport {
     pub rejected: [bool; 3],
     /// Per filter: a joint limit was hit and clamped.
     pub clamped: [bool; 3],
-    /// Per filter: the sensor update's normalised innovation squared per measurement
-    /// dimension (`νᵀS⁻¹ν / NZ`, dimensionless, ≈ 1 on average when the model and its
-    /// noise hold; 0 when the sensor was stale, NaN when the update was singular).
-    pub nis: [f64; 3],
     /// Per filter: the sensor's innovation before the update (gyro and accelerometer, six
     /// components), squared and averaged, in units of the default tuning's measurement
-    /// noise ([`RESIDUAL_SCALE`]; dimensionless). Unlike [`StepReport::nis`] it does not
-    /// depend on the tuning in use: a tuned file with smaller noise (`imupose tune`) makes
-    /// every NIS larger for the same motion, this not. 0 when the sensor was stale.
+    /// noise ([`RESIDUAL_SCALE`]; dimensionless). Unlike the normalised innovation squared
+    /// (`νᵀS⁻¹ν`, which the out-of-model detector used until 2026-12-21) it does not depend
+    /// on the tuning in use: a tuned file with smaller noise (`imupose tune`) makes every
+    /// NIS larger for the same motion, this not. 0 when the sensor was stale.
     pub residual: [f64; 3],
 }
 
@@ -992,7 +989,6 @@ impl FilterChain {
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
-            report.nis[0] = self.ankle.nis / 6.0;
             if tibia_still && t.sigma_ankle_yaw_still.is_finite() {
                 // The foot does not move: standing still, the tibia faces as it stood.
                 let mut h1 = SMatrix::<f64, 1, 12>::zeros();
@@ -1026,7 +1022,6 @@ impl FilterChain {
                 r[7] = (t.knee2_prior_sigma[1] * per_step).powi(2);
                 let out = self.knee3.update(&nu, &jac, &r, CHI2_999[8], t.max_rejects);
                 Self::record(out, &mut report, 1);
-                report.nis[1] = self.knee3.nis / 8.0;
             }
             report.clamped[1] = Self::clamp(&mut self.knee3, &self.limits_knee3, 1);
             if t.learn_knee_ir_gain && m.fresh[1] && !self.heading.on {
@@ -1054,7 +1049,6 @@ impl FilterChain {
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
                 Self::record(out, &mut report, 1);
-                report.nis[1] = self.knee.nis / 6.0;
             }
             report.clamped[1] = Self::clamp(&mut self.knee, &self.limits[3..4], 1);
             thigh_frame(
@@ -1087,7 +1081,6 @@ impl FilterChain {
             let r = r_diag::<7>(t.sigma_gyro[2], t.sigma_acc[2], sigma_yaw);
             let out = self.hip.update(&nu, &jac, &r, CHI2_999[7], t.max_rejects);
             Self::record(out, &mut report, 2);
-            report.nis[2] = self.hip.nis / 7.0;
         }
         report.clamped[2] = Self::clamp(&mut self.hip, &self.limits[4..7], 3);
         if let Some(limit) = t.accel_bias_bound() {

@@ -27,6 +27,14 @@ fn recipe(sim: &SimSession) -> Recipe {
     )
 }
 
+/// The default simulated subject doing `squats` squats.
+fn squat_session(squats: usize) -> SimSession {
+    SimSession::generate(&SimConfig {
+        squats,
+        ..SimConfig::default()
+    })
+}
+
 struct Run {
     frames: Vec<JointFrame>,
     stats: PipelineStats,
@@ -131,10 +139,7 @@ fn a_tuned_file_neither_flags_squats_nor_misses_a_walk() {
     let r = run(&tuned(&sim), &sim.recording);
     assert_eq!(r.stats.model_episodes, 0, "{:?}", r.stats);
 
-    let sim = SimSession::generate(&SimConfig {
-        squats: 2,
-        ..SimConfig::default()
-    });
+    let sim = squat_session(2);
     let (samples, t_walk, _) = sim.with_walk(4.0, 1.57, 3.0);
     let r = run(&tuned(&sim), &samples);
     assert_eq!(r.stats.model_episodes, 1, "{:?}", r.stats);
@@ -147,10 +152,7 @@ fn a_tuned_file_neither_flags_squats_nor_misses_a_walk() {
 
 #[test]
 fn walking_is_flagged_the_biases_kept_and_the_next_standing_restarts() {
-    let sim = SimSession::generate(&SimConfig {
-        squats: 3,
-        ..SimConfig::default()
-    });
+    let sim = squat_session(3);
     let recipe = recipe(&sim);
     let before = run(&recipe, &sim.recording);
     let (samples, t_walk, t_stand) = sim.with_walk(6.0, 1.57, 3.0);
@@ -223,10 +225,7 @@ fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
     // A stumble: one second of the sway and leg swing without a turn, then standing
     // again but never still long enough for a quiet standing (a slow rock of 0.1 rad/s,
     // above the still threshold, which the model describes).
-    let sim = SimSession::generate(&SimConfig {
-        squats: 3,
-        ..SimConfig::default()
-    });
+    let sim = squat_session(3);
     let recipe = recipe(&sim);
     let (mut samples, t_walk, _) = sim.with_walk(1.0, 0.0, 4.0);
     for s in samples.iter_mut().filter(|s| s.time_s > t_walk + 1.0) {
@@ -255,10 +254,7 @@ fn a_short_burst_without_standing_ends_when_the_innovations_calm_down() {
 fn a_still_seated_pose_after_the_walk_is_not_taken_for_the_standing() {
     // After the walk, 2 s still with the thigh horizontal (seated: knee and hip at 80°),
     // then the standing: the restart waits for the standing.
-    let sim = SimSession::generate(&SimConfig {
-        squats: 2,
-        ..SimConfig::default()
-    });
+    let sim = squat_session(2);
     let recipe = recipe(&sim);
     let (mut samples, _, t_stand) = sim.with_walk(4.0, 1.57, 4.0);
     let thigh = sim.model.mounts[1].rotation;
@@ -284,10 +280,7 @@ fn a_still_seated_pose_after_the_walk_is_not_taken_for_the_standing() {
 fn a_walk_does_not_feed_the_online_knee_axis() {
     // The daemon's recipe with the online knee-axis headings: the gyro pairs of a walk
     // are not knee flexion about a fixed foot and must not enter the fit.
-    let sim = SimSession::generate(&SimConfig {
-        squats: 2,
-        ..SimConfig::default()
-    });
+    let sim = squat_session(2);
     let recipe = Recipe::new(
         &Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
         &RecipeOptions {
