@@ -947,16 +947,17 @@ impl SimSession {
 
     /// `seconds` of samples from `t0` (s): the standing pose, still if `moving` is false,
     /// else the walk of [`SimSession::with_walk`] turning at up to `turn` rad/s.
-    fn walk_segment(&self, t0: f64, seconds: f64, moving: bool, turn: f64) -> Vec<ImuSample> {
-        let means = self.standing_means();
+    fn walk_segment(
+        &self,
+        means: &[([f64; 3], [f64; 3]); 3],
+        t0: f64,
+        seconds: f64,
+        moving: bool,
+        turn: f64,
+    ) -> Vec<ImuSample> {
         let mut out = Vec::new();
-        let mut state = 0x9e37_79b9_7f4a_7c15_u64;
-        let mut noise = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut rng = StdRng::seed_from_u64(self.config.seed ^ 0x7761_6c6b ^ t0.to_bits());
+        let mut noise = || rng.random_range(-0.5..0.5);
         let n = (seconds * 100.0).round() as usize;
         for i in 0..n {
             for (k, &sensor) in SensorId::ALL.iter().enumerate() {
@@ -1020,9 +1021,10 @@ impl SimSession {
         let mut samples = self.recording.clone();
         samples.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
         let t_walk = samples.last().map_or(0.0, |s| s.time_s + 0.01);
-        samples.extend(self.walk_segment(t_walk, walk_s, true, turn));
+        let means = self.standing_means();
+        samples.extend(self.walk_segment(&means, t_walk, walk_s, true, turn));
         let t_stand = t_walk + walk_s;
-        samples.extend(self.walk_segment(t_stand, stand_s, false, 0.0));
+        samples.extend(self.walk_segment(&means, t_stand, stand_s, false, 0.0));
         samples.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
         (samples, t_walk, t_stand)
     }
