@@ -265,6 +265,11 @@ pub struct StepReport {
     /// on the tuning in use: a tuned file with smaller noise (`imupose tune`) makes every
     /// NIS larger for the same motion, this not. 0 when the sensor was stale.
     pub residual: [f64; 3],
+    /// Per filter: the sensor's raw innovation before the update, measured minus
+    /// predicted, in the sensor frame: gyro x, y, z (rad/s), then accelerometer x, y, z
+    /// (m/s²). Zero when the sensor was stale. What the out-of-model detector's fixed-foot
+    /// test and the innovation statistics of `imupose evaluate` read.
+    pub innovation: [[f64; 6]; 3],
 }
 
 /// The default tuning's gyro measurement noise per filter (ankle, knee, hip), rad/s.
@@ -283,9 +288,15 @@ pub const RESIDUAL_SCALE: [(f64, f64); 3] = [
 /// [`StepReport::residual`] of one innovation whose first six components are the gyro and
 /// accelerometer ones.
 fn residual<const NZ: usize>(nu: &SVector<f64, NZ>, (sg, sa): (f64, f64)) -> f64 {
+    debug_assert!(NZ >= 6);
     let g = (nu[0] * nu[0] + nu[1] * nu[1] + nu[2] * nu[2]) / (sg * sg);
     let a = (nu[3] * nu[3] + nu[4] * nu[4] + nu[5] * nu[5]) / (sa * sa);
     (g + a) / 6.0
+}
+
+/// The first six components (gyro, accelerometer) of an innovation.
+fn first6<const NZ: usize>(nu: &SVector<f64, NZ>) -> [f64; 6] {
+    std::array::from_fn(|i| nu[i])
 }
 
 /// The ankle → knee → hip filter chain.
@@ -1005,6 +1016,7 @@ impl FilterChain {
             sb.apply(&mut hx, &mut jac, BIAS);
             let nu = z6(&m.gyro[0], &m.accel[0]) - hx;
             report.residual[0] = residual(&nu, RESIDUAL_SCALE[0]);
+            report.innovation[0] = first6(&nu);
             let r = r_diag::<6>(t.sigma_gyro[0], t.sigma_acc[0], 0.0);
             let out = self.ankle.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
             Self::record(out, &mut report, 0);
@@ -1035,6 +1047,7 @@ impl FilterChain {
                     SVector::<f64, 8>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0, 0.0])
                         - hx;
                 report.residual[1] = residual(&nu, RESIDUAL_SCALE[1]);
+                report.innovation[1] = first6(&nu);
                 let per_step = (t.knee2_prior_tau / DT).max(1.0).sqrt();
                 let mut r = r_diag::<8>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 r[6] = (t.knee2_prior_sigma[0] * per_step).powi(2);
@@ -1065,6 +1078,7 @@ impl FilterChain {
                 sb.apply(&mut hx, &mut jac, BIAS_HINGE);
                 let nu = z6(&m.gyro[1], &m.accel[1]) - hx;
                 report.residual[1] = residual(&nu, RESIDUAL_SCALE[1]);
+                report.innovation[1] = first6(&nu);
                 let r = r_diag::<6>(t.sigma_gyro[1], t.sigma_acc[1], 0.0);
                 let out = self.knee.update(&nu, &jac, &r, CHI2_999[6], t.max_rejects);
                 Self::record(out, &mut report, 1);
@@ -1092,6 +1106,7 @@ impl FilterChain {
                 SVector::<f64, 7>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0]) - hx;
             nu[6] = wrap_pi(self.stand[3] - hx[6]);
             report.residual[2] = residual(&nu, RESIDUAL_SCALE[2]);
+            report.innovation[2] = first6(&nu);
             let sigma_yaw = if still {
                 t.sigma_yaw
             } else if t.sigma_yaw_upright.is_finite() && self.knee_near_standing() {

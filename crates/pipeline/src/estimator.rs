@@ -365,6 +365,8 @@ pub struct Pipeline {
     snapshot_age: u32,
     /// End time (s) of the latest set of still blocks a recovery was tried on.
     recovery_tried: f64,
+    /// What the chain did with the latest grid frame.
+    last_report: StepReport,
     /// Counters.
     pub stats: PipelineStats,
 }
@@ -417,6 +419,7 @@ impl Pipeline {
             snapshots: Box::new([chain0.clone(), chain0]),
             snapshot_age: 0,
             recovery_tried: f64::NEG_INFINITY,
+            last_report: StepReport::default(),
             stats: PipelineStats::default(),
         }
     }
@@ -520,6 +523,11 @@ impl Pipeline {
     /// sensor frames ([`FilterChain::accel_bias`]).
     pub fn accel_bias(&self) -> [[f64; 3]; 3] {
         self.chain.accel_bias().map(|b| [b.x, b.y, b.z])
+    }
+
+    /// What the chain did with the latest grid frame (innovations, gates, clamps).
+    pub fn last_report(&self) -> &StepReport {
+        &self.last_report
     }
 
     /// Resampler counters.
@@ -896,6 +904,7 @@ impl Pipeline {
             self.stats.clamped[i] += rep.clamped[i] as u64;
         }
         self.watch_model(&rep, g.time_s);
+        self.last_report = rep;
         // Stale inputs: the prediction coasts to a stop.
         if !(inputs[0] && inputs[1] && inputs[2]) {
             let mut factor = [1.0; 3];
