@@ -28,6 +28,7 @@ fn frame(seq: u64) -> JointFrame {
         joint_valid: [true; 3],
         settled: true,
         in_model: true,
+        null_reason: Default::default(),
     }
 }
 

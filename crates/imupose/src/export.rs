@@ -211,6 +211,7 @@ pub fn export(
                         joint_valid: [true; 3],
                         settled: true,
                         in_model: true,
+                        null_reason: Default::default(),
                     })?;
                 }
                 aw.finish()?;

@@ -27,7 +27,7 @@ enum Command {
     /// Compare a joint-angle CSV with reference angles and print RMS errors per angle.
     Compare(cmd::compare::Args),
     /// Accuracy on fresh simulated sessions for true, calibrated and nominal placement.
-    Evaluate(cmd::evaluate::Args),
+    Evaluate(Box<cmd::evaluate::Args>),
     /// The daemon: sensors -> 200 Hz pipeline -> live TCP stream and recordings.
     Run(cmd::run::Args),
     /// Validate a daemon config (or a session file) and exit.
@@ -78,7 +78,7 @@ fn main() {
         Command::Replay(a) => cmd::replay::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Compare(a) => cmd::compare::run(a),
-        Command::Evaluate(a) => cmd::evaluate::run(a),
+        Command::Evaluate(a) => cmd::evaluate::run(*a),
         Command::Run(a) => cmd::run::run(a),
         Command::CheckConfig(a) => cmd::check_config::run(a),
         Command::Init(a) => cmd::init::run(a),

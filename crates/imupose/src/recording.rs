@@ -729,6 +729,7 @@ mod tests {
             joint_valid: [true; 3],
             settled: true,
             in_model: true,
+            null_reason: Default::default(),
         };
         out.write(&f).unwrap();
         let text = String::from_utf8(out.finish().unwrap()).unwrap();

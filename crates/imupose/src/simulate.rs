@@ -112,6 +112,7 @@ pub fn write_session_dir(s: &SimSession, dir: &Path) -> Result<()> {
             joint_valid: [true; 3],
             settled: true,
             in_model: true,
+            null_reason: Default::default(),
         };
         w.write(&f)?;
     }

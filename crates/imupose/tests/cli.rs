@@ -537,3 +537,124 @@ fn simulate_with_a_walk_then_replay_reports_the_episode() {
         .unwrap();
     assert_clean_failure(&bad, &["--walk-s", "601"]);
 }
+
+/// The bundled demo (`config/demo`, a simulated session with its truth) as a recorded
+/// trial in `dir`: the recording, the reference with `ankle_adduction` left empty (as a
+/// marker set without a foot frame leaves it), the true and the nominal placement, and a
+/// `phases.csv`.
+fn demo_trial(dir: &Path) {
+    let demo = repo().join("config/demo");
+    std::fs::copy(demo.join("recording.csv"), dir.join("recording.csv")).unwrap();
+    std::fs::copy(
+        demo.join("session-true.toml"),
+        dir.join("session-known.toml"),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("session-nominal.toml"),
+        "[subject]\nheight = 1.72\nsex = \"female\"\nleg = \"right\"\n",
+    )
+    .unwrap();
+    let truth = std::fs::read_to_string(demo.join("truth.csv")).unwrap();
+    let mut out = String::new();
+    for line in truth.lines() {
+        if line.starts_with('#') || line.starts_with("time_s") {
+            out += line;
+        } else {
+            let mut cols: Vec<&str> = line.split(',').collect();
+            cols[2] = "";
+            out += &cols.join(",");
+        }
+        out.push('\n');
+    }
+    std::fs::write(dir.join("truth.csv"), out).unwrap();
+    std::fs::write(
+        dir.join("phases.csv"),
+        "phase,start_s,end_s\nstanding,0.5,2.9\nsquats,3.0,20.5\n",
+    )
+    .unwrap();
+}
+
+/// `evaluate --real` on a trial in the contract's formats: per variant and phase, the
+/// share in the model and valid, RMS per angle (empty reference cells skipped), the
+/// repetitions counted and the knee's lag; bad trials fail with one line.
+#[test]
+fn evaluate_real_scores_a_trial_per_variant_and_phase() {
+    let dir = tmp("real");
+    demo_trial(&dir);
+    let json = dir.join("scores.json");
+    let text = stdout_of(&[
+        "evaluate",
+        "--real",
+        dir.to_str().unwrap(),
+        "--phase",
+        "tail=20.6:22.5",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        text.contains("== known") && text.contains("== nominal"),
+        "{text}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let variants = v.as_array().unwrap();
+    assert_eq!(variants.len(), 2);
+    for var in variants {
+        let name = var["variant"].as_str().unwrap();
+        let phases: Vec<&str> = var["phases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["phase"].as_str().unwrap())
+            .collect();
+        assert_eq!(phases, ["whole", "standing", "squats", "tail"], "{name}");
+        let squats = &var["phases"][2];
+        assert!(squats["frames"].as_u64().unwrap() > 3400, "{name}");
+        assert_eq!(squats["in_model_fresh"], 1.0, "{name}");
+        assert_eq!(squats["valid"], 1.0, "{name}");
+        // the empty reference column is not scored; the others are
+        assert!(squats["rms_all_deg"]["ankle_adduction"].is_null(), "{name}");
+        let knee = squats["rms_sent_deg"]["knee_flexion"].as_f64().unwrap();
+        assert!(knee > 0.0 && knee < 1.5, "{name}: knee {knee}");
+        for a in ["ankle_flexion", "hip_flexion", "hip_internal_rotation"] {
+            let e = squats["rms_all_deg"][a].as_f64().unwrap();
+            assert!(e > 0.0 && e < 3.0, "{name}: {a} {e}");
+        }
+        assert_eq!(squats["sent"]["knee_flexion"], 1.0, "{name}");
+        // five squats, counted alike on the CSV, on the stream's view and on the reference
+        assert_eq!(var["reps"]["reference"], 5, "{name}");
+        assert_eq!(var["reps"]["csv"], 5, "{name}");
+        assert_eq!(var["reps"]["stream"], 5, "{name}");
+        // the estimator's own delay (the same clock): under 5 ms
+        let lag = var["knee_lag_ms"].as_f64().unwrap();
+        assert!(lag.abs() < 5.0, "{name}: knee lag {lag} ms");
+        assert_eq!(var["episodes_out_of_model"], 0, "{name}");
+    }
+
+    // A trial without a reference, a phases file with the wrong header, a bad --phase.
+    let bare = tmp("real-bare");
+    std::fs::copy(dir.join("recording.csv"), bare.join("recording.csv")).unwrap();
+    std::fs::copy(dir.join("session-known.toml"), bare.join("session.toml")).unwrap();
+    let out = bin()
+        .args(["evaluate", "--real"])
+        .arg(&bare)
+        .output()
+        .unwrap();
+    assert_clean_failure(&out, &["truth.csv"]);
+    std::fs::write(dir.join("phases.csv"), "name,from,to\nx,1,2\n").unwrap();
+    let out = bin()
+        .args(["evaluate", "--real"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_clean_failure(&out, &["phases.csv:1", "phase,start_s,end_s"]);
+    std::fs::remove_file(dir.join("phases.csv")).unwrap();
+    let out = bin()
+        .args(["evaluate", "--real"])
+        .arg(&dir)
+        .args(["--phase", "walking=5:2"])
+        .output()
+        .unwrap();
+    assert_clean_failure(&out, &["walking=5:2"]);
+}

@@ -16,6 +16,7 @@ fn frame(valid: [bool; 3]) -> JointFrame {
         joint_valid: valid,
         settled: true,
         in_model: true,
+        null_reason: Default::default(),
     }
 }
 

@@ -3,7 +3,8 @@
 //! - [`kinematics`]: the 7-DoF leg chain and the sensor signals it predicts;
 //! - [`ekf`], [`filters`]: the filter and the ankle → knee → hip chain;
 //! - [`anthropometrics`]: body measures from height, nominal sensor placement;
-//! - [`calibration`], [`hinge`]: the calibration protocol and the knee-axis identification.
+//! - [`calibration`], [`hinge`]: the calibration protocol and the knee-axis identification;
+//! - [`orientation`]: one sensor's own 6-axis orientation, beside the chain.
 //!
 //! The simulator lives in the `imupose-sim` crate.
 
@@ -13,3 +14,4 @@ pub mod ekf;
 pub mod filters;
 pub mod hinge;
 pub mod kinematics;
+pub mod orientation;

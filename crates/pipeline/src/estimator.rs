@@ -29,10 +29,11 @@
 
 use imupose_model::filters::{ANATOMICAL_LIMITS_DEG, FilterChain, Measurement, StepReport, Tuning};
 use imupose_model::kinematics::{LegModel, N_JOINTS, contract_angles};
-use nalgebra::Vector3;
+use imupose_model::orientation::{OrientationFilter, angle_between};
+use nalgebra::{Matrix3, Vector3};
 
 use crate::resample::{GridFrame, Resampler};
-use crate::types::{ImuSample, JOINT_ANGLES, JointFrame};
+use crate::types::{ImuSample, JOINT_ANGLES, JointFrame, NullReason};
 
 /// Length of a still window, s.
 pub const STILL_WINDOW_S: f64 = 1.5;
@@ -72,6 +73,55 @@ pub const RECOVERY_POSE_MAX_DEG: f64 = 20.0;
 /// An episode that calms down without a quiet standing (every mean below a quarter of
 /// [`MODEL_NIS_MAX`] and no joint at its limit, this long) ends without a restart, s.
 pub const MODEL_CALM_S: f64 = 2.0;
+
+/// Time constant of the fixed-foot test's mean of the tibia's squared accelerometer
+/// innovation, s (docs/estimator.md, "The fixed-foot test").
+pub const FOOT_TEST_TAU_S: f64 = 0.05;
+/// The fixed-foot test fires when the RMS of the tibia's accelerometer innovation (m/s²,
+/// vector norm, mean over [`FOOT_TEST_TAU_S`]) exceeds this many times the session's own
+/// standing level ([`FOOT_TEST_LEVEL`]); dimensionless.
+pub const FOOT_TEST_RATIO: f64 = 20.0;
+/// The session's standing level of the fixed-foot test (RMS of the tibia's accelerometer
+/// innovation over its quiet standings, m/s²) is held within these bounds: the floor so
+/// that a sensor quieter than any the realistic family draws does not make the test fire at
+/// every fidget, the ceiling so that a fidgety standing cannot switch it off. Before the
+/// first standing has been measured the floor is used.
+pub const FOOT_TEST_LEVEL: (f64, f64) = (0.06, 0.1);
+/// Time constant of the standing level's mean over quiet-standing frames, s.
+pub const FOOT_LEVEL_TAU_S: f64 = 5.0;
+/// A published frame whose chain puts a sensor's vertical further than this from the
+/// sensor's own 6-axis orientation ([`OrientationFilter`]) is inconsistent: its joints
+/// are not valid (`NullReason::Inconsistent`), deg (docs/estimator.md, "Never valid when
+/// wrong").
+pub const CONSISTENCY_TOL_DEG: f64 = 10.0;
+/// An inconsistent sensor is consistent again below this gap, deg (hysteresis).
+pub const CONSISTENCY_CLEAR_DEG: f64 = 7.0;
+/// A sensor back after a gap of [`REACQUIRE_AFTER_S`] or more restarts its own
+/// orientation from its accelerometer and is left out of the check this long, while
+/// gravity corrects that start (the body's own acceleration tilts it by a few degrees), s.
+pub const CONSISTENCY_REACQUIRE_S: f64 = 1.0;
+/// After a restart at a standing that ends an episode out of the model the joints are
+/// not valid for this long while the filters converge (`NullReason::Settling`), s.
+pub const SETTLE_AFTER_RESTART_S: f64 = 0.25;
+
+/// What decides that the motion has left the leg model (docs/estimator.md, "The
+/// fixed-foot test").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Detector {
+    /// The chain's own assumption tested: the tibia's accelerometer innovation (what a
+    /// tibia turning about a fixed ankle cannot explain: the foot leaving the floor, a
+    /// flight, a landing), against the session's standing level ([`FOOT_TEST_RATIO`],
+    /// [`FOOT_TEST_LEVEL`]). The default since 2026-12-24.
+    #[default]
+    FixedFoot,
+    /// Every filter's innovation mean against [`MODEL_NIS_MAX`] (until 2026-12-24): soft
+    /// tissue and segment-model errors at the thigh and sacrum raise it too, so a real
+    /// sit-to-stand was flagged from 19° of knee flexion on.
+    Innovation,
+    /// Nothing: every frame is in the model (ablation, and to measure what the
+    /// consistency check alone catches).
+    Off,
+}
 
 /// Time constant of the decay of a stale joint's rates and accelerations, s.
 pub const STALE_RATE_TAU_S: f64 = 0.02;
@@ -118,6 +168,12 @@ pub struct PipelineConfig {
     /// thigh's long axis online and turn the mount by it
     /// ([`FilterChain::enable_thigh_heading`]; for a nominal thigh orientation).
     pub thigh_heading: bool,
+    /// What decides that the motion has left the model.
+    pub detector: Detector,
+    /// Check each published frame against the sensors' own 6-axis orientations
+    /// ([`CONSISTENCY_TOL_DEG`]): a joint whose sensors disagree with the chain is not
+    /// valid.
+    pub consistency: bool,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -277,6 +333,9 @@ pub struct PipelineStats {
     pub model_recoveries: u64,
     /// Frames produced while out of the model (their joints are not fresh).
     pub out_of_model_frames: u64,
+    /// Per joint: frames in the model whose joint was not valid because the chain
+    /// disagreed with its sensors' own orientations ([`CONSISTENCY_TOL_DEG`]).
+    pub inconsistent_frames: [u64; 3],
 }
 
 /// Online identification of the knee axis (see [`Pipeline::enable_online_knee`]).
@@ -367,6 +426,29 @@ pub struct Pipeline {
     recovery_tried: f64,
     /// What the chain did with the latest grid frame.
     last_report: StepReport,
+    /// Fixed-foot test: exponential mean of the tibia's squared accelerometer innovation,
+    /// m²/s⁴ ([`FOOT_TEST_TAU_S`]).
+    foot_mean: f64,
+    /// The session's standing level of `foot_mean`, m²/s⁴ (NaN until measured).
+    foot_level2: f64,
+    /// The largest fixed-foot test RMS (m/s²) while the model held, after the first
+    /// quiet standing (committed as `nis_peak` is).
+    foot_peak: f64,
+    /// `foot_peak`'s pending values (as `nis_pending`).
+    foot_pending: [f64; 2],
+    /// Each sensor's own orientation (tibia, thigh, back).
+    orientation: [OrientationFilter; 3],
+    /// Per sensor: the angle between the chain's and the sensor's own vertical, rad.
+    tilt_gap: [f64; 3],
+    /// Per sensor: its gap exceeded [`CONSISTENCY_TOL_DEG`] and has not fallen below
+    /// [`CONSISTENCY_CLEAR_DEG`] since.
+    inconsistent: [bool; 3],
+    /// Steps left in the settling hold after a restart at a standing.
+    settle_steps: u32,
+    /// Per sensor: consecutive grid steps without fresh data.
+    sensor_gap: [u32; 3],
+    /// Per sensor: steps left before its consistency is checked again after a gap.
+    check_hold: [u32; 3],
     /// Counters.
     pub stats: PipelineStats,
 }
@@ -389,6 +471,7 @@ impl Pipeline {
             joint_valid: [false; 3],
             settled: false,
             in_model: true,
+            null_reason: [NullReason::None; 3],
         };
         let chain0 = FilterChain::new(config.model, config.tuning);
         Pipeline {
@@ -420,6 +503,16 @@ impl Pipeline {
             snapshot_age: 0,
             recovery_tried: f64::NEG_INFINITY,
             last_report: StepReport::default(),
+            foot_mean: 0.0,
+            foot_level2: f64::NAN,
+            foot_peak: 0.0,
+            foot_pending: [0.0; 2],
+            orientation: [OrientationFilter::new(); 3],
+            tilt_gap: [0.0; 3],
+            inconsistent: [false; 3],
+            settle_steps: 0,
+            sensor_gap: [0; 3],
+            check_hold: [0; 3],
             stats: PipelineStats::default(),
         }
     }
@@ -523,6 +616,63 @@ impl Pipeline {
     /// sensor frames ([`FilterChain::accel_bias`]).
     pub fn accel_bias(&self) -> [[f64; 3]; 3] {
         self.chain.accel_bias().map(|b| [b.x, b.y, b.z])
+    }
+
+    /// The fixed-foot test's RMS now (m/s²: the tibia's accelerometer innovation, vector
+    /// norm, mean over [`FOOT_TEST_TAU_S`]) and the limit above which an episode starts
+    /// (m/s²: [`FOOT_TEST_RATIO`] × the session's standing level within
+    /// [`FOOT_TEST_LEVEL`]).
+    pub fn foot_test(&self) -> (f64, f64) {
+        (self.foot_mean.sqrt(), self.foot_limit())
+    }
+
+    /// The largest fixed-foot test RMS (m/s²) seen while the model held, after the first
+    /// quiet standing (committed 0.5–1 s late, as [`Pipeline::model_nis_peak`]).
+    pub fn foot_test_peak(&self) -> f64 {
+        self.foot_peak
+    }
+
+    /// Per sensor (tibia, thigh, back): the angle between the chain's vertical and the
+    /// sensor's own 6-axis orientation's, degrees (the consistency check).
+    pub fn tilt_gap_deg(&self) -> [f64; 3] {
+        self.tilt_gap.map(f64::to_degrees)
+    }
+
+    /// The sensors' own 6-axis orientations `R_W←S` (tibia, thigh, back), aligned with
+    /// the chain at every (re)start.
+    pub fn sensor_orientations(&self) -> [Matrix3<f64>; 3] {
+        self.orientation.each_ref().map(OrientationFilter::rotation)
+    }
+
+    fn foot_limit(&self) -> f64 {
+        let (lo, hi) = FOOT_TEST_LEVEL;
+        let level = if self.foot_level2.is_nan() {
+            lo
+        } else {
+            self.foot_level2.sqrt().clamp(lo, hi)
+        };
+        FOOT_TEST_RATIO * level
+    }
+
+    /// `R_W←S` of each sensor as the chain has it now (its state through the mounts in
+    /// use).
+    fn chain_sensor_rotations(&self) -> [Matrix3<f64>; 3] {
+        let c = imupose_model::kinematics::chain(self.chain.model(), &self.chain.state());
+        let m = self.chain.mounts_in_use();
+        [
+            c.shank.rotation * m[0].rotation,
+            c.thigh.rotation * m[1].rotation,
+            c.pelvis.rotation * m[2].rotation,
+        ]
+    }
+
+    /// Aligns the sensors' own orientations with the chain's (after a restart).
+    fn align_orientations(&mut self) {
+        let r = self.chain_sensor_rotations();
+        for (f, r) in self.orientation.iter_mut().zip(&r) {
+            f.reset(r);
+        }
+        self.inconsistent = [false; 3];
     }
 
     /// What the chain did with the latest grid frame (innovations, gates, clamps).
@@ -751,6 +901,7 @@ impl Pipeline {
         self.snapshots[1].clone_from(&chain);
         self.snapshot_age = 0;
         self.chain = chain;
+        self.align_orientations();
     }
 
     /// Watches the filters' innovations for motion the model does not describe (the foot
@@ -774,12 +925,44 @@ impl Pipeline {
             *m += alpha * (v - *m);
         }
         let worst = self.nis_mean.iter().fold(0.0_f64, |a, &b| a.max(b));
+        // The fixed-foot test: the tibia's accelerometer innovation (0 while stale).
+        let a = &rep.innovation[0];
+        let e2 = a[3] * a[3] + a[4] * a[4] + a[5] * a[5];
+        let cap = (FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1 * 10.0).powi(2);
+        let e2 = if e2.is_finite() { e2.min(cap) } else { cap };
+        self.foot_mean += crate::resample::GRID_DT / FOOT_TEST_TAU_S * (e2 - self.foot_mean);
         if !self.settled() {
             return;
         }
+        // The session's standing level: quiet standing (the stance gate open) in the model.
+        if self.out_of_model.is_none() && self.chain.standing_still() {
+            if self.foot_level2.is_nan() {
+                self.foot_level2 = self.foot_mean;
+            } else {
+                self.foot_level2 += crate::resample::GRID_DT / FOOT_LEVEL_TAU_S
+                    * (self.foot_mean - self.foot_level2);
+            }
+        }
+        let foot = self.foot_mean.sqrt();
+        let limit = self.foot_limit();
+        // (flagged, calm enough to end an episode, quiet enough for a copy of the chain)
+        let (flagged, calm, quiet) = match self.config.detector {
+            Detector::FixedFoot => (
+                foot > limit,
+                foot < limit / 3.0 && worst < MODEL_NIS_MAX,
+                foot < limit / 2.0,
+            ),
+            Detector::Innovation => (
+                worst > MODEL_NIS_MAX,
+                worst < 0.25 * MODEL_NIS_MAX,
+                worst < 0.5 * MODEL_NIS_MAX,
+            ),
+            Detector::Off => (false, true, true),
+        };
         if self.out_of_model.is_some() {
             let clamped = rep.clamped.iter().any(|&c| c);
-            self.calm_steps = if worst < 0.25 * MODEL_NIS_MAX && !clamped {
+            let consistent = !self.inconsistent.iter().any(|&x| x);
+            self.calm_steps = if calm && !clamped && consistent {
                 self.calm_steps + 1
             } else {
                 0
@@ -791,22 +974,67 @@ impl Pipeline {
             }
             return;
         }
-        if worst > MODEL_NIS_MAX {
+        if flagged {
             self.out_of_model = Some(t);
             self.calm_steps = 0;
             self.stats.model_episodes += 1;
             self.nis_pending = [0.0; 2];
+            self.foot_pending = [0.0; 2];
             return;
         }
         self.nis_pending[0] = self.nis_pending[0].max(worst);
+        self.foot_pending[0] = self.foot_pending[0].max(foot);
         self.snapshot_age += 1;
-        if self.snapshot_age >= steps(MODEL_SNAPSHOT_S) && worst < 0.5 * MODEL_NIS_MAX {
+        if self.snapshot_age >= steps(MODEL_SNAPSHOT_S) && quiet {
             let [older, newer] = &mut *self.snapshots;
             older.clone_from(newer);
             newer.clone_from(&self.chain);
             self.snapshot_age = 0;
             self.nis_peak = self.nis_peak.max(self.nis_pending[1]);
             self.nis_pending = [0.0, self.nis_pending[0]];
+            self.foot_peak = self.foot_peak.max(self.foot_pending[1]);
+            self.foot_pending = [0.0, self.foot_pending[0]];
+        }
+    }
+
+    /// The consistency check: steps each sensor's own 6-axis orientation with this grid
+    /// frame's (bias-corrected) signals and compares its vertical with the chain's
+    /// ([`CONSISTENCY_TOL_DEG`], hysteresis down to [`CONSISTENCY_CLEAR_DEG`]).
+    fn check_consistency(&mut self, m: &Measurement, sensor_fresh: &[bool; 3]) {
+        for (k, f) in self.orientation.iter_mut().enumerate() {
+            if !sensor_fresh[k] {
+                self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
+                continue;
+            }
+            if self.sensor_gap[k] >= steps(REACQUIRE_AFTER_S) {
+                // Back after a gap: the body moved meanwhile; start again from gravity.
+                *f = OrientationFilter::new();
+                self.check_hold[k] = steps(CONSISTENCY_REACQUIRE_S);
+            }
+            self.sensor_gap[k] = 0;
+            self.check_hold[k] = self.check_hold[k].saturating_sub(1);
+            f.step(&m.gyro[k], &m.accel[k], crate::resample::GRID_DT);
+        }
+        if !self.settled() {
+            return;
+        }
+        let r = self.chain_sensor_rotations();
+        let (tol, clear) = (
+            CONSISTENCY_TOL_DEG.to_radians(),
+            CONSISTENCY_CLEAR_DEG.to_radians(),
+        );
+        for k in 0..3 {
+            let chain_up = r[k].transpose() * Vector3::z();
+            let gap = angle_between(&chain_up, &self.orientation[k].up_in_sensor());
+            self.tilt_gap[k] = gap;
+            if !sensor_fresh[k] || self.check_hold[k] > 0 {
+                // Stale, or restarting after a gap: not checked (staleness has its own rules).
+                self.inconsistent[k] = false;
+            } else if gap > tol {
+                self.inconsistent[k] = true;
+            } else if gap < clear {
+                self.inconsistent[k] = false;
+            }
         }
     }
 
@@ -853,12 +1081,62 @@ impl Pipeline {
         if [1, 2, 3, 4, 5].iter().any(|&i| q[i].abs() > limit) {
             return;
         }
+        let mut q = q;
+        if self.config.consistency
+            && let Some(ir) = self.hip_rotation_from_sensors(&chain, &q)
+        {
+            // The hip's rotation the gyros measured through the episode, not 0: a patient
+            // who walked and stands again need not stand as at first.
+            q[6] = ir;
+        }
         chain.restart_all(&q);
         self.chain = chain;
+        self.align_orientations();
+        self.settle_steps = steps(SETTLE_AFTER_RESTART_S);
         self.nis_mean = [0.0; 3];
+        self.foot_mean = 0.0;
         self.out_of_model = None;
         self.snapshot_age = 0;
         self.stats.model_recoveries += 1;
+    }
+
+    /// The hip's internal rotation (rad) at the static pose `q` (its other coordinates
+    /// kept) that gives the pelvis, relative to the thigh, the heading the two sensors' own
+    /// orientations ([`OrientationFilter`], aligned with the chain before the episode and
+    /// gyro-integrated through it) say it has; `None` if it cannot be solved or lies
+    /// beyond the hip's rotation limits. Ankle rotation has no such witness (no foot
+    /// sensor) and restarts at 0.
+    fn hip_rotation_from_sensors(&self, chain: &FilterChain, q: &[f64; N_JOINTS]) -> Option<f64> {
+        use imupose_model::kinematics::{JointState, chain as forward, pelvis_heading};
+        let mounts = chain.mounts_in_use();
+        let heading = |r: &Matrix3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
+        let wrap = |a: f64| {
+            (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+        };
+        let seg = |k: usize| self.orientation[k].rotation() * mounts[k].rotation.transpose();
+        let measured = wrap(heading(&seg(2)) - heading(&seg(1)));
+        let model = chain.model();
+        let rel = |q6: f64| {
+            let mut js = JointState {
+                q: *q,
+                ..JointState::default()
+            };
+            js.q[6] = q6;
+            let c = forward(model, &js);
+            wrap(pelvis_heading(&c.pelvis) - heading(&c.thigh.rotation))
+        };
+        let mut q6 = 0.0;
+        for _ in 0..6 {
+            let f = wrap(rel(q6) - measured);
+            let d = (rel(q6 + 1e-6) - rel(q6 - 1e-6)) / 2e-6;
+            if !d.is_finite() || d.abs() < 1e-3 {
+                return None;
+            }
+            q6 -= f / d;
+        }
+        let (lo, hi) = ANATOMICAL_LIMITS_DEG[6];
+        (wrap(rel(q6) - measured).abs() < 1e-6 && q6.to_degrees() > lo && q6.to_degrees() < hi)
+            .then_some(q6)
     }
 
     fn process(&mut self, g: &GridFrame) {
@@ -905,6 +1183,8 @@ impl Pipeline {
         }
         self.watch_model(&rep, g.time_s);
         self.last_report = rep;
+        let sensor_fresh = [g.fresh[0], g.fresh[1], g.fresh[2]];
+        self.check_consistency(&m, &sensor_fresh);
         // Stale inputs: the prediction coasts to a stop.
         if !(inputs[0] && inputs[1] && inputs[2]) {
             let mut factor = [1.0; 3];
@@ -929,6 +1209,7 @@ impl Pipeline {
         self.stats.out_of_model_frames += u64::from(!in_model);
         let mut joint_fresh = [false; 3];
         let mut joint_valid = [false; 3];
+        let mut null_reason = [NullReason::None; 3];
         let mut upstream = true;
         for j in 0..3 {
             let within = JOINT_ANGLES[j].clone().all(|i| {
@@ -943,6 +1224,9 @@ impl Pipeline {
                 && in_model;
             upstream &= ok;
             joint_fresh[j] = upstream;
+            // (stale inputs, or re-acquiring after them: the chain holds or converges
+            // while its other sensors move on; staleness has its own rules)
+            let checkable = inputs[j] && self.hold_steps[j] == 0;
             self.hold_steps[j] = self.hold_steps[j].saturating_sub(u32::from(inputs[j]));
             // Not valid from 1 s of stale inputs until re-acquired (inputs back, hold over).
             if self.stale_steps[j] >= steps(INVALID_AFTER_S) {
@@ -950,9 +1234,29 @@ impl Pipeline {
             } else if inputs[j] && self.hold_steps[j] == 0 {
                 self.invalid[j] = false;
             }
-            // Out of the model nothing is valid: the stream sends null, not a 130° hip.
-            joint_valid[j] = !self.invalid[j] && in_model;
+            // Out of the model nothing is valid: the stream sends null, not a 130° hip;
+            // nor is a joint whose sensors' own orientations disagree with the chain.
+            let inconsistent = self.config.consistency
+                && self.settled()
+                && checkable
+                && self.inconsistent[..=j].iter().any(|&x| x);
+            null_reason[j] = if self.invalid[j] {
+                NullReason::Stale
+            } else if !in_model {
+                NullReason::OutOfModel
+            } else if inconsistent {
+                NullReason::Inconsistent
+            } else if self.settle_steps > 0 {
+                NullReason::Settling
+            } else {
+                NullReason::None
+            };
+            if null_reason[j] == NullReason::Inconsistent {
+                self.stats.inconsistent_frames[j] += 1;
+            }
+            joint_valid[j] = null_reason[j] == NullReason::None;
         }
+        self.settle_steps = self.settle_steps.saturating_sub(1);
         let frame = JointFrame {
             seq: self.seq,
             time_s: g.time_s,
@@ -964,6 +1268,7 @@ impl Pipeline {
             joint_valid,
             settled: self.settled(),
             in_model,
+            null_reason,
         };
         self.seq += 1;
         self.stats.frames += 1;

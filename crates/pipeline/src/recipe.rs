@@ -13,7 +13,7 @@
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::LegModel;
 
-use crate::estimator::PipelineConfig;
+use crate::estimator::{Detector, PipelineConfig};
 
 /// When the knee's functional flexion axis is identified from the squats
 /// ([`imupose_model::hinge`]).
@@ -64,6 +64,12 @@ pub struct RecipeOptions {
     /// Estimate the heading of a nominal thigh mount about the thigh's long axis online
     /// (`--thigh-heading`; off by default, docs/estimator.md).
     pub thigh_heading: bool,
+    /// What decides that the motion left the model ([`Detector`]; `evaluate --detector
+    /// innovation` for the previous one).
+    pub detector: Detector,
+    /// Check the published angles against each sensor's own orientation
+    /// ([`PipelineConfig::consistency`]; `evaluate --no-consistency` turns it off).
+    pub consistency: bool,
 }
 
 impl Default for RecipeOptions {
@@ -79,6 +85,8 @@ impl Default for RecipeOptions {
             weigh_explicit_tilt: true,
             early_tilt: true,
             thigh_heading: false,
+            detector: Detector::FixedFoot,
+            consistency: true,
         }
     }
 }
@@ -153,6 +161,10 @@ pub struct Recipe {
     pub knee_headings: bool,
     /// The identified (possibly oblique) axis becomes the model's knee hinge.
     pub knee_hinge: bool,
+    /// What decides that the motion left the model (see [`PipelineConfig::detector`]).
+    pub detector: Detector,
+    /// The consistency check of the published angles (see [`PipelineConfig::consistency`]).
+    pub consistency: bool,
 }
 
 impl Recipe {
@@ -198,6 +210,8 @@ impl Recipe {
             knee_stage,
             knee_headings,
             knee_hinge,
+            detector: options.detector,
+            consistency: options.consistency,
         }
     }
 
@@ -215,6 +229,8 @@ impl Recipe {
             knee_stage: KneeStage::Off,
             knee_headings: false,
             knee_hinge: false,
+            detector: config.detector,
+            consistency: config.consistency,
         }
     }
 
@@ -229,6 +245,8 @@ impl Recipe {
             bias_over_run: self.bias_over_run,
             early_tilt: self.early_tilt,
             thigh_heading: self.thigh_heading,
+            detector: self.detector,
+            consistency: self.consistency,
         }
     }
 }

@@ -54,4 +54,39 @@ pub struct JointFrame {
     /// detection until the next quiet standing restarts the filters; such frames' joints
     /// are neither fresh nor valid (the stream sends their angles as `null`).
     pub in_model: bool,
+    /// Per joint (ankle, knee, hip): why it is not valid ([`JointFrame::joint_valid`]),
+    /// [`NullReason::None`] when it is.
+    pub null_reason: [NullReason; 3],
+}
+
+/// Why a joint's angles are not valid (sent as `null` on the stream).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum NullReason {
+    /// Valid.
+    #[default]
+    None,
+    /// Its inputs have been stale for 1 s and are not re-acquired
+    /// ([`crate::estimator::INVALID_AFTER_S`]).
+    Stale,
+    /// The motion is outside the leg model ([`JointFrame::in_model`] false).
+    OutOfModel,
+    /// The chain's angles disagree with its sensors' own orientations
+    /// ([`crate::estimator::CONSISTENCY_TOL_DEG`]).
+    Inconsistent,
+    /// The filters restarted at a standing and are converging
+    /// ([`crate::estimator::SETTLE_AFTER_RESTART_S`]).
+    Settling,
+}
+
+impl NullReason {
+    /// The stream's name of the reason (`null` for [`NullReason::None`] is the caller's).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            NullReason::None => "none",
+            NullReason::Stale => "stale",
+            NullReason::OutOfModel => "out_of_model",
+            NullReason::Inconsistent => "inconsistent",
+            NullReason::Settling => "settling",
+        }
+    }
 }

@@ -1043,7 +1043,6 @@ impl SimSession {
                     use std::f64::consts::PI;
                     let tau = t - t0;
                     let yaw_rate = turn * (PI * tau / seconds).sin();
-                    g += up * yaw_rate;
                     // specific force in the world: gravity (as stood) plus the sway
                     let sway =
                         fwd * 3.0 * (2.0 * PI * tau).sin() + up * 2.0 * (4.0 * PI * tau).sin();
@@ -1053,7 +1052,14 @@ impl SimSession {
                     let phi = amp * (2.0 * PI * tau).sin();
                     let dphi = amp * 2.0 * PI * (2.0 * PI * tau).cos();
                     let side = r * Vector3::y();
-                    g += side * dphi;
+                    // The sensor turns as R_W←S(t) = Rz(ψ)·R_W←S(standing)·Rot(side, φ): its
+                    // angular velocity is the turn seen through the swing plus the swing.
+                    // (Until 2026-12-24 the turn was added unrotated, `up · ψ'`, a first-order
+                    // composition whose integral left the swinging segments 14° off in
+                    // heading after a 6-s walk, although the standing after it was the first.)
+                    let swing_s =
+                        Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(side), phi);
+                    g += swing_s.inverse() * (up * yaw_rate) + side * dphi;
                     let swing = Rotation3::from_axis_angle(&Vector3::y_axis(), phi);
                     let world =
                         self.model.mounts[k].rotation * Vector3::from(a0) + r.transpose() * sway;
@@ -1085,7 +1091,7 @@ impl SimSession {
     /// half-sine over the walk) and swaying (±3 m/s² forward at 1 Hz, ±2 m/s² vertically at
     /// 2 Hz, directions fixed in the body), the legs swinging about their medio-lateral
     /// axes at 1 Hz (tibia ±17°, thigh ±23°) with their sensors' gravity turning with them
-    /// (the turn and the swing composed to first order in the gyro); 100 Hz per sensor, a
+    /// (the turn and the swing composed exactly in the gyro); 100 Hz per sensor, a
     /// little deterministic noise (±0.005 rad/s, ±0.02 m/s²). Quiet standing is taken from
     /// the session's first second.
     pub fn with_walk(&self, walk_s: f64, turn: f64, stand_s: f64) -> (Vec<ImuSample>, f64, f64) {

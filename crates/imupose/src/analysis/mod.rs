@@ -5,5 +5,6 @@
 pub mod data;
 pub mod optimise;
 pub mod progress;
+pub mod real;
 pub mod sensitivity;
 pub mod tune;

@@ -199,6 +199,69 @@ pub struct Args {
     /// Filters: rate density of the accelerometer bias random walk, mg/√s (default 0.1).
     #[arg(long)]
     pub accel_bias_walk_mg: Option<f64>,
+    /// Score a recorded trial instead of simulated sessions: a directory with
+    /// `recording.csv`, `truth.csv` (reference angles, empty cells allowed), one or more
+    /// `session*.toml` placement variants and optionally `phases.csv`
+    /// (docs/estimator.md, "Real trials").
+    #[arg(long)]
+    pub real: Option<std::path::PathBuf>,
+    /// With --real: a window scored separately, NAME=START:END in seconds (repeatable).
+    #[arg(long)]
+    pub phase: Vec<String>,
+    /// With --real: the whole-trial window starts this many seconds after the reference's.
+    #[arg(long, default_value_t = 1.0)]
+    pub real_skip_s: f64,
+    /// With --real: also write the scores as JSON to this file.
+    #[arg(long)]
+    pub json: Option<std::path::PathBuf>,
+    /// What decides that the motion left the model: fixed-foot (default), innovation (the
+    /// previous detector) or off (ablation).
+    #[arg(long, default_value = "fixed-foot")]
+    pub detector: String,
+    /// Ablation: no consistency check of the published angles against each sensor's own
+    /// orientation.
+    #[arg(long)]
+    pub no_consistency: bool,
+}
+
+/// Parses `--detector`.
+pub fn detector_named(name: &str) -> Result<imupose_pipeline::estimator::Detector> {
+    use imupose_pipeline::estimator::Detector;
+    Ok(match name {
+        "fixed-foot" => Detector::FixedFoot,
+        "innovation" => Detector::Innovation,
+        "off" => Detector::Off,
+        o => bail!("--detector {o:?}: expected fixed-foot, innovation or off"),
+    })
+}
+
+/// `--real`: scores the trial in `dir` and prints (and with `--json` writes) the tables.
+fn run_real(args: &Args, dir: &std::path::Path, tuning: Tuning) -> Result<()> {
+    use crate::analysis::real;
+    let phases = args
+        .phase
+        .iter()
+        .map(|p| real::Phase::parse(p))
+        .collect::<Result<Vec<_>>>()?;
+    let trial = real::RealTrial::load(dir, &phases)?;
+    let options = imupose_pipeline::RecipeOptions {
+        tuning,
+        early_tilt: !args.no_early_tilt,
+        thigh_heading: args.thigh_heading,
+        detector: detector_named(&args.detector)?,
+        consistency: !args.no_consistency,
+        remove_bias: !args.no_bias,
+        bias_over_run: !args.bias_window_only,
+        ..imupose_pipeline::RecipeOptions::default()
+    };
+    let scores = real::evaluate(&trial, &options, args.real_skip_s)?;
+    print!("{}", real::render(&trial, &scores));
+    if let Some(p) = &args.json {
+        let text = serde_json::to_string_pretty(&real::to_json(&scores))?;
+        std::fs::write(p, text + "\n")
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
+    }
+    Ok(())
 }
 
 /// Switches the named error sources off (`--errors-off`).
@@ -340,6 +403,10 @@ pub struct EvalOptions {
     pub score_from_s: Option<f64>,
     /// Print the information floor ([`information_floor`]).
     pub floor: bool,
+    /// What decides that the motion left the model.
+    pub detector: imupose_pipeline::estimator::Detector,
+    /// Without the consistency check.
+    pub no_consistency: bool,
 }
 
 fn dump_table(path: &std::path::Path, table: &AngleTable) -> Result<()> {
@@ -472,6 +539,8 @@ pub fn evaluate_dump(
             }
         }
         for (m, mut c) in configs.into_iter().enumerate() {
+            c.detector = ablation.detector;
+            c.consistency = !ablation.no_consistency;
             c.remove_bias &= !ablation.no_bias;
             c.bias_over_run &= !ablation.bias_window_only;
             c.early_tilt &= !ablation.no_early_tilt;
@@ -764,6 +833,9 @@ pub fn run(args: Args) -> Result<()> {
         }
         tuning.accel_bias_walk = v * mg;
     }
+    if let Some(dir) = &args.real {
+        return run_real(&args, dir, tuning);
+    }
     let ablation = EvalOptions {
         no_bias: args.no_bias,
         bias_window_only: args.bias_window_only,
@@ -815,6 +887,8 @@ pub fn run(args: Args) -> Result<()> {
         thigh_heading: args.thigh_heading,
         score_from_s: Some(args.score_from_s),
         floor: args.floor,
+        detector: detector_named(&args.detector)?,
+        no_consistency: args.no_consistency,
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),
             args.knee_axis_turn_deg.to_radians(),

@@ -350,6 +350,7 @@ mod tests {
             joint_valid: [true; 3],
             settled: true,
             in_model: true,
+            null_reason: Default::default(),
         }
     }
 

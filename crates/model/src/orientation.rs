@@ -1,0 +1,177 @@
+//! One sensor's own orientation, without the leg model: a 6-axis complementary filter
+//! (gyro integration with a gravity correction, Mahony et al., IEEE TAC 2008, "Nonlinear
+//! complementary filters on the special orthogonal group", the proportional term only).
+//!
+//! It runs beside the chain, one per sensor, so that what the chain publishes can be
+//! checked against what each sensor alone says (docs/estimator.md, "Never valid when
+//! wrong"). Its tilt (the vertical in the sensor frame) is absolute: gravity observes it,
+//! with the time constant [`TILT_TAU_S`], through accelerometer readings whose norm is
+//! near gravity. Its heading about the vertical is the gyro's integral: it drifts with the
+//! residual gyro bias, and nothing here observes it.
+//!
+//! Fixed size, no allocation.
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use crate::kinematics::GRAVITY;
+
+/// Time constant of the gravity correction, s. The accelerometer's share of the tilt
+/// falls off above about `1 / (2π · TILT_TAU_S)` ≈ 0.08 Hz, so the body's own
+/// accelerations during a squat (0.2–1 m/s² at a tibia, 1–2 m/s² at a thigh, a few
+/// tenths of a hertz) move the tilt by about a degree, not by `a/g` (6° per m/s²).
+pub const TILT_TAU_S: f64 = 2.0;
+
+/// Accelerometer readings whose norm is further than this from gravity (m/s²) do not
+/// correct the tilt at all; closer ones correct it with a weight falling linearly from 1
+/// at gravity to 0 here (a free fall, an impact or a swing says nothing of the vertical).
+pub const TILT_ACCEL_BAND: f64 = 2.0;
+
+/// A sensor's orientation `R_W←S` from its gyro and accelerometer alone.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OrientationFilter {
+    q: UnitQuaternion<f64>,
+    ready: bool,
+}
+
+impl Default for OrientationFilter {
+    fn default() -> Self {
+        OrientationFilter::new()
+    }
+}
+
+impl OrientationFilter {
+    /// A filter that takes its tilt from the first accelerometer reading it is given.
+    pub const fn new() -> OrientationFilter {
+        OrientationFilter {
+            q: UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.0, 0.0, 0.0, 0.0)),
+            ready: false,
+        }
+    }
+
+    /// Whether the filter has an orientation (after its first step or a [`reset`](Self::reset)).
+    pub fn ready(&self) -> bool {
+        self.ready
+    }
+
+    /// Sets the orientation to `r` (`R_W←S`, a rotation matrix): e.g. what the chain
+    /// says at a restart, so that both share a heading from there on.
+    pub fn reset(&mut self, r: &Matrix3<f64>) {
+        self.q = UnitQuaternion::from_matrix(r);
+        self.ready = true;
+    }
+
+    /// One step of `dt` seconds with the bias-corrected gyro (rad/s) and the specific
+    /// force (m/s²), both in the sensor frame. Non-finite inputs are ignored (the step
+    /// only keeps the orientation).
+    pub fn step(&mut self, gyro: &Vector3<f64>, accel: &Vector3<f64>, dt: f64) {
+        let finite = gyro.iter().chain(accel.iter()).all(|x| x.is_finite()) && dt.is_finite();
+        if !finite || dt < 0.0 {
+            return;
+        }
+        let n = accel.norm();
+        if !self.ready {
+            if n < 1e-6 {
+                return;
+            }
+            // The shortest rotation taking the measured up (sensor frame) onto world z.
+            let up = accel / n;
+            self.q = UnitQuaternion::rotation_between(&up, &Vector3::z()).unwrap_or_else(|| {
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+            });
+            self.ready = true;
+            return;
+        }
+        // The gyro first, so that the correction compares the measured vertical with the
+        // estimate at the same instant (the other order lags by one step's rotation).
+        self.q *= UnitQuaternion::from_scaled_axis(gyro * dt);
+        let weight = (1.0 - (n - GRAVITY).abs() / TILT_ACCEL_BAND).clamp(0.0, 1.0);
+        if weight > 0.0 && n > 1e-6 {
+            // ω_c = k (â × v̂): turns the estimated up v̂ towards the measured â.
+            let v = self.q.inverse_transform_vector(&Vector3::z());
+            let wc = (weight / TILT_TAU_S) * (accel / n).cross(&v);
+            self.q *= UnitQuaternion::from_scaled_axis(wc * dt);
+        }
+        // (renormalised: the product of unit quaternions drifts off the unit sphere)
+        self.q = UnitQuaternion::new_normalize(*self.q.quaternion());
+    }
+
+    /// The orientation `R_W←S`.
+    pub fn rotation(&self) -> Matrix3<f64> {
+        self.q.to_rotation_matrix().into_inner()
+    }
+
+    /// The world's vertical (+z, up) in the sensor frame (unit vector).
+    pub fn up_in_sensor(&self) -> Vector3<f64> {
+        self.q.inverse_transform_vector(&Vector3::z())
+    }
+}
+
+/// The angle between two directions (unit vectors or not), rad, in [0, π].
+pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    // atan2 of |a × b| and a·b: accurate at small angles, unlike acos.
+    a.cross(b).norm().atan2(a.dot(b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    #[test]
+    fn takes_its_tilt_from_gravity_and_tracks_a_rotation() {
+        let mut f = OrientationFilter::new();
+        // a sensor pitched 30° about y, still
+        let r0 = Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::FRAC_PI_6)
+            .into_inner();
+        let g = r0.transpose() * Vector3::new(0.0, 0.0, GRAVITY);
+        f.step(&Vector3::zeros(), &g, 0.005);
+        assert!(angle_between(&f.up_in_sensor(), &g) < 1e-9);
+        // turning at 1 rad/s about the sensor's x for 1 s with exact signals: the tilt
+        // follows the true one within a fraction of a degree
+        let w = Vector3::new(1.0, 0.0, 0.0);
+        let mut r = r0;
+        for _ in 0..200 {
+            r *= Rotation3::from_scaled_axis(w * 0.005).into_inner();
+            let a = r.transpose() * Vector3::new(0.0, 0.0, GRAVITY);
+            f.step(&w, &a, 0.005);
+        }
+        let truth = r.transpose() * Vector3::z();
+        let e = angle_between(&f.up_in_sensor(), &truth);
+        assert!(e < 1e-3, "{e}");
+    }
+
+    #[test]
+    fn gravity_pulls_a_wrong_tilt_back_with_its_time_constant() {
+        let mut f = OrientationFilter::new();
+        let wrong = Rotation3::from_axis_angle(&Vector3::x_axis(), 0.2).into_inner();
+        f.reset(&wrong);
+        let g = Vector3::new(0.0, 0.0, GRAVITY);
+        let e0 = angle_between(&f.up_in_sensor(), &g);
+        for _ in 0..(TILT_TAU_S / 0.005) as usize {
+            f.step(&Vector3::zeros(), &g, 0.005);
+        }
+        let e1 = angle_between(&f.up_in_sensor(), &g);
+        // one time constant: e^-1 of the error left (small-angle dynamics)
+        assert!((e1 / e0 - (-1.0f64).exp()).abs() < 0.03, "{e0} -> {e1}");
+        // a free fall does not correct it
+        let before = f.up_in_sensor();
+        for _ in 0..100 {
+            f.step(&Vector3::zeros(), &Vector3::new(0.0, 0.0, 0.3), 0.005);
+        }
+        assert!(angle_between(&f.up_in_sensor(), &before) < 1e-12);
+    }
+
+    #[test]
+    fn non_finite_inputs_keep_the_orientation() {
+        let mut f = OrientationFilter::new();
+        f.step(&Vector3::zeros(), &Vector3::new(0.0, 0.0, GRAVITY), 0.005);
+        let r = f.rotation();
+        f.step(&Vector3::new(f64::NAN, 0.0, 0.0), &Vector3::z(), 0.005);
+        f.step(
+            &Vector3::zeros(),
+            &Vector3::new(0.0, f64::INFINITY, 0.0),
+            0.005,
+        );
+        assert_eq!(f.rotation(), r);
+    }
+}
