@@ -170,6 +170,11 @@ pub struct SimConfig {
     /// is the mirror image). 0 = none (`SimConfig::default`). docs/simulator.md, "The pelvis
     /// turns".
     pub pelvis_turn: f64,
+    /// Real-body effects the family leaves out (soft-tissue rotation and translation driven
+    /// by hip and knee flexion, tremor, impact vibration, a hip-centre error);
+    /// [`Realism::NONE`] everywhere but in [`SimConfig::realistic`]. docs/simulator.md,
+    /// "The realistic family".
+    pub realism: Realism,
 }
 
 /// The knee's secondary rotations as functions of (contract) knee flexion θ, Grood–Suntay:
@@ -275,6 +280,7 @@ impl Default for SimConfig {
             knee: KneeCoupling::NONE,
             postural_sway: 0.0,
             pelvis_turn: 0.0,
+            realism: Realism::NONE,
         }
     }
 }
@@ -341,6 +347,11 @@ impl SimConfig {
     }
 }
 
+mod plan;
+mod realism;
+pub use plan::{Activity, Annotations, Phase, PhaseKind, Plans};
+pub use realism::{FD_STEP, Pose, Realism, signals_of_pose};
+
 /// A simulated session.
 #[derive(Clone, Debug)]
 pub struct SimSession {
@@ -360,7 +371,16 @@ pub struct SimSession {
     pub table_rotation: Matrix3<f64>,
     /// Reference contract angles on the 200 Hz grid: (time s, angles rad).
     pub truth: Vec<(f64, [f64; N_JOINTS])>,
+    /// The body the signals come from: `model` but for the joint-centre error of
+    /// [`Realism::hip_centre_error`] (the hip centre, and with it the thigh's length and the
+    /// back sensor's position from the hip, are not where `model` says). Equal to `model`
+    /// without realism. The truth's angles are the same on both.
+    pub body: LegModel,
+    /// Phases and foot contacts of a plan session ([`SimSession::generate_plan`]); empty
+    /// for the squat sessions of [`SimSession::generate`].
+    pub annotations: Annotations,
     motion: Motion,
+    plan: Option<Box<plan::PlanMotion>>,
 }
 
 /// Smooth squat motion in contract angles (rad), C² everywhere.
@@ -395,7 +415,42 @@ fn squat_profile(tau: f64, period: f64) -> Option<(f64, f64, f64)> {
     Some((b * b, 2.0 * b * bd, 2.0 * (bd * bd + b * bdd)))
 }
 
+/// What drives the chain: contract angles with their rates and accelerations, and the
+/// pelvis' extra heading (the squat sessions' [`Motion`], a plan's [`plan::PlanMotion`]).
+trait AngleSource {
+    /// Contract angles (rad), rates (rad/s) and accelerations (rad/s²) at `t` (s).
+    fn angles(&self, t: f64) -> ([f64; N_JOINTS], [f64; N_JOINTS], [f64; N_JOINTS]);
+    /// Whether the pelvis takes an extra heading at all.
+    fn turns(&self) -> bool;
+    /// The pelvis' extra heading at `t`, rad, in the shared frame.
+    fn turn_at(&self, t: f64) -> f64;
+}
+
+impl AngleSource for Motion {
+    fn angles(&self, t: f64) -> ([f64; N_JOINTS], [f64; N_JOINTS], [f64; N_JOINTS]) {
+        self.eval(t)
+    }
+    fn turns(&self) -> bool {
+        self.pelvis_turn != 0.0
+    }
+    fn turn_at(&self, t: f64) -> f64 {
+        self.pelvis_turn * self.depth(t)
+    }
+}
+
 impl Motion {
+    /// No motion at all (the placeholder of a plan session).
+    fn still() -> Motion {
+        Motion {
+            offsets: [0.0; N_JOINTS],
+            cycles: Vec::new(),
+            wobble: Vec::new(),
+            sway: [[(0.0, 0.0, 0.0); 3]; N_JOINTS],
+            duration: 0.0,
+            pelvis_turn: 0.0,
+        }
+    }
+
     /// The squats' progress at `t` (s): the squat profile, 0 standing, 1 at the depth.
     fn depth(&self, t: f64) -> f64 {
         self.cycles
@@ -641,18 +696,23 @@ fn smoothstep7(x: f64) -> (f64, f64, f64) {
 }
 
 /// Contract angles of the motion at `t` for `model` (rad).
-fn truth_angles(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -> [f64; N_JOINTS] {
+fn truth_angles<M: AngleSource>(
+    model: &LegModel,
+    knee: &KneeCoupling,
+    motion: &M,
+    t: f64,
+) -> [f64; N_JOINTS] {
     imupose_model::kinematics::contract_angles(model, &joint_state(model, knee, motion, t)).0
 }
 
 /// Joint coordinates of the motion at `t` (no hip counter-rotation), with the knee's
 /// secondary angles from the coupling at the motion's flexion.
-fn raw_state(knee: &KneeCoupling, motion: &Motion, t: f64) -> JointState {
-    let (a, v, acc) = motion.eval(t);
+fn raw_state<M: AngleSource>(knee: &KneeCoupling, motion: &M, t: f64) -> JointState {
+    let (a, v, acc) = motion.angles(t);
     let mut js = JointState::from_anatomical(&a, &v, &acc);
     if !knee.is_none() {
         let h = 1e-4;
-        let f = |t: f64| knee.at(motion.eval(t).0[3]);
+        let f = |t: f64| knee.at(motion.angles(t).0[3]);
         let (k0, kp, km) = (f(t), f(t + h), f(t - h));
         for i in 0..2 {
             js.knee2[i] = k0[i];
@@ -671,9 +731,14 @@ fn raw_state(knee: &KneeCoupling, motion: &Motion, t: f64) -> JointState {
 /// pelvis turns by several degrees in a single-leg squat, docs/simulator.md). Its rate
 /// and acceleration come from central differences of that correction (smooth, since the
 /// motion is).
-fn joint_state(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -> JointState {
+fn joint_state<M: AngleSource>(
+    model: &LegModel,
+    knee: &KneeCoupling,
+    motion: &M,
+    t: f64,
+) -> JointState {
     let mut js = raw_state(knee, motion, t);
-    if model.knee_axis == Vector3::y() && knee.is_none() && motion.pelvis_turn == 0.0 {
+    if model.knee_axis == Vector3::y() && knee.is_none() && !motion.turns() {
         return js;
     }
     let h = 1e-3;
@@ -691,7 +756,12 @@ fn joint_state(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -
 /// The change of q₇ (rad) that gives the pelvis, on the real-knee model, the heading it
 /// has on the ideal-hinge model plus the session's pelvis turn at the squat's progress
 /// (Newton steps).
-fn hip_counter_rotation(model: &LegModel, knee: &KneeCoupling, motion: &Motion, t: f64) -> f64 {
+fn hip_counter_rotation<M: AngleSource>(
+    model: &LegModel,
+    knee: &KneeCoupling,
+    motion: &M,
+    t: f64,
+) -> f64 {
     let full = raw_state(knee, motion, t);
     let statics = |mut s: JointState| {
         s.qd = [0.0; N_JOINTS];
@@ -714,7 +784,7 @@ fn hip_counter_rotation(model: &LegModel, knee: &KneeCoupling, motion: &Motion, 
         s.q[6] = q7;
         imupose_model::kinematics::pelvis_heading(&chain(m, &s).pelvis)
     };
-    let target = heading(&ideal_model, &ideal, full.q[6]) + motion.pelvis_turn * motion.depth(t);
+    let target = heading(&ideal_model, &ideal, full.q[6]) + motion.turn_at(t);
     let mut q7 = full.q[6];
     for _ in 0..4 {
         let f = heading(model, &full, q7) - target;
@@ -750,13 +820,13 @@ fn soft_tissue_axis(k: usize, side: Side) -> Vector3<f64> {
 
 /// Soft-tissue artefact of sensor `k` at `t`: its axis in the segment frame, its angle
 /// (rad) and rate (rad/s), `φ = soft_tissue[k] · knee flexion / 90°`.
-fn soft_tissue_rotation(
+fn soft_tissue_rotation<M: AngleSource>(
     cfg: &SimConfig,
-    motion: &Motion,
+    motion: &M,
     k: usize,
     t: f64,
 ) -> (Vector3<f64>, f64, f64) {
-    let (a, v, _) = motion.eval(t);
+    let (a, v, _) = motion.angles(t);
     let scale = cfg.soft_tissue[k] / (90.0 * DEG);
     (soft_tissue_axis(k, cfg.side), scale * a[3], scale * v[3])
 }
@@ -765,45 +835,9 @@ impl SimSession {
     /// Simulates a whole session.
     pub fn generate(cfg: &SimConfig) -> SimSession {
         let mut rng = StdRng::seed_from_u64(cfg.seed);
-        let mut measures = BodyMeasures::from_height(cfg.height, cfg.sex);
-        let v = cfg.body_variation;
-        let mut vary = |x: &mut f64| *x *= 1.0 + uniform(&mut rng, v);
-        vary(&mut measures.tibia_length);
-        vary(&mut measures.thigh_length);
-        vary(&mut measures.pelvic_width);
-        vary(&mut measures.pelvic_depth);
-        vary(&mut measures.leg_length);
-        vary(&mut measures.calf_circumference);
-        vary(&mut measures.thigh_circumference);
-        let mut model = nominal_model(&measures, cfg.side);
-        for k in 0..3 {
-            let [r, p, y] = cfg.misplacement.orientation[k];
-            let mount = &mut model.mounts[k];
-            mount.rotation = offset_rotation(
-                &mount.rotation,
-                uniform(&mut rng, r),
-                uniform(&mut rng, p),
-                uniform(&mut rng, y),
-            );
-            let b = cfg.misplacement.position[k];
-            mount.position += Vector3::new(
-                uniform(&mut rng, b),
-                uniform(&mut rng, b),
-                uniform(&mut rng, b),
-            );
-        }
-        if cfg.knee_axis_tilt != 0.0 || cfg.knee_axis_turn != 0.0 {
-            // Anatomical: the left knee's obliquity is the mirror image of the right's
-            // (rotations about x and z negate, as the contract's angles do).
-            let mirror = match cfg.side {
-                Side::Right => 1.0,
-                Side::Left => -1.0,
-            };
-            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), mirror * cfg.knee_axis_turn)
-                * Rotation3::from_axis_angle(&Vector3::x_axis(), mirror * cfg.knee_axis_tilt);
-            model.knee_axis = (r * Vector3::y()).normalize();
-        }
+        let (measures, model) = Self::draw_body(&mut rng, cfg);
         let motion = build_motion(&mut rng, cfg);
+        let body = realism::body_of(&model, &cfg.realism);
         let mut errors: [ErrorState; 3] = std::array::from_fn(|k| {
             let mut e = draw_errors(&mut rng, &cfg.errors);
             if !cfg.accel_bias_on[k] {
@@ -820,17 +854,25 @@ impl SimSession {
             &mut rng,
             cfg,
             &model,
-            &motion,
+            &joint_state(&model, &cfg.knee, &motion, 0.0),
             &table_rotation,
             &mut errors,
         );
 
+        let real = realism::Realizer::new(cfg, Vec::new());
         let mut recording = Vec::new();
         for (k, err) in errors.iter_mut().enumerate() {
             let times = sample_times(&mut rng, cfg, motion.duration);
             let mut last = 0.0;
             for &t in &times {
-                let (gyro, accel) = Self::ideal(cfg, &model, &motion, k, t);
+                let (gyro, accel) = if real.active() {
+                    let pose = |t: f64| {
+                        real.sensor_pose(cfg, &body, &motion, &realism::Pose::IDENTITY, k, t)
+                    };
+                    realism::signals_of_pose(pose, t)
+                } else {
+                    Self::ideal(cfg, &model, &motion, k, t)
+                };
                 let (g, a) = corrupt(&mut rng, &cfg.errors, err, t - last, 90.0, gyro, accel);
                 last = t;
                 recording.push(ImuSample {
@@ -858,8 +900,52 @@ impl SimSession {
             calibration,
             table_rotation,
             truth,
+            body,
+            annotations: Annotations::default(),
             motion,
+            plan: None,
         }
+    }
+
+    /// The true body measures and model (sensor placement, knee axis) of a session: the
+    /// first draws of its main stream, shared by [`SimSession::generate`] and
+    /// [`SimSession::generate_plan`] (same seed, same body).
+    fn draw_body(rng: &mut StdRng, cfg: &SimConfig) -> (BodyMeasures, LegModel) {
+        let mut measures = BodyMeasures::from_height(cfg.height, cfg.sex);
+        let v = cfg.body_variation;
+        let mut vary = |x: &mut f64| *x *= 1.0 + uniform(rng, v);
+        vary(&mut measures.tibia_length);
+        vary(&mut measures.thigh_length);
+        vary(&mut measures.pelvic_width);
+        vary(&mut measures.pelvic_depth);
+        vary(&mut measures.leg_length);
+        vary(&mut measures.calf_circumference);
+        vary(&mut measures.thigh_circumference);
+        let mut model = nominal_model(&measures, cfg.side);
+        for k in 0..3 {
+            let [r, p, y] = cfg.misplacement.orientation[k];
+            let mount = &mut model.mounts[k];
+            mount.rotation = offset_rotation(
+                &mount.rotation,
+                uniform(rng, r),
+                uniform(rng, p),
+                uniform(rng, y),
+            );
+            let b = cfg.misplacement.position[k];
+            mount.position += Vector3::new(uniform(rng, b), uniform(rng, b), uniform(rng, b));
+        }
+        if cfg.knee_axis_tilt != 0.0 || cfg.knee_axis_turn != 0.0 {
+            // Anatomical: the left knee's obliquity is the mirror image of the right's
+            // (rotations about x and z negate, as the contract's angles do).
+            let mirror = match cfg.side {
+                Side::Right => 1.0,
+                Side::Left => -1.0,
+            };
+            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), mirror * cfg.knee_axis_turn)
+                * Rotation3::from_axis_angle(&Vector3::x_axis(), mirror * cfg.knee_axis_tilt);
+            model.knee_axis = (r * Vector3::y()).normalize();
+        }
+        (measures, model)
     }
 
     /// The segment orientations (`R_W←segment` of shank, thigh, pelvis, the frames of
@@ -873,7 +959,10 @@ impl SimSession {
             if self.config.soft_tissue[k] == 0.0 {
                 return segs[k];
             }
-            let (u, phi, _) = soft_tissue_rotation(&self.config, &self.motion, k, t);
+            let (u, phi, _) = match &self.plan {
+                Some(p) => soft_tissue_rotation(&self.config, &**p, k, t),
+                None => soft_tissue_rotation(&self.config, &self.motion, k, t),
+            };
             segs[k]
                 * Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(u), phi).into_inner()
         })
@@ -881,7 +970,18 @@ impl SimSession {
 
     /// The motion's joint coordinates at `t` (s): what drives the chain.
     pub fn joint_state_at(&self, t: f64) -> JointState {
-        joint_state(&self.model, &self.knee, &self.motion, t)
+        match &self.plan {
+            Some(p) => joint_state(&self.model, &self.knee, &**p, t),
+            None => joint_state(&self.model, &self.knee, &self.motion, t),
+        }
+    }
+
+    /// The session's duration, s.
+    pub fn duration(&self) -> f64 {
+        match &self.plan {
+            Some(p) => p.duration,
+            None => self.motion.duration,
+        }
     }
 
     /// Ideal signals of sensor `k` at time `t`, with soft-tissue artefact.
@@ -917,7 +1017,7 @@ impl SimSession {
         rng: &mut StdRng,
         cfg: &SimConfig,
         model: &LegModel,
-        motion: &Motion,
+        start: &JointState,
         table: &Matrix3<f64>,
         errors: &mut [ErrorState; 3],
     ) -> Vec<ImuSample> {
@@ -927,7 +1027,7 @@ impl SimSession {
             qdd: [0.0; N_JOINTS],
             knee2d: [0.0; 2],
             knee2dd: [0.0; 2],
-            ..joint_state(model, &cfg.knee, motion, 0.0)
+            ..*start
         };
         let finals = sensor_poses_of(model, &stand);
         let mut out = Vec::new();

@@ -1,0 +1,1433 @@
+//! Sessions made of activities ([`SimSession::generate_plan`]): exercises with the
+//! instrumented foot planted (squats, sit-to-stand, sitting, lunge, step-down, standing)
+//! and motions outside the fixed-foot model (walking, stepping, jumps, hops, a stumble),
+//! for which the chain's root, the foot, moves in the world. Every sensor's signals are
+//! the central differences of its world pose `root ∘ chain ∘ artefact ∘ mount`, so they
+//! are exact for the motion, flight and landings included; the truth is the contract
+//! angles of the chain on every frame. docs/simulator.md, "Activities".
+
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use rand::{RngExt, SeedableRng, rngs::StdRng};
+
+use super::realism::{Impact, Pose, Realizer, signals_of_pose, statics};
+use super::{
+    AngleSource, DEG, ErrorState, KneeCoupling, SimConfig, SimSession, corrupt, draw_errors,
+    joint_state, normal, sample_times, smoothstep7, truth_angles,
+};
+use imupose_model::kinematics::{GRAVITY, LegModel, N_JOINTS, chain};
+use imupose_types::{ImuSample, SensorId};
+
+/// One activity of a plan. Every activity starts and ends in quiet standing (the posture
+/// the subject stands in then: stepping and walking change where and how the foot stands).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Activity {
+    /// Quiet standing with the session's postural sway, `seconds` long.
+    Standing {
+        /// Duration, s.
+        seconds: f64,
+    },
+    /// Squats: `reps` of `period_s` (2–8 s: slow to fast), knee to `knee_deg` (±10 % per
+    /// repetition); single-leg (hip adduction 5–10°, hip IR, ankle adduction, 10° of trunk
+    /// lean) or double-leg (25° of lean, no adduction).
+    Squat {
+        /// Repetitions.
+        reps: usize,
+        /// One repetition, s.
+        period_s: f64,
+        /// Peak knee flexion, degrees.
+        knee_deg: f64,
+        /// Single-leg (true) or double-leg.
+        single_leg: bool,
+    },
+    /// Sit-to-stand, both feet planted: `reps` of sitting down and standing up, `move_s`
+    /// each way, `sit_s` seated between; knee to `knee_deg` (75–95°), the pelvis leaning
+    /// `lean_deg` forward at seat-off (a trunk lean of 40–60° is ≈3/4 hip, Tully 2005 [40]),
+    /// a seat-contact transient as the subject sits.
+    SitToStand {
+        /// Repetitions.
+        reps: usize,
+        /// Sitting down, and standing up, s each.
+        move_s: f64,
+        /// Seated between, s.
+        sit_s: f64,
+        /// Knee flexion seated, degrees.
+        knee_deg: f64,
+        /// Pelvis forward lean at seat-off, degrees.
+        lean_deg: f64,
+    },
+    /// Sitting down on a chair, sitting still for `seconds` (the phase "sitting"), standing
+    /// up (phases "sit_to_stand" either side).
+    Sitting {
+        /// Seated, s.
+        seconds: f64,
+    },
+    /// Forward lunges with the instrumented foot in front and planted: knee to `knee_deg`.
+    Lunge {
+        /// Repetitions.
+        reps: usize,
+        /// One repetition, s.
+        period_s: f64,
+        /// Peak knee flexion, degrees.
+        knee_deg: f64,
+    },
+    /// Step-downs: standing on a step on the instrumented leg, the other foot lowered to
+    /// the floor and back; knee to `knee_deg`, the pelvis dropping on the free side.
+    StepDown {
+        /// Repetitions.
+        reps: usize,
+        /// One repetition, s.
+        period_s: f64,
+        /// Peak knee flexion, degrees.
+        knee_deg: f64,
+    },
+    /// Walking: `cycles` gait cycles of `cycle_s` (the instrumented foot leaves the floor in
+    /// each swing, 40 % of the cycle), ramped in and out over half a cycle with the foot
+    /// planted; ≈0.6 m per cycle, straight ahead.
+    Walk {
+        /// Gait cycles.
+        cycles: usize,
+        /// One cycle, s.
+        cycle_s: f64,
+    },
+    /// Stepping with the instrumented foot: lifted and put down `forward_m` ahead,
+    /// `medial_m` towards the other foot and turned out by `turn_out_deg`, over `seconds`;
+    /// the subject then stands on it in the new posture.
+    Step {
+        /// Forward displacement, m.
+        forward_m: f64,
+        /// Medial displacement, m.
+        medial_m: f64,
+        /// Toe-out turn, degrees.
+        turn_out_deg: f64,
+        /// Duration of the step, s.
+        seconds: f64,
+    },
+    /// A countermovement jump on both legs (crouch to `crouch_knee_deg`, flight, landing on
+    /// the same floor; with `drop_m` > 0 a drop landing: off a box that high, the floor then
+    /// `drop_m` lower).
+    Jump {
+        /// Knee flexion of the countermovement, degrees.
+        crouch_knee_deg: f64,
+        /// Height of the box dropped from, m (0: a jump on the spot).
+        drop_m: f64,
+    },
+    /// Single-leg hops on the instrumented leg.
+    Hop {
+        /// Hops.
+        hops: usize,
+    },
+    /// A stumble: the instrumented foot is caught and jerked 12 cm forward in 0.25 s with
+    /// the trunk thrown forward, then recovered.
+    Stumble,
+}
+
+/// What a phase is (its name is the evaluator's key).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum PhaseKind {
+    /// Quiet standing.
+    Standing,
+    /// Squats (single- or double-leg).
+    Squat,
+    /// Sitting down or standing up.
+    SitToStand,
+    /// Sitting still.
+    Sitting,
+    /// Lunges.
+    Lunge,
+    /// Step-downs.
+    StepDown,
+    /// Walking.
+    Walking,
+    /// Stepping with the instrumented foot.
+    Stepping,
+    /// A jump.
+    Jump,
+    /// A drop landing.
+    DropLanding,
+    /// Hops.
+    Hop,
+    /// A stumble.
+    Stumble,
+}
+
+impl PhaseKind {
+    /// "standing", "squat", "sit_to_stand", "sitting", "lunge", "step_down", "walking",
+    /// "stepping", "jump", "drop_landing", "hop", "stumble".
+    pub fn name(self) -> &'static str {
+        match self {
+            PhaseKind::Standing => "standing",
+            PhaseKind::Squat => "squat",
+            PhaseKind::SitToStand => "sit_to_stand",
+            PhaseKind::Sitting => "sitting",
+            PhaseKind::Lunge => "lunge",
+            PhaseKind::StepDown => "step_down",
+            PhaseKind::Walking => "walking",
+            PhaseKind::Stepping => "stepping",
+            PhaseKind::Jump => "jump",
+            PhaseKind::DropLanding => "drop_landing",
+            PhaseKind::Hop => "hop",
+            PhaseKind::Stumble => "stumble",
+        }
+    }
+
+    /// Whether the instrumented foot stays planted through such a phase (the fixed-foot
+    /// chain holds).
+    pub fn in_model(self) -> bool {
+        !matches!(
+            self,
+            PhaseKind::Walking
+                | PhaseKind::Stepping
+                | PhaseKind::Jump
+                | PhaseKind::DropLanding
+                | PhaseKind::Hop
+                | PhaseKind::Stumble
+        )
+    }
+}
+
+/// One phase of a plan session.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Phase {
+    /// Start, s (session clock).
+    pub t0: f64,
+    /// End, s.
+    pub t1: f64,
+    /// What it is.
+    pub kind: PhaseKind,
+    /// The instrumented foot stays planted (at rest on the floor) through the whole phase.
+    pub foot_planted: bool,
+    /// The intervals in which the instrumented foot is not at rest on the floor: (foot-off,
+    /// foot-on), s. Foot-off is the first instant its frame moves (lift-off, take-off, the
+    /// stumble's jerk); foot-on the first instant it is at rest again (after the landing's
+    /// settling, 15–40 ms after touch-down).
+    pub foot_off: Vec<(f64, f64)>,
+    /// Touch-downs and other impacts in the phase (landing, heel strike, seat contact), s.
+    pub impacts: Vec<f64>,
+}
+
+/// The annotations of a plan session.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Annotations {
+    /// Consecutive phases covering the session, in time order.
+    pub phases: Vec<Phase>,
+}
+
+impl Annotations {
+    /// The phase at `t` (s), if any.
+    pub fn phase_at(&self, t: f64) -> Option<&Phase> {
+        self.phases.iter().find(|p| p.t0 <= t && t < p.t1)
+    }
+
+    /// Whether the instrumented foot is at rest on the floor at `t` (s).
+    pub fn foot_planted_at(&self, t: f64) -> bool {
+        !self
+            .phases
+            .iter()
+            .flat_map(|p| &p.foot_off)
+            .any(|&(a, b)| a <= t && t < b)
+    }
+
+    /// Every (foot-off, foot-on) interval of the session, in time order.
+    pub fn foot_off(&self) -> Vec<(f64, f64)> {
+        self.phases
+            .iter()
+            .flat_map(|p| p.foot_off.clone())
+            .collect()
+    }
+}
+
+/// Ready-made plans.
+pub struct Plans;
+
+impl Plans {
+    /// Exercises with the instrumented foot planted, ≈150 s: standing, single-leg squats
+    /// slow, normal and fast, double-leg squats, sit-to-stands, sitting, lunges,
+    /// step-downs, with standing between.
+    pub fn exercises() -> Vec<Activity> {
+        use Activity::*;
+        vec![
+            Standing { seconds: 6.0 },
+            Squat {
+                reps: 3,
+                period_s: 6.0,
+                knee_deg: 70.0,
+                single_leg: true,
+            },
+            Standing { seconds: 2.0 },
+            Squat {
+                reps: 3,
+                period_s: 3.5,
+                knee_deg: 80.0,
+                single_leg: true,
+            },
+            Standing { seconds: 2.0 },
+            Squat {
+                reps: 3,
+                period_s: 2.2,
+                knee_deg: 60.0,
+                single_leg: true,
+            },
+            Standing { seconds: 2.0 },
+            Squat {
+                reps: 3,
+                period_s: 3.5,
+                knee_deg: 90.0,
+                single_leg: false,
+            },
+            Standing { seconds: 2.0 },
+            SitToStand {
+                reps: 3,
+                move_s: 1.6,
+                sit_s: 1.0,
+                knee_deg: 85.0,
+                lean_deg: 40.0,
+            },
+            Standing { seconds: 2.0 },
+            Sitting { seconds: 8.0 },
+            Standing { seconds: 2.0 },
+            Lunge {
+                reps: 3,
+                period_s: 3.0,
+                knee_deg: 90.0,
+            },
+            Standing { seconds: 2.0 },
+            StepDown {
+                reps: 3,
+                period_s: 3.0,
+                knee_deg: 60.0,
+            },
+            Standing { seconds: 4.0 },
+        ]
+    }
+
+    /// Motions outside the fixed-foot model, each between quiet standings, ≈60 s:
+    /// walking, stepping, a jump, a drop landing, hops, a stumble.
+    pub fn out_of_model() -> Vec<Activity> {
+        use Activity::*;
+        vec![
+            Standing { seconds: 6.0 },
+            Walk {
+                cycles: 5,
+                cycle_s: 1.1,
+            },
+            Standing { seconds: 4.0 },
+            Step {
+                forward_m: 0.15,
+                medial_m: -0.08,
+                turn_out_deg: 10.0,
+                seconds: 0.9,
+            },
+            Standing { seconds: 4.0 },
+            Jump {
+                crouch_knee_deg: 60.0,
+                drop_m: 0.0,
+            },
+            Standing { seconds: 4.0 },
+            Jump {
+                crouch_knee_deg: 30.0,
+                drop_m: 0.3,
+            },
+            Standing { seconds: 4.0 },
+            Hop { hops: 3 },
+            Standing { seconds: 4.0 },
+            Stumble,
+            Standing { seconds: 4.0 },
+        ]
+    }
+
+    /// Both, exercises first.
+    pub fn everything() -> Vec<Activity> {
+        let mut v = Plans::exercises();
+        v.extend(Plans::out_of_model().into_iter().skip(1));
+        v
+    }
+}
+
+/// One stretch of the angle track, from its start time to the next one's.
+#[derive(Clone, Copy, Debug)]
+enum ASeg {
+    /// `a + (b − a)·smoothstep7((t − t0)/(t1 − t0))` (held at `b` after `t1`).
+    Ease {
+        t0: f64,
+        t1: f64,
+        a: [f64; N_JOINTS],
+        b: [f64; N_JOINTS],
+    },
+    /// From `a0` at rate `v0` (no acceleration) to rest over [t0, t1]: `a0 + v0·T·φ(s)`,
+    /// φ = s − s³ + s⁴/2.
+    Glide {
+        t0: f64,
+        t1: f64,
+        a0: [f64; N_JOINTS],
+        v0: [f64; N_JOINTS],
+    },
+    /// Gait: `base + e(t)·g(phase)`, e ramping in over the first and out over the last
+    /// half cycle.
+    Gait {
+        t0: f64,
+        cycle: f64,
+        cycles: usize,
+        base: [f64; N_JOINTS],
+    },
+}
+
+type Triple = ([f64; N_JOINTS], [f64; N_JOINTS], [f64; N_JOINTS]);
+
+/// φ(s) = s − s³ + s⁴/2 and its derivatives: φ(0) = 0, φ'(0) = 1, φ''(0) = 0, φ(1) = ½,
+/// φ'(1) = φ''(1) = 0.
+fn glide(s: f64) -> (f64, f64, f64) {
+    let s = s.clamp(0.0, 1.0);
+    (
+        s - s.powi(3) + 0.5 * s.powi(4),
+        1.0 - 3.0 * s * s + 2.0 * s.powi(3),
+        -6.0 * s + 6.0 * s * s,
+    )
+}
+
+/// A periodic bump of phase φ (0..1) centred at `mu`: exp(κ(cos 2π(φ − μ) − 1)), with
+/// derivatives in φ.
+fn bump(phi: f64, mu: f64, kappa: f64) -> (f64, f64, f64) {
+    let w = std::f64::consts::TAU;
+    let (s, c) = (w * (phi - mu)).sin_cos();
+    let f = (kappa * (c - 1.0)).exp();
+    let d = f * (-kappa * w * s);
+    let dd = d * (-kappa * w * s) + f * (-kappa * w * w * c);
+    (f, d, dd)
+}
+
+/// Gait deviations from standing at phase φ (0 = the instrumented foot's touch-down,
+/// swing from 0.6), contract angles (rad): the knee's loading bump (10° at 0.12) and swing
+/// peak (57° at 0.77); over the flat foot in stance the ankle rocks the hip forward at a
+/// constant speed (its horizontal place over the ankle, ≈ (L_s + L_t)·DF − L_t·knee,
+/// linear from −0.2 to +0.2 m), in swing a quintic returns it (value, rate and
+/// acceleration matched at both ends); the hip keeps the pelvis upright (hip = knee −
+/// dorsiflexion + 4°); a little hip adduction in loading.
+fn gait_value(phi: f64) -> [f64; N_JOINTS] {
+    let (ls, lt) = (0.43, 0.42);
+    let knee = |p: f64| (5.0 + 10.0 * bump(p, 0.12, 12.0).0 + 52.0 * bump(p, 0.77, 5.0).0) * DEG;
+    let x = 0.2;
+    let stance_df = |p: f64| (-x + 2.0 * x * p / 0.6 + lt * knee(p)) / (ls + lt);
+    let df = if phi < 0.6 {
+        stance_df(phi)
+    } else {
+        let h = 1e-4;
+        let d = |p: f64| {
+            let (m, c, q) = (stance_df(p - h), stance_df(p), stance_df(p + h));
+            (c, (q - m) / (2.0 * h), (q - 2.0 * c + m) / (h * h))
+        };
+        let (p0, v0, a0) = d(0.6);
+        let (p1, v1, a1) = d(0.0);
+        let w = 0.4;
+        let s = (phi - 0.6) / w;
+        let (s2, s3, s4, s5) = (s * s, s.powi(3), s.powi(4), s.powi(5));
+        let h0 = 1.0 - 10.0 * s3 + 15.0 * s4 - 6.0 * s5;
+        let h1 = s - 6.0 * s3 + 8.0 * s4 - 3.0 * s5;
+        let h2 = 0.5 * (s2 - 3.0 * s3 + 3.0 * s4 - s5);
+        let h3 = 10.0 * s3 - 15.0 * s4 + 6.0 * s5;
+        let h4 = -4.0 * s3 + 7.0 * s4 - 3.0 * s5;
+        let h5 = 0.5 * (s3 - 2.0 * s4 + s5);
+        p0 * h0 + w * v0 * h1 + w * w * a0 * h2 + p1 * h3 + w * v1 * h4 + w * w * a1 * h5
+    };
+    let k = knee(phi);
+    let mut a = [0.0; N_JOINTS];
+    a[2] = df;
+    a[3] = k;
+    // in swing the foot pitches toe-down by up to 30° (the hip flexes less than a flat
+    // foot would need), back to flat at touch-down
+    let pitch = if phi > 0.6 {
+        let s = (phi - 0.6) / 0.4;
+        30.0 * DEG * 64.0 * (s * (1.0 - s)).powi(3)
+    } else {
+        0.0
+    };
+    a[4] = k - df + 4.0 * DEG - pitch;
+    a[5] = 5.0 * DEG * bump(phi, 0.12, 8.0).0;
+    a[1] = -2.0 * DEG * bump(phi, 0.12, 8.0).0;
+    a
+}
+
+/// [`gait_value`] with its first and second derivatives in φ (central differences).
+fn gait(phi: f64) -> Triple {
+    let h = 1e-4;
+    let (m, c, p) = (gait_value(phi - h), gait_value(phi), gait_value(phi + h));
+    (
+        c,
+        std::array::from_fn(|i| (p[i] - m[i]) / (2.0 * h)),
+        std::array::from_fn(|i| (p[i] - 2.0 * c[i] + m[i]) / (h * h)),
+    )
+}
+
+impl ASeg {
+    fn t0(&self) -> f64 {
+        match *self {
+            ASeg::Ease { t0, .. } | ASeg::Glide { t0, .. } | ASeg::Gait { t0, .. } => t0,
+        }
+    }
+
+    fn eval(&self, t: f64) -> Triple {
+        match *self {
+            ASeg::Ease { t0, t1, a, b } => {
+                let tt = t1 - t0;
+                let (s, sd, sdd) = smoothstep7((t - t0) / tt);
+                (
+                    std::array::from_fn(|i| a[i] + (b[i] - a[i]) * s),
+                    std::array::from_fn(|i| (b[i] - a[i]) * sd / tt),
+                    std::array::from_fn(|i| (b[i] - a[i]) * sdd / (tt * tt)),
+                )
+            }
+            ASeg::Glide { t0, t1, a0, v0 } => {
+                let tt = t1 - t0;
+                let (f, fd, fdd) = glide((t - t0) / tt);
+                (
+                    std::array::from_fn(|i| a0[i] + v0[i] * tt * f),
+                    std::array::from_fn(|i| v0[i] * fd),
+                    std::array::from_fn(|i| v0[i] * fdd / tt),
+                )
+            }
+            ASeg::Gait {
+                t0,
+                cycle,
+                cycles,
+                base,
+            } => {
+                let tau = t - t0;
+                let total = cycle * (cycles as f64 + 0.5);
+                let ramp = 0.5 * cycle;
+                let (e1, e1d, e1dd) = smoothstep7(tau / ramp);
+                let (e2, e2d, e2dd) = smoothstep7((total - tau) / ramp);
+                let (e, ed, edd) = (
+                    e1 * e2,
+                    (e1d * e2 - e1 * e2d) / ramp,
+                    (e1dd * e2 - 2.0 * e1d * e2d + e1 * e2dd) / (ramp * ramp),
+                );
+                let phi = (tau / cycle).rem_euclid(1.0);
+                let (g, gd, gdd) = gait(phi);
+                let (w, ww) = (1.0 / cycle, 1.0 / (cycle * cycle));
+                (
+                    std::array::from_fn(|i| base[i] + e * g[i]),
+                    std::array::from_fn(|i| ed * g[i] + e * gd[i] * w),
+                    std::array::from_fn(|i| edd * g[i] + 2.0 * ed * gd[i] * w + e * gdd[i] * ww),
+                )
+            }
+        }
+    }
+}
+
+/// One stretch of the root's (the foot's) world pose.
+#[derive(Clone, Copy, Debug)]
+enum RSeg {
+    /// At rest.
+    Fixed { t0: f64, pose: Pose },
+    /// Lifted and carried from `from` to `to` over [t0, t1], `lift` m up at the middle.
+    Move {
+        t0: f64,
+        t1: f64,
+        from: Pose,
+        to: Pose,
+        lift: f64,
+    },
+    /// The pelvis moves freely from (p0, v0, r0, w0) at t0, falling if `fall`; the foot
+    /// follows the chain (root = pelvis ∘ chain⁻¹), corrected by `dp`, `drot` (world)
+    /// blended in over [t0, t1] (to put a swinging foot flat on the floor).
+    Free {
+        t0: f64,
+        t1: f64,
+        p0: Vector3<f64>,
+        v0: Vector3<f64>,
+        r0: Matrix3<f64>,
+        w0: Vector3<f64>,
+        fall: bool,
+        dp: Vector3<f64>,
+        drot: Vector3<f64>,
+        /// If set, the foot keeps this orientation (a flight: the pelvis' position is
+        /// ballistic, its orientation the chain's).
+        root_r: Option<Matrix3<f64>>,
+    },
+    /// Settling from (p0, v0, r0, w0) to rest at `to` over [t0, t1] (the heel pad and the
+    /// sole compressing, the foot rolling flat).
+    Settle {
+        t0: f64,
+        t1: f64,
+        p0: Vector3<f64>,
+        v0: Vector3<f64>,
+        r0: Matrix3<f64>,
+        w0: Vector3<f64>,
+        to: Pose,
+    },
+}
+
+impl RSeg {
+    fn t0(&self) -> f64 {
+        match *self {
+            RSeg::Fixed { t0, .. }
+            | RSeg::Move { t0, .. }
+            | RSeg::Free { t0, .. }
+            | RSeg::Settle { t0, .. } => t0,
+        }
+    }
+}
+
+fn log_rot(r: &Matrix3<f64>) -> Vector3<f64> {
+    Rotation3::from_matrix_unchecked(*r).scaled_axis()
+}
+
+fn exp_rot(v: Vector3<f64>) -> Matrix3<f64> {
+    Rotation3::from_scaled_axis(v).into_inner()
+}
+
+/// The motion of a plan session: angle track, sway, root track.
+#[derive(Clone, Debug)]
+pub struct PlanMotion {
+    segs: Vec<ASeg>,
+    roots: Vec<RSeg>,
+    sway: [[(f64, f64, f64); 3]; N_JOINTS],
+    /// The body (for the chain the free root follows) and the knee.
+    body: LegModel,
+    knee: KneeCoupling,
+    pub(crate) duration: f64,
+}
+
+impl AngleSource for PlanMotion {
+    fn angles(&self, t: f64) -> Triple {
+        let i = self.segs.partition_point(|s| s.t0() <= t).max(1) - 1;
+        let (mut a, mut v, mut acc) = self.segs[i].eval(t);
+        for (i, waves) in self.sway.iter().enumerate() {
+            for &(amp, w, ph) in waves {
+                let (sn, cs) = (w * t + ph).sin_cos();
+                a[i] += amp * sn;
+                v[i] += amp * w * cs;
+                acc[i] -= amp * w * w * sn;
+            }
+        }
+        (a, v, acc)
+    }
+    fn turns(&self) -> bool {
+        false
+    }
+    fn turn_at(&self, _t: f64) -> f64 {
+        0.0
+    }
+}
+
+impl PlanMotion {
+    /// The pelvis frame's pose in the root (foot) frame at `t`.
+    fn chain_pelvis(&self, t: f64) -> (Matrix3<f64>, Vector3<f64>) {
+        let js = statics(&joint_state(&self.body, &self.knee, self, t));
+        let c = chain(&self.body, &js);
+        (c.pelvis.rotation, c.pelvis.position)
+    }
+
+    /// The root's (the instrumented foot's) world pose at `t`.
+    pub(crate) fn root_at(&self, t: f64) -> Pose {
+        let i = self.roots.partition_point(|s| s.t0() <= t).max(1) - 1;
+        match self.roots[i] {
+            RSeg::Fixed { pose, .. } => pose,
+            RSeg::Move {
+                t0,
+                t1,
+                from,
+                to,
+                lift,
+            } => {
+                let s = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
+                let (e, _, _) = smoothstep7(s);
+                let b = 64.0 * (s * (1.0 - s)).powi(3);
+                let rel = log_rot(&(to.r * from.r.transpose()));
+                Pose {
+                    r: exp_rot(rel * e) * from.r,
+                    p: from.p + (to.p - from.p) * e + Vector3::z() * lift * b,
+                }
+            }
+            RSeg::Free {
+                t0,
+                t1,
+                p0,
+                v0,
+                r0,
+                w0,
+                fall,
+                dp,
+                drot,
+                root_r,
+            } => {
+                let tau = t - t0;
+                let g = if fall { 0.5 * GRAVITY * tau * tau } else { 0.0 };
+                let p = p0 + v0 * tau - Vector3::z() * g;
+                let (rc, pc) = self.chain_pelvis(t);
+                let root_r = match root_r {
+                    Some(r) => r,
+                    None => exp_rot(w0 * tau) * r0 * rc.transpose(),
+                };
+                let root_p = p - root_r * pc;
+                let (e, _, _) = smoothstep7(tau / (t1 - t0));
+                Pose {
+                    r: exp_rot(drot * e) * root_r,
+                    p: root_p + dp * e,
+                }
+            }
+            RSeg::Settle {
+                t0,
+                t1,
+                p0,
+                v0,
+                r0,
+                w0,
+                to,
+            } => {
+                let tt = t1 - t0;
+                let s = (t - t0) / tt;
+                let (f, _, _) = glide(s);
+                let (e, _, _) = smoothstep7(s);
+                let dp = to.p - p0 - v0 * (0.5 * tt);
+                let drot = log_rot(&(to.r * r0.transpose())) - w0 * (0.5 * tt);
+                Pose {
+                    r: exp_rot(w0 * (tt * f) + drot * e) * r0,
+                    p: p0 + v0 * (tt * f) + dp * e,
+                }
+            }
+        }
+    }
+}
+
+/// Builds a plan's tracks activity by activity.
+struct Builder {
+    m: PlanMotion,
+    t: f64,
+    /// Current (held) angles and the standing posture.
+    a: [f64; N_JOINTS],
+    stand: [f64; N_JOINTS],
+    root: Pose,
+    phases: Vec<Phase>,
+    impacts: Vec<Impact>,
+    rng: StdRng,
+    medial: f64,
+}
+
+/// Angles of a posture: the standing posture plus ankle IR, ankle adduction, dorsiflexion,
+/// knee flexion, a pelvis lean (hip flexion = knee − dorsiflexion + lean keeps the
+/// pelvis' tilt at `lean`), hip adduction, hip IR (degrees).
+fn posture(stand: &[f64; N_JOINTS], d: [f64; 7]) -> [f64; N_JOINTS] {
+    let [air, aadd, df, knee, lean, hadd, hir] = d.map(|x| x * DEG);
+    let dev = [air, aadd, df, knee, knee - df + lean, hadd, hir];
+    std::array::from_fn(|i| stand[i] + dev[i])
+}
+
+impl Builder {
+    fn ease(&mut self, dur: f64, to: [f64; N_JOINTS]) {
+        self.m.segs.push(ASeg::Ease {
+            t0: self.t,
+            t1: self.t + dur,
+            a: self.a,
+            b: to,
+        });
+        self.a = to;
+        self.t += dur;
+    }
+
+    fn hold(&mut self, dur: f64) {
+        let a = self.a;
+        self.ease(dur, a);
+    }
+
+    fn fixed_root(&mut self, t0: f64) {
+        self.m.roots.push(RSeg::Fixed {
+            t0,
+            pose: self.root,
+        });
+    }
+
+    fn phase(&mut self, t0: f64, kind: PhaseKind, foot_off: Vec<(f64, f64)>, impacts: Vec<f64>) {
+        self.phases.push(Phase {
+            t0,
+            t1: self.t,
+            kind,
+            foot_planted: foot_off.is_empty(),
+            foot_off,
+            impacts,
+        });
+    }
+
+    fn jitter(&mut self, x: f64, frac: f64) -> f64 {
+        x * (1.0 + self.rng.random_range(-frac..frac))
+    }
+
+    fn reps(&mut self, kind: PhaseKind, reps: usize, period: f64, peak: impl Fn(f64) -> [f64; 7]) {
+        let t0 = self.t;
+        for _ in 0..reps {
+            let p = self.jitter(period, 0.1);
+            let k = self.jitter(1.0, 0.1);
+            let bottom = posture(&self.stand, peak(k));
+            self.ease(0.5 * p, bottom);
+            let stand = self.stand;
+            self.ease(0.5 * p, stand);
+        }
+        self.phase(t0, kind, Vec::new(), Vec::new());
+    }
+
+    /// Sits down (phase "sit_to_stand"), with the seat-contact transient.
+    fn sit_down(&mut self, move_s: f64, knee: f64, lean: f64) -> f64 {
+        let t0 = self.t;
+        let df = 0.15 * knee;
+        let lean_pose = posture(&self.stand, [0.0, 0.0, df, knee, lean, 0.0, 0.0]);
+        let seated = posture(&self.stand, [0.0, 0.0, df, knee, 8.0, 0.0, 0.0]);
+        self.ease(0.65 * move_s, lean_pose);
+        let contact = self.t;
+        self.impacts.push(Impact {
+            t: contact,
+            weight: [0.1, 0.6, 1.0],
+        });
+        self.ease(0.35 * move_s, seated);
+        self.phase(t0, PhaseKind::SitToStand, Vec::new(), vec![contact]);
+        self.t
+    }
+
+    fn stand_up(&mut self, move_s: f64, knee: f64, lean: f64) {
+        let t0 = self.t;
+        let df = 0.15 * knee;
+        let lean_pose = posture(&self.stand, [0.0, 0.0, df, knee, lean, 0.0, 0.0]);
+        self.ease(0.35 * move_s, lean_pose);
+        let stand = self.stand;
+        self.ease(0.65 * move_s, stand);
+        self.phase(t0, PhaseKind::SitToStand, Vec::new(), Vec::new());
+    }
+
+    /// The pelvis' world pose, velocity and angular velocity at `t` with the root as it is.
+    fn pelvis_state(&self, t: f64) -> (Vector3<f64>, Vector3<f64>, Matrix3<f64>, Vector3<f64>) {
+        let at = |t: f64| {
+            let (r, p) = self.m.chain_pelvis(t);
+            self.root.then(&r, &p)
+        };
+        let h = 1e-4;
+        let ((r, p), (rp, pp), (rm, pm)) = (at(t), at(t + h), at(t - h));
+        let wm = ((rp - rm) / (2.0 * h)) * r.transpose();
+        let w = Vector3::new(
+            wm[(2, 1)] - wm[(1, 2)],
+            wm[(0, 2)] - wm[(2, 0)],
+            wm[(1, 0)] - wm[(0, 1)],
+        ) * 0.5;
+        (p, (pp - pm) / (2.0 * h), r, w)
+    }
+
+    /// The root's pose, velocity and angular velocity (world) at `t` from the track so far.
+    fn root_state(&self, t: f64) -> (Pose, Vector3<f64>, Vector3<f64>) {
+        let h = 1e-4;
+        let (a, b, c) = (
+            self.m.root_at(t),
+            self.m.root_at(t + h),
+            self.m.root_at(t - h),
+        );
+        let wm = ((b.r - c.r) / (2.0 * h)) * a.r.transpose();
+        let w = Vector3::new(
+            wm[(2, 1)] - wm[(1, 2)],
+            wm[(0, 2)] - wm[(2, 0)],
+            wm[(1, 0)] - wm[(0, 1)],
+        ) * 0.5;
+        (a, (b.p - c.p) / (2.0 * h), w)
+    }
+
+    /// The heading-only, floor-level version of a pose at height `floor`.
+    fn flat(pose: &Pose, floor: f64) -> Pose {
+        let x = pose.r * Vector3::x();
+        let yaw = x.y.atan2(x.x);
+        Pose {
+            r: Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner(),
+            p: Vector3::new(pose.p.x, pose.p.y, floor),
+        }
+    }
+
+    /// A flight from `t_off` (the angle track must already cover it): the pelvis falls
+    /// freely from its state then, the foot follows the chain until it reaches `floor`,
+    /// then settles over `settle` s. Returns (touch-down, at rest).
+    fn flight(&mut self, t_off: f64, floor: f64, settle: f64) -> (f64, f64) {
+        let (p0, v0, r0, w0) = self.pelvis_state(t_off);
+        let free = RSeg::Free {
+            t0: t_off,
+            t1: t_off + 10.0,
+            p0,
+            v0,
+            r0,
+            w0,
+            fall: true,
+            dp: Vector3::zeros(),
+            drot: Vector3::zeros(),
+            root_r: Some(self.root.r),
+        };
+        self.m.roots.push(free);
+        // touch-down: the foot back at the floor, after it has left it
+        let z = |b: &Builder, t: f64| b.m.root_at(t).p.z - floor;
+        let mut lo = t_off + 0.05;
+        while z(self, lo) <= 0.0 && lo < t_off + 0.3 {
+            lo += 0.01;
+        }
+        let mut hi = lo;
+        while z(self, hi) > 0.0 && hi < t_off + 3.0 {
+            hi += 0.01;
+        }
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if z(self, mid) > 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let td = hi;
+        let (pose, v, w) = self.root_state(td);
+        let to = Builder::flat(
+            &Pose {
+                r: pose.r,
+                p: pose.p + v * (0.5 * settle),
+            },
+            floor,
+        );
+        self.m.roots.push(RSeg::Settle {
+            t0: td,
+            t1: td + settle,
+            p0: pose.p,
+            v0: v,
+            r0: pose.r,
+            w0: w,
+            to,
+        });
+        self.root = to;
+        self.fixed_root(td + settle);
+        (td, td + settle)
+    }
+
+    /// A jump (or hop, or drop) from standing: countermovement to `crouch` degrees of knee,
+    /// take-off half way through the extension, flight, landing into `land` degrees of knee,
+    /// back to standing.
+    fn jump(
+        &mut self,
+        crouch: f64,
+        land: f64,
+        lean: f64,
+        push_s: f64,
+        drop: f64,
+        hadd: f64,
+    ) -> (f64, f64, f64) {
+        let ext = 0.5 * crouch;
+        let crouch_pose = posture(
+            &self.stand,
+            [0.0, 0.0, 0.4 * crouch, crouch, lean, hadd, 0.0],
+        );
+        let ext_pose = posture(&self.stand, [0.0, 0.0, 0.4 * ext, ext, lean, 0.0, 0.0]);
+        self.ease(0.8, crouch_pose);
+        // push: towards the extension's mirror image, leaving the floor half way (fastest)
+        let over: [f64; N_JOINTS] =
+            std::array::from_fn(|i| crouch_pose[i] + 2.0 * (ext_pose[i] - crouch_pose[i]));
+        let t_push = self.t;
+        self.m.segs.push(ASeg::Ease {
+            t0: t_push,
+            t1: t_push + push_s,
+            a: crouch_pose,
+            b: over,
+        });
+        let t_off = t_push + 0.5 * push_s;
+        let (a0, v0, _) = self.m.segs.last().unwrap().eval(t_off);
+        let glide_s = 0.04;
+        self.m.segs.push(ASeg::Glide {
+            t0: t_off,
+            t1: t_off + glide_s,
+            a0,
+            v0,
+        });
+        let air: [f64; N_JOINTS] = std::array::from_fn(|i| a0[i] + 0.5 * v0[i] * glide_s);
+        // landing: flexing from a little before the expected touch-down, a deep
+        // absorption, back to standing
+        let vz = self.pelvis_state(t_off).1.z.max(0.3);
+        let h = drop.max(0.0);
+        let t_flight = (vz + (vz * vz + 2.0 * GRAVITY * h).sqrt()) / GRAVITY;
+        let t_pre = (t_off + glide_s + 0.02).max(t_off + t_flight - 0.08);
+        self.a = air;
+        self.t = t_off + glide_s;
+        self.hold(t_pre - self.t);
+        let deep = posture(
+            &self.stand,
+            [0.0, 0.0, 0.4 * land, land, lean + 5.0, 0.5 * hadd, 0.0],
+        );
+        self.ease(0.35, deep);
+        let stand = self.stand;
+        self.ease(1.2, stand);
+        let end = self.t;
+        let floor = self.root.p.z - drop;
+        let (td, rest) = self.flight(t_off, floor, 0.05);
+        self.impacts.push(Impact {
+            t: td,
+            weight: [1.0, 0.8, 0.6],
+        });
+        self.t = end.max(rest + 0.1);
+        (t_off, td, rest)
+    }
+}
+
+impl SimSession {
+    /// A session made of `plan`'s activities, on the body and sensors of
+    /// [`SimSession::generate`]`(cfg)` (same seed, same measures, placement and knee; the
+    /// motion, its timing and the sampling are the plan's own, from streams of their own),
+    /// with every effect of `cfg` (sensor errors, sway, soft tissue, realism). The
+    /// instrumented foot stands at the world origin at the start; out-of-model activities
+    /// move it. [`SimSession::annotations`] lists the phases with their kind, whether the
+    /// foot stays planted and the exact foot-off/foot-on times; the truth covers every
+    /// frame on the 200 Hz grid. Deterministic per `cfg`.
+    pub fn generate_plan(cfg: &SimConfig, plan: &[Activity]) -> SimSession {
+        let mut rng = StdRng::seed_from_u64(cfg.seed);
+        let (measures, model) = Self::draw_body(&mut rng, cfg);
+        let body = super::realism::body_of(&model, &cfg.realism);
+        let mut prng = StdRng::seed_from_u64(cfg.seed ^ 0x706c_616e_5f5f_5f31);
+        let stand: [f64; N_JOINTS] = std::array::from_fn(|i| {
+            let x = normal(&mut prng, cfg.standing_offset_sd);
+            if cfg.standing_offset_on[i] { x } else { 0.0 }
+        });
+        let share = [0.0, 0.5, 1.0, 0.0, 0.5, 0.3, 0.0];
+        let sway = std::array::from_fn(|i| {
+            std::array::from_fn(|_| {
+                (
+                    cfg.postural_sway * share[i] / 1.5f64.sqrt(),
+                    std::f64::consts::TAU * prng.random_range(0.1..0.8),
+                    prng.random_range(0.0..std::f64::consts::TAU),
+                )
+            })
+        });
+        let mut b = Builder {
+            m: PlanMotion {
+                segs: Vec::new(),
+                roots: vec![RSeg::Fixed {
+                    t0: f64::NEG_INFINITY,
+                    pose: Pose::IDENTITY,
+                }],
+                sway,
+                body,
+                knee: cfg.knee,
+                duration: 0.0,
+            },
+            t: 0.0,
+            a: stand,
+            stand,
+            root: Pose::IDENTITY,
+            phases: Vec::new(),
+            impacts: Vec::new(),
+            rng: prng,
+            medial: cfg.side.medial_sign(),
+        };
+        for act in plan {
+            b.activity(act);
+        }
+        b.hold(0.5);
+        let duration = b.t;
+        b.m.duration = duration;
+        if let Some(last) = b.phases.last_mut() {
+            last.t1 = duration;
+        }
+        let plan_motion = b.m;
+        let annotations = Annotations { phases: b.phases };
+
+        let mut errors: [ErrorState; 3] = std::array::from_fn(|k| {
+            let mut e = draw_errors(&mut rng, &cfg.errors);
+            if !cfg.accel_bias_on[k] {
+                e.accel_bias = Vector3::zeros();
+            }
+            e
+        });
+        let table_rotation =
+            Rotation3::from_axis_angle(&Vector3::z_axis(), super::uniform(&mut rng, 20.0 * DEG))
+                .into_inner();
+        let calibration = Self::calibration_recording(
+            &mut rng,
+            cfg,
+            &model,
+            &joint_state(&model, &cfg.knee, &plan_motion, 0.0),
+            &table_rotation,
+            &mut errors,
+        );
+        let real = Realizer::new(cfg, b.impacts);
+        let mut recording = Vec::new();
+        for (k, err) in errors.iter_mut().enumerate() {
+            let times = sample_times(&mut rng, cfg, duration);
+            let mut last = 0.0;
+            for &t in &times {
+                let pose = |t: f64| {
+                    real.sensor_pose(cfg, &body, &plan_motion, &plan_motion.root_at(t), k, t)
+                };
+                let (gyro, accel) = signals_of_pose(pose, t);
+                let (g, a) = corrupt(&mut rng, &cfg.errors, err, t - last, 90.0, gyro, accel);
+                last = t;
+                recording.push(ImuSample {
+                    sensor: SensorId::ALL[k],
+                    time_s: t,
+                    gyro: g.into(),
+                    accel: a.into(),
+                });
+            }
+        }
+        recording.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+        let steps = (duration / 0.005).floor() as usize;
+        let truth = (0..=steps)
+            .map(|i| {
+                let t = i as f64 * 0.005;
+                (t, truth_angles(&model, &cfg.knee, &plan_motion, t))
+            })
+            .collect();
+        SimSession {
+            config: *cfg,
+            measures,
+            model,
+            knee: cfg.knee,
+            recording,
+            calibration,
+            table_rotation,
+            truth,
+            body,
+            annotations,
+            motion: super::Motion::still(),
+            plan: Some(Box::new(plan_motion)),
+        }
+    }
+
+    /// The world pose of the instrumented foot (the chain's root: `R_W←foot` and the ankle
+    /// centre, m) at `t` (s): the identity throughout the squat sessions and while a plan's
+    /// foot stands where it started.
+    pub fn root_at(&self, t: f64) -> Pose {
+        match &self.plan {
+            Some(p) => p.root_at(t),
+            None => Pose::IDENTITY,
+        }
+    }
+
+    /// The exact (error-free) gyro (rad/s) and specific force (m/s²) of sensor `k`
+    /// (0 tibia, 1 thigh, 2 back) at `t` (s), soft tissue and realism included: what the
+    /// recording's samples are made of before the sensor errors.
+    pub fn exact_signals(&self, k: usize, t: f64) -> (Vector3<f64>, Vector3<f64>) {
+        let real = Realizer::new(&self.config, self.impacts());
+        match &self.plan {
+            Some(p) => signals_of_pose(
+                |t| real.sensor_pose(&self.config, &self.body, &**p, &p.root_at(t), k, t),
+                t,
+            ),
+            None => signals_of_pose(
+                |t| {
+                    real.sensor_pose(
+                        &self.config,
+                        &self.body,
+                        &self.motion,
+                        &Pose::IDENTITY,
+                        k,
+                        t,
+                    )
+                },
+                t,
+            ),
+        }
+    }
+
+    fn impacts(&self) -> Vec<Impact> {
+        let mut v = Vec::new();
+        for p in &self.annotations.phases {
+            for &t in &p.impacts {
+                let weight = match p.kind {
+                    PhaseKind::SitToStand | PhaseKind::Sitting => [0.1, 0.6, 1.0],
+                    PhaseKind::Walking => [0.5, 0.4, 0.3],
+                    PhaseKind::Stumble => [0.6, 0.4, 0.3],
+                    _ => [1.0, 0.8, 0.6],
+                };
+                v.push(Impact { t, weight });
+            }
+        }
+        v
+    }
+}
+
+impl Builder {
+    fn activity(&mut self, act: &Activity) {
+        let t0 = self.t;
+        match *act {
+            Activity::Standing { seconds } => {
+                self.hold(seconds);
+                self.phase(t0, PhaseKind::Standing, Vec::new(), Vec::new());
+            }
+            Activity::Squat {
+                reps,
+                period_s,
+                knee_deg,
+                single_leg,
+            } => {
+                let (hadd, hir, aadd, air) = (
+                    self.rng.random_range(5.0..10.0),
+                    self.rng.random_range(3.0..8.0),
+                    self.rng.random_range(3.0..6.0),
+                    self.rng.random_range(2.0..5.0),
+                );
+                self.reps(PhaseKind::Squat, reps, period_s, |k| {
+                    let knee = knee_deg * k;
+                    if single_leg {
+                        [
+                            air * k,
+                            aadd * k,
+                            0.33 * knee,
+                            knee,
+                            10.0 * k,
+                            hadd * k,
+                            hir * k,
+                        ]
+                    } else {
+                        [0.0, 0.0, 0.36 * knee, knee, 25.0 * k, -k, k]
+                    }
+                });
+            }
+            Activity::Lunge {
+                reps,
+                period_s,
+                knee_deg,
+            } => self.reps(PhaseKind::Lunge, reps, period_s, |k| {
+                let knee = knee_deg * k;
+                [
+                    1.0 * k,
+                    1.0 * k,
+                    0.3 * knee,
+                    knee,
+                    4.0 * k,
+                    2.0 * k,
+                    2.0 * k,
+                ]
+            }),
+            Activity::StepDown {
+                reps,
+                period_s,
+                knee_deg,
+            } => self.reps(PhaseKind::StepDown, reps, period_s, |k| {
+                let knee = knee_deg * k;
+                [
+                    2.0 * k,
+                    4.0 * k,
+                    0.38 * knee,
+                    knee,
+                    12.0 * k,
+                    8.0 * k,
+                    4.0 * k,
+                ]
+            }),
+            Activity::SitToStand {
+                reps,
+                move_s,
+                sit_s,
+                knee_deg,
+                lean_deg,
+            } => {
+                for _ in 0..reps {
+                    let (m, k, l) = (
+                        self.jitter(move_s, 0.1),
+                        self.jitter(knee_deg, 0.05),
+                        self.jitter(lean_deg, 0.1),
+                    );
+                    self.sit_down(m, k, l);
+                    self.hold(sit_s);
+                    // (the seated pause belongs to the sit-to-stand)
+                    let last = self.phases.last_mut().unwrap();
+                    last.t1 = self.t;
+                    self.stand_up(m, k, l);
+                }
+                // one phase for the whole set
+                let mut impacts = Vec::new();
+                while self.phases.last().is_some_and(|p| p.t0 >= t0) {
+                    impacts.extend(self.phases.pop().unwrap().impacts);
+                }
+                impacts.reverse();
+                self.phase(t0, PhaseKind::SitToStand, Vec::new(), impacts);
+            }
+            Activity::Sitting { seconds } => {
+                let (k, l) = (self.jitter(85.0, 0.05), self.jitter(40.0, 0.1));
+                self.sit_down(1.6, k, l);
+                let ts = self.t;
+                self.hold(seconds);
+                self.phase(ts, PhaseKind::Sitting, Vec::new(), Vec::new());
+                self.stand_up(1.6, k, l);
+            }
+            Activity::Walk { cycles, cycle_s } => self.walk(cycles, cycle_s),
+            Activity::Step {
+                forward_m,
+                medial_m,
+                turn_out_deg,
+                seconds,
+            } => self.step(
+                forward_m,
+                medial_m,
+                turn_out_deg,
+                seconds,
+                PhaseKind::Stepping,
+            ),
+            Activity::Stumble => {
+                self.step(0.12, 0.0, 0.0, 0.25, PhaseKind::Stumble);
+            }
+            Activity::Jump {
+                crouch_knee_deg,
+                drop_m,
+            } => {
+                let kind = if drop_m > 0.0 {
+                    PhaseKind::DropLanding
+                } else {
+                    PhaseKind::Jump
+                };
+                let land = self.jitter(55.0, 0.15);
+                let (t_off, td, rest) = self.jump(crouch_knee_deg, land, 15.0, 0.3, drop_m, 0.0);
+                self.phase(t0, kind, vec![(t_off, rest)], vec![td]);
+            }
+            Activity::Hop { hops } => {
+                let mut offs = Vec::new();
+                let mut tds = Vec::new();
+                for _ in 0..hops {
+                    let land = self.jitter(40.0, 0.15);
+                    let (t_off, td, rest) = self.jump(60.0, land, 10.0, 0.3, 0.0, 4.0);
+                    offs.push((t_off, rest));
+                    tds.push(td);
+                }
+                self.phase(t0, PhaseKind::Hop, offs, tds);
+            }
+        }
+    }
+
+    /// Lifts the instrumented foot and puts it down `forward` m ahead, `medial` m towards
+    /// the other foot, turned out by `turn_out` degrees, over `dur` s; the new standing
+    /// posture keeps the pelvis where it was (hip and ankle take up the foot's new place).
+    fn step(&mut self, forward: f64, medial: f64, turn_out: f64, dur: f64, kind: PhaseKind) {
+        let t0 = self.t;
+        let leg = 0.9;
+        let (fa, ma) = ((forward / leg).atan(), (medial / leg).atan());
+        let mut new_stand = self.stand;
+        new_stand[0] += turn_out * DEG;
+        new_stand[1] -= ma;
+        new_stand[2] -= fa;
+        new_stand[4] += fa;
+        new_stand[5] += ma;
+        // the foot's new place in the world
+        let yaw = -self.medial * turn_out * DEG;
+        let to = Pose {
+            r: Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).into_inner() * self.root.r,
+            p: self.root.p + self.root.r * Vector3::new(forward, self.medial * medial, 0.0),
+        };
+        // the swing: knee and hip flex half way
+        let lift = if kind == PhaseKind::Stumble {
+            0.02
+        } else {
+            0.05
+        };
+        let swing_pose = {
+            let base = std::array::from_fn(|i| 0.5 * (self.stand[i] + new_stand[i]));
+            let k = if kind == PhaseKind::Stumble {
+                20.0
+            } else {
+                35.0
+            };
+            let lean = if kind == PhaseKind::Stumble {
+                15.0
+            } else {
+                0.0
+            };
+            posture(&base, [0.0, 0.0, -5.0, k, lean, 0.0, 0.0])
+        };
+        self.m.roots.push(RSeg::Move {
+            t0,
+            t1: t0 + dur,
+            from: self.root,
+            to,
+            lift,
+        });
+        self.root = to;
+        self.fixed_root(t0 + dur);
+        self.ease(0.5 * dur, swing_pose);
+        self.stand = new_stand;
+        let settle = if kind == PhaseKind::Stumble {
+            0.6
+        } else {
+            0.5 * dur
+        };
+        self.ease(settle, new_stand);
+        if kind == PhaseKind::Stumble {
+            self.impacts.push(Impact {
+                t: t0 + dur,
+                weight: [0.6, 0.4, 0.3],
+            });
+            self.phase(t0, kind, vec![(t0, t0 + dur)], vec![t0 + dur]);
+        } else {
+            self.phase(t0, kind, vec![(t0, t0 + dur)], Vec::new());
+        }
+    }
+
+    /// Gait cycles: the foot flat in stance (60 %), swinging (40 %) with the pelvis gliding
+    /// at its toe-off velocity and the foot following the chain, put flat on the floor at
+    /// touch-down and settling over 40 ms (the heel-strike transient).
+    fn walk(&mut self, cycles: usize, cycle: f64) {
+        let t0 = self.t;
+        let base = self.stand;
+        self.m.segs.push(ASeg::Gait {
+            t0,
+            cycle,
+            cycles,
+            base,
+        });
+        let total = cycle * (cycles as f64 + 0.5);
+        let settle = 0.04;
+        let mut offs = Vec::new();
+        let mut impacts = Vec::new();
+        for c in 0..cycles {
+            // the gait's phase 0 is at t0: swing from 0.6 to 1.0 of each cycle
+            let (t_off, t_td) = (t0 + cycle * (c as f64 + 0.6), t0 + cycle * (c as f64 + 1.0));
+            let (p0, v0, r0, w0) = self.pelvis_state(t_off);
+            // where the foot would be at touch-down following the chain: make it flat and on
+            // the floor
+            let mut seg = RSeg::Free {
+                t0: t_off,
+                t1: t_td,
+                p0,
+                v0,
+                r0,
+                w0,
+                fall: false,
+                dp: Vector3::zeros(),
+                drot: Vector3::zeros(),
+                root_r: None,
+            };
+            self.m.roots.push(seg);
+            let at = self.m.root_at(t_td);
+            let target = Builder::flat(&at, self.root.p.z);
+            if let RSeg::Free { dp, drot, .. } = &mut seg {
+                *dp = target.p - at.p;
+                *drot = log_rot(&(target.r * at.r.transpose()));
+            }
+            *self.m.roots.last_mut().unwrap() = seg;
+            let (pose, v, w) = self.root_state(t_td);
+            let rest = Builder::flat(
+                &Pose {
+                    r: pose.r,
+                    p: pose.p + v * (0.5 * settle),
+                },
+                self.root.p.z,
+            );
+            self.m.roots.push(RSeg::Settle {
+                t0: t_td,
+                t1: t_td + settle,
+                p0: pose.p,
+                v0: v,
+                r0: pose.r,
+                w0: w,
+                to: rest,
+            });
+            self.root = rest;
+            self.fixed_root(t_td + settle);
+            offs.push((t_off, t_td + settle));
+            impacts.push(t_td);
+            self.impacts.push(Impact {
+                t: t_td,
+                weight: [0.5, 0.4, 0.3],
+            });
+            // the other foot's heel strike half a cycle later
+            self.impacts.push(Impact {
+                t: t_td - 0.5 * cycle,
+                weight: [0.1, 0.3, 0.4],
+            });
+        }
+        // after the gait the standing posture is the walk's base
+        self.t = t0 + total;
+        self.a = base;
+        self.phase(t0, PhaseKind::Walking, offs, impacts);
+    }
+}
