@@ -45,6 +45,17 @@ pub struct Realism {
     pub tremor_translation: [f64; 3],
     /// Band of the tremor, Hz.
     pub tremor_band_hz: (f64, f64),
+    /// Soft-tissue wobble while moving: RMS rotation per axis (rad) per rad/s of joint
+    /// speed (the norm of the ankle, knee and hip flexion rates), in `wobble_band_hz`: the
+    /// soft-tissue compartments ring with muscle activity and the segments' accelerations,
+    /// at frequencies that rise with muscle force (Wakeling & Nigg 2001 [13]; Wakeling
+    /// 2002, 2003 [14, 15]). What makes the real exercise's innovations 10–25× the
+    /// family's (docs/simulator.md, "Innovations matched to real data").
+    pub wobble_rotation: [f64; 3],
+    /// Its translation, m RMS per axis per rad/s of joint speed.
+    pub wobble_translation: [f64; 3],
+    /// Band of the wobble, Hz.
+    pub wobble_band_hz: (f64, f64),
     /// Impact vibration: peak displacement of the soft tissue under each sensor after a
     /// unit impact (m; 0.5–2 mm, unverified in [13–16]), mostly normal to the skin, with a
     /// rocking rotation of displacement / 0.1 m.
@@ -72,6 +83,9 @@ impl Realism {
         tremor_rotation: [0.0; 3],
         tremor_translation: [0.0; 3],
         tremor_band_hz: (0.0, 0.0),
+        wobble_rotation: [0.0; 3],
+        wobble_translation: [0.0; 3],
+        wobble_band_hz: (0.0, 0.0),
         impact_amplitude: [0.0; 3],
         impact_frequency_hz: [0.0; 3],
         impact_decay_s: 0.0,
@@ -112,7 +126,10 @@ impl SimConfig {
     ///   mostly proximo-distal [2, 7]; shank U(4, 10) mm per 90° of knee; sacrum U(10, 20)
     ///   mm per 90° of hip flexion, sliding along the back [28];
     /// - a random STA term U(0.3°, 1°) and U(1, 3) mm RMS at full flexion, 0.2–2 Hz;
-    /// - tremor and strap compliance 3–12 Hz;
+    /// - tremor and strap compliance 3–12 Hz (thigh and back 0.11–0.22 mrad and 12–32 µm RMS
+    ///   per axis, shank less), sized to the real trial's standing innovations;
+    /// - soft-tissue wobble 3–8 Hz in proportion to joint speed (thigh 0.6–1.3 mrad and
+    ///   0.12–0.32 mm RMS per rad/s), sized to the real exercise's innovation means [13–15];
     /// - impact vibration U(0.5, 2) mm, thigh and back U(10, 25) Hz, shank U(15, 50) Hz,
     ///   e-folding U(0.03, 0.06) s [13–16];
     /// - a hip-centre error of U(12, 25) mm in a random direction [28, 29].
@@ -150,14 +167,14 @@ impl SimConfig {
         let rt = u(&mut rng, 1e-3, 3e-3);
         r.sta_random_translation = [0.5 * rt, rt, rt];
         r.tremor_rotation = [
-            u(&mut rng, 0.1, 0.2) * 1e-3,
-            u(&mut rng, 0.2, 0.4) * 1e-3,
-            u(&mut rng, 0.2, 0.4) * 1e-3,
+            u(&mut rng, 0.07, 0.14) * 1e-3,
+            u(&mut rng, 0.11, 0.22) * 1e-3,
+            u(&mut rng, 0.11, 0.22) * 1e-3,
         ];
         r.tremor_translation = [
-            u(&mut rng, 0.01, 0.03) * 1e-3,
-            u(&mut rng, 0.03, 0.06) * 1e-3,
-            u(&mut rng, 0.04, 0.08) * 1e-3,
+            u(&mut rng, 0.004, 0.012) * 1e-3,
+            u(&mut rng, 0.012, 0.024) * 1e-3,
+            u(&mut rng, 0.016, 0.032) * 1e-3,
         ];
         r.tremor_band_hz = (3.0, 12.0);
         r.impact_amplitude = std::array::from_fn(|_| u(&mut rng, 0.5e-3, 2e-3));
@@ -169,9 +186,19 @@ impl SimConfig {
         r.impact_decay_s = u(&mut rng, 0.03, 0.06);
         let dir = near(&mut rng, Vector3::zeros(), 1.0);
         r.hip_centre_error = (dir * u(&mut rng, 12e-3, 25e-3)).into();
+        let w = u(&mut rng, WOBBLE_ROT.0, WOBBLE_ROT.1);
+        r.wobble_rotation = [0.6 * w, w, 0.8 * w];
+        let w = u(&mut rng, WOBBLE_TR.0, WOBBLE_TR.1);
+        r.wobble_translation = [0.5 * w, w, 0.8 * w];
+        r.wobble_band_hz = (3.0, 8.0);
         SimConfig { realism: r, ..base }
     }
 }
+
+/// The wobble's rotation per rad/s of joint speed, rad (thigh; shank 0.6×, back 0.8×).
+const WOBBLE_ROT: (f64, f64) = (0.6e-3, 1.3e-3);
+/// The wobble's translation per rad/s of joint speed, m (thigh; shank 0.5×, back 0.8×).
+const WOBBLE_TR: (f64, f64) = (0.12e-3, 0.32e-3);
 
 /// A rigid pose: `R_W←frame` and the frame's origin, m.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -251,6 +278,8 @@ pub struct Realizer {
     tremor: [(Waves, Waves); 3],
     /// per sensor: (rotation, translation) of the random STA term
     random: [(Waves, Waves); 3],
+    /// per sensor: (rotation, translation) of the wobble
+    wobble: [(Waves, Waves); 3],
     /// per sensor: the impact's displacement direction (segment frame) and rocking axis
     impact_dirs: [(Vector3<f64>, Vector3<f64>); 3],
     impacts: Vec<Impact>,
@@ -309,6 +338,12 @@ impl Realizer {
                 waves(&mut rng, r.sta_random_translation[k], (0.2, 2.0), n),
             )
         });
+        let wobble = std::array::from_fn(|k| {
+            (
+                waves(&mut rng, r.wobble_rotation[k], r.wobble_band_hz, n),
+                waves(&mut rng, r.wobble_translation[k], r.wobble_band_hz, n),
+            )
+        });
         let impact_dirs = std::array::from_fn(|_| {
             let d = near(&mut rng, Vector3::x(), 0.4);
             let a = near(&mut rng, Vector3::y(), 0.4);
@@ -320,6 +355,7 @@ impl Realizer {
             soft_tissue: cfg.soft_tissue,
             tremor,
             random,
+            wobble,
             impact_dirs,
             impacts: if r.is_active() { impacts } else { Vec::new() },
         }
@@ -332,7 +368,14 @@ impl Realizer {
 
     /// The sensor's offset against its bone at `t`: rotation vector (rad) and translation
     /// (m), segment frame, from the realism alone (not the family's `soft_tissue`).
-    pub fn offset(&self, k: usize, t: f64, hip: f64, knee: f64) -> (Vector3<f64>, Vector3<f64>) {
+    pub fn offset(
+        &self,
+        k: usize,
+        t: f64,
+        hip: f64,
+        knee: f64,
+        speed: f64,
+    ) -> (Vector3<f64>, Vector3<f64>) {
         if !self.active() {
             return (Vector3::zeros(), Vector3::zeros());
         }
@@ -343,6 +386,8 @@ impl Realizer {
         let flex = ((hip.abs() + knee.abs()) / std::f64::consts::PI).min(1.5);
         rot += eval_waves(&self.random[k].0, t) * flex;
         tr += eval_waves(&self.random[k].1, t) * flex;
+        rot += eval_waves(&self.wobble[k].0, t) * speed;
+        tr += eval_waves(&self.wobble[k].1, t) * speed;
         rot += eval_waves(&self.tremor[k].0, t);
         tr += eval_waves(&self.tremor[k].1, t);
         let (dir, axis) = self.impact_dirs[k];
@@ -375,19 +420,20 @@ impl Realizer {
         t: f64,
     ) -> (Matrix3<f64>, Vector3<f64>) {
         let js = statics(&joint_state(body, &cfg.knee, motion, t));
-        let (a, _, _) = motion.angles(t);
-        self.pose_at(body, &js, a[4], a[3], root, k, t)
+        let (a, v, _) = motion.angles(t);
+        // joint speed, smoothed at 0 (C² in time)
+        let eps = 0.05;
+        let speed = (v[2] * v[2] + v[3] * v[3] + v[4] * v[4] + eps * eps).sqrt() - eps;
+        self.pose_at(body, &js, [a[4], a[3], speed], root, k, t)
     }
 
-    /// [`Realizer::sensor_pose`] for a given joint state and contract hip and knee
-    /// flexion (rad).
-    #[allow(clippy::too_many_arguments)]
+    /// [`Realizer::sensor_pose`] for a given joint state, contract hip and knee flexion
+    /// (rad) and joint speed (rad/s).
     pub fn pose_at(
         &self,
         body: &LegModel,
         js: &JointState,
-        hip: f64,
-        knee: f64,
+        [hip, knee, speed]: [f64; 3],
         root: &Pose,
         k: usize,
         t: f64,
@@ -401,7 +447,7 @@ impl Realizer {
             let u = Unit::new_normalize(soft_tissue_axis(k, self.side));
             r_seg *= Rotation3::from_axis_angle(&u, phi).into_inner();
         }
-        let (rot, tr) = self.offset(k, t, hip, knee);
+        let (rot, tr) = self.offset(k, t, hip, knee, speed);
         let r_local = r_seg * Rotation3::from_scaled_axis(rot).into_inner() * mount.rotation;
         let p_local = seg.position + seg.rotation * (mount.position + tr);
         root.then(&r_local, &p_local)
