@@ -361,6 +361,15 @@ enum ASeg {
         a0: [f64; N_JOINTS],
         v0: [f64; N_JOINTS],
     },
+    /// A landing's absorption from `a0` at rest at t0: the rate ramps up to `v0` over
+    /// `ramp` (smoothstep7) and back to 0 over `decay`: `a0 + v0·M(τ)`.
+    Absorb {
+        t0: f64,
+        ramp: f64,
+        decay: f64,
+        a0: [f64; N_JOINTS],
+        v0: [f64; N_JOINTS],
+    },
     /// Gait: `base + e(t)·g(phase)`, e ramping in over the first and out over the last
     /// half cycle.
     Gait {
@@ -372,6 +381,12 @@ enum ASeg {
 }
 
 type Triple = ([f64; N_JOINTS], [f64; N_JOINTS], [f64; N_JOINTS]);
+
+/// ∫₀ˣ smoothstep7 = 7x⁵ − 14x⁶ + 10x⁷ − 2.5x⁸ on [0, 1] (½ at 1).
+fn smoothstep7_integral(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x.powi(5) * (7.0 - 14.0 * x + 10.0 * x * x - 2.5 * x.powi(3))
+}
 
 /// φ(s) = s − s³ + s⁴/2 and its derivatives: φ(0) = 0, φ'(0) = 1, φ''(0) = 0, φ(1) = ½,
 /// φ'(1) = φ''(1) = 0.
@@ -460,7 +475,10 @@ fn gait(phi: f64) -> Triple {
 impl ASeg {
     fn t0(&self) -> f64 {
         match *self {
-            ASeg::Ease { t0, .. } | ASeg::Glide { t0, .. } | ASeg::Gait { t0, .. } => t0,
+            ASeg::Ease { t0, .. }
+            | ASeg::Glide { t0, .. }
+            | ASeg::Absorb { t0, .. }
+            | ASeg::Gait { t0, .. } => t0,
         }
     }
 
@@ -482,6 +500,37 @@ impl ASeg {
                     std::array::from_fn(|i| a0[i] + v0[i] * tt * f),
                     std::array::from_fn(|i| v0[i] * fd),
                     std::array::from_fn(|i| v0[i] * fdd / tt),
+                )
+            }
+            ASeg::Absorb {
+                t0,
+                ramp,
+                decay,
+                a0,
+                v0,
+            } => {
+                let tau = t - t0;
+                let (m, md, mdd) = if tau <= 0.0 {
+                    (0.0, 0.0, 0.0)
+                } else if tau < ramp {
+                    let x = tau / ramp;
+                    let (s, sd, _) = smoothstep7(x);
+                    (ramp * smoothstep7_integral(x), s, sd / ramp)
+                } else if tau < ramp + decay {
+                    let x = (tau - ramp) / decay;
+                    let (s, sd, _) = smoothstep7(x);
+                    (
+                        0.5 * ramp + (tau - ramp) - decay * smoothstep7_integral(x),
+                        1.0 - s,
+                        -sd / decay,
+                    )
+                } else {
+                    (0.5 * (ramp + decay), 0.0, 0.0)
+                };
+                (
+                    std::array::from_fn(|i| a0[i] + v0[i] * m),
+                    std::array::from_fn(|i| v0[i] * md),
+                    std::array::from_fn(|i| v0[i] * mdd),
                 )
             }
             ASeg::Gait {
@@ -543,6 +592,15 @@ enum RSeg {
         /// ballistic, its orientation the chain's).
         root_r: Option<Matrix3<f64>>,
     },
+    /// A landing: from the touch-down velocity `v0` to rest over [t0, t1], velocity
+    /// `v0·(1 − smoothstep7)` (the heel pad and sole compressing), orientation kept.
+    Land {
+        t0: f64,
+        t1: f64,
+        p0: Vector3<f64>,
+        v0: Vector3<f64>,
+        r: Matrix3<f64>,
+    },
     /// Settling from (p0, v0, r0, w0) to rest at `to` over [t0, t1] (the heel pad and the
     /// sole compressing, the foot rolling flat).
     Settle {
@@ -562,6 +620,7 @@ impl RSeg {
             RSeg::Fixed { t0, .. }
             | RSeg::Move { t0, .. }
             | RSeg::Free { t0, .. }
+            | RSeg::Land { t0, .. }
             | RSeg::Settle { t0, .. } => t0,
         }
     }
@@ -665,6 +724,14 @@ impl PlanMotion {
                     p: root_p + dp * e,
                 }
             }
+            RSeg::Land { t0, t1, p0, v0, r } => {
+                let tt = t1 - t0;
+                let s = ((t - t0) / tt).clamp(0.0, 1.0);
+                Pose {
+                    r,
+                    p: p0 + v0 * (tt * (s - smoothstep7_integral(s))),
+                }
+            }
             RSeg::Settle {
                 t0,
                 t1,
@@ -688,6 +755,9 @@ impl PlanMotion {
         }
     }
 }
+
+/// After take-off (and a 30-ms glide), the legs take their landing pose over this, s.
+pub(crate) const PRE_LANDING_S: f64 = 0.12;
 
 /// Builds a plan's tracks activity by activity.
 struct Builder {
@@ -835,10 +905,13 @@ impl Builder {
         }
     }
 
-    /// A flight from `t_off` (the angle track must already cover it): the pelvis falls
-    /// freely from its state then, the foot follows the chain until it reaches `floor`,
-    /// then settles over `settle` s. Returns (touch-down, at rest).
-    fn flight(&mut self, t_off: f64, floor: f64, settle: f64) -> (f64, f64) {
+    /// A flight from `t_off` (the angle track must already cover it, holding the legs'
+    /// pose from shortly after take-off): the hip centre falls freely from its state then,
+    /// the foot keeps its orientation and follows the chain until its sole reaches `floor`
+    /// (the foot frame `v·settle/2` above it, what the heel pad then compresses), then
+    /// decelerates over `settle` s (velocity `v·(1 − smoothstep7)`) to rest at `floor`.
+    /// Returns (touch-down, at rest, the foot's velocity at touch-down).
+    fn flight(&mut self, t_off: f64, floor: f64, settle: f64) -> (f64, f64, Vector3<f64>) {
         let (p0, v0, r0, w0) = self.pelvis_state(t_off);
         let free = RSeg::Free {
             t0: t_off,
@@ -853,50 +926,65 @@ impl Builder {
             root_r: Some(self.root.r),
         };
         self.m.roots.push(free);
-        // touch-down: the foot back at the floor, after it has left it
-        let z = |b: &Builder, t: f64| b.m.root_at(t).p.z - floor;
-        let mut lo = t_off + 0.05;
-        while z(self, lo) <= 0.0 && lo < t_off + 0.3 {
-            lo += 0.01;
-        }
-        let mut hi = lo;
-        while z(self, hi) > 0.0 && hi < t_off + 3.0 {
-            hi += 0.01;
-        }
-        for _ in 0..60 {
-            let mid = 0.5 * (lo + hi);
-            if z(self, mid) > 0.0 {
-                lo = mid;
-            } else {
-                hi = mid;
+        let mut target = floor;
+        let mut td = t_off;
+        for _ in 0..3 {
+            // touch-down: the sole back at the floor, after the foot has left it
+            let z = |b: &Builder, t: f64| b.m.root_at(t).p.z - target;
+            let mut lo = t_off + 0.05;
+            while z(self, lo) <= 0.0 && lo < t_off + 0.3 {
+                lo += 0.01;
             }
+            let mut hi = lo;
+            while z(self, hi) > 0.0 && hi < t_off + 3.0 {
+                hi += 0.01;
+            }
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if z(self, mid) > 0.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            td = hi;
+            let (_, v, _) = self.root_state(td);
+            target = floor - v.z.min(0.0) * 0.5 * settle;
         }
-        let td = hi;
-        let (pose, v, w) = self.root_state(td);
-        let to = Builder::flat(
-            &Pose {
-                r: pose.r,
-                p: pose.p + v * (0.5 * settle),
-            },
-            floor,
-        );
-        self.m.roots.push(RSeg::Settle {
+        let (pose, v, _) = self.root_state(td);
+        self.m.roots.push(RSeg::Land {
             t0: td,
             t1: td + settle,
             p0: pose.p,
             v0: v,
-            r0: pose.r,
-            w0: w,
-            to,
+            r: pose.r,
         });
-        self.root = to;
+        self.root = Pose {
+            r: pose.r,
+            p: pose.p + v * (0.5 * settle),
+        };
         self.fixed_root(td + settle);
-        (td, td + settle)
+        (td, td + settle, v)
+    }
+
+    /// The hip centre's height above the foot for contract angles `a`, m.
+    fn hip_height(&self, a: &[f64; N_JOINTS]) -> f64 {
+        let mut js = imupose_model::kinematics::JointState::from_anatomical(
+            a,
+            &[0.0; N_JOINTS],
+            &[0.0; N_JOINTS],
+        );
+        js.knee2 = self.m.knee.at(a[3]);
+        chain(&self.m.body, &js).pelvis.position.z
     }
 
     /// A jump (or hop, or drop) from standing: countermovement to `crouch` degrees of knee,
-    /// take-off half way through the extension, flight, landing into `land` degrees of knee,
-    /// back to standing.
+    /// take-off half way through the extension (at its fastest), the legs holding their
+    /// pose in the air, landing: the knee (with the ankle and hip) starts flexing at
+    /// touch-down, ramping up over the heel pad's compression to the rate that carries the
+    /// hip centre down at its falling speed (so the pelvis decelerates through the
+    /// absorption, not at the impact), flexing `land` degrees further, back to standing.
+    #[allow(clippy::too_many_arguments)]
     fn jump(
         &mut self,
         crouch: f64,
@@ -911,7 +999,7 @@ impl Builder {
             &self.stand,
             [0.0, 0.0, 0.4 * crouch, crouch, lean, hadd, 0.0],
         );
-        let ext_pose = posture(&self.stand, [0.0, 0.0, 0.4 * ext, ext, lean, 0.0, 0.0]);
+        let ext_pose = posture(&self.stand, [0.0, 0.0, 0.4 * ext, ext, lean, hadd, 0.0]);
         self.ease(0.8, crouch_pose);
         // push: towards the extension's mirror image, leaving the floor half way (fastest)
         let over: [f64; N_JOINTS] =
@@ -925,38 +1013,53 @@ impl Builder {
         });
         let t_off = t_push + 0.5 * push_s;
         let (a0, v0, _) = self.m.segs.last().unwrap().eval(t_off);
-        let glide_s = 0.04;
+        let glide_s = 0.03;
         self.m.segs.push(ASeg::Glide {
             t0: t_off,
             t1: t_off + glide_s,
             a0,
             v0,
         });
-        let air: [f64; N_JOINTS] = std::array::from_fn(|i| a0[i] + 0.5 * v0[i] * glide_s);
-        // landing: flexing from a little before the expected touch-down, a deep
-        // absorption, back to standing
-        let vz = self.pelvis_state(t_off).1.z.max(0.3);
-        let h = drop.max(0.0);
-        let t_flight = (vz + (vz * vz + 2.0 * GRAVITY * h).sqrt()) / GRAVITY;
-        let t_pre = (t_off + glide_s + 0.02).max(t_off + t_flight - 0.08);
-        self.a = air;
+        self.a = std::array::from_fn(|i| a0[i] + 0.5 * v0[i] * glide_s);
         self.t = t_off + glide_s;
-        self.hold(t_pre - self.t);
-        let deep = posture(
-            &self.stand,
-            [0.0, 0.0, 0.4 * land, land, lean + 5.0, 0.5 * hadd, 0.0],
-        );
-        self.ease(0.35, deep);
+        // in the air the legs get ready to land: knee 30°, then hold
+        let air = posture(&self.stand, [0.0, 0.0, 15.0, 30.0, lean, hadd, 0.0]);
+        self.ease(PRE_LANDING_S, air);
+        self.hold(10.0);
+        let floor = self.root.p.z - drop;
+        let settle = 0.025;
+        let (td, rest, v) = self.flight(t_off, floor, settle);
+        // the absorption: dorsiflexion and hip flexion half the knee's, which lowers the hip
+        // centre straight down over the foot (shank and thigh about as long)
+        let dir: [f64; N_JOINTS] = [0.0, 0.0, 0.5, 1.0, 0.5, 0.0, 0.0];
+        let eps = 1e-4;
+        let shifted = |e: f64| std::array::from_fn(|i| air[i] + e * dir[i]);
+        let dz = (self.hip_height(&shifted(eps)) - self.hip_height(&shifted(-eps))) / (2.0 * eps);
+        let rate = if dz < -1e-3 {
+            (v.z / dz).clamp(0.5, 25.0)
+        } else {
+            3.0
+        };
+        let flex = (land * DEG).max(0.2);
+        let decay = (2.0 * flex / rate - settle).max(0.08);
+        self.m.segs.push(ASeg::Absorb {
+            t0: td,
+            ramp: settle,
+            decay,
+            a0: air,
+            v0: dir.map(|d| d * rate),
+        });
+        let end_t = td + settle + decay;
+        let m = 0.5 * (settle + decay);
+        self.a = std::array::from_fn(|i| air[i] + dir[i] * rate * m);
+        self.t = end_t;
+        self.hold(0.15);
         let stand = self.stand;
         self.ease(1.2, stand);
-        let end = self.t;
-        let floor = self.root.p.z - drop;
-        let (td, rest) = self.flight(t_off, floor, 0.05);
         self.impacts.push(Impact {
             t: td,
             weight: [1.0, 0.8, 0.6],
         });
-        self.t = end.max(rest + 0.1);
         (t_off, td, rest)
     }
 }
@@ -1267,7 +1370,7 @@ impl Builder {
                 } else {
                     PhaseKind::Jump
                 };
-                let land = self.jitter(55.0, 0.15);
+                let land = self.jitter(if drop_m > 0.0 { 70.0 } else { 55.0 }, 0.15);
                 let (t_off, td, rest) = self.jump(crouch_knee_deg, land, 15.0, 0.3, drop_m, 0.0);
                 self.phase(t0, kind, vec![(t_off, rest)], vec![td]);
             }

@@ -63,7 +63,7 @@ fn flight_is_free_fall_and_standing_reads_gravity() {
         }
         for (&(off, _), &td) in p.foot_off.iter().zip(&p.impacts) {
             flights += 1;
-            assert!(td - off > 0.15, "a flight of {} s", td - off);
+            assert!(td - off > 0.17, "a flight of {} s", td - off);
             let n = 50;
             for i in 1..n {
                 let t = off + 2e-3 + (td - off - 4e-3) * i as f64 / n as f64;
@@ -80,8 +80,9 @@ fn flight_is_free_fall_and_standing_reads_gravity() {
                     err < 0.05,
                     "hip centre off free fall by {err} m/s² at {t} s"
                 );
-                // the legs hold still from 0.07 s after take-off to 0.1 s before touch-down
-                if t > off + 0.07 && t < td - 0.1 {
+                // the legs hold still from 0.15 s after take-off (a 30-ms glide, 0.12 s to
+                // the landing pose) to touch-down
+                if t > off + 0.155 && t < td - 0.005 {
                     for k in 0..2 {
                         let (_, a) = s.exact_signals(k, t);
                         assert!(a.norm() < 0.5, "sensor {k}: {} m/s² at {t} s", a.norm());
