@@ -8,6 +8,24 @@ fn main() {
         ..SimConfig::family(5002, Side::Right)
     };
     let s = SimSession::generate_plan(&cfg, &Plans::out_of_model());
+    for p in s
+        .annotations
+        .phases
+        .iter()
+        .filter(|p| p.kind.name() == "walking")
+    {
+        for &(off, on) in &p.foot_off {
+            let td = on - 0.04;
+            let v = |t: f64| (s.root_at(t + 1e-4).p - s.root_at(t - 1e-4).p) / 2e-4;
+            println!(
+                "walk off {off:.3} td {td:.3} foot v before td {:.3?} max swing speed {:.2}",
+                v(td - 2e-4).as_slice(),
+                (0..100)
+                    .map(|i| v(off + (td - off) * i as f64 / 100.0).norm())
+                    .fold(0.0, f64::max)
+            );
+        }
+    }
     for p in &s.annotations.phases {
         let mut peak = [0.0f64; 3];
         let mut gpk = [0.0f64; 3];

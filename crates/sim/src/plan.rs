@@ -742,14 +742,15 @@ impl PlanMotion {
                 to,
             } => {
                 let tt = t1 - t0;
-                let s = (t - t0) / tt;
+                let s = ((t - t0) / tt).clamp(0.0, 1.0);
                 let (f, _, _) = glide(s);
                 let (e, _, _) = smoothstep7(s);
                 let dp = to.p - p0 - v0 * (0.5 * tt);
                 let drot = log_rot(&(to.r * r0.transpose())) - w0 * (0.5 * tt);
                 Pose {
                     r: exp_rot(w0 * (tt * f) + drot * e) * r0,
-                    p: p0 + v0 * (tt * f) + dp * e,
+                    // velocity v0·(1 − smoothstep7): no jerk at the touch-down
+                    p: p0 + v0 * (tt * (s - smoothstep7_integral(s))) + dp * e,
                 }
             }
         }
@@ -1427,23 +1428,76 @@ impl Builder {
             };
             posture(&base, [0.0, 0.0, -5.0, k, lean, 0.0, 0.0])
         };
-        self.m.roots.push(RSeg::Move {
-            t0,
-            t1: t0 + dur,
-            from: self.root,
-            to,
-            lift,
-        });
-        self.root = to;
-        self.fixed_root(t0 + dur);
-        self.ease(0.5 * dur, swing_pose);
-        self.stand = new_stand;
-        let settle = if kind == PhaseKind::Stumble {
-            0.6
+        if kind == PhaseKind::Stumble {
+            // the foot jerked along its own path, the body following it
+            self.m.roots.push(RSeg::Move {
+                t0,
+                t1: t0 + dur,
+                from: self.root,
+                to,
+                lift,
+            });
+            self.root = to;
+            self.fixed_root(t0 + dur);
+            self.ease(0.5 * dur, swing_pose);
+            self.stand = new_stand;
+            self.ease(0.6, new_stand);
         } else {
-            0.5 * dur
-        };
-        self.ease(settle, new_stand);
+            // the pelvis stays where it is; the leg lifts the foot (knee 40°, hip 15°, the
+            // foot pitching toe-down), carries it and puts it down flat in the new posture
+            let base: [f64; N_JOINTS] =
+                std::array::from_fn(|i| 0.5 * (self.stand[i] + new_stand[i]));
+            let swing = posture(&base, [0.0, 0.0, 0.0, 40.0, -25.0, 0.0, 0.0]);
+            self.ease(0.5 * dur, swing);
+            self.stand = new_stand;
+            self.ease(0.5 * dur, new_stand);
+            let settle = 0.05;
+            let t1 = t0 + dur;
+            let (p0, v0, r0, w0) = self.pelvis_state(t0);
+            let mut seg = RSeg::Free {
+                t0,
+                t1,
+                p0,
+                v0,
+                r0,
+                w0,
+                fall: false,
+                dp: Vector3::zeros(),
+                drot: Vector3::zeros(),
+                root_r: None,
+            };
+            self.m.roots.push(seg);
+            let at = self.m.root_at(t1);
+            let target = Builder::flat(&at, self.root.p.z);
+            if let RSeg::Free { dp, drot, .. } = &mut seg {
+                *dp = target.p - at.p;
+                *drot = log_rot(&(target.r * at.r.transpose()));
+            }
+            *self.m.roots.last_mut().unwrap() = seg;
+            let (pose, v, w) = self.root_state(t1);
+            let rest = Builder::flat(
+                &Pose {
+                    r: pose.r,
+                    p: pose.p + v * (0.5 * settle),
+                },
+                self.root.p.z,
+            );
+            self.m.roots.push(RSeg::Settle {
+                t0: t1,
+                t1: t1 + settle,
+                p0: pose.p,
+                v0: v,
+                r0: pose.r,
+                w0: w,
+                to: rest,
+            });
+            self.root = rest;
+            self.fixed_root(t1 + settle);
+            let _ = to;
+            self.hold(settle);
+            self.phase(t0, kind, vec![(t0, t1 + settle)], Vec::new());
+            return;
+        }
         if kind == PhaseKind::Stumble {
             self.impacts.push(Impact {
                 t: t0 + dur,
@@ -1457,7 +1511,7 @@ impl Builder {
 
     /// Gait cycles: the foot flat in stance (60 %), swinging (40 %) with the pelvis gliding
     /// at its toe-off velocity and the foot following the chain, put flat on the floor at
-    /// touch-down and settling over 40 ms (the heel-strike transient).
+    /// touch-down and settling over 70 ms (the heel-strike transient).
     fn walk(&mut self, cycles: usize, cycle: f64) {
         let t0 = self.t;
         let base = self.stand;
@@ -1468,7 +1522,7 @@ impl Builder {
             base,
         });
         let total = cycle * (cycles as f64 + 0.5);
-        let settle = 0.04;
+        let settle = 0.07;
         let mut offs = Vec::new();
         let mut impacts = Vec::new();
         for c in 0..cycles {
@@ -1491,19 +1545,26 @@ impl Builder {
             };
             self.m.roots.push(seg);
             let at = self.m.root_at(t_td);
-            let target = Builder::flat(&at, self.root.p.z);
-            if let RSeg::Free { dp, drot, .. } = &mut seg {
-                *dp = target.p - at.p;
-                *drot = log_rot(&(target.r * at.r.transpose()));
+            let mut floor = self.root.p.z;
+            for _ in 0..2 {
+                let target = Builder::flat(&at, floor);
+                if let RSeg::Free { dp, drot, .. } = &mut seg {
+                    *dp = target.p - at.p;
+                    *drot = log_rot(&(target.r * at.r.transpose()));
+                }
+                *self.m.roots.last_mut().unwrap() = seg;
+                // the sole touches down with the foot frame above the floor by what the heel
+                // pad then compresses
+                let (_, v, _) = self.root_state(t_td);
+                floor = self.root.p.z - v.z.min(0.0) * 0.5 * settle;
             }
-            *self.m.roots.last_mut().unwrap() = seg;
             let (pose, v, w) = self.root_state(t_td);
             let rest = Builder::flat(
                 &Pose {
                     r: pose.r,
                     p: pose.p + v * (0.5 * settle),
                 },
-                self.root.p.z,
+                pose.p.z + v.z * 0.5 * settle,
             );
             self.m.roots.push(RSeg::Settle {
                 t0: t_td,
