@@ -381,6 +381,7 @@ pub struct SimSession {
     pub annotations: Annotations,
     motion: Motion,
     plan: Option<Box<plan::PlanMotion>>,
+    real: realism::Realizer,
 }
 
 /// Smooth squat motion in contract angles (rad), C² everywhere.
@@ -904,6 +905,7 @@ impl SimSession {
             annotations: Annotations::default(),
             motion,
             plan: None,
+            real,
         }
     }
 
@@ -954,10 +956,20 @@ impl SimSession {
     /// What an estimator without a model of the soft tissue sees at best.
     pub fn segments_seen_at(&self, t: f64) -> [Matrix3<f64>; 3] {
         let c = chain(&self.model, &self.joint_state_at(t));
-        let segs = [c.shank.rotation, c.thigh.rotation, c.pelvis.rotation];
+        let root = self.root_at(t).r;
+        let segs = [c.shank.rotation, c.thigh.rotation, c.pelvis.rotation].map(|r| root * r);
+        let (a, v, _) = match &self.plan {
+            Some(p) => p.angles(t),
+            None => self.motion.angles(t),
+        };
+        let eps = 0.05;
+        let speed = (v[2] * v[2] + v[3] * v[3] + v[4] * v[4] + eps * eps).sqrt() - eps;
         std::array::from_fn(|k| {
+            // the realism's rotation against the bone (none without it)
+            let (rot, _) = self.real.offset(k, t, a[4], a[3], speed);
+            let real = Rotation3::from_scaled_axis(rot).into_inner();
             if self.config.soft_tissue[k] == 0.0 {
-                return segs[k];
+                return segs[k] * real;
             }
             let (u, phi, _) = match &self.plan {
                 Some(p) => soft_tissue_rotation(&self.config, &**p, k, t),
@@ -965,6 +977,7 @@ impl SimSession {
             };
             segs[k]
                 * Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(u), phi).into_inner()
+                * real
         })
     }
 

@@ -1185,6 +1185,7 @@ impl SimSession {
             annotations,
             motion: super::Motion::still(),
             plan: Some(Box::new(plan_motion)),
+            real,
         }
     }
 
@@ -1202,42 +1203,17 @@ impl SimSession {
     /// (0 tibia, 1 thigh, 2 back) at `t` (s), soft tissue and realism included: what the
     /// recording's samples are made of before the sensor errors.
     pub fn exact_signals(&self, k: usize, t: f64) -> (Vector3<f64>, Vector3<f64>) {
-        let real = Realizer::new(&self.config, self.impacts());
+        let (cfg, real) = (&self.config, &self.real);
         match &self.plan {
             Some(p) => signals_of_pose(
-                |t| real.sensor_pose(&self.config, &self.body, &**p, &p.root_at(t), k, t),
+                |t| real.sensor_pose(cfg, &self.body, &**p, &p.root_at(t), k, t),
                 t,
             ),
             None => signals_of_pose(
-                |t| {
-                    real.sensor_pose(
-                        &self.config,
-                        &self.body,
-                        &self.motion,
-                        &Pose::IDENTITY,
-                        k,
-                        t,
-                    )
-                },
+                |t| real.sensor_pose(cfg, &self.body, &self.motion, &Pose::IDENTITY, k, t),
                 t,
             ),
         }
-    }
-
-    fn impacts(&self) -> Vec<Impact> {
-        let mut v = Vec::new();
-        for p in &self.annotations.phases {
-            for &t in &p.impacts {
-                let weight = match p.kind {
-                    PhaseKind::SitToStand | PhaseKind::Sitting => [0.1, 0.6, 1.0],
-                    PhaseKind::Walking => [0.5, 0.4, 0.3],
-                    PhaseKind::Stumble => [0.6, 0.4, 0.3],
-                    _ => [1.0, 0.8, 0.6],
-                };
-                v.push(Impact { t, weight });
-            }
-        }
-        v
     }
 }
 
