@@ -10,6 +10,15 @@
 //! `R_shank←thigh = Ry(−flex)·Rx·Rz`). [`SimConfig::family`] draws a subject (height, knee
 //! curve shape, axis, posture, soft-tissue artefact) from the ranges of docs/simulator.md.
 //!
+//! [`SimConfig::realistic`] adds real-body effects ([`Realism`]: soft tissue driven by hip
+//! and knee flexion in rotation and translation, tremor, motion-driven wobble, impact
+//! vibration, a hip-centre error) sized to ../shared/docs/real-sensor-effects.md and to a
+//! real trial's innovations; [`SimSession::generate_plan`] makes sessions of
+//! [`Activity`]s, in and out of the fixed-foot model (walking, stepping, jumps, hops, a
+//! stumble: the foot moves in the world), with [`Annotations`] of phases and foot
+//! contacts. Sessions of [`SimSession::generate`] on [`SimConfig::family`] and
+//! [`SimConfig::default`] are those of before, bit for bit.
+//!
 //! Angles are in radians inside; every public field states its unit.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -679,7 +688,7 @@ fn build_motion(rng: &mut StdRng, cfg: &SimConfig) -> Motion {
     }
 }
 
-/// The C³ smoothstep `35x⁴ − 84x⁵ + 70x⁶ − 20x⁷` on [0, 1] (0 below, 1 above) with its
+/// The C³ smoothstep `35x⁴ − 84x⁵ + 70x⁶ − 20x⁷` on \[0, 1\] (0 below, 1 above) with its
 /// first and second derivatives.
 fn smoothstep7(x: f64) -> (f64, f64, f64) {
     if x <= 0.0 {

@@ -41,7 +41,7 @@ pub enum Activity {
     },
     /// Sit-to-stand, both feet planted: `reps` of sitting down and standing up, `move_s`
     /// each way, `sit_s` seated between; knee to `knee_deg` (75–95°), the pelvis leaning
-    /// `lean_deg` forward at seat-off (a trunk lean of 40–60° is ≈3/4 hip, Tully 2005 [40]),
+    /// `lean_deg` forward at seat-off (a trunk lean of 40–60° is ≈3/4 hip, Tully 2005 \[40\]),
     /// a seat-contact transient as the subject sits.
     SitToStand {
         /// Repetitions.
@@ -382,7 +382,7 @@ enum ASeg {
 
 type Triple = ([f64; N_JOINTS], [f64; N_JOINTS], [f64; N_JOINTS]);
 
-/// ∫₀ˣ smoothstep7 = 7x⁵ − 14x⁶ + 10x⁷ − 2.5x⁸ on [0, 1] (½ at 1).
+/// ∫₀ˣ smoothstep7 = 7x⁵ − 14x⁶ + 10x⁷ − 2.5x⁸ on \[0, 1\] (½ at 1).
 fn smoothstep7_integral(x: f64) -> f64 {
     let x = x.clamp(0.0, 1.0);
     x.powi(5) * (7.0 - 14.0 * x + 10.0 * x * x - 2.5 * x.powi(3))

@@ -22,14 +22,14 @@ pub struct Realism {
     /// flexion] (contract angles): rotation vector (rad) per rad of each. Thigh clusters
     /// turn 5–10° peak (3.8–9.1° RMS for IMUs) mostly about the medio-lateral axis, highly
     /// correlated with knee flexion; a model linear in hip and knee angles fits them
-    /// (Leardini 2005 [1]; Barré 2017 [3]; Bonci 2014 [4]; Kamstra 2022 [8]); the shank's
+    /// (Leardini 2005 \[1\]; Barré 2017 \[3\]; Bonci 2014 \[4\]; Kamstra 2022 \[8\]); the shank's
     /// about half, the sacrum's small. On top of the family's `soft_tissue`.
     pub sta_rotation: [[[f64; 3]; 2]; 3],
     /// STA translation of each sensor (m) per rad of [hip flexion, knee flexion]: thigh
     /// 10–30 mm at full flexion, mostly proximo-distal (18.5 mm in single-leg flexion,
-    /// Lahkar 2021 [7]; up to 27–31 mm, Andersen 2012 [2], Stagni 2005 [12]); shank about
-    /// half (8 mm [7]); the sacrum slides with hip flexion on 2 cm of tissue (Mantovani 2016
-    /// [28]; size unverified, 10–20 mm here).
+    /// Lahkar 2021 \[7\]; up to 27–31 mm, Andersen 2012 \[2\], Stagni 2005 \[12\]); shank about
+    /// half (8 mm \[7\]); the sacrum slides with hip flexion on 2 cm of tissue (Mantovani 2016
+    /// \[28\]; size unverified, 10–20 mm here).
     pub sta_translation: [[[f64; 3]; 2]; 3],
     /// Random STA term per subject and mounting, RMS rotation (rad, per axis) at full
     /// flexion (hip + knee = 180°), in proportion to flexion, 0.2–2 Hz ("a small random
@@ -48,8 +48,8 @@ pub struct Realism {
     /// Soft-tissue wobble while moving: RMS rotation per axis (rad) per rad/s of joint
     /// speed (the norm of the ankle, knee and hip flexion rates), in `wobble_band_hz`: the
     /// soft-tissue compartments ring with muscle activity and the segments' accelerations,
-    /// at frequencies that rise with muscle force (Wakeling & Nigg 2001 [13]; Wakeling
-    /// 2002, 2003 [14, 15]). What makes the real exercise's innovations 10–25× the
+    /// at frequencies that rise with muscle force (Wakeling & Nigg 2001 \[13\]; Wakeling
+    /// 2002, 2003 \[14, 15\]). What makes the real exercise's innovations 10–25× the
     /// family's (docs/simulator.md, "Innovations matched to real data").
     pub wobble_rotation: [f64; 3],
     /// Its translation, m RMS per axis per rad/s of joint speed.
@@ -57,17 +57,17 @@ pub struct Realism {
     /// Band of the wobble, Hz.
     pub wobble_band_hz: (f64, f64),
     /// Impact vibration: peak displacement of the soft tissue under each sensor after a
-    /// unit impact (m; 0.5–2 mm, unverified in [13–16]), mostly normal to the skin, with a
+    /// unit impact (m; 0.5–2 mm, unverified in \[13–16\]), mostly normal to the skin, with a
     /// rocking rotation of displacement / 0.1 m.
     pub impact_amplitude: [f64; 3],
-    /// Its frequency per sensor, Hz (10–50 Hz: Wakeling & Nigg 2001 [13]; heel-strike
-    /// spectrum 25–35 Hz, foot–ankle resonance 15–25 Hz [16b]).
+    /// Its frequency per sensor, Hz (10–50 Hz: Wakeling & Nigg 2001 \[13\]; heel-strike
+    /// spectrum 25–35 Hz, foot–ankle resonance 15–25 Hz \[16b\]).
     pub impact_frequency_hz: [f64; 3],
     /// Its e-folding time, s (the burst lasts 3× this: 0.1–0.2 s, unverified).
     pub impact_decay_s: f64,
     /// Hip-centre error: where the true hip centre is against the stated model's, m, in
     /// the thigh frame (12.3 ± 5.9 mm Harrington, 25.0 ± 6.7 mm Davis, Mantovani 2016
-    /// [28]; 13–22 mm, Hicks & Richards 2005 [29]). It moves the thigh's length and
+    /// \[28\]; 13–22 mm, Hicks & Richards 2005 \[29\]). It moves the thigh's length and
     /// lateral offset and the back sensor's position from the hip in
     /// [`crate::SimSession::body`], not in the model the session states.
     pub hip_centre_error: [f64; 3],
@@ -121,18 +121,18 @@ impl SimConfig {
     /// ../shared/docs/real-sensor-effects.md (docs/simulator.md, "The realistic family"):
     /// - STA rotation at 90°: thigh U(2°, 5°) per 90° of knee and U(1°, 3°) per 90° of hip
     ///   flexion, about axes near the medio-lateral (on top of the family's 2–6°: 4–14° at
-    ///   full flexion [1, 3, 8]); shank half the knee's; sacrum U(1°, 3°) per 90° of hip;
+    ///   full flexion \[1, 3, 8\]); shank half the knee's; sacrum U(1°, 3°) per 90° of hip;
     /// - STA translation: thigh U(8, 20) mm per 90° of knee and U(2, 10) mm per 90° of hip,
-    ///   mostly proximo-distal [2, 7]; shank U(4, 10) mm per 90° of knee; sacrum U(10, 20)
-    ///   mm per 90° of hip flexion, sliding along the back [28];
+    ///   mostly proximo-distal \[2, 7\]; shank U(4, 10) mm per 90° of knee; sacrum U(10, 20)
+    ///   mm per 90° of hip flexion, sliding along the back \[28\];
     /// - a random STA term U(0.3°, 1°) and U(1, 3) mm RMS at full flexion, 0.2–2 Hz;
     /// - tremor and strap compliance 3–12 Hz (thigh and back 0.11–0.22 mrad and 12–32 µm RMS
     ///   per axis, shank less), sized to the real trial's standing innovations;
     /// - soft-tissue wobble 3–8 Hz in proportion to joint speed (thigh 0.6–1.3 mrad and
-    ///   0.12–0.32 mm RMS per rad/s), sized to the real exercise's innovation means [13–15];
+    ///   0.12–0.32 mm RMS per rad/s), sized to the real exercise's innovation means \[13–15\];
     /// - impact vibration U(0.5, 2) mm, thigh and back U(10, 25) Hz, shank U(15, 50) Hz,
-    ///   e-folding U(0.03, 0.06) s [13–16];
-    /// - a hip-centre error of U(12, 25) mm in a random direction [28, 29].
+    ///   e-folding U(0.03, 0.06) s \[13–16\];
+    /// - a hip-centre error of U(12, 25) mm in a random direction \[28, 29\].
     pub fn realistic(seed: u64, side: Side) -> SimConfig {
         let base = SimConfig::family(seed, side);
         let mut rng = StdRng::seed_from_u64(seed ^ 0x7265_616c_6973_6d31);
