@@ -62,7 +62,9 @@ fn family_and_default_sessions_are_bit_for_bit_unchanged() {
     }
     let s = SimSession::generate(&SimConfig::family(5002, Side::Right));
     let (w, a, b) = s.with_walk(6.0, 1.5, 3.0);
-    assert_eq!(walk_fingerprint(&w), 0xc68f_fd9b_d77b_2176);
+    // (the walk's fingerprint since 6130874, whose gyro composes the turn and the leg
+    // swing exactly; 0xc68f_fd9b_d77b_2176 at 156247c)
+    assert_eq!(walk_fingerprint(&w), 0xf00e_79a5_eb38_5c39);
     assert_eq!((a, b), (22.175329327580883, 28.175329327580883));
 }
 
