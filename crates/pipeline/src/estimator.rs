@@ -74,19 +74,23 @@ pub const RECOVERY_POSE_MAX_DEG: f64 = 20.0;
 /// [`MODEL_NIS_MAX`] and no joint at its limit, this long) ends without a restart, s.
 pub const MODEL_CALM_S: f64 = 2.0;
 
-/// Time constant of the fixed-foot test's mean of the tibia's squared accelerometer
-/// innovation, s (docs/estimator.md, "The fixed-foot test").
+/// Time constant of the fixed-foot test's mean of the tibia's accelerometer innovation
+/// vector, s (docs/estimator.md, "The fixed-foot test").
 pub const FOOT_TEST_TAU_S: f64 = 0.05;
-/// The fixed-foot test fires when the RMS of the tibia's accelerometer innovation (m/s²,
-/// vector norm, mean over [`FOOT_TEST_TAU_S`]) exceeds this many times the session's own
+/// The fixed-foot test fires when the norm of the tibia's accelerometer innovation vector
+/// averaged over [`FOOT_TEST_TAU_S`] (m/s²) exceeds this many times the session's own
 /// standing level ([`FOOT_TEST_LEVEL`]); dimensionless.
 pub const FOOT_TEST_RATIO: f64 = 20.0;
-/// The session's standing level of the fixed-foot test (RMS of the tibia's accelerometer
-/// innovation over its quiet standings, m/s²) is held within these bounds: the floor so
+/// The session's standing level of the fixed-foot test (its RMS over the quiet standings,
+/// m/s²) is held within these bounds: the floor so
 /// that a sensor quieter than any the realistic family draws does not make the test fire at
 /// every fidget, the ceiling so that a fidgety standing cannot switch it off. Before the
 /// first standing has been measured the floor is used.
 pub const FOOT_TEST_LEVEL: (f64, f64) = (0.06, 0.1);
+/// The fixed-foot test must stay above its limit this long before an episode starts, s:
+/// a flight or a swing stays there for a tenth of a second and more, the ring of a heel
+/// strike or a seat contact that survives the average crosses it for a few milliseconds.
+pub const FOOT_TEST_HOLD_S: f64 = 0.03;
 /// Time constant of the standing level's mean over quiet-standing frames, s.
 pub const FOOT_LEVEL_TAU_S: f64 = 5.0;
 /// A published frame whose chain puts a sensor's vertical further than this from the
@@ -426,9 +430,13 @@ pub struct Pipeline {
     recovery_tried: f64,
     /// What the chain did with the latest grid frame.
     last_report: StepReport,
-    /// Fixed-foot test: exponential mean of the tibia's squared accelerometer innovation,
-    /// m²/s⁴ ([`FOOT_TEST_TAU_S`]).
+    /// Fixed-foot test: exponential mean of the tibia's accelerometer innovation vector,
+    /// m/s², sensor frame ([`FOOT_TEST_TAU_S`]).
+    foot_vec: [f64; 3],
+    /// Its squared norm, m²/s⁴.
     foot_mean: f64,
+    /// Consecutive steps with the test above its limit.
+    foot_above: u32,
     /// The session's standing level of `foot_mean`, m²/s⁴ (NaN until measured).
     foot_level2: f64,
     /// The largest fixed-foot test RMS (m/s²) while the model held, after the first
@@ -503,7 +511,9 @@ impl Pipeline {
             snapshot_age: 0,
             recovery_tried: f64::NEG_INFINITY,
             last_report: StepReport::default(),
+            foot_vec: [0.0; 3],
             foot_mean: 0.0,
+            foot_above: 0,
             foot_level2: f64::NAN,
             foot_peak: 0.0,
             foot_pending: [0.0; 2],
@@ -618,8 +628,8 @@ impl Pipeline {
         self.chain.accel_bias().map(|b| [b.x, b.y, b.z])
     }
 
-    /// The fixed-foot test's RMS now (m/s²: the tibia's accelerometer innovation, vector
-    /// norm, mean over [`FOOT_TEST_TAU_S`]) and the limit above which an episode starts
+    /// The fixed-foot test now (m/s²: the norm of the tibia's accelerometer innovation
+    /// vector averaged over [`FOOT_TEST_TAU_S`]) and the limit above which an episode starts
     /// (m/s²: [`FOOT_TEST_RATIO`] × the session's standing level within
     /// [`FOOT_TEST_LEVEL`]).
     pub fn foot_test(&self) -> (f64, f64) {
@@ -926,11 +936,22 @@ impl Pipeline {
         }
         let worst = self.nis_mean.iter().fold(0.0_f64, |a, &b| a.max(b));
         // The fixed-foot test: the tibia's accelerometer innovation (0 while stale).
+        // The innovation vector is averaged before its norm is taken: what a tibia turning
+        // about a fixed ankle cannot explain persists (a flight's missing gravity, a swing's
+        // acceleration), a soft-tissue ring after a heel strike or seat contact (10–50 Hz,
+        // zero mean) averages out.
         let a = &rep.innovation[0];
-        let e2 = a[3] * a[3] + a[4] * a[4] + a[5] * a[5];
-        let cap = (FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1 * 10.0).powi(2);
-        let e2 = if e2.is_finite() { e2.min(cap) } else { cap };
-        self.foot_mean += crate::resample::GRID_DT / FOOT_TEST_TAU_S * (e2 - self.foot_mean);
+        let cap = FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1 * 10.0;
+        let beta = crate::resample::GRID_DT / FOOT_TEST_TAU_S;
+        for (m, &x) in self.foot_vec.iter_mut().zip(&a[3..6]) {
+            let x = if x.is_finite() {
+                x.clamp(-cap, cap)
+            } else {
+                cap
+            };
+            *m += beta * (x - *m);
+        }
+        self.foot_mean = self.foot_vec.iter().map(|x| x * x).sum();
         if !self.settled() {
             return;
         }
@@ -945,10 +966,15 @@ impl Pipeline {
         }
         let foot = self.foot_mean.sqrt();
         let limit = self.foot_limit();
+        self.foot_above = if foot > limit {
+            self.foot_above.saturating_add(1)
+        } else {
+            0
+        };
         // (flagged, calm enough to end an episode, quiet enough for a copy of the chain)
         let (flagged, calm, quiet) = match self.config.detector {
             Detector::FixedFoot => (
-                foot > limit,
+                self.foot_above >= steps(FOOT_TEST_HOLD_S).max(1),
                 foot < limit / 3.0 && worst < MODEL_NIS_MAX,
                 foot < limit / 2.0,
             ),
@@ -1094,6 +1120,7 @@ impl Pipeline {
         self.align_orientations();
         self.settle_steps = steps(SETTLE_AFTER_RESTART_S);
         self.nis_mean = [0.0; 3];
+        self.foot_vec = [0.0; 3];
         self.foot_mean = 0.0;
         self.out_of_model = None;
         self.snapshot_age = 0;

@@ -17,7 +17,6 @@ use imupose_pipeline::estimator::{
 use imupose_pipeline::types::{ImuSample, JointFrame, NullReason};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions, SensorId};
 use imupose_sim::{SimConfig, SimSession};
-use nalgebra::Vector3;
 
 fn recipe(sim: &SimSession, detector: Detector) -> Recipe {
     Recipe::new(
@@ -141,8 +140,9 @@ fn a_flight_is_flagged_within_a_few_frames_of_leaving_the_floor() {
             "{detector:?}: flagged before the flight"
         );
         if detector == Detector::FixedFoot {
+            // (the test's 50-ms average, then its 30-ms hold)
             assert!(
-                first_out < t0 + 0.03,
+                first_out < t0 + 0.06,
                 "flagged {:.3} s late",
                 first_out - t0
             );
@@ -276,16 +276,21 @@ fn a_silent_thigh_makes_knee_and_hip_stale() {
     );
 }
 
-/// The fixed-foot test's standing level: an accelerometer 4× noisier than the family's
-/// raises the limit up to its ceiling, not beyond, so a fidgety or noisy standing cannot
-/// switch the test off; a flight is still caught.
+/// The fixed-foot test's standing level: a tibia whose accelerometer disagrees with the
+/// chain all along (a loose strap: ±1 m/s² at 1.5 Hz along the shank, which no tilt explains, the gyro
+/// still) raises the limit up to its ceiling, not beyond, so a fidgety standing cannot
+/// switch the test off; a flight is still caught. (White sensor noise does not raise it:
+/// the test averages the innovation vector before its norm.)
 #[test]
-fn a_noisy_standing_raises_the_limit_only_to_its_ceiling() {
-    let base = SimConfig::family(5208, Side::Right);
-    let mut noisy = base;
-    noisy.errors.accel_noise_density *= 8.0;
-    let sim = SimSession::generate(&noisy);
-    let (samples, t0) = with_flight(&sim, 0.2);
+fn a_fidgety_standing_raises_the_limit_only_to_its_ceiling() {
+    let sim = SimSession::generate(&SimConfig::family(5208, Side::Right));
+    let (mut samples, t0) = with_flight(&sim, 0.2);
+    for s in samples
+        .iter_mut()
+        .filter(|s| s.sensor == SensorId::Tibia && s.time_s < t0)
+    {
+        s.accel[0] += 1.0 * (std::f64::consts::TAU * 1.5 * s.time_s).sin();
+    }
     let recipe = recipe(&sim, Detector::FixedFoot);
     let mut p = imupose_pipeline::Pipeline::new(recipe.pipeline_config());
     let mut limit = 0.0_f64;
@@ -300,14 +305,13 @@ fn a_noisy_standing_raises_the_limit_only_to_its_ceiling() {
             }
         }
     }
-    eprintln!("limit {limit:.3} m/s² (noise 8×)");
+    eprintln!("limit {limit:.3} m/s² with the loose strap");
     assert!(
         (limit - FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1).abs() < 1e-9,
         "limit {limit}"
     );
     let t = first_out.expect("flagged");
-    assert!(t - t0 < 0.05, "{:.3} s", t - t0);
-    // (a sanity check of the flight itself: 0 g against the standing's 1 g)
+    assert!(t - t0 < 0.06, "{:.3} s", t - t0);
+    // (the flight itself: 0 g against the standing's 1 g, far above the ceiling's limit)
     assert!(GRAVITY > FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1 * 2.0);
-    let _ = Vector3::<f64>::zeros();
 }

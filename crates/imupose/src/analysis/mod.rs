@@ -2,6 +2,7 @@
 //! sensitivity study of \[K\] §2.3 (`imupose sensitivity`) and the optimisation of the
 //! filters' noise parameters of algorithm.md §4.7 (`imupose tune`).
 
+pub mod activities;
 pub mod data;
 pub mod optimise;
 pub mod progress;

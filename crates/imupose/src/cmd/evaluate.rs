@@ -222,6 +222,19 @@ pub struct Args {
     /// orientation.
     #[arg(long)]
     pub no_consistency: bool,
+    /// Score the out-of-model detector on simulated plan sessions instead (squats slow to
+    /// fast, sit-to-stands, sitting, lunges, step-downs, walking, stepping, jumps, hops, a
+    /// stumble), per activity: share in the model and valid, RMS of the valid frames,
+    /// detection delay after each foot-off. Seeds from --first-seed, --sessions of them.
+    #[arg(long)]
+    pub activities: bool,
+    /// With --activities: the realistic bodies (`SimConfig::realistic`: soft tissue moving
+    /// with hip and knee, tremor, wobble, impacts) instead of the family.
+    #[arg(long)]
+    pub realistic: bool,
+    /// With --activities: the placement, known or nominal.
+    #[arg(long, default_value = "known")]
+    pub placement: String,
 }
 
 /// Parses `--detector`.
@@ -835,6 +848,45 @@ pub fn run(args: Args) -> Result<()> {
     }
     if let Some(dir) = &args.real {
         return run_real(&args, dir, tuning);
+    }
+    if args.activities {
+        use crate::analysis::activities;
+        let mode = match args.placement.as_str() {
+            "known" => activities::Mode::Known,
+            "nominal" => activities::Mode::Nominal,
+            o => bail!("--placement {o:?}: expected known or nominal"),
+        };
+        let options = imupose_pipeline::RecipeOptions {
+            tuning,
+            detector: detector_named(&args.detector)?,
+            consistency: !args.no_consistency,
+            ..imupose_pipeline::RecipeOptions::default()
+        };
+        let kinds = activities::evaluate(
+            args.first_seed..args.first_seed + args.sessions,
+            args.realistic,
+            mode,
+            &options,
+        );
+        println!(
+            "plan sessions, seeds {}..{}, {} bodies, {} placement, detector {}{}",
+            args.first_seed,
+            args.first_seed + args.sessions,
+            if args.realistic {
+                "realistic"
+            } else {
+                "family"
+            },
+            args.placement,
+            args.detector,
+            if args.no_consistency {
+                ", no consistency check"
+            } else {
+                ""
+            }
+        );
+        print!("{}", activities::render(&kinds));
+        return Ok(());
     }
     let ablation = EvalOptions {
         no_bias: args.no_bias,
