@@ -61,7 +61,7 @@ fn replay(recording: &Path, session: &Path, out: &Path) -> Vec<(f64, [f64; 7])> 
         "{}",
         String::from_utf8_lossy(&st.stderr)
     );
-    imupose::recording::read_angles(out).unwrap()
+    imupose_formats::recording::read_angles(out).unwrap()
 }
 
 /// `imupose replay --online-knee` (the daemon's own processing) of the daemon's recording
@@ -82,7 +82,7 @@ fn compare_with_replay(
     // Frames near the end of the recording are left out: the last samples the daemon saw
     // may not have reached the file before SIGTERM, and a model refinement (the online knee
     // axis) that one side reached there and the other not would make them differ.
-    let last_recorded = imupose::recording::Recording::read_csv(recording)
+    let last_recorded = imupose_formats::recording::Recording::read_csv(recording)
         .unwrap()
         .samples
         .last()
@@ -425,7 +425,7 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
         .map(|e| e.unwrap().path())
         .collect();
     assert_eq!(files.len(), 1, "{name}");
-    let recording = imupose::recording::Recording::read_csv(&files[0]).unwrap();
+    let recording = imupose_formats::recording::Recording::read_csv(&files[0]).unwrap();
     let mut sent = Vec::new();
     for l in &logs {
         sent.extend(read_sent_log(l).unwrap());

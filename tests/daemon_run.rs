@@ -102,7 +102,7 @@ fn sigterm_while_streaming_exits_0_quickly_with_a_parseable_recording() {
         name.ends_with("Z.csv") && name.starts_with("20"),
         "named by UTC start: {name}"
     );
-    let rec = imupose::recording::Recording::read_csv(&files[0]).expect("recording parses");
+    let rec = imupose_formats::recording::Recording::read_csv(&files[0]).expect("recording parses");
     assert!(rec.samples.len() > 200, "{} samples", rec.samples.len());
     assert!(!rec.truncated_tail, "a clean shutdown leaves whole lines");
     let text = std::fs::read_to_string(&files[0]).unwrap();
@@ -341,7 +341,8 @@ fn kill_9_leaves_a_parseable_recording_missing_at_most_half_a_second() {
         .map(|e| e.unwrap().path())
         .collect();
     assert_eq!(files.len(), 1);
-    let rec = imupose::recording::Recording::read_csv(&files[0]).expect("parses after kill -9");
+    let rec =
+        imupose_formats::recording::Recording::read_csv(&files[0]).expect("parses after kill -9");
     let newest = rec
         .samples
         .iter()
@@ -444,7 +445,7 @@ fn replay_serve_signal(signal: &str) {
     }
     assert!(saw_bye, "clients get a bye line");
     // The CSV is complete: every frame streamed is in it, and it is flushed whole.
-    let table = imupose::recording::read_angles(&out).expect("the --out CSV parses");
+    let table = imupose_formats::recording::read_angles(&out).expect("the --out CSV parses");
     let rows = table.len() as u64;
     assert!(
         rows > last_seq,
@@ -573,7 +574,7 @@ fn recording_directory_that_cannot_be_created_is_retried() {
     expect_status(&mut c, serde_json::Value::is_null);
     wait_until("rows in the new file", Duration::from_secs(10), || {
         csv_files(&rec_dir).first().is_some_and(|f| {
-            imupose::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
+            imupose_formats::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
         })
     });
     daemon.signal("TERM");
@@ -595,14 +596,14 @@ fn recording_directory_deleted_while_running_starts_a_new_file() {
     assert_streaming(&mut c, 100);
     wait_until("a new recording", Duration::from_secs(10), || {
         csv_files(&rec_dir).first().is_some_and(|f| {
-            imupose::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
+            imupose_formats::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
         })
     });
     daemon.signal("TERM");
     assert_eq!(daemon.wait_exit(Duration::from_secs(5)).0, Some(0));
     let files = csv_files(&rec_dir);
     assert_eq!(files.len(), 1, "{files:?}");
-    let rec = imupose::recording::Recording::read_csv(&files[0]).unwrap();
+    let rec = imupose_formats::recording::Recording::read_csv(&files[0]).unwrap();
     assert!(!rec.truncated_tail);
 }
 
@@ -633,7 +634,7 @@ fn recording_on_a_full_filesystem_warns_and_resumes_when_space_returns() {
     // Whatever made it to disk is a whole, parseable recording.
     let files = csv_files(&rec_dir);
     assert_eq!(files.len(), 1, "{files:?}");
-    let rec = imupose::recording::Recording::read_csv(&files[0]).expect("parses");
+    let rec = imupose_formats::recording::Recording::read_csv(&files[0]).expect("parses");
     assert!(!rec.truncated_tail);
     assert!(!rec.samples.is_empty());
 }
@@ -657,7 +658,7 @@ fn read_only_recording_directory_warns_and_resumes_when_writable() {
     expect_warning(&mut c, "recording resumed");
     wait_until("rows on disk", Duration::from_secs(10), || {
         csv_files(&rec_dir).first().is_some_and(|f| {
-            imupose::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
+            imupose_formats::recording::Recording::read_csv(f).is_ok_and(|r| r.samples.len() > 50)
         })
     });
     // (A filesystem with a file open for writing cannot be remounted read-only: EBUSY.

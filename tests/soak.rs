@@ -738,7 +738,8 @@ fn soak(kind: &str) {
         .map(|e| e.unwrap().path())
         .collect();
     assert_eq!(files.len(), 1, "one recording: {files:?}");
-    let recording = imupose::recording::Recording::read_csv(&files[0]).expect("recording parses");
+    let recording =
+        imupose_formats::recording::Recording::read_csv(&files[0]).expect("recording parses");
     // A stale run whose samples are all in the recording lost nothing: the sensor's
     // frames reached the estimator more than its 100 ms wait late (a host stall of the
     // pty's or the daemon's delivery that the soak's own monitor thread did not share),
@@ -852,7 +853,7 @@ fn replay(recording: &Path, session: &Path, dir: &Path) -> usize {
         "replay of the soak recording: {}",
         String::from_utf8_lossy(&st.stderr)
     );
-    imupose::recording::read_angles(&out).unwrap().len()
+    imupose_formats::recording::read_angles(&out).unwrap().len()
 }
 
 #[test]

@@ -7,7 +7,7 @@
 use std::path::Path;
 
 use imupose::daemon::recorder::embedded_session;
-use imupose::recording::Recording;
+use imupose_formats::recording::Recording;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
@@ -29,10 +29,10 @@ fuzz_target!(|data: &[u8]| {
         last[i] = s.time_s;
     }
     let mut out = Vec::new();
-    out.extend_from_slice(imupose::recording::RAW_HEADER.as_bytes());
+    out.extend_from_slice(imupose_formats::recording::RAW_HEADER.as_bytes());
     out.push(b'\n');
     for s in &rec.samples {
-        imupose::recording::push_raw_row(&mut out, s);
+        imupose_formats::recording::push_raw_row(&mut out, s);
     }
     let again = Recording::parse_csv(
         std::str::from_utf8(&out).expect("utf-8"),

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use imupose::session::Session;
+use imupose_formats::session::Session;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

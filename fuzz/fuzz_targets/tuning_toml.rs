@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use imupose::replay::{parse_tuning, tuning_toml};
+use imupose_formats::tuning::{parse_tuning, tuning_toml};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

@@ -1,9 +1,9 @@
 //! Replay throughput on a 10-minute simulated session, CSV parsing included.
 //! `cargo bench -p imupose --bench replay`
 
-use imupose::recording::Recording;
 use imupose::replay::{estimate, estimate_recipe, pipeline_config, recipe};
-use imupose::session::Session;
+use imupose_formats::recording::Recording;
+use imupose_formats::session::Session;
 use imupose_model::filters::Tuning;
 use imupose_pipeline::RecipeOptions;
 use imupose_sim::{SimConfig, SimSession};

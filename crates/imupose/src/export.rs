@@ -37,7 +37,7 @@ use imupose_model::kinematics::{Side, axes};
 use imupose_pipeline::types::JointFrame;
 use nalgebra::Matrix3;
 
-use crate::recording::{AngleTable, AngleWriter};
+use imupose_formats::recording::{AngleTable, AngleWriter};
 
 /// Contract → OpenSim components (see the module docs).
 pub fn contract_to_opensim() -> Matrix3<f64> {
@@ -227,10 +227,10 @@ pub fn export(
                 let mut line = Vec::with_capacity(128);
                 for r in &kept {
                     line.clear();
-                    crate::recording::push_fixed(&mut line, r.0 - t0, 6);
+                    imupose_formats::recording::push_fixed(&mut line, r.0 - t0, 6);
                     for v in opensim_row(side, &r.1) {
                         line.push(b'\t');
-                        crate::recording::push_fixed(&mut line, v, 6);
+                        imupose_formats::recording::push_fixed(&mut line, v, 6);
                     }
                     line.push(b'\n');
                     w.write_all(&line)?;

@@ -9,7 +9,7 @@ use imupose_pipeline::types::JointFrame;
 
 use crate::daemon::stats::Stats;
 use crate::daemon::stream::{FramePublisher, StreamOptions, StreamServer};
-use crate::session::Session;
+use imupose_formats::session::Session;
 
 /// A live-stream server fed frame by frame.
 pub struct FrameServer {

@@ -10,7 +10,7 @@ use imupose_model::kinematics::matrix_to_quat;
 use imupose_pipeline::types::ImuSample;
 use imupose_sim::{SimConfig, SimSession};
 
-use crate::recording::{AngleWriter, Recording};
+use imupose_formats::recording::{AngleWriter, Recording};
 
 /// The built-in squat session (seed 1, default config): what the emulator streams
 /// without a recording.

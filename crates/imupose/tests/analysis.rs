@@ -15,8 +15,9 @@ use imupose::analysis::sensitivity::{
     session_sensitivity, session_sensitivity_with, svg,
 };
 use imupose::analysis::tune::{Bounds, NoiseModel, Objective, Space};
-use imupose::recording::rms_errors;
-use imupose::replay::{estimate, estimate_recipe, load_tuning, pipeline_config};
+use imupose::replay::{estimate, estimate_recipe, pipeline_config};
+use imupose_formats::recording::rms_errors;
+use imupose_formats::tuning::load_tuning;
 use imupose_model::anthropometrics::back_sensor_position;
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::Side;

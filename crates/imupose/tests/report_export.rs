@@ -378,7 +378,7 @@ fn write_report_reads_the_session_from_a_recording_header() {
     .unwrap();
     let f = dir.join("a.csv");
     squat_file(&f, 3, |_, _| true);
-    let (angles, _) = imupose::recording::read_angles_with(&f, true).unwrap();
+    let (angles, _) = imupose_formats::recording::read_angles_with(&f, true).unwrap();
     let w = imupose::report::write_report(&angles, Some(&rec), &dir.join("r")).unwrap();
     assert_eq!(w.reps, 3);
     let html = std::fs::read_to_string(dir.join("r/report.html")).unwrap();
@@ -495,7 +495,7 @@ fn export_writes_opensim_files_for_either_leg() {
         os("--out"),
         out.as_os_str(),
     ]));
-    let (angles, _) = imupose::recording::read_angles_with(&out, false).unwrap();
+    let (angles, _) = imupose_formats::recording::read_angles_with(&out, false).unwrap();
     assert_eq!(angles.len(), 401 - 2);
     assert!((angles[0].0).abs() < 1e-9 && (angles.last().unwrap().0 - 2.0).abs() < 1e-9);
     std::fs::remove_dir_all(&dir).ok();

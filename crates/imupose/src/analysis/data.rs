@@ -12,9 +12,9 @@ use imupose_pipeline::runner::{Runner, drive, drive_end};
 use imupose_pipeline::types::{ImuSample, JointFrame};
 use imupose_pipeline::{Recipe, RecipeOptions};
 
-use crate::recording::{AngleTable, Recording, read_angles};
 use crate::replay::run_calibration;
-use crate::session::Session;
+use imupose_formats::recording::{AngleTable, Recording, read_angles};
+use imupose_formats::session::Session;
 
 /// Estimates earlier than this after the first reference row are not scored, s
 /// (the filters start before the first quiet standing is found; as `imupose evaluate`).
@@ -126,7 +126,7 @@ pub fn load_dirs(
 }
 
 /// Squared-error sums of a run against the reference, matched by time as
-/// [`crate::recording::rms_errors`] does.
+/// [`imupose_formats::recording::rms_errors`] does.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ErrorSums {
     /// Per angle, sum of squared differences, deg².

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context as _;
 
 use crate::daemon::config::Config;
-use crate::session::{Session, looks_like_session};
+use imupose_formats::session::{Session, looks_like_session};
 
 /// Arguments of `imupose check-config`.
 #[derive(clap::Args, Debug)]

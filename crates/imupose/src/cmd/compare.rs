@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use imupose_pipeline::types::ANGLE_NAMES;
 
-use crate::recording::{read_angles, rms_errors};
+use imupose_formats::recording::{read_angles, rms_errors};
 
 /// Arguments of `imupose compare`.
 #[derive(clap::Args, Debug)]

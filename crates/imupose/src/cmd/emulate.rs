@@ -305,7 +305,7 @@ fn drifts(args: &Args, n: usize) -> anyhow::Result<Vec<f64>> {
 /// simulation of `imupose simulate`.
 fn tracks(args: &Args, ids: &[SensorId]) -> anyhow::Result<Vec<Vec<TrackSample>>> {
     let samples = match &args.recording {
-        Some(path) => crate::recording::Recording::read_csv(path)?.samples,
+        Some(path) => imupose_formats::recording::Recording::read_csv(path)?.samples,
         None => crate::simulate::builtin_recording(),
     };
     let t0 = samples

@@ -10,9 +10,9 @@ use imupose_model::kinematics::Side;
 use imupose_pipeline::types::ANGLE_NAMES;
 use imupose_sim::{SimConfig, SimSession};
 
-use crate::recording::{AngleTable, rms_errors};
 use crate::replay::{pipeline_config, run_calibration};
-use crate::session::Session;
+use imupose_formats::recording::{AngleTable, rms_errors};
+use imupose_formats::session::Session;
 
 /// Arguments of `imupose evaluate`.
 #[derive(clap::Args, Debug)]
@@ -447,7 +447,7 @@ pub fn evaluate_dump(
         let s_true = Session::parse(&text_true, &dir.join("session-true.toml"))?;
         let s_min = Session::parse(&text_min, &dir.join("session.toml"))?;
         let samples = sim.recording.clone();
-        let cal_rec = crate::recording::Recording {
+        let cal_rec = imupose_formats::recording::Recording {
             samples: sim.calibration.clone(),
             ..Default::default()
         };
@@ -542,7 +542,7 @@ pub fn evaluate_dump(
                 sums[m][i] += rms[i];
             }
             if ablation.split_offsets {
-                let (mean, _) = crate::recording::mean_errors(&est, &truth, skip)?;
+                let (mean, _) = imupose_formats::recording::mean_errors(&est, &truth, skip)?;
                 for i in 0..7 {
                     parts[0][m][i] += mean[i].abs();
                     parts[1][m][i] += (rms[i].powi(2) - mean[i].powi(2)).max(0.0).sqrt();
@@ -709,7 +709,7 @@ pub fn information_floor(
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
     let mut tuning = match &args.tuning {
-        Some(p) => crate::replay::load_tuning(p)?,
+        Some(p) => imupose_formats::tuning::load_tuning(p)?,
         None => Tuning::default(),
     };
     if args.hinge_filter {

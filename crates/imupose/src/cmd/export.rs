@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 
 use crate::export::{Format, Window, export};
-use crate::recording::read_angles_with;
+use imupose_formats::recording::read_angles_with;
 
 /// Arguments of `imupose export`.
 #[derive(clap::Args, Debug)]

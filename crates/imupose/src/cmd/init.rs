@@ -162,7 +162,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 mod tests {
     use super::*;
     use crate::daemon::config::{Config, Source};
-    use crate::session::Session;
+    use imupose_formats::session::Session;
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("imupose-init-{}-{name}", std::process::id()));

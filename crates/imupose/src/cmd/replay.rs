@@ -12,8 +12,8 @@ use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
 use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
 
-use crate::recording::{AngleWriter, Recording, read_angles, rms_errors};
-use crate::session::Session;
+use imupose_formats::recording::{AngleWriter, Recording, read_angles, rms_errors};
+use imupose_formats::session::Session;
 
 /// Arguments of `imupose replay`.
 #[derive(clap::Args, Debug)]
@@ -110,7 +110,7 @@ pub fn run(args: Args) -> Result<()> {
         None => None,
     };
     let tuning = match &args.tuning {
-        Some(p) => crate::replay::load_tuning(p)?,
+        Some(p) => imupose_formats::tuning::load_tuning(p)?,
         None => imupose_model::filters::Tuning::default(),
     };
     let cal = match &calibration {

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use imupose_model::kinematics::Side;
 
-use crate::recording::read_angles_with;
 use crate::report::{ReportMeta, leg_in_comments, write_report_with};
-use crate::session::Session;
+use imupose_formats::recording::read_angles_with;
+use imupose_formats::session::Session;
 
 /// Arguments of `imupose report`.
 #[derive(clap::Args, Debug)]

@@ -9,8 +9,8 @@ use crate::daemon::config::{Config, SYSTEM_CONFIG, Source};
 use crate::daemon::hardware_source::HardwareSource;
 use crate::daemon::replay_source::ReplayFeed;
 use crate::daemon::{Daemon, DaemonParts, SampleSource};
-use crate::recording::Recording;
-use crate::session::Session;
+use imupose_formats::recording::Recording;
+use imupose_formats::session::Session;
 
 /// Arguments of `imupose run`.
 #[derive(clap::Args, Debug)]

@@ -44,7 +44,7 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::bail!("sensitivity: no session directories given");
     }
     let tuning = match &args.tuning {
-        Some(p) => crate::replay::load_tuning(p)?,
+        Some(p) => imupose_formats::tuning::load_tuning(p)?,
         None => Tuning::default(),
     };
     let tilt = if args.align_tilt {

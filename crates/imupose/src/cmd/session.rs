@@ -126,8 +126,8 @@ pub fn start_body(a: &StartArgs) -> anyhow::Result<serde_json::Value> {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("{}: cannot read session file", p.display()))?;
-            let t: toml::Value =
-                toml::from_str(&text).map_err(|e| crate::session::toml_error(&text, p, &e))?;
+            let t: toml::Value = toml::from_str(&text)
+                .map_err(|e| imupose_formats::session::toml_error(&text, p, &e))?;
             serde_json::to_value(t)?
         }
         None => {

@@ -14,7 +14,7 @@ use crate::analysis::data::{PlacementSource, load_dirs};
 use crate::analysis::optimise::{DeOptions, minimise, nelder_mead};
 use crate::analysis::progress::Progress;
 use crate::analysis::tune::{Bounds, NoiseModel, Objective, Space};
-use crate::replay::{load_tuning, tuning_toml};
+use imupose_formats::tuning::{load_tuning, tuning_toml};
 
 /// Arguments of `imupose tune`.
 #[derive(clap::Args, Debug)]

@@ -55,7 +55,7 @@ use imupose_pipeline::types::SensorId;
 use serde::Deserialize;
 use toml::Spanned;
 
-use crate::tomlfile::{self, KeySpec};
+use imupose_formats::tomlfile::{self, KeySpec};
 
 /// Where `imupose run` looks for its config when `--config` is not given.
 pub const SYSTEM_CONFIG: &str = "/etc/imupose/imupose.toml";
@@ -69,8 +69,8 @@ pub const MAX_LOGICAL_ID: i64 = 14;
 /// A config error: file, 1-based line and column (when known), key (when known), and
 /// what is wrong and expected, in plain words (the TOML helper shared with the session
 /// file).
-pub use crate::tomlfile::TomlError as ConfigError;
-pub use crate::tomlfile::line_col;
+pub use imupose_formats::tomlfile::TomlError as ConfigError;
+pub use imupose_formats::tomlfile::line_col;
 
 /// Every key of the daemon config and what it expects, in plain words (error messages
 /// quote it). A new key: one line here, one field in its `Raw…` struct below.
@@ -549,7 +549,7 @@ impl Config {
             dir,
         };
 
-        if crate::session::looks_like_session(text) {
+        if imupose_formats::session::looks_like_session(text) {
             return Err(ConfigError {
                 file: path.to_path_buf(),
                 line_col: None,

@@ -409,7 +409,7 @@ fn estimator_loop(
         // The estimator gets the values the recording stores (6 and 5 decimals), so that a
         // replay of the recording reproduces this stream exactly.
         for s in batch.iter_mut() {
-            *s = crate::recording::as_recorded(s);
+            *s = imupose_formats::recording::as_recorded(s);
         }
         for s in &batch {
             stats.sample_in(s.sensor, now);

@@ -37,8 +37,8 @@ use imupose_pipeline::types::ImuSample;
 
 use super::stats::Stats;
 
-// The file format (rows, header, embedded session) lives in `crate::recording`.
-pub use crate::recording::{
+// The file format (rows, header, embedded session) lives in `imupose_formats::recording`.
+pub use imupose_formats::recording::{
     RAW_HEADER as CSV_HEADER, SESSION_BEGIN, SESSION_END, embedded_session,
     push_raw_row as write_row,
 };
@@ -157,7 +157,7 @@ pub fn utc_string(unix_s: u64, sep: char) -> String {
 
 fn header(opts: &RecorderOptions, started_utc: &str) -> String {
     let mut h = String::new();
-    crate::recording::push_header(
+    imupose_formats::recording::push_header(
         &mut h,
         started_utc,
         &opts.comments,

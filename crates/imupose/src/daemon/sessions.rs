@@ -21,8 +21,8 @@ use super::config::Config;
 use super::recorder::{Recorder, RecorderOptions, SampleTx, utc_string};
 use super::stats::Stats;
 use super::stream::{FramePublisher, HelloInfo, Warner};
-use crate::recording::Recording;
-use crate::session::Session;
+use imupose_formats::recording::Recording;
+use imupose_formats::session::Session;
 
 /// A message to the estimator thread, applied between two batches.
 pub enum Control {

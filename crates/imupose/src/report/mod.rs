@@ -18,8 +18,8 @@ use imupose_model::kinematics::{Side, axes};
 use imupose_pipeline::types::ANGLE_NAMES;
 use nalgebra::{Matrix3, Vector3};
 
-use crate::session::Session;
 pub use detect::{DetectParams, Detection, Rejected, RepWindow};
+use imupose_formats::session::Session;
 
 /// Height assumed for segment lengths when no session gives one, m.
 pub const DEFAULT_HEIGHT_M: f64 = 1.70;

@@ -1,4 +1,4 @@
-//! TOML diagnostics shared by the daemon config (`daemon::config`) and the session file
+//! TOML diagnostics shared by the daemon config (`imupose_daemon::config`) and the session file
 //! (`session`): one error type naming the file, the line and column, the key and what is
 //! expected, in plain words; the parser's own wording (`invalid type: string "yes",
 //! expected a boolean`, `expected i64`, `string values must be quoted`) is translated.

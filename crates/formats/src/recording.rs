@@ -1,6 +1,6 @@
 //! Raw recordings in the contract's CSV (interfaces.md §2) and joint-angle CSV files
 //! (§4): the one home of both formats. Readers report the file, line and column of any
-//! fault in one line. The daemon's recorder (`daemon::recorder`) writes its rows and its
+//! fault in one line. The daemon's recorder (`imupose_daemon::recorder`) writes its rows and its
 //! comment header with [`push_raw_row`] and [`push_header`]; it adds only the thread, the
 //! file handling and the durability rules.
 //!
