@@ -106,7 +106,7 @@ fn sigterm_while_streaming_exits_0_quickly_with_a_parseable_recording() {
     assert!(rec.samples.len() > 200, "{} samples", rec.samples.len());
     assert!(!rec.truncated_tail, "a clean shutdown leaves whole lines");
     let text = std::fs::read_to_string(&files[0]).unwrap();
-    let session = imupose::daemon::recorder::embedded_session(&text).expect("embedded session");
+    let session = imupose_formats::recording::embedded_session(&text).expect("embedded session");
     assert!(session.contains("height = 1.72"), "{session}");
 }
 

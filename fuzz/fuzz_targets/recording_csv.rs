@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use imupose::daemon::recorder::embedded_session;
+use imupose_formats::recording::embedded_session;
 use imupose_formats::recording::Recording;
 use libfuzzer_sys::fuzz_target;
 

@@ -3,23 +3,23 @@
 //! batch of 20 candidates as one differential-evolution generation runs it).
 //! `cargo bench -p imupose --bench analysis`
 
-use imupose::analysis::data::{PlacementSource, load_dir};
-use imupose::analysis::sensitivity::{N_PARAMS, TiltTreatment, session_sensitivity};
-use imupose::analysis::tune::Objective;
 use imupose_model::filters::Tuning;
+use imupose_offline::analysis::data::{PlacementSource, load_dir};
+use imupose_offline::analysis::sensitivity::{N_PARAMS, TiltTreatment, session_sensitivity};
+use imupose_offline::analysis::tune::Objective;
 use imupose_sim::{SimConfig, SimSession};
 
 fn main() {
     divan::main();
 }
 
-fn session(tag: &str) -> imupose::analysis::data::SessionData {
+fn session(tag: &str) -> imupose_offline::analysis::data::SessionData {
     let dir = std::env::temp_dir().join(format!(
         "imupose-bench-analysis-{}-{tag}",
         std::process::id()
     ));
     let sim = SimSession::generate(&SimConfig::default());
-    imupose::simulate::write_session_dir(&sim, &dir).unwrap();
+    imupose_offline::simulate::write_session_dir(&sim, &dir).unwrap();
     let placement = if tag == "sens" {
         PlacementSource::True
     } else {

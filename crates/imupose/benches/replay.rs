@@ -1,10 +1,10 @@
 //! Replay throughput on a 10-minute simulated session, CSV parsing included.
 //! `cargo bench -p imupose --bench replay`
 
-use imupose::replay::{estimate, estimate_recipe, pipeline_config, recipe};
 use imupose_formats::recording::Recording;
 use imupose_formats::session::Session;
 use imupose_model::filters::Tuning;
+use imupose_offline::replay::{estimate, estimate_recipe, pipeline_config, recipe};
 use imupose_pipeline::RecipeOptions;
 use imupose_sim::{SimConfig, SimSession};
 
@@ -24,7 +24,7 @@ fn fixture() -> Fixture {
         squats: 170,
         ..SimConfig::default()
     });
-    imupose::simulate::write_session_dir(&sim, &dir).unwrap();
+    imupose_offline::simulate::write_session_dir(&sim, &dir).unwrap();
     let session = Session::load(&dir.join("session.toml")).unwrap();
     Fixture {
         path: dir.join("recording.csv"),

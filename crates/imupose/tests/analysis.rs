@@ -7,20 +7,20 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use imupose::analysis::data::{PlacementSource, load_dir, rms};
-use imupose::analysis::optimise::{DeOptions, minimise, nelder_mead};
-use imupose::analysis::progress::Progress;
-use imupose::analysis::sensitivity::{
-    N_PARAMS, PARAMETERS, TiltTreatment, csv, eq1, markdown, mean_over_sessions, perturb,
-    session_sensitivity, session_sensitivity_with, svg,
-};
-use imupose::analysis::tune::{Bounds, NoiseModel, Objective, Space};
-use imupose::replay::{estimate, estimate_recipe, pipeline_config};
 use imupose_formats::recording::rms_errors;
 use imupose_formats::tuning::load_tuning;
 use imupose_model::anthropometrics::back_sensor_position;
 use imupose_model::filters::Tuning;
 use imupose_model::kinematics::Side;
+use imupose_offline::analysis::data::{PlacementSource, load_dir, rms};
+use imupose_offline::analysis::optimise::{DeOptions, minimise, nelder_mead};
+use imupose_offline::analysis::progress::Progress;
+use imupose_offline::analysis::sensitivity::{
+    N_PARAMS, PARAMETERS, TiltTreatment, csv, eq1, markdown, mean_over_sessions, perturb,
+    session_sensitivity, session_sensitivity_with, svg,
+};
+use imupose_offline::analysis::tune::{Bounds, NoiseModel, Objective, Space};
+use imupose_offline::replay::{estimate, estimate_recipe, pipeline_config};
 use imupose_sim::{SimConfig, SimSession};
 
 fn bin() -> Command {
@@ -51,7 +51,7 @@ fn session_dir(name: &str, seed: u64, side: Side) -> PathBuf {
         standing_after: 1.0,
         ..SimConfig::default()
     });
-    imupose::simulate::write_session_dir(&sim, &d).unwrap();
+    imupose_offline::simulate::write_session_dir(&sim, &d).unwrap();
     d
 }
 

@@ -379,13 +379,13 @@ fn write_report_reads_the_session_from_a_recording_header() {
     let f = dir.join("a.csv");
     squat_file(&f, 3, |_, _| true);
     let (angles, _) = imupose_formats::recording::read_angles_with(&f, true).unwrap();
-    let w = imupose::report::write_report(&angles, Some(&rec), &dir.join("r")).unwrap();
+    let w = imupose_offline::report::write_report(&angles, Some(&rec), &dir.join("r")).unwrap();
     assert_eq!(w.reps, 3);
     let html = std::fs::read_to_string(dir.join("r/report.html")).unwrap();
     for s in ["S-0042", "2026-12-14T03:21:42Z", ">Left<", "1.64 m", "male"] {
         assert!(html.contains(s), "{s} not in the report");
     }
-    let e = imupose::report::write_report(&angles, None, &dir.join("r2")).unwrap_err();
+    let e = imupose_offline::report::write_report(&angles, None, &dir.join("r2")).unwrap_err();
     assert!(format!("{e:#}").contains("leg is not known"));
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -306,7 +306,7 @@ fn drifts(args: &Args, n: usize) -> anyhow::Result<Vec<f64>> {
 fn tracks(args: &Args, ids: &[SensorId]) -> anyhow::Result<Vec<Vec<TrackSample>>> {
     let samples = match &args.recording {
         Some(path) => imupose_formats::recording::Recording::read_csv(path)?.samples,
-        None => crate::simulate::builtin_recording(),
+        None => imupose_offline::simulate::builtin_recording(),
     };
     let t0 = samples
         .iter()

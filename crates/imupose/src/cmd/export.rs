@@ -5,8 +5,8 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 
-use crate::export::{Format, Window, export};
 use imupose_formats::recording::read_angles_with;
+use imupose_offline::export::{Format, Window, export};
 
 /// Arguments of `imupose export`.
 #[derive(clap::Args, Debug)]

@@ -114,10 +114,12 @@ pub fn run(args: Args) -> Result<()> {
         None => imupose_model::filters::Tuning::default(),
     };
     let cal = match &calibration {
-        Some((rec, path)) => Some(crate::replay::run_calibration(&session, rec, path)?),
+        Some((rec, path)) => Some(imupose_offline::replay::run_calibration(
+            &session, rec, path,
+        )?),
         None => None,
     };
-    let recipe = crate::replay::recipe(&session, cal.as_ref(), &args.options(tuning));
+    let recipe = imupose_offline::replay::recipe(&session, cal.as_ref(), &args.options(tuning));
     let mut runner = Runner::offline(&recipe, &recording.samples);
     match runner.prepass() {
         KneePrePass::Identified(r) => println!(

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use imupose_model::kinematics::Side;
 
-use crate::report::{ReportMeta, leg_in_comments, write_report_with};
 use imupose_formats::recording::read_angles_with;
 use imupose_formats::session::Session;
+use imupose_offline::report::{ReportMeta, leg_in_comments, write_report_with};
 
 /// Arguments of `imupose report`.
 #[derive(clap::Args, Debug)]

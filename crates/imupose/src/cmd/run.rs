@@ -34,9 +34,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
         None => None,
     };
-    let pipeline =
-        crate::replay::build_pipeline(&session, calibration.as_ref(), config.tuning.as_deref())
-            .with_context(|| format!("{}: cannot build the estimator", config.path.display()))?;
+    let pipeline = imupose_offline::replay::build_pipeline(
+        &session,
+        calibration.as_ref(),
+        config.tuning.as_deref(),
+    )
+    .with_context(|| format!("{}: cannot build the estimator", config.path.display()))?;
     let source: Box<dyn SampleSource> = match &config.source {
         Source::Replay(r) => {
             let rec = Recording::read_csv(&r.recording)

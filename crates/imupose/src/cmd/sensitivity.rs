@@ -8,9 +8,9 @@ use anyhow::{Context, Result};
 use imupose_model::filters::Tuning;
 use imupose_pipeline::types::ANGLE_NAMES;
 
-use crate::analysis::data::{PlacementSource, load_dir};
-use crate::analysis::progress::Progress;
-use crate::analysis::sensitivity::{
+use imupose_offline::analysis::data::{PlacementSource, load_dir};
+use imupose_offline::analysis::progress::Progress;
+use imupose_offline::analysis::sensitivity::{
     N_PARAMS, PARAMETERS, SessionSensitivity, TiltTreatment, csv, joint_means, markdown,
     mean_over_sessions, ranking, session_sensitivity, svg,
 };

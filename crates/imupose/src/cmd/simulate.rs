@@ -139,7 +139,7 @@ pub fn run(args: Args) -> Result<()> {
             t_stand + WALK_STAND_S
         );
     }
-    crate::simulate::write_session_dir(&s, &args.out)?;
+    imupose_offline::simulate::write_session_dir(&s, &args.out)?;
     println!(
         "simulated {} s of {} squats ({} leg, seed {}) into {}",
         s.truth.last().map(|t| t.0).unwrap_or(0.0).round(),

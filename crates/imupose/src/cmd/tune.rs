@@ -10,11 +10,11 @@ use anyhow::{Context, Result, bail};
 use imupose_model::filters::Tuning;
 use imupose_pipeline::types::ANGLE_NAMES;
 
-use crate::analysis::data::{PlacementSource, load_dirs};
-use crate::analysis::optimise::{DeOptions, minimise, nelder_mead};
-use crate::analysis::progress::Progress;
-use crate::analysis::tune::{Bounds, NoiseModel, Objective, Space};
 use imupose_formats::tuning::{load_tuning, tuning_toml};
+use imupose_offline::analysis::data::{PlacementSource, load_dirs};
+use imupose_offline::analysis::optimise::{DeOptions, minimise, nelder_mead};
+use imupose_offline::analysis::progress::Progress;
+use imupose_offline::analysis::tune::{Bounds, NoiseModel, Objective, Space};
 
 /// Arguments of `imupose tune`.
 #[derive(clap::Args, Debug)]

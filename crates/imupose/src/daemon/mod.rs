@@ -77,7 +77,7 @@ pub trait SampleSource: Send + 'static {
 
 /// Everything besides the config that [`Daemon::start`] needs.
 pub struct DaemonParts {
-    /// The estimator: the runner of the daemon's recipe (`crate::replay::build_pipeline`),
+    /// The estimator: the runner of the daemon's recipe (`imupose_offline::replay::build_pipeline`),
     /// or anything else behind [`Estimator`].
     pub estimator: Box<dyn Estimator + Send>,
     /// The source of samples.

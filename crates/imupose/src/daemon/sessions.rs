@@ -113,28 +113,28 @@ pub fn session_report(s: &EndedSession, recording: &Path) -> anyhow::Result<Path
     let session = Session::parse(&s.session_text, recording)?;
     let rec = Recording::read_csv(recording)?;
     let cal = match &s.calibration {
-        Some(p) => Some(crate::replay::run_calibration(
+        Some(p) => Some(imupose_offline::replay::run_calibration(
             &session,
             &Recording::read_csv(p)?,
             p,
         )?),
         None => None,
     };
-    let recipe = crate::replay::recipe(
+    let recipe = imupose_offline::replay::recipe(
         &session,
         cal.as_ref(),
         &imupose_pipeline::RecipeOptions::default(),
     );
-    let angles = crate::replay::estimate_recipe(&recipe, &rec.samples);
+    let angles = imupose_offline::replay::estimate_recipe(&recipe, &rec.samples);
     let stem = recording
         .file_stem()
         .map(|x| x.to_string_lossy().into_owned())
         .unwrap_or_else(|| s.id.clone());
     let dir = recording.with_file_name(format!("{stem}-report"));
-    let mut meta = crate::report::ReportMeta::from_session(&session);
+    let mut meta = imupose_offline::report::ReportMeta::from_session(&session);
     meta.session_id = Some(s.id.clone());
     meta.date = Some(utc_string(s.started_unix_s, ':'));
-    crate::report::write_report_with(&angles, &meta, &dir)
+    imupose_offline::report::write_report_with(&angles, &meta, &dir)
         .with_context(|| format!("{}", dir.display()))?;
     Ok(dir)
 }
@@ -380,7 +380,7 @@ impl Sessions {
                 ),
                 None => None,
             };
-            crate::replay::build_pipeline(&sess, cal.as_ref(), tuning.as_deref())
+            imupose_offline::replay::build_pipeline(&sess, cal.as_ref(), tuning.as_deref())
                 .map_err(|e| format!("cannot build the estimator: {e:#}"))
         })
         .await
@@ -683,7 +683,7 @@ impl Sessions {
                     let rec = Recording::read_csv(&f).map_err(|e| format!("{e:#}"))?;
                     let session = Session::parse(&text, Path::new("session"))
                         .map_err(|e| format!("{e:#}"))?;
-                    let cal = crate::replay::run_calibration(&session, &rec, &f)
+                    let cal = imupose_offline::replay::run_calibration(&session, &rec, &f)
                         .map_err(|e| format!("{e:#}"))?;
                     Ok(format!(
                         "calibrated: table phases {:.1} / {:.1} / {:.1} s (tibia / thigh / back)",

@@ -107,7 +107,7 @@ impl ReportMeta {
             header.push_str(&line);
             header.push('\n');
         }
-        let mut meta = match crate::daemon::recorder::embedded_session(&header) {
+        let mut meta = match imupose_formats::recording::embedded_session(&header) {
             Some(text) => {
                 let s = Session::parse(&text, &path.with_extension("csv (embedded session)"))?;
                 let mut m = ReportMeta::from_session(&s);

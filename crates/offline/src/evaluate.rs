@@ -1,0 +1,587 @@
+//! `imupose evaluate`: accuracy on fresh simulated sessions, per angle, for the three ways
+//! of placing the sensors (true placement given, calibration protocol, nominal placement).
+//! By default the sessions are drawn from the simulator family (`SimConfig::family`, a knee
+//! with coupled secondary rotations, docs/simulator.md) on seeds held out from development
+//! (5000 on; odd seeds left leg).
+
+use anyhow::{Result, bail};
+use imupose_model::filters::Tuning;
+use imupose_model::kinematics::Side;
+use imupose_pipeline::types::ANGLE_NAMES;
+use imupose_sim::{SimConfig, SimSession};
+
+use crate::replay::{pipeline_config, run_calibration};
+use imupose_formats::recording::{AngleTable, rms_errors};
+use imupose_formats::session::Session;
+
+/// Switches the named error sources off (`--errors-off`).
+pub fn errors_off(
+    mut e: imupose_sim::SensorErrors,
+    names: &[String],
+) -> Result<imupose_sim::SensorErrors> {
+    for n in names {
+        match n.as_str() {
+            "gyro-noise" => e.gyro_noise_density = 0.0,
+            "accel-noise" => e.accel_noise_density = 0.0,
+            "gyro-bias" => e.gyro_bias_sd = 0.0,
+            "accel-bias" => e.accel_bias_sd = 0.0,
+            "gyro-walk" => e.gyro_bias_walk = 0.0,
+            "accel-walk" => e.accel_bias_walk = 0.0,
+            "scale" => e.scale_sd = 0.0,
+            "cross-axis" => e.cross_axis_sd = 0.0,
+            o => bail!("--errors-off {o:?}: unknown error source"),
+        }
+    }
+    Ok(e)
+}
+
+/// Switches the named misplacement components off (`--misplacement-off`). The bound
+/// becomes negligible rather than 0, so the simulator still draws it and every other
+/// random draw of the session stays the same.
+pub fn misplacement_off(
+    mut m: imupose_sim::Misplacement,
+    names: &[String],
+) -> Result<imupose_sim::Misplacement> {
+    const OFF: f64 = 1e-12;
+    for n in names {
+        if n == "position" {
+            m.position = [OFF; 3];
+            continue;
+        }
+        let (sensor, angle) = n.split_once('-').unwrap_or((n, ""));
+        let k = match sensor {
+            "tibia" => 0,
+            "thigh" => 1,
+            "back" => 2,
+            _ => bail!("--misplacement-off {n:?}: unknown sensor"),
+        };
+        let a = match angle {
+            "roll" => 0,
+            "pitch" => 1,
+            "yaw" => 2,
+            _ => bail!("--misplacement-off {n:?}: unknown angle"),
+        };
+        m.orientation[k][a] = OFF;
+    }
+    Ok(m)
+}
+
+/// The sensors named (`tibia`, `thigh`, `back`) in a list given to `flag`.
+pub fn sensors_named(names: &[String], flag: &str) -> Result<[bool; 3]> {
+    const NAMES: [&str; 3] = ["tibia", "thigh", "back"];
+    let mut on = [false; 3];
+    for n in names {
+        match NAMES.iter().position(|s| s == n) {
+            Some(i) => on[i] = true,
+            None => bail!("{flag} {n:?}: expected tibia, thigh or back"),
+        }
+    }
+    Ok(on)
+}
+
+/// Parses `--standing-off`: contract angle names, comma-separated.
+pub fn standing_off(names: &[String]) -> Result<[bool; 7]> {
+    let mut off = [false; 7];
+    for n in names {
+        let Some(i) = ANGLE_NAMES.iter().position(|a| a == n) else {
+            bail!(
+                "--standing-off {n:?}: not an angle name (expected one of {})",
+                ANGLE_NAMES.join(", ")
+            );
+        };
+        off[i] = true;
+    }
+    Ok(off)
+}
+
+/// What an evaluation switches off or on, and the simulated knee.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EvalOptions {
+    /// Keep gyro biases.
+    pub no_bias: bool,
+    /// Gyro biases from the latest still window alone.
+    pub bias_window_only: bool,
+    /// Override of the postural sway (RMS of ankle flexion), rad.
+    pub postural_sway: Option<f64>,
+    /// No tilt alignment.
+    pub no_tilt: bool,
+    /// No knee-axis heading refinement.
+    pub no_knee_axis: bool,
+    /// Also use the identified axis as the model's (possibly oblique) knee hinge.
+    pub knee_axis: bool,
+    /// Simulated knee axis tilt (frontal plane) and turn (transverse plane), rad.
+    pub sim_knee_axis: [f64; 2],
+    /// Nominal mode with the daemon's online knee-axis headings.
+    pub online_knee: bool,
+    /// Simulate the hinge-knee family (`SimConfig::default`) instead of `SimConfig::family`.
+    pub hinge_sim: bool,
+    /// Override of the soft-tissue artefact (all sensors), rad at 90° flexion.
+    pub soft_tissue: Option<f64>,
+    /// Simulate ideal sensors.
+    pub ideal_sensors: bool,
+    /// Keep explicit orientations' tilt (no alignment for the true placement).
+    pub no_tilt_explicit: bool,
+    /// Align explicit orientations' tilt fully (the previous default).
+    pub full_tilt_explicit: bool,
+    /// Sensor errors to use instead of the configuration's (diagnosis).
+    pub errors: Option<imupose_sim::SensorErrors>,
+    /// Override of the standing posture's spread, rad (diagnosis).
+    pub standing_offset: Option<f64>,
+    /// Angles whose standing posture is switched off (diagnosis).
+    pub standing_off: [bool; 7],
+    /// Sensors (tibia, thigh, back) whose accelerometer bias the simulator zeroes.
+    pub accel_bias_off: [bool; 3],
+    /// Family knees without the coupling's offset at full extension (diagnosis).
+    pub no_knee_ir_offset: bool,
+    /// Print the constant and varying parts of the error.
+    pub split_offsets: bool,
+    /// Family subjects with a hinge knee (diagnosis).
+    pub no_knee_coupling: bool,
+    /// Family subjects with the ideal flexion axis (diagnosis).
+    pub straight_knee_axis: bool,
+    /// Sensors at their nominal placement (diagnosis).
+    pub no_misplacement: bool,
+    /// Misplacement to use instead of the realistic one (diagnosis).
+    pub misplacement: Option<imupose_sim::Misplacement>,
+    /// Print per-session results.
+    pub per_session: bool,
+    /// No provisional tilt alignment before the first quiet standing.
+    pub no_early_tilt: bool,
+    /// Nominal mode: online thigh-mount heading.
+    pub thigh_heading: bool,
+    /// Score from this many seconds after the start (0.5 unless a diagnosis asks).
+    pub score_from_s: Option<f64>,
+    /// Print the information floor ([`information_floor`]).
+    pub floor: bool,
+}
+
+fn dump_table(path: &std::path::Path, table: &AngleTable) -> Result<()> {
+    use std::fmt::Write as _;
+    let mut s = String::from("time_s");
+    for n in ANGLE_NAMES {
+        s.push(',');
+        s.push_str(n);
+    }
+    s.push('\n');
+    for (t, a) in table {
+        let _ = write!(s, "{t:.3}");
+        for v in a {
+            let _ = write!(s, ",{v:.4}");
+        }
+        s.push('\n');
+    }
+    std::fs::write(path, s)?;
+    Ok(())
+}
+
+/// Mean RMS error per angle (degrees) for each mode over the sessions.
+pub fn evaluate(
+    seeds: impl Iterator<Item = u64>,
+    tuning: Tuning,
+    ablation: EvalOptions,
+) -> Result<[[f64; 7]; 3]> {
+    evaluate_dump(seeds, tuning, ablation, None)
+}
+
+/// [`evaluate`], optionally writing each session's true-placement estimate and truth to
+/// `dump` (diagnosis).
+pub fn evaluate_dump(
+    seeds: impl Iterator<Item = u64>,
+    tuning: Tuning,
+    ablation: EvalOptions,
+    dump: Option<&std::path::Path>,
+) -> Result<[[f64; 7]; 3]> {
+    let mut sums = [[0.0; 7]; 3];
+    // (constant and varying parts of the error, for `split_offsets`)
+    let mut parts = [[[0.0; 7]; 3]; 2];
+    let mut n = 0.0;
+    // Frames the out-of-model detector flagged, per mode: squat sessions should have none.
+    let mut out_of_model = [0u64; 3];
+    let mut nis_peak = [0.0_f64; 3];
+    let mut floor = [[0.0; 7]; 4];
+    for seed in seeds {
+        let side = if seed % 2 == 1 {
+            Side::Left
+        } else {
+            Side::Right
+        };
+        let mut cfg = if ablation.hinge_sim {
+            SimConfig {
+                seed,
+                side,
+                knee_axis_tilt: ablation.sim_knee_axis[0],
+                knee_axis_turn: ablation.sim_knee_axis[1],
+                ..SimConfig::default()
+            }
+        } else {
+            SimConfig::family(seed, side)
+        };
+        if ablation.ideal_sensors {
+            cfg.errors = imupose_sim::SensorErrors::IDEAL;
+        }
+        if let Some(e) = ablation.errors {
+            cfg.errors = e;
+        }
+        if let Some(sd) = ablation.standing_offset {
+            cfg.standing_offset_sd = sd;
+        }
+        for (on, off) in cfg.standing_offset_on.iter_mut().zip(ablation.standing_off) {
+            *on &= !off;
+        }
+        for (on, off) in cfg.accel_bias_on.iter_mut().zip(ablation.accel_bias_off) {
+            *on &= !off;
+        }
+        if ablation.no_knee_ir_offset {
+            cfg.knee.ir_offset = 0.0;
+        }
+        if ablation.no_knee_coupling {
+            cfg.knee = imupose_sim::KneeCoupling::NONE;
+        }
+        if ablation.straight_knee_axis {
+            cfg.knee_axis_tilt = 0.0;
+            cfg.knee_axis_turn = 0.0;
+        }
+        if let Some(mp) = ablation.misplacement {
+            cfg.misplacement = mp;
+        }
+        if ablation.no_misplacement {
+            cfg.misplacement = imupose_sim::Misplacement::NONE;
+        }
+        if let Some(st) = ablation.soft_tissue {
+            cfg.soft_tissue = [st; 3];
+        }
+        if let Some(sw) = ablation.postural_sway {
+            cfg.postural_sway = sw;
+        }
+        let sim = SimSession::generate(&cfg);
+        let dir = std::env::temp_dir();
+        let text_true = crate::simulate::session_text(&sim, true);
+        let text_min = crate::simulate::session_text(&sim, false);
+        let s_true = Session::parse(&text_true, &dir.join("session-true.toml"))?;
+        let s_min = Session::parse(&text_min, &dir.join("session.toml"))?;
+        let samples = sim.recording.clone();
+        let cal_rec = imupose_formats::recording::Recording {
+            samples: sim.calibration.clone(),
+            ..Default::default()
+        };
+        let cal = run_calibration(&s_min, &cal_rec, &dir.join("calibration.csv"))?;
+        let truth: AngleTable = sim
+            .truth
+            .iter()
+            .map(|(t, a)| (*t, a.map(f64::to_degrees)))
+            .collect();
+        let configs = [
+            pipeline_config(&s_true, None, tuning),
+            pipeline_config(&s_min, Some(&cal), tuning),
+            pipeline_config(&s_min, None, tuning),
+        ];
+        if ablation.floor {
+            let skip = ablation.score_from_s.unwrap_or(0.5);
+            let f = information_floor(&sim, &configs[2].model, skip)?;
+            for (sum, v) in floor.iter_mut().zip(f) {
+                for i in 0..7 {
+                    sum[i] += v[i];
+                }
+            }
+        }
+        for (m, mut c) in configs.into_iter().enumerate() {
+            c.remove_bias &= !ablation.no_bias;
+            c.bias_over_run &= !ablation.bias_window_only;
+            c.early_tilt &= !ablation.no_early_tilt;
+            if ablation.full_tilt_explicit {
+                c.tilt_sd = [imupose_model::calibration::FREE_MOUNT_SD; 3];
+            }
+            // (the nominal mode is the one whose thigh orientation is nominal)
+            c.thigh_heading |= ablation.thigh_heading && m == 2;
+            // (the true placement gives every orientation explicitly)
+            if ablation.no_tilt || (ablation.no_tilt_explicit && m == 0) {
+                c.align_tilt = [false; 3];
+                c.early_tilt = false;
+            }
+            if m == 2 && ablation.online_knee {
+                let mut p = imupose_pipeline::Pipeline::new(c);
+                p.enable_online_knee(true, ablation.knee_axis);
+                let mut est = Vec::new();
+                crate::replay::run_offline(&mut p, &samples, |f| {
+                    est.push((f.time_s, f.angles_deg))
+                });
+                out_of_model[m] += p.stats.out_of_model_frames;
+                nis_peak[m] = nis_peak[m].max(p.model_nis_peak());
+                let (rms, _) = rms_errors(&est, &truth, ablation.score_from_s.unwrap_or(0.5))?;
+                for i in 0..7 {
+                    sums[m][i] += rms[i];
+                }
+                continue;
+            }
+            if !ablation.no_knee_axis {
+                let headings = m == 2;
+                let axis = m != 0 && ablation.knee_axis;
+                if headings || axis {
+                    let given = c.model;
+                    let report = crate::replay::refine_knee(&mut c, &samples, headings, axis);
+                    if ablation.per_session && headings {
+                        // The tibia mount's turn about the segment's long axis: what the
+                        // identified axis applied, and what the truth needed.
+                        let turn = |r: &nalgebra::Matrix3<f64>| {
+                            let d = r * given.mounts[0].rotation.transpose();
+                            d[(1, 0)].atan2(d[(0, 0)]).to_degrees()
+                        };
+                        println!(
+                            "seed {seed} nominal tibia heading: needed {:+.2}, identified {}",
+                            turn(&sim.model.mounts[0].rotation),
+                            match report {
+                                Some(_) => format!("{:+.2}", turn(&c.model.mounts[0].rotation)),
+                                None => "none (axis not identifiable)".into(),
+                            }
+                        );
+                    }
+                }
+            }
+            let mut est = Vec::with_capacity(samples.len() * 3 / 4);
+            let run = imupose_pipeline::runner::run_offline(
+                &imupose_pipeline::Recipe::from_config(c),
+                &samples,
+                |f| est.push((f.time_s, f.angles_deg)),
+            );
+            out_of_model[m] += run.pipeline().stats.out_of_model_frames;
+            nis_peak[m] = nis_peak[m].max(run.pipeline().model_nis_peak());
+            if let (Some(d), 0) = (dump, m) {
+                dump_table(&d.join(format!("est-{seed}.csv")), &est)?;
+                dump_table(&d.join(format!("truth-{seed}.csv")), &truth)?;
+            }
+            let skip = ablation.score_from_s.unwrap_or(0.5);
+            let (rms, _) = rms_errors(&est, &truth, skip)?;
+            for i in 0..7 {
+                sums[m][i] += rms[i];
+            }
+            if ablation.split_offsets {
+                let (mean, _) = imupose_formats::recording::mean_errors(&est, &truth, skip)?;
+                for i in 0..7 {
+                    parts[0][m][i] += mean[i].abs();
+                    parts[1][m][i] += (rms[i].powi(2) - mean[i].powi(2)).max(0.0).sqrt();
+                }
+            }
+            if ablation.per_session {
+                println!(
+                    "seed {seed} mode {m}: mean {:.2} hip IR {:.2} ankle IR {:.2} knee {:.2}",
+                    rms.iter().sum::<f64>() / 7.0,
+                    rms[6],
+                    rms[0],
+                    rms[3]
+                );
+            }
+        }
+        n += 1.0;
+    }
+    if n == 0.0 {
+        bail!("no sessions");
+    }
+    println!(
+        "frames out of the model (true / calibration / nominal; squats: none expected): {} / {} / {}",
+        out_of_model[0], out_of_model[1], out_of_model[2]
+    );
+    println!(
+        "largest innovation mean in the model (an episode starts above {}): {:.3} / {:.3} / {:.3}",
+        imupose_pipeline::estimator::MODEL_NIS_MAX,
+        nis_peak[0],
+        nis_peak[1],
+        nis_peak[2]
+    );
+    if ablation.floor {
+        println!(
+            "information floor, mean RMS (deg): the sensors' exact orientations through their \
+             true mounts (soft tissue) / also without the standing headings / the standing \
+             taken as neutral (calibration) / the nominal mounts aligned in tilt at the \
+             standing (nominal)"
+        );
+        for i in 0..7 {
+            println!(
+                "{:<24} {:>6.2} {:>6.2} {:>6.2} {:>6.2}",
+                ANGLE_NAMES[i],
+                floor[0][i] / n,
+                floor[1][i] / n,
+                floor[2][i] / n,
+                floor[3][i] / n
+            );
+        }
+        let mean = |v: &[f64; 7]| v.iter().sum::<f64>() / 7.0 / n;
+        println!(
+            "{:<24} {:>6.2} {:>6.2} {:>6.2} {:>6.2}",
+            "mean",
+            mean(&floor[0]),
+            mean(&floor[1]),
+            mean(&floor[2]),
+            mean(&floor[3])
+        );
+    }
+    if ablation.split_offsets {
+        println!("error split (deg): constant over a session |mean| / varying sd about it");
+        println!(
+            "{:<24} {:>13} {:>13} {:>13}",
+            "angle", "true", "calibration", "nominal"
+        );
+        for i in 0..7 {
+            let cell = |m: usize| format!("{:.2} / {:.2}", parts[0][m][i] / n, parts[1][m][i] / n);
+            println!(
+                "{:<24} {:>13} {:>13} {:>13}",
+                ANGLE_NAMES[i],
+                cell(0),
+                cell(1),
+                cell(2)
+            );
+        }
+    }
+    Ok(sums.map(|r| r.map(|v| v / n)))
+}
+
+/// The information floor of one simulated session: RMS error per angle (degrees, scored
+/// from `skip_s`) of the joint angles that the sensors' exact orientations imply, with no
+/// estimator and no sensor error, for four states of knowledge: (0) the sensors' true
+/// mounts and headings, so the soft-tissue artefact is the only error
+/// ([`SimSession::segments_seen_at`], inverted with
+/// [`imupose_model::kinematics::joint_state_of_segments`]); (1) as (0), but the ankle's
+/// and the hip's internal rotation read relative to their values at the first frame (no
+/// sensor sees a heading at rest: without magnetometers an estimator takes the standing
+/// headings as its reference); (2) every segment's orientation read relative to the first
+/// frame, the standing posture taken as neutral (what the calibration protocol assumes),
+/// read through `reader`'s knee axis; (3) the sensors read through `reader`'s mounts (the
+/// nominal placement) aligned in tilt with their exact gravity at the first frame
+/// ([`imupose_model::calibration::tilt_alignment`], the standing taken as neutral), the
+/// ankle's and hip's internal rotation relative to the first frame as in (1): what the
+/// nominal placement gives without identifying the mounts' headings.
+pub fn information_floor(
+    sim: &SimSession,
+    reader: &imupose_model::kinematics::LegModel,
+    skip_s: f64,
+) -> Result<[[f64; 7]; 4]> {
+    use imupose_model::calibration::{FREE_MOUNT_SD, STANDING_POSTURE_SD, tilt_alignment};
+    use imupose_model::kinematics::{
+        GRAVITY, JointState, contract_angles, joint_state_of_segments,
+    };
+    let truth: AngleTable = sim
+        .truth
+        .iter()
+        .map(|(t, a)| (*t, a.map(f64::to_degrees)))
+        .collect();
+    let Some(&(t0, _)) = sim.truth.first() else {
+        bail!("a simulated session without frames");
+    };
+    let seen0 = sim.segments_seen_at(t0);
+    // The sensors' orientations, and the nominal mounts aligned with their gravity at t0.
+    let sensors = |seen: &[nalgebra::Matrix3<f64>; 3]| -> [nalgebra::Matrix3<f64>; 3] {
+        std::array::from_fn(|k| seen[k] * sim.model.mounts[k].rotation)
+    };
+    let up = nalgebra::Vector3::new(0.0, 0.0, GRAVITY);
+    let accel0 = sensors(&seen0).map(|r| r.transpose() * up);
+    let aligned = tilt_alignment(reader, &accel0, [FREE_MOUNT_SD; 3], STANDING_POSTURE_SD);
+    let mut tables: [AngleTable; 4] = Default::default();
+    let mut standing: [Option<[f64; 7]>; 2] = [None; 2];
+    let mut guess_neutral = JointState::default();
+    let mut guess_nominal = JointState::default();
+    let solve = |model, seen: &[nalgebra::Matrix3<f64>; 3], guess: &JointState, t: f64| {
+        joint_state_of_segments(model, seen, guess)
+            .ok_or_else(|| anyhow::anyhow!("information floor: no joint state at {t:.3} s"))
+    };
+    let headings_from_first = |a: [f64; 7], first: &mut Option<[f64; 7]>| {
+        let st = *first.get_or_insert(a);
+        let mut rel = a;
+        rel[0] -= st[0];
+        rel[6] -= st[6];
+        rel
+    };
+    for &(t, _) in &sim.truth {
+        let seen = sim.segments_seen_at(t);
+        let js = solve(&sim.model, &seen, &sim.joint_state_at(t), t)?;
+        let a = contract_angles(&sim.model, &js).0.map(f64::to_degrees);
+        let rel = headings_from_first(a, &mut standing[0]);
+        let from_standing: [nalgebra::Matrix3<f64>; 3] =
+            std::array::from_fn(|k| seen[k] * seen0[k].transpose());
+        guess_neutral = solve(reader, &from_standing, &guess_neutral, t)?;
+        let neutral = contract_angles(reader, &guess_neutral)
+            .0
+            .map(f64::to_degrees);
+        let s = sensors(&seen);
+        let through_nominal: [nalgebra::Matrix3<f64>; 3] =
+            std::array::from_fn(|k| s[k] * aligned[k].transpose());
+        guess_nominal = solve(reader, &through_nominal, &guess_nominal, t)?;
+        let nominal = contract_angles(reader, &guess_nominal)
+            .0
+            .map(f64::to_degrees);
+        tables[0].push((t, a));
+        tables[1].push((t, rel));
+        tables[2].push((t, neutral));
+        tables[3].push((t, headings_from_first(nominal, &mut standing[1])));
+    }
+    let mut out = [[0.0; 7]; 4];
+    for (o, table) in out.iter_mut().zip(&tables) {
+        *o = rms_errors(table, &truth, skip_s)?.0;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod floor_tests {
+    use super::*;
+
+    /// Without soft tissue the sensors' orientations give the bones exactly: the first
+    /// floor is 0 on every angle; reading the ankle's and hip's rotation from the first
+    /// frame leaves exactly their values there as a constant error; with a neutral
+    /// standing all four are 0; the thigh's artefact shows in the knee and hip flexion and
+    /// leaves the ankle (below the thigh) exact.
+    #[test]
+    fn the_floor_is_the_soft_tissue_and_the_standing_references() {
+        for side in [Side::Right, Side::Left] {
+            let cfg = SimConfig {
+                side,
+                squats: 2,
+                ..SimConfig::default()
+            };
+            let sim = SimSession::generate(&cfg);
+            let f = information_floor(&sim, &sim.model, 0.0).unwrap();
+            let first = sim.truth[0].1.map(f64::to_degrees);
+            for i in 0..7 {
+                assert!(f[0][i] < 1e-6, "{side:?} {}: {}", ANGLE_NAMES[i], f[0][i]);
+            }
+            for i in [0, 6] {
+                assert!(first[i].abs() > 0.05, "{side:?}: standing {}", first[i]);
+                assert!(
+                    (f[1][i] - first[i].abs()).abs() < 1e-6,
+                    "{side:?} {i}: {} {}",
+                    f[1][i],
+                    first[i]
+                );
+            }
+            assert!(f[2].iter().all(|v| *v > 0.01), "{side:?}: {:?}", f[2]);
+
+            // Standing exactly neutral: every reader that takes the standing as its
+            // reference reads the bones exactly too (the true mounts as the reader's).
+            let neutral = SimSession::generate(&SimConfig {
+                standing_offset_sd: 0.0,
+                ..cfg
+            });
+            let f = information_floor(&neutral, &neutral.model, 0.0).unwrap();
+            for (v, row) in f.iter().enumerate() {
+                for i in 0..7 {
+                    assert!(
+                        row[i] < 1e-5,
+                        "{side:?} floor {v} {}: {}",
+                        ANGLE_NAMES[i],
+                        row[i]
+                    );
+                }
+            }
+
+            let thigh = SimSession::generate(&SimConfig {
+                soft_tissue: [0.0, 4f64.to_radians(), 0.0],
+                ..cfg
+            });
+            let f = information_floor(&thigh, &thigh.model, 0.0).unwrap();
+            for i in 0..3 {
+                assert!(f[0][i] < 1e-6, "{side:?} {}: {}", ANGLE_NAMES[i], f[0][i]);
+            }
+            for i in [3, 4] {
+                assert!(f[0][i] > 0.5, "{side:?} {}: {}", ANGLE_NAMES[i], f[0][i]);
+            }
+        }
+    }
+}
