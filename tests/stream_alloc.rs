@@ -7,9 +7,9 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use imupose::daemon::config::Config;
-use imupose::daemon::replay_source::ReplayFeed;
-use imupose::daemon::{Daemon, DaemonParts, Estimator};
+use imupose_daemon::config::Config;
+use imupose_daemon::replay_source::ReplayFeed;
+use imupose_daemon::{Daemon, DaemonParts, Estimator};
 use imupose_e2e::alloc::allocations_on_this_thread;
 use imupose_e2e::daemon::{demo_files, temp_dir};
 use imupose_pipeline::types::{ImuSample, JointFrame};

@@ -9,9 +9,9 @@ use std::sync::{Arc, Barrier};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use imupose::daemon::recorder::{RecordSink, Recorder, RecorderOptions};
-use imupose::daemon::stats::Stats;
-use imupose::daemon::stream::{FramePublisher, StreamOptions, StreamServer};
+use imupose_daemon::recorder::{RecordSink, Recorder, RecorderOptions};
+use imupose_daemon::stats::Stats;
+use imupose_daemon::stream::{FramePublisher, StreamOptions, StreamServer};
 use imupose_e2e::daemon::Client;
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 
@@ -287,7 +287,7 @@ struct Dying(u64);
 
 static DIED: AtomicBool = AtomicBool::new(false);
 
-impl imupose::daemon::Estimator for Dying {
+impl imupose_daemon::Estimator for Dying {
     fn push(&mut self, _s: ImuSample) -> bool {
         true
     }
@@ -310,7 +310,7 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
         true,
         "[serve]\ntcp = \"127.0.0.1:0\"\n",
     );
-    let config = imupose::daemon::config::Config::load(&cfg).unwrap();
+    let config = imupose_daemon::config::Config::load(&cfg).unwrap();
     let samples: Vec<ImuSample> = (0..1000)
         .map(|i| ImuSample {
             sensor: SensorId::ALL[i % 3],
@@ -319,12 +319,12 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
             accel: [0.0, 0.0, 9.81],
         })
         .collect();
-    let daemon = imupose::daemon::Daemon::start(
+    let daemon = imupose_daemon::Daemon::start(
         &config,
-        imupose::daemon::DaemonParts {
+        imupose_daemon::DaemonParts {
             estimator: Box::new(Dying(0)),
             source: Box::new(
-                imupose::daemon::replay_source::ReplayFeed::new(samples, true, true, "synthetic")
+                imupose_daemon::replay_source::ReplayFeed::new(samples, true, true, "synthetic")
                     .unwrap(),
             ),
             leg: "right".into(),

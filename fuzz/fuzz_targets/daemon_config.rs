@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::sync::LazyLock;
 
-use imupose::daemon::config::Config;
+use imupose_daemon::config::Config;
 use libfuzzer_sys::fuzz_target;
 
 static PATH: LazyLock<PathBuf> =

@@ -2,7 +2,4 @@
 //! daemon wiring and network publishing.
 
 pub mod cmd;
-pub mod daemon;
-pub mod heap;
-pub mod live;
 pub mod logging;

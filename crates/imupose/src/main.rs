@@ -3,9 +3,9 @@
 use clap::{Parser, Subcommand};
 use imupose::cmd;
 
-/// Counts live heap bytes for `status.memory` (see `imupose::heap`).
+/// Counts live heap bytes for `status.memory` (see `imupose_daemon::heap`).
 #[global_allocator]
-static HEAP: imupose::heap::Gauge = imupose::heap::Gauge;
+static HEAP: imupose_daemon::heap::Gauge = imupose_daemon::heap::Gauge;
 
 #[derive(Parser)]
 #[command(

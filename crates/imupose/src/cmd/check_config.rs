@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 
-use crate::daemon::config::Config;
+use imupose_daemon::config::Config;
 use imupose_formats::session::{Session, looks_like_session};
 
 /// Arguments of `imupose check-config`.

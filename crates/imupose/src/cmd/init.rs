@@ -161,7 +161,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::daemon::config::{Config, Source};
+    use imupose_daemon::config::{Config, Source};
     use imupose_formats::session::Session;
 
     fn dir(name: &str) -> PathBuf {

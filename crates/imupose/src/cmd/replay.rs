@@ -138,7 +138,7 @@ pub fn run(args: Args) -> Result<()> {
         KneePrePass::NotRun => {}
     }
     let mut server = match &args.serve {
-        Some(addr) => Some(crate::live::FrameServer::bind(
+        Some(addr) => Some(imupose_daemon::live::FrameServer::bind(
             addr,
             &session,
             args.realtime,
@@ -152,7 +152,7 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let t0 = recording.samples.first().map(|s| s.time_s).unwrap_or(0.0);
     let mut write_err: Option<std::io::Error> = None;
-    let mut emit = |f: &JointFrame, server: &mut Option<crate::live::FrameServer>| {
+    let mut emit = |f: &JointFrame, server: &mut Option<imupose_daemon::live::FrameServer>| {
         if write_err.is_none()
             && let Err(e) = writer.write(f)
         {

@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use anyhow::{Context as _, bail};
 use imupose_model::kinematics::Side;
 
-use crate::daemon::config::{Config, SYSTEM_CONFIG, Source};
-use crate::daemon::hardware_source::HardwareSource;
-use crate::daemon::replay_source::ReplayFeed;
-use crate::daemon::{Daemon, DaemonParts, SampleSource};
+use imupose_daemon::config::{Config, SYSTEM_CONFIG, Source};
+use imupose_daemon::hardware_source::HardwareSource;
+use imupose_daemon::replay_source::ReplayFeed;
+use imupose_daemon::{Daemon, DaemonParts, SampleSource};
 use imupose_formats::recording::Recording;
 use imupose_formats::session::Session;
 

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, SensorId};
 
-use crate::daemon::stream::Message;
+use imupose_daemon::stream::Message;
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
@@ -19,7 +19,7 @@ use tokio::net::TcpStream;
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// Address of the daemon's live stream.
-    #[arg(default_value = crate::daemon::config::DEFAULT_TCP)]
+    #[arg(default_value = imupose_daemon::config::DEFAULT_TCP)]
     pub addr: String,
     /// One line per received sample (`seq=… time_s=… knee_flexion=…`) instead of a table.
     #[arg(long)]
@@ -359,7 +359,7 @@ mod tests {
     fn view_renders_plain_and_table() {
         let mut v = View::default();
         v.apply(
-            &Message::parse(crate::daemon::stream::hello_line("right", 20, Some("S2")).as_bytes())
+            &Message::parse(imupose_daemon::stream::hello_line("right", 20, Some("S2")).as_bytes())
                 .unwrap(),
         );
         assert_eq!(v.rate_hz, 10.0);

@@ -16,11 +16,11 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use imupose_pipeline::types::{ImuSample, SensorId};
 
-use super::Estimator;
-use super::config::Config;
-use super::recorder::{Recorder, RecorderOptions, SampleTx, utc_string};
-use super::stats::Stats;
-use super::stream::{FramePublisher, HelloInfo, Warner};
+use crate::Estimator;
+use crate::config::Config;
+use crate::recorder::{Recorder, RecorderOptions, SampleTx, utc_string};
+use crate::stats::Stats;
+use crate::stream::{FramePublisher, HelloInfo, Warner};
 use imupose_formats::recording::Recording;
 use imupose_formats::session::Session;
 

@@ -16,7 +16,9 @@
 
 pub mod config;
 pub mod hardware_source;
+pub mod heap;
 pub mod http;
+pub mod live;
 pub mod notify;
 pub mod recorder;
 pub mod replay_source;

@@ -2,11 +2,11 @@
 //! the one `Bytes` copy, the estimator-side ring push, and the broadcast fan-out to N
 //! receivers (each receiver taking its copy-free `Bytes` handle, as a client task does).
 //!
-//! `cargo bench -p imupose --bench stream`
+//! `cargo bench -p imupose-daemon --bench stream`
 
 use bytes::Bytes;
-use imupose::daemon::stats::Stats;
-use imupose::daemon::stream::write_sample;
+use imupose_daemon::stats::Stats;
+use imupose_daemon::stream::write_sample;
 use imupose_pipeline::types::JointFrame;
 use std::sync::Arc;
 

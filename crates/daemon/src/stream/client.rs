@@ -17,7 +17,7 @@ use tokio::sync::{broadcast, watch};
 use super::hub::{Kind, Msg};
 use super::wire::{BASE_RATE_HZ, decimation_for, error_line};
 use super::{FIRST_LINE_WAIT, Shared};
-use crate::daemon::http::ws;
+use crate::http::ws;
 
 /// Longest request a client may send: one line (TCP) or one text frame's payload
 /// (WebSocket), bytes. Clients send tiny ones (`{"rate_hz": 50}`).

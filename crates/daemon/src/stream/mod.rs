@@ -41,7 +41,7 @@ use tokio::sync::{broadcast, mpsc, watch};
 
 use hub::Msg;
 
-use super::stats::Stats;
+use crate::stats::Stats;
 
 /// Fallback period at which the network thread drains the estimator's ring when no wake-up
 /// arrives (the publisher wakes it on every frame).
@@ -72,7 +72,7 @@ pub struct StreamOptions {
     /// Seconds a sensor may be silent before `status` calls it stale.
     pub stale_after_s: f64,
     /// The HTTP server (dashboard, SSE, WebSocket, API); `None` = off.
-    pub http: Option<crate::daemon::http::HttpOptions>,
+    pub http: Option<crate::http::HttpOptions>,
 }
 
 impl StreamOptions {
@@ -92,7 +92,7 @@ impl StreamOptions {
     }
 
     /// From the daemon config.
-    pub fn from_config(c: &super::config::Config, leg: &str) -> StreamOptions {
+    pub fn from_config(c: &crate::config::Config, leg: &str) -> StreamOptions {
         StreamOptions {
             addr: c.serve.tcp,
             leg: leg.to_string(),
@@ -249,7 +249,7 @@ impl StreamServer {
     pub fn start_with(
         opts: StreamOptions,
         stats: Arc<Stats>,
-        sessions: Option<Arc<crate::daemon::sessions::Sessions>>,
+        sessions: Option<Arc<crate::sessions::Sessions>>,
     ) -> anyhow::Result<(StreamServer, FramePublisher)> {
         let std_listener = std::net::TcpListener::bind(opts.addr)
             .with_context(|| format!("cannot listen on {}", opts.addr))?;
@@ -259,7 +259,7 @@ impl StreamServer {
             tracing::warn!("live stream on {local_addr} is reachable from the network");
         }
         let http_listener = match &opts.http {
-            Some(h) => Some(crate::daemon::http::bind(h)?),
+            Some(h) => Some(crate::http::bind(h)?),
             None => None,
         };
         let http_addr = http_listener
@@ -322,7 +322,7 @@ impl StreamServer {
                     let hub = tokio::spawn(hub::hub(shared.clone(), prx, wake, wrx, ended2));
                     let http = match http_listener {
                         Some(l) => match TcpListener::from_std(l) {
-                            Ok(l) => Some(tokio::spawn(crate::daemon::http::serve(
+                            Ok(l) => Some(tokio::spawn(crate::http::serve(
                                 shared.clone(),
                                 l,
                                 sessions,

@@ -1,7 +1,7 @@
 //! Cost of the offline analyses on the default 23 s simulated session:
 //! one session's 49 sensitivity runs, and one tuning evaluation (one objective value, and a
 //! batch of 20 candidates as one differential-evolution generation runs it).
-//! `cargo bench -p imupose --bench analysis`
+//! `cargo bench -p imupose-offline --bench analysis`
 
 use imupose_model::filters::Tuning;
 use imupose_offline::analysis::data::{PlacementSource, load_dir};

@@ -73,7 +73,7 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
 }
 
 /// `status.memory`: the process's resident set (kB) and, when the binary installed the heap
-/// gauge, the heap's live and peak bytes and allocation count (`imupose::heap`).
+/// gauge, the heap's live and peak bytes and allocation count (`imupose_daemon::heap`).
 fn memory_json() -> serde_json::Value {
     let heap = crate::heap::stats();
     serde_json::json!({

@@ -21,9 +21,9 @@ use imupose_threespace::driver::{
     SampleSink, SensorMatch, WiredSensor,
 };
 
-use super::config::{Config, Source};
-use super::stats::{AcceptanceMonitor, DriverLink, Stats};
-use super::{SampleSource, SourceContext};
+use crate::config::{Config, Source};
+use crate::stats::{AcceptanceMonitor, DriverLink, Stats};
+use crate::{SampleSource, SourceContext};
 
 /// Capacity of each port's ring, samples (≥ 2 s of three sensors at 200 Hz).
 pub const PORT_RING: usize = 2048;

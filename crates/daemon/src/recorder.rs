@@ -35,7 +35,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use imupose_pipeline::types::ImuSample;
 
-use super::stats::Stats;
+use crate::stats::Stats;
 
 // The file format (rows, header, embedded session) lives in `imupose_formats::recording`.
 pub use imupose_formats::recording::{

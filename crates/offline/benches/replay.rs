@@ -1,5 +1,5 @@
 //! Replay throughput on a 10-minute simulated session, CSV parsing included.
-//! `cargo bench -p imupose --bench replay`
+//! `cargo bench -p imupose-offline --bench replay`
 
 use imupose_formats::recording::Recording;
 use imupose_formats::session::Session;

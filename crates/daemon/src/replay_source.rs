@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use imupose_pipeline::types::{ImuSample, SensorId};
 
-use super::SampleSource;
+use crate::SampleSource;
 
 /// Most samples handed over per batch when not paced.
 const FAST_BATCH: usize = 64;

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use imupose_pipeline::types::JointFrame;
 
-use crate::daemon::stats::Stats;
-use crate::daemon::stream::{FramePublisher, StreamOptions, StreamServer};
+use crate::stats::Stats;
+use crate::stream::{FramePublisher, StreamOptions, StreamServer};
 use imupose_formats::session::Session;
 
 /// A live-stream server fed frame by frame.
