@@ -381,7 +381,7 @@ fn watch_ends_its_table_before_saying_it_reconnects() {
     // A daemon stand-in: hello, one sample, then it closes the connection.
     let server = std::thread::spawn(move || {
         let (mut s, _) = listener.accept().unwrap();
-        let hello = imupose_daemon::stream::hello_line("right", 20, None);
+        let hello = imupose_daemon::net::stream::hello_line("right", 20, None);
         s.write_all(hello.as_bytes()).unwrap();
         s.write_all(br#"{"type":"sample","seq":0,"time_s":0.0,"angles":[1,2,3,4,5,6,7],"velocities":[0,0,0,0,0,0,0],"sensor_fresh":[true,true,true],"joint_fresh":[true,true,true]}"#).unwrap();
         s.write_all(b"\n").unwrap();

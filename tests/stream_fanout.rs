@@ -9,9 +9,10 @@ use std::sync::{Arc, Barrier};
 use std::thread;
 use std::time::{Duration, Instant};
 
+use imupose_daemon::net::{StreamOptions, StreamServer};
+use imupose_daemon::publish::FramePublisher;
 use imupose_daemon::recorder::{RecordSink, Recorder, RecorderOptions};
 use imupose_daemon::stats::Stats;
-use imupose_daemon::stream::{FramePublisher, StreamOptions, StreamServer};
 use imupose_e2e::daemon::Client;
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 

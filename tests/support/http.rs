@@ -320,7 +320,7 @@ impl Ws {
 
     /// Sends one masked frame.
     pub fn send(&mut self, opcode: u8, payload: &[u8]) {
-        let f = imupose_daemon::http::ws::client_frame(opcode, true, payload, [7, 1, 9, 3]);
+        let f = imupose_daemon::net::ws::client_frame(opcode, true, payload, [7, 1, 9, 3]);
         self.s.write_all(&f).unwrap();
     }
 

@@ -5,8 +5,8 @@
 //! `cargo bench -p imupose-daemon --bench stream`
 
 use bytes::Bytes;
+use imupose_daemon::net::stream::write_sample;
 use imupose_daemon::stats::Stats;
-use imupose_daemon::stream::write_sample;
 use imupose_pipeline::types::JointFrame;
 use std::sync::Arc;
 

@@ -17,14 +17,14 @@
 pub mod config;
 pub mod hardware_source;
 pub mod heap;
-pub mod http;
 pub mod live;
+pub mod net;
 pub mod notify;
+pub mod publish;
 pub mod recorder;
 pub mod replay_source;
 pub mod sessions;
 pub mod stats;
-pub mod stream;
 
 use std::ops::ControlFlow;
 use std::sync::Arc;
@@ -37,10 +37,11 @@ use imupose_pipeline::runner::{drive, drive_end};
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 
 use config::Config;
+use net::{StreamOptions, StreamServer, http};
 use notify::{Liveness, Notifier};
+use publish::FramePublisher;
 use recorder::{Recorder, RecorderOptions, SampleTx};
 use stats::Stats;
-use stream::{FramePublisher, StreamOptions, StreamServer};
 
 /// What the daemon needs of an estimator: raw samples in, 200 Hz frames out (the
 /// pipeline crate's trait; the daemon runs an `imupose_pipeline::Runner`).
@@ -52,7 +53,7 @@ pub struct SourceContext {
     /// The daemon's counters; `stats.epoch()` is the live session clock's zero.
     pub stats: Arc<Stats>,
     /// Sends `warning` messages to stream clients.
-    pub warner: stream::Warner,
+    pub warner: publish::Warner,
 }
 
 /// Where samples come from: a recording ([`replay_source::ReplayFeed`]) or the 3-Space
@@ -466,7 +467,7 @@ fn supervise(
     stale_after_s: f64,
     status_every: Duration,
     live: &Liveness,
-    warner: &stream::Warner,
+    warner: &publish::Warner,
 ) {
     let watchdog = notifier.watchdog();
     let tick = watchdog

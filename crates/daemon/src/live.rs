@@ -7,8 +7,9 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 use imupose_pipeline::types::JointFrame;
 
+use crate::net::{StreamOptions, StreamServer};
+use crate::publish::FramePublisher;
 use crate::stats::Stats;
-use crate::stream::{FramePublisher, StreamOptions, StreamServer};
 use imupose_formats::session::Session;
 
 /// A live-stream server fed frame by frame.

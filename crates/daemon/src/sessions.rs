@@ -18,9 +18,9 @@ use imupose_pipeline::types::{ImuSample, SensorId};
 
 use crate::Estimator;
 use crate::config::Config;
+use crate::publish::{FramePublisher, HelloInfo, Warner};
 use crate::recorder::{Recorder, RecorderOptions, SampleTx, utc_string};
 use crate::stats::Stats;
-use crate::stream::{FramePublisher, HelloInfo, Warner};
 use imupose_formats::recording::Recording;
 use imupose_formats::session::Session;
 

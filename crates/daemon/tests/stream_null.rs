@@ -1,7 +1,7 @@
 //! The live stream's `sample` line sends the angles (and velocities) of a joint that is not
 //! valid (`JointFrame::joint_valid`, stale for more than 1 s) as JSON `null`.
 
-use imupose_daemon::stream::write_sample;
+use imupose_daemon::net::stream::write_sample;
 use imupose_pipeline::types::JointFrame;
 
 fn frame(valid: [bool; 3]) -> JointFrame {

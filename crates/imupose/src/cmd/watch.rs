@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, SensorId};
 
-use imupose_daemon::stream::Message;
+use imupose_daemon::net::stream::Message;
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
@@ -359,8 +359,10 @@ mod tests {
     fn view_renders_plain_and_table() {
         let mut v = View::default();
         v.apply(
-            &Message::parse(imupose_daemon::stream::hello_line("right", 20, Some("S2")).as_bytes())
-                .unwrap(),
+            &Message::parse(
+                imupose_daemon::net::stream::hello_line("right", 20, Some("S2")).as_bytes(),
+            )
+            .unwrap(),
         );
         assert_eq!(v.rate_hz, 10.0);
         assert_eq!(v.session.as_deref(), Some("S2"));

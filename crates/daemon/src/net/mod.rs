@@ -1,4 +1,6 @@
-//! The live stream (interfaces.md §6): newline-delimited JSON over TCP, many clients.
+//! The network: the live stream on TCP (interfaces.md §6, [`stream`]) and the HTTP server
+//! beside it ([`http`]: dashboard, SSE, WebSocket, JSON API), started together on one thread
+//! by [`StreamServer`]. What both publish comes from [`crate::publish`].
 //!
 //! Data path:
 //!
@@ -17,16 +19,12 @@
 //! still buffered. A client whose socket accepts no bytes for `client_timeout_s` is
 //! disconnected. Neither ever slows the estimator or the other clients. See docs/stream.md.
 //!
-//! Modules: [`wire`] (message shapes and their serialisation), `hub` (fan-out, status,
-//! lag accounting), [`client`] (one task per connection: requests, decimation, writes;
-//! TCP here, SSE and WebSocket through `daemon::http`).
+//! Modules: [`stream`] (the TCP stream and the fan-out every client shares), [`http`],
+//! [`ws`] (RFC 6455 framing, used by the HTTP upgrade and the stream's WebSocket clients).
 
-pub mod client;
-pub(crate) mod hub;
-pub mod wire;
-
-pub use client::parse_request_line;
-pub use wire::{BASE_RATE_HZ, Message, SCHEMA, decimation_for, hello_line, write_sample};
+pub mod http;
+pub mod stream;
+pub mod ws;
 
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering::Relaxed;
@@ -34,23 +32,12 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::Context as _;
-use bytes::Bytes;
-use imupose_pipeline::types::JointFrame;
 use tokio::net::TcpListener;
 use tokio::sync::{broadcast, mpsc, watch};
 
-use hub::Msg;
-
+use crate::publish::{FramePublisher, HelloInfo, RING_FRAMES, Warner};
 use crate::stats::Stats;
-
-/// Fallback period at which the network thread drains the estimator's ring when no wake-up
-/// arrives (the publisher wakes it on every frame).
-pub const HUB_PERIOD: Duration = Duration::from_millis(20);
-/// Capacity of the estimator → network ring, frames (1.28 s at 200 Hz).
-pub const RING_FRAMES: usize = 256;
-/// How long a new client may take to send its optional `{"rate_hz": N}` line before
-/// `hello` goes out.
-pub const FIRST_LINE_WAIT: Duration = Duration::from_millis(150);
+use stream::{BASE_RATE_HZ, Shared, client, hub};
 
 /// Options of the stream server.
 #[derive(Debug, Clone)]
@@ -72,7 +59,7 @@ pub struct StreamOptions {
     /// Seconds a sensor may be silent before `status` calls it stale.
     pub stale_after_s: f64,
     /// The HTTP server (dashboard, SSE, WebSocket, API); `None` = off.
-    pub http: Option<crate::http::HttpOptions>,
+    pub http: Option<http::HttpOptions>,
 }
 
 impl StreamOptions {
@@ -107,90 +94,6 @@ impl StreamOptions {
     }
 }
 
-/// One frame on its way from the estimator to the network thread.
-#[derive(Clone, Copy, Debug)]
-pub struct FrameMsg {
-    /// The estimator's output.
-    pub frame: JointFrame,
-    /// [`Stats::now_ns`] when the newest input sample entered the estimator, 0 = unknown.
-    pub input_ns: u64,
-    /// Patient session generation ([`FramePublisher::new_session`]); the hub sends a new
-    /// `hello` when it changes.
-    pub generation: u32,
-}
-
-/// The estimator's end of the stream: owns the producer side of a wait-free SPSC ring.
-pub struct FramePublisher {
-    tx: rtrb::Producer<FrameMsg>,
-    stats: Arc<Stats>,
-    wake: std::os::unix::net::UnixDatagram,
-    generation: u32,
-}
-
-impl FramePublisher {
-    /// Marks the frames published from now on as a new patient session: clients get a
-    /// new `hello` before the first of them (called by the estimator thread when it
-    /// switches estimators, see `daemon::sessions`).
-    pub fn new_session(&mut self) {
-        self.generation = self.generation.wrapping_add(1);
-    }
-
-    /// Hands one frame to the network thread. Wait-free and allocation-free; returns
-    /// false (and counts the drop) when the ring is full.
-    pub fn publish(&mut self, frame: &JointFrame, input_ns: u64) -> bool {
-        let now = self.stats.now_ns();
-        self.stats.frames_produced.fetch_add(1, Relaxed);
-        self.stats.last_frame_ns.store(now, Relaxed);
-        if frame.in_model {
-            self.stats.in_model.store(true, Relaxed);
-        } else {
-            self.stats.frames_out_of_model.fetch_add(1, Relaxed);
-            if self.stats.in_model.swap(false, Relaxed) {
-                self.stats.model_episodes.fetch_add(1, Relaxed);
-            }
-        }
-        match self.tx.push(FrameMsg {
-            frame: *frame,
-            input_ns,
-            generation: self.generation,
-        }) {
-            Ok(()) => {
-                // Wake the network thread now; a full socket queue means it is awake already.
-                let _ = self.wake.send(&[1]);
-                true
-            }
-            Err(_) => {
-                self.stats.frames_dropped.fetch_add(1, Relaxed);
-                false
-            }
-        }
-    }
-
-    /// Free slots in the ring, frames (for producers that want to pace themselves).
-    pub fn free_slots(&self) -> usize {
-        self.tx.slots()
-    }
-}
-
-/// A cheap handle for sending `warning` messages to every client from any thread.
-#[derive(Clone)]
-pub struct Warner {
-    tx: mpsc::UnboundedSender<String>,
-}
-
-impl Warner {
-    /// Queues a `{"type":"warning","message":...}` for all clients. Never blocks.
-    pub fn warn(&self, message: &str) {
-        let _ = self.tx.send(message.to_string());
-    }
-
-    /// True while the stream's hub task runs (it owns the receiving end): the daemon's
-    /// watchdog uses it to tell a live network thread from a dead one.
-    pub fn is_connected(&self) -> bool {
-        !self.tx.is_closed()
-    }
-}
-
 /// The running stream server (its own thread with a tokio current-thread runtime).
 pub struct StreamServer {
     local_addr: SocketAddr,
@@ -199,39 +102,6 @@ pub struct StreamServer {
     thread: Option<std::thread::JoinHandle<()>>,
     ended: Arc<tokio::sync::Notify>,
     http_addr: Option<SocketAddr>,
-}
-
-/// What the `hello` of the current patient session says.
-#[derive(Clone, Debug, Default)]
-pub struct HelloInfo {
-    /// `right` or `left`.
-    pub leg: String,
-    /// Session id, once a session was started.
-    pub session: Option<String>,
-}
-
-/// State shared by the network thread's tasks.
-pub struct Shared {
-    pub(crate) opts: StreamOptions,
-    pub(crate) stats: Arc<Stats>,
-    pub(crate) tx: broadcast::Sender<Msg>,
-    pub(crate) shutdown: watch::Receiver<bool>,
-    /// The latest `status` line (for `GET /api/status`).
-    pub(crate) last_status: Mutex<Option<Bytes>>,
-    /// Leg and session id of `hello`.
-    pub(crate) hello_info: Arc<Mutex<HelloInfo>>,
-}
-
-impl Shared {
-    /// The `hello` line of the current session at `decimation`.
-    pub(crate) fn hello(&self, decimation: u32) -> String {
-        let h = self
-            .hello_info
-            .lock()
-            .map(|h| h.clone())
-            .unwrap_or_default();
-        hello_line(&h.leg, decimation, h.session.as_deref())
-    }
 }
 
 impl StreamServer {
@@ -259,7 +129,7 @@ impl StreamServer {
             tracing::warn!("live stream on {local_addr} is reachable from the network");
         }
         let http_listener = match &opts.http {
-            Some(h) => Some(crate::http::bind(h)?),
+            Some(h) => Some(http::bind(h)?),
             None => None,
         };
         let http_addr = http_listener
@@ -322,11 +192,7 @@ impl StreamServer {
                     let hub = tokio::spawn(hub::hub(shared.clone(), prx, wake, wrx, ended2));
                     let http = match http_listener {
                         Some(l) => match TcpListener::from_std(l) {
-                            Ok(l) => Some(tokio::spawn(crate::http::serve(
-                                shared.clone(),
-                                l,
-                                sessions,
-                            ))),
+                            Ok(l) => Some(tokio::spawn(http::serve(shared.clone(), l, sessions))),
                             Err(e) => {
                                 tracing::error!("http listener: {e}");
                                 None

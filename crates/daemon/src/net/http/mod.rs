@@ -17,7 +17,6 @@
 //! on TCP.
 
 pub mod request;
-pub mod ws;
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -28,9 +27,10 @@ use anyhow::Context as _;
 use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
 use tokio::net::{TcpListener, TcpStream};
 
+use crate::net::stream::Shared;
+use crate::net::stream::client::{self, ClientSlot, Framing, Inbound};
+use crate::net::ws;
 use crate::sessions::Sessions;
-use crate::stream::Shared;
-use crate::stream::client::{self, ClientSlot, Framing, Inbound};
 use request::{HttpError, Limits, Request, parse_request};
 
 /// Options of the HTTP server.
@@ -372,23 +372,23 @@ pub fn asset(path: &str) -> Option<(&'static str, &'static [u8])> {
     Some(match path {
         "/" | "/index.html" => (
             "text/html; charset=utf-8",
-            include_bytes!("../../web/index.html"),
+            include_bytes!("../../../web/index.html"),
         ),
         "/app.js" => (
             "text/javascript; charset=utf-8",
-            include_bytes!("../../web/app.js"),
+            include_bytes!("../../../web/app.js"),
         ),
         "/style.css" => (
             "text/css; charset=utf-8",
-            include_bytes!("../../web/style.css"),
+            include_bytes!("../../../web/style.css"),
         ),
         "/uPlot.iife.min.js" => (
             "text/javascript; charset=utf-8",
-            include_bytes!("../../web/uPlot.iife.min.js"),
+            include_bytes!("../../../web/uPlot.iife.min.js"),
         ),
         "/uPlot.min.css" => (
             "text/css; charset=utf-8",
-            include_bytes!("../../web/uPlot.min.css"),
+            include_bytes!("../../../web/uPlot.min.css"),
         ),
         _ => return None,
     })
@@ -581,7 +581,7 @@ async fn stream(
             .trim()
             .parse::<f64>()
             .ok()
-            .and_then(crate::stream::decimation_for)
+            .and_then(crate::net::stream::decimation_for)
         {
             Some(d) => decimation = d,
             None => {

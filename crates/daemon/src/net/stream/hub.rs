@@ -12,7 +12,8 @@ use imupose_pipeline::types::SensorId;
 use tokio::sync::mpsc;
 
 use super::wire::write_sample;
-use super::{FrameMsg, HUB_PERIOD, Shared};
+use super::{HUB_PERIOD, Shared};
+use crate::publish::FrameMsg;
 
 /// What a fanned-out message is, for the per-client filter.
 #[derive(Clone, Debug)]
@@ -123,7 +124,7 @@ impl LatencyWindow {
     }
 }
 
-pub(super) async fn hub(
+pub(crate) async fn hub(
     shared: Arc<Shared>,
     mut rx: rtrb::Consumer<FrameMsg>,
     wake: tokio::net::UnixDatagram,

@@ -17,7 +17,7 @@ use tokio::sync::{broadcast, watch};
 use super::hub::{Kind, Msg};
 use super::wire::{BASE_RATE_HZ, decimation_for, error_line};
 use super::{FIRST_LINE_WAIT, Shared};
-use crate::http::ws;
+use crate::net::ws;
 
 /// Longest request a client may send: one line (TCP) or one text frame's payload
 /// (WebSocket), bytes. Clients send tiny ones (`{"rate_hz": 50}`).
@@ -120,7 +120,7 @@ impl Inbound {
 }
 
 /// Accepts TCP stream clients until shutdown.
-pub(super) async fn accept_loop(shared: Arc<Shared>, listener: TcpListener) {
+pub(crate) async fn accept_loop(shared: Arc<Shared>, listener: TcpListener) {
     let mut shutdown = shared.shutdown.clone();
     loop {
         tokio::select! {
