@@ -384,7 +384,7 @@ fn estimator_loop(
     stats: &Stats,
     stop: &AtomicBool,
     live: Arc<Liveness>,
-    control: Option<std::sync::mpsc::Receiver<sessions::Control>>,
+    mut control: Option<sessions::ControlRx>,
 ) {
     let live = notify::ExitGuard(live);
     let mut batch: Vec<ImuSample> = Vec::with_capacity(256);
@@ -394,7 +394,7 @@ fn estimator_loop(
     let mut ended = false;
     let mut bias_at = 0_u64;
     while !ended {
-        if let Some(c) = &control {
+        if let Some(c) = &mut control {
             // A new patient session (POST /api/session) or the calibration tap.
             sessions::apply_controls(c, &mut est, &mut rec, &mut tap, &mut publ);
         }
