@@ -2,7 +2,7 @@
 //! counts that do not depend on the machine's load:
 //!
 //! ```text
-//! cargo build --release -p imupose-model --example chain_steps
+//! cargo build --release -p imupose-sim --example chain_steps
 //! valgrind --tool=callgrind --toggle-collect='chain_steps::run*' \
 //!     target/release/examples/chain_steps 2000 [secondary|hinge|oblique]
 //! ```

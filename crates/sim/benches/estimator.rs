@@ -1,5 +1,5 @@
 //! One estimator step: all three filters on one 200 Hz frame.
-//! `cargo bench -p imupose-model --bench estimator`
+//! `cargo bench -p imupose-sim --bench estimator`
 
 use imupose_model::filters::{FilterChain, Measurement, Tuning};
 use imupose_model::kinematics::sensor_signals;
