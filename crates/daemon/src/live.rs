@@ -1,5 +1,5 @@
 //! Publishing frames from a non-daemon run (`imupose replay --serve ADDR`) through the
-//! daemon's stream server (`daemon::stream`).
+//! daemon's stream server (`net::StreamServer`).
 
 use std::net::SocketAddr;
 use std::sync::Arc;

@@ -1,11 +1,11 @@
 //! The daemon's log (`tracing`), set up once by `main`.
 //!
 //! - Level filter: `RUST_LOG` (tracing-subscriber's env-filter syntax, e.g.
-//!   `RUST_LOG=debug` or `RUST_LOG=imupose::daemon::stream=debug,info`); `info` when unset.
+//!   `RUST_LOG=debug` or `RUST_LOG=imupose_daemon::net::stream=debug,info`); `info` when unset.
 //! - Under systemd (stderr is the journal stream named by `$JOURNAL_STREAM`): native
 //!   journald records through `tracing-journald` (PRIORITY from the level, the event's
 //!   target and fields as journal fields: `journalctl -u imupose -p warning`,
-//!   `journalctl -u imupose TARGET=imupose::daemon::hardware_source`). Should the journal
+//!   `journalctl -u imupose TARGET=imupose_daemon::hardware_source`). Should the journal
 //!   socket be out of reach, stderr lines with a syslog `<N>` level prefix, which journald
 //!   turns into the record's priority.
 //! - On a terminal: tracing-subscriber's human format (time, coloured level, target).
