@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use imupose_e2e::repo_root;
+use imupose_testkit::repo_root;
 
 /// The non-test part of every `.rs` file under `dir`: files named `tests.rs` or
 /// `*_tests.rs` are skipped, and each file is cut at its first `#[cfg(test)]`.
@@ -142,8 +142,7 @@ fn the_codec_knows_no_ports() {
 #[test]
 fn the_scanner_sees_what_it_looks_for() {
     // The check itself: a source with I/O is caught, a comment or a test module is not.
-    let dir = std::env::temp_dir().join(format!("imupose-e2e-{}-arch-rules", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = imupose_testkit::temp_dir("arch-rules");
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(
         dir.join("a.rs"),
@@ -157,7 +156,6 @@ fn the_scanner_sees_what_it_looks_for() {
     )
     .unwrap();
     let bad = offending(&dir, &IO);
-    std::fs::remove_dir_all(&dir).ok();
     assert_eq!(bad.len(), 1, "{bad:?}");
     assert!(bad[0].contains("b.rs:1"), "{bad:?}");
 }
@@ -313,7 +311,8 @@ fn the_crates_depend_as_drawn() {
             }
         }
     }
-    // No normal dependency on the binary's package or on the test kit.
+    // No crate depends on the test kit outside its tests (the end-to-end package, the
+    // root manifest, is test support itself: its lib, tests/support, may).
     for m in members() {
         let deps = table_keys(&repo_root().join(&m).join("Cargo.toml"), "dependencies");
         assert!(
@@ -321,11 +320,6 @@ fn the_crates_depend_as_drawn() {
             "{m} depends on the test kit outside [dev-dependencies]"
         );
     }
-    let root = table_keys(&repo_root().join("Cargo.toml"), "dependencies");
-    assert!(
-        !root.iter().any(|d| d == "imupose-testkit"),
-        "the end-to-end package may use the test kit as a dev-dependency only"
-    );
 }
 
 // ---------------------------------------------------------------------------------------
@@ -515,8 +509,7 @@ fn no_circle_between_modules() {
 
 #[test]
 fn the_circle_finder_sees_a_circle() {
-    let dir = std::env::temp_dir().join(format!("imupose-e2e-{}-arch-circles", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = imupose_testkit::temp_dir("arch-circles");
     std::fs::create_dir_all(dir.join("net")).unwrap();
     let w = |p: &str, t: &str| std::fs::write(dir.join(p), t).unwrap();
     w(
@@ -537,7 +530,6 @@ fn the_circle_finder_sees_a_circle() {
         "pub struct S;\n// crate::net::http in a comment\nuse crate::net::Opts;\n#[cfg(test)]\nmod t { use crate::net::http; }\n",
     );
     let found = module_circles(&dir);
-    std::fs::remove_dir_all(&dir).ok();
     assert_eq!(found.len(), 1, "{found:?}");
     assert!(found[0].starts_with("in crate: a -> b"), "{found:?}");
     assert!(found[0].contains("b.rs:2"), "{found:?}");

@@ -5,11 +5,11 @@
 use std::os::unix::process::ExitStatusExt as _;
 use std::process::{Command, Stdio};
 
-use imupose_e2e::cli::assert_no_panic;
+use imupose_testkit::cli::assert_no_panic;
 
 #[test]
 fn an_offline_verb_whose_reader_is_gone_ends_without_a_panic() {
-    let mut child = Command::new(imupose_e2e::imupose_bin())
+    let mut child = Command::new(imupose_testkit::imupose_bin())
         .args(["evaluate", "--sessions", "1", "--per-session"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

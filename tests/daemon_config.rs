@@ -4,9 +4,10 @@
 use std::path::Path;
 use std::process::Command;
 
-use imupose_e2e::cli::assert_one_line_error;
-use imupose_e2e::daemon::{demo_files, temp_dir};
-use imupose_e2e::{imupose_bin, repo_root};
+use imupose_testkit::cli::assert_one_line_error;
+use imupose_testkit::daemon::demo_files;
+use imupose_testkit::temp_dir;
+use imupose_testkit::{imupose_bin, repo_root};
 
 fn check(path: &Path) -> (bool, String, String) {
     let out = Command::new(imupose_bin())

@@ -5,9 +5,10 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{Client, DaemonProc, demo_files, temp_dir};
-use imupose_e2e::imupose_bin;
 use imupose_e2e::pty::{EmulatorProcess, read_sent_log};
+use imupose_testkit::daemon::{Client, DaemonProc, demo_files};
+use imupose_testkit::imupose_bin;
+use imupose_testkit::temp_dir;
 
 /// The tests of this file each start several daemons and emulators; run one at a time so
 /// that they do not load the machine for each other.

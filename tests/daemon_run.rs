@@ -9,9 +9,10 @@ use std::os::unix::net::UnixDatagram;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{Client, DaemonProc, temp_dir, write_replay_config};
-use imupose_e2e::imupose_bin;
-use imupose_e2e::proc::{ServeProc, Tmpfs, next_matching, wait_until};
+use imupose_testkit::daemon::{Client, DaemonProc, write_replay_config};
+use imupose_testkit::imupose_bin;
+use imupose_testkit::proc::{ServeProc, Tmpfs, next_matching, wait_until};
+use imupose_testkit::temp_dir;
 
 #[test]
 fn hello_then_samples_with_consecutive_seq() {
@@ -168,7 +169,7 @@ fn non_looping_fast_replay_ends_and_exits_0() {
     let mut daemon = DaemonProc::spawn(&cfg, &[]);
     let (code, _) = daemon.wait_exit(Duration::from_secs(60));
     assert_eq!(code, Some(0), "{:?}", daemon.drain_log());
-    let log = imupose_e2e::proc::rest_of(&daemon.log).join("\n");
+    let log = imupose_testkit::proc::rest_of(&daemon.log).join("\n");
     assert!(log.contains("end of source"), "{log}");
 }
 
@@ -177,7 +178,7 @@ fn hardware_source_with_missing_port_stays_up_and_reports_absent_sensors() {
     // A dongle that is not plugged in: the daemon starts, serves, and says so in status
     // (the driver keeps retrying), instead of exiting.
     let d = temp_dir("run-hw-absent");
-    let (_, session) = imupose_e2e::daemon::demo_files();
+    let (_, session) = imupose_testkit::daemon::demo_files();
     let p = d.join("hw.toml");
     std::fs::write(
         &p,
@@ -358,7 +359,7 @@ fn kill_9_leaves_a_parseable_recording_missing_at_most_half_a_second() {
 
 /// A hardware config whose dongle is not plugged in (`[record]` from `record`).
 fn absent_dongle_config(d: &std::path::Path, record: &str) -> std::path::PathBuf {
-    let (_, session) = imupose_e2e::daemon::demo_files();
+    let (_, session) = imupose_testkit::daemon::demo_files();
     let p = d.join("hw.toml");
     std::fs::write(
         &p,
@@ -410,7 +411,7 @@ fn watchdog_pings_while_every_sensor_is_absent() {
 /// `imupose replay --realtime --serve` of the demo: a signal 1 s in ends it like `run`.
 fn replay_serve_signal(signal: &str) {
     let d = temp_dir(&format!("replay-serve-{signal}"));
-    let (rec, session) = imupose_e2e::daemon::demo_files();
+    let (rec, session) = imupose_testkit::daemon::demo_files();
     let out = d.join("angles.csv");
     let mut p = ServeProc::spawn(&[
         rec.as_os_str(),
@@ -428,7 +429,7 @@ fn replay_serve_signal(signal: &str) {
     }
     p.signal(signal);
     let (code, took) = p.wait_exit(Duration::from_secs(5));
-    let log = imupose_e2e::proc::rest_of(&p.log);
+    let log = imupose_testkit::proc::rest_of(&p.log);
     assert_eq!(code, Some(0), "exit 0 on SIG{signal}: {log:?}");
     eprintln!("SIG{signal} -> exit took {took:?}");
     assert!(
@@ -455,7 +456,7 @@ fn replay_serve_signal(signal: &str) {
         rows < 200 * 5,
         "stopped long before the 20 s recording ends ({rows} rows)"
     );
-    let stdout = imupose_e2e::proc::rest_of(&p.out);
+    let stdout = imupose_testkit::proc::rest_of(&p.out);
     assert!(
         stdout
             .iter()
@@ -675,7 +676,7 @@ fn a_request_line_without_end_is_cut_off_and_the_stream_goes_on() {
     let daemon = DaemonProc::spawn(&cfg, &[]);
     let mut reader = Client::connect(daemon.addr, None);
     assert_eq!(reader.msg()["type"], "hello");
-    let (rss0, _) = imupose_e2e::proc::rss_cpu(daemon.child.id()).unwrap();
+    let (rss0, _) = imupose_testkit::proc::rss_cpu(daemon.child.id()).unwrap();
     // 64 MiB of one line: the daemon must close the connection long before (it buffers at
     // most 4 KiB of a request line), not hold it all in memory.
     let s = std::net::TcpStream::connect(daemon.addr).unwrap();
@@ -691,7 +692,7 @@ fn a_request_line_without_end_is_cut_off_and_the_stream_goes_on() {
     }
     assert!(sent < 64 << 20, "the daemon took a 64 MiB line");
     eprintln!("the daemon cut the endless line off after {sent} bytes were sent");
-    let (rss1, _) = imupose_e2e::proc::rss_cpu(daemon.child.id()).unwrap();
+    let (rss1, _) = imupose_testkit::proc::rss_cpu(daemon.child.id()).unwrap();
     assert!(
         rss1 < rss0 + 1024,
         "RSS {rss0} kB -> {rss1} kB after an endless line"

@@ -11,12 +11,21 @@ use std::net::{SocketAddr, TcpListener};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{demo_files, temp_dir, write_replay_config_of};
+use imupose_testkit::daemon::{demo_files, write_replay_config_of};
+use imupose_testkit::temp_dir;
 
 /// The daemon's stream and dashboard on ephemeral loopback ports.
 const SERVE: &str = "[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"";
-use imupose_e2e::http::{WebDaemon, get, request};
+use imupose_testkit::http::{WebDaemon, get, request};
 use serde_json::{Value, json};
+
+/// Where the screenshots go: this test's own `CARGO_TARGET_TMPDIR` (under the target
+/// directory cargo uses, wherever `CARGO_TARGET_DIR` points), kept for a look afterwards.
+fn screenshot_dir() -> std::path::PathBuf {
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard_browser");
+    std::fs::create_dir_all(&d).expect("create the screenshot directory");
+    d
+}
 
 const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
 
@@ -333,7 +342,7 @@ fn dashboard_in_headless_chromium() {
            return !b.classList.contains('hidden') && b.textContent.includes('thigh') && row.textContent === 'stale';"#,
         Duration::from_secs(30),
     );
-    let shots = imupose_e2e::repo_root().join("target");
+    let shots = screenshot_dir();
     b.screenshot(&shots.join("dashboard-stale.png"));
     b.wait_for(
         "thigh back to streaming",
@@ -390,7 +399,7 @@ fn dashboard_marks_walking_out_of_the_model() {
     };
     // One squat, 3 s of walking and turning, 3 s of quiet standing, looped.
     let dir = temp_dir("dashboard-walk");
-    let status = Command::new(imupose_e2e::imupose_bin())
+    let status = Command::new(imupose_testkit::imupose_bin())
         .args(["simulate", "--squats", "1", "--walk-s", "3", "--out"])
         .arg(&dir)
         .stdout(Stdio::null())
@@ -414,7 +423,7 @@ fn dashboard_marks_walking_out_of_the_model() {
            return !b.classList.contains('hidden') && b.textContent.includes('Out of the model');"#,
         Duration::from_secs(30),
     );
-    let shots = imupose_e2e::repo_root().join("target");
+    let shots = screenshot_dir();
     b.screenshot(&shots.join("dashboard-out-of-model.png"));
     // The angle rows are greyed (no joint fresh) and show no number.
     assert_eq!(
@@ -427,8 +436,8 @@ fn dashboard_marks_walking_out_of_the_model() {
         Duration::from_secs(15),
     );
     // The daemon's status counts the episode.
-    let mut c = imupose_e2e::daemon::Client::connect(d.proc.addr, None);
-    let status = imupose_e2e::proc::next_matching(
+    let mut c = imupose_testkit::daemon::Client::connect(d.proc.addr, None);
+    let status = imupose_testkit::proc::next_matching(
         &mut c,
         Duration::from_secs(10),
         |_| {},

@@ -6,16 +6,17 @@
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use imupose_e2e::alloc::{allocations_on_this_thread, arm_trace, disarm_trace, traces};
-use imupose_e2e::proc::wait_until;
-use imupose_e2e::pty::{EmulatorProcess, TempDir};
+use imupose_e2e::pty::EmulatorProcess;
+use imupose_testkit::alloc::{allocations_on_this_thread, arm_trace, disarm_trace, traces};
+use imupose_testkit::proc::wait_until;
+use imupose_testkit::temp_dir;
 use imupose_threespace::driver::{
     ChannelSink, Driver, DriverConfig, DriverEvent, DriverSample, Port, ReadOutcome, SampleSink,
     SensorId, WiredSensor, channel,
 };
 
 #[global_allocator]
-static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
+static GLOBAL: imupose_testkit::alloc::Counting = imupose_testkit::alloc::Counting;
 
 const CAP: usize = 4000;
 /// Samples skipped before steady state (the clock window and first buckets fill).
@@ -60,7 +61,7 @@ impl Drop for AllocProbe {
 
 #[test]
 fn reader_thread_does_not_allocate_per_sample() {
-    let dir = TempDir::new("alloc");
+    let dir = temp_dir("alloc");
     let link = dir.join("tibia");
     let emu = EmulatorProcess::spawn(&link, &["--sensors", "tibia", "--duration", "30"])
         .expect("emulator");
@@ -145,7 +146,7 @@ fn reader_thread_does_not_allocate_per_sample() {
 /// timeout, e.g. a stalled host).
 #[test]
 fn a_read_timeout_on_a_silent_port_does_not_allocate() {
-    let dir = TempDir::new("alloc-silent");
+    let dir = temp_dir("alloc-silent");
     let link = dir.join("tibia");
     // The emulator sends nothing until it is asked to.
     let _emu = EmulatorProcess::spawn(&link, &["--sensors", "tibia", "--duration", "30"])

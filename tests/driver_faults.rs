@@ -4,8 +4,9 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use imupose_e2e::proc::wait_until;
-use imupose_e2e::pty::{EmulatorProcess, Recorder, SentFrame, TempDir, read_sent_log};
+use imupose_e2e::pty::{EmulatorProcess, Recorder, SentFrame, read_sent_log};
+use imupose_testkit::proc::wait_until;
+use imupose_testkit::temp_dir;
 use imupose_threespace::driver::{
     DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorId, SensorMatch,
     WiredSensor,
@@ -15,7 +16,7 @@ use imupose_threespace::driver::{
 /// ~3.4 s). Checks that every sensor's loss is reported within 250 ms of its last sample and
 /// that each streams again after the replug, with real frames of the new session.
 fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorId]) {
-    let dir = TempDir::new(tag);
+    let dir = temp_dir(tag);
     let link = dir.join("port");
     let log = dir.join("sent.csv");
     let mut args = emu_args.to_vec();
@@ -309,7 +310,7 @@ fn wait_for_settled_drift(rec: &Recorder, h: &imupose_threespace::driver::Driver
 /// wireless-style bursty delivery (`--jitter`).
 #[test]
 fn drifting_clocks_align_within_1ms() {
-    let dir = TempDir::new("drift");
+    let dir = temp_dir("drift");
     let link = dir.join("dongle");
     let log = dir.join("sent.csv");
     let emu = EmulatorProcess::spawn(
@@ -360,7 +361,7 @@ fn drifting_clocks_align_within_1ms() {
 /// 0 ppm: the alignment holds across ports too.
 #[test]
 fn drifting_clocks_on_three_ports_align_within_1ms() {
-    let dir = TempDir::new("drift-wired");
+    let dir = temp_dir("drift-wired");
     let mut emus = Vec::new();
     let mut logs = Vec::new();
     let mut wired = Vec::new();
@@ -415,7 +416,7 @@ fn drifting_clocks_on_three_ports_align_within_1ms() {
 /// present stream (each routed to its own role), the absent one is reported, not fatal.
 #[test]
 fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
-    let dir = TempDir::new("missing");
+    let dir = temp_dir("missing");
     let link = dir.join("dongle");
     let log = dir.join("sent.csv");
     // Paired: thigh at lid 0, tibia at lid 1 (the order given); nothing at lid 2.
@@ -544,7 +545,7 @@ fn dongle_matches_by_serial_and_survives_a_missing_sensor() {
 /// are refused with a clear reason and retried, never streamed.
 #[test]
 fn wrong_device_kind_is_refused_and_retried() {
-    let dir = TempDir::new("kind");
+    let dir = temp_dir("kind");
     let dongle_link = dir.join("dongle");
     let wired_link = dir.join("wired");
     let _d =

@@ -6,7 +6,8 @@ use std::collections::{HashMap, HashSet};
 use std::path::Path;
 use std::time::Duration;
 
-use imupose_e2e::pty::{EmulatorProcess, Recorded, Recorder, SentFrame, TempDir, read_sent_log};
+use imupose_e2e::pty::{EmulatorProcess, Recorded, Recorder, SentFrame, read_sent_log};
+use imupose_testkit::temp_dir;
 use imupose_threespace::driver::{
     DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, DriverSample, STANDARD_GRAVITY,
     SensorId, SensorMatch, WiredSensor,
@@ -172,7 +173,7 @@ fn connected_roles(rec: &Recorded) -> Vec<SensorId> {
 
 #[test]
 fn dongle_streams_three_sensors_cleanly() {
-    let dir = TempDir::new("dongle-clean");
+    let dir = temp_dir("dongle-clean");
     let link = dir.join("dongle");
     let log = dir.join("sent.csv");
     let emu = EmulatorProcess::spawn(
@@ -222,7 +223,7 @@ fn dongle_streams_three_sensors_cleanly() {
 
 #[test]
 fn three_wired_ports_stream_cleanly() {
-    let dir = TempDir::new("wired-clean");
+    let dir = temp_dir("wired-clean");
     let mut emus = Vec::new();
     let mut logs = Vec::new();
     let mut wired = Vec::new();
@@ -290,7 +291,7 @@ fn three_wired_ports_stream_cleanly() {
 
 #[test]
 fn corruption_never_yields_a_wrong_sample() {
-    let dir = TempDir::new("dongle-corrupt");
+    let dir = temp_dir("dongle-corrupt");
     let link = dir.join("dongle");
     let log = dir.join("sent.csv");
     let emu = EmulatorProcess::spawn(
@@ -351,7 +352,7 @@ fn corruption_never_yields_a_wrong_sample() {
 
 #[test]
 fn lost_wireless_frames_are_counted_exactly() {
-    let dir = TempDir::new("dongle-drop");
+    let dir = temp_dir("dongle-drop");
     let link = dir.join("dongle");
     let log = dir.join("sent.csv");
     let emu = EmulatorProcess::spawn(

@@ -2,8 +2,9 @@
 //! project's own codec (vendor-style connect sequence, 200 Hz streaming, recording
 //! playback, unplug/replug, SIGTERM, bad arguments).
 
-use imupose_e2e::imupose_bin;
-use imupose_e2e::pty::{EmulatorProcess, TempDir, read_sent_log};
+use imupose_e2e::pty::{EmulatorProcess, read_sent_log};
+use imupose_testkit::imupose_bin;
+use imupose_testkit::temp_dir;
 use imupose_threespace::codec::{
     Decoder, DecoderConfig, Expect, Framing, HeaderFields, Item, StreamSlots, cmd, request,
 };
@@ -106,7 +107,7 @@ fn robust() -> Decoder {
 
 #[test]
 fn wired_emulator_streams_200_hz_to_the_codec() {
-    let dir = TempDir::new("emu-wired");
+    let dir = temp_dir("emu-wired");
     let link = dir.join("imu");
     let emu = EmulatorProcess::spawn(
         &link,
@@ -168,7 +169,7 @@ fn wired_emulator_streams_200_hz_to_the_codec() {
 
 #[test]
 fn recording_rows_are_played_in_g() {
-    let dir = TempDir::new("emu-rec");
+    let dir = temp_dir("emu-rec");
     let csv = dir.join("rec.csv");
     let mut text = String::from(
         "# constant sample\ntime_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n",
@@ -214,7 +215,7 @@ fn wait_for(cond: impl Fn() -> bool, what: &str) {
 
 #[test]
 fn disconnect_and_reconnect_flags_replug_the_device() {
-    let dir = TempDir::new("emu-replug");
+    let dir = temp_dir("emu-replug");
     let link = dir.join("imu");
     let emu = EmulatorProcess::spawn(
         &link,
@@ -255,7 +256,7 @@ fn disconnect_and_reconnect_flags_replug_the_device() {
 
 #[test]
 fn dongle_emulator_relays_to_three_lids() {
-    let dir = TempDir::new("emu-dongle");
+    let dir = temp_dir("emu-dongle");
     let link = dir.join("dng");
     let emu = EmulatorProcess::spawn(
         &link,
@@ -330,7 +331,7 @@ fn dongle_emulator_relays_to_three_lids() {
 
 #[test]
 fn bad_arguments_give_a_one_line_error() {
-    let dir = TempDir::new("emu-bad");
+    let dir = temp_dir("emu-bad");
     for (args, needle) in [
         (vec!["--sensors", "knee"], "unknown sensor 'knee'"),
         (vec!["--corrupt-rate", "2"], "--corrupt-rate"),
@@ -401,7 +402,7 @@ fn bad_arguments_give_a_one_line_error() {
 
 #[test]
 fn a_muted_sensor_goes_silent_then_resumes() {
-    let dir = TempDir::new("emu-mute");
+    let dir = temp_dir("emu-mute");
     let link = dir.join("dng");
     let log = dir.join("sent.csv");
     let emu = EmulatorProcess::spawn(
@@ -492,7 +493,7 @@ fn a_muted_sensor_goes_silent_then_resumes() {
 /// delivers them in bursts.
 #[test]
 fn sample_stamps_bursts_and_a_clock_reset() {
-    let dir = TempDir::new("emu-sample");
+    let dir = temp_dir("emu-sample");
     let csv = dir.join("rec.csv");
     // Rows at irregular 9–13 ms steps (a sensor at ~90 Hz), tibia only.
     let mut text = String::from("time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n");

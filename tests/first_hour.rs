@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{DaemonProc, demo_files, temp_dir};
-use imupose_e2e::{imupose_bin, repo_root};
+use imupose_testkit::daemon::{DaemonProc, demo_files};
+use imupose_testkit::temp_dir;
+use imupose_testkit::{imupose_bin, repo_root};
 
 fn imupose(args: &[&str], dir: &Path) -> Output {
     Command::new(imupose_bin())
@@ -548,7 +549,7 @@ fn hello_keys_come_in_the_documented_order() {
     let documented = top_level_keys(&doc[start..end]);
     assert!(documented.len() >= 8, "{documented:?}");
     let d = temp_dir("fh-hello");
-    let cfg = imupose_e2e::daemon::write_replay_config(
+    let cfg = imupose_testkit::daemon::write_replay_config(
         &d,
         true,
         true,

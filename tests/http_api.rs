@@ -4,8 +4,9 @@
 
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{Client, temp_dir};
-use imupose_e2e::http::{Sse, WebDaemon, Ws, get, get_ok, post_json, request};
+use imupose_testkit::daemon::Client;
+use imupose_testkit::http::{Sse, WebDaemon, Ws, get, get_ok, post_json, request};
+use imupose_testkit::temp_dir;
 
 #[test]
 fn dashboard_assets_status_and_errors() {
@@ -247,7 +248,7 @@ fn a_new_session_restarts_the_estimator_and_says_hello_again() {
     }
 
     // The CLI does the same.
-    let out = std::process::Command::new(imupose_e2e::imupose_bin())
+    let out = std::process::Command::new(imupose_testkit::imupose_bin())
         .args(["session", "start", "--server"])
         .arg(d.http.to_string())
         .args(["--height", "1.70", "--sex", "male", "--leg", "right"])
@@ -260,7 +261,7 @@ fn a_new_session_restarts_the_estimator_and_says_hello_again() {
     );
     let j: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(j["id"].as_str().unwrap().starts_with("S3-"), "{j}");
-    let out = std::process::Command::new(imupose_e2e::imupose_bin())
+    let out = std::process::Command::new(imupose_testkit::imupose_bin())
         .args(["session", "start", "--server"])
         .arg(d.http.to_string())
         .args(["--height", "7"])
@@ -286,7 +287,7 @@ fn guided_calibration_steps() {
     // The daemon replays the demo's calibration recording (table 0–4 s, carried to the
     // body 4–14 s, quiet standing from 14 s): the dashboard's three steps, in real time.
     let dir = temp_dir("http-calibration");
-    let root = imupose_e2e::repo_root();
+    let root = imupose_testkit::repo_root();
     let cfg = dir.join("imupose.toml");
     std::fs::write(
         &cfg,

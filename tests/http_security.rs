@@ -7,8 +7,9 @@ use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{temp_dir, write_replay_config};
-use imupose_e2e::http::{Sse, WebDaemon, Ws, get, get_ok, raw, request};
+use imupose_testkit::daemon::write_replay_config;
+use imupose_testkit::http::{Sse, WebDaemon, Ws, get, get_ok, raw, request};
+use imupose_testkit::temp_dir;
 
 const TOKEN: &str = "s3cret-token-0123456789";
 
@@ -57,7 +58,7 @@ fn token_is_required_on_every_route() {
 fn non_loopback_needs_a_token_file() {
     let dir = temp_dir("http-nonloopback");
     let cfg = write_replay_config(&dir, true, true, "[serve]\nhttp = \"0.0.0.0:7601\"\n");
-    let out = std::process::Command::new(imupose_e2e::imupose_bin())
+    let out = std::process::Command::new(imupose_testkit::imupose_bin())
         .arg("check-config")
         .arg(&cfg)
         .output()
@@ -73,7 +74,7 @@ fn non_loopback_needs_a_token_file() {
         true,
         "[serve]\ntcp = \"127.0.0.1:0\"\nhttp = \"127.0.0.1:0\"\ntoken_file = \"token\"\n",
     );
-    let out = std::process::Command::new(imupose_e2e::imupose_bin())
+    let out = std::process::Command::new(imupose_testkit::imupose_bin())
         .args(["run", "--config"])
         .arg(&cfg)
         .output()

@@ -4,16 +4,16 @@
 
 use std::ops::ControlFlow;
 
-use imupose_e2e::alloc::allocations_on_this_thread;
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
 use imupose_pipeline::runner::{drive, drive_end};
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
 use imupose_pipeline::{KneeStage, Placement, Recipe, RecipeOptions, Runner};
 use imupose_sim::{SimConfig, SimSession};
+use imupose_testkit::alloc::allocations_on_this_thread;
 
 #[global_allocator]
-static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
+static GLOBAL: imupose_testkit::alloc::Counting = imupose_testkit::alloc::Counting;
 
 #[test]
 fn pipeline_steps_do_not_allocate() {

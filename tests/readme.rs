@@ -13,13 +13,14 @@
 
 use std::io::{BufRead, BufReader, Read};
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{DaemonProc, temp_dir};
-use imupose_e2e::{imupose_bin, repo_root};
+use imupose_testkit::daemon::DaemonProc;
+use imupose_testkit::temp_dir;
+use imupose_testkit::{imupose_bin, repo_root};
 
 /// What a README command is, and so how this file exercises it.
 #[derive(Debug, Clone, PartialEq)]
@@ -151,7 +152,7 @@ fn every_readme_command_is_covered() {
 }
 
 /// A copy of `config/` in a fresh directory.
-fn config_copy(name: &str) -> PathBuf {
+fn config_copy(name: &str) -> imupose_testkit::TestDir {
     let dir = temp_dir(name);
     copy_dir(&repo_root().join("config"), &dir.join("config"));
     dir
@@ -450,8 +451,11 @@ fn the_cargo_commands_name_what_exists() {
                 seen[2] = true;
                 let crate_dir = [
                     "crates/model",
+                    "crates/sim",
                     "crates/threespace",
                     "crates/pipeline",
+                    "crates/offline",
+                    "crates/daemon",
                     "crates/imupose",
                 ]
                 .iter()

@@ -28,10 +28,11 @@ use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{DaemonProc, demo_files};
-use imupose_e2e::imupose_bin;
-use imupose_e2e::proc::rss_cpu;
-use imupose_e2e::pty::{EmulatorProcess, TempDir};
+use imupose_e2e::pty::EmulatorProcess;
+use imupose_testkit::daemon::{DaemonProc, demo_files};
+use imupose_testkit::imupose_bin;
+use imupose_testkit::proc::rss_cpu;
+use imupose_testkit::temp_dir;
 
 const SENSORS: [&str; 3] = ["tibia", "thigh", "back"];
 /// A sensor gap is explained by a fault whose window, widened by this much before and
@@ -349,7 +350,7 @@ fn explained(faults: &[Fault], sensor: Option<usize>, from: f64, to: f64) -> Opt
 /// One soak: `dongle` or `wired`.
 fn soak(kind: &str) {
     let secs = soak_seconds();
-    let tmp = TempDir::new(&format!("soak-{kind}"));
+    let tmp = temp_dir(&format!("soak-{kind}"));
     let (rec, session) = demo_files();
     let rec_s = rec.display().to_string();
     let start = Instant::now();

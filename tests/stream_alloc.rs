@@ -10,12 +10,13 @@ use std::time::{Duration, Instant};
 use imupose_daemon::config::Config;
 use imupose_daemon::replay_source::ReplayFeed;
 use imupose_daemon::{Daemon, DaemonParts, Estimator};
-use imupose_e2e::alloc::allocations_on_this_thread;
-use imupose_e2e::daemon::{demo_files, temp_dir};
 use imupose_pipeline::types::{ImuSample, JointFrame};
+use imupose_testkit::alloc::allocations_on_this_thread;
+use imupose_testkit::daemon::demo_files;
+use imupose_testkit::temp_dir;
 
 #[global_allocator]
-static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
+static GLOBAL: imupose_testkit::alloc::Counting = imupose_testkit::alloc::Counting;
 
 const CAP: usize = 8000;
 

@@ -13,8 +13,8 @@ use imupose_daemon::net::{StreamOptions, StreamServer};
 use imupose_daemon::publish::FramePublisher;
 use imupose_daemon::recorder::{RecordSink, Recorder, RecorderOptions};
 use imupose_daemon::stats::Stats;
-use imupose_e2e::daemon::Client;
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
+use imupose_testkit::daemon::Client;
 
 fn frame(seq: u64) -> JointFrame {
     let t = seq as f64 / 200.0;
@@ -127,7 +127,7 @@ fn fifty_clients_and_one_stalled_client() {
     // far more than the client's 1 s queue and the kernel's socket buffers hold (6 s of wall
     // time on a quiet machine; longer if the producer is starved).
     let from = stats.frames_produced.load(Ordering::Relaxed);
-    imupose_e2e::proc::wait_until(
+    imupose_testkit::proc::wait_until(
         "1200 more frames published",
         Duration::from_secs(120),
         || stats.frames_produced.load(Ordering::Relaxed) >= from + 1200,
@@ -304,8 +304,8 @@ impl imupose_daemon::Estimator for Dying {
 
 #[test]
 fn a_dead_estimator_thread_is_reported_as_a_failure() {
-    let d = imupose_e2e::daemon::temp_dir("dying");
-    let cfg = imupose_e2e::daemon::write_replay_config(
+    let d = imupose_testkit::temp_dir("dying");
+    let cfg = imupose_testkit::daemon::write_replay_config(
         &d,
         true,
         true,
@@ -333,7 +333,7 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
         },
     )
     .unwrap();
-    imupose_e2e::proc::wait_until(
+    imupose_testkit::proc::wait_until(
         "the estimator thread to panic",
         Duration::from_secs(60),
         || DIED.load(Ordering::SeqCst),

@@ -11,9 +11,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{Client, DaemonProc, demo_files, temp_dir, write_replay_config};
-use imupose_e2e::imupose_bin;
 use imupose_e2e::pty::EmulatorProcess;
+use imupose_testkit::daemon::{Client, DaemonProc, demo_files, write_replay_config};
+use imupose_testkit::imupose_bin;
+use imupose_testkit::temp_dir;
 
 fn cpu_ticks(pid: u32) -> u64 {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use imupose_e2e::repo_root;
+use imupose_testkit::repo_root;
 
 /// (vendored copy, relative to the repository; source, relative to `shared/`).
 const VENDORED: [(&str, &str); 3] = [
@@ -87,11 +87,7 @@ fn vendored_fixtures_equal_shared_when_it_is_beside_the_checkout() {
 #[test]
 fn the_comparison_catches_a_changed_copy() {
     // A fake `shared/` whose files equal the copies but one, which differs by one byte.
-    let dir = std::env::temp_dir().join(format!(
-        "imupose-e2e-{}-vendored-changed",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = imupose_testkit::temp_dir("vendored-changed");
     std::fs::create_dir_all(dir.join("docs")).unwrap();
     for (copy, source) in VENDORED {
         std::fs::copy(repo_root().join(copy), dir.join(source)).unwrap();
@@ -102,7 +98,6 @@ fn the_comparison_catches_a_changed_copy() {
     bytes.push(b'\n');
     std::fs::write(&changed, bytes).unwrap();
     let diffs = differences(&repo_root(), &dir);
-    std::fs::remove_dir_all(&dir).ok();
     assert_eq!(diffs.len(), 1, "{diffs:?}");
     assert!(
         diffs[0].contains("threespace-command-table.json differs"),

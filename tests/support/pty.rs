@@ -4,49 +4,12 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 
-use crate::imupose_bin;
-
-/// A directory under the system temp dir, removed on drop.
-pub struct TempDir(PathBuf);
-
-impl TempDir {
-    /// A fresh, empty directory whose name contains `tag`.
-    pub fn new(tag: &str) -> TempDir {
-        static N: AtomicU64 = AtomicU64::new(0);
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.subsec_nanos());
-        let p = std::env::temp_dir().join(format!(
-            "imupose-e2e-{tag}-{}-{}-{nanos}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        std::fs::create_dir_all(&p).expect("create temp dir");
-        TempDir(p)
-    }
-
-    /// The directory.
-    pub fn path(&self) -> &Path {
-        &self.0
-    }
-
-    /// A path inside it.
-    pub fn join(&self, name: &str) -> PathBuf {
-        self.0.join(name)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+use imupose_testkit::imupose_bin;
 
 /// A running `imupose emulate --link LINK ...` process. Dropping it kills it.
 pub struct EmulatorProcess {
@@ -268,7 +231,7 @@ impl Recorder {
     /// Polls (every 10 ms) until `pred` holds for what was recorded; panics naming `what`
     /// after `timeout`.
     pub fn wait_for(&self, what: &str, timeout: Duration, mut pred: impl FnMut(&Recorded) -> bool) {
-        crate::proc::wait_until(what, timeout, || {
+        imupose_testkit::proc::wait_until(what, timeout, || {
             pred(&self.0.lock().expect("recorder lock"))
         });
     }

@@ -1013,13 +1013,8 @@ pub fn default_record_dir() -> PathBuf {
 mod tests {
     use super::*;
 
-    fn setup() -> (PathBuf, PathBuf) {
-        let dir = std::env::temp_dir().join(format!(
-            "imupose-cfg-{}-{:?}",
-            std::process::id(),
-            std::thread::current().id()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+    fn setup() -> (imupose_testkit::TestDir, PathBuf) {
+        let dir = imupose_testkit::temp_dir("cfg");
         std::fs::write(dir.join("session.toml"), "[subject]\nheight = 1.7\n").unwrap();
         std::fs::write(
             dir.join("rec.csv"),
@@ -1031,7 +1026,7 @@ mod tests {
     }
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
-        let (_, cfg) = setup();
+        let (_dir, cfg) = setup();
         Config::parse(&cfg, text)
     }
 

@@ -190,11 +190,7 @@ mod tests {
 
     #[test]
     fn datagrams_reach_a_socket() {
-        let dir = std::env::temp_dir().join(format!(
-            "imupose-notify-{}-datagrams_reach_a_socket",
-            std::process::id()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = imupose_testkit::temp_dir("notify");
         let path = dir.join("n.sock");
         let _ = std::fs::remove_file(&path);
         let rx = UnixDatagram::bind(&path).unwrap();
@@ -213,6 +209,5 @@ mod tests {
             msg.starts_with("READY=1\nSTATUS=1/3 sensors streaming"),
             "{msg}"
         );
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

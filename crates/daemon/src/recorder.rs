@@ -618,16 +618,12 @@ mod tests {
         }
     }
 
-    /// A fresh directory path (not created) unique to this process, test and call.
-    fn test_dir(name: &str) -> PathBuf {
-        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-        let d = std::env::temp_dir().join(format!(
-            "imupose-recorder-{}-{name}-{}",
-            std::process::id(),
-            N.fetch_add(1, Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&d);
-        d
+    /// A fresh directory path (not created) inside a temporary directory that lives as
+    /// long as the first element.
+    fn test_dir(name: &str) -> (imupose_testkit::TestDir, PathBuf) {
+        let t = imupose_testkit::temp_dir("recorder");
+        let d = t.join(name);
+        (t, d)
     }
 
     /// Polls `f` every 5 ms until it holds or 10 s pass.
@@ -675,7 +671,7 @@ mod tests {
     #[test]
     fn unwritable_directory_is_retried_until_it_can_be_written() {
         // A directory under a regular file cannot be created (ENOTDIR), even by root.
-        let base = test_dir("unwritable");
+        let (_t, base) = test_dir("unwritable");
         std::fs::create_dir_all(&base).unwrap();
         let blocker = base.join("blocker");
         std::fs::write(&blocker, "not a directory").unwrap();
@@ -724,7 +720,7 @@ mod tests {
 
     #[test]
     fn deleted_directory_starts_a_new_file() {
-        let dir = test_dir("deleted");
+        let (_t, dir) = test_dir("deleted");
         let (warnings, warn) = collector();
         let stats = Arc::new(Stats::new());
         let opts = RecorderOptions {
@@ -886,7 +882,7 @@ mod tests {
 
     #[test]
     fn file_recorder_writes_parseable_csv() {
-        let dir = test_dir("parseable");
+        let (_t, dir) = test_dir("parseable");
         let stats = Arc::new(Stats::new());
         let opts = RecorderOptions {
             comments: vec!["config: x.toml".into()],

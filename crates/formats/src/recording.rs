@@ -767,17 +767,11 @@ mod tests {
 
     #[test]
     fn write_read_round_trip() {
-        // Its own directory: other tests (recorder.rs) run in parallel in this process.
-        let dir = std::env::temp_dir().join(format!(
-            "imupose-recording-{}-write_read_round_trip",
-            std::process::id()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = imupose_testkit::temp_dir("recording");
         let r = parse(OK).unwrap();
         let path = dir.join("r.csv");
         r.write_csv(&path).unwrap();
         let back = Recording::read_csv(&path).unwrap();
         assert_eq!(back.samples, r.samples);
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

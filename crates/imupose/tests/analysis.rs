@@ -4,8 +4,8 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use imupose_testkit::{TestDir, assert_clean_failure, bin, temp_dir};
+use std::path::Path;
 
 use imupose_formats::recording::rms_errors;
 use imupose_formats::tuning::load_tuning;
@@ -23,26 +23,9 @@ use imupose_offline::analysis::tune::{Bounds, NoiseModel, Objective, Space};
 use imupose_offline::replay::{estimate, estimate_recipe, pipeline_config};
 use imupose_sim::{SimConfig, SimSession};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_imupose"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    // pid + test name + counter: unique even if a test asks twice.
-    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let d = std::env::temp_dir().join(format!(
-        "imupose-analysis-{}-{name}-{n}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 /// A short simulated session (one squat) written as a session directory.
-fn session_dir(name: &str, seed: u64, side: Side) -> PathBuf {
-    let d = tmp(name);
+fn session_dir(name: &str, seed: u64, side: Side) -> TestDir {
+    let d = temp_dir(name);
     let sim = SimSession::generate(&SimConfig {
         seed,
         side,
@@ -53,16 +36,6 @@ fn session_dir(name: &str, seed: u64, side: Side) -> PathBuf {
     });
     imupose_offline::simulate::write_session_dir(&sim, &d).unwrap();
     d
-}
-
-fn assert_clean_failure(out: &Output, words: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, stderr: {err}");
-    assert!(!err.contains("panicked"), "{err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
-    for w in words {
-        assert!(err.contains(w), "{w:?} not in {err}");
-    }
 }
 
 #[test]
@@ -472,7 +445,7 @@ fn progress_line_shows_an_eta() {
 fn tune_end_to_end_writes_a_tuning_file_replay_accepts() {
     let train = session_dir("tune-train", 8, Side::Right);
     let hold = session_dir("tune-hold", 9, Side::Left);
-    let out_dir = tmp("tune-out");
+    let out_dir = temp_dir("tune-out");
     let out_file = out_dir.join("tuning.toml");
     let out = bin()
         .args(["tune", "--train"])
@@ -525,7 +498,7 @@ fn tune_end_to_end_writes_a_tuning_file_replay_accepts() {
 #[test]
 fn sensitivity_cli_writes_the_three_outputs() {
     let d = session_dir("sens-cli", 10, Side::Right);
-    let out_dir = tmp("sens-out");
+    let out_dir = temp_dir("sens-out");
     let out = bin()
         .arg("sensitivity")
         .arg(&d)
@@ -550,7 +523,7 @@ fn sensitivity_cli_writes_the_three_outputs() {
         (Some("--align-tilt"), "`--align-tilt`"),
         (Some("--as-given"), "`--as-given`"),
     ] {
-        let o = tmp("sens-tilt");
+        let o = temp_dir("sens-tilt");
         let mut c = bin();
         c.arg("sensitivity").arg(&d).arg("--out").arg(&o);
         c.args(flag);
@@ -577,7 +550,7 @@ fn sensitivity_cli_writes_the_three_outputs() {
     assert!(tables[0] != tables[1] && tables[1] != tables[2] && tables[0] != tables[2]);
     let out = bin()
         .args(["sensitivity", "--align-tilt", "--as-given", "--out"])
-        .arg(tmp("sens-both"))
+        .arg(temp_dir("sens-both"))
         .arg(&d)
         .output()
         .unwrap();
@@ -600,7 +573,7 @@ fn copy_dir(from: &Path, to: &Path) {
 #[test]
 fn bad_input_gives_one_line_errors() {
     let good = session_dir("bad-good", 11, Side::Right);
-    let out_dir = tmp("bad-out");
+    let out_dir = temp_dir("bad-out");
     let sens = |dirs: &[&Path]| {
         let mut c = bin();
         c.arg("sensitivity");
@@ -618,7 +591,7 @@ fn bad_input_gives_one_line_errors() {
         .unwrap();
     assert_clean_failure(&out, &["no training session directories"]);
     // No reference angles.
-    let no_truth = tmp("bad-no-truth");
+    let no_truth = temp_dir("bad-no-truth");
     copy_dir(&good, &no_truth);
     std::fs::remove_file(no_truth.join("truth.csv")).unwrap();
     assert_clean_failure(&sens(&[&no_truth]), &["truth.csv", "reference angles"]);
@@ -632,7 +605,7 @@ fn bad_input_gives_one_line_errors() {
         .unwrap();
     assert_clean_failure(&out, &["truth.csv"]);
     // Truth and recording not overlapping in time.
-    let shifted = tmp("bad-shifted");
+    let shifted = temp_dir("bad-shifted");
     copy_dir(&good, &shifted);
     let truth = std::fs::read_to_string(good.join("truth.csv")).unwrap();
     let moved: String = truth
@@ -647,7 +620,7 @@ fn bad_input_gives_one_line_errors() {
     std::fs::write(shifted.join("truth.csv"), moved).unwrap();
     assert_clean_failure(&sens(&[&shifted]), &["do not overlap"]);
     // Truth on a different time grid (half a sample period off): nothing matches.
-    let offgrid = tmp("bad-offgrid");
+    let offgrid = temp_dir("bad-offgrid");
     copy_dir(&good, &offgrid);
     let moved: String = truth
         .lines()

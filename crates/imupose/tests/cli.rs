@@ -1,56 +1,13 @@
 //! The binary's verbs end to end: the README's replay on the bundled demo, simulate →
 //! replay accuracy, and bad input giving one-line errors with a non-zero exit, never a panic.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_imupose"))
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-/// `imupose` run with `args`, which must succeed: its standard output.
-fn stdout_of(args: &[&str]) -> String {
-    let out = bin().args(args).output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{text}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    text
-}
-
-fn tmp(name: &str) -> PathBuf {
-    // pid + test name + counter: unique even if a test asks twice.
-    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let d = std::env::temp_dir().join(format!("imupose-cli-{}-{name}-{n}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn assert_clean_failure(out: &Output, words: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, stderr: {err}");
-    assert!(
-        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
-        "{err}"
-    );
-    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
-    for w in words {
-        assert!(err.contains(w), "{w:?} not in {err}");
-    }
-}
+use imupose_testkit::{assert_clean_failure, bin, repo_root, stdout_of, temp_dir};
 
 #[test]
 fn replay_of_the_bundled_demo_writes_the_contract_csv() {
-    let demo = repo().join("config/demo");
-    let out_csv = tmp("demo").join("angles.csv");
+    let demo = repo_root().join("config/demo");
+    let d = temp_dir("demo");
+    let out_csv = d.join("angles.csv");
     let out = bin()
         .arg("replay")
         .arg(demo.join("recording.csv"))
@@ -118,7 +75,7 @@ fn replay_of_the_bundled_demo_writes_the_contract_csv() {
 
 #[test]
 fn simulate_then_replay_left_leg() {
-    let d = tmp("sim");
+    let d = temp_dir("sim");
     let out = bin()
         .args([
             "simulate",
@@ -196,8 +153,8 @@ fn simulate_then_replay_left_leg() {
 
 #[test]
 fn bad_inputs_fail_with_one_line_naming_the_place() {
-    let d = tmp("bad");
-    let demo = repo().join("config/demo");
+    let d = temp_dir("bad");
+    let demo = repo_root().join("config/demo");
     let session = d.join("s.toml");
     std::fs::write(&session, "[subject]\nheight = 1.7\n").unwrap();
     let good = std::fs::read_to_string(demo.join("recording.csv")).unwrap();
@@ -313,8 +270,8 @@ fn bad_inputs_fail_with_one_line_naming_the_place() {
 
 #[test]
 fn realtime_replay_is_paced_at_recording_speed() {
-    let d = tmp("rt");
-    let demo = repo().join("config/demo");
+    let d = temp_dir("rt");
+    let demo = repo_root().join("config/demo");
     let text = std::fs::read_to_string(demo.join("recording.csv")).unwrap();
     // the first ~1.2 s of the demo
     let short: Vec<&str> = text
@@ -491,7 +448,7 @@ fn evaluate_estimates_the_accelerometer_bias() {
 
 #[test]
 fn simulate_with_a_walk_then_replay_reports_the_episode() {
-    let d = tmp("walk");
+    let d = temp_dir("walk");
     let dir = d.display().to_string();
     let sim = stdout_of(&["simulate", "--squats", "1", "--walk-s", "3", "--out", &dir]);
     assert!(sim.contains("walking and turning from"), "{sim}");
@@ -504,7 +461,7 @@ fn simulate_with_a_walk_then_replay_reports_the_episode() {
         "{replay}"
     );
     // Without the walk: no episode, no line.
-    let plain = tmp("nowalk");
+    let plain = temp_dir("nowalk");
     let pdir = plain.display().to_string();
     stdout_of(&["simulate", "--squats", "1", "--out", &pdir]);
     let replay = stdout_of(&[

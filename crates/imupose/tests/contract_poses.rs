@@ -8,9 +8,9 @@
 //! quaternion, specific force `f = R_W←Sᵀ (p̈ + (0, 0, g))`, gyro `ω_S = R_W←Sᵀ ω_W` (both
 //! by central differences of analytic poses).
 
+use imupose_testkit::{bin, temp_dir};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
@@ -108,17 +108,6 @@ fn session_text(s: &Subject) -> String {
     t
 }
 
-fn tmp(name: &str) -> PathBuf {
-    static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let d = std::env::temp_dir().join(format!(
-        "imupose-contract-{}-{name}-{n}",
-        std::process::id()
-    ));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 /// Writes the recording (3 sensors at 100 Hz, staggered), runs replay, returns the output
 /// angle rows (time, 7 angles in degrees).
 fn replay(
@@ -128,7 +117,7 @@ fn replay(
     duration: f64,
     extra: &[&str],
 ) -> Vec<(f64, [f64; 7])> {
-    let dir = tmp(name);
+    let dir = temp_dir(name);
     let mut csv = String::from("time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n");
     let n = (duration * 100.0) as usize;
     for i in 0..n {
@@ -155,7 +144,7 @@ fn replay(
     let ses = dir.join("session.toml");
     std::fs::write(&ses, session_text(s)).unwrap();
     let out = dir.join("angles.csv");
-    let o = Command::new(env!("CARGO_BIN_EXE_imupose"))
+    let o = bin()
         .arg("replay")
         .arg(&rec)
         .arg("--session")

@@ -2,25 +2,9 @@
 //! sessions against the simulator's truth, the report files, the OpenSim files, and bad
 //! input giving one-line errors.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_imupose"))
-}
-
-static COUNTER: AtomicUsize = AtomicUsize::new(0);
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "imupose-repexp-{}-{name}-{}",
-        std::process::id(),
-        COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use imupose_testkit::{assert_clean_failure, bin, temp_dir};
+use std::path::Path;
+use std::process::Output;
 
 fn run(args: &[&std::ffi::OsStr]) -> Output {
     bin().args(args).output().unwrap()
@@ -34,19 +18,6 @@ fn ok(out: &Output) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn assert_clean_failure(out: &Output, words: &[&str]) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "expected failure, stderr: {err}");
-    assert!(
-        !err.contains("panicked") && !err.contains("RUST_BACKTRACE"),
-        "{err}"
-    );
-    assert_eq!(err.trim_end().lines().count(), 1, "one line: {err}");
-    for w in words {
-        assert!(err.contains(w), "{w:?} not in {err}");
-    }
 }
 
 fn os(s: &str) -> &std::ffi::OsStr {
@@ -183,7 +154,7 @@ fn report_and_match(dir: &Path, angles: &str, out: &str) -> [f64; 4] {
 #[test]
 fn repetitions_on_simulated_sessions_match_the_squats_made() {
     for (seed, leg) in [(2u64, "right"), (7, "left"), (11, "left")] {
-        let dir = tmp(&format!("sim{seed}{leg}"));
+        let dir = temp_dir(&format!("sim{seed}{leg}"));
         simulate_and_replay(&dir, seed, leg);
         // on the estimated angles: the estimator's error plus the detector's
         let e = report_and_match(&dir, "angles.csv", "rep");
@@ -245,7 +216,7 @@ fn squat_file(path: &Path, n: usize, mutate: impl Fn(f64, &mut [f64; 7]) -> bool
 
 #[test]
 fn report_survives_nan_rows_gaps_and_partial_reps() {
-    let dir = tmp("robust");
+    let dir = temp_dir("robust");
     let f = dir.join("a.csv");
     // starts mid-squat (t ≥ 2.9 s), NaN burst in rep 2, 1.5 s hole in rep 4
     squat_file(&f, 5, |t, a| {
@@ -282,7 +253,7 @@ fn report_survives_nan_rows_gaps_and_partial_reps() {
 
 #[test]
 fn report_without_a_squat_says_so() {
-    let dir = tmp("flat");
+    let dir = temp_dir("flat");
     let f = dir.join("a.csv");
     squat_file(&f, 0, |_, _| true);
     let out = ok(&run(&[
@@ -301,7 +272,7 @@ fn report_without_a_squat_says_so() {
 
 #[test]
 fn report_bad_input_gives_one_line_errors() {
-    let dir = tmp("bad");
+    let dir = temp_dir("bad");
     let out_dir = dir.join("r");
     let report = |file: &Path, extra: &[&str]| {
         let mut c = bin();
@@ -369,7 +340,7 @@ fn report_bad_input_gives_one_line_errors() {
 
 #[test]
 fn write_report_reads_the_session_from_a_recording_header() {
-    let dir = tmp("lib");
+    let dir = temp_dir("lib");
     let rec = dir.join("rec.csv");
     std::fs::write(
         &rec,
@@ -414,7 +385,7 @@ fn mot(path: &Path) -> (Vec<String>, Vec<String>, Vec<Vec<f64>>) {
 
 #[test]
 fn export_writes_opensim_files_for_either_leg() {
-    let dir = tmp("export");
+    let dir = temp_dir("export");
     let f = dir.join("a.csv");
     squat_file(&f, 2, |t, a| {
         if (3.0..3.01).contains(&t) {
@@ -503,7 +474,7 @@ fn export_writes_opensim_files_for_either_leg() {
 
 #[test]
 fn export_bad_input_gives_one_line_errors() {
-    let dir = tmp("exportbad");
+    let dir = temp_dir("exportbad");
     let f = dir.join("a.csv");
     squat_file(&f, 1, |_, _| true);
     let out = dir.join("o.mot");

@@ -88,12 +88,7 @@ mod tests {
     #[test]
     fn an_ended_session_leaves_its_squat_report_beside_its_recording() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/demo");
-        let dir = std::env::temp_dir().join(format!(
-            "imupose-session-report-{}-{}",
-            std::process::id(),
-            line!()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = imupose_testkit::temp_dir("session-report");
         let rec = dir.join("S7-2026-12-16T10-00-00Z.csv");
         std::fs::copy(root.join("recording.csv"), &rec).unwrap();
         let ended = EndedSession {
@@ -127,6 +122,5 @@ mod tests {
             recording: Some(short),
             ..ended
         });
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

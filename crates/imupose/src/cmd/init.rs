@@ -164,16 +164,18 @@ mod tests {
     use imupose_daemon::config::{Config, Source};
     use imupose_formats::session::Session;
 
-    fn dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("imupose-init-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        d
+    /// A directory path (not created) inside a temporary directory that lives as long as
+    /// the first element.
+    fn dir(name: &str) -> (imupose_testkit::TestDir, PathBuf) {
+        let t = imupose_testkit::temp_dir("init");
+        let d = t.join(name);
+        (t, d)
     }
 
     #[test]
     fn templates_parse_as_what_they_claim() {
         for dongle in [false, true] {
-            let d = dir(if dongle { "dongle" } else { "wired" });
+            let (_t, d) = dir(if dongle { "dongle" } else { "wired" });
             run(Args {
                 out: d.clone(),
                 wired: !dongle,

@@ -320,7 +320,7 @@ impl Ws {
 
     /// Sends one masked frame.
     pub fn send(&mut self, opcode: u8, payload: &[u8]) {
-        let f = imupose_daemon::net::ws::client_frame(opcode, true, payload, [7, 1, 9, 3]);
+        let f = client_frame(opcode, true, payload, [7, 1, 9, 3]);
         self.s.write_all(&f).unwrap();
     }
 
@@ -368,4 +368,23 @@ impl Ws {
             }
         }
     }
+}
+
+/// A client's frame (RFC 6455 §5.2: masked with `mask`), written here from the RFC rather
+/// than taken from the server's code, so that the test checks the server against the RFC.
+pub fn client_frame(opcode: u8, fin: bool, payload: &[u8], mask: [u8; 4]) -> Vec<u8> {
+    let mut out = vec![if fin { 0x80 } else { 0 } | opcode];
+    let n = payload.len();
+    if n < 126 {
+        out.push(0x80 | n as u8);
+    } else if n <= 0xFFFF {
+        out.push(0x80 | 126);
+        out.extend_from_slice(&(n as u16).to_be_bytes());
+    } else {
+        out.push(0x80 | 127);
+        out.extend_from_slice(&(n as u64).to_be_bytes());
+    }
+    out.extend_from_slice(&mask);
+    out.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
+    out
 }

@@ -3,8 +3,8 @@
 //!
 //! ```ignore
 //! #[global_allocator]
-//! static ALLOC: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
-//! let before = imupose_e2e::alloc::allocations_on_this_thread();
+//! static ALLOC: imupose_testkit::alloc::Counting = imupose_testkit::alloc::Counting;
+//! let before = imupose_testkit::alloc::allocations_on_this_thread();
 //! ```
 //!
 //! A thread can also [`arm_trace`] itself: its next allocation then records a backtrace
