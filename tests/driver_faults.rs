@@ -367,7 +367,7 @@ fn drifting_clocks_on_three_ports_align_within_1ms() {
     let mut wired = Vec::new();
     for (role, ppm) in SensorId::ALL.into_iter().zip(["100", "-100", "0"]) {
         let link = dir.join(role.as_str());
-        let log = dir.join(&format!("sent-{role}.csv"));
+        let log = dir.join(format!("sent-{role}.csv"));
         emus.push(
             EmulatorProcess::spawn(
                 &link,

@@ -229,7 +229,7 @@ fn three_wired_ports_stream_cleanly() {
     let mut wired = Vec::new();
     for role in SensorId::ALL {
         let link = dir.join(role.as_str());
-        let log = dir.join(&format!("sent-{role}.csv"));
+        let log = dir.join(format!("sent-{role}.csv"));
         emus.push(
             EmulatorProcess::spawn(
                 &link,
