@@ -12,9 +12,9 @@ use imupose_pipeline::types::ANGLE_NAMES;
 
 use imupose_formats::tuning::{load_tuning, tuning_toml};
 use imupose_offline::analysis::data::{PlacementSource, load_dirs};
-use imupose_offline::analysis::optimise::{DeOptions, minimise, nelder_mead};
+use imupose_offline::analysis::optimise::DeOptions;
 use imupose_offline::analysis::progress::Progress;
-use imupose_offline::analysis::tune::{Bounds, NoiseModel, Objective, Space};
+use imupose_offline::analysis::tune::{Bounds, NoiseModel, Objective, Search, Space, search};
 
 /// Arguments of `imupose tune`.
 #[derive(clap::Args, Debug)]
@@ -171,66 +171,16 @@ pub fn run(args: Args) -> Result<()> {
     };
     let t_opt = Instant::now();
     let bar = Mutex::new(Progress::new("tune", args.budget));
-    let mut steps_run = 0usize;
-    let mut res = minimise(
-        &space.lower,
-        &space.upper,
-        Some(&x0),
-        &opts,
-        |points, thresholds| {
-            let tunings: Vec<Tuning> = points
-                .iter()
-                .map(|x| space.tuning(x, &start_tuning))
-                .collect();
-            let (v, steps) = train.batch(&tunings, thresholds);
-            steps_run += steps;
-            v
-        },
-        |done, best| {
-            if let Ok(mut b) = bar.lock() {
-                b.update(done, &format!("evals, best {best:.3} deg"));
-            }
-        },
-    );
-    let mut polish_note = String::new();
-    if polish > 0 {
-        let de = (res.evaluations, res.f);
-        let mut done = res.evaluations;
-        let mut best = res.f;
-        let nm = nelder_mead(
-            &space.lower,
-            &space.upper,
-            &res.x,
-            res.f,
-            0.05,
-            polish,
-            |points| {
-                let tunings: Vec<Tuning> = points
-                    .iter()
-                    .map(|x| space.tuning(x, &start_tuning))
-                    .collect();
-                let (v, steps) = train.batch(&tunings, &vec![None; tunings.len()]);
-                steps_run += steps;
-                done += v.len();
-                let v: Vec<f64> = v.into_iter().map(|f| f.unwrap_or(f64::INFINITY)).collect();
-                best = v.iter().cloned().fold(best, f64::min);
-                if let Ok(mut b) = bar.lock() {
-                    b.update(done, &format!("evals (polish), best {best:.3} deg"));
-                }
-                v
-            },
-        );
-        polish_note = format!(
-            "; Nelder–Mead polish: {} evaluations, J {:.4} -> {:.4} deg",
-            nm.evaluations, de.1, nm.f
-        );
-        res.evaluations += nm.evaluations;
-        if nm.f < res.f {
-            res.x = nm.x;
-            res.f = nm.f;
-        }
-        res.history.push((res.evaluations, res.f));
-    }
+    let Search {
+        res,
+        polish: polished,
+        steps_run,
+    } = search(&train, &space, &x0, &start_tuning, &opts, polish, &bar);
+    let polish_note = polished
+        .map(|(n, de_f, nm_f)| {
+            format!("; Nelder–Mead polish: {n} evaluations, J {de_f:.4} -> {nm_f:.4} deg")
+        })
+        .unwrap_or_default();
     if let Ok(mut b) = bar.lock() {
         b.finish();
     }

@@ -2,6 +2,7 @@
 //! (algorithm.md §4.7): the parameter space, the objective (mean RMS over the seven
 //! angles and the training sessions), and its parallel evaluation.
 
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use anyhow::{Result, bail};
@@ -10,6 +11,8 @@ use imupose_pipeline::{Recipe, RecipeOptions};
 use rayon::prelude::*;
 
 use super::data::{SessionData, check_overlap, run_scored};
+use super::optimise::{DeOptions, DeResult, minimise, nelder_mead};
+use super::progress::Progress;
 
 /// How the measurement noises are parametrised.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -352,5 +355,91 @@ impl Objective {
             };
         }
         (res, steps.load(Ordering::Relaxed) as usize)
+    }
+}
+
+/// What [`search`] found: the optimiser's result, the polish folded in, and its cost.
+pub struct Search {
+    /// The best point and its objective, evaluations, generations, history.
+    pub res: DeResult,
+    /// The Nelder–Mead polish, when it ran: its evaluations and J before and after, deg.
+    pub polish: Option<(usize, f64, f64)>,
+    /// Estimator steps run in all (an evaluation stopped early runs fewer).
+    pub steps_run: usize,
+}
+
+/// `imupose tune`'s search over `space` on `train`: differential evolution from `x0`
+/// (`opts`), then, with `polish` > 0, a Nelder–Mead polish of that many evaluations from
+/// its best point, kept when it improves; `bar` shows the progress.
+pub fn search(
+    train: &Objective,
+    space: &Space,
+    x0: &[f64],
+    start_tuning: &Tuning,
+    opts: &DeOptions,
+    polish: usize,
+    bar: &Mutex<Progress>,
+) -> Search {
+    let mut steps_run = 0usize;
+    let mut res = minimise(
+        &space.lower,
+        &space.upper,
+        Some(x0),
+        opts,
+        |points, thresholds| {
+            let tunings: Vec<Tuning> = points
+                .iter()
+                .map(|x| space.tuning(x, start_tuning))
+                .collect();
+            let (v, steps) = train.batch(&tunings, thresholds);
+            steps_run += steps;
+            v
+        },
+        |done, best| {
+            if let Ok(mut b) = bar.lock() {
+                b.update(done, &format!("evals, best {best:.3} deg"));
+            }
+        },
+    );
+    let mut polished = None;
+    if polish > 0 {
+        let de = (res.evaluations, res.f);
+        let mut done = res.evaluations;
+        let mut best = res.f;
+        let nm = nelder_mead(
+            &space.lower,
+            &space.upper,
+            &res.x,
+            res.f,
+            0.05,
+            polish,
+            |points| {
+                let tunings: Vec<Tuning> = points
+                    .iter()
+                    .map(|x| space.tuning(x, start_tuning))
+                    .collect();
+                let (v, steps) = train.batch(&tunings, &vec![None; tunings.len()]);
+                steps_run += steps;
+                done += v.len();
+                let v: Vec<f64> = v.into_iter().map(|f| f.unwrap_or(f64::INFINITY)).collect();
+                best = v.iter().cloned().fold(best, f64::min);
+                if let Ok(mut b) = bar.lock() {
+                    b.update(done, &format!("evals (polish), best {best:.3} deg"));
+                }
+                v
+            },
+        );
+        polished = Some((nm.evaluations, de.1, nm.f));
+        res.evaluations += nm.evaluations;
+        if nm.f < res.f {
+            res.x = nm.x;
+            res.f = nm.f;
+        }
+        res.history.push((res.evaluations, res.f));
+    }
+    Search {
+        res,
+        polish: polished,
+        steps_run,
     }
 }
