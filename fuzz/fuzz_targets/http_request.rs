@@ -1,9 +1,9 @@
-//! Fuzzes the daemon's HTTP/1.1 request-head parser (crates/imupose/src/daemon/http/
+//! Fuzzes the daemon's HTTP/1.1 request-head parser (crates/daemon/src/net/http/
 //! request.rs, compiled in directly: it has no dependencies) on arbitrary bytes: it must
 //! never panic, never claim more bytes than it was given, and keep every limit.
 #![no_main]
 
-#[path = "../../crates/imupose/src/daemon/http/request.rs"]
+#[path = "../../crates/daemon/src/net/http/request.rs"]
 #[allow(dead_code)]
 mod request;
 
