@@ -1,5 +1,7 @@
-//! The rules of docs/architecture.md, checked on the sources: the model and pipeline
-//! crates do no I/O, and the 3-Space codec knows no ports.
+//! The rules of docs/architecture.md, checked on the sources and manifests: the model and
+//! pipeline crates do no I/O, the 3-Space codec knows no ports, the formats and offline
+//! crates hold no network, each crate depends only on the crates drawn below it, and no
+//! two modules of a crate import each other in a circle.
 
 use std::path::{Path, PathBuf};
 
@@ -113,6 +115,28 @@ fn the_pipeline_crate_does_no_io() {
         "I/O in the pipeline crate:\n{}",
         bad.join("\n")
     );
+}
+
+/// What only the daemon and the binary may touch: the network, threads of their own,
+/// processes.
+const NETWORK: [&str; 5] = [
+    "std::net",
+    "std::thread",
+    "std::process",
+    "tokio",
+    "TcpStream",
+];
+
+#[test]
+fn the_formats_and_offline_crates_hold_no_network() {
+    for dir in ["crates/formats/src", "crates/offline/src"] {
+        let bad = offending(&repo_root().join(dir), &NETWORK);
+        assert!(
+            bad.is_empty(),
+            "network, threads or processes in {dir} (they belong to the daemon or the binary):\n{}",
+            bad.join("\n")
+        );
+    }
 }
 
 #[test]
