@@ -3,7 +3,9 @@
 pub mod check_config;
 pub mod compare;
 pub mod emulate;
-pub mod evaluate;
+// `evaluate` (arguments and engine in one file) lives in the offline crate: see
+// docs/architecture.md, "Where each concern lives".
+pub use imupose_offline::evaluate;
 pub mod export;
 pub mod init;
 pub mod replay;
