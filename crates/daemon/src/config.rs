@@ -562,8 +562,7 @@ impl Config {
                 ),
             });
         }
-        let raw: RawConfig =
-            toml::from_str(text).map_err(|e| tomlfile::parse_error(path, text, &e, CONFIG_KEYS))?;
+        let raw: RawConfig = tomlfile::from_str(path, text, CONFIG_KEYS)?;
 
         let session = match &raw.session {
             Some(s) => cx.path(s, "session", true)?,

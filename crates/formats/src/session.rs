@@ -263,8 +263,7 @@ impl Session {
 
     /// Parses and validates session text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Session> {
-        let raw: RawSession = toml::from_str(text)
-            .map_err(|e| tomlfile::parse_error(path, text, &e, SESSION_KEYS))?;
+        let raw: RawSession = tomlfile::from_str(path, text, SESSION_KEYS)?;
         let subject = raw.subject.unwrap_or_default();
         let at = |span: std::ops::Range<usize>, key: &str, msg: String| {
             err_at(path, text, span, key, msg)

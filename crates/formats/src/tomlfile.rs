@@ -1,7 +1,12 @@
-//! TOML diagnostics shared by the daemon config (`imupose_daemon::config`) and the session file
-//! (`session`): one error type naming the file, the line and column, the key and what is
-//! expected, in plain words; the parser's own wording (`invalid type: string "yes",
-//! expected a boolean`, `expected i64`, `string values must be quoted`) is translated.
+//! TOML diagnostics shared by the daemon config (`imupose_daemon::config`), the session file
+//! (`session`) and the tuning file (`tuning`): one error type naming the file, the line and
+//! column, the key and what is expected, in plain words.
+//!
+//! [`from_str`] reads a file as the shape its serde struct declares: `toml_edit` parses it
+//! (keeping every key's and value's place) and [`de`] builds the struct with a structured
+//! error (what kind of fault, the key path, the span), from which the message is made; no
+//! serde message text is read. Only TOML syntax errors, which the parser reports as text
+//! alone, have their wording (`string values must be quoted`) translated.
 //!
 //! Each file kind lists its keys once, with what each expects, in a [`KeySpec`] table;
 //! a new key is one more line there.
@@ -9,6 +14,8 @@
 use std::fmt;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
+
+pub mod de;
 
 /// A fault in a TOML file: file, 1-based line and column (when known), dotted key (when
 /// known), and what is wrong or expected, in plain words. Displayed on one line as
@@ -185,69 +192,170 @@ pub fn error_at(
     }
 }
 
-/// The parser's (toml + serde) error, placed and put in plain words. `keys` says what each
-/// key expects.
-pub fn parse_error(file: &Path, text: &str, e: &toml::de::Error, keys: &[KeySpec]) -> TomlError {
-    let span = e.span();
-    let raw = e.message().trim().replace('\n', " ");
-    let mut key = span.clone().and_then(|s| key_at(text, s.start));
-    let line_col = span.clone().map(|s| line_col(text, s.start));
-    // A missing key is reported on its table: name the key itself.
-    if let Some(field) = between(&raw, "missing field `", "`") {
-        let full = match &key {
-            Some(t) => format!("{t}.{field}"),
-            None => field.to_string(),
-        };
-        key = Some(full);
+/// Reads `text` (the file `file`) as the shape `T` declares (serde derive with
+/// `deny_unknown_fields`; `toml::Spanned` fields get their value's place): the TOML is
+/// parsed by `toml_edit`, which keeps every key's and value's place, and `T` is built by
+/// [`de`], whose errors say what kind of fault, at which key and where. The message is
+/// made from those parts and `keys`, which says what each key expects.
+pub fn from_str<T: serde::de::DeserializeOwned>(
+    file: &Path,
+    text: &str,
+    keys: &[KeySpec],
+) -> Result<T, TomlError> {
+    let doc = toml_edit::Document::parse(text).map_err(|e| {
+        syntax_error(
+            file,
+            text,
+            e.span(),
+            e.message().trim().replace('\n', " ").as_str(),
+            keys,
+        )
+    })?;
+    de::from_table(doc.as_table()).map_err(|e| shape_error(file, text, &e, keys))
+}
+
+/// The dotted key of a path: `sensor[1].name`.
+fn dotted(path: &[de::Seg]) -> String {
+    let mut out = String::new();
+    for s in path {
+        match s {
+            de::Seg::Key(k) => {
+                if !out.is_empty() {
+                    out.push('.');
+                }
+                out.push_str(k);
+            }
+            de::Seg::Index(i) => out.push_str(&format!("[{i}]")),
+        }
     }
-    let expect = key.as_deref().and_then(|k| expectation(keys, k));
-    let message = plain_message(&raw, expect, key.as_deref());
+    out
+}
+
+/// A value found where another was expected, in plain words.
+fn found_words(f: &de::Found) -> String {
+    match f {
+        de::Found::Text(s) => format!("the text {s:?}"),
+        de::Found::Int(i) => format!("the whole number {i}"),
+        de::Found::Float(x) => {
+            // As written in TOML: always with a decimal point.
+            let t = x.to_string();
+            if t.contains(['.', 'e', 'E']) || !x.is_finite() {
+                format!("the number {t}")
+            } else {
+                format!("the number {t}.0")
+            }
+        }
+        de::Found::Bool(b) => b.to_string(),
+        de::Found::Table => "a table".into(),
+        de::Found::List => "a list".into(),
+        de::Found::Other(o) => o.clone(),
+    }
+}
+
+/// The keys of a table, in a message: `a, b, c`.
+fn keys_here(known: &[&str]) -> String {
+    match known {
+        [] => "; this table takes no keys".into(),
+        [one] => format!("; the only key here is {one}"),
+        many => format!("; the keys here are {}", many.join(", ")),
+    }
+}
+
+/// A fault in the document's shape, placed, with its message built from its parts.
+fn shape_error(file: &Path, text: &str, e: &de::DeError, keys: &[KeySpec]) -> TomlError {
+    let mut key = dotted(&e.path);
+    // A missing key is reported on its table: name the key itself.
+    if let de::Kind::Missing(field) = &e.kind {
+        key = if key.is_empty() {
+            field.to_string()
+        } else {
+            format!("{key}.{field}")
+        };
+    }
+    let expect = expectation(keys, &key);
+    let want = |serde_says: &str| match expect {
+        Some(x) => x.to_string(),
+        None => plain_expected(serde_says),
+    };
+    let message = match &e.kind {
+        de::Kind::Type { found, expected } => {
+            format!("expected {}, found {}", want(expected), found_words(found))
+        }
+        de::Kind::Length { len, expected } => {
+            format!("expected {}, found a list of {len} values", want(expected))
+        }
+        de::Kind::UnknownKey { key: name, known } => format!(
+            "unknown key `{name}` (misspelt, or not a key of this file){}",
+            keys_here(known)
+        ),
+        de::Kind::UnknownChoice { value, known } => match expect {
+            Some(x) => format!("expected {x}, found the text {value:?}"),
+            None => format!(
+                "expected one of {}, found the text {value:?}",
+                known.join(", ")
+            ),
+        },
+        de::Kind::Missing(field) => match expect {
+            Some(x) => format!("the required key `{field}` is missing: expected {x}"),
+            None => format!("the required key `{field}` is missing"),
+        },
+        de::Kind::Duplicate(_) => "this key is given twice".into(),
+        de::Kind::Other(m) => match expect {
+            Some(x) => format!("not valid here: expected {x}"),
+            None => format!("not valid here ({m})"),
+        },
+    };
     TomlError {
         file: file.to_path_buf(),
-        line_col,
+        line_col: e.span.as_ref().map(|s| line_col(text, s.start)),
+        key: (!key.is_empty()).then_some(key),
+        message,
+    }
+}
+
+/// A TOML syntax error (the parser's message `raw` at `span`), placed and put in plain
+/// words. The key is the one on the line at fault.
+fn syntax_error(
+    file: &Path,
+    text: &str,
+    span: Option<Range<usize>>,
+    raw: &str,
+    keys: &[KeySpec],
+) -> TomlError {
+    let key = span.clone().and_then(|s| key_at(text, s.start));
+    let expect = key.as_deref().and_then(|k| expectation(keys, k));
+    let message = syntax_message(raw, expect, key.as_deref());
+    TomlError {
+        file: file.to_path_buf(),
+        line_col: span.map(|s| line_col(text, s.start)),
         key,
         message,
     }
 }
 
-fn between<'a>(s: &'a str, open: &str, close: &str) -> Option<&'a str> {
-    let i = s.find(open)? + open.len();
-    let j = s[i..].find(close)? + i;
-    Some(&s[i..j])
+/// A syntax error of `toml` (a file read as `toml::Value`, which any well-formed TOML
+/// is), placed and put in plain words.
+pub fn parse_error(file: &Path, text: &str, e: &toml::de::Error, keys: &[KeySpec]) -> TomlError {
+    syntax_error(
+        file,
+        text,
+        e.span(),
+        e.message().trim().replace('\n', " ").as_str(),
+        keys,
+    )
 }
 
-/// `found` of serde's `invalid type: FOUND, expected ...` in plain words.
-fn plain_found(found: &str) -> String {
-    let f = found.trim();
-    if let Some(v) = f.strip_prefix("string ") {
-        format!("the text {v}")
-    } else if let Some(v) = f.strip_prefix("integer ") {
-        format!("the whole number {}", v.trim_matches('`'))
-    } else if let Some(v) = f.strip_prefix("floating point ") {
-        format!("the number {}", v.trim_matches('`'))
-    } else if let Some(v) = f.strip_prefix("boolean ") {
-        v.trim_matches('`').to_string()
-    } else if f == "map" {
-        "a table".to_string()
-    } else if f == "sequence" {
-        "a list".to_string()
-    } else {
-        f.to_string()
-    }
-}
-
-/// serde's name of an expected type in plain words.
+/// serde's description of an expected type in plain words, for a key no table describes.
 fn plain_expected(exp: &str) -> String {
     let e = exp.trim();
     match e {
         "a boolean" => "true or false".into(),
-        "a string" | "literal string" => "text in double quotes".into(),
+        "a string" => "text in double quotes".into(),
         "i8" | "i16" | "i32" | "i64" | "u8" | "u16" | "u32" | "u64" | "usize" | "isize" => {
             "a whole number".into()
         }
         "f32" | "f64" => "a number".into(),
         "a sequence" => "a list in brackets, e.g. [1.0, 0.0]".into(),
-        "a map" | "struct" => "a table".into(),
         _ if e.starts_with("struct ") || e.starts_with("a map") => "a table".into(),
         _ if e.starts_with("an array of length ") => {
             format!(
@@ -259,62 +367,10 @@ fn plain_expected(exp: &str) -> String {
     }
 }
 
-fn list_of_fields(s: &str) -> String {
-    s.split(", ")
-        .map(|f| f.trim().trim_matches('`'))
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-/// The whole message in plain words; `expect` (from the key table) wins over the parser's
-/// own idea of what was expected.
-fn plain_message(raw: &str, expect: Option<&str>, key: Option<&str>) -> String {
-    let want = |fallback: String| match expect {
-        Some(x) => x.to_string(),
-        None => fallback,
-    };
-    if let Some(rest) = raw.strip_prefix("invalid type: ") {
-        let (found, exp) = rest.split_once(", expected ").unwrap_or((rest, ""));
-        return format!(
-            "expected {}, found {}",
-            want(plain_expected(exp)),
-            plain_found(found)
-        );
-    }
-    if let Some(rest) = raw.strip_prefix("invalid value: ") {
-        let (found, exp) = rest.split_once(", expected ").unwrap_or((rest, ""));
-        return format!(
-            "expected {}, found {}",
-            want(plain_expected(exp)),
-            plain_found(found)
-        );
-    }
-    if let Some(rest) = raw.strip_prefix("invalid length ") {
-        let (n, exp) = rest.split_once(", expected ").unwrap_or((rest, ""));
-        return format!(
-            "expected {}, found a list of {n} values",
-            want(plain_expected(exp))
-        );
-    }
-    if let Some(rest) = raw.strip_prefix("unknown field `") {
-        let (name, tail) = rest.split_once('`').unwrap_or((rest, ""));
-        let known = if let Some(list) = tail.strip_prefix(", expected one of ") {
-            format!("; the keys here are {}", list_of_fields(list))
-        } else if let Some(one) = tail.strip_prefix(", expected ") {
-            format!("; the only key here is {}", list_of_fields(one))
-        } else if tail.contains("there are no fields") {
-            "; this table takes no keys".to_string()
-        } else {
-            String::new()
-        };
-        return format!("unknown key `{name}` (misspelt, or not a key of this file){known}");
-    }
-    if let Some(field) = between(raw, "missing field `", "`") {
-        return match expect {
-            Some(x) => format!("the required key `{field}` is missing: expected {x}"),
-            None => format!("the required key `{field}` is missing"),
-        };
-    }
+/// A TOML syntax error in plain words; `expect` (from the key table) says what the key on
+/// the line wants. The TOML grammar's faults have no structured form in the parser, so
+/// its message is read here, for syntax only.
+fn syntax_message(raw: &str, expect: Option<&str>, key: Option<&str>) -> String {
     if raw.contains("duplicate key") {
         return "this key is given twice".into();
     }
@@ -424,8 +480,7 @@ mod tests {
     }
 
     fn err(text: &str) -> TomlError {
-        let e = toml::from_str::<Raw>(text).unwrap_err();
-        parse_error(Path::new("f.toml"), text, &e, KEYS)
+        from_str::<Raw>(Path::new("f.toml"), text, KEYS).unwrap_err()
     }
 
     #[test]

@@ -7,8 +7,6 @@ use anyhow::{Context, Result, anyhow};
 use imupose_model::filters::Tuning;
 use serde::Deserialize;
 
-use crate::session::toml_error;
-
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawTuning {
@@ -40,7 +38,7 @@ pub fn load_tuning(path: &Path) -> Result<Tuning> {
 
 /// Parses tuning text; `path` names it in errors.
 pub fn parse_tuning(text: &str, path: &Path) -> Result<Tuning> {
-    let raw: RawTuning = toml::from_str(text).map_err(|e| toml_error(text, path, &e))?;
+    let raw: RawTuning = crate::tomlfile::from_str(path, text, &[])?;
     let mut t = Tuning::default();
     let positive = |v: &[f64], key: &str| -> Result<()> {
         if v.iter().all(|x| x.is_finite() && *x > 0.0) {
