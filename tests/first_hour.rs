@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
-use imupose_e2e::daemon::{DaemonProc, demo_files, temp_dir};
-use imupose_e2e::{imupose_bin, repo_root};
+use imupose_testkit::daemon::{DaemonProc, demo_files};
+use imupose_testkit::temp_dir;
+use imupose_testkit::{imupose_bin, repo_root};
 
 fn imupose(args: &[&str], dir: &Path) -> Output {
     Command::new(imupose_bin())
@@ -381,7 +382,7 @@ fn watch_ends_its_table_before_saying_it_reconnects() {
     // A daemon stand-in: hello, one sample, then it closes the connection.
     let server = std::thread::spawn(move || {
         let (mut s, _) = listener.accept().unwrap();
-        let hello = imupose::daemon::stream::hello_line("right", 20, None);
+        let hello = imupose_daemon::net::stream::hello_line("right", 20, None);
         s.write_all(hello.as_bytes()).unwrap();
         s.write_all(br#"{"type":"sample","seq":0,"time_s":0.0,"angles":[1,2,3,4,5,6,7],"velocities":[0,0,0,0,0,0,0],"sensor_fresh":[true,true,true],"joint_fresh":[true,true,true]}"#).unwrap();
         s.write_all(b"\n").unwrap();
@@ -548,7 +549,7 @@ fn hello_keys_come_in_the_documented_order() {
     let documented = top_level_keys(&doc[start..end]);
     assert!(documented.len() >= 8, "{documented:?}");
     let d = temp_dir("fh-hello");
-    let cfg = imupose_e2e::daemon::write_replay_config(
+    let cfg = imupose_testkit::daemon::write_replay_config(
         &d,
         true,
         true,

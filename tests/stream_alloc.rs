@@ -7,15 +7,16 @@
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use imupose::daemon::config::Config;
-use imupose::daemon::replay_source::ReplayFeed;
-use imupose::daemon::{Daemon, DaemonParts, Estimator};
-use imupose_e2e::alloc::allocations_on_this_thread;
-use imupose_e2e::daemon::{demo_files, temp_dir};
+use imupose_daemon::config::Config;
+use imupose_daemon::replay_source::ReplayFeed;
+use imupose_daemon::{Daemon, DaemonParts, Estimator};
 use imupose_pipeline::types::{ImuSample, JointFrame};
+use imupose_testkit::alloc::allocations_on_this_thread;
+use imupose_testkit::daemon::demo_files;
+use imupose_testkit::temp_dir;
 
 #[global_allocator]
-static GLOBAL: imupose_e2e::alloc::Counting = imupose_e2e::alloc::Counting;
+static GLOBAL: imupose_testkit::alloc::Counting = imupose_testkit::alloc::Counting;
 
 const CAP: usize = 8000;
 
@@ -59,9 +60,9 @@ fn estimator_thread_does_not_allocate_per_frame() {
     );
     std::fs::write(&cfg_path, &text).unwrap();
     let config = Config::load(&cfg_path).unwrap();
-    let session = imupose::session::Session::load(&session_path).unwrap();
-    let pipeline = imupose::replay::build_pipeline(&session, None, None).unwrap();
-    let rec = imupose::recording::Recording::read_csv(&rec_path).unwrap();
+    let session = imupose_formats::session::Session::load(&session_path).unwrap();
+    let pipeline = imupose_offline::replay::build_pipeline(&session, None, None).unwrap();
+    let rec = imupose_formats::recording::Recording::read_csv(&rec_path).unwrap();
     let out = Arc::new(Mutex::new(Vec::new()));
     let probe = Probe {
         inner: pipeline,

@@ -9,11 +9,12 @@ use std::sync::{Arc, Barrier};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use imupose::daemon::recorder::{RecordSink, Recorder, RecorderOptions};
-use imupose::daemon::stats::Stats;
-use imupose::daemon::stream::{FramePublisher, StreamOptions, StreamServer};
-use imupose_e2e::daemon::Client;
+use imupose_daemon::net::{StreamOptions, StreamServer};
+use imupose_daemon::publish::FramePublisher;
+use imupose_daemon::recorder::{RecordSink, Recorder, RecorderOptions};
+use imupose_daemon::stats::Stats;
 use imupose_pipeline::types::{ImuSample, JointFrame, SensorId};
+use imupose_testkit::daemon::Client;
 
 fn frame(seq: u64) -> JointFrame {
     let t = seq as f64 / 200.0;
@@ -127,7 +128,7 @@ fn fifty_clients_and_one_stalled_client() {
     // far more than the client's 1 s queue and the kernel's socket buffers hold (6 s of wall
     // time on a quiet machine; longer if the producer is starved).
     let from = stats.frames_produced.load(Ordering::Relaxed);
-    imupose_e2e::proc::wait_until(
+    imupose_testkit::proc::wait_until(
         "1200 more frames published",
         Duration::from_secs(120),
         || stats.frames_produced.load(Ordering::Relaxed) >= from + 1200,
@@ -288,7 +289,7 @@ struct Dying(u64);
 
 static DIED: AtomicBool = AtomicBool::new(false);
 
-impl imupose::daemon::Estimator for Dying {
+impl imupose_daemon::Estimator for Dying {
     fn push(&mut self, _s: ImuSample) -> bool {
         true
     }
@@ -304,14 +305,14 @@ impl imupose::daemon::Estimator for Dying {
 
 #[test]
 fn a_dead_estimator_thread_is_reported_as_a_failure() {
-    let d = imupose_e2e::daemon::temp_dir("dying");
-    let cfg = imupose_e2e::daemon::write_replay_config(
+    let d = imupose_testkit::temp_dir("dying");
+    let cfg = imupose_testkit::daemon::write_replay_config(
         &d,
         true,
         true,
         "[serve]\ntcp = \"127.0.0.1:0\"\n",
     );
-    let config = imupose::daemon::config::Config::load(&cfg).unwrap();
+    let config = imupose_daemon::config::Config::load(&cfg).unwrap();
     let samples: Vec<ImuSample> = (0..1000)
         .map(|i| ImuSample {
             sensor: SensorId::ALL[i % 3],
@@ -320,12 +321,12 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
             accel: [0.0, 0.0, 9.81],
         })
         .collect();
-    let daemon = imupose::daemon::Daemon::start(
+    let daemon = imupose_daemon::Daemon::start(
         &config,
-        imupose::daemon::DaemonParts {
+        imupose_daemon::DaemonParts {
             estimator: Box::new(Dying(0)),
             source: Box::new(
-                imupose::daemon::replay_source::ReplayFeed::new(samples, true, true, "synthetic")
+                imupose_daemon::replay_source::ReplayFeed::new(samples, true, true, "synthetic")
                     .unwrap(),
             ),
             leg: "right".into(),
@@ -333,7 +334,7 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
         },
     )
     .unwrap();
-    imupose_e2e::proc::wait_until(
+    imupose_testkit::proc::wait_until(
         "the estimator thread to panic",
         Duration::from_secs(60),
         || DIED.load(Ordering::SeqCst),

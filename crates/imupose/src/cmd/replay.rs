@@ -12,8 +12,8 @@ use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
 use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
 
-use crate::recording::{AngleWriter, Recording, read_angles, rms_errors};
-use crate::session::Session;
+use imupose_formats::recording::{AngleWriter, Recording, read_angles, rms_errors};
+use imupose_formats::session::Session;
 
 /// Arguments of `imupose replay`.
 #[derive(clap::Args, Debug)]
@@ -110,14 +110,16 @@ pub fn run(args: Args) -> Result<()> {
         None => None,
     };
     let tuning = match &args.tuning {
-        Some(p) => crate::replay::load_tuning(p)?,
+        Some(p) => imupose_formats::tuning::load_tuning(p)?,
         None => imupose_model::filters::Tuning::default(),
     };
     let cal = match &calibration {
-        Some((rec, path)) => Some(crate::replay::run_calibration(&session, rec, path)?),
+        Some((rec, path)) => Some(imupose_offline::replay::run_calibration(
+            &session, rec, path,
+        )?),
         None => None,
     };
-    let recipe = crate::replay::recipe(&session, cal.as_ref(), &args.options(tuning));
+    let recipe = imupose_offline::replay::recipe(&session, cal.as_ref(), &args.options(tuning));
     let mut runner = Runner::offline(&recipe, &recording.samples);
     match runner.prepass() {
         KneePrePass::Identified(r) => println!(
@@ -136,7 +138,7 @@ pub fn run(args: Args) -> Result<()> {
         KneePrePass::NotRun => {}
     }
     let mut server = match &args.serve {
-        Some(addr) => Some(crate::live::FrameServer::bind(
+        Some(addr) => Some(imupose_daemon::live::FrameServer::bind(
             addr,
             &session,
             args.realtime,
@@ -150,7 +152,7 @@ pub fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let t0 = recording.samples.first().map(|s| s.time_s).unwrap_or(0.0);
     let mut write_err: Option<std::io::Error> = None;
-    let mut emit = |f: &JointFrame, server: &mut Option<crate::live::FrameServer>| {
+    let mut emit = |f: &JointFrame, server: &mut Option<imupose_daemon::live::FrameServer>| {
         if write_err.is_none()
             && let Err(e) = writer.write(f)
         {

@@ -5,12 +5,12 @@ use std::path::PathBuf;
 use anyhow::{Context as _, bail};
 use imupose_model::kinematics::Side;
 
-use crate::daemon::config::{Config, SYSTEM_CONFIG, Source};
-use crate::daemon::hardware_source::HardwareSource;
-use crate::daemon::replay_source::ReplayFeed;
-use crate::daemon::{Daemon, DaemonParts, SampleSource};
-use crate::recording::Recording;
-use crate::session::Session;
+use imupose_daemon::config::{Config, SYSTEM_CONFIG, Source};
+use imupose_daemon::hardware_source::HardwareSource;
+use imupose_daemon::replay_source::ReplayFeed;
+use imupose_daemon::{Daemon, DaemonParts, SampleSource};
+use imupose_formats::recording::Recording;
+use imupose_formats::session::Session;
 
 /// Arguments of `imupose run`.
 #[derive(clap::Args, Debug)]
@@ -34,9 +34,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
         None => None,
     };
-    let pipeline =
-        crate::replay::build_pipeline(&session, calibration.as_ref(), config.tuning.as_deref())
-            .with_context(|| format!("{}: cannot build the estimator", config.path.display()))?;
+    let pipeline = imupose_offline::replay::build_pipeline(
+        &session,
+        calibration.as_ref(),
+        config.tuning.as_deref(),
+    )
+    .with_context(|| format!("{}: cannot build the estimator", config.path.display()))?;
     let source: Box<dyn SampleSource> = match &config.source {
         Source::Replay(r) => {
             let rec = Recording::read_csv(&r.recording)

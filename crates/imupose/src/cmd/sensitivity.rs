@@ -8,9 +8,9 @@ use anyhow::{Context, Result};
 use imupose_model::filters::Tuning;
 use imupose_pipeline::types::ANGLE_NAMES;
 
-use crate::analysis::data::{PlacementSource, load_dir};
-use crate::analysis::progress::Progress;
-use crate::analysis::sensitivity::{
+use imupose_offline::analysis::data::{PlacementSource, load_dir};
+use imupose_offline::analysis::progress::Progress;
+use imupose_offline::analysis::sensitivity::{
     N_PARAMS, PARAMETERS, SessionSensitivity, TiltTreatment, csv, joint_means, markdown,
     mean_over_sessions, ranking, session_sensitivity, svg,
 };
@@ -44,7 +44,7 @@ pub fn run(args: Args) -> Result<()> {
         anyhow::bail!("sensitivity: no session directories given");
     }
     let tuning = match &args.tuning {
-        Some(p) => crate::replay::load_tuning(p)?,
+        Some(p) => imupose_formats::tuning::load_tuning(p)?,
         None => Tuning::default(),
     };
     let tilt = if args.align_tilt {
