@@ -48,6 +48,8 @@ enum Command {
     Report(cmd::report::Args),
     /// Export joint angles for OpenSim (.mot/.sto, model coordinate names) or as CSV.
     Export(cmd::export::Args),
+    /// Print the reference pages compiled into the binary (`imupose docs formats`).
+    Docs(cmd::docs::Args),
 }
 
 /// Offline verbs print their results on stdout; when the reader goes away (`| head`) they
@@ -89,6 +91,7 @@ fn main() {
         Command::Tune(a) => cmd::tune::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Export(a) => cmd::export::run(a),
+        Command::Docs(a) => cmd::docs::run(a),
     };
     if let Err(e) = result {
         // One line, the whole context chain, no backtrace.

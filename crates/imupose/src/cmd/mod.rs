@@ -2,6 +2,7 @@
 
 pub mod check_config;
 pub mod compare;
+pub mod docs;
 pub mod emulate;
 // `evaluate` (arguments and engine in one file) lives in the offline crate: see
 // docs/architecture.md, "Where each concern lives".
