@@ -46,6 +46,31 @@ fn dashboard_assets_status_and_errors() {
 }
 
 #[test]
+fn the_formats_reference_is_served_as_the_file_in_the_repository() {
+    let dir = temp_dir("http-docs");
+    let d = WebDaemon::start(&dir, "", "");
+    let r = get(d.http, "/docs/formats.md");
+    assert_eq!(r.status, 200);
+    assert!(
+        r.header("content-type")
+            .unwrap()
+            .starts_with("text/markdown"),
+        "{:?}",
+        r.header("content-type")
+    );
+    let file = std::fs::read(imupose_testkit::repo_root().join("docs/formats.md")).unwrap();
+    assert!(
+        r.body == file,
+        "GET /docs/formats.md differs from docs/formats.md (rebuild the binary)"
+    );
+    assert_eq!(get(d.http, "/docs/nope.md").status, 404);
+    assert_eq!(
+        request(d.http, "POST", "/docs/formats.md", &[], None).status,
+        405
+    );
+}
+
+#[test]
 fn server_sent_events_carry_the_stream() {
     let dir = temp_dir("http-sse");
     let d = WebDaemon::start(&dir, "", "");

@@ -367,7 +367,8 @@ fn check_access(server: &Server, req: &Request) -> Result<(), HttpError> {
     Ok(())
 }
 
-/// The dashboard's files, compiled into the binary.
+/// The dashboard's files and the formats reference (`/docs/formats.md`), compiled into the
+/// binary.
 pub fn asset(path: &str) -> Option<(&'static str, &'static [u8])> {
     Some(match path {
         "/" | "/index.html" => (
@@ -389,6 +390,11 @@ pub fn asset(path: &str) -> Option<(&'static str, &'static [u8])> {
         "/uPlot.min.css" => (
             "text/css; charset=utf-8",
             include_bytes!("../../../web/uPlot.min.css"),
+        ),
+        // The reference of the formats and the stream (also `imupose docs formats`).
+        "/docs/formats.md" => (
+            "text/markdown; charset=utf-8",
+            include_bytes!("../../../../../docs/formats.md"),
         ),
         _ => return None,
     })
@@ -717,6 +723,7 @@ mod tests {
             "/style.css",
             "/uPlot.iife.min.js",
             "/uPlot.min.css",
+            "/docs/formats.md",
         ] {
             let (_, b) = asset(p).unwrap();
             assert!(b.len() > 100, "{p}");
