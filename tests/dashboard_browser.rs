@@ -430,6 +430,11 @@ fn dashboard_marks_walking_out_of_the_model() {
         b.js("return [...document.querySelectorAll('#angles tr')].filter(r => r.classList.contains('stale') && r.cells[1].textContent === '–').length"),
         json!(7)
     );
+    // and say why: the stream's null_reason, as a label beside the dash
+    assert_eq!(
+        b.js("return [...document.querySelectorAll('#angles tr')].filter(r => r.cells[1].dataset.reason === 'outside model').length"),
+        json!(7)
+    );
     b.wait_for(
         "the banner gone after the quiet standing",
         "return document.getElementById('banner').classList.contains('hidden')",

@@ -49,6 +49,11 @@ impl FramePublisher {
         let now = self.stats.now_ns();
         self.stats.frames_produced.fetch_add(1, Relaxed);
         self.stats.last_frame_ns.store(now, Relaxed);
+        for (j, r) in frame.null_reason.iter().enumerate() {
+            if *r == imupose_pipeline::types::NullReason::Inconsistent {
+                self.stats.inconsistent_frames[j].fetch_add(1, Relaxed);
+            }
+        }
         if frame.in_model {
             self.stats.in_model.store(true, Relaxed);
         } else {

@@ -63,6 +63,9 @@ pub struct Stats {
     pub frames_out_of_model: AtomicU64,
     /// Episodes out of the model (each run of such frames).
     pub model_episodes: AtomicU64,
+    /// Per joint (ankle, knee, hip): frames whose joint was not valid because the chain
+    /// disagreed with its sensors' own orientations (`NullReason::Inconsistent`).
+    pub inconsistent_frames: [AtomicU64; 3],
     /// The filters' accelerometer-bias estimates, m/s² as `f64` bits, sensor-major
     /// (tibia, thigh, back × sensor x, y, z); NaN until the estimator reports them.
     pub accel_bias_bits: [AtomicU64; 9],
@@ -118,6 +121,7 @@ impl Stats {
             frames_dropped: AtomicU64::new(0),
             in_model: AtomicBool::new(true),
             frames_out_of_model: AtomicU64::new(0),
+            inconsistent_frames: Default::default(),
             model_episodes: AtomicU64::new(0),
             accel_bias_bits: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
             accel_bias_bound_bits: AtomicU64::new(f64::NAN.to_bits()),
@@ -181,6 +185,11 @@ impl Stats {
             "in_model": self.in_model.load(Relaxed),
             "episodes_out_of_model": self.model_episodes.load(Relaxed),
             "frames_out_of_model": self.frames_out_of_model.load(Relaxed),
+            "inconsistent_frames": {
+                "ankle": self.inconsistent_frames[0].load(Relaxed),
+                "knee": self.inconsistent_frames[1].load(Relaxed),
+                "hip": self.inconsistent_frames[2].load(Relaxed),
+            },
             "accel_bias_mg": if bias.is_empty() { serde_json::Value::Null } else { bias.into() },
             "accel_bias_at_bound": at_bound,
             "innovation_peak": Some(f64::from_bits(self.innovation_peak_bits.load(Relaxed)))
@@ -504,6 +513,7 @@ mod tests {
             "unknown before the estimator reports: {e}"
         );
         assert_eq!(e["in_model"], true);
+        assert_eq!(e["inconsistent_frames"]["knee"], 0, "{e}");
         let g = imupose_model::filters::STANDARD_GRAVITY;
         let bound = 0.1 * g;
         st.set_accel_bias(

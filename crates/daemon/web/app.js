@@ -308,6 +308,20 @@ function connect() {
 // ---------------------------------------------------------------------------------------
 // Render loop (≈ 15 frames per second; samples arrive at 50 Hz).
 
+// The stream's `null_reason` per joint, as the angle table says it.
+const REASON_TEXT = {
+  stale: "no data",
+  out_of_model: "outside model",
+  inconsistent: "inconsistent",
+  settling: "settling",
+};
+const REASON_TITLE = {
+  stale: "A sensor of this joint has sent nothing for over a second.",
+  out_of_model: "The motion is outside the leg model (the foot left the floor); angles return at the next quiet standing.",
+  inconsistent: "The estimate disagrees with the sensors' own orientations; not shown until they agree again.",
+  settling: "The estimator has just restarted at a standing and is converging.",
+};
+
 let lastDraw = 0;
 function frame(now) {
   requestAnimationFrame(frame);
@@ -320,10 +334,17 @@ function frame(now) {
   for (const p of plots) p.u.setData([state.t.slice()].concat(p.g.idx.map((i) => state.a[i].slice())));
   const fresh = m.joint_fresh || [true, true, true];
   const out = m.in_model === false;
+  // (absent from older daemons: no reasons)
+  const reasons = m.null_reason || [];
   ANGLES.forEach((n, i) => {
     const v = out ? null : m.angles[i];
-    angleRows[i].cells[1].textContent = v == null ? "–" : v.toFixed(1) + "°";
     const joint = i < 3 ? 0 : i === 3 ? 1 : 2;
+    const cell = angleRows[i].cells[1];
+    cell.textContent = v == null ? "–" : v.toFixed(1) + "°";
+    // Why a joint shows nothing (stream `null_reason`), as a label beside the dash.
+    const why = v == null ? (REASON_TEXT[reasons[joint]] || (out ? REASON_TEXT.out_of_model : "")) : "";
+    if (why) { cell.dataset.reason = why; cell.title = REASON_TITLE[reasons[joint] || "out_of_model"] || why; }
+    else { delete cell.dataset.reason; cell.removeAttribute("title"); }
     angleRows[i].classList.toggle("stale", !fresh[joint]);
   });
   // Out of the model the figures keep the last pose the model described.

@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 use std::io::Write as _;
 
-use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, JointFrame, SensorId};
+use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, JointFrame, NullReason, SensorId};
 use serde::{Deserialize, Serialize};
 
 /// The estimator's output rate, Hz; `seq` advances by one per step.
@@ -140,6 +140,11 @@ pub struct Sample {
     /// until the next quiet standing; docs/stream.md). Absent from older servers: true.
     #[serde(default = "yes")]
     pub in_model: bool,
+    /// Per joint (ankle, knee, hip): why its angles are `null` (`stale`, `out_of_model`,
+    /// `inconsistent`, `settling`), `None` when they are not. Absent from older servers:
+    /// empty.
+    #[serde(default)]
+    pub null_reason: Vec<Option<String>>,
 }
 
 fn yes() -> bool {
@@ -270,7 +275,9 @@ fn bool_list(buf: &mut Vec<u8>, vs: &[bool]) {
 
 /// Appends one `sample` line (with its `\n`) for `f` to `buf`: angles to 0.001 deg,
 /// velocities to 0.01 deg/s, time to 1 µs; non-finite numbers, and the angles and
-/// velocities of joints that are not valid (`JointFrame::joint_valid`), become `null`.
+/// velocities of joints that are not valid (`JointFrame::joint_valid`), become `null`, and
+/// `null_reason` says why per joint (ankle, knee, hip): `null` for a valid joint, else
+/// `stale`, `out_of_model`, `inconsistent` or `settling` (`JointFrame::null_reason`).
 pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
     let (mut angles, mut velocities) = (f.angles_deg, f.velocities_deg_s);
     for (j, r) in imupose_pipeline::types::JOINT_ANGLES.iter().enumerate() {
@@ -295,10 +302,27 @@ pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
         b",\"settled\":false"
     });
     buf.extend_from_slice(if f.in_model {
-        b",\"in_model\":true}\n"
+        b",\"in_model\":true"
     } else {
-        b",\"in_model\":false}\n"
+        b",\"in_model\":false"
     });
+    buf.extend_from_slice(b",\"null_reason\":[");
+    for (j, r) in f.null_reason.iter().enumerate() {
+        if j > 0 {
+            buf.push(b',');
+        }
+        // (a valid joint has none; one not valid always has one, `stale` if unset)
+        match (f.joint_valid[j], r) {
+            (true, _) => buf.extend_from_slice(b"null"),
+            (false, NullReason::None) => buf.extend_from_slice(b"\"stale\""),
+            (false, r) => {
+                buf.push(b'"');
+                buf.extend_from_slice(r.as_str().as_bytes());
+                buf.push(b'"');
+            }
+        }
+    }
+    buf.extend_from_slice(b"]}\n");
 }
 
 /// The `hello` line (with its `\n`) for a client that receives every `decimation`-th
@@ -435,6 +459,52 @@ mod tests {
             panic!("not a sample")
         };
         assert!(s.in_model, "a server without the field: in the model");
+        assert!(s.null_reason.is_empty(), "a server without the field: none");
+        // Every null carries its reason; a valid joint none.
+        buf.clear();
+        write_sample(
+            &mut buf,
+            &JointFrame {
+                joint_valid: [true, false, false],
+                null_reason: [
+                    NullReason::None,
+                    NullReason::Inconsistent,
+                    NullReason::Stale,
+                ],
+                ..frame(11)
+            },
+        );
+        let text = std::str::from_utf8(&buf).unwrap();
+        assert!(
+            text.ends_with(",\"null_reason\":[null,\"inconsistent\",\"stale\"]}\n"),
+            "{text}"
+        );
+        let Message::Sample(s) = Message::parse(&buf).unwrap() else {
+            panic!("not a sample")
+        };
+        assert_eq!(
+            s.null_reason,
+            [None, Some("inconsistent".into()), Some("stale".into())]
+        );
+        assert!(s.angles[0].is_some() && s.angles[3].is_none() && s.angles[6].is_none());
+        for (r, name) in [
+            (NullReason::OutOfModel, "out_of_model"),
+            (NullReason::Settling, "settling"),
+        ] {
+            buf.clear();
+            write_sample(
+                &mut buf,
+                &JointFrame {
+                    joint_valid: [false; 3],
+                    null_reason: [r; 3],
+                    ..frame(12)
+                },
+            );
+            let Message::Sample(s) = Message::parse(&buf).unwrap() else {
+                panic!("not a sample")
+            };
+            assert_eq!(s.null_reason, vec![Some(name.to_string()); 3]);
+        }
         let Message::Hello(h) =
             Message::parse(hello_line("right", 20, Some("S1")).as_bytes()).unwrap()
         else {
