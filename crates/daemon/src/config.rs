@@ -555,7 +555,7 @@ impl Config {
                 line_col: None,
                 key: None,
                 message: format!(
-                    "this is a session file (interfaces.md §3: [subject], [sensors.*], [calibration]), not a daemon config; a daemon config names it with session = \"{}\" (`imupose init --out DIR` writes both)",
+                    "this is a session file (docs/formats.md#session-file: [subject], [sensors.*], [calibration]), not a daemon config; a daemon config names it with session = \"{}\" (`imupose init --out DIR` writes both)",
                     path.file_name()
                         .map(|n| n.to_string_lossy())
                         .unwrap_or_default()
@@ -571,7 +571,8 @@ impl Config {
                     file: path.to_path_buf(),
                     line_col: Some((1, 1)),
                     key: Some("session".into()),
-                    message: "missing: the session file (interfaces.md §3) is required".into(),
+                    message: "missing: the session file (docs/formats.md#session-file) is required"
+                        .into(),
                 });
             }
         };

@@ -34,7 +34,8 @@ pub struct Args {
     /// height 1.72 m, no soft-tissue artefact.
     #[arg(long)]
     pub hinge_sim: bool,
-    /// Sensor errors: default (algorithm.md §9.3) or none (diagnosis).
+    /// Sensor errors: default (those of `imupose simulate --noise default`, docs/simulator.md)
+    /// or none (diagnosis).
     #[arg(long, default_value = "default")]
     pub noise: String,
     /// Ablation: the knee filter estimates flexion only (a hinge), not the secondary
@@ -193,7 +194,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',')]
     pub accel_bias_off: Vec<String>,
     /// Filters: prior standard deviation of the accelerometer biases they estimate, mg per
-    /// axis (default 20, algorithm.md §9.3; 0: ablation, no bias estimate).
+    /// axis (default 20, the σ of the simulated sensors' bias; 0: ablation, no bias estimate).
     #[arg(long)]
     pub accel_bias_mg: Option<f64>,
     /// Filters: rate density of the accelerometer bias random walk, mg/√s (default 0.1).

@@ -11,7 +11,8 @@ use imupose_formats::session::{Session, looks_like_session};
 /// Arguments of `imupose check-config`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Daemon config file (TOML, interfaces.md §7), or a session file (§3).
+    /// Daemon config file (TOML, docs/formats.md#daemon-config), or a session file
+    /// (docs/formats.md#session-file).
     #[arg(value_name = "FILE")]
     pub file: PathBuf,
 }

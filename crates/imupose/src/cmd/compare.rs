@@ -10,7 +10,7 @@ use imupose_formats::recording::{read_angles, rms_errors};
 /// Arguments of `imupose compare`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Estimated angles (CSV, interfaces.md §4).
+    /// Estimated angles (CSV, docs/formats.md#angle-csv).
     pub angles: PathBuf,
     /// Reference angles, same format.
     pub reference: PathBuf,

@@ -1,6 +1,6 @@
 //! `imupose emulate`: a 3-Space 2.x sensor (or a dongle with wireless sensors) behind a
 //! pseudo-terminal, for running the driver and any other 3-Space client without hardware
-//! (interfaces.md §5).
+//! (docs/formats.md#raw-recording-csv for `--recording`).
 
 use anyhow::{Context, bail};
 use imupose_pipeline::types::SensorId;
@@ -24,7 +24,8 @@ pub struct Args {
     /// Sensors, comma-separated (tibia, thigh, back). Wired: only the first is used.
     #[arg(long, default_value = "tibia", value_delimiter = ',')]
     pub sensors: Vec<String>,
-    /// Raw recording (CSV, interfaces.md §2) whose rows each sensor plays, looping.
+    /// Raw recording (CSV, docs/formats.md#raw-recording-csv) whose rows each sensor plays,
+    /// looping.
     /// Default: the built-in squat simulation.
     #[arg(long)]
     pub recording: Option<PathBuf>,

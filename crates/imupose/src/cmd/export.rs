@@ -11,9 +11,10 @@ use imupose_offline::export::{Format, Window, export};
 /// Arguments of `imupose export`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Joint angles (CSV, interfaces.md §4).
+    /// Joint angles (CSV, docs/formats.md#angle-csv).
     pub angles: PathBuf,
-    /// mot, sto (OpenSim, gait2392 coordinate names and signs) or csv (interfaces.md §4).
+    /// mot, sto (OpenSim, gait2392 coordinate names and signs) or csv
+    /// (docs/formats.md#angle-csv).
     #[arg(long)]
     pub format: String,
     /// Output file.
@@ -22,7 +23,7 @@ pub struct Args {
     /// The squatting leg (right or left); else from --session, --recording or the file.
     #[arg(long)]
     pub leg: Option<String>,
-    /// Session file (interfaces.md §3) naming the leg.
+    /// Session file (docs/formats.md#session-file) naming the leg.
     #[arg(long)]
     pub session: Option<PathBuf>,
     /// Raw recording whose header names the session and leg.

@@ -25,14 +25,15 @@ pub struct Args {
 }
 
 /// The daemon config's common part (`{SOURCE}` is replaced by the sensor section).
-const CONFIG: &str = r#"# imupose daemon config (interfaces.md §7), written by `imupose init`.
+const CONFIG: &str = r#"# imupose daemon config (docs/formats.md#daemon-config), written by `imupose init`.
 # Check it with `imupose check-config imupose.toml`; run it with
 # `imupose run --config imupose.toml`; as a service, install it as
-# /etc/imupose/imupose.toml (docs/install.md). Every key: docs/install.md, "Keys".
+# /etc/imupose/imupose.toml (docs/install.md). Every key: docs/install.md, "Keys", and
+# docs/formats.md#daemon-config (`imupose docs formats` prints it).
 # Relative paths are relative to this file.
 
 session = "session.toml"          # the subject and sensor placement: edit session.toml
-# calibration = "calibration.csv" # optional: a calibration recording (interfaces.md §5)
+# calibration = "calibration.csv" # optional: a calibration recording (docs/formats.md#session-calibration)
 # tuning = "tuning.toml"          # optional: filter noise parameters from `imupose tune`
 
 [serve]
@@ -84,8 +85,8 @@ sensors = { tibia = 0, thigh = 1, back = 2 }   # logical ids (0..=14) paired in 
 "#;
 
 /// The session file template.
-pub const SESSION: &str = r#"# imupose session file (interfaces.md §3), written by `imupose init`: the subject and
-# where the sensors sit. Check it with `imupose check-config session.toml`.
+pub const SESSION: &str = r#"# imupose session file (docs/formats.md#session-file), written by `imupose init`: the
+# subject and where the sensors sit. Check it with `imupose check-config session.toml`.
 
 [subject]
 height = 1.70                     # metres: the one required key; measure the subject
@@ -105,7 +106,8 @@ leg = "right"                     # "right" or "left": the leg that wears the se
 # orientation = [1.0, 0.0, 0.0, 0.0]
 # position = [0.04, 0.04, 0.30]
 
-# The calibration table's pose, for the calibration protocol (interfaces.md §5):
+# The calibration table's pose, for the calibration protocol
+# (docs/formats.md#session-calibration):
 # [calibration]
 # table_orientation = [1.0, 0.0, 0.0, 0.0]
 "#;

@@ -1,4 +1,4 @@
-//! `imupose replay`: the estimation pipeline over a recording (interfaces.md §5).
+//! `imupose replay`: the estimation pipeline over a recording (docs/formats.md).
 
 use std::io::Write;
 use std::ops::ControlFlow;
@@ -18,15 +18,15 @@ use imupose_formats::session::Session;
 /// Arguments of `imupose replay`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Raw recording (CSV, interfaces.md §2).
+    /// Raw recording (CSV, docs/formats.md#raw-recording-csv).
     pub recording: PathBuf,
-    /// Session file (interfaces.md §3).
+    /// Session file (docs/formats.md#session-file).
     #[arg(long)]
     pub session: PathBuf,
     /// Calibration-protocol recording: sensor orientations for sensors the session does not place.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
-    /// Joint-angle CSV to write (interfaces.md §4).
+    /// Joint-angle CSV to write (docs/formats.md#angle-csv).
     #[arg(long)]
     pub out: PathBuf,
     /// Pace the replay at recording speed.

@@ -13,13 +13,14 @@ use imupose_offline::report::{ReportMeta, leg_in_comments, write_report_with};
 /// Arguments of `imupose report`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Joint angles (CSV, interfaces.md §4); rows with NaN angles are allowed.
+    /// Joint angles (CSV, docs/formats.md#angle-csv); rows with NaN angles are allowed.
     pub angles: PathBuf,
     /// The raw recording the angles came from: its header gives the session (subject,
     /// leg), date and session id.
     #[arg(long)]
     pub recording: Option<PathBuf>,
-    /// A session file (interfaces.md §3) for the subject and leg, if the recording has none.
+    /// A session file (docs/formats.md#session-file) for the subject and leg, if the
+    /// recording has none.
     #[arg(long)]
     pub session: Option<PathBuf>,
     /// The squatting leg (right or left); overrides the recording and session.

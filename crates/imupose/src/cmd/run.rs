@@ -1,4 +1,4 @@
-//! `imupose run`: the daemon (interfaces.md §5, §7).
+//! `imupose run`: the daemon (docs/formats.md#daemon-config, #live-stream).
 
 use std::path::PathBuf;
 
@@ -15,7 +15,7 @@ use imupose_formats::session::Session;
 /// Arguments of `imupose run`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Daemon config file (TOML, interfaces.md §7).
+    /// Daemon config file (TOML, docs/formats.md#daemon-config).
     #[arg(long, short, value_name = "FILE", default_value = SYSTEM_CONFIG)]
     pub config: PathBuf,
 }

@@ -66,7 +66,7 @@ pub struct StartArgs {
     /// calibration run of the dashboard).
     #[arg(long)]
     pub calibration: Option<String>,
-    /// The whole session file (TOML, contract §3) instead of the flags above.
+    /// The whole session file (TOML, docs/formats.md#session-file) instead of the flags above.
     #[arg(long, conflicts_with_all = ["tibia_length", "thigh_length", "pelvic_width", "leg_length"])]
     pub session: Option<PathBuf>,
 }
@@ -120,7 +120,8 @@ fn token(c: &Conn) -> anyhow::Result<Option<String>> {
         .transpose()
 }
 
-/// The request body of `session start` (contract §3 as JSON).
+/// The request body of `session start` (the session file of docs/formats.md#session-file
+/// as JSON).
 pub fn start_body(a: &StartArgs) -> anyhow::Result<serde_json::Value> {
     let mut v = match &a.session {
         Some(p) => {

@@ -28,7 +28,8 @@ pub struct Args {
     /// Sensor misplacement: realistic (tibia roll ±10°, thigh yaw ±10°, back roll ±5°, others ±4°, ±1.5 cm) or none.
     #[arg(long, default_value = "realistic")]
     pub misplacement: String,
-    /// Sensor errors: default (middle of algorithm.md §9.3) or none.
+    /// Sensor errors: default (noise gyro 0.02 °/s/√Hz, accel 225 µg/√Hz; biases N(0, 0.5 °/s),
+    /// N(0, 20 mg); docs/simulator.md) or none.
     #[arg(long, default_value = "default")]
     pub noise: String,
     /// Soft-tissue artefact: extra sensor rotation at 90° knee flexion, degrees.

@@ -1,4 +1,4 @@
-//! `imupose watch`: a terminal client of the live stream (interfaces.md §6).
+//! `imupose watch`: a terminal client of the live stream (docs/formats.md#live-stream).
 //!
 //! Shows the seven angles (deg) and their velocities (deg/s) as a table redrawn in place
 //! with ANSI escapes, or with `--plain` one `key=value` line per received sample. Asks the
