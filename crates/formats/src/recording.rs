@@ -46,7 +46,7 @@ pub fn push_header(
     session_text: Option<&str>,
 ) {
     use std::fmt::Write as _;
-    buf.push_str("# imupose recording (interfaces.md §2 CSV)\n");
+    buf.push_str("# imupose recording (docs/formats.md#raw-recording-csv)\n");
     let _ = writeln!(buf, "# started_utc: {started_utc}");
     for c in comments {
         for l in c.lines() {
