@@ -18,16 +18,11 @@ fn check(kinds: &[KindScore], label: &str) {
         let in_model = k.in_model as f64 / k.frames as f64;
         if k.in_model_kind {
             // (standing phases include the seconds after an out-of-model motion, before
-            // the quiet standing that ends it.) Issue 22's target is 99 % for every planted
-            // exercise; the sit-to-stand misses it on some realistic bodies, at seat contact
-            // (docs/estimator.md, "The fixed-foot test"): 88.5 % on seeds 6000-6003 known,
-            // 77 % on 6002-6003 nominal. What is
-            // asserted here is what holds today, not the target.
-            let floor = match k.name.as_str() {
-                "standing" => 0.0,
-                "sit_to_stand" => 0.7,
-                _ => 0.99,
-            };
+            // the quiet standing that ends it.) Issue 22's target: 99 % for every planted
+            // exercise. (A seat contact's 17-g spike at the tibia of a realistic body took
+            // the sit-to-stand to 77-88 % until each sample's share of the average was
+            // capped at twice the limit.)
+            let floor = if k.name == "standing" { 0.0 } else { 0.99 };
             assert!(
                 in_model >= floor,
                 "{label}: {} {in_model:.3} in the model",

@@ -940,8 +940,12 @@ impl Pipeline {
         // about a fixed ankle cannot explain persists (a flight's missing gravity, a swing's
         // acceleration), a soft-tissue ring after a heel strike or seat contact (10–50 Hz,
         // zero mean) averages out.
+        // Each sample counts at most twice the limit per axis: an impact's spike of one or
+        // two samples (a seat contact rang the tibia at 17 g on a realistic body) moves
+        // the average by less than the limit, a flight's or a swing's lasting residual
+        // takes it over within a few hundredths of a second.
         let a = &rep.innovation[0];
-        let cap = FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1 * 10.0;
+        let cap = 2.0 * self.foot_limit();
         let beta = crate::resample::GRID_DT / FOOT_TEST_TAU_S;
         for (m, &x) in self.foot_vec.iter_mut().zip(&a[3..6]) {
             let x = if x.is_finite() {
