@@ -291,7 +291,8 @@ fn score_window(
 
 /// The knee-flexion lag of `frames` behind `truth`, ms: the shift (5-ms steps within
 /// ±100 ms, then a parabola through the best three) that minimises the RMS difference
-/// over the frames whose knee is valid; `None` if the knee moves less than 10° there.
+/// over the frames whose knee is valid; `None` if the knee moves less than 10° there or
+/// for less than 2 s faster than 10 °/s.
 fn knee_lag_ms(frames: &[JointFrame], truth: &AngleTable) -> Option<f64> {
     const K: usize = 3;
     // Frames the stream sends the knee for; the knee must move there (10° of range).
@@ -304,6 +305,20 @@ fn knee_lag_ms(frames: &[JointFrame], truth: &AngleTable) -> Option<f64> {
         });
     // (NaN-safe: no finite reference leaves the fold at ±∞, a difference of -∞ or NaN)
     if (hi - lo).partial_cmp(&10.0) != Some(std::cmp::Ordering::Greater) {
+        return None;
+    }
+    // ... and for 2 s faster than 10 °/s: a lag is a shift of motion, and a tenth of a
+    // second of heel rise at a walk's start does not measure it.
+    let moving = sent()
+        .filter(|f| {
+            let (a, b) = (
+                truth_at(truth, f.time_s - 0.005)[K],
+                truth_at(truth, f.time_s + 0.005)[K],
+            );
+            ((b - a) / 0.01).abs() > 10.0
+        })
+        .count();
+    if moving < 400 {
         return None;
     }
     let cost = |shift: f64| -> Option<f64> {
