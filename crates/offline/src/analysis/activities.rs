@@ -6,7 +6,6 @@
 //! delay until the first frame out of the model (docs/estimator.md, "The fixed-foot test").
 
 use imupose_model::anthropometrics::nominal_model;
-use imupose_pipeline::runner::run_offline;
 use imupose_pipeline::types::{JOINT_ANGLES, JointFrame};
 use imupose_pipeline::{Placement, Recipe, RecipeOptions};
 use imupose_sim::{Plans, SimConfig, SimSession};
@@ -31,9 +30,24 @@ pub struct KindScore {
     /// Per foot-off: delay to the first frame out of the model, s (`None`: never flagged
     /// before the foot was back and 0.3 s more).
     pub delays: Vec<Option<f64>>,
+    /// Knee flexion over the valid frames: the chain's and the one two per-segment
+    /// orientations give (the sensors' own 6-axis orientations through the mounts in use,
+    /// inverted to joint coordinates), sums of squared errors (deg²).
+    pub knee_se: [f64; 2],
+    /// The number of frames in `knee_se`.
+    pub knee_n: usize,
 }
 
 impl KindScore {
+    /// Knee flexion RMS over the valid frames, deg: (the chain's, the per-segment
+    /// orientations').
+    pub fn knee_rms(&self) -> Option<(f64, f64)> {
+        (self.knee_n > 0).then(|| {
+            let n = self.knee_n as f64;
+            ((self.knee_se[0] / n).sqrt(), (self.knee_se[1] / n).sqrt())
+        })
+    }
+
     /// RMS error over the valid frames, per angle, deg.
     pub fn rms(&self) -> [Option<f64>; 7] {
         std::array::from_fn(|i| (self.n[i] > 0).then(|| (self.se[i] / self.n[i] as f64).sqrt()))
@@ -81,13 +95,57 @@ pub fn evaluate(
         };
         let recipe = Recipe::new(&placement, options);
         let mut frames: Vec<JointFrame> = Vec::new();
-        run_offline(&recipe, &sim.recording, |f| frames.push(*f));
-        score_session(&sim, &frames, &mut kinds);
+        let mut seg_knee: Vec<f64> = Vec::new();
+        let mut p = imupose_pipeline::Pipeline::new(recipe.pipeline_config());
+        let mut guess = imupose_model::kinematics::JointState::default();
+        let mut take = |p: &mut imupose_pipeline::Pipeline| {
+            while let Some(f) = p.pop() {
+                frames.push(f);
+                seg_knee.push(per_segment_knee(p, &mut guess));
+            }
+        };
+        for s in &sim.recording {
+            p.push(*s);
+            take(&mut p);
+        }
+        p.finish();
+        take(&mut p);
+        score_session(&sim, &frames, &seg_knee, &mut kinds);
     }
     kinds
 }
 
-fn score_session(sim: &SimSession, frames: &[JointFrame], kinds: &mut Vec<KindScore>) {
+/// Knee flexion (deg) that the sensors' own orientations say, through the mounts in use:
+/// the segments' orientations inverted to joint coordinates
+/// (`kinematics::joint_state_of_segments`, from the previous solution); NaN when it does
+/// not converge.
+fn per_segment_knee(
+    p: &imupose_pipeline::Pipeline,
+    guess: &mut imupose_model::kinematics::JointState,
+) -> f64 {
+    use imupose_model::kinematics::{contract_angles, joint_state_of_segments};
+    let model = p.model();
+    let r = p.sensor_orientations();
+    let segs: [nalgebra::Matrix3<f64>; 3] =
+        std::array::from_fn(|k| r[k] * model.mounts[k].rotation.transpose());
+    match joint_state_of_segments(model, &segs, guess) {
+        Some(js) => {
+            *guess = js;
+            contract_angles(model, &js).0[3].to_degrees()
+        }
+        None => {
+            *guess = imupose_model::kinematics::JointState::default();
+            f64::NAN
+        }
+    }
+}
+
+fn score_session(
+    sim: &SimSession,
+    frames: &[JointFrame],
+    seg_knee: &[f64],
+    kinds: &mut Vec<KindScore>,
+) {
     let t0 = sim.truth.first().map_or(0.0, |r| r.0);
     for p in &sim.annotations.phases {
         let name = p.kind.name();
@@ -103,9 +161,10 @@ fn score_session(sim: &SimSession, frames: &[JointFrame], kinds: &mut Vec<KindSc
             }
         };
         let k = &mut kinds[idx];
-        for f in frames
+        for (f, &sk) in frames
             .iter()
-            .filter(|f| f.time_s >= p.t0 && f.time_s < p.t1)
+            .zip(seg_knee)
+            .filter(|(f, _)| f.time_s >= p.t0 && f.time_s < p.t1)
         {
             // (not before the first quiet standing: the detector waits for it)
             if !f.settled {
@@ -118,6 +177,12 @@ fn score_session(sim: &SimSession, frames: &[JointFrame], kinds: &mut Vec<KindSc
             let Some((_, truth)) = sim.truth.get(i.min(sim.truth.len().saturating_sub(1))) else {
                 continue;
             };
+            if f.joint_valid[1] && sk.is_finite() {
+                let t = truth[3].to_degrees();
+                k.knee_se[0] += (f.angles_deg[3] - t).powi(2);
+                k.knee_se[1] += (sk - t).powi(2);
+                k.knee_n += 1;
+            }
             for (j, range) in JOINT_ANGLES.iter().enumerate() {
                 if !f.joint_valid[j] {
                     continue;
@@ -142,14 +207,21 @@ fn score_session(sim: &SimSession, frames: &[JointFrame], kinds: &mut Vec<KindSc
 }
 
 /// The table: per kind, the share in the model and valid (%), the largest RMS of the
-/// valid frames over the seven angles, and the detection delays (median, worst, missed).
+/// valid frames over the seven angles, the knee's RMS against the per-segment
+/// orientations', and the detection delays (median, worst, missed).
 pub fn render(kinds: &[KindScore]) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "{:<14} {:>6} {:>9} {:>9} {:>11} {:>22}",
-        "activity", "model?", "in model", "valid", "worst RMS", "foot-off -> flagged"
+        "{:<14} {:>6} {:>9} {:>9} {:>11} {:>15} {:>22}",
+        "activity",
+        "model?",
+        "in model",
+        "valid",
+        "worst RMS",
+        "knee chain/seg",
+        "foot-off -> flagged"
     );
     for k in kinds {
         let pct = |x: usize| {
@@ -181,18 +253,20 @@ pub fn render(kinds: &[KindScore]) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<14} {:>6} {:>9} {:>9} {:>11} {:>22}",
+            "{:<14} {:>6} {:>9} {:>9} {:>11} {:>15} {:>22}",
             k.name,
             if k.in_model_kind { "in" } else { "out" },
             pct(k.in_model),
             pct(k.valid),
             worst.map_or_else(|| "-".into(), |w| format!("{w:.2}")),
+            k.knee_rms()
+                .map_or_else(|| "-".into(), |(a, b)| format!("{a:.2} / {b:.2}")),
             delays
         );
     }
     let _ = writeln!(
         s,
-        "(shares of the frames after the first quiet standing; RMS of the valid frames, deg; delays median / worst)"
+        "(shares of the frames after the first quiet standing; RMS of the valid frames, deg; knee flexion RMS of the chain / of two per-segment orientations, deg; delays median / worst)"
     );
     s
 }
