@@ -3,11 +3,11 @@
 //! complementary filters on the special orthogonal group", the proportional term only).
 //!
 //! It runs beside the chain, one per sensor, so that what the chain publishes can be
-//! checked against what each sensor alone says (docs/estimator.md, "Never valid when
-//! wrong"). Its tilt (the vertical in the sensor frame) is absolute: gravity observes it,
-//! with the time constant [`TILT_TAU_S`], through accelerometer readings whose norm is
-//! near gravity. Its heading about the vertical is the gyro's integral: it drifts with the
-//! residual gyro bias, and nothing here observes it.
+//! checked against what each sensor alone says (docs/estimator.md, "Real bodies"). Its
+//! tilt (the vertical in the sensor frame) is absolute: gravity observes it, with the time
+//! constant [`TILT_TAU_S`], through accelerometer readings whose norm is near gravity. Its
+//! heading about the vertical is the gyro's integral: it drifts with the residual gyro
+//! bias, and nothing here observes it.
 //!
 //! Fixed size, no allocation.
 

@@ -75,7 +75,7 @@ pub const RECOVERY_POSE_MAX_DEG: f64 = 20.0;
 pub const MODEL_CALM_S: f64 = 2.0;
 
 /// Time constant of the fixed-foot test's mean of the tibia's accelerometer innovation
-/// vector, s (docs/estimator.md, "The fixed-foot test").
+/// vector, s (docs/estimator.md, "Real bodies").
 pub const FOOT_TEST_TAU_S: f64 = 0.05;
 /// The fixed-foot test fires when the norm of the tibia's accelerometer innovation vector
 /// averaged over [`FOOT_TEST_TAU_S`] (m/s²) exceeds this many times the session's own
@@ -95,8 +95,8 @@ pub const FOOT_TEST_HOLD_S: f64 = 0.03;
 pub const FOOT_LEVEL_TAU_S: f64 = 5.0;
 /// A published frame whose chain puts a sensor's vertical further than this from the
 /// sensor's own 6-axis orientation ([`OrientationFilter`]) is inconsistent: its joints
-/// are not valid (`NullReason::Inconsistent`), deg (docs/estimator.md, "Never valid when
-/// wrong").
+/// are not valid (`NullReason::Inconsistent`), deg (docs/estimator.md, "Real
+/// bodies").
 pub const CONSISTENCY_TOL_DEG: f64 = 10.0;
 /// An inconsistent sensor is consistent again below this gap, deg (hysteresis).
 pub const CONSISTENCY_CLEAR_DEG: f64 = 7.0;

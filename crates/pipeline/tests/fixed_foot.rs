@@ -1,5 +1,4 @@
-//! The fixed-foot test and the consistency check (docs/estimator.md, "The fixed-foot test"
-//! and "Never valid when wrong").
+//! The fixed-foot test and the consistency check (docs/estimator.md, "Real bodies").
 //!
 //! The out-of-model detector tests the chain's own assumption, a foot fixed to the floor,
 //! through the tibia's accelerometer innovation, instead of every filter's innovations

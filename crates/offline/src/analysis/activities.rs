@@ -3,7 +3,7 @@
 //! double-leg squats, sit-to-stands, sitting, lunges, step-downs, then walking, stepping,
 //! a jump, a drop landing, hops and a stumble), per activity: the share of frames in the
 //! model and the share valid, the RMS error of the valid ones, and for each foot-off the
-//! delay until the first frame out of the model (docs/estimator.md, "The fixed-foot test").
+//! delay until the first frame out of the model (docs/estimator.md, "Real bodies").
 
 use imupose_model::anthropometrics::nominal_model;
 use imupose_pipeline::types::{JOINT_ANGLES, JointFrame};
