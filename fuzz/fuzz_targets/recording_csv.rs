@@ -6,8 +6,8 @@
 
 use std::path::Path;
 
-use imupose_formats::recording::embedded_session;
 use imupose_formats::recording::Recording;
+use imupose_formats::recording::embedded_session;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
