@@ -614,4 +614,23 @@ fn evaluate_real_scores_a_trial_per_variant_and_phase() {
         .output()
         .unwrap();
     assert_clean_failure(&out, &["walking=5:2"]);
+    let out = bin()
+        .args(["evaluate", "--real"])
+        .arg(&dir)
+        .args(["--detector", "sometimes"])
+        .output()
+        .unwrap();
+    assert_clean_failure(&out, &["--detector", "fixed-foot"]);
+    let out = bin()
+        .args([
+            "evaluate",
+            "--activities",
+            "--sessions",
+            "1",
+            "--placement",
+            "wherever",
+        ])
+        .output()
+        .unwrap();
+    assert_clean_failure(&out, &["--placement", "known or nominal"]);
 }

@@ -249,6 +249,21 @@ pub fn detector_named(name: &str) -> Result<imupose_pipeline::estimator::Detecto
     })
 }
 
+/// The recipe options of `--real` and `--activities`: the defaults with the flags that
+/// apply to one recipe (detector, consistency check, bias, early tilt, thigh heading).
+fn recipe_options(args: &Args, tuning: Tuning) -> Result<imupose_pipeline::RecipeOptions> {
+    Ok(imupose_pipeline::RecipeOptions {
+        tuning,
+        early_tilt: !args.no_early_tilt,
+        thigh_heading: args.thigh_heading,
+        detector: detector_named(&args.detector)?,
+        consistency: !args.no_consistency,
+        remove_bias: !args.no_bias,
+        bias_over_run: !args.bias_window_only,
+        ..imupose_pipeline::RecipeOptions::default()
+    })
+}
+
 /// `--real`: scores the trial in `dir` and prints (and with `--json` writes) the tables.
 fn run_real(args: &Args, dir: &std::path::Path, tuning: Tuning) -> Result<()> {
     use crate::analysis::real;
@@ -258,17 +273,7 @@ fn run_real(args: &Args, dir: &std::path::Path, tuning: Tuning) -> Result<()> {
         .map(|p| real::Phase::parse(p))
         .collect::<Result<Vec<_>>>()?;
     let trial = real::RealTrial::load(dir, &phases)?;
-    let options = imupose_pipeline::RecipeOptions {
-        tuning,
-        early_tilt: !args.no_early_tilt,
-        thigh_heading: args.thigh_heading,
-        detector: detector_named(&args.detector)?,
-        consistency: !args.no_consistency,
-        remove_bias: !args.no_bias,
-        bias_over_run: !args.bias_window_only,
-        ..imupose_pipeline::RecipeOptions::default()
-    };
-    let scores = real::evaluate(&trial, &options, args.real_skip_s)?;
+    let scores = real::evaluate(&trial, &recipe_options(args, tuning)?, args.real_skip_s)?;
     print!("{}", real::render(&trial, &scores));
     if let Some(p) = &args.json {
         let text = serde_json::to_string_pretty(&real::to_json(&scores))?;
@@ -857,17 +862,11 @@ pub fn run(args: Args) -> Result<()> {
             "nominal" => activities::Mode::Nominal,
             o => bail!("--placement {o:?}: expected known or nominal"),
         };
-        let options = imupose_pipeline::RecipeOptions {
-            tuning,
-            detector: detector_named(&args.detector)?,
-            consistency: !args.no_consistency,
-            ..imupose_pipeline::RecipeOptions::default()
-        };
         let kinds = activities::evaluate(
             args.first_seed..args.first_seed + args.sessions,
             args.realistic,
             mode,
-            &options,
+            &recipe_options(&args, tuning)?,
         );
         println!(
             "plan sessions, seeds {}..{}, {} bodies, {} placement, detector {}{}",

@@ -433,11 +433,10 @@ pub struct Pipeline {
     /// Fixed-foot test: exponential mean of the tibia's accelerometer innovation vector,
     /// m/s², sensor frame ([`FOOT_TEST_TAU_S`]).
     foot_vec: [f64; 3],
-    /// Its squared norm, m²/s⁴.
-    foot_mean: f64,
     /// Consecutive steps with the test above its limit.
     foot_above: u32,
-    /// The session's standing level of `foot_mean`, m²/s⁴ (NaN until measured).
+    /// The session's standing level of the test's squared norm, m²/s⁴ (NaN until
+    /// measured).
     foot_level2: f64,
     /// The largest fixed-foot test RMS (m/s²) while the model held, after the first
     /// quiet standing (committed as `nis_peak` is).
@@ -512,7 +511,6 @@ impl Pipeline {
             recovery_tried: f64::NEG_INFINITY,
             last_report: StepReport::default(),
             foot_vec: [0.0; 3],
-            foot_mean: 0.0,
             foot_above: 0,
             foot_level2: f64::NAN,
             foot_peak: 0.0,
@@ -633,7 +631,7 @@ impl Pipeline {
     /// (m/s²: [`FOOT_TEST_RATIO`] × the session's standing level within
     /// [`FOOT_TEST_LEVEL`]).
     pub fn foot_test(&self) -> (f64, f64) {
-        (self.foot_mean.sqrt(), self.foot_limit())
+        (self.foot_norm2().sqrt(), self.foot_limit())
     }
 
     /// The largest fixed-foot test RMS (m/s²) seen while the model held, after the first
@@ -654,6 +652,11 @@ impl Pipeline {
         self.orientation.each_ref().map(OrientationFilter::rotation)
     }
 
+    /// The fixed-foot test's squared norm, m²/s⁴.
+    fn foot_norm2(&self) -> f64 {
+        self.foot_vec.iter().map(|x| x * x).sum()
+    }
+
     fn foot_limit(&self) -> f64 {
         let (lo, hi) = FOOT_TEST_LEVEL;
         let level = if self.foot_level2.is_nan() {
@@ -664,10 +667,12 @@ impl Pipeline {
         FOOT_TEST_RATIO * level
     }
 
-    /// `R_W←S` of each sensor as the chain has it now (its state through the mounts in
-    /// use).
-    fn chain_sensor_rotations(&self) -> [Matrix3<f64>; 3] {
-        let c = imupose_model::kinematics::chain(self.chain.model(), &self.chain.state());
+    /// `R_W←S` of each sensor for the chain's joint `state` (through the mounts in use).
+    fn chain_sensor_rotations(
+        &self,
+        state: &imupose_model::kinematics::JointState,
+    ) -> [Matrix3<f64>; 3] {
+        let c = imupose_model::kinematics::chain(self.chain.model(), state);
         let m = self.chain.mounts_in_use();
         [
             c.shank.rotation * m[0].rotation,
@@ -678,7 +683,7 @@ impl Pipeline {
 
     /// Aligns the sensors' own orientations with the chain's (after a restart).
     fn align_orientations(&mut self) {
-        let r = self.chain_sensor_rotations();
+        let r = self.chain_sensor_rotations(&self.chain.state());
         for (f, r) in self.orientation.iter_mut().zip(&r) {
             f.reset(r);
         }
@@ -955,20 +960,20 @@ impl Pipeline {
             };
             *m += beta * (x - *m);
         }
-        self.foot_mean = self.foot_vec.iter().map(|x| x * x).sum();
+        let foot2 = self.foot_norm2();
         if !self.settled() {
             return;
         }
         // The session's standing level: quiet standing (the stance gate open) in the model.
         if self.out_of_model.is_none() && self.chain.standing_still() {
             if self.foot_level2.is_nan() {
-                self.foot_level2 = self.foot_mean;
+                self.foot_level2 = foot2;
             } else {
-                self.foot_level2 += crate::resample::GRID_DT / FOOT_LEVEL_TAU_S
-                    * (self.foot_mean - self.foot_level2);
+                self.foot_level2 +=
+                    crate::resample::GRID_DT / FOOT_LEVEL_TAU_S * (foot2 - self.foot_level2);
             }
         }
-        let foot = self.foot_mean.sqrt();
+        let foot = foot2.sqrt();
         let limit = self.foot_limit();
         self.foot_above = if foot > limit {
             self.foot_above.saturating_add(1)
@@ -1030,7 +1035,12 @@ impl Pipeline {
     /// The consistency check: steps each sensor's own 6-axis orientation with this grid
     /// frame's (bias-corrected) signals and compares its vertical with the chain's
     /// ([`CONSISTENCY_TOL_DEG`], hysteresis down to [`CONSISTENCY_CLEAR_DEG`]).
-    fn check_consistency(&mut self, m: &Measurement, sensor_fresh: &[bool; 3]) {
+    fn check_consistency(
+        &mut self,
+        m: &Measurement,
+        sensor_fresh: &[bool; 3],
+        state: &imupose_model::kinematics::JointState,
+    ) {
         for (k, f) in self.orientation.iter_mut().enumerate() {
             if !sensor_fresh[k] {
                 self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
@@ -1048,7 +1058,7 @@ impl Pipeline {
         if !self.settled() {
             return;
         }
-        let r = self.chain_sensor_rotations();
+        let r = self.chain_sensor_rotations(state);
         let (tol, clear) = (
             CONSISTENCY_TOL_DEG.to_radians(),
             CONSISTENCY_CLEAR_DEG.to_radians(),
@@ -1125,7 +1135,6 @@ impl Pipeline {
         self.settle_steps = steps(SETTLE_AFTER_RESTART_S);
         self.nis_mean = [0.0; 3];
         self.foot_vec = [0.0; 3];
-        self.foot_mean = 0.0;
         self.out_of_model = None;
         self.snapshot_age = 0;
         self.stats.model_recoveries += 1;
@@ -1214,8 +1223,6 @@ impl Pipeline {
         }
         self.watch_model(&rep, g.time_s);
         self.last_report = rep;
-        let sensor_fresh = [g.fresh[0], g.fresh[1], g.fresh[2]];
-        self.check_consistency(&m, &sensor_fresh);
         // Stale inputs: the prediction coasts to a stop.
         if !(inputs[0] && inputs[1] && inputs[2]) {
             let mut factor = [1.0; 3];
@@ -1233,6 +1240,8 @@ impl Pipeline {
             self.chain.damp_rates(factor);
         }
         let s = self.chain.state();
+        // (after the damping, which changes rates only: the check reads orientations)
+        self.check_consistency(&m, &g.fresh, &s);
         let (a, v, acc) = contract_angles(self.chain.model(), &s);
         let deg = |x: [f64; N_JOINTS]| -> [f64; 7] { x.map(f64::to_degrees) };
         let angles_deg = deg(a);

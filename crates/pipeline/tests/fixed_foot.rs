@@ -9,7 +9,7 @@
 
 use imupose_model::anthropometrics::nominal_model;
 use imupose_model::filters::Tuning;
-use imupose_model::kinematics::{GRAVITY, Side};
+use imupose_model::kinematics::Side;
 use imupose_pipeline::estimator::{
     CONSISTENCY_TOL_DEG, Detector, FOOT_TEST_LEVEL, FOOT_TEST_RATIO, SETTLE_AFTER_RESTART_S,
 };
@@ -311,6 +311,4 @@ fn a_fidgety_standing_raises_the_limit_only_to_its_ceiling() {
     );
     let t = first_out.expect("flagged");
     assert!(t - t0 < 0.06, "{:.3} s", t - t0);
-    // (the flight itself: 0 g against the standing's 1 g, far above the ceiling's limit)
-    assert!(GRAVITY > FOOT_TEST_RATIO * FOOT_TEST_LEVEL.1 * 2.0);
 }
