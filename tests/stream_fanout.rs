@@ -30,6 +30,8 @@ fn frame(seq: u64) -> JointFrame {
         settled: true,
         in_model: true,
         null_reason: Default::default(),
+        mode: Default::default(),
+        free_angles_deg: [f64::NAN; 7],
     }
 }
 

@@ -17,6 +17,8 @@ fn frame(valid: [bool; 3]) -> JointFrame {
         settled: true,
         in_model: true,
         null_reason: Default::default(),
+        mode: Default::default(),
+        free_angles_deg: [f64::NAN; 7],
     }
 }
 

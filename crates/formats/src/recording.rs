@@ -11,7 +11,7 @@ use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use imupose_pipeline::types::{ANGLE_NAMES, ImuSample, JointFrame, SensorId};
+use imupose_pipeline::types::{ANGLE_NAMES, FrameMode, ImuSample, JointFrame, SensorId};
 
 /// A raw recording: samples of the three sensors, ordered by time (stable per sensor).
 #[derive(Clone, Debug, Default)]
@@ -243,7 +243,12 @@ pub fn angles_header() -> String {
     format!("time_s,{}", ANGLE_NAMES.join(","))
 }
 
-/// Writes joint-angle rows (degrees) as they come.
+/// The angle CSV's optional last column (an extension of the contract's eight, documented
+/// in docs/formats.md): `chain` or `free` per row ([`FrameMode`]).
+pub const MODE_COLUMN: &str = "mode";
+
+/// Writes joint-angle rows (degrees) as they come: the contract's eight columns, then
+/// [`MODE_COLUMN`].
 pub struct AngleWriter<W: Write> {
     out: W,
     line: Vec<u8>,
@@ -321,7 +326,7 @@ fn push_digits(buf: &mut Vec<u8>, mut n: u64, width: usize) {
 impl<W: Write> AngleWriter<W> {
     /// Starts a file with its header.
     pub fn new(mut out: W) -> std::io::Result<Self> {
-        writeln!(out, "{}", angles_header())?;
+        writeln!(out, "{},{MODE_COLUMN}", angles_header())?;
         Ok(AngleWriter {
             out,
             line: Vec::with_capacity(96),
@@ -329,13 +334,25 @@ impl<W: Write> AngleWriter<W> {
     }
 
     /// One row: time with 3 decimals (the 5 ms grid), angles with 4.
+    ///
+    /// A [`FrameMode::Free`] frame carries its free angles
+    /// ([`JointFrame::free_angles_deg`]) in the angle columns, the ones it does not have
+    /// (the ankle's) empty; the last column says `chain` or `free`.
     pub fn write(&mut self, f: &JointFrame) -> std::io::Result<()> {
         self.line.clear();
         push_fixed(&mut self.line, f.time_s, 3);
-        for a in &f.angles_deg {
+        let angles = match f.mode {
+            FrameMode::Chain => &f.angles_deg,
+            FrameMode::Free => &f.free_angles_deg,
+        };
+        for a in angles {
             self.line.push(b',');
-            push_fixed(&mut self.line, *a, 4);
+            if a.is_finite() || f.mode == FrameMode::Chain {
+                push_fixed(&mut self.line, *a, 4);
+            }
         }
+        self.line.push(b',');
+        self.line.extend_from_slice(f.mode.as_str().as_bytes());
         self.line.push(b'\n');
         self.out.write_all(&self.line)
     }
@@ -360,11 +377,33 @@ pub fn read_angles(path: &Path) -> Result<AngleTable> {
 /// estimator could not fill) instead of being an error; anything else that is not a
 /// number is still an error naming the line and column.
 pub fn read_angles_with(path: &Path, allow_missing: bool) -> Result<(AngleTable, Vec<String>)> {
+    let f = read_angle_file(path, allow_missing)?;
+    Ok((f.rows, f.comments))
+}
+
+/// A joint-angle CSV as read: rows, each row's mode, `#` comments.
+#[derive(Clone, Debug, Default)]
+pub struct AngleFile {
+    /// (time s, seven angles in degrees).
+    pub rows: AngleTable,
+    /// Per row: [`FrameMode::Free`] where the file's [`MODE_COLUMN`] says `free`, else
+    /// (no such column, `chain`, anything else) [`FrameMode::Chain`].
+    pub modes: Vec<FrameMode>,
+    /// The comment lines, without their `#`.
+    pub comments: Vec<String>,
+}
+
+/// Reads a joint-angle CSV as [`read_angles_with`] does, with each row's mode. The header
+/// must begin with the contract's eight columns; columns after them are allowed (a reader
+/// that does not know them ignores them), among them [`MODE_COLUMN`].
+pub fn read_angle_file(path: &Path, allow_missing: bool) -> Result<AngleFile> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: cannot read angle file", path.display()))?;
     let p = path.display();
     let mut out = Vec::new();
     let mut comments = Vec::new();
+    let mut modes = Vec::new();
+    let mut mode_col = None;
     let mut header = false;
     for (i, line) in text.lines().enumerate() {
         if let Some(c) = line.strip_prefix('#') {
@@ -375,9 +414,11 @@ pub fn read_angles_with(path: &Path, allow_missing: bool) -> Result<(AngleTable,
             continue;
         }
         if !header {
-            if line.trim() != angles_header() {
+            let names: Vec<&str> = line.trim().split(',').map(str::trim).collect();
+            if names.len() < 8 || names[..8].join(",") != angles_header() {
                 bail!("{p}:{}: expected the header {}", i + 1, angles_header());
             }
+            mode_col = names.iter().position(|&n| n == MODE_COLUMN);
             header = true;
             continue;
         }
@@ -399,6 +440,14 @@ pub fn read_angles_with(path: &Path, allow_missing: bool) -> Result<(AngleTable,
             row[0],
             [row[1], row[2], row[3], row[4], row[5], row[6], row[7]],
         ));
+        let free = mode_col
+            .and_then(|c| vals.get(c))
+            .is_some_and(|m| m.trim() == "free");
+        modes.push(if free {
+            FrameMode::Free
+        } else {
+            FrameMode::Chain
+        });
     }
     if !header {
         bail!("{p}: empty angle file (no header line {})", angles_header());
@@ -406,7 +455,11 @@ pub fn read_angles_with(path: &Path, allow_missing: bool) -> Result<(AngleTable,
     if out.is_empty() {
         bail!("{p}: no joint-angle rows");
     }
-    Ok((out, comments))
+    Ok(AngleFile {
+        rows: out,
+        modes,
+        comments,
+    })
 }
 
 /// RMS difference per angle (degrees) between `est` and `reference`, matched by time
@@ -417,8 +470,8 @@ pub fn rms_errors(
     reference: &AngleTable,
     skip_s: f64,
 ) -> Result<([f64; 7], usize)> {
-    let (sum, n) = error_sums(est, reference, skip_s, |e| e * e)?;
-    Ok((sum.map(|s| (s / n as f64).sqrt()), n))
+    let (sum, per, n) = error_sums(est, reference, skip_s, |e| e * e)?;
+    Ok((std::array::from_fn(|i| (sum[i] / per[i] as f64).sqrt()), n))
 }
 
 /// Mean signed error per angle (estimate − reference, the reference's units) over the
@@ -428,21 +481,24 @@ pub fn mean_errors(
     reference: &AngleTable,
     skip_s: f64,
 ) -> Result<([f64; 7], usize)> {
-    let (sum, n) = error_sums(est, reference, skip_s, |e| e)?;
-    Ok((sum.map(|s| s / n as f64), n))
+    let (sum, per, n) = error_sums(est, reference, skip_s, |e| e)?;
+    Ok((std::array::from_fn(|i| sum[i] / per[i] as f64), n))
 }
 
 /// Sums `f(estimate − reference)` per angle over the estimated rows at or after the
-/// reference's start + `skip_s` (s) that match a reference row in time (±0.5 ms).
+/// reference's start + `skip_s` (s) that match a reference row in time (±0.5 ms), cells
+/// that are `NaN` on either side (missing) left out: the sums, their counts per angle, and
+/// the rows matched.
 fn error_sums(
     est: &AngleTable,
     reference: &AngleTable,
     skip_s: f64,
     f: impl Fn(f64) -> f64,
-) -> Result<([f64; 7], usize)> {
+) -> Result<([f64; 7], [usize; 7], usize)> {
     let t0 = reference.first().map(|r| r.0).unwrap_or(0.0);
     let mut j = 0;
     let mut sum = [0.0; 7];
+    let mut per = [0usize; 7];
     let mut n = 0usize;
     for (t, a) in est {
         if *t < t0 + skip_s {
@@ -453,7 +509,11 @@ fn error_sums(
         }
         if j < reference.len() && (reference[j].0 - t).abs() <= 5e-4 {
             for i in 0..7 {
-                sum[i] += f(a[i] - reference[j].1[i]);
+                let e = a[i] - reference[j].1[i];
+                if !e.is_nan() {
+                    sum[i] += f(e);
+                    per[i] += 1;
+                }
             }
             n += 1;
         }
@@ -461,7 +521,7 @@ fn error_sums(
     if n == 0 {
         bail!("no estimated row matches a reference row in time (different clocks or lengths?)");
     }
-    Ok((sum, n))
+    Ok((sum, per, n))
 }
 
 #[cfg(test)]
@@ -694,6 +754,82 @@ mod tests {
     }
 
     #[test]
+    fn free_rows_round_trip_with_the_mode_column() {
+        let frame = |t: f64, mode: FrameMode| {
+            let mut free = [f64::NAN; 7];
+            free[3] = 30.0 + t;
+            free[4] = 5.0;
+            JointFrame {
+                seq: 0,
+                time_s: t,
+                angles_deg: [1.0; 7],
+                velocities_deg_s: [0.0; 7],
+                accelerations_deg_s2: [0.0; 7],
+                sensor_fresh: [true; 3],
+                joint_fresh: [true; 3],
+                joint_valid: [mode == FrameMode::Chain; 3],
+                settled: true,
+                in_model: mode == FrameMode::Chain,
+                null_reason: Default::default(),
+                mode,
+                free_angles_deg: free,
+            }
+        };
+        let mut w = AngleWriter::new(Vec::new()).unwrap();
+        w.write(&frame(0.0, FrameMode::Chain)).unwrap();
+        w.write(&frame(0.005, FrameMode::Free)).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], format!("{},mode", angles_header()));
+        assert_eq!(
+            lines[1],
+            "0.000,1.0000,1.0000,1.0000,1.0000,1.0000,1.0000,1.0000,chain"
+        );
+        assert_eq!(
+            lines[2], "0.005,,,,30.0050,5.0000,,,free",
+            "free angles, ankle empty"
+        );
+        let dir = imupose_testkit::temp_dir("free-rows");
+        let path = dir.join("a.csv");
+        std::fs::write(&path, &text).unwrap();
+        assert!(
+            read_angles(&path).is_err(),
+            "empty cells need allow_missing"
+        );
+        let f = read_angle_file(&path, true).unwrap();
+        assert_eq!(f.modes, vec![FrameMode::Chain, FrameMode::Free]);
+        assert_eq!(f.rows[1].1[3], 30.005);
+        assert!(f.rows[1].1[0].is_nan());
+        // A file of the contract's eight columns reads as chain rows; other extra columns
+        // are ignored; a header that does not begin with the eight is refused.
+        let plain = format!("{}\n0.0,1,2,3,4,5,6,7\n", angles_header());
+        std::fs::write(&path, &plain).unwrap();
+        assert_eq!(
+            read_angle_file(&path, false).unwrap().modes,
+            vec![FrameMode::Chain]
+        );
+        std::fs::write(
+            &path,
+            format!("{},note\n0.0,1,2,3,4,5,6,7,x\n", angles_header()),
+        )
+        .unwrap();
+        assert_eq!(read_angles(&path).unwrap().len(), 1);
+        std::fs::write(&path, "time_s,knee_flexion\n0,1\n").unwrap();
+        assert!(
+            read_angles(&path)
+                .unwrap_err()
+                .to_string()
+                .contains("expected the header")
+        );
+        // Scores leave the missing cells out, per angle.
+        let est = vec![(0.0, [f64::NAN, 1.0, 1.0, 2.0, 1.0, 1.0, 1.0])];
+        let reference = vec![(0.0, [0.0; 7])];
+        let (rms, n) = rms_errors(&est, &reference, 0.0).unwrap();
+        assert_eq!(n, 1);
+        assert!(rms[0].is_nan() && rms[3] == 2.0);
+    }
+
+    #[test]
     fn no_negative_zero() {
         for v in [-0.0, -0.00004, -1e-12, -0.000049] {
             let mut b = Vec::new();
@@ -730,6 +866,8 @@ mod tests {
             settled: true,
             in_model: true,
             null_reason: Default::default(),
+            mode: Default::default(),
+            free_angles_deg: [f64::NAN; 7],
         };
         out.write(&f).unwrap();
         let text = String::from_utf8(out.finish().unwrap()).unwrap();

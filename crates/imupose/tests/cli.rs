@@ -47,10 +47,15 @@ fn replay_of_the_bundled_demo_writes_the_contract_csv() {
     let mut lines = text.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "time_s,ankle_internal_rotation,ankle_adduction,ankle_flexion,knee_flexion,hip_flexion,hip_adduction,hip_internal_rotation"
+        "time_s,ankle_internal_rotation,ankle_adduction,ankle_flexion,knee_flexion,hip_flexion,hip_adduction,hip_internal_rotation,mode",
+        "the contract's eight columns, then the documented mode column"
     );
     let rows: Vec<Vec<f64>> = lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .map(|l| {
+            let (values, mode) = l.rsplit_once(',').unwrap();
+            assert!(mode == "chain" || mode == "free", "{l}");
+            values.split(',').map(|v| v.parse().unwrap()).collect()
+        })
         .collect();
     assert!(rows.len() > 4000);
     // 200 Hz grid

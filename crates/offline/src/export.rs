@@ -212,6 +212,8 @@ pub fn export(
                         settled: true,
                         in_model: true,
                         null_reason: Default::default(),
+                        mode: Default::default(),
+                        free_angles_deg: [f64::NAN; 7],
                     })?;
                 }
                 aw.finish()?;

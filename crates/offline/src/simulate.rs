@@ -113,6 +113,8 @@ pub fn write_session_dir(s: &SimSession, dir: &Path) -> Result<()> {
             settled: true,
             in_model: true,
             null_reason: Default::default(),
+            mode: Default::default(),
+            free_angles_deg: [f64::NAN; 7],
         };
         w.write(&f)?;
     }

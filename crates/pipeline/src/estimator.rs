@@ -33,7 +33,7 @@ use imupose_model::orientation::{OrientationFilter, angle_between};
 use nalgebra::{Matrix3, Vector3};
 
 use crate::resample::{GridFrame, Resampler};
-use crate::types::{ImuSample, JOINT_ANGLES, JointFrame, NullReason};
+use crate::types::{FrameMode, ImuSample, JOINT_ANGLES, JointFrame, NullReason};
 
 /// Length of a still window, s.
 pub const STILL_WINDOW_S: f64 = 1.5;
@@ -479,6 +479,8 @@ impl Pipeline {
             settled: false,
             in_model: true,
             null_reason: [NullReason::None; 3],
+            mode: FrameMode::Chain,
+            free_angles_deg: [f64::NAN; 7],
         };
         let chain0 = FilterChain::new(config.model, config.tuning);
         Pipeline {
@@ -1309,6 +1311,8 @@ impl Pipeline {
             settled: self.settled(),
             in_model,
             null_reason,
+            mode: FrameMode::Chain,
+            free_angles_deg: [f64::NAN; 7],
         };
         self.seq += 1;
         self.stats.frames += 1;

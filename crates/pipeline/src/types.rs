@@ -57,6 +57,37 @@ pub struct JointFrame {
     /// Per joint (ankle, knee, hip): why it is not valid ([`JointFrame::joint_valid`]),
     /// [`NullReason::None`] when it is.
     pub null_reason: [NullReason; 3],
+    /// Which estimate the frame carries: [`FrameMode::Chain`] (the fixed-foot chain's, in
+    /// [`JointFrame::angles_deg`]) or [`FrameMode::Free`] (out of the model, the chain's
+    /// angles not valid: [`JointFrame::free_angles_deg`] from each segment's own
+    /// orientation).
+    pub mode: FrameMode,
+    /// The seven contract angles from the segments' own orientations (each sensor's 6-axis
+    /// filter and its mount), degrees, contract order; `NaN` where they cannot be had (the
+    /// ankle's three always: no foot sensor; every entry before the first quiet standing).
+    /// Meant for [`FrameMode::Free`] frames; filled in chain mode too, for comparison.
+    pub free_angles_deg: [f64; 7],
+}
+
+/// What a [`JointFrame`]'s published angles come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum FrameMode {
+    /// The fixed-foot chain (the model holds, or its angles are simply not valid).
+    #[default]
+    Chain,
+    /// Out of the model (walking, stepping): the angles between the segments' own
+    /// orientations ([`JointFrame::free_angles_deg`]), knee and hip only.
+    Free,
+}
+
+impl FrameMode {
+    /// The stream's and the angle CSV's name: `chain` or `free`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FrameMode::Chain => "chain",
+            FrameMode::Free => "free",
+        }
+    }
 }
 
 /// Why a joint's angles are not valid (sent as `null` on the stream).

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use imupose_pipeline::types::ANGLE_NAMES;
 
-use imupose_formats::recording::{read_angles, rms_errors};
+use imupose_formats::recording::{read_angles, read_angles_with, rms_errors};
 
 /// Arguments of `imupose compare`.
 #[derive(clap::Args, Debug)]
@@ -21,7 +21,7 @@ pub struct Args {
 
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
-    let est = read_angles(&args.angles)?;
+    let est = read_angles_with(&args.angles, true)?.0;
     let reference = read_angles(&args.reference)?;
     let (rms, n) = rms_errors(&est, &reference, args.skip)?;
     for i in 0..7 {

@@ -12,7 +12,9 @@ use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::{KneePrePass, Runner, drive, drive_end};
 use imupose_pipeline::types::{ANGLE_NAMES, JointFrame};
 
-use imupose_formats::recording::{AngleWriter, Recording, read_angles, rms_errors};
+use imupose_formats::recording::{
+    AngleWriter, Recording, read_angles, read_angles_with, rms_errors,
+};
 use imupose_formats::session::Session;
 
 /// Arguments of `imupose replay`.
@@ -225,7 +227,7 @@ pub fn run(args: Args) -> Result<()> {
     );
     let rms = match &args.truth {
         Some(p) => {
-            let est = read_angles(&args.out)?;
+            let est = read_angles_with(&args.out, true)?.0;
             let reference = read_angles(p)?;
             Some(rms_errors(&est, &reference, 0.5)?.0)
         }

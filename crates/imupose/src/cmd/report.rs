@@ -6,9 +6,10 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use imupose_model::kinematics::Side;
 
-use imupose_formats::recording::read_angles_with;
+use imupose_formats::recording::read_angle_file;
 use imupose_formats::session::Session;
 use imupose_offline::report::{ReportMeta, leg_in_comments, write_report_with};
+use imupose_pipeline::types::FrameMode;
 
 /// Arguments of `imupose report`.
 #[derive(clap::Args, Debug)]
@@ -89,7 +90,16 @@ pub fn meta_from_args(
 
 /// Runs the verb.
 pub fn run(args: Args) -> Result<()> {
-    let (angles, comments) = read_angles_with(&args.angles, true)?;
+    let file = read_angle_file(&args.angles, true)?;
+    let comments = file.comments;
+    // Free-mode rows (out of the fixed-foot model: walking, stepping) are no repetition's:
+    // the report sees them as missing.
+    let mut angles = file.rows;
+    for (row, mode) in angles.iter_mut().zip(&file.modes) {
+        if *mode == FrameMode::Free {
+            row.1 = [f64::NAN; 7];
+        }
+    }
     let mut meta = meta_from_args(
         args.recording.as_deref(),
         args.session.as_deref(),

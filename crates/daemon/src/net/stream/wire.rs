@@ -8,7 +8,9 @@
 use std::collections::BTreeMap;
 use std::io::Write as _;
 
-use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, JointFrame, NullReason, SensorId};
+use imupose_pipeline::types::{
+    ANGLE_NAMES, FrameMode, JOINT_NAMES, JointFrame, NullReason, SensorId,
+};
 use serde::{Deserialize, Serialize};
 
 /// The estimator's output rate, Hz; `seq` advances by one per step.
@@ -145,6 +147,19 @@ pub struct Sample {
     /// empty.
     #[serde(default)]
     pub null_reason: Vec<Option<String>>,
+    /// What the frame's angles come from: `chain` (the fixed-foot chain, in `angles`) or
+    /// `free` (out of the model: `free_angles`). Absent from older servers: `chain`.
+    #[serde(default = "chain")]
+    pub mode: String,
+    /// In `free` mode, the seven angles from the segments' own orientations, deg (`null`
+    /// where they cannot be had: the ankle's always); `None` in `chain` mode and from older
+    /// servers.
+    #[serde(default)]
+    pub free_angles: Option<Vec<Option<f64>>>,
+}
+
+fn chain() -> String {
+    "chain".to_string()
 }
 
 fn yes() -> bool {
@@ -278,6 +293,8 @@ fn bool_list(buf: &mut Vec<u8>, vs: &[bool]) {
 /// velocities of joints that are not valid (`JointFrame::joint_valid`), become `null`, and
 /// `null_reason` says why per joint (ankle, knee, hip): `null` for a valid joint, else
 /// `stale`, `out_of_model`, `inconsistent` or `settling` (`JointFrame::null_reason`).
+/// `mode` is `chain` or `free` (`JointFrame::mode`); `free_angles` is `null` in chain mode
+/// and in free mode the segments' own angles (`JointFrame::free_angles_deg`, deg, 0.001).
 pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
     let (mut angles, mut velocities) = (f.angles_deg, f.velocities_deg_s);
     for (j, r) in imupose_pipeline::types::JOINT_ANGLES.iter().enumerate() {
@@ -306,6 +323,13 @@ pub fn write_sample(buf: &mut Vec<u8>, f: &JointFrame) {
     } else {
         b",\"in_model\":false"
     });
+    match f.mode {
+        FrameMode::Chain => buf.extend_from_slice(b",\"mode\":\"chain\",\"free_angles\":null"),
+        FrameMode::Free => {
+            buf.extend_from_slice(b",\"mode\":\"free\",\"free_angles\":");
+            num_list(buf, &f.free_angles_deg, 3);
+        }
+    }
     buf.extend_from_slice(b",\"null_reason\":[");
     for (j, r) in f.null_reason.iter().enumerate() {
         if j > 0 {
@@ -375,6 +399,8 @@ mod tests {
             settled: true,
             in_model: true,
             null_reason: Default::default(),
+            mode: Default::default(),
+            free_angles_deg: [f64::NAN; 7],
         }
     }
 
@@ -460,6 +486,46 @@ mod tests {
         };
         assert!(s.in_model, "a server without the field: in the model");
         assert!(s.null_reason.is_empty(), "a server without the field: none");
+        assert_eq!(s.mode, "chain", "a server without the field: chain");
+        assert_eq!(s.free_angles, None);
+        // Free mode: the chain's angles null, the segments' own carried beside them.
+        buf.clear();
+        let mut free = [f64::NAN; 7];
+        free[3] = 41.25;
+        free[6] = -3.5;
+        write_sample(
+            &mut buf,
+            &JointFrame {
+                in_model: false,
+                joint_valid: [false; 3],
+                null_reason: [NullReason::OutOfModel; 3],
+                mode: FrameMode::Free,
+                free_angles_deg: free,
+                ..frame(11)
+            },
+        );
+        let Message::Sample(s) = Message::parse(&buf).unwrap() else {
+            panic!("not a sample")
+        };
+        assert_eq!(s.mode, "free");
+        assert!(
+            s.angles.iter().all(Option::is_none),
+            "the chain's angles stay null"
+        );
+        let fa = s.free_angles.expect("free angles sent in free mode");
+        assert_eq!(fa[3], Some(41.25));
+        assert_eq!(fa[6], Some(-3.5));
+        assert!(
+            fa[..3].iter().all(Option::is_none),
+            "no ankle without a foot sensor"
+        );
+        buf.clear();
+        write_sample(&mut buf, &frame(12));
+        let text = std::str::from_utf8(&buf).unwrap();
+        assert!(
+            text.contains(",\"mode\":\"chain\",\"free_angles\":null,"),
+            "{text}"
+        );
         // Every null carries its reason; a valid joint none.
         buf.clear();
         write_sample(
