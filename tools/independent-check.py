@@ -257,7 +257,8 @@ def write_session(d, subj, rng, noise):
 def score(d, skip=0.5):
     est = np.genfromtxt(os.path.join(d, "est.csv"), delimiter=",", names=True)
     tru = np.genfromtxt(os.path.join(d, "truth.csv"), delimiter=",", names=True)
-    names = est.dtype.names[1:]
+    # the contract's seven angles (the file may carry more columns, e.g. imupose's `mode`)
+    names = [n for n in tru.dtype.names[1:] if n in est.dtype.names]
     m = est["time_s"] > skip
     out = []
     for n in names:

@@ -313,6 +313,10 @@ pub struct FilterChain {
     /// Standing pose of the last reset: ankle internal rotation, ankle flexion, knee
     /// flexion and pelvis heading (rad), the references of the stance-gated aids.
     stand: [f64; 4],
+    /// What the stance-gated aids add to the standing's ankle internal rotation
+    /// (coordinate q₁) and pelvis heading (rad): a turn the sensors measured since the
+    /// standing ([`FilterChain::set_heading_offsets`]).
+    heading_offset: [f64; 2],
     /// Consecutive steps the stance gate's conditions held: the hip's (all sensors) and
     /// the ankle's (the tibia sensor alone, so that the ankle stays upstream of the rest).
     still_run: [u32; 2],
@@ -652,6 +656,7 @@ impl FilterChain {
             },
             hip: Ekf::with_walks(SVector::zeros(), p0, &[tuning.sigma_jerk[2]; 3], &walks, DT),
             stand: [0.0; 4],
+            heading_offset: [0.0; 2],
             still_run: [0; 2],
             gain_fit: [0.0, 0.0, tuning.knee_ir_gain],
             heading: HeadingFit {
@@ -1024,7 +1029,9 @@ impl FilterChain {
                 // The foot does not move: standing still, the tibia faces as it stood.
                 let mut h1 = SMatrix::<f64, 1, 12>::zeros();
                 h1[0] = 1.0;
-                let nu1 = SVector::<f64, 1>::new(self.stand[0] - self.ankle.x[0]);
+                let nu1 = SVector::<f64, 1>::new(
+                    self.stand[0] + self.heading_offset[0] - self.ankle.x[0],
+                );
                 let r1 = SVector::<f64, 1>::new(t.sigma_ankle_yaw_still.powi(2));
                 let _ = self.ankle.update(&nu1, &h1, &r1, f64::INFINITY, 0);
             }
@@ -1104,7 +1111,7 @@ impl FilterChain {
             let a = &m.accel[2];
             let mut nu =
                 SVector::<f64, 7>::from_column_slice(&[g.x, g.y, g.z, a.x, a.y, a.z, 0.0]) - hx;
-            nu[6] = wrap_pi(self.stand[3] - hx[6]);
+            nu[6] = wrap_pi(self.stand[3] + self.heading_offset[1] - hx[6]);
             report.residual[2] = residual(&nu, RESIDUAL_SCALE[2]);
             report.innovation[2] = first6(&nu);
             let sigma_yaw = if still {
@@ -1189,7 +1196,29 @@ impl FilterChain {
         self.knee3 = fresh.knee3.keeping_walks_of(&self.knee3);
         self.hip = fresh.hip.keeping_walks_of(&self.hip);
         self.stand = fresh.stand;
+        self.heading_offset = [0.0; 2];
         self.still_run = [0; 2];
+    }
+
+    /// Sets what the stance-gated heading aids add to the standing's references: `[ankle
+    /// internal rotation coordinate q₁, pelvis heading]`, rad. With 0 (the default, and
+    /// after every reset) the ankle aid holds the tibia and the pelvis aid the pelvis
+    /// facing as at the standing; a caller that measured a turn since (the sensors' own
+    /// gyros: a trunk turned over the stance foot, held) moves the references by it, so
+    /// that the aids keep the turn instead of erasing it.
+    pub fn set_heading_offsets(&mut self, offsets: [f64; 2]) {
+        self.heading_offset = offsets;
+    }
+
+    /// The offsets in use ([`FilterChain::set_heading_offsets`]), rad.
+    pub fn heading_offsets(&self) -> [f64; 2] {
+        self.heading_offset
+    }
+
+    /// The standing references of the stance-gated aids: ankle internal rotation
+    /// coordinate q₁ and pelvis heading, rad (without [`FilterChain::heading_offsets`]).
+    pub fn standing_headings(&self) -> [f64; 2] {
+        [self.stand[0], self.stand[3]]
     }
 
     /// Takes the accelerometer-bias estimates (values and variances, no correlation with

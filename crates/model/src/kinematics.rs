@@ -722,6 +722,37 @@ pub fn joint_state_of_segments(
     (residual(&s).amax() < 1e-10).then_some(s)
 }
 
+/// The contract angles (rad) that segment orientations `R_W←shank`, `R_W←thigh`,
+/// `R_W←pelvis` (the frames of [`chain`]) imply, in closed form: knee flexion as
+/// [`knee_flexion_gs`] decomposes `R_shank←thigh`, the hip's three as the chain composes
+/// `R_thigh←pelvis` from its axes; the ankle's three `NaN` (its rotation relative to a
+/// foot that has no sensor). For the chain's own segments this is exactly
+/// [`contract_angles`] of the knee and hip; for orientations measured segment by segment
+/// (each sensor's own filter) it needs no fixed foot. No allocation.
+pub fn segment_angles(side: Side, segs: &[Matrix3<f64>; 3]) -> [f64; N_JOINTS] {
+    let mut out = [f64::NAN; N_JOINTS];
+    let knee = segs[0].transpose() * segs[1];
+    out[3] = -knee[(0, 2)].atan2(knee[(2, 2)]);
+    let hip = segs[1].transpose() * segs[2];
+    let a = axes(side);
+    let q = tait_bryan(&hip, [a[4].index, a[5].index, a[6].index]);
+    for k in 0..3 {
+        out[4 + k] = SIGNS[4 + k] * q[k] * a[4 + k].sign as f64;
+    }
+    out
+}
+
+/// Angles `[α, β, γ]` (rad) with `r = R_i(α)·R_j(β)·R_k(γ)` about the principal axes
+/// `[i, j, k]` (a permutation of x, y, z), β in [−π/2, π/2].
+fn tait_bryan(r: &Matrix3<f64>, [i, j, k]: [usize; 3]) -> [f64; 3] {
+    // parity of the permutation: +1 for x-y-z and its cyclic shifts
+    let e = if (j + 3 - i) % 3 == 1 { 1.0 } else { -1.0 };
+    let b = (e * r[(i, k)]).clamp(-1.0, 1.0).asin();
+    let a = (-e * r[(j, k)]).atan2(r[(k, k)]);
+    let c = (-e * r[(i, j)]).atan2(r[(i, i)]);
+    [a, b, c]
+}
+
 /// Heading of the pelvis, rad: `atan2` of its anterior axis projected on the horizontal
 /// plane (0 = facing +x). The virtual yaw sensor's measurement (algorithm.md §0.4).
 pub fn pelvis_heading(pelvis: &FrameState) -> f64 {

@@ -223,6 +223,10 @@ pub struct Args {
     /// orientation.
     #[arg(long)]
     pub no_consistency: bool,
+    /// Ablation: let the stance-gated heading aids pull a turn the sensors measured back to
+    /// the standing's heading (the behaviour before 2026-12-24).
+    #[arg(long)]
+    pub no_keep_turns: bool,
     /// Score the out-of-model detector on simulated plan sessions instead (squats slow to
     /// fast, sit-to-stands, sitting, lunges, step-downs, walking, stepping, jumps, hops, a
     /// stumble), per activity: share in the model and valid, RMS of the valid frames,
@@ -258,6 +262,7 @@ fn recipe_options(args: &Args, tuning: Tuning) -> Result<imupose_pipeline::Recip
         thigh_heading: args.thigh_heading,
         detector: detector_named(&args.detector)?,
         consistency: !args.no_consistency,
+        keep_turns: !args.no_keep_turns,
         remove_bias: !args.no_bias,
         bias_over_run: !args.bias_window_only,
         ..imupose_pipeline::RecipeOptions::default()
@@ -426,6 +431,8 @@ pub struct EvalOptions {
     pub detector: imupose_pipeline::estimator::Detector,
     /// Without the consistency check.
     pub no_consistency: bool,
+    /// Without turn keeping.
+    pub no_keep_turns: bool,
 }
 
 fn dump_table(path: &std::path::Path, table: &AngleTable) -> Result<()> {
@@ -560,6 +567,7 @@ pub fn evaluate_dump(
         for (m, mut c) in configs.into_iter().enumerate() {
             c.detector = ablation.detector;
             c.consistency = !ablation.no_consistency;
+            c.keep_turns = !ablation.no_keep_turns;
             c.remove_bias &= !ablation.no_bias;
             c.bias_over_run &= !ablation.bias_window_only;
             c.early_tilt &= !ablation.no_early_tilt;
@@ -941,6 +949,7 @@ pub fn run(args: Args) -> Result<()> {
         floor: args.floor,
         detector: detector_named(&args.detector)?,
         no_consistency: args.no_consistency,
+        no_keep_turns: args.no_keep_turns,
         sim_knee_axis: [
             args.knee_axis_tilt_deg.to_radians(),
             args.knee_axis_turn_deg.to_radians(),

@@ -49,6 +49,14 @@ pub const STILL_GYRO_SD: f64 = 0.02;
 /// Gyro norm above which a window is not still whatever its spread, rad/s (≈ 3 °/s, far
 /// above any bias).
 pub const STILL_GYRO_MAX: f64 = 0.05;
+/// After the first standing (with [`PipelineConfig::keep_turns`]), a still window whose
+/// mean rate differs from the sensor's bias in use by more than this is taken for the slow
+/// end of a motion, not a bias, rad/s (0.57 °/s; a bias random walk of 0.005 °/s/√s moves
+/// 0.04 °/s in a minute; 0.005 cost the family's hip IR 0.04°, docs/estimator.md) ...
+pub const BIAS_STEP_MAX: f64 = 0.01;
+/// ... unless this many such windows say so before one is taken (each one restarted: ≈ 1.5 s
+/// apart while still).
+pub const BIAS_STEP_WINDOWS: u32 = 4;
 const OUT_RING: usize = 256;
 /// Motion the model does not describe: a filter whose mean squared innovation per
 /// dimension, in units of the default measurement noise ([`StepReport::residual`], averaged
@@ -107,6 +115,20 @@ pub const CONSISTENCY_REACQUIRE_S: f64 = 1.0;
 /// After a restart at a standing that ends an episode out of the model the joints are
 /// not valid for this long while the filters converge (`NullReason::Settling`), s.
 pub const SETTLE_AFTER_RESTART_S: f64 = 0.25;
+/// A turn of the pelvis (the back sensor) or the tibia that the sensor's own orientation
+/// measured since the chain's standing reference, found larger than this when a stance
+/// gate opens, is a real one ([`PipelineConfig::keep_turns`]): the gated heading aid then
+/// holds the turned heading instead of pulling it back; smaller ones are taken for drift
+/// and the measure restarts from the standing, degrees. (Drift of a sensor's own heading
+/// between two standings is its gyro bias's residual times the time, ≈ 0.02 °/s · 60 s.)
+pub const TURN_KEEP_DEG: f64 = 2.0;
+/// A kept turn is over when the sensors say the body is back within this of the standing
+/// reference at an open stance gate, degrees.
+pub const TURN_RETURN_DEG: f64 = 1.0;
+/// A sensor's own orientation restarted from gravity after a gap measures no turn for
+/// this long (1.5 × its tilt time constant [`imupose_model::orientation::TILT_TAU_S`]:
+/// while its tilt converges, its segment's heading moves with it), s.
+pub const TURN_LOST_S: f64 = 3.0;
 
 /// What decides that the motion has left the leg model (docs/estimator.md, "The
 /// fixed-foot test").
@@ -178,6 +200,10 @@ pub struct PipelineConfig {
     /// ([`CONSISTENCY_TOL_DEG`]): a joint whose sensors disagree with the chain is not
     /// valid.
     pub consistency: bool,
+    /// At a quiet standing, keep a turn of the pelvis or the tibia that their sensors' own
+    /// gyros measured since the chain's standing reference, instead of letting the
+    /// stance-gated heading aids pull it back ([`TURN_KEEP_DEG`]; docs/estimator.md).
+    pub keep_turns: bool,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -221,6 +247,13 @@ impl StillDetector {
             run: None,
             latest_run_g: [0.0; 3],
         }
+    }
+
+    /// Forgets the run and the window so far: the next window is made of blocks that
+    /// begin now (the window was the slow end of a motion, [`BIAS_STEP_MAX`]).
+    fn restart_window(&mut self) {
+        self.filled = 0;
+        self.run = None;
     }
 
     /// Returns true when a still window completed with this sample.
@@ -328,6 +361,9 @@ pub struct PipelineStats {
     pub output_overflow: u64,
     /// Quiet-standing detections that updated the biases.
     pub bias_updates: u64,
+    /// Still windows not taken for a gyro bias: their rate differs from the bias in use
+    /// by more than [`BIAS_STEP_MAX`] (the slow end of a motion).
+    pub bias_windows_dropped: u64,
     /// Per filter: restarts from the static pose after a long gap of its inputs.
     pub reacquired: [u64; 3],
     /// Episodes of motion the model does not describe ([`MODEL_NIS_MAX`]).
@@ -456,8 +492,36 @@ pub struct Pipeline {
     sensor_gap: [u32; 3],
     /// Per sensor: steps left before its consistency is checked again after a gap.
     check_hold: [u32; 3],
+    /// Per sensor: its own orientation shares the chain's heading (aligned at the last
+    /// (re)start; false after it restarted from gravity alone).
+    aligned: [bool; 3],
+    /// Turn keeping, tibia then pelvis: the segment heading (from the sensor's own
+    /// orientation, rad) that corresponds to the chain's standing reference.
+    turn_base: [f64; 2],
+    /// The latest measured turn from the reference, rad.
+    turn_delta: [f64; 2],
+    /// A turn is being kept.
+    turned: [bool; 2],
+    /// The stance gate (ankle's, hip's) was open at the previous step.
+    turn_gate: [bool; 2],
+    /// Steps during which the turn is not measured: the sensor's orientation restarted
+    /// from gravity (its heading lost, its tilt converging); the measure starts again
+    /// from the chain's standing reference afterwards ([`TURN_LOST_S`]).
+    turn_lost: [u32; 2],
+    /// Per sensor: still windows in a row dropped by [`BIAS_STEP_MAX`].
+    bias_step_runs: [u32; 3],
+    /// Per sensor: the gyro bias of the latest window taken (queued or applied), rad/s.
+    bias_taken: [[f64; 3]; 3],
+    /// The mounts (`R_seg←S`) in use at the last alignment: turns are measured through
+    /// them, not through mounts that the chain's accelerometer-bias coupling keeps turning.
+    turn_mounts: [Matrix3<f64>; 3],
     /// Counters.
     pub stats: PipelineStats,
+}
+
+/// `a` (rad) wrapped into [−π, π).
+fn wrap_angle(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 fn steps(seconds: f64) -> u32 {
@@ -523,6 +587,15 @@ impl Pipeline {
             settle_steps: 0,
             sensor_gap: [0; 3],
             check_hold: [0; 3],
+            aligned: [false; 3],
+            turn_base: [0.0; 2],
+            turn_delta: [0.0; 2],
+            turned: [false; 2],
+            turn_gate: [false; 2],
+            turn_lost: [0; 2],
+            turn_mounts: [Matrix3::identity(); 3],
+            bias_step_runs: [0; 3],
+            bias_taken: [[0.0; 3]; 3],
             stats: PipelineStats::default(),
         }
     }
@@ -690,6 +763,105 @@ impl Pipeline {
             f.reset(r);
         }
         self.inconsistent = [false; 3];
+        self.aligned = [true; 3];
+        self.turn_mounts = self.chain.mounts_in_use().map(|m| m.rotation);
+        self.turn_base = [0, 2].map(|k| self.segment_heading(k));
+        self.turn_delta = [0.0; 2];
+        self.turned = [false; 2];
+        self.turn_lost = [0; 2];
+        self.chain.set_heading_offsets([0.0; 2]);
+    }
+
+    /// Sensor `k`'s segment orientation `R_W←seg` from the sensor's own filter and the
+    /// mount in use.
+    fn segment_rotation(&self, k: usize) -> Matrix3<f64> {
+        self.orientation[k].rotation() * self.chain.mounts_in_use()[k].rotation.transpose()
+    }
+
+    /// Heading (rad) of sensor `k`'s segment's anterior axis, from the sensor's own
+    /// orientation and the mount of the last alignment (as
+    /// [`imupose_model::kinematics::pelvis_heading`] takes the chain's).
+    fn segment_heading(&self, k: usize) -> f64 {
+        let r = self.orientation[k].rotation() * self.turn_mounts[k].transpose();
+        r[(1, 0)].atan2(r[(0, 0)])
+    }
+
+    /// Turn keeping ([`PipelineConfig::keep_turns`]): measures the tibia's and the
+    /// pelvis's turn since the standing reference with the sensors' own orientations and
+    /// moves the stance-gated aids' references by it while it is kept.
+    fn track_turns(&mut self) {
+        let gates = [
+            self.chain.tibia_standing_still(),
+            self.chain.standing_still(),
+        ];
+        let (keep, back) = (TURN_KEEP_DEG.to_radians(), TURN_RETURN_DEG.to_radians());
+        let mut offsets = [0.0; 2];
+        for (i, k) in [(0usize, 0usize), (1, 2)] {
+            let h = self.segment_heading(k);
+            if self.turn_lost[i] > 0 {
+                // (its orientation restarted from gravity: no turn is measured, and none
+                // kept, until its tilt has converged; the aids hold the standing's)
+                self.turn_lost[i] -= 1;
+                self.turned[i] = false;
+                self.turn_base[i] = h;
+                self.turn_delta[i] = 0.0;
+                self.turn_gate[i] = gates[i];
+                continue;
+            }
+            let mut delta = wrap_angle(h - self.turn_base[i]);
+            let open = gates[i];
+            if open {
+                if !self.turn_gate[i] && !self.turned[i] && delta.abs() <= keep {
+                    // A standing begins facing as the reference: what the sensor's heading
+                    // gained meanwhile is drift.
+                    self.turn_base[i] = h;
+                    delta = 0.0;
+                } else if self.turned[i] && delta.abs() < back {
+                    self.turned[i] = false;
+                    self.turn_base[i] = h;
+                    delta = 0.0;
+                } else if delta.abs() > keep {
+                    self.turned[i] = true;
+                }
+            }
+            self.turn_gate[i] = open;
+            self.turn_delta[i] = delta;
+            if self.turned[i] {
+                offsets[i] = delta;
+            }
+        }
+        // (the ankle's reference is its rotation coordinate, about ±z: heading = sign·q₁)
+        let sign = imupose_model::kinematics::axes(self.chain.model().side)[0].sign as f64;
+        self.chain
+            .set_heading_offsets([sign * offsets[0], offsets[1]]);
+    }
+
+    /// The free angles (deg): [`imupose_model::kinematics::segment_angles`] of the
+    /// sensors' own segment orientations; `NaN` for a joint whose sensors' orientations
+    /// do not share the chain's heading (one restarted from gravity since the last
+    /// (re)start).
+    fn free_angles(&self) -> [f64; 7] {
+        let segs = [0, 1, 2].map(|k| self.segment_rotation(k));
+        let mut a = imupose_model::kinematics::segment_angles(self.chain.model().side, &segs)
+            .map(f64::to_degrees);
+        if !(self.aligned[0] && self.aligned[1]) {
+            a[3] = f64::NAN;
+        }
+        if !(self.aligned[1] && self.aligned[2]) {
+            a[4..7].fill(f64::NAN);
+        }
+        a
+    }
+
+    /// The turns being kept, tibia and pelvis, degrees (0 when none).
+    pub fn kept_turns_deg(&self) -> [f64; 2] {
+        std::array::from_fn(|i| {
+            if self.turned[i] {
+                self.turn_delta[i].to_degrees()
+            } else {
+                0.0
+            }
+        })
     }
 
     /// What the chain did with the latest grid frame (innovations, gates, clamps).
@@ -709,7 +881,32 @@ impl Pipeline {
             return false;
         }
         let k = s.sensor.index();
-        if self.still[k].push(&s) {
+        let still = self.still[k].push(&s);
+        if still && self.standing_found && self.config.keep_turns && self.config.remove_bias {
+            // A still window whose mean rate differs from the latest bias taken by more than
+            // BIAS_STEP_MAX is the slow end of a motion (a turn's onset or tail passes the
+            // still thresholds), unless it persists: it is dropped, the window started
+            // again, and taken only the BIAS_STEP_WINDOWS-th time running.
+            let g = self.still[k].latest.map_or([0.0; 3], |l| l.1);
+            let step = (Vector3::from(g) - Vector3::from(self.bias_taken[k])).norm();
+            // (half of it while the body has turned from the standing reference: the
+            // turn's ends are then what a window holds)
+            let turning = (0..2)
+                .any(|i| self.turned[i] || self.turn_delta[i].abs() > TURN_RETURN_DEG.to_radians());
+            let max = if turning {
+                0.5 * BIAS_STEP_MAX
+            } else {
+                BIAS_STEP_MAX
+            };
+            if step > max && self.bias_step_runs[k] + 1 < BIAS_STEP_WINDOWS {
+                self.bias_step_runs[k] += 1;
+                self.still[k].restart_window();
+                self.stats.bias_windows_dropped += 1;
+            } else {
+                self.bias_step_runs[k] = 0;
+                self.on_still(k);
+            }
+        } else if still {
             self.on_still(k);
         }
         self.early_alignment();
@@ -781,6 +978,7 @@ impl Pipeline {
             }
             let free = usize::from(slots[0].is_some());
             slots[free] = Some((t_window, g));
+            self.bias_taken[k] = g;
             self.stats.bias_updates += 1;
         }
         if self.standing_found {
@@ -1052,6 +1250,10 @@ impl Pipeline {
                 // Back after a gap: the body moved meanwhile; start again from gravity.
                 *f = OrientationFilter::new();
                 self.check_hold[k] = steps(CONSISTENCY_REACQUIRE_S);
+                self.aligned[k] = false;
+                if k != 1 {
+                    self.turn_lost[k / 2] = steps(TURN_LOST_S);
+                }
             }
             self.sensor_gap[k] = 0;
             self.check_hold[k] = self.check_hold[k].saturating_sub(1);
@@ -1152,9 +1354,7 @@ impl Pipeline {
         use imupose_model::kinematics::{JointState, chain as forward, pelvis_heading};
         let mounts = chain.mounts_in_use();
         let heading = |r: &Matrix3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
-        let wrap = |a: f64| {
-            (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
-        };
+        let wrap = wrap_angle;
         let seg = |k: usize| self.orientation[k].rotation() * mounts[k].rotation.transpose();
         let measured = wrap(heading(&seg(2)) - heading(&seg(1)));
         let model = chain.model();
@@ -1244,6 +1444,15 @@ impl Pipeline {
         let s = self.chain.state();
         // (after the damping, which changes rates only: the check reads orientations)
         self.check_consistency(&m, &g.fresh, &s);
+        let settled = self.settled();
+        if settled && self.config.keep_turns {
+            self.track_turns();
+        }
+        let free_angles_deg = if settled {
+            self.free_angles()
+        } else {
+            [f64::NAN; 7]
+        };
         let (a, v, acc) = contract_angles(self.chain.model(), &s);
         let deg = |x: [f64; N_JOINTS]| -> [f64; 7] { x.map(f64::to_degrees) };
         let angles_deg = deg(a);
@@ -1311,8 +1520,12 @@ impl Pipeline {
             settled: self.settled(),
             in_model,
             null_reason,
-            mode: FrameMode::Chain,
-            free_angles_deg: [f64::NAN; 7],
+            mode: if !in_model && free_angles_deg[3].is_finite() {
+                FrameMode::Free
+            } else {
+                FrameMode::Chain
+            },
+            free_angles_deg,
         };
         self.seq += 1;
         self.stats.frames += 1;

@@ -70,6 +70,9 @@ pub struct RecipeOptions {
     /// Check the published angles against each sensor's own orientation
     /// ([`PipelineConfig::consistency`]; `evaluate --no-consistency` turns it off).
     pub consistency: bool,
+    /// Keep turns the sensors measured at a standing ([`PipelineConfig::keep_turns`];
+    /// `evaluate --no-keep-turns` turns it off).
+    pub keep_turns: bool,
 }
 
 impl Default for RecipeOptions {
@@ -87,6 +90,7 @@ impl Default for RecipeOptions {
             thigh_heading: false,
             detector: Detector::FixedFoot,
             consistency: true,
+            keep_turns: true,
         }
     }
 }
@@ -165,6 +169,8 @@ pub struct Recipe {
     pub detector: Detector,
     /// The consistency check of the published angles (see [`PipelineConfig::consistency`]).
     pub consistency: bool,
+    /// Turns kept at a standing (see [`PipelineConfig::keep_turns`]).
+    pub keep_turns: bool,
 }
 
 impl Recipe {
@@ -212,6 +218,7 @@ impl Recipe {
             knee_hinge,
             detector: options.detector,
             consistency: options.consistency,
+            keep_turns: options.keep_turns,
         }
     }
 
@@ -231,6 +238,7 @@ impl Recipe {
             knee_hinge: false,
             detector: config.detector,
             consistency: config.consistency,
+            keep_turns: config.keep_turns,
         }
     }
 
@@ -247,6 +255,7 @@ impl Recipe {
             thigh_heading: self.thigh_heading,
             detector: self.detector,
             consistency: self.consistency,
+            keep_turns: self.keep_turns,
         }
     }
 }

@@ -421,3 +421,35 @@ fn joint_state_of_segments_inverts_the_chain() {
         }
     }
 }
+
+#[test]
+fn segment_angles_are_the_chains_contract_angles() {
+    // Random models (oblique knee axes), both legs, secondary knee rotations, hip angles
+    // up to ±0.8 rad: the closed form of the knee and hip from the three segment
+    // orientations alone.
+    let mut rng = StdRng::seed_from_u64(78);
+    for side in [Side::Right, Side::Left] {
+        for trial in 0..200 {
+            let model = random_model(&mut rng, side);
+            let mut s = JointState::default();
+            for q in &mut s.q {
+                *q = rng.random_range(-0.8..0.8);
+            }
+            s.q[3] = rng.random_range(-2.0..0.0);
+            s.knee2 = [rng.random_range(-0.3..0.3), rng.random_range(-0.2..0.2)];
+            let c = chain(&model, &s);
+            let got = segment_angles(
+                side,
+                &[c.shank.rotation, c.thigh.rotation, c.pelvis.rotation],
+            );
+            let (want, _, _) = contract_angles(&model, &s);
+            for i in 3..N_JOINTS {
+                assert_abs_diff_eq!(got[i], want[i], epsilon = 1e-9);
+            }
+            assert!(
+                got[..3].iter().all(|a| a.is_nan()),
+                "{trial}: no ankle without a foot"
+            );
+        }
+    }
+}

@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::runner::run_offline;
-use imupose_pipeline::types::{ANGLE_NAMES, JOINT_ANGLES, JointFrame};
+use imupose_pipeline::types::{ANGLE_NAMES, FrameMode, JOINT_ANGLES, JointFrame};
 
 use crate::report::detect::{DetectParams, detect};
 use imupose_formats::recording::{AngleTable, Recording, read_angles_with};
@@ -205,6 +205,20 @@ pub struct PhaseScore {
     /// Per angle: share of the frames with a reference value that the stream sent (0–1;
     /// the rest were `null`: misses).
     pub sent: [Option<f64>; 7],
+    /// Share of the frames in free mode (out of the model, the segments' own angles
+    /// published instead; 0–1).
+    pub free: f64,
+    /// Per angle: RMS error (deg) of the free angles over the free-mode frames.
+    pub rms_free: [Option<f64>; 7],
+}
+
+/// What the angle CSV holds for a frame: the chain's angles, or in free mode the free
+/// angles (ankle `NaN`).
+fn csv_angles(f: &JointFrame) -> [f64; 7] {
+    match f.mode {
+        FrameMode::Chain => f.angles_deg,
+        FrameMode::Free => f.free_angles_deg,
+    }
 }
 
 /// One placement variant's result.
@@ -254,22 +268,32 @@ fn score_window(
     let mut n_all = [0usize; 7];
     let mut se_sent = [0.0; 7];
     let mut n_sent = [0usize; 7];
+    let mut se_free = [0.0; 7];
+    let mut n_free = [0usize; 7];
+    let mut free = 0usize;
     for f in frames.iter().filter(|f| f.time_s >= lo && f.time_s <= hi) {
         n += 1;
         fresh += usize::from(f.in_model && f.joint_fresh == [true; 3]);
         valid += usize::from(f.joint_valid == [true; 3]);
+        let is_free = f.mode == FrameMode::Free;
+        free += usize::from(is_free);
         let r = truth_at(truth, f.time_s);
+        let csv = csv_angles(f);
         for (j, range) in JOINT_ANGLES.iter().enumerate() {
             for i in range.clone() {
-                if !r[i].is_finite() || !f.angles_deg[i].is_finite() {
+                if !r[i].is_finite() || !csv[i].is_finite() {
                     continue;
                 }
-                let e2 = (f.angles_deg[i] - r[i]).powi(2);
+                let e2 = (csv[i] - r[i]).powi(2);
                 se_all[i] += e2;
                 n_all[i] += 1;
                 if f.joint_valid[j] {
                     se_sent[i] += e2;
                     n_sent[i] += 1;
+                }
+                if is_free {
+                    se_free[i] += e2;
+                    n_free[i] += 1;
                 }
             }
         }
@@ -286,6 +310,8 @@ fn score_window(
         rms_all: std::array::from_fn(|i| rms(se_all[i], n_all[i])),
         rms_sent: std::array::from_fn(|i| rms(se_sent[i], n_sent[i])),
         sent: std::array::from_fn(|i| (n_all[i] > 0).then(|| share(n_sent[i], n_all[i]))),
+        free: share(free, n),
+        rms_free: std::array::from_fn(|i| rms(se_free[i], n_free[i])),
     }
 }
 
@@ -392,8 +418,11 @@ pub fn evaluate(
                 p.end_s,
             ));
         }
-        let csv_rows: Vec<(f64, [f64; 7])> =
-            frames.iter().map(|f| (f.time_s, f.angles_deg)).collect();
+        let csv_rows: Vec<(f64, [f64; 7])> = frames
+            .iter()
+            .filter(|f| f.mode == FrameMode::Chain)
+            .map(|f| (f.time_s, f.angles_deg))
+            .collect();
         let stream_rows: Vec<(f64, [f64; 7])> = frames
             .iter()
             .map(|f| {
@@ -473,6 +502,15 @@ pub fn render(trial: &RealTrial, scores: &[VariantScore]) -> String {
             );
         }
         let _ = writeln!(s);
+        let _ = write!(s, "{:<26}", "free mode % / knee RMS");
+        for p in &v.phases {
+            let _ = write!(
+                s,
+                " {:>22}",
+                format!("{:.1} / {}", 100.0 * p.free, cell(p.rms_free[3]))
+            );
+        }
+        let _ = writeln!(s);
         for (i, name) in ANGLE_NAMES.iter().enumerate() {
             let _ = write!(s, "{name:<26}");
             for p in &v.phases {
@@ -489,7 +527,7 @@ pub fn render(trial: &RealTrial, scores: &[VariantScore]) -> String {
     }
     let _ = writeln!(
         s,
-        "\ncells: RMS error of every frame / of the frames the stream sends as numbers, deg (share sent; nulls are misses)"
+        "\ncells: RMS error of every frame of the angle CSV (free rows: the free angles) / of the frames the stream sends as numbers in `angles`, deg (share sent; nulls are misses); free mode: share of frames, RMS of their free knee flexion"
     );
     s
 }
@@ -520,6 +558,7 @@ pub fn to_json(scores: &[VariantScore]) -> serde_json::Value {
                     "in_model_fresh": p.in_model_fresh, "valid": p.valid,
                     "rms_all_deg": arr(&p.rms_all), "rms_sent_deg": arr(&p.rms_sent),
                     "sent": arr(&p.sent),
+                    "free": p.free, "rms_free_deg": arr(&p.rms_free),
                 })).collect::<Vec<_>>(),
             }))
             .collect::<Vec<_>>()
