@@ -104,3 +104,25 @@ fn cases() -> Vec<(&'static str, SimConfig)> {
         ("family 1042 R", SimConfig::family(1042, Side::Right)),
     ]
 }
+
+/// Plan sessions of the activities that existed before the whole-session activities
+/// (turns, weight shifts, slips, ...; issue 23) stay bit for bit those of 89977fb: new
+/// activities draw from the plan's stream only when a plan has them.
+#[test]
+fn plan_sessions_of_the_existing_activities_are_unchanged() {
+    let want = [
+        ("family 5000 R", 0x8a05_4af0_8d9a_bdab_u64),
+        ("realistic 5001 L", 0xaae4_9aed_092a_05e6),
+    ];
+    let cfgs = [
+        SimConfig::family(5000, Side::Right),
+        SimConfig::realistic(5001, Side::Left),
+    ];
+    let got: Vec<u64> = cfgs
+        .iter()
+        .map(|cfg| fingerprint(&SimSession::generate_plan(cfg, &imupose_sim::Plans::everything())))
+        .collect();
+    for (g, (name, w)) in got.iter().zip(want) {
+        assert_eq!(*g, w, "{name}: {g:#018x} (all: {got:#018x?})");
+    }
+}
