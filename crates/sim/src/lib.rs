@@ -358,7 +358,9 @@ impl SimConfig {
 
 mod plan;
 mod realism;
-pub use plan::{Activity, Annotations, Phase, PhaseKind, Plans};
+pub use plan::{
+    Activity, Annotations, MountChange, MountChangeKind, Phase, PhaseKind, Plans, TurnMark,
+};
 pub use realism::{FD_STEP, Pose, Realism, signals_of_pose};
 
 /// A simulated session.
@@ -974,9 +976,13 @@ impl SimSession {
         let eps = 0.05;
         let speed = (v[2] * v[2] + v[3] * v[3] + v[4] * v[4] + eps * eps).sqrt() - eps;
         std::array::from_fn(|k| {
-            // the realism's rotation against the bone (none without it)
+            // the realism's rotation against the bone (none without it), and a slip's or
+            // re-strap's turn of the mount (seen as the segment's through the first mount)
             let (rot, _) = self.real.offset(k, t, a[4], a[3], speed);
-            let real = Rotation3::from_scaled_axis(rot).into_inner();
+            let mut real = Rotation3::from_scaled_axis(rot).into_inner();
+            if let Some((m, _)) = self.real.mount_change(k, t) {
+                real *= m;
+            }
             if self.config.soft_tissue[k] == 0.0 {
                 return segs[k] * real;
             }

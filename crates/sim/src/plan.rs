@@ -119,6 +119,89 @@ pub enum Activity {
     /// A stumble: the instrumented foot is caught and jerked 12 cm forward in 0.25 s with
     /// the trunk thrown forward, then recovered.
     Stumble,
+    /// A turn of the trunk over the planted instrumented foot (to the clinician, to a
+    /// screen) and back: the pelvis turns by about `deg` (5–25°) over `move_s`, holds it
+    /// `hold_s` (2–15 s) and turns back over `move_s`. `hip_share` of it (0.7–0.9) is the
+    /// stance hip's internal rotation (positive `deg`: internal, the pelvis turning
+    /// towards the instrumented side; negative: external), the rest the tibia's rotation
+    /// over the foot (ankle internal rotation) in the same sense of heading; the knee,
+    /// extended, takes none. Phase "turned" (in the model: the foot stays planted).
+    Turn {
+        /// Hip internal rotation plus the ankle's share, degrees (signed: see above).
+        deg: f64,
+        /// Held, s.
+        hold_s: f64,
+        /// Turning there, and back, s each.
+        move_s: f64,
+        /// Share of the turn at the hip (the rest at the ankle).
+        hip_share: f64,
+    },
+    /// A weight shift while standing: the pelvis sways over the planted foot by `deg` of
+    /// ankle adduction (positive: the shank tilting about the foot's anterior axis as ankle
+    /// adduction), the hip's adduction keeping the pelvis level, with `ap_deg` of ankle
+    /// flexion (the hip's flexion keeping the pelvis' tilt); over 1 s, held, back over 1 s,
+    /// `seconds` in all. Phase "weight_shift" (in the model).
+    WeightShift {
+        /// Ankle adduction, degrees (signed).
+        deg: f64,
+        /// Ankle flexion, degrees (signed).
+        ap_deg: f64,
+        /// Duration, s (at least 2).
+        seconds: f64,
+    },
+    /// A relaxed knee while standing: the knee flexes by `knee_deg` (5–15°) over 1.2 s,
+    /// dorsiflexion 0.35× of it, the pelvis dropping on that side by 0.2× of it (hip
+    /// abduction), held, and back over 1.2 s, `seconds` in all. Phase "relaxed_knee" (in
+    /// the model).
+    RelaxedKnee {
+        /// Knee flexion, degrees.
+        knee_deg: f64,
+        /// Duration, s (at least 2.4).
+        seconds: f64,
+    },
+    /// Turning on the spot by `deg` (e.g. 180° between walking away and back) in `steps`
+    /// steps: each a pivot of the pelvis over the planted foot by `deg / steps` (three
+    /// quarters hip internal rotation, one quarter ankle rotation, as [`Activity::Turn`]),
+    /// then the foot lifted and put down under the turned pelvis in the standing posture.
+    /// Phase "turning" (out of the model: the foot leaves the floor in each step).
+    TurnOnSpot {
+        /// Total turn, degrees (signed as [`Activity::Turn`]'s).
+        deg: f64,
+        /// Steps of the instrumented foot.
+        steps: usize,
+    },
+    /// A sensor slips on its segment while the next activities go on: from `after_s` after
+    /// this point of the plan, over `over_s` (≈1 s), its mount turns by `heading_deg` about
+    /// the segment's long axis (a strap sliding round the limb: the tibia's and thigh's
+    /// position turns with it) and `tilt_deg` about the segment's anterior and medio-
+    /// lateral axes. Takes no time itself; the body does not move (the truth is unchanged).
+    /// [`Annotations::mount_changes`] records it.
+    Slip {
+        /// Which sensor.
+        sensor: SensorId,
+        /// Turn about the segment's long axis, degrees.
+        heading_deg: f64,
+        /// Tilt about the segment's anterior (x) and medio-lateral (y) axes, degrees.
+        tilt_deg: [f64; 2],
+        /// Delay from this point of the plan, s.
+        after_s: f64,
+        /// Duration of the slip, s.
+        over_s: f64,
+    },
+    /// A sensor re-strapped while the subject stands still for `seconds` (at least 4): from
+    /// 1 s in, over up to 3 s, its mount turns by `heading_deg` about the segment's long
+    /// axis and `tilt_deg` as [`Activity::Slip`]'s. Phase "restrap" (in the model: the body
+    /// stands; the truth is unchanged). [`Annotations::mount_changes`] records it.
+    Restrap {
+        /// Which sensor.
+        sensor: SensorId,
+        /// Turn about the segment's long axis, degrees.
+        heading_deg: f64,
+        /// Tilt about the segment's anterior (x) and medio-lateral (y) axes, degrees.
+        tilt_deg: [f64; 2],
+        /// Standing, s.
+        seconds: f64,
+    },
 }
 
 /// What a phase is (its name is the evaluator's key).
@@ -148,11 +231,23 @@ pub enum PhaseKind {
     Hop,
     /// A stumble.
     Stumble,
+    /// Standing with the trunk turned over the planted foot (turning there and back
+    /// included).
+    Turned,
+    /// A weight shift while standing.
+    WeightShift,
+    /// A relaxed knee while standing.
+    RelaxedKnee,
+    /// Turning on the spot (steps of the instrumented foot).
+    Turning,
+    /// Standing while a sensor is re-strapped.
+    Restrap,
 }
 
 impl PhaseKind {
     /// "standing", "squat", "sit_to_stand", "sitting", "lunge", "step_down", "walking",
-    /// "stepping", "jump", "drop_landing", "hop", "stumble".
+    /// "stepping", "jump", "drop_landing", "hop", "stumble", "turned", "weight_shift",
+    /// "relaxed_knee", "turning", "restrap".
     pub fn name(self) -> &'static str {
         match self {
             PhaseKind::Standing => "standing",
@@ -167,6 +262,11 @@ impl PhaseKind {
             PhaseKind::DropLanding => "drop_landing",
             PhaseKind::Hop => "hop",
             PhaseKind::Stumble => "stumble",
+            PhaseKind::Turned => "turned",
+            PhaseKind::WeightShift => "weight_shift",
+            PhaseKind::RelaxedKnee => "relaxed_knee",
+            PhaseKind::Turning => "turning",
+            PhaseKind::Restrap => "restrap",
         }
     }
 
@@ -181,8 +281,30 @@ impl PhaseKind {
                 | PhaseKind::DropLanding
                 | PhaseKind::Hop
                 | PhaseKind::Stumble
+                | PhaseKind::Turning
         )
     }
+
+    /// Every kind, in the order above.
+    pub const ALL: [PhaseKind; 17] = [
+        PhaseKind::Standing,
+        PhaseKind::Squat,
+        PhaseKind::SitToStand,
+        PhaseKind::Sitting,
+        PhaseKind::Lunge,
+        PhaseKind::StepDown,
+        PhaseKind::Walking,
+        PhaseKind::Stepping,
+        PhaseKind::Jump,
+        PhaseKind::DropLanding,
+        PhaseKind::Hop,
+        PhaseKind::Stumble,
+        PhaseKind::Turned,
+        PhaseKind::WeightShift,
+        PhaseKind::RelaxedKnee,
+        PhaseKind::Turning,
+        PhaseKind::Restrap,
+    ];
 }
 
 /// One phase of a plan session.
@@ -203,6 +325,66 @@ pub struct Phase {
     pub foot_off: Vec<(f64, f64)>,
     /// Touch-downs and other impacts in the phase (landing, heel strike, seat contact), s.
     pub impacts: Vec<f64>,
+    /// For a squat phase: the set's index, the plan's [`Activity::Squat`]s counted from 0
+    /// (`None` for every other phase).
+    pub set: Option<usize>,
+}
+
+/// A turn of the trunk over the planted foot ([`Activity::Turn`]) as drawn.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TurnMark {
+    /// Start of the turn, s.
+    pub t0: f64,
+    /// The turn reached and held from here ...
+    pub hold_from: f64,
+    /// ... to here, s.
+    pub hold_to: f64,
+    /// Back at the standing, s.
+    pub t1: f64,
+    /// Contract hip internal rotation added while held, degrees.
+    pub hip_ir_deg: f64,
+    /// Contract ankle internal rotation added while held, degrees.
+    pub ankle_ir_deg: f64,
+    /// The pelvis' heading change while held (about the vertical, counter-clockwise from
+    /// above positive), degrees.
+    pub pelvis_deg: f64,
+}
+
+/// What moved a sensor on its segment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MountChangeKind {
+    /// A slip during motion ([`Activity::Slip`]).
+    Slip,
+    /// A re-strap while standing ([`Activity::Restrap`]).
+    Restrap,
+}
+
+impl MountChangeKind {
+    /// "slip" or "restrap".
+    pub fn name(self) -> &'static str {
+        match self {
+            MountChangeKind::Slip => "slip",
+            MountChangeKind::Restrap => "restrap",
+        }
+    }
+}
+
+/// A change of a sensor's mount on its segment: from `t0` to `t1` its orientation on the
+/// segment turns by `rotation` (smoothstep in time), and stays so. The body does not move.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MountChange {
+    /// Which sensor.
+    pub sensor: SensorId,
+    /// Slip or re-strap.
+    pub kind: MountChangeKind,
+    /// Start, s.
+    pub t0: f64,
+    /// End, s.
+    pub t1: f64,
+    /// Rotation vector in the segment frame (x anterior, y left, z up), rad: tilts about x
+    /// and y, the heading about the long axis z (for the tibia and the thigh the sensor's
+    /// position turns about the long axis with it).
+    pub rotation: [f64; 3],
 }
 
 /// The annotations of a plan session.
@@ -210,6 +392,10 @@ pub struct Phase {
 pub struct Annotations {
     /// Consecutive phases covering the session, in time order.
     pub phases: Vec<Phase>,
+    /// The trunk turns ([`Activity::Turn`]), in time order.
+    pub turns: Vec<TurnMark>,
+    /// Sensor slips and re-straps, in time order of their start.
+    pub mount_changes: Vec<MountChange>,
 }
 
 impl Annotations {
@@ -340,6 +526,234 @@ impl Plans {
         let mut v = Plans::exercises();
         v.extend(Plans::out_of_model().into_iter().skip(1));
         v
+    }
+
+    /// A whole clinic session of about `minutes` (3–30; at least two sets), drawn from
+    /// `seed` (a stream of its own: the body, sensors and timing are the config's): a first
+    /// quiet standing of 8–12 s, then sets of 5–10 single-leg squats (periods 2.8–4.5 s,
+    /// knee 60–90°) with rests between in which the body does what patients do, one to
+    /// three of: a trunk turn over the stance foot (±5–25°, held 2–15 s, 70–90 % at the
+    /// hip), a weight shift (2–4° of ankle adduction), a relaxed knee (5–15°), a step to
+    /// reposition the foot, walking away and back (3–5 gait cycles, a turn on the spot of
+    /// 160–200° in 4–6 steps, 3–5 cycles back, a small step to the mark: a new standing,
+    /// its heading and posture changed), sitting on a chair for 5–30 s, a sensor slip
+    /// (2–8° about the segment's long axis with up to 30 % of it in tilt, over 0.7–1.5 s,
+    /// during the next set's first repetitions) or a re-strap (3–15° about the long axis,
+    /// up to 5° of tilt, while standing 8–15 s); each item from a shuffled deck, so that
+    /// every kind comes round within a few rests; 2–6 s of standing between items and 3–6
+    /// s before each set; 4–6 s of standing at the end. Sensor sizes: docs/simulator.md,
+    /// "Whole sessions".
+    pub fn session(seed: u64, minutes: f64) -> Vec<Activity> {
+        use Activity::*;
+        #[derive(Clone, Copy, PartialEq)]
+        enum Rest {
+            Turn,
+            Shift,
+            Knee,
+            Step,
+            WalkAway,
+            Sit,
+            Slip,
+            Restrap,
+        }
+        const DECK: [Rest; 10] = [
+            Rest::Turn,
+            Rest::Turn,
+            Rest::Shift,
+            Rest::Knee,
+            Rest::Step,
+            Rest::WalkAway,
+            Rest::Sit,
+            Rest::Slip,
+            Rest::Restrap,
+            Rest::Turn,
+        ];
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x7365_7373_696f_6e31);
+        let total = minutes.clamp(1.0, 60.0) * 60.0;
+        let u = |rng: &mut StdRng, lo: f64, hi: f64| rng.random_range(lo..hi);
+        let sign = |rng: &mut StdRng| if rng.random::<bool>() { 1.0 } else { -1.0 };
+        let sensor = |rng: &mut StdRng| {
+            // straps slide most on the thigh
+            let x: f64 = rng.random();
+            if x < 0.5 {
+                SensorId::Thigh
+            } else if x < 0.8 {
+                SensorId::Tibia
+            } else {
+                SensorId::Back
+            }
+        };
+        let mut plan = vec![Standing {
+            seconds: u(&mut rng, 8.0, 12.0),
+        }];
+        let mut t = plan[0].nominal_seconds();
+        let mut deck: Vec<Rest> = Vec::new();
+        let mut pending_slip: Option<Activity> = None;
+        let mut sets = 0;
+        loop {
+            let reps = rng.random_range(5..=10usize);
+            let period_s = u(&mut rng, 2.8, 4.5);
+            let set = Squat {
+                reps,
+                period_s,
+                knee_deg: u(&mut rng, 60.0, 90.0),
+                single_leg: true,
+            };
+            let end = 5.0;
+            if sets >= 2 && t + set.nominal_seconds() + end > total {
+                break;
+            }
+            if let Some(slip) = pending_slip.take() {
+                plan.push(slip);
+            }
+            t += set.nominal_seconds();
+            plan.push(set);
+            sets += 1;
+            if t + 20.0 + end > total && sets >= 2 {
+                break;
+            }
+            // the rest
+            let items = match rng.random_range(0..10u32) {
+                0..=2 => 1,
+                3..=7 => 2,
+                _ => 3,
+            };
+            let mut rest: Vec<Activity> = Vec::new();
+            for i in 0..items {
+                if deck.is_empty() {
+                    deck = DECK.to_vec();
+                    // Fisher–Yates
+                    for j in (1..deck.len()).rev() {
+                        let k = rng.random_range(0..=j);
+                        deck.swap(j, k);
+                    }
+                }
+                let item = deck.pop().unwrap();
+                rest.push(Standing {
+                    seconds: u(&mut rng, 2.0, 6.0),
+                });
+                match item {
+                    Rest::Turn => rest.push(Turn {
+                        deg: sign(&mut rng) * u(&mut rng, 5.0, 25.0),
+                        hold_s: u(&mut rng, 2.0, 15.0),
+                        move_s: u(&mut rng, 0.8, 1.5),
+                        hip_share: u(&mut rng, 0.7, 0.9),
+                    }),
+                    Rest::Shift => rest.push(WeightShift {
+                        deg: sign(&mut rng) * u(&mut rng, 2.0, 4.0),
+                        ap_deg: u(&mut rng, -1.0, 1.0),
+                        seconds: u(&mut rng, 3.0, 8.0),
+                    }),
+                    Rest::Knee => rest.push(RelaxedKnee {
+                        knee_deg: u(&mut rng, 5.0, 15.0),
+                        seconds: u(&mut rng, 3.0, 10.0),
+                    }),
+                    Rest::Step => rest.push(Step {
+                        forward_m: u(&mut rng, -0.08, 0.15),
+                        medial_m: u(&mut rng, -0.06, 0.06),
+                        turn_out_deg: u(&mut rng, -10.0, 10.0),
+                        seconds: u(&mut rng, 0.7, 1.1),
+                    }),
+                    Rest::WalkAway => {
+                        let cycle_s = u(&mut rng, 1.0, 1.2);
+                        rest.push(Walk {
+                            cycles: rng.random_range(3..=5usize),
+                            cycle_s,
+                        });
+                        rest.push(TurnOnSpot {
+                            deg: sign(&mut rng) * u(&mut rng, 160.0, 200.0),
+                            steps: rng.random_range(4..=6usize),
+                        });
+                        rest.push(Walk {
+                            cycles: rng.random_range(3..=5usize),
+                            cycle_s,
+                        });
+                        rest.push(Standing {
+                            seconds: u(&mut rng, 0.5, 1.5),
+                        });
+                        rest.push(Step {
+                            forward_m: u(&mut rng, -0.05, 0.05),
+                            medial_m: u(&mut rng, -0.03, 0.03),
+                            turn_out_deg: u(&mut rng, -8.0, 8.0),
+                            seconds: u(&mut rng, 0.7, 1.0),
+                        });
+                    }
+                    Rest::Sit => rest.push(Sitting {
+                        seconds: u(&mut rng, 5.0, 30.0),
+                    }),
+                    Rest::Slip => {
+                        let h = sign(&mut rng) * u(&mut rng, 2.0, 8.0);
+                        let tilt = [
+                            u(&mut rng, -0.3, 0.3) * h.abs(),
+                            u(&mut rng, -0.3, 0.3) * h.abs(),
+                        ];
+                        pending_slip = Some(Slip {
+                            sensor: sensor(&mut rng),
+                            heading_deg: h,
+                            tilt_deg: tilt,
+                            after_s: u(&mut rng, 1.0, 4.0),
+                            over_s: u(&mut rng, 0.7, 1.5),
+                        });
+                        // (it slips in the next set; this rest item is a plain standing)
+                        if i + 1 == items {
+                            rest.push(Standing {
+                                seconds: u(&mut rng, 1.0, 3.0),
+                            });
+                        }
+                    }
+                    Rest::Restrap => {
+                        let dir = u(&mut rng, 0.0, std::f64::consts::TAU);
+                        let tilt = u(&mut rng, 0.0, 5.0);
+                        rest.push(Restrap {
+                            sensor: sensor(&mut rng),
+                            heading_deg: sign(&mut rng) * u(&mut rng, 3.0, 15.0),
+                            tilt_deg: [tilt * dir.cos(), tilt * dir.sin()],
+                            seconds: u(&mut rng, 8.0, 15.0),
+                        });
+                    }
+                }
+            }
+            rest.push(Standing {
+                seconds: u(&mut rng, 3.0, 6.0),
+            });
+            t += rest.iter().map(Activity::nominal_seconds).sum::<f64>();
+            plan.extend(rest);
+        }
+        plan.push(Standing {
+            seconds: u(&mut rng, 4.0, 6.0),
+        });
+        plan
+    }
+}
+
+impl Activity {
+    /// The activity's duration as planned, s (the plan's jitter of ±10 % on squat and
+    /// sit-to-stand timing aside).
+    pub fn nominal_seconds(&self) -> f64 {
+        match *self {
+            Activity::Standing { seconds } => seconds,
+            Activity::Squat { reps, period_s, .. }
+            | Activity::Lunge { reps, period_s, .. }
+            | Activity::StepDown { reps, period_s, .. } => reps as f64 * period_s,
+            Activity::SitToStand {
+                reps,
+                move_s,
+                sit_s,
+                ..
+            } => reps as f64 * (2.0 * move_s + sit_s),
+            Activity::Sitting { seconds } => seconds + 3.2,
+            Activity::Walk { cycles, cycle_s } => cycle_s * (cycles as f64 + 0.5),
+            Activity::Step { seconds, .. } => seconds + 0.05,
+            Activity::Jump { .. } => 2.5,
+            Activity::Hop { hops } => 2.0 * hops as f64,
+            Activity::Stumble => 0.85,
+            Activity::Turn { hold_s, move_s, .. } => hold_s + 2.0 * move_s,
+            Activity::WeightShift { seconds, .. } => seconds.max(2.0),
+            Activity::RelaxedKnee { seconds, .. } => seconds.max(2.4),
+            Activity::TurnOnSpot { steps, .. } => steps.max(1) as f64 * 1.2,
+            Activity::Slip { .. } => 0.0,
+            Activity::Restrap { seconds, .. } => seconds.max(4.0),
+        }
     }
 }
 
@@ -772,6 +1186,10 @@ struct Builder {
     impacts: Vec<Impact>,
     rng: StdRng,
     medial: f64,
+    /// Squat sets so far.
+    sets: usize,
+    turns: Vec<TurnMark>,
+    mount_changes: Vec<MountChange>,
 }
 
 /// Angles of a posture: the standing posture plus ankle IR, ankle adduction, dorsiflexion,
@@ -815,6 +1233,7 @@ impl Builder {
             foot_planted: foot_off.is_empty(),
             foot_off,
             impacts,
+            set: None,
         });
     }
 
@@ -1113,6 +1532,9 @@ impl SimSession {
             impacts: Vec::new(),
             rng: prng,
             medial: cfg.side.medial_sign(),
+            sets: 0,
+            turns: Vec::new(),
+            mount_changes: Vec::new(),
         };
         for act in plan {
             b.activity(act);
@@ -1124,7 +1546,12 @@ impl SimSession {
             last.t1 = duration;
         }
         let plan_motion = b.m;
-        let annotations = Annotations { phases: b.phases };
+        b.mount_changes.sort_by(|x, y| x.t0.total_cmp(&y.t0));
+        let annotations = Annotations {
+            phases: b.phases,
+            turns: b.turns,
+            mount_changes: b.mount_changes,
+        };
 
         let mut errors: [ErrorState; 3] = std::array::from_fn(|k| {
             let mut e = draw_errors(&mut rng, &cfg.errors);
@@ -1144,7 +1571,8 @@ impl SimSession {
             &table_rotation,
             &mut errors,
         );
-        let real = Realizer::new(cfg, b.impacts);
+        let mut real = Realizer::new(cfg, b.impacts);
+        real.mount_changes = annotations.mount_changes.clone();
         let mut recording = Vec::new();
         for (k, err) in errors.iter_mut().enumerate() {
             let times = sample_times(&mut rng, cfg, duration);
@@ -1253,6 +1681,10 @@ impl Builder {
                         [0.0, 0.0, 0.36 * knee, knee, 25.0 * k, -k, k]
                     }
                 });
+                if let Some(last) = self.phases.last_mut() {
+                    last.set = Some(self.sets);
+                }
+                self.sets += 1;
             }
             Activity::Lunge {
                 reps,
@@ -1351,6 +1783,108 @@ impl Builder {
                 let (t_off, td, rest) = self.jump(crouch_knee_deg, land, 15.0, 0.3, drop_m, 0.0);
                 self.phase(t0, kind, vec![(t_off, rest)], vec![td]);
             }
+            Activity::Turn {
+                deg,
+                hold_s,
+                move_s,
+                hip_share,
+            } => {
+                let (turned, pelvis) = self.turned_posture(deg, hip_share);
+                let stand = self.stand;
+                self.ease(move_s, turned);
+                let hold_from = self.t;
+                self.hold(hold_s);
+                let hold_to = self.t;
+                self.ease(move_s, stand);
+                self.turns.push(TurnMark {
+                    t0,
+                    hold_from,
+                    hold_to,
+                    t1: self.t,
+                    hip_ir_deg: (turned[6] - stand[6]) / DEG,
+                    ankle_ir_deg: (turned[0] - stand[0]) / DEG,
+                    pelvis_deg: pelvis / DEG,
+                });
+                self.phase(t0, PhaseKind::Turned, Vec::new(), Vec::new());
+            }
+            Activity::WeightShift {
+                deg,
+                ap_deg,
+                seconds,
+            } => {
+                let stand = self.stand;
+                let mut shifted = posture(&stand, [0.0, deg, ap_deg, 0.0, 0.0, 0.0, 0.0]);
+                shifted[5] = self.level_pelvis(&shifted, self.pelvis_roll(&stand));
+                let hold = (seconds - 2.0).max(0.0);
+                self.ease(1.0, shifted);
+                self.hold(hold);
+                self.ease(1.0, stand);
+                self.phase(t0, PhaseKind::WeightShift, Vec::new(), Vec::new());
+            }
+            Activity::RelaxedKnee { knee_deg, seconds } => {
+                let stand = self.stand;
+                let relaxed = posture(
+                    &stand,
+                    [
+                        0.0,
+                        0.0,
+                        0.35 * knee_deg,
+                        knee_deg,
+                        0.0,
+                        -0.2 * knee_deg,
+                        0.0,
+                    ],
+                );
+                let hold = (seconds - 2.4).max(0.0);
+                self.ease(1.2, relaxed);
+                self.hold(hold);
+                self.ease(1.2, stand);
+                self.phase(t0, PhaseKind::RelaxedKnee, Vec::new(), Vec::new());
+            }
+            Activity::TurnOnSpot { deg, steps } => {
+                let steps = steps.max(1);
+                let mut offs = Vec::new();
+                for _ in 0..steps {
+                    let (turned, _) = self.turned_posture(deg / steps as f64, 0.75);
+                    self.ease(0.45, turned);
+                    let stand = self.stand;
+                    offs.push(self.lift_and_place(stand, 0.7));
+                }
+                self.phase(t0, PhaseKind::Turning, offs, Vec::new());
+            }
+            Activity::Slip {
+                sensor,
+                heading_deg,
+                tilt_deg,
+                after_s,
+                over_s,
+            } => {
+                let a = self.t + after_s.max(0.0);
+                self.mount_changes.push(MountChange {
+                    sensor,
+                    kind: MountChangeKind::Slip,
+                    t0: a,
+                    t1: a + over_s.max(0.05),
+                    rotation: [tilt_deg[0] * DEG, tilt_deg[1] * DEG, heading_deg * DEG],
+                });
+            }
+            Activity::Restrap {
+                sensor,
+                heading_deg,
+                tilt_deg,
+                seconds,
+            } => {
+                let seconds = seconds.max(4.0);
+                self.mount_changes.push(MountChange {
+                    sensor,
+                    kind: MountChangeKind::Restrap,
+                    t0: t0 + 1.0,
+                    t1: t0 + 1.0 + (seconds - 2.0).min(3.0),
+                    rotation: [tilt_deg[0] * DEG, tilt_deg[1] * DEG, heading_deg * DEG],
+                });
+                self.hold(seconds);
+                self.phase(t0, PhaseKind::Restrap, Vec::new(), Vec::new());
+            }
             Activity::Hop { hops } => {
                 let mut offs = Vec::new();
                 let mut tds = Vec::new();
@@ -1404,85 +1938,158 @@ impl Builder {
             };
             posture(&base, [0.0, 0.0, -5.0, k, lean, 0.0, 0.0])
         };
-        if kind == PhaseKind::Stumble {
-            // the foot jerked along its own path, the body following it
-            self.m.roots.push(RSeg::Move {
-                t0,
-                t1: t0 + dur,
-                from: self.root,
-                to,
-                lift,
-            });
-            self.root = to;
-            self.fixed_root(t0 + dur);
-            self.ease(0.5 * dur, swing_pose);
-            self.stand = new_stand;
-            self.ease(0.6, new_stand);
-        } else {
-            // the pelvis stays where it is; the leg lifts the foot (knee 40°, hip 15°, the
-            // foot pitching toe-down), carries it and puts it down flat in the new posture
-            let base: [f64; N_JOINTS] =
-                std::array::from_fn(|i| 0.5 * (self.stand[i] + new_stand[i]));
-            let swing = posture(&base, [0.0, 0.0, 0.0, 40.0, -25.0, 0.0, 0.0]);
-            self.ease(0.5 * dur, swing);
-            self.stand = new_stand;
-            self.ease(0.5 * dur, new_stand);
-            let settle = 0.05;
-            let t1 = t0 + dur;
-            let (p0, v0, r0, w0) = self.pelvis_state(t0);
-            let mut seg = RSeg::Free {
-                t0,
-                t1,
-                p0,
-                v0,
-                r0,
-                w0,
-                fall: false,
-                dp: Vector3::zeros(),
-                drot: Vector3::zeros(),
-                root_r: None,
-            };
-            self.m.roots.push(seg);
-            let at = self.m.root_at(t1);
-            let target = Builder::flat(&at, self.root.p.z);
-            if let RSeg::Free { dp, drot, .. } = &mut seg {
-                *dp = target.p - at.p;
-                *drot = log_rot(&(target.r * at.r.transpose()));
-            }
-            *self.m.roots.last_mut().unwrap() = seg;
-            let (pose, v, w) = self.root_state(t1);
-            let rest = Builder::flat(
-                &Pose {
-                    r: pose.r,
-                    p: pose.p + v * (0.5 * settle),
-                },
-                self.root.p.z,
-            );
-            self.m.roots.push(RSeg::Settle {
-                t0: t1,
-                t1: t1 + settle,
-                p0: pose.p,
-                v0: v,
-                r0: pose.r,
-                w0: w,
-                to: rest,
-            });
-            self.root = rest;
-            self.fixed_root(t1 + settle);
-            let _ = to;
-            self.hold(settle);
-            self.phase(t0, kind, vec![(t0, t1 + settle)], Vec::new());
+        if kind != PhaseKind::Stumble {
+            let off = self.lift_and_place(new_stand, dur);
+            self.phase(t0, kind, vec![off], Vec::new());
             return;
         }
-        if kind == PhaseKind::Stumble {
-            self.impacts.push(Impact {
-                t: t0 + dur,
-                weight: [0.6, 0.4, 0.3],
-            });
-            self.phase(t0, kind, vec![(t0, t0 + dur)], vec![t0 + dur]);
-        } else {
-            self.phase(t0, kind, vec![(t0, t0 + dur)], Vec::new());
+        // the foot jerked along its own path, the body following it
+        self.m.roots.push(RSeg::Move {
+            t0,
+            t1: t0 + dur,
+            from: self.root,
+            to,
+            lift,
+        });
+        self.root = to;
+        self.fixed_root(t0 + dur);
+        self.ease(0.5 * dur, swing_pose);
+        self.stand = new_stand;
+        self.ease(0.6, new_stand);
+        self.impacts.push(Impact {
+            t: t0 + dur,
+            weight: [0.6, 0.4, 0.3],
+        });
+        self.phase(t0, kind, vec![(t0, t0 + dur)], vec![t0 + dur]);
+    }
+
+    /// The pelvis stays where it is; the leg lifts the foot (knee 40°, hip 15°, the foot
+    /// pitching toe-down), carries it and puts it down flat in the posture `new_stand`
+    /// (the new standing posture), over `dur` s, then 50 ms of settling. Returns the
+    /// foot-off interval.
+    fn lift_and_place(&mut self, new_stand: [f64; N_JOINTS], dur: f64) -> (f64, f64) {
+        let t0 = self.t;
+        let base: [f64; N_JOINTS] = std::array::from_fn(|i| 0.5 * (self.stand[i] + new_stand[i]));
+        let swing = posture(&base, [0.0, 0.0, 0.0, 40.0, -25.0, 0.0, 0.0]);
+        self.ease(0.5 * dur, swing);
+        self.stand = new_stand;
+        self.ease(0.5 * dur, new_stand);
+        let settle = 0.05;
+        let t1 = t0 + dur;
+        let (p0, v0, r0, w0) = self.pelvis_state(t0);
+        let mut seg = RSeg::Free {
+            t0,
+            t1,
+            p0,
+            v0,
+            r0,
+            w0,
+            fall: false,
+            dp: Vector3::zeros(),
+            drot: Vector3::zeros(),
+            root_r: None,
+        };
+        self.m.roots.push(seg);
+        let at = self.m.root_at(t1);
+        let target = Builder::flat(&at, self.root.p.z);
+        if let RSeg::Free { dp, drot, .. } = &mut seg {
+            *dp = target.p - at.p;
+            *drot = log_rot(&(target.r * at.r.transpose()));
         }
+        *self.m.roots.last_mut().unwrap() = seg;
+        let (pose, v, w) = self.root_state(t1);
+        let rest = Builder::flat(
+            &Pose {
+                r: pose.r,
+                p: pose.p + v * (0.5 * settle),
+            },
+            self.root.p.z,
+        );
+        self.m.roots.push(RSeg::Settle {
+            t0: t1,
+            t1: t1 + settle,
+            p0: pose.p,
+            v0: v,
+            r0: pose.r,
+            w0: w,
+            to: rest,
+        });
+        self.root = rest;
+        self.fixed_root(t1 + settle);
+        self.hold(settle);
+        (t0, t1 + settle)
+    }
+
+    /// The posture `self.stand` turned over the planted foot by `deg` of contract hip
+    /// internal rotation plus ankle rotation (`hip_share` of it at the hip), the ankle's
+    /// part in the sense that turns the pelvis the same way, and the pelvis' heading
+    /// change (rad) it makes (the ideal-hinge chain's, which the hip's counter-rotation
+    /// keeps, `joint_state`).
+    fn turned_posture(&self, deg: f64, hip_share: f64) -> ([f64; N_JOINTS], f64) {
+        let stand = self.stand;
+        let heading = |a: &[f64; N_JOINTS]| self.pelvis_heading(a);
+        let h0 = heading(&stand);
+        let slope = |i: usize| {
+            let (mut p, mut m) = (stand, stand);
+            p[i] += 1e-4;
+            m[i] -= 1e-4;
+            (heading(&p) - heading(&m)) / 2e-4
+        };
+        let (dh, da) = (slope(6), slope(0));
+        let mut turned = stand;
+        turned[6] += hip_share * deg * DEG;
+        // the ankle's part turns the pelvis in the hip's sense
+        turned[0] += (1.0 - hip_share) * deg * DEG * (dh.signum() * da.signum());
+        let d = heading(&turned) - h0;
+        (
+            turned,
+            (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI,
+        )
+    }
+
+    /// The pelvis' heading (rad) for contract angles `a` on the ideal-hinge chain.
+    fn pelvis_heading(&self, a: &[f64; N_JOINTS]) -> f64 {
+        let js = imupose_model::kinematics::JointState::from_anatomical(
+            a,
+            &[0.0; N_JOINTS],
+            &[0.0; N_JOINTS],
+        );
+        let ideal = LegModel {
+            knee_axis: Vector3::y(),
+            ..self.m.body
+        };
+        imupose_model::kinematics::pelvis_heading(&chain(&ideal, &js).pelvis)
+    }
+
+    /// The pelvis' lateral tilt (rad: the vertical component of its medio-lateral axis)
+    /// for contract angles `a`.
+    fn pelvis_roll(&self, a: &[f64; N_JOINTS]) -> f64 {
+        let mut js = imupose_model::kinematics::JointState::from_anatomical(
+            a,
+            &[0.0; N_JOINTS],
+            &[0.0; N_JOINTS],
+        );
+        js.knee2 = self.m.knee.at(a[3]);
+        (chain(&self.m.body, &js).pelvis.rotation * Vector3::y())
+            .z
+            .asin()
+    }
+
+    /// The hip adduction (rad) that gives posture `a` the pelvis tilt `target`.
+    fn level_pelvis(&self, a: &[f64; N_JOINTS], target: f64) -> f64 {
+        let mut x = *a;
+        for _ in 0..4 {
+            let f = self.pelvis_roll(&x) - target;
+            let (mut p, mut m) = (x, x);
+            p[5] += 1e-5;
+            m[5] -= 1e-5;
+            let df = (self.pelvis_roll(&p) - self.pelvis_roll(&m)) / 2e-5;
+            if df.abs() < 1e-9 {
+                break;
+            }
+            x[5] -= f / df;
+        }
+        x[5]
     }
 
     /// Gait cycles: the foot flat in stance (60 %), swinging (40 %) with the pelvis gliding

@@ -283,6 +283,8 @@ pub struct Realizer {
     /// per sensor: the impact's displacement direction (segment frame) and rocking axis
     impact_dirs: [(Vector3<f64>, Vector3<f64>); 3],
     impacts: Vec<Impact>,
+    /// Slips and re-straps of a plan session (none elsewhere), in time order.
+    pub(crate) mount_changes: Vec<crate::plan::MountChange>,
 }
 
 fn waves(rng: &mut StdRng, rms: f64, band: (f64, f64), n: usize) -> Waves {
@@ -358,7 +360,26 @@ impl Realizer {
             wobble,
             impact_dirs,
             impacts: if r.is_active() { impacts } else { Vec::new() },
+            mount_changes: Vec::new(),
         }
+    }
+
+    /// The turn of sensor `k`'s mount on its segment at `t` from the slips and re-straps
+    /// begun by then (segment frame, applied after the mount: `R · R_seg←S`), with the
+    /// accumulated turn about the long axis (rad); `None` before the first.
+    pub(crate) fn mount_change(&self, k: usize, t: f64) -> Option<(Matrix3<f64>, f64)> {
+        let mut out: Option<(Matrix3<f64>, f64)> = None;
+        for c in &self.mount_changes {
+            if c.sensor.index() != k || t <= c.t0 {
+                continue;
+            }
+            let (e, _, _) = crate::smoothstep7((t - c.t0) / (c.t1 - c.t0));
+            let v = Vector3::from(c.rotation) * e;
+            let r = Rotation3::from_scaled_axis(v).into_inner();
+            let (acc, z) = out.unwrap_or((Matrix3::identity(), 0.0));
+            out = Some((r * acc, z + v.z));
+        }
+        out
     }
 
     /// Whether the realism is switched on.
@@ -448,8 +469,21 @@ impl Realizer {
             r_seg *= Rotation3::from_axis_angle(&u, phi).into_inner();
         }
         let (rot, tr) = self.offset(k, t, hip, knee, speed);
-        let r_local = r_seg * Rotation3::from_scaled_axis(rot).into_inner() * mount.rotation;
-        let p_local = seg.position + seg.rotation * (mount.position + tr);
+        let (m_rot, m_pos) = match self.mount_change(k, t) {
+            None => (mount.rotation, mount.position),
+            // a slip or re-strap: the sensor turned on the segment; round a limb its place
+            // turns about the long axis with it
+            Some((r, z)) => (
+                r * mount.rotation,
+                if k < 2 {
+                    Rotation3::from_axis_angle(&Vector3::z_axis(), z) * mount.position
+                } else {
+                    mount.position
+                },
+            ),
+        };
+        let r_local = r_seg * Rotation3::from_scaled_axis(rot).into_inner() * m_rot;
+        let p_local = seg.position + seg.rotation * (m_pos + tr);
         root.then(&r_local, &p_local)
     }
 }

@@ -120,7 +120,12 @@ fn plan_sessions_of_the_existing_activities_are_unchanged() {
     ];
     let got: Vec<u64> = cfgs
         .iter()
-        .map(|cfg| fingerprint(&SimSession::generate_plan(cfg, &imupose_sim::Plans::everything())))
+        .map(|cfg| {
+            fingerprint(&SimSession::generate_plan(
+                cfg,
+                &imupose_sim::Plans::everything(),
+            ))
+        })
         .collect();
     for (g, (name, w)) in got.iter().zip(want) {
         assert_eq!(*g, w, "{name}: {g:#018x} (all: {got:#018x?})");
