@@ -212,7 +212,7 @@ pub struct Args {
     /// With --real: the whole-trial window starts this many seconds after the reference's.
     #[arg(long, default_value_t = 1.0)]
     pub real_skip_s: f64,
-    /// With --real: also write the scores as JSON to this file.
+    /// With --real or --whole-sessions: also write the scores as JSON to this file.
     #[arg(long)]
     pub json: Option<std::path::PathBuf>,
     /// What decides that the motion left the model: fixed-foot (default), innovation (the
@@ -229,13 +229,27 @@ pub struct Args {
     /// detection delay after each foot-off. Seeds from --first-seed, --sessions of them.
     #[arg(long)]
     pub activities: bool,
-    /// With --activities: the realistic bodies (`SimConfig::realistic`: soft tissue moving
-    /// with hip and knee, tremor, wobble, impacts) instead of the family.
+    /// With --activities or --whole-sessions: the realistic bodies (`SimConfig::realistic`:
+    /// soft tissue moving with hip and knee, tremor, wobble, impacts) instead of the family.
     #[arg(long)]
     pub realistic: bool,
-    /// With --activities: the placement, known or nominal.
+    /// With --activities or --whole-sessions: the placement, known or nominal.
     #[arg(long, default_value = "known")]
     pub placement: String,
+    /// Score whole simulated clinic sessions instead: a first quiet standing, sets of
+    /// single-leg squats, rests with trunk turns, weight shifts, a relaxed knee, steps,
+    /// walking away and back, sitting, sensor slips and re-straps; per phase and angle, per
+    /// squat set against the first, while turned, in free mode, and whether each slip or
+    /// re-strap was flagged. Seeds from --first-seed, --sessions of them, --minutes long.
+    #[arg(long)]
+    pub whole_sessions: bool,
+    /// With --whole-sessions: minutes per session (3 to 30).
+    #[arg(long, default_value_t = 5.0)]
+    pub minutes: f64,
+    /// With --whole-sessions: the sensors' gyro bias random walk, degrees per second per
+    /// square-root second (default: the family's 0.005).
+    #[arg(long)]
+    pub gyro_bias_walk_deg: Option<f64>,
 }
 
 /// Parses `--detector`.
@@ -277,6 +291,68 @@ fn run_real(args: &Args, dir: &std::path::Path, tuning: Tuning) -> Result<()> {
     print!("{}", real::render(&trial, &scores));
     if let Some(p) = &args.json {
         let text = serde_json::to_string_pretty(&real::to_json(&scores))?;
+        std::fs::write(p, text + "\n")
+            .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// The placement of `--placement`.
+fn placement_mode(name: &str) -> Result<crate::analysis::activities::Mode> {
+    use crate::analysis::activities::Mode;
+    Ok(match name {
+        "known" => Mode::Known,
+        "nominal" => Mode::Nominal,
+        o => bail!("--placement {o:?}: expected known or nominal"),
+    })
+}
+
+/// `--whole-sessions`: scores whole simulated clinic sessions and prints (and with `--json`
+/// writes) the tables.
+fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
+    use crate::analysis::sessions;
+    if !(3.0..=30.0).contains(&args.minutes) {
+        bail!("--minutes {}: expected 3 to 30", args.minutes);
+    }
+    let walk = match args.gyro_bias_walk_deg {
+        Some(d) if !(d.is_finite() && (0.0..=1.0).contains(&d)) => {
+            bail!("--gyro-bias-walk-deg {d}: expected 0 to 1")
+        }
+        d => d.map(f64::to_radians),
+    };
+    let options = sessions::SessionOptions {
+        minutes: args.minutes,
+        realistic: args.realistic,
+        mode: placement_mode(&args.placement)?,
+        gyro_bias_walk: walk,
+    };
+    let scores = sessions::evaluate(
+        args.first_seed..args.first_seed + args.sessions,
+        &options,
+        &recipe_options(args, tuning)?,
+    );
+    println!(
+        "whole sessions of {} min, seeds {}..{}, {} bodies, {} placement, gyro bias walk {} °/s/√s, detector {}{}",
+        args.minutes,
+        args.first_seed,
+        args.first_seed + args.sessions,
+        if args.realistic {
+            "realistic"
+        } else {
+            "family"
+        },
+        args.placement,
+        args.gyro_bias_walk_deg.unwrap_or(0.005),
+        args.detector,
+        if args.no_consistency {
+            ", no consistency check"
+        } else {
+            ""
+        }
+    );
+    print!("{}", sessions::render(&scores));
+    if let Some(p) = &args.json {
+        let text = serde_json::to_string_pretty(&sessions::to_json(&scores))?;
         std::fs::write(p, text + "\n")
             .map_err(|e| anyhow::anyhow!("{}: cannot write: {e}", p.display()))?;
     }
@@ -855,13 +931,12 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.real {
         return run_real(&args, dir, tuning);
     }
+    if args.whole_sessions {
+        return run_sessions(&args, tuning);
+    }
     if args.activities {
         use crate::analysis::activities;
-        let mode = match args.placement.as_str() {
-            "known" => activities::Mode::Known,
-            "nominal" => activities::Mode::Nominal,
-            o => bail!("--placement {o:?}: expected known or nominal"),
-        };
+        let mode = placement_mode(&args.placement)?;
         let kinds = activities::evaluate(
             args.first_seed..args.first_seed + args.sessions,
             args.realistic,

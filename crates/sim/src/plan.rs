@@ -541,8 +541,8 @@ impl Plans {
     /// during the next set's first repetitions) or a re-strap (3–15° about the long axis,
     /// up to 5° of tilt, while standing 8–15 s); each item from a shuffled deck, so that
     /// every kind comes round within a few rests; 2–6 s of standing between items and 3–6
-    /// s before each set; 4–6 s of standing at the end. Sensor sizes: docs/simulator.md,
-    /// "Whole sessions".
+    /// s before each set; 4–30 s of standing at the end (what fills the session up to its
+    /// length). Sensor sizes: docs/simulator.md, "Whole sessions".
     pub fn session(seed: u64, minutes: f64) -> Vec<Activity> {
         use Activity::*;
         #[derive(Clone, Copy, PartialEq)]
@@ -719,9 +719,9 @@ impl Plans {
             t += rest.iter().map(Activity::nominal_seconds).sum::<f64>();
             plan.extend(rest);
         }
-        plan.push(Standing {
-            seconds: u(&mut rng, 4.0, 6.0),
-        });
+        // the final standing fills the session up to its length (at most 30 s)
+        let last = u(&mut rng, 4.0, 6.0).max((total - t).min(30.0));
+        plan.push(Standing { seconds: last });
         plan
     }
 }

@@ -73,46 +73,68 @@ pub fn evaluate(
 ) -> Vec<KindScore> {
     let mut kinds: Vec<KindScore> = Vec::new();
     for seed in seeds {
-        let side = if seed % 2 == 0 {
-            imupose_model::kinematics::Side::Right
-        } else {
-            imupose_model::kinematics::Side::Left
-        };
-        let cfg = if realistic {
-            SimConfig::realistic(seed, side)
-        } else {
-            SimConfig::family(seed, side)
-        };
-        let sim = SimSession::generate_plan(&cfg, &Plans::everything());
-        let placement = match mode {
-            Mode::Known => Placement {
-                model: sim.model,
-                explicit: [true; 3],
-                calibrated: false,
-                knee_axis_given: false,
-            },
-            Mode::Nominal => Placement::nominal(nominal_model(&sim.measures, side)),
-        };
-        let recipe = Recipe::new(&placement, options);
+        let sim = SimSession::generate_plan(&config_of(seed, realistic), &Plans::everything());
         let mut frames: Vec<JointFrame> = Vec::new();
         let mut seg_knee: Vec<f64> = Vec::new();
-        let mut p = imupose_pipeline::Pipeline::new(recipe.pipeline_config());
         let mut guess = imupose_model::kinematics::JointState::default();
-        let mut take = |p: &mut imupose_pipeline::Pipeline| {
-            while let Some(f) = p.pop() {
-                frames.push(f);
-                seg_knee.push(per_segment_knee(p, &mut guess));
-            }
-        };
-        for s in &sim.recording {
-            p.push(*s);
-            take(&mut p);
-        }
-        p.finish();
-        take(&mut p);
+        run(&sim, mode, options, |p, f| {
+            frames.push(*f);
+            seg_knee.push(per_segment_knee(p, &mut guess));
+        });
         score_session(&sim, &frames, &seg_knee, &mut kinds);
     }
     kinds
+}
+
+/// The subject of `seed`: the realistic family's or the family's (odd seeds left leg).
+pub fn config_of(seed: u64, realistic: bool) -> SimConfig {
+    let side = if seed.is_multiple_of(2) {
+        imupose_model::kinematics::Side::Right
+    } else {
+        imupose_model::kinematics::Side::Left
+    };
+    if realistic {
+        SimConfig::realistic(seed, side)
+    } else {
+        SimConfig::family(seed, side)
+    }
+}
+
+/// The placement the estimator is given for `sim`: its true mounts (`Known`) or the
+/// nominal table for its measures.
+pub fn placement_of(sim: &SimSession, mode: Mode) -> Placement {
+    match mode {
+        Mode::Known => Placement {
+            model: sim.model,
+            explicit: [true; 3],
+            calibrated: false,
+            knee_axis_given: false,
+        },
+        Mode::Nominal => Placement::nominal(nominal_model(&sim.measures, sim.config.side)),
+    }
+}
+
+/// Runs the default pipeline recipe (`options`) over `sim`'s recording with the placement
+/// of `mode`, handing every frame to `each` with the pipeline as it is right after it.
+pub fn run(
+    sim: &SimSession,
+    mode: Mode,
+    options: &RecipeOptions,
+    mut each: impl FnMut(&imupose_pipeline::Pipeline, &JointFrame),
+) {
+    let recipe = Recipe::new(&placement_of(sim, mode), options);
+    let mut p = imupose_pipeline::Pipeline::new(recipe.pipeline_config());
+    let mut take = |p: &mut imupose_pipeline::Pipeline| {
+        while let Some(f) = p.pop() {
+            each(p, &f);
+        }
+    };
+    for s in &sim.recording {
+        p.push(*s);
+        take(&mut p);
+    }
+    p.finish();
+    take(&mut p);
 }
 
 /// Knee flexion (deg) that the sensors' own orientations say, through the mounts in use:

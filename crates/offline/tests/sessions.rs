@@ -1,0 +1,185 @@
+//! `imupose evaluate --whole-sessions` (issue 23): its tables have every phase, the squat
+//! sets are compared with the first, the turned holds, the frames out of the model and each
+//! slip and re-strap are scored. A short plan with every rest activity, so that the test
+//! takes seconds; `Plans::session` itself is tested in crates/sim/tests/sessions.rs.
+
+use imupose_model::kinematics::Side;
+use imupose_offline::analysis::activities::Mode;
+use imupose_offline::analysis::sessions::{GROUPS, render, score, to_json};
+use imupose_pipeline::RecipeOptions;
+use imupose_pipeline::types::SensorId;
+use imupose_sim::{Activity, PhaseKind, SimConfig, SimSession};
+
+fn plan() -> Vec<Activity> {
+    use Activity::*;
+    let set = Squat {
+        reps: 3,
+        period_s: 3.0,
+        knee_deg: 70.0,
+        single_leg: true,
+    };
+    vec![
+        Standing { seconds: 8.0 },
+        set,
+        Standing { seconds: 3.0 },
+        Turn {
+            deg: 15.0,
+            hold_s: 4.0,
+            move_s: 1.0,
+            hip_share: 0.8,
+        },
+        Standing { seconds: 2.0 },
+        WeightShift {
+            deg: 3.0,
+            ap_deg: 0.5,
+            seconds: 3.0,
+        },
+        RelaxedKnee {
+            knee_deg: 10.0,
+            seconds: 3.0,
+        },
+        Standing { seconds: 3.0 },
+        set,
+        Standing { seconds: 2.0 },
+        Walk {
+            cycles: 3,
+            cycle_s: 1.1,
+        },
+        TurnOnSpot {
+            deg: 180.0,
+            steps: 4,
+        },
+        Walk {
+            cycles: 3,
+            cycle_s: 1.1,
+        },
+        Standing { seconds: 1.0 },
+        Step {
+            forward_m: 0.03,
+            medial_m: 0.0,
+            turn_out_deg: 5.0,
+            seconds: 0.8,
+        },
+        Standing { seconds: 4.0 },
+        Sitting { seconds: 5.0 },
+        Standing { seconds: 3.0 },
+        Slip {
+            sensor: SensorId::Thigh,
+            heading_deg: 5.0,
+            tilt_deg: [12.0, 0.0],
+            after_s: 1.0,
+            over_s: 1.0,
+        },
+        set,
+        Restrap {
+            sensor: SensorId::Tibia,
+            heading_deg: 10.0,
+            tilt_deg: [0.0, 2.0],
+            seconds: 6.0,
+        },
+        set,
+        Standing { seconds: 4.0 },
+    ]
+}
+
+#[test]
+fn the_tables_have_every_phase_set_turn_and_mount_change() {
+    let sim = SimSession::generate_plan(&SimConfig::family(7010, Side::Right), &plan());
+    let sc = score(7010, &sim, Mode::Known, &RecipeOptions::default());
+    let text = render(&sc);
+    eprintln!("{text}");
+    for kind in [
+        PhaseKind::Standing,
+        PhaseKind::Squat,
+        PhaseKind::Turned,
+        PhaseKind::WeightShift,
+        PhaseKind::RelaxedKnee,
+        PhaseKind::Walking,
+        PhaseKind::Turning,
+        PhaseKind::Stepping,
+        PhaseKind::Sitting,
+        PhaseKind::SitToStand,
+        PhaseKind::Restrap,
+    ] {
+        let (_, p) = sc
+            .kinds
+            .iter()
+            .find(|(n, _)| n == kind.name())
+            .unwrap_or_else(|| panic!("{} missing", kind.name()));
+        assert!(p.frames > 0, "{}", kind.name());
+        assert!(text.contains(kind.name()), "{}", kind.name());
+    }
+    for (name, kinds) in GROUPS.iter().take(5) {
+        assert!(sc.group(kinds).frames > 0, "{name}");
+        assert!(text.contains(name), "{name}");
+    }
+    // the planted exercise is in the model and valid, the first two sets (before the
+    // walk, the slip and the re-strap) accurate
+    let squats = sc.group(&[PhaseKind::Squat]);
+    assert!(squats.valid_share().unwrap() > 0.99, "{squats:?}");
+    for set in &sc.sets[..2] {
+        assert!(set.pool.worst_rms().unwrap() < 4.0, "{set:?}");
+    }
+    assert_eq!(
+        sc.whole.frames,
+        sc.kinds.iter().map(|(_, p)| p.frames).sum::<usize>()
+    );
+    // four sets, each after what the rest held
+    let after: Vec<Vec<String>> = sc.sets.iter().map(|s| s.after.clone()).collect();
+    assert_eq!(
+        sc.sets.iter().map(|s| s.set).collect::<Vec<_>>(),
+        [0, 1, 2, 3]
+    );
+    assert!(after[0].is_empty());
+    assert_eq!(after[1], ["turned", "weight_shift", "relaxed_knee"]);
+    assert_eq!(after[2], ["walking", "stepping", "sitting", "slip"]);
+    assert_eq!(after[3], ["restrap"]);
+    let first = sc.first_set(7010).unwrap();
+    assert!(sc.sets[1].delta(first).iter().all(Option::is_some));
+    // the turn held, and the frames out of the model flagged (today: in chain mode, no free
+    // angles)
+    assert!(
+        sc.turned_hold.frames >= 4 * 200 - 2,
+        "{}",
+        sc.turned_hold.frames
+    );
+    assert!(sc.turned_hold.rms()[6].is_some());
+    assert!(sc.free.frames > 1000, "{}", sc.free.frames);
+    assert!(
+        sc.free.flagged as f64 > 0.8 * sc.free.frames as f64,
+        "{:?}",
+        sc.free
+    );
+    assert!(sc.free.chain_knee_rms().is_some());
+    // the slip and the re-strap, each scored (whether flagged or not: today neither is,
+    // the chain takes the thigh's 12° of tilt into the hip's adduction)
+    assert_eq!(sc.mount_events.len(), 2);
+    let (slip, restrap) = (&sc.mount_events[0], &sc.mount_events[1]);
+    assert_eq!(
+        (slip.kind.as_str(), slip.sensor.as_str()),
+        ("slip", "thigh")
+    );
+    assert_eq!(
+        (restrap.kind.as_str(), restrap.sensor.as_str()),
+        ("restrap", "tibia")
+    );
+    assert!((slip.tilt_deg - 12.0).abs() < 1e-9 && (restrap.heading_deg - 10.0).abs() < 1e-9);
+    for e in [slip, restrap] {
+        match e.flagged_after_s {
+            Some(d) => assert!((0.0..30.0).contains(&d) && e.flagged_share > 0.0),
+            None => assert!(text.contains("not flagged") && e.flagged_share == 0.0),
+        }
+    }
+    // the JSON has it all
+    let j = to_json(&sc);
+    for g in ["squats", "standing", "turned", "sitting", "whole_session"] {
+        assert!(
+            j["groups"][g]["rms_deg"]["hip_internal_rotation"].is_number(),
+            "{g}"
+        );
+    }
+    assert!(j["groups"]["stepping/walking"]["frames"].as_u64().unwrap() > 1000);
+    assert_eq!(j["sets"].as_array().unwrap().len(), 4);
+    assert_eq!(j["mount_events"].as_array().unwrap().len(), 2);
+    assert!(j["free"]["frames"].as_u64().unwrap() > 1000);
+}
