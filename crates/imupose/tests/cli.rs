@@ -639,3 +639,65 @@ fn evaluate_real_scores_a_trial_per_variant_and_phase() {
         .unwrap();
     assert_clean_failure(&out, &["--placement", "known or nominal"]);
 }
+
+/// `evaluate --whole-sessions`: one 3-minute clinic session, its tables per phase group and
+/// the JSON; bad --minutes, --gyro-bias-walk-deg and --placement give one line each.
+#[test]
+fn evaluate_whole_sessions_scores_a_clinic_session() {
+    let d = temp_dir("whole-sessions");
+    let json = d.join("scores.json");
+    let out = bin()
+        .args([
+            "evaluate",
+            "--whole-sessions",
+            "--minutes",
+            "3",
+            "--first-seed",
+            "7000",
+            "--sessions",
+            "1",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for row in [
+        "whole sessions of 3 min",
+        "squats",
+        "standing",
+        "whole session",
+        "per phase kind",
+        "squat sets",
+        "while turned",
+        "out of the model",
+    ] {
+        assert!(text.contains(row), "{row}:\n{text}");
+    }
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(j["sessions"], 1);
+    assert!(j["groups"]["squats"]["valid_share"].as_f64().unwrap() > 0.99);
+    assert!(j["sets"].as_array().unwrap().len() >= 2);
+    for (flag, value, words) in [
+        ("--minutes", "2", &["--minutes", "3 to 30"][..]),
+        ("--gyro-bias-walk-deg", "-1", &["--gyro-bias-walk-deg"][..]),
+        (
+            "--placement",
+            "wherever",
+            &["--placement", "known or nominal"][..],
+        ),
+    ] {
+        let out = bin()
+            .args(["evaluate", "--whole-sessions", "--sessions", "1"])
+            .arg(format!("{flag}={value}"))
+            .output()
+            .unwrap();
+        assert_clean_failure(&out, words);
+    }
+}
