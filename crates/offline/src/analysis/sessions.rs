@@ -99,8 +99,8 @@ pub struct SetScore {
 }
 
 impl SetScore {
-    /// Per angle, its RMS minus the session's first set's, deg (`None` where either has
-    /// none).
+    /// Per angle, its RMS minus another set's (the session's first, say), deg (`None`
+    /// where either has none).
     pub fn delta(&self, first: &SetScore) -> [Option<f64>; 7] {
         let (a, b) = (self.pool.rms(), first.pool.rms());
         std::array::from_fn(|i| Some(a[i]? - b[i]?))
@@ -535,12 +535,12 @@ pub fn render(sc: &SessionScores) -> String {
     // squat sets against each session's first
     let _ = writeln!(
         s,
-        "\nsquat sets: RMS minus the session's first set's, worst angle (deg); within 0.2: sets no worse than the first by more than 0.2° on every angle"
+        "\nsquat sets: RMS minus the session's first set's (and the previous set's), worst angle (deg); within 0.2: sets no worse than the first by more than 0.2° on every angle"
     );
     let _ = writeln!(
         s,
-        "{:<16} {:>5} {:>10} {:>10} {:>10} {:>10}",
-        "after", "sets", "within 0.2", "mean", "worst", "worst angle"
+        "{:<16} {:>5} {:>10} {:>10} {:>10} {:>11} {:>15}",
+        "after", "sets", "within 0.2", "mean", "worst", "worst angle", "previous m/w"
     );
     let mut labels: Vec<String> = vec!["any".into()];
     for set in &sc.sets {
@@ -550,8 +550,15 @@ pub fn render(sc: &SessionScores) -> String {
             }
         }
     }
+    let worst_of = |d: [Option<f64>; 7]| {
+        d.iter()
+            .enumerate()
+            .filter_map(|(a, v)| v.map(|v| (v, a)))
+            .max_by(|x, y| x.0.total_cmp(&y.0))
+    };
     for label in &labels {
         let mut worst: Vec<(f64, usize)> = Vec::new();
+        let mut prev: Vec<f64> = Vec::new();
         for set in sc.sets.iter().filter(|x| x.set > 0) {
             if label != "any" && !set.after.contains(label) {
                 continue;
@@ -559,14 +566,16 @@ pub fn render(sc: &SessionScores) -> String {
             let Some(first) = sc.first_set(set.seed) else {
                 continue;
             };
-            let d = set.delta(first);
-            if let Some((a, v)) = d
+            if let Some(w) = worst_of(set.delta(first)) {
+                worst.push(w);
+            }
+            if let Some(p) = sc
+                .sets
                 .iter()
-                .enumerate()
-                .filter_map(|(a, v)| v.map(|v| (a, v)))
-                .max_by(|x, y| x.1.total_cmp(&y.1))
+                .find(|x| x.seed == set.seed && x.set + 1 == set.set)
+                && let Some(w) = worst_of(set.delta(p))
             {
-                worst.push((v, a));
+                prev.push(w.0);
             }
         }
         if worst.is_empty() {
@@ -579,15 +588,23 @@ pub fn render(sc: &SessionScores) -> String {
             .copied()
             .max_by(|x, y| x.0.total_cmp(&y.0))
             .unwrap();
+        let prev_worst = prev.iter().copied().reduce(f64::max);
         let _ = writeln!(
             s,
-            "{:<16} {:>5} {:>10} {:>10.2} {:>10.2} {:>10}",
+            "{:<16} {:>5} {:>10} {:>10.2} {:>10.2} {:>11} {:>15}",
             label,
             worst.len(),
             within,
             mean,
             top.0,
-            SHORT[top.1]
+            SHORT[top.1],
+            prev_worst.map_or_else(
+                || "-".into(),
+                |w| format!(
+                    "{:.2} / {w:.2}",
+                    prev.iter().sum::<f64>() / prev.len() as f64
+                )
+            )
         );
     }
     let _ = writeln!(s, "per set index, pooled over sessions (RMS, deg)");
@@ -709,12 +726,18 @@ pub fn to_json(sc: &SessionScores) -> serde_json::Value {
         .iter()
         .map(|x| {
             let d = sc.first_set(x.seed).map(|f| x.delta(f));
+            let dp = sc
+                .sets
+                .iter()
+                .find(|p| p.seed == x.seed && p.set + 1 == x.set)
+                .map(|p| x.delta(p));
             json!({
                 "seed": x.seed,
                 "set": x.set,
                 "after": x.after,
                 "scores": pool_json(&x.pool),
                 "rms_minus_first_deg": d,
+                "rms_minus_previous_deg": dp,
             })
         })
         .collect();
