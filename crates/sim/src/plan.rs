@@ -189,8 +189,9 @@ pub enum Activity {
         over_s: f64,
     },
     /// A sensor re-strapped while the subject stands still for `seconds` (at least 4): from
-    /// 1 s in, over up to 3 s, its mount turns by `heading_deg` about the segment's long
-    /// axis and `tilt_deg` as [`Activity::Slip`]'s. Phase "restrap" (in the model: the body
+    /// 1 s in, over up to 3 s, its mount turns to a new one, `heading_deg` about the
+    /// segment's long axis and `tilt_deg` as [`Activity::Slip`]'s from the session's first
+    /// mount (whatever slips moved it by before). Phase "restrap" (in the model: the body
     /// stands; the truth is unchanged). [`Annotations::mount_changes`] records it.
     Restrap {
         /// Which sensor.
@@ -369,8 +370,9 @@ impl MountChangeKind {
     }
 }
 
-/// A change of a sensor's mount on its segment: from `t0` to `t1` its orientation on the
-/// segment turns by `rotation` (smoothstep in time), and stays so. The body does not move.
+/// A change of a sensor's mount on its segment, from `t0` to `t1` (smoothstep in time),
+/// kept after: a slip turns the mount by `rotation`, a re-strap turns it to `rotation`
+/// from the session's first mount (undoing the slips before it). The body does not move.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MountChange {
     /// Which sensor.
@@ -383,7 +385,8 @@ pub struct MountChange {
     pub t1: f64,
     /// Rotation vector in the segment frame (x anterior, y left, z up), rad: tilts about x
     /// and y, the heading about the long axis z (for the tibia and the thigh the sensor's
-    /// position turns about the long axis with it).
+    /// position turns about the long axis with it); a slip's is what it adds, a
+    /// re-strap's the new mount's from the first.
     pub rotation: [f64; 3],
 }
 
@@ -536,11 +539,13 @@ impl Plans {
     /// hip), a weight shift (2–4° of ankle adduction), a relaxed knee (5–15°), a step to
     /// reposition the foot, walking away and back (3–5 gait cycles, a turn on the spot of
     /// 160–200° in 4–6 steps, 3–5 cycles back, a small step to the mark: a new standing,
-    /// its heading and posture changed), sitting on a chair for 5–30 s, a sensor slip
-    /// (2–8° about the segment's long axis with up to 30 % of it in tilt, over 0.7–1.5 s,
-    /// during the next set's first repetitions) or a re-strap (3–15° about the long axis,
-    /// up to 5° of tilt, while standing 8–15 s); each item from a shuffled deck, so that
-    /// every kind comes round within a few rests; 2–6 s of standing between items and 3–6
+    /// its heading and posture changed), sitting on a chair for 5–30 s, and once a deck a
+    /// sensor slip (2–8° about the segment's long axis with up to 30 % of it in tilt, over
+    /// 0.7–1.5 s, during the next set's first repetitions) or, the next time, a re-strap (a
+    /// new mount 3–15° about the long axis and up to 5° of tilt from the first, while
+    /// standing 8–15 s); each item from a shuffled deck of eleven (three turns, two weight
+    /// shifts, a relaxed knee, two steps, walking away and back, sitting, a slip or
+    /// re-strap), so that every kind comes round within a few rests; 2–6 s of standing between items and 3–6
     /// s before each set; 4–30 s of standing at the end (what fills the session up to its
     /// length). Sensor sizes: docs/simulator.md, "Whole sessions".
     pub fn session(seed: u64, minutes: f64) -> Vec<Activity> {
@@ -553,20 +558,21 @@ impl Plans {
             Step,
             WalkAway,
             Sit,
-            Slip,
-            Restrap,
+            /// a slip or a re-strap, in turn
+            Mount,
         }
-        const DECK: [Rest; 10] = [
+        const DECK: [Rest; 11] = [
+            Rest::Turn,
             Rest::Turn,
             Rest::Turn,
             Rest::Shift,
+            Rest::Shift,
             Rest::Knee,
+            Rest::Step,
             Rest::Step,
             Rest::WalkAway,
             Rest::Sit,
-            Rest::Slip,
-            Rest::Restrap,
-            Rest::Turn,
+            Rest::Mount,
         ];
         let mut rng = StdRng::seed_from_u64(seed ^ 0x7365_7373_696f_6e31);
         let total = minutes.clamp(1.0, 60.0) * 60.0;
@@ -589,6 +595,7 @@ impl Plans {
         let mut t = plan[0].nominal_seconds();
         let mut deck: Vec<Rest> = Vec::new();
         let mut pending_slip: Option<Activity> = None;
+        let mut next_is_slip: bool = rng.random();
         let mut sets = 0;
         loop {
             let reps = rng.random_range(5..=10usize);
@@ -681,7 +688,8 @@ impl Plans {
                     Rest::Sit => rest.push(Sitting {
                         seconds: u(&mut rng, 5.0, 30.0),
                     }),
-                    Rest::Slip => {
+                    Rest::Mount if next_is_slip => {
+                        next_is_slip = false;
                         let h = sign(&mut rng) * u(&mut rng, 2.0, 8.0);
                         let tilt = [
                             u(&mut rng, -0.3, 0.3) * h.abs(),
@@ -701,7 +709,8 @@ impl Plans {
                             });
                         }
                     }
-                    Rest::Restrap => {
+                    Rest::Mount => {
+                        next_is_slip = true;
                         let dir = u(&mut rng, 0.0, std::f64::consts::TAU);
                         let tilt = u(&mut rng, 0.0, 5.0);
                         rest.push(Restrap {

@@ -366,18 +366,33 @@ impl Realizer {
 
     /// The turn of sensor `k`'s mount on its segment at `t` from the slips and re-straps
     /// begun by then (segment frame, applied after the mount: `R · R_seg←S`), with the
-    /// accumulated turn about the long axis (rad); `None` before the first.
+    /// turn about the long axis (rad) its position has taken; `None` before the first. A
+    /// slip adds its rotation; a re-strap goes from the turn before it to its own (from the
+    /// first mount).
     pub(crate) fn mount_change(&self, k: usize, t: f64) -> Option<(Matrix3<f64>, f64)> {
+        use crate::plan::MountChangeKind;
         let mut out: Option<(Matrix3<f64>, f64)> = None;
         for c in &self.mount_changes {
             if c.sensor.index() != k || t <= c.t0 {
                 continue;
             }
             let (e, _, _) = crate::smoothstep7((t - c.t0) / (c.t1 - c.t0));
-            let v = Vector3::from(c.rotation) * e;
-            let r = Rotation3::from_scaled_axis(v).into_inner();
+            let v = Vector3::from(c.rotation);
             let (acc, z) = out.unwrap_or((Matrix3::identity(), 0.0));
-            out = Some((r * acc, z + v.z));
+            out = Some(match c.kind {
+                MountChangeKind::Slip => (
+                    Rotation3::from_scaled_axis(v * e).into_inner() * acc,
+                    z + v.z * e,
+                ),
+                MountChangeKind::Restrap => {
+                    let to = Rotation3::from_scaled_axis(v).into_inner();
+                    let step = Rotation3::from_matrix_unchecked(to * acc.transpose()).scaled_axis();
+                    (
+                        Rotation3::from_scaled_axis(step * e).into_inner() * acc,
+                        z + (v.z - z) * e,
+                    )
+                }
+            });
         }
         out
     }

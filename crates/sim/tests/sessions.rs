@@ -193,7 +193,8 @@ fn standing_activities_have_exact_truth_and_signals() {
 
 /// A slip and a re-strap turn a sensor on its segment and move nothing else: the truth is
 /// that of the same plan without them, the samples before the slip are the same, and after
-/// each change the signals are the chain's through the turned mount.
+/// each change the signals are the chain's through the turned mount (the slip's added to
+/// the first mount, the re-strap's new mount from the first, the slip undone).
 #[test]
 fn slips_and_restraps_turn_the_mount_not_the_body() {
     let cfg = ideal(7002, Side::Right);
@@ -214,7 +215,7 @@ fn slips_and_restraps_turn_the_mount_not_the_body() {
         },
         squats,
         Activity::Restrap {
-            sensor: SensorId::Tibia,
+            sensor: SensorId::Thigh,
             heading_deg: -12.0,
             tilt_deg: [3.0, 2.0],
             seconds: 8.0,
@@ -241,7 +242,7 @@ fn slips_and_restraps_turn_the_mount_not_the_body() {
         (
             SensorId::Thigh,
             MountChangeKind::Slip,
-            SensorId::Tibia,
+            SensorId::Thigh,
             MountChangeKind::Restrap
         )
     );
@@ -263,10 +264,20 @@ fn slips_and_restraps_turn_the_mount_not_the_body() {
     let mount_at = |k: usize, t: f64| {
         let mut m = s.model.mounts[k];
         let mut z = 0.0;
+        let first = s.model.mounts[k].rotation;
         for c in ch.iter().filter(|c| c.sensor.index() == k && t >= c.t1) {
             let v = Vector3::from(c.rotation);
-            m.rotation = Rotation3::from_scaled_axis(v).into_inner() * m.rotation;
-            z += v.z;
+            let r = Rotation3::from_scaled_axis(v).into_inner();
+            match c.kind {
+                MountChangeKind::Slip => {
+                    m.rotation = r * m.rotation;
+                    z += v.z;
+                }
+                MountChangeKind::Restrap => {
+                    m.rotation = r * first;
+                    z = v.z;
+                }
+            }
         }
         if k < 2 {
             m.position = Rotation3::from_axis_angle(&Vector3::z_axis(), z) * m.position;
