@@ -49,14 +49,6 @@ pub const STILL_GYRO_SD: f64 = 0.02;
 /// Gyro norm above which a window is not still whatever its spread, rad/s (≈ 3 °/s, far
 /// above any bias).
 pub const STILL_GYRO_MAX: f64 = 0.05;
-/// After the first standing (with [`PipelineConfig::keep_turns`]), a still window whose
-/// mean rate differs from the sensor's bias in use by more than this is taken for the slow
-/// end of a motion, not a bias, rad/s (0.57 °/s; a bias random walk of 0.005 °/s/√s moves
-/// 0.04 °/s in a minute; 0.005 cost the family's hip IR 0.04°, docs/estimator.md) ...
-pub const BIAS_STEP_MAX: f64 = 0.01;
-/// ... unless this many such windows say so before one is taken (each one restarted: ≈ 1.5 s
-/// apart while still).
-pub const BIAS_STEP_WINDOWS: u32 = 4;
 const OUT_RING: usize = 256;
 /// Motion the model does not describe: a filter whose mean squared innovation per
 /// dimension, in units of the default measurement noise ([`StepReport::residual`], averaged
@@ -129,6 +121,9 @@ pub const TURN_RETURN_DEG: f64 = 1.0;
 /// this long (1.5 × its tilt time constant [`imupose_model::orientation::TILT_TAU_S`]:
 /// while its tilt converges, its segment's heading moves with it), s.
 pub const TURN_LOST_S: f64 = 3.0;
+/// A kept turn's offset is held this long once its stance gate closes (a fidget while
+/// turned), then let go, s.
+pub const TURN_HOLD_MOVING_S: f64 = 2.0;
 
 /// What decides that the motion has left the leg model (docs/estimator.md, "The
 /// fixed-foot test").
@@ -249,13 +244,6 @@ impl StillDetector {
         }
     }
 
-    /// Forgets the run and the window so far: the next window is made of blocks that
-    /// begin now (the window was the slow end of a motion, [`BIAS_STEP_MAX`]).
-    fn restart_window(&mut self) {
-        self.filled = 0;
-        self.run = None;
-    }
-
     /// Returns true when a still window completed with this sample.
     fn push(&mut self, s: &ImuSample) -> bool {
         if self.block_start.is_nan() {
@@ -361,9 +349,6 @@ pub struct PipelineStats {
     pub output_overflow: u64,
     /// Quiet-standing detections that updated the biases.
     pub bias_updates: u64,
-    /// Still windows not taken for a gyro bias: their rate differs from the bias in use
-    /// by more than [`BIAS_STEP_MAX`] (the slow end of a motion).
-    pub bias_windows_dropped: u64,
     /// Per filter: restarts from the static pose after a long gap of its inputs.
     pub reacquired: [u64; 3],
     /// Episodes of motion the model does not describe ([`MODEL_NIS_MAX`]).
@@ -500,6 +485,13 @@ pub struct Pipeline {
     turn_base: [f64; 2],
     /// The latest measured turn from the reference, rad.
     turn_delta: [f64; 2],
+    /// Steps the kept turn's stance gate has been closed.
+    turn_moving: [u32; 2],
+    /// The kept turn at the last step its gate was open, rad.
+    turn_held: [f64; 2],
+    /// The thigh's segment heading when the tibia's base was set, rad (a tibia turn is
+    /// kept only when the thigh turned with it).
+    thigh_base: f64,
     /// A turn is being kept.
     turned: [bool; 2],
     /// The stance gate (ankle's, hip's) was open at the previous step.
@@ -508,10 +500,6 @@ pub struct Pipeline {
     /// from gravity (its heading lost, its tilt converging); the measure starts again
     /// from the chain's standing reference afterwards ([`TURN_LOST_S`]).
     turn_lost: [u32; 2],
-    /// Per sensor: still windows in a row dropped by [`BIAS_STEP_MAX`].
-    bias_step_runs: [u32; 3],
-    /// Per sensor: the gyro bias of the latest window taken (queued or applied), rad/s.
-    bias_taken: [[f64; 3]; 3],
     /// The mounts (`R_seg←S`) in use at the last alignment: turns are measured through
     /// them, not through mounts that the chain's accelerometer-bias coupling keeps turning.
     turn_mounts: [Matrix3<f64>; 3],
@@ -590,12 +578,13 @@ impl Pipeline {
             aligned: [false; 3],
             turn_base: [0.0; 2],
             turn_delta: [0.0; 2],
+            thigh_base: 0.0,
+            turn_moving: [0; 2],
+            turn_held: [0.0; 2],
             turned: [false; 2],
             turn_gate: [false; 2],
             turn_lost: [0; 2],
             turn_mounts: [Matrix3::identity(); 3],
-            bias_step_runs: [0; 3],
-            bias_taken: [[0.0; 3]; 3],
             stats: PipelineStats::default(),
         }
     }
@@ -766,6 +755,7 @@ impl Pipeline {
         self.aligned = [true; 3];
         self.turn_mounts = self.chain.mounts_in_use().map(|m| m.rotation);
         self.turn_base = [0, 2].map(|k| self.segment_heading(k));
+        self.thigh_base = self.segment_heading(1);
         self.turn_delta = [0.0; 2];
         self.turned = [false; 2];
         self.turn_lost = [0; 2];
@@ -795,6 +785,9 @@ impl Pipeline {
             self.chain.standing_still(),
         ];
         let (keep, back) = (TURN_KEEP_DEG.to_radians(), TURN_RETURN_DEG.to_radians());
+        // A tibia turning over the planted foot turns the extended knee's thigh with it; a
+        // tibia sensor whose heading moves alone was re-strapped or slipped.
+        let thigh = self.segment_heading(1);
         let mut offsets = [0.0; 2];
         for (i, k) in [(0usize, 0usize), (1, 2)] {
             let h = self.segment_heading(k);
@@ -806,6 +799,9 @@ impl Pipeline {
                 self.turn_base[i] = h;
                 self.turn_delta[i] = 0.0;
                 self.turn_gate[i] = gates[i];
+                if i == 0 {
+                    self.thigh_base = thigh;
+                }
                 continue;
             }
             let mut delta = wrap_angle(h - self.turn_base[i]);
@@ -816,18 +812,42 @@ impl Pipeline {
                     // gained meanwhile is drift.
                     self.turn_base[i] = h;
                     delta = 0.0;
+                    if i == 0 {
+                        self.thigh_base = thigh;
+                    }
                 } else if self.turned[i] && delta.abs() < back {
                     self.turned[i] = false;
                     self.turn_base[i] = h;
                     delta = 0.0;
-                } else if delta.abs() > keep {
+                    if i == 0 {
+                        self.thigh_base = thigh;
+                    }
+                } else if delta.abs() > keep
+                    && (i == 1 || (wrap_angle(thigh - self.thigh_base) - delta).abs() < keep)
+                {
                     self.turned[i] = true;
                 }
             }
             self.turn_gate[i] = open;
             self.turn_delta[i] = delta;
+            // A kept turn acts while the body stands still in it (the sensors' own
+            // headings drift through motion: a squat's accelerations tilt them, soft
+            // tissue turns them); moving, the offset of the last still step is held for
+            // TURN_HOLD_MOVING_S (a fidget), then the turn is let go and the next
+            // standing judges again from the reference.
             if self.turned[i] {
-                offsets[i] = delta;
+                if open {
+                    self.turn_moving[i] = 0;
+                    self.turn_held[i] = delta;
+                } else {
+                    self.turn_moving[i] += 1;
+                    if self.turn_moving[i] > steps(TURN_HOLD_MOVING_S) {
+                        self.turned[i] = false;
+                    }
+                }
+                if self.turned[i] {
+                    offsets[i] = self.turn_held[i];
+                }
             }
         }
         // (the ankle's reference is its rotation coordinate, about ±z: heading = sign·q₁)
@@ -882,31 +902,7 @@ impl Pipeline {
         }
         let k = s.sensor.index();
         let still = self.still[k].push(&s);
-        if still && self.standing_found && self.config.keep_turns && self.config.remove_bias {
-            // A still window whose mean rate differs from the latest bias taken by more than
-            // BIAS_STEP_MAX is the slow end of a motion (a turn's onset or tail passes the
-            // still thresholds), unless it persists: it is dropped, the window started
-            // again, and taken only the BIAS_STEP_WINDOWS-th time running.
-            let g = self.still[k].latest.map_or([0.0; 3], |l| l.1);
-            let step = (Vector3::from(g) - Vector3::from(self.bias_taken[k])).norm();
-            // (half of it while the body has turned from the standing reference: the
-            // turn's ends are then what a window holds)
-            let turning = (0..2)
-                .any(|i| self.turned[i] || self.turn_delta[i].abs() > TURN_RETURN_DEG.to_radians());
-            let max = if turning {
-                0.5 * BIAS_STEP_MAX
-            } else {
-                BIAS_STEP_MAX
-            };
-            if step > max && self.bias_step_runs[k] + 1 < BIAS_STEP_WINDOWS {
-                self.bias_step_runs[k] += 1;
-                self.still[k].restart_window();
-                self.stats.bias_windows_dropped += 1;
-            } else {
-                self.bias_step_runs[k] = 0;
-                self.on_still(k);
-            }
-        } else if still {
+        if still {
             self.on_still(k);
         }
         self.early_alignment();
@@ -978,7 +974,6 @@ impl Pipeline {
             }
             let free = usize::from(slots[0].is_some());
             slots[free] = Some((t_window, g));
-            self.bias_taken[k] = g;
             self.stats.bias_updates += 1;
         }
         if self.standing_found {
@@ -1246,8 +1241,10 @@ impl Pipeline {
                 self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
                 continue;
             }
-            if self.sensor_gap[k] >= steps(REACQUIRE_AFTER_S) {
+            if self.sensor_gap[k] >= steps(REACQUIRE_AFTER_S) && self.out_of_model.is_none() {
                 // Back after a gap: the body moved meanwhile; start again from gravity.
+                // (Out of the model the filter goes on instead: its tilt re-converges, and
+                // the free angles keep the heading it shares with the others.)
                 *f = OrientationFilter::new();
                 self.check_hold[k] = steps(CONSISTENCY_REACQUIRE_S);
                 self.aligned[k] = false;
