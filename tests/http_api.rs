@@ -109,10 +109,10 @@ fn websocket_carries_the_stream_and_takes_rate_requests() {
     let dir = temp_dir("http-ws");
     let d = WebDaemon::start(&dir, "", "");
     let mut w = Ws::open(d.http, "/ws", &[]).expect("upgrade");
-    // RFC 6455 §1.3's key and accept value.
-    assert!(
-        w.head
-            .contains("Sec-WebSocket-Accept: s3pPLMBiTxaQ9kYGzzhZRbK+xOo="),
+    // RFC 6455 §1.3's key and accept value (header names are case-insensitive).
+    assert_eq!(
+        w.header("sec-websocket-accept"),
+        Some("s3pPLMBiTxaQ9kYGzzhZRbK+xOo="),
         "{}",
         w.head
     );

@@ -1,14 +1,15 @@
-//! sd_notify(3) over the Unix datagram socket named by `$NOTIFY_SOCKET`, hand-written
-//! (a path, or `@name` for the abstract namespace). Without `$NOTIFY_SOCKET` every call
-//! is a no-op, so the daemon runs the same outside systemd.
+//! sd_notify(3) through the `sd-notify` crate (`$NOTIFY_SOCKET`: a path, or `@name` for
+//! the abstract namespace). Without `$NOTIFY_SOCKET` every call is a no-op, so the daemon
+//! runs the same outside systemd.
 
-use std::os::unix::net::UnixDatagram;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::time::{Duration, Instant};
 
-/// A connection to the service manager's notification socket.
+use sd_notify::NotifyState;
+
+/// The service manager's notification socket, as the environment names it.
 pub struct Notifier {
-    sock: Option<(UnixDatagram, std::os::unix::net::SocketAddr)>,
+    enabled: bool,
     watchdog: Option<Duration>,
 }
 
@@ -16,32 +17,15 @@ impl Notifier {
     /// Reads `$NOTIFY_SOCKET`, `$WATCHDOG_USEC` and `$WATCHDOG_PID` (the watchdog
     /// applies only when `WATCHDOG_PID` is absent or is this process).
     pub fn from_env() -> Notifier {
-        let sock = std::env::var_os("NOTIFY_SOCKET").and_then(|p| {
-            let p = p.to_string_lossy().to_string();
-            let addr = if let Some(name) = p.strip_prefix('@') {
-                use std::os::linux::net::SocketAddrExt as _;
-                std::os::unix::net::SocketAddr::from_abstract_name(name.as_bytes()).ok()?
-            } else {
-                std::os::unix::net::SocketAddr::from_pathname(&p).ok()?
-            };
-            let s = UnixDatagram::unbound().ok()?;
-            Some((s, addr))
-        });
-        let pid_ok = std::env::var("WATCHDOG_PID")
-            .ok()
-            .and_then(|p| p.trim().parse::<u32>().ok())
-            .is_none_or(|p| p == std::process::id());
-        let watchdog = std::env::var("WATCHDOG_USEC")
-            .ok()
-            .and_then(|v| v.trim().parse::<u64>().ok())
-            .filter(|us| *us > 0 && pid_ok)
-            .map(Duration::from_micros);
-        Notifier { sock, watchdog }
+        Notifier {
+            enabled: std::env::var_os("NOTIFY_SOCKET").is_some(),
+            watchdog: sd_notify::watchdog_enabled().filter(|d| !d.is_zero()),
+        }
     }
 
     /// True when a notification socket is configured.
     pub fn enabled(&self) -> bool {
-        self.sock.is_some()
+        self.enabled
     }
 
     /// The watchdog timeout systemd asked for (`WatchdogSec=`), when enabled.
@@ -51,33 +35,34 @@ impl Notifier {
 
     /// Sends one datagram of `KEY=VALUE` lines; errors are ignored (best effort, never
     /// blocks: datagram send on a local socket).
-    pub fn send(&self, state: &str) {
-        if let Some((s, addr)) = &self.sock {
-            let _ = s.send_to_addr(state.as_bytes(), addr);
+    fn send(&self, states: &[NotifyState]) {
+        if self.enabled {
+            let _ = sd_notify::notify(states);
         }
     }
 
     /// `READY=1` plus a status line.
     pub fn ready(&self, status: &str) {
-        self.send(&format!(
-            "READY=1\nSTATUS={status}\nMAINPID={}",
-            std::process::id()
-        ));
+        self.send(&[
+            NotifyState::Ready,
+            NotifyState::Status(status),
+            NotifyState::MainPid(std::process::id()),
+        ]);
     }
 
     /// `STATUS=...`.
     pub fn status(&self, status: &str) {
-        self.send(&format!("STATUS={status}"));
+        self.send(&[NotifyState::Status(status)]);
     }
 
     /// `WATCHDOG=1`.
     pub fn watchdog_ping(&self) {
-        self.send("WATCHDOG=1");
+        self.send(&[NotifyState::Watchdog]);
     }
 
     /// `STOPPING=1`.
     pub fn stopping(&self) {
-        self.send("STOPPING=1\nSTATUS=stopping");
+        self.send(&[NotifyState::Stopping, NotifyState::Status("stopping")]);
     }
 }
 
@@ -186,28 +171,5 @@ mod tests {
         let l = std::sync::Arc::new(Liveness::default());
         drop(ExitGuard(l.clone()));
         assert!(!should_ping(&l, true, w));
-    }
-
-    #[test]
-    fn datagrams_reach_a_socket() {
-        let dir = imupose_testkit::temp_dir("notify");
-        let path = dir.join("n.sock");
-        let _ = std::fs::remove_file(&path);
-        let rx = UnixDatagram::bind(&path).unwrap();
-        let n = Notifier {
-            sock: Some((
-                UnixDatagram::unbound().unwrap(),
-                std::os::unix::net::SocketAddr::from_pathname(&path).unwrap(),
-            )),
-            watchdog: None,
-        };
-        n.ready("1/3 sensors streaming");
-        let mut buf = [0u8; 256];
-        let k = rx.recv(&mut buf).unwrap();
-        let msg = std::str::from_utf8(&buf[..k]).unwrap();
-        assert!(
-            msg.starts_with("READY=1\nSTATUS=1/3 sensors streaming"),
-            "{msg}"
-        );
     }
 }

@@ -133,25 +133,19 @@ pub struct Recorder {
     path: Arc<Mutex<Option<PathBuf>>>,
 }
 
-/// `YYYY-MM-DDTHH:MM:SSZ` for a Unix time in seconds (proleptic Gregorian, UTC).
+/// `YYYY-MM-DDTHH:MM:SSZ` for a Unix time in seconds (UTC; `sep` between hours, minutes
+/// and seconds: `:` in headers, `-` in file names). Formatted by the `time` crate.
 pub fn utc_string(unix_s: u64, sep: char) -> String {
-    let days = (unix_s / 86_400) as i64;
-    let secs = unix_s % 86_400;
-    // Howard Hinnant's civil_from_days.
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
+    let t = i64::try_from(unix_s)
+        .ok()
+        .and_then(|s| time::OffsetDateTime::from_unix_timestamp(s).ok())
+        .unwrap_or(time::OffsetDateTime::UNIX_EPOCH);
+    let (h, m, s) = t.to_hms();
     format!(
-        "{y:04}-{m:02}-{d:02}T{:02}{sep}{:02}{sep}{:02}Z",
-        secs / 3600,
-        (secs / 60) % 60,
-        secs % 60
+        "{:04}-{:02}-{:02}T{h:02}{sep}{m:02}{sep}{s:02}Z",
+        t.year(),
+        u8::from(t.month()),
+        t.day()
     )
 }
 

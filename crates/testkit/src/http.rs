@@ -211,10 +211,52 @@ pub fn get_ok(addr: SocketAddr, path: &str, limit: Duration) -> Response {
 
 /// A Server-Sent Events reader.
 pub struct Sse {
-    /// The stream after the response head.
-    pub rd: BufReader<TcpStream>,
+    /// The stream after the response head (its body, de-chunked).
+    pub rd: BufReader<Body>,
     /// The response status.
     pub status: u16,
+}
+
+/// A response body as it arrives: as sent, or de-chunked (RFC 9112 §7.1) when the
+/// response is `Transfer-Encoding: chunked`, as a keep-alive server sends a stream.
+pub struct Body {
+    rd: BufReader<TcpStream>,
+    chunked: bool,
+    /// Bytes left in the current chunk.
+    left: usize,
+    done: bool,
+}
+
+impl Read for Body {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if !self.chunked {
+            return self.rd.read(buf);
+        }
+        if self.done {
+            return Ok(0);
+        }
+        if self.left == 0 {
+            let mut line = String::new();
+            if self.rd.read_line(&mut line)? == 0 {
+                return Ok(0);
+            }
+            let size = line.split(';').next().unwrap_or("").trim();
+            self.left = usize::from_str_radix(size, 16)
+                .map_err(|_| std::io::Error::other(format!("bad chunk size {line:?}")))?;
+            if self.left == 0 {
+                self.done = true;
+                return Ok(0);
+            }
+        }
+        let k = buf.len().min(self.left);
+        let n = self.rd.read(&mut buf[..k])?;
+        self.left -= n;
+        if self.left == 0 && n > 0 {
+            let mut crlf = String::new();
+            self.rd.read_line(&mut crlf)?;
+        }
+        Ok(n)
+    }
 }
 
 impl Sse {
@@ -237,13 +279,27 @@ impl Sse {
             .nth(1)
             .and_then(|c| c.parse().ok())
             .unwrap_or(0);
+        let mut chunked = false;
         loop {
             line.clear();
             if rd.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
                 break;
             }
+            if let Some((k, v)) = line.split_once(':') {
+                chunked |= k.trim().eq_ignore_ascii_case("transfer-encoding")
+                    && v.trim().eq_ignore_ascii_case("chunked");
+            }
         }
-        Sse { rd, status }
+        let body = Body {
+            rd,
+            chunked,
+            left: 0,
+            done: false,
+        };
+        Sse {
+            rd: BufReader::new(body),
+            status,
+        }
     }
 
     /// The next event's data as JSON; `None` at end of stream or timeout.
@@ -308,13 +364,31 @@ impl Ws {
         };
         let head = String::from_utf8_lossy(&buf[..end]).into_owned();
         if !head.starts_with("HTTP/1.1 101") {
-            let _ = s.read_to_end(&mut buf);
+            // The body, by its Content-Length (a keep-alive server leaves the connection
+            // open), or to the end of the connection.
+            let len = parse_response(&buf[..end])
+                .header("content-length")
+                .and_then(|v| v.parse::<usize>().ok());
+            while len.is_none_or(|l| buf.len() < end + l) {
+                match s.read(&mut chunk) {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => buf.extend_from_slice(&chunk[..n]),
+                }
+            }
             return Err(parse_response(&buf));
         }
         Ok(Ws {
             s,
             head,
             buf: buf[end..].to_vec(),
+        })
+    }
+
+    /// A header of the handshake's response (the name in any case).
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.head.split("\r\n").find_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            k.trim().eq_ignore_ascii_case(name).then(|| v.trim())
         })
     }
 

@@ -3,9 +3,11 @@
 //! WebSocket (`/ws`), and a small JSON API (`/api/status`, `/api/session`,
 //! `/api/calibration`).
 //!
-//! Hand-rolled HTTP/1.1 (one request per connection, `Connection: close`) on the stream's
-//! tokio runtime: the request parser is a pure function ([`request::parse_request`]),
-//! WebSocket is the server side of RFC 6455 ([`ws`]). No new crate.
+//! HTTP/1.1 with keep-alive on hyper (its connection builder bounds the request head's
+//! size and header count and the time a client may take to send a head; the accept loop
+//! here bounds the connections), routed by axum (a router, a body-size layer from
+//! tower-http, and one middleware for the access checks), on the stream's tokio runtime.
+//! WebSocket is tokio-tungstenite over hyper's upgrade ([`crate::net::ws`]).
 //!
 //! Security: loopback by default; a non-loopback address needs `[serve] token_file`, and
 //! then every request must carry the token (`Authorization: Bearer T` or `?token=T`).
@@ -16,22 +18,54 @@
 //! a client may take to send its request are bounded; slow stream readers are dropped as
 //! on TCP.
 
-pub mod request;
-
+use std::convert::Infallible;
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::Context as _;
-use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+use axum::Router;
+use axum::body::Body;
+use axum::extract::{Request, State};
+use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::Response;
+use axum::routing::get;
+use bytes::Bytes;
+use http_body_util::BodyExt as _;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use tokio::io::AsyncWriteExt as _;
 use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{Notify, mpsc};
+use tower::ServiceExt as _;
+use tower_http::limit::RequestBodyLimitLayer;
 
 use crate::net::stream::Shared;
-use crate::net::stream::client::{self, ClientSlot, Framing, Inbound};
+use crate::net::stream::client::{self, ClientSlot, Ended, Transport};
 use crate::net::ws;
 use crate::sessions::Sessions;
-use request::{HttpError, Limits, Request, parse_request};
+
+/// Bounds on what a client may send.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Request line plus headers, bytes (hyper answers 431 beyond).
+    pub max_head: usize,
+    /// Header fields (hyper answers 431 beyond).
+    pub max_headers: usize,
+    /// Body (`Content-Length`), bytes (413 beyond, before the body is read).
+    pub max_body: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_head: 8 * 1024,
+            max_headers: 32,
+            max_body: 64 * 1024,
+        }
+    }
+}
 
 /// Options of the HTTP server.
 #[derive(Debug, Clone)]
@@ -42,9 +76,11 @@ pub struct HttpOptions {
     pub token: Option<String>,
     /// Request bounds.
     pub limits: Limits,
-    /// Most HTTP connections at once that are not streams (pages, API calls).
+    /// Most HTTP connections at once that are not streams (pages, API calls, idle
+    /// keep-alive connections).
     pub max_connections: usize,
-    /// Time a client has to send its whole request head and body, seconds.
+    /// Time a client has to send a request head (and, separately, its body), seconds; an
+    /// idle keep-alive connection is closed after it too.
     pub request_timeout_s: f64,
 }
 
@@ -97,15 +133,66 @@ pub fn bind(opts: &HttpOptions) -> anyhow::Result<std::net::TcpListener> {
     Ok(l)
 }
 
-struct Server {
+/// What the handlers share.
+pub(crate) struct Server {
     shared: Arc<Shared>,
     sessions: Option<Arc<Sessions>>,
     opts: HttpOptions,
     local: SocketAddr,
+    /// Connections holding one of `max_connections`.
     connections: AtomicUsize,
+    /// Connection tasks running (streams included), for the shutdown's wait.
+    live: AtomicUsize,
 }
 
-/// Accepts HTTP connections until shutdown.
+/// A connection's place among `max_connections`.
+struct Held(Arc<Server>);
+
+impl Held {
+    fn take(server: &Arc<Server>) -> Option<Held> {
+        let max = server.opts.max_connections;
+        server
+            .connections
+            .fetch_update(Relaxed, Relaxed, |n| (n < max).then_some(n + 1))
+            .ok()?;
+        Some(Held(server.clone()))
+    }
+}
+
+impl Drop for Held {
+    fn drop(&mut self) {
+        self.0.connections.fetch_sub(1, Relaxed);
+    }
+}
+
+/// Counts a running connection task in `Server::live`.
+struct Live(Arc<Server>);
+
+impl Drop for Live {
+    fn drop(&mut self) {
+        self.0.live.fetch_sub(1, Relaxed);
+    }
+}
+
+/// One connection, in the extensions of each of its requests: the peer, its place among
+/// `max_connections` (a stream gives it back as soon as it takes one of `max_clients`),
+/// and the switch that closes it (a slow SSE reader, whose socket hyper waits on).
+pub(crate) struct Conn {
+    peer: SocketAddr,
+    held: Mutex<Option<Held>>,
+    abort: Notify,
+}
+
+impl Conn {
+    fn release_place(&self) {
+        if let Ok(mut h) = self.held.lock() {
+            h.take();
+        }
+    }
+}
+
+/// Accepts HTTP connections until shutdown, then gives open ones up to 300 ms to finish
+/// (streams send their `bye`).
 pub(crate) async fn serve(
     shared: Arc<Shared>,
     listener: TcpListener,
@@ -121,26 +208,23 @@ pub(crate) async fn serve(
         opts,
         local,
         connections: AtomicUsize::new(0),
+        live: AtomicUsize::new(0),
     });
+    let app = router(server.clone());
     let mut shutdown = shared.shutdown.clone();
     loop {
         tokio::select! {
             _ = shutdown.changed() => break,
             r = listener.accept() => match r {
                 Ok((sock, peer)) => {
-                    let n = server.connections.fetch_add(1, Relaxed);
-                    if n >= server.opts.max_connections {
-                        server.connections.fetch_sub(1, Relaxed);
-                        tokio::spawn(async move {
-                            let mut sock = sock;
-                            let _ = send(&mut sock, 503, "application/json", &err_body("too many connections"), &[]).await;
-                        });
-                        continue;
+                    let _ = sock.set_nodelay(true);
+                    if let Some(n) = shared.opts.send_buffer_bytes {
+                        let _ = socket2::SockRef::from(&sock).set_send_buffer_size(n);
                     }
-                    let s = server.clone();
-                    tokio::spawn(async move {
-                        connection(&s, sock, peer).await;
-                    });
+                    server.live.fetch_add(1, Relaxed);
+                    let live = Live(server.clone());
+                    let held = Held::take(&server);
+                    tokio::spawn(connection(live, app.clone(), sock, peer, held));
                 }
                 Err(e) => {
                     tracing::info!("http accept: {e}");
@@ -148,6 +232,95 @@ pub(crate) async fn serve(
                 }
             }
         }
+    }
+    let deadline = tokio::time::Instant::now() + Duration::from_millis(300);
+    while server.live.load(Relaxed) > 0 && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// The answer to a head not received within `request_timeout_s` (hyper closes such a
+/// connection without one). Written as bytes: hyper has no response to give for a
+/// request it never parsed.
+fn request_timeout_response() -> Vec<u8> {
+    let body = err_body("request not received in time");
+    let mut r = format!(
+        "HTTP/1.1 408 Request Timeout\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+        body.len()
+    )
+    .into_bytes();
+    r.extend_from_slice(&body);
+    r
+}
+
+/// Serves one connection with hyper: keep-alive, the head's limits and timeout; beyond
+/// `max_connections` every request is answered 503 and the connection closed.
+async fn connection(
+    live: Live,
+    app: Router,
+    sock: TcpStream,
+    peer: SocketAddr,
+    held: Option<Held>,
+) {
+    let server = live.0.clone();
+    let over = held.is_none();
+    let conn = Arc::new(Conn {
+        peer,
+        held: Mutex::new(held),
+        abort: Notify::new(),
+    });
+    let ctl = conn.clone();
+    let service =
+        hyper::service::service_fn(move |mut req: hyper::Request<hyper::body::Incoming>| {
+            let app = app.clone();
+            let ctl = ctl.clone();
+            async move {
+                if over {
+                    return Ok::<_, Infallible>(error(
+                        StatusCode::SERVICE_UNAVAILABLE,
+                        "too many connections",
+                    ));
+                }
+                req.extensions_mut().insert(ctl);
+                app.oneshot(req.map(Body::new)).await
+            }
+        });
+    let timeout = Duration::from_secs_f64(server.opts.request_timeout_s);
+    let mut builder = hyper::server::conn::http1::Builder::new();
+    builder
+        .timer(TokioTimer::new())
+        .header_read_timeout(timeout)
+        .max_headers(server.opts.limits.max_headers)
+        .max_header_size(server.opts.limits.max_head)
+        .keep_alive(!over);
+    let mut http = builder
+        .serve_connection(TokioIo::new(sock), service)
+        .with_upgrades();
+    let mut shutdown = server.shared.shutdown.clone();
+    let r = tokio::select! {
+        r = &mut http => r,
+        _ = conn.abort.notified() => return,
+        _ = async { let _ = shutdown.wait_for(|s| *s).await; } => {
+            // Finish the request in flight (a stream ends with its `bye`), then close.
+            std::pin::Pin::new(&mut http).graceful_shutdown();
+            match tokio::time::timeout(Duration::from_millis(300), &mut http).await {
+                Ok(r) => r,
+                Err(_) => return,
+            }
+        }
+    };
+    if let Err(e) = r
+        && e.is_timeout()
+        && let Some(parts) = http.into_parts()
+        && !parts.read_buf.is_empty()
+    {
+        // Part of a head arrived, not all of it in time.
+        let mut io = parts.io.into_inner();
+        let _ = tokio::time::timeout(Duration::from_secs(1), async {
+            io.write_all(&request_timeout_response()).await?;
+            io.shutdown().await
+        })
+        .await;
     }
 }
 
@@ -157,159 +330,89 @@ fn err_body(reason: &str) -> Vec<u8> {
     v
 }
 
-fn status_text(code: u16) -> &'static str {
-    match code {
-        101 => "Switching Protocols",
-        200 => "OK",
-        400 => "Bad Request",
-        401 => "Unauthorized",
-        403 => "Forbidden",
-        404 => "Not Found",
-        405 => "Method Not Allowed",
-        408 => "Request Timeout",
-        409 => "Conflict",
-        413 => "Content Too Large",
-        415 => "Unsupported Media Type",
-        422 => "Unprocessable Content",
-        426 => "Upgrade Required",
-        431 => "Request Header Fields Too Large",
-        500 => "Internal Server Error",
-        501 => "Not Implemented",
-        503 => "Service Unavailable",
-        505 => "HTTP Version Not Supported",
-        _ => "Status",
+const JSON: &str = "application/json";
+
+/// A response with `body`.
+fn respond(code: StatusCode, ctype: &'static str, body: impl Into<Body>) -> Response {
+    let mut r = Response::new(body.into());
+    *r.status_mut() = code;
+    r.headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static(ctype));
+    secure(r.headers_mut());
+    r
+}
+
+/// `{"error": reason}` with `code`.
+fn error(code: StatusCode, reason: &str) -> Response {
+    respond(code, JSON, err_body(reason))
+}
+
+/// The headers every response carries.
+fn secure(h: &mut HeaderMap) {
+    for (k, v) in [
+        ("x-content-type-options", "nosniff"),
+        ("referrer-policy", "no-referrer"),
+        ("x-frame-options", "DENY"),
+        ("cache-control", "no-store"),
+    ] {
+        h.insert(HeaderName::from_static(k), HeaderValue::from_static(v));
     }
 }
 
-const SECURITY_HEADERS: &str = "X-Content-Type-Options: nosniff\r\nReferrer-Policy: no-referrer\r\nX-Frame-Options: DENY\r\nCache-Control: no-store\r\n";
-
-async fn send(
-    sock: &mut TcpStream,
-    code: u16,
-    ctype: &str,
-    body: &[u8],
-    extra: &[(&str, &str)],
-) -> std::io::Result<()> {
-    let mut head = format!(
-        "HTTP/1.1 {code} {}\r\nContent-Type: {ctype}\r\nContent-Length: {}\r\nConnection: close\r\n{SECURITY_HEADERS}",
-        status_text(code),
-        body.len()
-    );
-    for (k, v) in extra {
-        head.push_str(&format!("{k}: {v}\r\n"));
+/// Every route, the access checks and the body limit.
+fn router(server: Arc<Server>) -> Router {
+    let max_body = server.opts.limits.max_body;
+    let mut r = Router::new()
+        .route("/events", get(events))
+        .route("/ws", get(websocket))
+        .route("/api/status", get(status))
+        .route("/api/session", get(session_get).post(session_post))
+        .route(
+            "/api/calibration",
+            get(calibration_get).post(calibration_post),
+        );
+    for p in ASSETS {
+        r = r.route(p, get(move || async move { asset_response(p) }));
     }
-    head.push_str("\r\n");
-    let mut out = head.into_bytes();
-    out.extend_from_slice(body);
-    tokio::time::timeout(Duration::from_secs(5), async {
-        sock.write_all(&out).await?;
-        sock.shutdown().await
-    })
-    .await
-    .unwrap_or(Ok(()))
+    r.fallback(not_found)
+        .method_not_allowed_fallback(not_allowed)
+        .layer(middleware::from_fn_with_state(server.clone(), access))
+        .layer(RequestBodyLimitLayer::new(max_body))
+        .layer(middleware::map_response(move |r: Response| async move {
+            json_errors(r, max_body)
+        }))
+        .with_state(server)
 }
 
-async fn connection(server: &Arc<Server>, mut sock: TcpStream, peer: SocketAddr) {
-    // Released when a page or API call ends; a stream gives its place back as soon as it
-    // takes one of `max_clients`.
-    let held = Held(server.clone());
-    let timeout = Duration::from_secs_f64(server.opts.request_timeout_s);
-    let read = tokio::time::timeout(timeout, read_request(&mut sock, &server.opts.limits)).await;
-    let (req, rest) = match read {
-        Err(_) => {
-            let _ = send(
-                &mut sock,
-                408,
-                "application/json",
-                &err_body("request not received in time"),
-                &[],
-            )
-            .await;
-            return;
-        }
-        Ok(Err(e)) => {
-            if e.status != 0 {
-                let _ = send(
-                    &mut sock,
-                    e.status,
-                    "application/json",
-                    &err_body(&e.reason),
-                    &[],
-                )
-                .await;
-            }
-            return;
-        }
-        Ok(Ok(r)) => r,
-    };
-    if let Err(e) = check_access(server, &req) {
-        let _ = send(
-            &mut sock,
-            e.status,
-            "application/json",
-            &err_body(&e.reason),
-            &[],
-        )
-        .await;
-        return;
+/// The body-limit layer's 413 as this server's other errors: JSON, one line.
+fn json_errors(r: Response, max_body: usize) -> Response {
+    if r.status() == StatusCode::PAYLOAD_TOO_LARGE
+        && r.headers().get(header::CONTENT_TYPE).map(|v| v.as_bytes()) != Some(JSON.as_bytes())
+    {
+        return error(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            &format!("body over {max_body} bytes"),
+        );
     }
-    route(server, sock, peer, req, rest, held).await;
+    r
 }
 
-/// A connection's place among `max_connections`.
-struct Held(Arc<Server>);
-
-impl Drop for Held {
-    fn drop(&mut self) {
-        self.0.connections.fetch_sub(1, Relaxed);
-    }
+async fn not_found(req: Request) -> Response {
+    error(
+        StatusCode::NOT_FOUND,
+        &format!("no such page: {}", req.uri().path()),
+    )
 }
 
-/// Reads a request head (and its body, when it has one); returns the request and the
-/// bytes after the head (the body, or a WebSocket client's first frames).
-async fn read_request(
-    sock: &mut TcpStream,
-    limits: &Limits,
-) -> Result<(Request, Vec<u8>), HttpError> {
-    let mut buf = Vec::with_capacity(1024);
-    let mut chunk = [0u8; 2048];
-    let req = loop {
-        match parse_request(&buf, limits)? {
-            Some(r) => break r,
-            None => {
-                let n = sock.read(&mut chunk).await.map_err(|_| HttpError {
-                    status: 0,
-                    reason: String::new(),
-                })?;
-                if n == 0 {
-                    return Err(HttpError {
-                        status: 0,
-                        reason: String::new(),
-                    });
-                }
-                // Never hold more than the head limit plus one chunk.
-                buf.extend_from_slice(&chunk[..n]);
-            }
-        }
-    };
-    let mut rest = buf.split_off(req.head_len);
-    while rest.len() < req.content_length {
-        let n = sock.read(&mut chunk).await.map_err(|_| HttpError {
-            status: 0,
-            reason: String::new(),
-        })?;
-        if n == 0 {
-            return Err(HttpError {
-                status: 400,
-                reason: "body shorter than Content-Length".into(),
-            });
-        }
-        rest.extend_from_slice(&chunk[..n]);
-    }
-    if req.method != "GET" {
-        rest.truncate(req.content_length);
-    }
-    Ok((req, rest))
+async fn not_allowed(req: Request) -> Response {
+    error(
+        StatusCode::METHOD_NOT_ALLOWED,
+        &format!(
+            "method {} not allowed on {}",
+            req.method(),
+            req.uri().path()
+        ),
+    )
 }
 
 /// Constant-time equality (the token).
@@ -332,39 +435,59 @@ fn host_is_local(host: &str, local: &SocketAddr) -> bool {
     }
 }
 
-/// Token, `Host` and `Origin` checks (module doc).
-fn check_access(server: &Server, req: &Request) -> Result<(), HttpError> {
-    let deny = |status: u16, reason: &str| HttpError {
-        status,
-        reason: reason.into(),
-    };
-    let host = req.header("host").unwrap_or("");
+/// The first value of query parameter `name`, percent-decoded (`+` is a space).
+fn query_param(req: &Request, name: &str) -> Option<String> {
+    let q = req.uri().query()?;
+    form_urlencoded::parse(q.as_bytes())
+        .find(|(k, _)| k == name)
+        .map(|(_, v)| v.into_owned())
+}
+
+fn header_str<'a>(req: &'a Request, name: &str) -> Option<&'a str> {
+    req.headers().get(name).and_then(|v| v.to_str().ok())
+}
+
+/// The middleware before every route: no chunked bodies, an origin-form target, then the
+/// token, `Host` and `Origin` checks (module doc).
+async fn access(State(server): State<Arc<Server>>, req: Request, next: Next) -> Response {
+    if req.headers().contains_key(header::TRANSFER_ENCODING) {
+        return error(
+            StatusCode::NOT_IMPLEMENTED,
+            "Transfer-Encoding is not supported; send Content-Length",
+        );
+    }
+    if req.uri().authority().is_some() || !req.uri().path().starts_with('/') {
+        return error(
+            StatusCode::BAD_REQUEST,
+            "request target must be an absolute path",
+        );
+    }
+    let host = header_str(&req, "host").unwrap_or("");
     if let Some(token) = &server.opts.token {
-        let given = req
-            .header("authorization")
+        let given = header_str(&req, "authorization")
             .and_then(|v| v.strip_prefix("Bearer "))
             .map(|s| s.trim().to_string())
-            .or_else(|| req.query_param("token"));
+            .or_else(|| query_param(&req, "token"));
         match given {
             Some(g) if same(g.as_bytes(), token.as_bytes()) => {}
-            Some(_) => return Err(deny(401, "wrong token")),
+            Some(_) => return error(StatusCode::UNAUTHORIZED, "wrong token"),
             None => {
-                return Err(deny(
-                    401,
+                return error(
+                    StatusCode::UNAUTHORIZED,
                     "token required: Authorization: Bearer TOKEN or ?token=TOKEN",
-                ));
+                );
             }
         }
     } else if !host_is_local(host, &server.local) {
-        return Err(deny(403, "Host is not this machine's address"));
+        return error(StatusCode::FORBIDDEN, "Host is not this machine's address");
     }
-    if let Some(origin) = req.header("origin") {
+    if let Some(origin) = header_str(&req, "origin") {
         let own = format!("http://{host}");
         if !origin.eq_ignore_ascii_case(&own) {
-            return Err(deny(403, "cross-origin request refused"));
+            return error(StatusCode::FORBIDDEN, "cross-origin request refused");
         }
     }
-    Ok(())
+    next.run(req).await
 }
 
 /// The dashboard's files and the formats reference (`/docs/formats.md`), compiled into the
@@ -402,298 +525,265 @@ pub fn asset(path: &str) -> Option<(&'static str, &'static [u8])> {
 
 const CSP: &str = "default-src 'self'; connect-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; frame-ancestors 'none'";
 
-async fn route(
-    server: &Arc<Server>,
-    mut sock: TcpStream,
-    peer: SocketAddr,
-    req: Request,
-    rest: Vec<u8>,
-    held: Held,
-) {
-    let json = "application/json";
-    let method = req.method.as_str();
-    match (method, req.path.as_str()) {
-        ("GET", "/events") => {
-            drop(held);
-            stream(server, sock, peer, &req, rest, Framing::Sse).await
+/// The paths of [`asset`].
+const ASSETS: [&str; 7] = [
+    "/",
+    "/index.html",
+    "/app.js",
+    "/style.css",
+    "/uPlot.iife.min.js",
+    "/uPlot.min.css",
+    "/docs/formats.md",
+];
+
+fn asset_response(path: &str) -> Response {
+    match asset(path) {
+        Some((ctype, body)) => {
+            let mut r = respond(StatusCode::OK, ctype, Bytes::from_static(body));
+            r.headers_mut().insert(
+                header::CONTENT_SECURITY_POLICY,
+                HeaderValue::from_static(CSP),
+            );
+            r
         }
-        ("GET", "/ws") => {
-            drop(held);
-            stream(server, sock, peer, &req, rest, Framing::WebSocket).await
-        }
-        ("GET", "/api/status") => {
-            let s = server
-                .shared
-                .last_status
-                .lock()
-                .ok()
-                .and_then(|s| s.clone());
-            match s {
-                Some(b) => {
-                    let _ = send(&mut sock, 200, json, &b, &[]).await;
-                }
-                None => {
-                    let _ = send(
-                        &mut sock,
-                        503,
-                        json,
-                        &err_body("no status yet (first one after status_interval_s)"),
-                        &[],
-                    )
-                    .await;
-                }
-            }
-        }
-        ("GET", "/api/session") => match &server.sessions {
-            Some(s) => {
-                let _ = send(&mut sock, 200, json, &s.current_json(), &[]).await;
-            }
-            None => {
-                let _ = send(
-                    &mut sock,
-                    404,
-                    json,
-                    &err_body("no patient sessions on this server"),
-                    &[],
-                )
-                .await;
-            }
-        },
-        ("GET", "/api/calibration") => match &server.sessions {
-            Some(s) => {
-                // Reads the calibration recording: off the network thread.
-                let s = s.clone();
-                let body = tokio::task::spawn_blocking(move || s.calibration_json())
-                    .await
-                    .unwrap_or_default();
-                let _ = send(&mut sock, 200, json, &body, &[]).await;
-            }
-            None => {
-                let _ = send(
-                    &mut sock,
-                    404,
-                    json,
-                    &err_body("no patient sessions on this server"),
-                    &[],
-                )
-                .await;
-            }
-        },
-        ("POST", "/api/session") | ("POST", "/api/calibration") => {
-            let Some(s) = server.sessions.clone() else {
-                let _ = send(
-                    &mut sock,
-                    404,
-                    json,
-                    &err_body("no patient sessions on this server"),
-                    &[],
-                )
-                .await;
-                return;
-            };
-            let ctype = req.header("content-type").unwrap_or("");
-            if !ctype
-                .trim()
-                .to_ascii_lowercase()
-                .starts_with("application/json")
-            {
-                let _ = send(
-                    &mut sock,
-                    415,
-                    json,
-                    &err_body("Content-Type must be application/json"),
-                    &[],
-                )
-                .await;
-                return;
-            }
-            let r = if req.path == "/api/session" {
-                s.start_session(&rest).await
-            } else {
-                s.calibration_action(&rest).await
-            };
-            match r {
-                Ok(body) => {
-                    let _ = send(&mut sock, 200, json, &body, &[]).await;
-                }
-                Err((code, reason)) => {
-                    let _ = send(&mut sock, code, json, &err_body(&reason), &[]).await;
-                }
-            }
-        }
-        ("GET", p) => match asset(p) {
-            Some((ctype, body)) => {
-                let _ = send(
-                    &mut sock,
-                    200,
-                    ctype,
-                    body,
-                    &[("Content-Security-Policy", CSP)],
-                )
-                .await;
-            }
-            None => {
-                let _ = send(
-                    &mut sock,
-                    404,
-                    json,
-                    &err_body(&format!("no such page: {p}")),
-                    &[],
-                )
-                .await;
-            }
-        },
-        (_, p) => {
-            let known = matches!(
-                p,
-                "/events" | "/ws" | "/api/status" | "/api/session" | "/api/calibration"
-            ) || asset(p).is_some();
-            if known {
-                let _ = send(
-                    &mut sock,
-                    405,
-                    json,
-                    &err_body(&format!("method {method} not allowed on {p}")),
-                    &[],
-                )
-                .await;
-            } else {
-                let _ = send(
-                    &mut sock,
-                    404,
-                    json,
-                    &err_body(&format!("no such page: {p}")),
-                    &[],
-                )
-                .await;
-            }
-        }
+        None => error(StatusCode::NOT_FOUND, &format!("no such page: {path}")),
     }
 }
 
-async fn stream(
-    server: &Arc<Server>,
-    mut sock: TcpStream,
-    peer: SocketAddr,
-    req: &Request,
-    rest: Vec<u8>,
-    framing: Framing,
-) {
-    let json = "application/json";
-    let shared = &server.shared;
-    let mut decimation = 1;
-    if let Some(r) = req.query_param("rate_hz") {
-        match r
-            .trim()
-            .parse::<f64>()
-            .ok()
-            .and_then(crate::net::stream::decimation_for)
+async fn status(State(server): State<Arc<Server>>) -> Response {
+    let s = server
+        .shared
+        .last_status
+        .lock()
+        .ok()
+        .and_then(|s| s.clone());
+    match s {
+        Some(b) => respond(StatusCode::OK, JSON, b),
+        None => error(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "no status yet (first one after status_interval_s)",
+        ),
+    }
+}
+
+fn no_sessions() -> Response {
+    error(StatusCode::NOT_FOUND, "no patient sessions on this server")
+}
+
+async fn session_get(State(server): State<Arc<Server>>) -> Response {
+    match &server.sessions {
+        Some(s) => respond(StatusCode::OK, JSON, s.current_json()),
+        None => no_sessions(),
+    }
+}
+
+async fn calibration_get(State(server): State<Arc<Server>>) -> Response {
+    match &server.sessions {
+        Some(s) => {
+            // Reads the calibration recording: off the network thread.
+            let s = s.clone();
+            let body = tokio::task::spawn_blocking(move || s.calibration_json())
+                .await
+                .unwrap_or_default();
+            respond(StatusCode::OK, JSON, body)
+        }
+        None => no_sessions(),
+    }
+}
+
+/// A POST's JSON body: 415 for another type, 413 over the limit (the body-limit layer
+/// refused a larger `Content-Length` already), 408 when it does not arrive within
+/// `request_timeout_s`.
+async fn json_body(server: &Server, req: Request) -> Result<Bytes, Response> {
+    let ctype = header_str(&req, "content-type").unwrap_or("");
+    if !ctype
+        .trim()
+        .to_ascii_lowercase()
+        .starts_with("application/json")
+    {
+        return Err(error(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "Content-Type must be application/json",
+        ));
+    }
+    let timeout = Duration::from_secs_f64(server.opts.request_timeout_s);
+    match tokio::time::timeout(timeout, req.into_body().collect()).await {
+        Err(_) => Err(error(
+            StatusCode::REQUEST_TIMEOUT,
+            "request not received in time",
+        )),
+        Ok(Err(_)) => Err(error(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            &format!("body over {} bytes", server.opts.limits.max_body),
+        )),
+        Ok(Ok(b)) => Ok(b.to_bytes()),
+    }
+}
+
+fn answer(r: Result<Vec<u8>, (u16, String)>) -> Response {
+    match r {
+        Ok(body) => respond(StatusCode::OK, JSON, body),
+        Err((code, reason)) => error(
+            StatusCode::from_u16(code).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR),
+            &reason,
+        ),
+    }
+}
+
+async fn session_post(State(server): State<Arc<Server>>, req: Request) -> Response {
+    let Some(s) = server.sessions.clone() else {
+        return no_sessions();
+    };
+    match json_body(&server, req).await {
+        Ok(body) => answer(s.start_session(&body).await),
+        Err(r) => r,
+    }
+}
+
+async fn calibration_post(State(server): State<Arc<Server>>, req: Request) -> Response {
+    let Some(s) = server.sessions.clone() else {
+        return no_sessions();
+    };
+    match json_body(&server, req).await {
+        Ok(body) => answer(s.calibration_action(&body).await),
+        Err(r) => r,
+    }
+}
+
+/// `?rate_hz=` of a stream request: its decimation (1 without one), or the 400.
+fn stream_decimation(req: &Request) -> Result<u32, Response> {
+    let Some(r) = query_param(req, "rate_hz") else {
+        return Ok(1);
+    };
+    r.trim()
+        .parse::<f64>()
+        .ok()
+        .and_then(crate::net::stream::decimation_for)
+        .ok_or_else(|| {
+            error(
+                StatusCode::BAD_REQUEST,
+                &format!("rate_hz must be a positive number, got `{r}`"),
+            )
+        })
+}
+
+fn too_many_clients(server: &Server) -> Response {
+    error(
+        StatusCode::SERVICE_UNAVAILABLE,
+        &format!(
+            "too many clients (max_clients = {})",
+            server.shared.opts.max_clients
+        ),
+    )
+}
+
+/// `GET /events`: the stream as Server-Sent Events, in the chunks of a response body
+/// that never ends (until the daemon stops or the client leaves).
+async fn events(State(server): State<Arc<Server>>, req: Request) -> Response {
+    let decimation = match stream_decimation(&req) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    let Some(conn) = req.extensions().get::<Arc<Conn>>().cloned() else {
+        return error(StatusCode::INTERNAL_SERVER_ERROR, "no connection");
+    };
+    let Some(slot) = ClientSlot::take(&server.shared) else {
+        return too_many_clients(&server);
+    };
+    conn.release_place();
+    let (tx, rx) = mpsc::channel::<Bytes>(2);
+    let shared = server.shared.clone();
+    let sub = shared.tx.subscribe();
+    tokio::spawn(async move {
+        let peer = conn.peer;
+        match client::run(
+            shared,
+            Transport::Sse(tx),
+            decimation,
+            Vec::new(),
+            sub,
+            peer,
+        )
+        .await
         {
-            Some(d) => decimation = d,
-            None => {
-                let _ = send(
-                    &mut sock,
-                    400,
-                    json,
-                    &err_body(&format!("rate_hz must be a positive number, got `{r}`")),
-                    &[],
-                )
-                .await;
+            // hyper waits for the socket to accept bytes: close the connection instead.
+            Ok(Ended::Slow) => conn.abort.notify_one(),
+            Ok(_) => {}
+            Err(e) => tracing::info!("http client {peer}: {e}"),
+        }
+        drop(slot);
+    });
+    let body = futures_util::stream::unfold(rx, |mut rx| async move {
+        rx.recv().await.map(|b| (Ok::<_, Infallible>(b), rx))
+    });
+    respond(StatusCode::OK, "text/event-stream", Body::from_stream(body))
+}
+
+/// `GET /ws`: the stream on a WebSocket (426 unless the request is a valid upgrade).
+async fn websocket(State(server): State<Arc<Server>>, mut req: Request) -> Response {
+    let decimation = match stream_decimation(&req) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    let accept = match ws::check_upgrade(req.headers()) {
+        Ok(a) => a,
+        Err(no) => {
+            let mut r = error(StatusCode::UPGRADE_REQUIRED, no.reason);
+            r.headers_mut().insert(
+                HeaderName::from_static(if no.header.0 == "Upgrade" {
+                    "upgrade"
+                } else {
+                    "sec-websocket-version"
+                }),
+                HeaderValue::from_static(no.header.1),
+            );
+            return r;
+        }
+    };
+    let Some(conn) = req.extensions().get::<Arc<Conn>>().cloned() else {
+        return error(StatusCode::INTERNAL_SERVER_ERROR, "no connection");
+    };
+    let Some(slot) = ClientSlot::take(&server.shared) else {
+        return too_many_clients(&server);
+    };
+    conn.release_place();
+    let upgrade = hyper::upgrade::on(&mut req);
+    let shared = server.shared.clone();
+    let sub = shared.tx.subscribe();
+    tokio::spawn(async move {
+        let peer = conn.peer;
+        drop(conn);
+        let io = match upgrade.await {
+            Ok(io) => io,
+            Err(e) => {
+                tracing::info!("http client {peer}: upgrade: {e}");
                 return;
             }
-        }
-    }
-    let mut head = String::new();
-    if framing == Framing::WebSocket {
-        let upgrade = req
-            .header("upgrade")
-            .is_some_and(|u| u.eq_ignore_ascii_case("websocket"));
-        let conn_upgrade = req.header("connection").is_some_and(|c| {
-            c.split(',')
-                .any(|t| t.trim().eq_ignore_ascii_case("upgrade"))
-        });
-        let Some(key) = req.header("sec-websocket-key") else {
-            let _ = send(
-                &mut sock,
-                426,
-                json,
-                &err_body("WebSocket upgrade required (Upgrade: websocket, Sec-WebSocket-Key)"),
-                &[("Upgrade", "websocket")],
-            )
-            .await;
-            return;
         };
-        if !upgrade || !conn_upgrade {
-            let _ = send(
-                &mut sock,
-                426,
-                json,
-                &err_body("WebSocket upgrade required (Upgrade: websocket)"),
-                &[("Upgrade", "websocket")],
-            )
-            .await;
-            return;
+        let ws = ws::server(io).await;
+        if let Err(e) = client::run(
+            shared,
+            Transport::Ws(Box::new(ws)),
+            decimation,
+            Vec::new(),
+            sub,
+            peer,
+        )
+        .await
+        {
+            tracing::info!("http client {peer}: {e}");
         }
-        if req.header("sec-websocket-version") != Some("13") {
-            let _ = send(
-                &mut sock,
-                426,
-                json,
-                &err_body("Sec-WebSocket-Version must be 13"),
-                &[("Sec-WebSocket-Version", "13")],
-            )
-            .await;
-            return;
-        }
-        head = format!(
-            "HTTP/1.1 101 Switching Protocols\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Accept: {}\r\n\r\n",
-            ws::accept_key(key)
-        );
+        drop(slot);
+    });
+    let mut r = Response::new(Body::empty());
+    *r.status_mut() = StatusCode::SWITCHING_PROTOCOLS;
+    let h = r.headers_mut();
+    h.insert(header::UPGRADE, HeaderValue::from_static("websocket"));
+    h.insert(header::CONNECTION, HeaderValue::from_static("Upgrade"));
+    if let Ok(v) = HeaderValue::from_str(&accept) {
+        h.insert(header::SEC_WEBSOCKET_ACCEPT, v);
     }
-    let Some(slot) = ClientSlot::take(shared) else {
-        let m = format!(
-            "too many clients (max_clients = {})",
-            shared.opts.max_clients
-        );
-        let _ = send(&mut sock, 503, json, &err_body(&m), &[]).await;
-        return;
-    };
-    if framing == Framing::Sse {
-        head = format!(
-            "HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nConnection: close\r\n{SECURITY_HEADERS}\r\n"
-        );
-    }
-    let _ = sock.set_nodelay(true);
-    if let Some(n) = shared.opts.send_buffer_bytes {
-        let _ = socket2::SockRef::from(&sock).set_send_buffer_size(n);
-    }
-    let rx = shared.tx.subscribe();
-    let (rd, mut wr) = sock.into_split();
-    if !matches!(
-        tokio::time::timeout(Duration::from_secs(5), wr.write_all(head.as_bytes())).await,
-        Ok(Ok(()))
-    ) {
-        return;
-    }
-    let inbound = match framing {
-        Framing::WebSocket => Inbound::WebSocket(rd, ws::Reader::new(&rest)),
-        _ => Inbound::Ignore(rd),
-    };
-    if let Err(e) = client::run(
-        shared.clone(),
-        wr,
-        inbound,
-        framing,
-        decimation,
-        Vec::new(),
-        rx,
-        peer,
-    )
-    .await
-    {
-        tracing::info!("http client {peer}: {e}");
-    }
-    drop(slot);
+    r
 }
 
 #[cfg(test)]

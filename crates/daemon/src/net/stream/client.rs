@@ -1,7 +1,7 @@
 //! One task per connected client: its requests (`{"rate_hz": N}`), its decimation, its
 //! `gap` accounting and its writes. The same loop serves the three transports: NDJSON
 //! over TCP, Server-Sent Events and WebSocket (they differ only in how a message is
-//! framed on the way out and how a request arrives, [`Framing`] and [`Inbound`]).
+//! framed on the way out and how a request arrives: [`Framing`], `Transport`).
 
 use std::io::Write as _;
 use std::net::SocketAddr;
@@ -9,18 +9,23 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
+use bytes::Bytes;
+use futures_util::{SinkExt as _, StreamExt as _};
 use tokio::io::{AsyncBufReadExt, AsyncReadExt as _, AsyncWriteExt, BufReader};
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{broadcast, watch};
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio_tungstenite::tungstenite::protocol::CloseFrame;
+use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
+use tokio_tungstenite::tungstenite::{self, Message, Utf8Bytes};
 
 use super::hub::{Kind, Msg};
 use super::wire::{BASE_RATE_HZ, decimation_for, error_line};
 use super::{FIRST_LINE_WAIT, Shared};
-use crate::net::ws;
+use crate::net::ws::WsStream;
 
-/// Longest request a client may send: one line (TCP) or one text frame's payload
-/// (WebSocket), bytes. Clients send tiny ones (`{"rate_hz": 50}`).
+/// Longest request a client may send: one line (TCP) or one WebSocket message, bytes.
+/// Clients send tiny ones (`{"rate_hz": 50}`).
 pub const MAX_REQUEST_BYTES: usize = 4096;
 
 /// How messages are framed on a client's connection.
@@ -28,35 +33,207 @@ pub const MAX_REQUEST_BYTES: usize = 4096;
 pub enum Framing {
     /// NDJSON: the line as is.
     Lines,
-    /// Server-Sent Events: `data: LINE\n\n`.
+    /// Server-Sent Events: `data: LINE\n\n` (in the chunks of hyper's response body).
     Sse,
-    /// WebSocket: one unmasked text frame per message, without the `\n`.
+    /// WebSocket: one text message per line, without the `\n` (framed by tungstenite).
     WebSocket,
 }
 
-/// Appends one message (`line` ends with `\n`) to `out`, framed.
+/// Appends one message (`line` ends with `\n`) to `out`, framed as bytes: NDJSON or SSE
+/// (a WebSocket message is framed by tungstenite).
 pub fn emit(out: &mut Vec<u8>, framing: Framing, line: &[u8]) {
     match framing {
-        Framing::Lines => out.extend_from_slice(line),
+        Framing::Lines | Framing::WebSocket => out.extend_from_slice(line),
         Framing::Sse => {
             out.extend_from_slice(b"data: ");
             out.extend_from_slice(line.strip_suffix(b"\n").unwrap_or(line));
             out.extend_from_slice(b"\n\n");
         }
-        Framing::WebSocket => {
-            ws::write_frame(out, ws::OP_TEXT, line.strip_suffix(b"\n").unwrap_or(line))
+    }
+}
+
+/// What a client task writes next: bytes (TCP, SSE) or WebSocket messages. A shared
+/// frame (`Bytes` from the hub, serialised once) becomes a WebSocket message without a
+/// copy; TCP and SSE copy it into the client's reused buffer.
+pub(crate) struct Outbox {
+    framing: Framing,
+    bytes: Vec<u8>,
+    msgs: Vec<Message>,
+    queued: usize,
+    flush: bool,
+}
+
+impl Outbox {
+    pub(crate) fn new(framing: Framing) -> Outbox {
+        Outbox {
+            framing,
+            bytes: Vec::with_capacity(if framing == Framing::WebSocket {
+                0
+            } else {
+                16 * 1024
+            }),
+            msgs: Vec::new(),
+            queued: 0,
+            flush: false,
+        }
+    }
+
+    /// One message (`line` ends with `\n`), copied.
+    pub(crate) fn line(&mut self, line: &[u8]) {
+        if self.framing == Framing::WebSocket {
+            let t = line.strip_suffix(b"\n").unwrap_or(line);
+            self.queued += t.len();
+            let text = String::from_utf8_lossy(t).into_owned();
+            self.msgs.push(Message::Text(text.into()));
+        } else {
+            emit(&mut self.bytes, self.framing, line);
+        }
+    }
+
+    /// One message shared by every client (`b` ends with `\n`).
+    fn shared(&mut self, b: &Bytes) {
+        if self.framing == Framing::WebSocket {
+            let t = b.slice(..b.len() - usize::from(b.ends_with(b"\n")));
+            self.queued += t.len();
+            match Utf8Bytes::try_from(t) {
+                Ok(u) => self.msgs.push(Message::Text(u)),
+                Err(_) => self.line(b),
+            }
+        } else {
+            emit(&mut self.bytes, self.framing, b);
+        }
+    }
+
+    /// Bytes waiting.
+    fn len(&self) -> usize {
+        self.bytes.len() + self.queued
+    }
+
+    fn is_empty(&self) -> bool {
+        self.len() == 0 && self.msgs.is_empty() && !self.flush
+    }
+
+    fn clear(&mut self) {
+        self.bytes.clear();
+        self.msgs.clear();
+        self.queued = 0;
+        self.flush = false;
+        // A backlog (up to 64 KiB and a message) grew it: give that back, so that memory
+        // does not keep each client's worst moment (the soak's RSS rose in steps as
+        // long-lived clients met longer stalls).
+        if self.bytes.capacity() > 32 * 1024 {
+            self.bytes.shrink_to(16 * 1024);
         }
     }
 }
 
-/// Where a client's requests come from.
-pub enum Inbound {
-    /// NDJSON lines (TCP stream).
-    Lines(BufReader<OwnedReadHalf>),
-    /// WebSocket frames (bytes already read after the handshake go first).
-    WebSocket(OwnedReadHalf, ws::Reader),
-    /// Nothing is expected (SSE): bytes are discarded, end of file ends the client.
-    Ignore(OwnedReadHalf),
+/// A client's connection.
+pub(crate) enum Transport {
+    /// The TCP stream: NDJSON lines both ways.
+    Tcp {
+        /// Requests.
+        rd: BufReader<OwnedReadHalf>,
+        /// Messages.
+        wr: OwnedWriteHalf,
+    },
+    /// Server-Sent Events: chunks of the HTTP response body (hyper writes them); nothing
+    /// comes back. The channel closes when hyper drops the body (the client left).
+    Sse(mpsc::Sender<Bytes>),
+    /// WebSocket (tokio-tungstenite over the upgraded HTTP connection).
+    Ws(Box<WsStream>),
+}
+
+impl Transport {
+    fn framing(&self) -> Framing {
+        match self {
+            Transport::Tcp { .. } => Framing::Lines,
+            Transport::Sse(_) => Framing::Sse,
+            Transport::Ws(_) => Framing::WebSocket,
+        }
+    }
+
+    /// Writes everything in `out` and empties it.
+    async fn write(&mut self, out: &mut Outbox) -> std::io::Result<()> {
+        match self {
+            Transport::Tcp { wr, .. } => wr.write_all(&out.bytes).await?,
+            Transport::Sse(tx) => {
+                if !out.bytes.is_empty() {
+                    tx.send(Bytes::copy_from_slice(&out.bytes))
+                        .await
+                        .map_err(|_| std::io::ErrorKind::BrokenPipe)?;
+                }
+            }
+            Transport::Ws(ws) => {
+                for m in out.msgs.drain(..) {
+                    ws.feed(m).await.map_err(std::io::Error::other)?;
+                }
+                ws.flush().await.map_err(std::io::Error::other)?;
+            }
+        }
+        out.clear();
+        Ok(())
+    }
+
+    /// Waits for the next request. Cancel-safe: what was read before a cancellation stays
+    /// in `line` (or tungstenite's buffer) and the next call goes on from there.
+    async fn next(&mut self, line: &mut Vec<u8>) -> Request {
+        match self {
+            Transport::Tcp { rd, .. } => {
+                match read_line_limited(rd, line, MAX_REQUEST_BYTES).await {
+                    Ok(0) => Request::Closed,
+                    Ok(_) => Request::Line,
+                    Err(e) if e.kind() == std::io::ErrorKind::InvalidData => {
+                        Request::Abuse(e.to_string())
+                    }
+                    Err(_) => Request::Closed,
+                }
+            }
+            Transport::Sse(tx) => {
+                tx.closed().await;
+                Request::Closed
+            }
+            Transport::Ws(ws) => loop {
+                match ws.next().await {
+                    None => return Request::Closed,
+                    Some(Ok(Message::Text(t))) => {
+                        line.clear();
+                        line.extend_from_slice(t.as_bytes());
+                        return Request::Line;
+                    }
+                    Some(Ok(Message::Binary(b))) => {
+                        line.clear();
+                        line.extend_from_slice(&b);
+                        return Request::Line;
+                    }
+                    // tungstenite has queued the pong: it goes out with the next flush.
+                    Some(Ok(Message::Ping(_))) => return Request::Ping,
+                    // tungstenite has queued the closing handshake's reply.
+                    Some(Ok(Message::Close(_))) => return Request::Close,
+                    Some(Ok(Message::Pong(_) | Message::Frame(_))) => {}
+                    Some(Err(tungstenite::Error::Capacity(_))) => {
+                        return Request::Abuse(format!(
+                            "WebSocket message longer than {MAX_REQUEST_BYTES} bytes"
+                        ));
+                    }
+                    Some(Err(tungstenite::Error::Protocol(p))) => {
+                        return Request::Abuse(format!("WebSocket protocol error: {p}"));
+                    }
+                    Some(Err(_)) => return Request::Closed,
+                }
+            },
+        }
+    }
+}
+
+/// How a client's task ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Ended {
+    /// The client left, broke a limit, or the source ended.
+    Left,
+    /// Its connection accepted nothing for `client_timeout_s` (`clients_dropped_slow`).
+    Slow,
+    /// The daemon stops (`bye` was sent).
+    Shutdown,
 }
 
 /// One thing a client sent.
@@ -65,58 +242,12 @@ enum Request {
     Closed,
     /// One request line or text message, in the caller's buffer.
     Line,
-    /// A WebSocket ping: answer with this pong payload.
-    Ping(Vec<u8>),
+    /// A WebSocket ping (answered by tungstenite).
+    Ping,
     /// A WebSocket close.
     Close,
     /// A request over [`MAX_REQUEST_BYTES`] or a protocol violation: close the client.
     Abuse(String),
-}
-
-impl Inbound {
-    /// Waits for the next request. Cancel-safe: what was read before a cancellation stays
-    /// in `line` (or the WebSocket reader) and the next call goes on from there.
-    async fn next(&mut self, line: &mut Vec<u8>) -> Request {
-        match self {
-            Inbound::Lines(rd) => match read_line_limited(rd, line, MAX_REQUEST_BYTES).await {
-                Ok(0) => Request::Closed,
-                Ok(_) => Request::Line,
-                Err(e) if e.kind() == std::io::ErrorKind::InvalidData => {
-                    Request::Abuse(e.to_string())
-                }
-                Err(_) => Request::Closed,
-            },
-            Inbound::WebSocket(rd, r) => loop {
-                match r.next_frame(MAX_REQUEST_BYTES) {
-                    Err(e) => return Request::Abuse(e),
-                    Ok(Some(f)) => match f.opcode {
-                        ws::OP_TEXT | ws::OP_BINARY => {
-                            line.clear();
-                            line.extend_from_slice(&f.payload);
-                            return Request::Line;
-                        }
-                        ws::OP_PING => return Request::Ping(f.payload),
-                        ws::OP_CLOSE => return Request::Close,
-                        _ => {} // pong: ignored
-                    },
-                    Ok(None) => {
-                        let mut chunk = [0u8; 1024];
-                        match rd.read(&mut chunk).await {
-                            Ok(0) | Err(_) => return Request::Closed,
-                            Ok(n) => r.feed(&chunk[..n]),
-                        }
-                    }
-                }
-            },
-            Inbound::Ignore(rd) => loop {
-                let mut chunk = [0u8; 512];
-                match rd.read(&mut chunk).await {
-                    Ok(0) | Err(_) => return Request::Closed,
-                    Ok(_) => {}
-                }
-            },
-        }
-    }
 }
 
 /// Accepts TCP stream clients until shutdown.
@@ -203,20 +334,25 @@ enum WriteEnd {
     Failed,
 }
 
-async fn write_all_or_stop(
-    wr: &mut OwnedWriteHalf,
-    buf: &[u8],
+async fn write_or_stop(
+    t: &mut Transport,
+    out: &mut Outbox,
     timeout: Duration,
     shutdown: &mut watch::Receiver<bool>,
 ) -> Result<(), WriteEnd> {
     tokio::select! {
-        r = tokio::time::timeout(timeout, wr.write_all(buf)) => match r {
+        r = tokio::time::timeout(timeout, t.write(out)) => match r {
             Ok(Ok(())) => Ok(()),
             Ok(Err(_)) => Err(WriteEnd::Failed),
             Err(_) => Err(WriteEnd::TimedOut),
         },
         _ = shutdown.wait_for(|s| *s) => Err(WriteEnd::Stop),
     }
+}
+
+/// Writes `out` within 200 ms, best effort (closing messages).
+async fn write_briefly(t: &mut Transport, out: &mut Outbox) {
+    let _ = tokio::time::timeout(Duration::from_millis(200), t.write(out)).await;
 }
 
 async fn serve_tcp(
@@ -230,12 +366,15 @@ async fn serve_tcp(
         socket2::SockRef::from(&sock).set_send_buffer_size(n)?;
     }
     let (rd, wr) = sock.into_split();
-    let mut inbound = Inbound::Lines(BufReader::new(rd));
+    let mut t = Transport::Tcp {
+        rd: BufReader::new(rd),
+        wr,
+    };
     let mut line: Vec<u8> = Vec::new();
     let mut decimation = 1u32;
     let mut pending: Vec<u8> = Vec::new();
     // Optional first line.
-    if let Ok(r) = tokio::time::timeout(FIRST_LINE_WAIT, inbound.next(&mut line)).await {
+    if let Ok(r) = tokio::time::timeout(FIRST_LINE_WAIT, t.next(&mut line)).await {
         match r {
             Request::Closed => return Ok(()),
             Request::Line => match parse_control(&line) {
@@ -243,47 +382,45 @@ async fn serve_tcp(
                 Err(e) => pending.extend_from_slice(error_line(&e).as_bytes()),
             },
             Request::Abuse(why) => {
-                return abusive(wr, inbound, Framing::Lines, &why, peer).await;
+                abusive(t, &why, peer).await;
+                return Ok(());
             }
-            Request::Ping(_) | Request::Close => {}
+            Request::Ping | Request::Close => {}
         }
         line.clear();
     }
-    run(
-        shared,
-        wr,
-        inbound,
-        Framing::Lines,
-        decimation,
-        pending,
-        rx,
-        peer,
-    )
-    .await
+    run(shared, t, decimation, pending, rx, peer).await?;
+    Ok(())
 }
 
-/// Closes a client that broke the request limits: one `error`, a warning in the log.
-/// What it keeps sending is read and discarded for at most 0.5 s or 1 MiB, so that the
-/// close does not turn into a reset that would destroy the `error` line in flight.
-async fn abusive(
-    mut wr: OwnedWriteHalf,
-    inbound: Inbound,
-    framing: Framing,
-    why: &str,
-    peer: SocketAddr,
-) -> std::io::Result<()> {
+/// Closes a client that broke the request limits: one `error` (and a WebSocket close,
+/// 1009), a warning in the log. What it keeps sending is read and discarded for at most
+/// 0.5 s or 1 MiB, so that the close does not turn into a reset that would destroy the
+/// `error` in flight.
+async fn abusive(mut t: Transport, why: &str, peer: SocketAddr) {
     tracing::warn!("client {peer}: {why}; closing it");
-    let mut out = Vec::new();
-    emit(&mut out, framing, error_line(why).as_bytes());
-    if framing == Framing::WebSocket {
-        ws::write_frame(&mut out, ws::OP_CLOSE, &1009u16.to_be_bytes());
+    let mut out = Outbox::new(t.framing());
+    out.line(error_line(why).as_bytes());
+    write_briefly(&mut t, &mut out).await;
+    match t {
+        Transport::Tcp { rd, mut wr } => {
+            let _ = wr.shutdown().await;
+            drain(&mut rd.into_inner()).await;
+        }
+        Transport::Sse(_) => {}
+        Transport::Ws(mut ws) => {
+            let close = CloseFrame {
+                code: CloseCode::Size,
+                reason: "".into(),
+            };
+            let _ = tokio::time::timeout(Duration::from_millis(200), ws.close(Some(close))).await;
+            drain(ws.get_mut()).await;
+        }
     }
-    let _ = tokio::time::timeout(Duration::from_millis(200), wr.write_all(&out)).await;
-    let _ = wr.shutdown().await;
-    let mut rd = match inbound {
-        Inbound::Lines(b) => b.into_inner(),
-        Inbound::WebSocket(r, _) | Inbound::Ignore(r) => r,
-    };
+}
+
+/// Reads and discards what a closed client still sends, for at most 0.5 s or 1 MiB.
+async fn drain<R: tokio::io::AsyncRead + Unpin>(rd: &mut R) {
     let _ = tokio::time::timeout(Duration::from_millis(500), async {
         let mut chunk = [0u8; 8192];
         let mut n = 0usize;
@@ -295,56 +432,45 @@ async fn abusive(
         }
     })
     .await;
-    Ok(())
 }
 
 /// Serves one client until it leaves, lags past `client_timeout_s`, or the daemon stops.
 /// `decimation`: its rate (200 / Hz); `pending`: NDJSON lines to send after `hello`.
-#[allow(clippy::too_many_arguments)]
 pub(crate) async fn run(
     shared: Arc<Shared>,
-    mut wr: OwnedWriteHalf,
-    mut inbound: Inbound,
-    framing: Framing,
+    mut t: Transport,
     mut decimation: u32,
     pending: Vec<u8>,
     mut rx: broadcast::Receiver<Msg>,
     peer: SocketAddr,
-) -> std::io::Result<()> {
+) -> std::io::Result<Ended> {
+    let framing = t.framing();
     let mut line: Vec<u8> = Vec::new();
-    let mut out: Vec<u8> = Vec::with_capacity(16 * 1024);
+    let mut out = Outbox::new(framing);
     let mut scratch: Vec<u8> = Vec::with_capacity(256);
     let timeout = Duration::from_secs_f64(shared.opts.client_timeout_s);
     let mut shutdown = shared.shutdown.clone();
-    emit(&mut out, framing, shared.hello(decimation).as_bytes());
+    out.line(shared.hello(decimation).as_bytes());
     for l in pending.split_inclusive(|b| *b == b'\n') {
-        emit(&mut out, framing, l);
+        out.line(l);
     }
     let mut last_seq: Option<u64> = None;
     let mut lagged: Option<u64> = None;
     let mut closed = false;
     loop {
         if closed {
-            let _ = tokio::time::timeout(Duration::from_millis(200), wr.write_all(&out)).await;
-            return Ok(());
+            write_briefly(&mut t, &mut out).await;
+            return Ok(Ended::Left);
         }
         if !out.is_empty() {
-            match write_all_or_stop(&mut wr, &out, timeout, &mut shutdown).await {
-                Ok(()) => {
-                    out.clear();
-                    // A backlog (up to 64 KiB and a message) grew it: give that back, so
-                    // that memory does not keep each client's worst moment (the soak's RSS
-                    // rose in steps as long-lived clients met longer stalls).
-                    if out.capacity() > 32 * 1024 {
-                        out.shrink_to(16 * 1024);
-                    }
-                }
+            match write_or_stop(&mut t, &mut out, timeout, &mut shutdown).await {
+                Ok(()) => {}
                 Err(WriteEnd::Stop) => break,
                 Err(WriteEnd::TimedOut) => {
                     shared.stats.clients_dropped_slow.fetch_add(1, Relaxed);
-                    return Ok(());
+                    return Ok(Ended::Slow);
                 }
-                Err(WriteEnd::Failed) => return Ok(()),
+                Err(WriteEnd::Failed) => return Ok(Ended::Left),
             }
         }
         tokio::select! {
@@ -376,19 +502,19 @@ pub(crate) async fn run(
                                             "{{\"type\":\"gap\",\"missed\":{missed},\"last_seq\":{},\"next_seq\":{seq}}}",
                                             last_seq.map_or("null".to_string(), |l| l.to_string())
                                         );
-                                        emit(&mut out, framing, &scratch);
+                                        out.line(&scratch);
                                     }
                                     last_seq = Some(seq);
-                                    emit(&mut out, framing, &m.bytes);
+                                    out.shared(&m.bytes);
                                 }
                             }
                             Kind::Hello => {
                                 // A new session: its own seq numbering starts.
                                 last_seq = None;
                                 lagged = None;
-                                emit(&mut out, framing, shared.hello(decimation).as_bytes());
+                                out.line(shared.hello(decimation).as_bytes());
                             }
-                            Kind::Other => emit(&mut out, framing, &m.bytes),
+                            Kind::Other => out.shared(&m.bytes),
                         },
                         Err(broadcast::error::RecvError::Lagged(n)) => {
                             shared.stats.client_missed.fetch_add(n, Relaxed);
@@ -405,11 +531,11 @@ pub(crate) async fn run(
                     }
                 }
             }
-            r = inbound.next(&mut line) => {
+            r = t.next(&mut line) => {
                 match r {
                     // The client closed (for SSE and WebSocket too: a half-closed socket
                     // is a gone client).
-                    Request::Closed => return Ok(()),
+                    Request::Closed => return Ok(Ended::Left),
                     Request::Line => {
                         match parse_control(&line) {
                             Ok(d) => {
@@ -420,39 +546,45 @@ pub(crate) async fn run(
                                     "{{\"type\":\"rate\",\"rate_hz\":{},\"decimation\":{d}}}",
                                     f64::from(BASE_RATE_HZ) / f64::from(d)
                                 );
-                                emit(&mut out, framing, &scratch);
+                                out.line(&scratch);
                             }
-                            Err(e) => emit(&mut out, framing, error_line(&e).as_bytes()),
+                            Err(e) => out.line(error_line(&e).as_bytes()),
                         }
                         line.clear();
                     }
-                    Request::Ping(p) => ws::write_frame(&mut out, ws::OP_PONG, &p),
+                    Request::Ping => out.flush = true,
                     Request::Close => {
-                        ws::write_frame(&mut out, ws::OP_CLOSE, &1000u16.to_be_bytes());
-                        let _ = tokio::time::timeout(Duration::from_millis(200), wr.write_all(&out)).await;
-                        return Ok(());
+                        out.flush = true;
+                        write_briefly(&mut t, &mut out).await;
+                        return Ok(Ended::Left);
                     }
                     Request::Abuse(why) => {
                         // Send what is queued first, then the error.
-                        let _ = tokio::time::timeout(Duration::from_millis(200), wr.write_all(&out)).await;
-                        return abusive(wr, inbound, framing, &why, peer).await;
+                        write_briefly(&mut t, &mut out).await;
+                        abusive(t, &why, peer).await;
+                        return Ok(Ended::Left);
                     }
                 }
             }
         }
     }
     // Shutdown: a last `bye`, best effort.
-    emit(
-        &mut out,
-        framing,
-        b"{\"type\":\"bye\",\"reason\":\"shutdown\"}\n",
-    );
-    if framing == Framing::WebSocket {
-        ws::write_frame(&mut out, ws::OP_CLOSE, &1001u16.to_be_bytes());
+    out.line(b"{\"type\":\"bye\",\"reason\":\"shutdown\"}\n");
+    write_briefly(&mut t, &mut out).await;
+    match &mut t {
+        Transport::Tcp { wr, .. } => {
+            let _ = wr.shutdown().await;
+        }
+        Transport::Sse(_) => {}
+        Transport::Ws(ws) => {
+            let close = CloseFrame {
+                code: CloseCode::Away,
+                reason: "".into(),
+            };
+            let _ = tokio::time::timeout(Duration::from_millis(200), ws.close(Some(close))).await;
+        }
     }
-    let _ = tokio::time::timeout(Duration::from_millis(200), wr.write_all(&out)).await;
-    let _ = wr.shutdown().await;
-    Ok(())
+    Ok(Ended::Shutdown)
 }
 
 /// Reads one line of at most `max` bytes into `line`. A longer line is an
@@ -504,11 +636,13 @@ mod tests {
         let mut out = Vec::new();
         emit(&mut out, Framing::Sse, b"{\"a\":1}\n");
         assert_eq!(out, b"data: {\"a\":1}\n\n");
-        out.clear();
-        emit(&mut out, Framing::WebSocket, b"{\"a\":1}\n");
-        assert_eq!(out[0], 0x81);
-        assert_eq!(out[1], 7);
-        assert_eq!(&out[2..], b"{\"a\":1}");
+        // A shared frame becomes one WebSocket text message, without its newline.
+        let mut o = Outbox::new(Framing::WebSocket);
+        o.shared(&Bytes::from_static(b"{\"a\":1}\n"));
+        o.line(b"{\"b\":2}\n");
+        assert_eq!(o.len(), 14);
+        assert_eq!(o.msgs[0], Message::Text("{\"a\":1}".into()));
+        assert_eq!(o.msgs[1], Message::Text("{\"b\":2}".into()));
     }
 
     #[test]
