@@ -1,40 +1,60 @@
-//! Fuzzes the daemon's HTTP/1.1 request-head parser (crates/daemon/src/net/http/
-//! request.rs, compiled in directly: it has no dependencies) on arbitrary bytes: it must
-//! never panic, never claim more bytes than it was given, and keep every limit.
+//! Fuzzes the dashboard server's handling of one connection (crates/daemon/src/net/http:
+//! hyper's HTTP/1.1 parser with the daemon's limits, the axum router, the access checks,
+//! the handlers and the WebSocket upgrade, through `net::http::serve_io`) on arbitrary
+//! bytes sent by a client that then closes its side: never a panic, and whatever the
+//! server writes is HTTP/1.1 responses with a status the daemon uses.
 #![no_main]
 
-#[path = "../../crates/daemon/src/net/http/request.rs"]
-#[allow(dead_code)]
-mod request;
+use std::time::Duration;
 
 use libfuzzer_sys::fuzz_target;
-use request::{Limits, parse_request};
+use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+
+/// Every status the server may answer with (hyper's own included: 400, 431).
+const STATUSES: &[&[u8]] = &[
+    b"101", b"200", b"400", b"401", b"403", b"404", b"405", b"408", b"413", b"414", b"415", b"426",
+    b"431", b"501", b"503", b"505",
+];
 
 fuzz_target!(|data: &[u8]| {
-    let limits = Limits {
-        max_head: 1024,
-        max_headers: 8,
-        max_body: 4096,
-    };
-    // Every prefix, as the server sees the bytes arrive.
-    for end in [data.len() / 3, data.len() / 2, data.len()] {
-        let buf = &data[..end];
-        match parse_request(buf, &limits) {
-            Ok(Some(r)) => {
-                assert!(r.head_len <= buf.len());
-                assert!(r.head_len <= limits.max_head);
-                assert!(r.headers.len() <= limits.max_headers);
-                assert!(r.content_length <= limits.max_body);
-                assert!(r.path.starts_with('/'));
-                assert_eq!(&buf[r.head_len - 4..r.head_len], b"\r\n\r\n");
-                let _ = r.query_param("rate_hz");
-                let _ = r.header("host");
+    // A paused clock: the server's timeouts (head 5 s) pass at once when it waits.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .expect("runtime");
+    let out = rt.block_on(async {
+        let (mut client, server) = tokio::io::duplex(1 << 16);
+        let (stop, stopped) = tokio::sync::watch::channel(false);
+        let task = tokio::spawn(imupose_daemon::net::http::serve_io(server, stopped));
+        // As bytes arrive: in three pieces.
+        let (a, b) = data.split_at(data.len() / 3);
+        let (b, c) = b.split_at(b.len() / 2);
+        for piece in [a, b, c] {
+            if client.write_all(piece).await.is_err() {
+                break;
             }
-            Ok(None) => assert!(buf.len() < limits.max_head),
-            Err(e) => {
-                assert!((400..=505).contains(&e.status));
-                assert!(!e.reason.contains('\n'));
-            }
+            tokio::task::yield_now().await;
         }
+        let _ = client.shutdown().await;
+        let mut out = Vec::new();
+        // A stream (SSE, WebSocket) never ends by itself: read what 10 s bring.
+        let _ = tokio::time::timeout(Duration::from_secs(10), client.read_to_end(&mut out)).await;
+        let _ = stop.send(true);
+        let _ = tokio::time::timeout(Duration::from_secs(1), task).await;
+        out
+    });
+    if !out.is_empty() {
+        assert!(
+            out.starts_with(b"HTTP/1.1 "),
+            "{:?}",
+            String::from_utf8_lossy(&out)
+        );
+        let status = &out[9..12.min(out.len())];
+        assert!(
+            STATUSES.contains(&status),
+            "status {:?}",
+            String::from_utf8_lossy(status)
+        );
     }
 });

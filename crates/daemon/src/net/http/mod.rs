@@ -36,7 +36,7 @@ use bytes::Bytes;
 use http_body_util::BodyExt as _;
 use hyper_util::rt::{TokioIo, TokioTimer};
 use tokio::io::AsyncWriteExt as _;
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpListener;
 use tokio::sync::{Notify, mpsc};
 use tower::ServiceExt as _;
 use tower_http::limit::RequestBodyLimitLayer;
@@ -239,6 +239,46 @@ pub(crate) async fn serve(
     }
 }
 
+/// Serves one HTTP connection on `io` as the daemon serves each of its own, on a server
+/// with no stream data yet and no patient sessions (loopback, default limits, no token,
+/// `max_clients` 4), until the connection ends or `shutdown` turns true. What the fuzz
+/// target `http_request` drives with arbitrary bytes (hyper's parser, the router, the
+/// checks, the handlers, the WebSocket upgrade). Call it inside a tokio runtime.
+pub async fn serve_io<I>(io: I, shutdown: tokio::sync::watch::Receiver<bool>)
+where
+    I: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
+    let addr = SocketAddr::from(([127, 0, 0, 1], 7601));
+    let mut opts =
+        crate::net::StreamOptions::new(SocketAddr::from(([127, 0, 0, 1], 7600)), "right");
+    opts.max_clients = 4;
+    opts.http = Some(HttpOptions::new(addr));
+    let shared = Arc::new(Shared {
+        opts,
+        stats: Arc::new(crate::stats::Stats::new()),
+        tx: tokio::sync::broadcast::channel(16).0,
+        shutdown,
+        last_status: Mutex::new(None),
+        hello_info: Arc::new(Mutex::new(crate::publish::HelloInfo {
+            leg: "right".into(),
+            session: None,
+        })),
+    });
+    let Some(opts) = shared.opts.http.clone() else {
+        return;
+    };
+    let server = Arc::new(Server {
+        shared,
+        sessions: None,
+        opts,
+        local: addr,
+        connections: AtomicUsize::new(0),
+        live: AtomicUsize::new(1),
+    });
+    let held = Held::take(&server);
+    connection(Live(server.clone()), router(server), io, addr, held).await;
+}
+
 /// The answer to a head not received within `request_timeout_s` (hyper closes such a
 /// connection without one). Written as bytes: hyper has no response to give for a
 /// request it never parsed.
@@ -255,13 +295,10 @@ fn request_timeout_response() -> Vec<u8> {
 
 /// Serves one connection with hyper: keep-alive, the head's limits and timeout; beyond
 /// `max_connections` every request is answered 503 and the connection closed.
-async fn connection(
-    live: Live,
-    app: Router,
-    sock: TcpStream,
-    peer: SocketAddr,
-    held: Option<Held>,
-) {
+async fn connection<I>(live: Live, app: Router, sock: I, peer: SocketAddr, held: Option<Held>)
+where
+    I: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
     let server = live.0.clone();
     let over = held.is_none();
     let conn = Arc::new(Conn {
