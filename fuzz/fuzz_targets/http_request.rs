@@ -2,7 +2,7 @@
 //! hyper's HTTP/1.1 parser with the daemon's limits, the axum router, the access checks,
 //! the handlers and the WebSocket upgrade, through `net::http::serve_io`) on arbitrary
 //! bytes sent by a client that then closes its side: never a panic, and whatever the
-//! server writes is HTTP/1.1 responses with a status the daemon uses.
+//! server writes is HTTP/1.x responses with a status the daemon uses.
 #![no_main]
 
 use std::time::Duration;
@@ -45,8 +45,9 @@ fuzz_target!(|data: &[u8]| {
         out
     });
     if !out.is_empty() {
+        // (hyper answers an HTTP/1.0 request in HTTP/1.0)
         assert!(
-            out.starts_with(b"HTTP/1.1 "),
+            out.starts_with(b"HTTP/1.1 ") || out.starts_with(b"HTTP/1.0 "),
             "{:?}",
             String::from_utf8_lossy(&out)
         );

@@ -19,8 +19,9 @@
 //! still buffered. A client whose socket accepts no bytes for `client_timeout_s` is
 //! disconnected. Neither ever slows the estimator or the other clients. See docs/stream.md.
 //!
-//! Modules: [`stream`] (the TCP stream and the fan-out every client shares), [`http`],
-//! [`ws`] (RFC 6455 framing, used by the HTTP upgrade and the stream's WebSocket clients).
+//! Modules: [`stream`] (the TCP stream and the fan-out every client shares), [`http`]
+//! (hyper and axum), [`ws`] (WebSocket on tokio-tungstenite: the upgrade's checks and the
+//! server side the stream's WebSocket clients are written to).
 
 pub mod http;
 pub mod stream;
