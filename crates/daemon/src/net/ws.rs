@@ -9,8 +9,6 @@ use tokio_tungstenite::WebSocketStream;
 use tokio_tungstenite::tungstenite::handshake::derive_accept_key;
 use tokio_tungstenite::tungstenite::protocol::{Role, WebSocketConfig};
 
-use crate::net::stream::client::MAX_REQUEST_BYTES;
-
 /// A client's WebSocket once the connection is upgraded.
 pub type WsStream = WebSocketStream<TokioIo<Upgraded>>;
 
@@ -56,12 +54,12 @@ pub fn check_upgrade(h: &HeaderMap) -> Result<String, Refused> {
 }
 
 /// The server side of an upgraded connection: client messages and frames of at most
-/// [`MAX_REQUEST_BYTES`] (a longer one is an error before its payload is read), masked
-/// client frames only (tungstenite's defaults).
-pub async fn server(io: Upgraded) -> WsStream {
+/// `max` bytes (a longer one is an error before its payload is read; the stream passes
+/// its request limit), masked client frames only (tungstenite's defaults).
+pub async fn server(io: Upgraded, max: usize) -> WsStream {
     let config = WebSocketConfig::default()
-        .max_message_size(Some(MAX_REQUEST_BYTES))
-        .max_frame_size(Some(MAX_REQUEST_BYTES));
+        .max_message_size(Some(max))
+        .max_frame_size(Some(max));
     WebSocketStream::from_raw_socket(TokioIo::new(io), Role::Server, Some(config)).await
 }
 

@@ -797,7 +797,7 @@ async fn websocket(State(server): State<Arc<Server>>, mut req: Request) -> Respo
                 return;
             }
         };
-        let ws = ws::server(io).await;
+        let ws = ws::server(io, client::MAX_REQUEST_BYTES).await;
         if let Err(e) = client::run(
             shared,
             Transport::Ws(Box::new(ws)),
