@@ -261,20 +261,25 @@ fn browser_tools(test: &str) -> Option<(String, String)> {
     Some((chromedriver, chromium))
 }
 
-/// The dashboard of `d` in `b` at a 1366×768 viewport.
-fn open_dashboard(b: &Driver, d: &WebDaemon) {
+/// The dashboard of `d` in `b` at a `w`×`h` viewport.
+fn open_dashboard(b: &Driver, d: &WebDaemon, w: i64, h: i64) {
+    set_viewport(b, w, h);
+    b.call(
+        "POST",
+        &b.s("/url"),
+        Some(json!({"url": format!("http://{}/", d.http)})),
+    );
+}
+
+/// Sets the page's viewport (the window less the browser's own frame) to `w`×`h`.
+fn set_viewport(b: &Driver, w: i64, h: i64) {
     let chrome = b.js(
         "return [window.outerWidth - window.innerWidth, window.outerHeight - window.innerHeight]",
     );
     b.call(
         "POST",
         &b.s("/window/rect"),
-        Some(json!({"width": 1366 + chrome[0].as_i64().unwrap(), "height": 768 + chrome[1].as_i64().unwrap()})),
-    );
-    b.call(
-        "POST",
-        &b.s("/url"),
-        Some(json!({"url": format!("http://{}/", d.http)})),
+        Some(json!({"width": w + chrome[0].as_i64().unwrap(), "height": h + chrome[1].as_i64().unwrap()})),
     );
 }
 
@@ -289,7 +294,7 @@ fn dashboard_in_headless_chromium() {
     let cfg = write_replay_config_of(&dir, &rec, &session, true, true, SERVE);
     let d = WebDaemon::spawn(&cfg);
     let b = Driver::start(&chromedriver, &chromium);
-    open_dashboard(&b, &d);
+    open_dashboard(&b, &d, 1366, 768);
 
     // The seven angle labels.
     b.wait_for(
@@ -416,7 +421,7 @@ fn dashboard_marks_walking_out_of_the_model() {
     );
     let d = WebDaemon::spawn(&cfg);
     let b = Driver::start(&chromedriver, &chromium);
-    open_dashboard(&b, &d);
+    open_dashboard(&b, &d, 1366, 768);
     b.wait_for(
         "the out-of-model banner while walking",
         r#"const b = document.getElementById('banner');
@@ -454,4 +459,130 @@ fn dashboard_marks_walking_out_of_the_model() {
         "{status}"
     );
     assert!(status["estimator"]["frames_out_of_model"].as_u64() > Some(100));
+}
+
+/// One definition of a repetition: the live table, computed in the page from the stream,
+/// against the session's own report (`<recording>-report/reps.csv`, written by the daemon
+/// when the session ends) on the same recorded session. Every repetition the page had
+/// finished is in the report with the same start, end and peaks; the report has none
+/// the page had finished and missed.
+#[test]
+fn live_repetitions_are_the_reports() {
+    let Some((chromedriver, chromium)) = browser_tools("live_repetitions_are_the_reports") else {
+        return;
+    };
+    let dir = temp_dir("dashboard-reps");
+    let recs = dir.join("recordings");
+    let (rec, session) = demo_files();
+    let cfg = write_replay_config_of(
+        &dir,
+        &rec,
+        &session,
+        true,
+        true,
+        &format!(
+            "{SERVE}\n[record]\nenabled = true\ndir = {:?}\n",
+            recs.display().to_string()
+        ),
+    );
+    let d = WebDaemon::spawn(&cfg);
+    let b = Driver::start(&chromedriver, &chromium);
+    open_dashboard(&b, &d, 1366, 768);
+    b.wait_for(
+        "live samples",
+        "return window.imupose.samples > 50",
+        Duration::from_secs(15),
+    );
+    // A new session, recorded from its first sample; the page starts its table afresh.
+    let body = r#"{"subject": {"height": 1.72, "sex": "female", "leg": "right"}}"#;
+    let r = imupose_testkit::http::post_json(d.http, "/api/session", body);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let id = r.json()["id"].as_str().unwrap().to_string();
+    b.wait_for(
+        "the page on the new session",
+        &format!("return window.imupose.session === {id:?}"),
+        Duration::from_secs(10),
+    );
+    // Six finished repetitions (about 30 s of the demo's squats), none in progress.
+    b.wait_for(
+        "six finished repetitions",
+        "const s = window.imupose; return s.reps.length >= 6 && s.rep === null",
+        Duration::from_secs(90),
+    );
+    let live =
+        b.js("const s = window.imupose; return {t: s.hist.t[s.hist.t.length - 1], reps: s.reps}");
+    b.screenshot(&screenshot_dir().join("dashboard-reps-vs-report.png"));
+    // The next session ends this one: its report is written beside its recording.
+    let r = imupose_testkit::http::post_json(d.http, "/api/session", body);
+    assert_eq!(r.status, 200, "{}", r.text());
+    let report = recs.join(format!("{id}-report")).join("reps.csv");
+    let t = Instant::now();
+    while !report.exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "no report {}",
+            report.display()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let text = std::fs::read_to_string(&report).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| {
+            l.split(',')
+                .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    let seen_until = live["t"].as_f64().unwrap();
+    let page = live["reps"].as_array().unwrap();
+    let finished: Vec<&Vec<f64>> = rows
+        .iter()
+        .filter(|r| r[col("end_s")] < seen_until - 1.0)
+        .collect();
+    eprintln!(
+        "page: {} repetitions up to t = {seen_until:.2} s; report: {} ({} finished by then)",
+        page.len(),
+        rows.len(),
+        finished.len()
+    );
+    assert!(
+        page.len() == finished.len() || page.len() == finished.len() + 1,
+        "the page's count {} vs the report's {} finished by t = {seen_until}: {page:?}\n{text}",
+        page.len(),
+        finished.len()
+    );
+    for (i, p) in page.iter().enumerate() {
+        let r = &rows[i];
+        let f = |k: &str| p[k].as_f64().unwrap();
+        let close = [
+            ("start", f("start"), r[col("start_s")], 0.05),
+            ("end", f("end"), r[col("end_s")], 0.05),
+            ("peak knee", f("knee"), r[col("peak_knee_flexion_deg")], 0.5),
+            (
+                "peak hip flexion",
+                f("hipFlex"),
+                r[col("peak_hip_flexion_deg")],
+                0.5,
+            ),
+            (
+                "peak hip adduction",
+                f("hipAdd"),
+                r[col("peak_hip_adduction_deg")],
+                0.5,
+            ),
+            ("peak FPPA", f("fppa"), r[col("peak_fppa_deg")], 0.5),
+        ];
+        for (what, live, rep, tol) in close {
+            eprintln!("rep {}: {what}: page {live:.3}, report {rep:.3}", i + 1);
+            assert!(
+                (live - rep).abs() <= tol,
+                "rep {}: {what}: page {live} vs report {rep}",
+                i + 1
+            );
+        }
+    }
 }

@@ -12,9 +12,7 @@ const $ = (id) => document.getElementById(id);
 
 const WINDOW_S = 10;        // plotted history, s
 const RATE_HZ = 50;         // asked of the daemon
-const REP_START = 25;       // knee flexion above this starts a repetition, deg
-const REP_END = 15;         // ... below this ends it, deg
-const REP_MIN_S = 0.6;      // shorter excursions are not repetitions, s
+const REPS_EVERY_MS = 300; // the repetition table is recomputed at most this often
 
 const ANGLES = ["ankle_internal_rotation", "ankle_adduction", "ankle_flexion", "knee_flexion",
   "hip_flexion", "hip_adduction", "hip_internal_rotation"];
@@ -34,6 +32,8 @@ const state = {
   names: ANGLES.slice(), leg: "right", t: [], a: ANGLES.map(() => []), last: null,
   samples: 0, settled: false, sensors: {}, lastMsgAt: 0, reps: [], rep: null, session: null,
   warning: null, connected: false,
+  // the whole session as received (times, seven angles or nulls): the repetitions' input
+  hist: { t: [], a: [] }, histDone: 0, repsAt: 0, subject: null, notCounted: 0,
 };
 window.imupose = state; // for tests and the curious
 
@@ -90,7 +90,7 @@ const mul = (a, b) => a.map((row) => [0, 1, 2].map((j) => row[0] * b[0][j] + row
 const apply = (m, v) => m.map((row) => row[0] * v[0] + row[1] * v[1] + row[2] * v[2]);
 const add = (a, b, k) => [a[0] + k * b[0], a[1] + k * b[1], a[2] + k * b[2]];
 
-function legPoints(a, leg) {
+function legPoints(a, leg, tibia = 0.43, thigh = 0.43) {
   const m = leg === "left" ? -1 : 1; // mirror of rotations about x and z
   const v = (i) => (a[i] == null ? 0 : a[i]);
   const Rfs = mul(mul(Rz(m * v(0)), Rx(-m * v(1))), Ry(v(2)));
@@ -98,8 +98,8 @@ function legPoints(a, leg) {
   const Rtp = mul(mul(Ry(v(4)), Rx(-m * v(5))), Rz(-m * v(6)));
   const Rws = Rfs, Rwt = mul(Rfs, Rst), Rwp = mul(Rwt, Rtp);
   const ankle = [0, 0, 0.08];
-  const knee = add(ankle, apply(Rws, [0, 0, 1]), 0.43);
-  const hip = add(knee, apply(Rwt, [0, 0, 1]), 0.43);
+  const knee = add(ankle, apply(Rws, [0, 0, 1]), tibia);
+  const hip = add(knee, apply(Rwt, [0, 0, 1]), thigh);
   const trunk = add(hip, apply(Rwp, [0, 0, 1]), 0.42);
   const pelvis = add(hip, apply(Rwp, [0, m, 0]), 0.17); // towards the other hip
   const toe = [0.2, 0, 0], heel = [-0.06, 0, 0];
@@ -167,24 +167,262 @@ $("thresholds").addEventListener("input", () => {
   renderReps();
 });
 
-function trackRep(t, a, f) {
-  const knee = a[3];
-  if (knee == null) return;
-  if (!state.rep && knee > REP_START) {
-    state.rep = { start: t, end: t, knee: knee, hipFlex: a[4] ?? -Infinity, hipAdd: a[5] ?? -Infinity, fppa: f ?? -Infinity };
-  } else if (state.rep) {
-    const r = state.rep;
-    r.end = t;
-    r.knee = Math.max(r.knee, knee);
-    if (a[4] != null) r.hipFlex = Math.max(r.hipFlex, a[4]);
-    if (a[5] != null) r.hipAdd = Math.max(r.hipAdd, a[5]);
-    if (f != null) r.fppa = Math.max(r.fppa, f);
-    if (knee < REP_END) {
-      if (r.end - r.start >= REP_MIN_S) state.reps.push(r);
-      state.rep = null;
-      renderReps();
+// Repetitions: the report's own definition (docs/report.md, "Repetition detection";
+// crates/offline/src/report/detect.rs), run on everything this page has received of the
+// session so far. A repetition the report would count if the session ended now is a row;
+// the one in progress (its peak not yet followed by the return to standing) is the
+// provisional row in italics. tests/dashboard_browser.rs compares the table with the
+// session's report.
+
+const REP = {
+  smooth_s: 0.2, min_prominence_deg: 10, rel_prominence: 0.35, min_separation_s: 1.0,
+  standing_fraction: 0.05, standing_margin_deg: 2.0, max_gap_s: 0.5, stale_s: 0.25,
+  min_duration_s: 0.8, max_duration_s: 30, max_bridged_fraction: 0.2, peak_smooth_s: 0.05,
+};
+// ANATOMICAL_LIMITS_DEG (docs/formats.md#angle-limits): a value within 0.01° is a clamp.
+const LIMITS = [[-30, 30], [-30, 30], [-50, 40], [-10, 140], [-30, 130], [-40, 40], [-45, 45]];
+const KNEE = 3;
+
+function percentile(x, q) {
+  const v = x.filter((y) => Number.isFinite(y)).sort((a, b) => a - b);
+  if (!v.length) return null;
+  return v[Math.round((v.length - 1) * q)];
+}
+
+// Centred moving average over `half` samples each side, ignoring NaN; NaN at NaN.
+function smooth(x, half) {
+  const n = x.length, sum = new Float64Array(n + 1), cnt = new Uint32Array(n + 1);
+  for (let i = 0; i < n; i++) {
+    const ok = Number.isFinite(x[i]);
+    sum[i + 1] = sum[i] + (ok ? x[i] : 0); cnt[i + 1] = cnt[i] + (ok ? 1 : 0);
+  }
+  const out = new Array(n);
+  for (let i = 0; i < n; i++) {
+    if (!Number.isFinite(x[i])) { out[i] = NaN; continue; }
+    const a = Math.max(0, i - half), b = Math.min(n, i + half + 1);
+    out[i] = (sum[b] - sum[a]) / (cnt[b] - cnt[a]);
+  }
+  return out;
+}
+
+// Rows (times t[], angle rows a[] of seven numbers, NaN/null missing) on a uniform grid
+// at their median step, short gaps bridged, frozen stretches marked (detect.rs to_grid).
+function toGrid(t, rows, p) {
+  const idx = [];
+  for (let i = 0; i < t.length; i++) if (Number.isFinite(t[i])) idx.push(i);
+  if (idx.length < 2) return null;
+  const steps = [];
+  for (let k = 1; k < idx.length; k++) { const d = t[idx[k]] - t[idx[k - 1]]; if (d > 0) steps.push(d); }
+  if (!steps.length) return null;
+  steps.sort((a, b) => a - b);
+  const dt = steps[Math.floor(steps.length / 2)], t0 = t[idx[0]];
+  const n = Math.round((t[idx[idx.length - 1]] - t0) / dt) + 1;
+  if (n > 10000000) return null;
+  const angles = new Array(n);
+  for (let i = 0; i < n; i++) angles[i] = null;
+  for (const i of idx) {
+    const g = Math.round((t[i] - t0) / dt);
+    if (g >= 0 && g < n) angles[g] = rows[i].map((v) => (v == null ? NaN : v));
+  }
+  for (let i = 0; i < n; i++) if (!angles[i]) angles[i] = [NaN, NaN, NaN, NaN, NaN, NaN, NaN];
+  const missing = angles.map((a) => a.some((x) => !Number.isFinite(x)));
+  const base = percentile(angles.map((a) => a[KNEE]), 0.10) ?? 0;
+  const staleLen = Math.max(2, Math.ceil(p.stale_s / dt));
+  const same = (x, y) => x.every((v, c) => v === y[c]);
+  for (let i = 0; i < n;) {
+    let j = i + 1;
+    while (j < n && !missing[i] && same(angles[j], angles[i])) j++;
+    if (j - i >= staleLen && angles[i][KNEE] > base + p.min_prominence_deg * 0.5) for (let m = i; m < j; m++) missing[m] = true;
+    i = j;
+  }
+  const maxGap = Math.round(p.max_gap_s / dt);
+  for (let i = 0; i < n;) {
+    if (!missing[i]) { i++; continue; }
+    let j = i;
+    while (j < n && missing[j]) j++;
+    if (i > 0 && j < n && j - i <= maxGap) {
+      const a = angles[i - 1], b = angles[j];
+      for (let k = i; k < j; k++) { const f = (k - i + 1) / (j - i + 1); angles[k] = a.map((v, c) => v + f * (b[c] - v)); }
+    } else {
+      for (let k = i; k < j; k++) angles[k] = [NaN, NaN, NaN, NaN, NaN, NaN, NaN];
+    }
+    i = j;
+  }
+  return { t0, dt, angles, missing, time: (i) => t0 + dt * i };
+}
+
+function argmin(d, a, b) {
+  let best = [d[a], a];
+  for (let i = a; i <= b; i++) if (d[i] < best[0]) best = [d[i], i];
+  return best;
+}
+
+// The report's detection (detect.rs detect): counted repetitions, peaks not counted,
+// and `open`, the repetition still in progress at the end of the data (a peak whose
+// knee has not come back, or a knee going down), if any.
+function detectReps(t, rows, p = REP) {
+  const grid = toGrid(t, rows, p);
+  if (!grid) return null;
+  const knee = grid.angles.map((a) => a[KNEE]);
+  const depth = smooth(knee, Math.round(p.smooth_s / grid.dt / 2));
+  const baseline = percentile(depth, 0.10), top = percentile(depth, 0.95);
+  if (baseline == null) return null;
+  const prominence = Math.max(p.min_prominence_deg, p.rel_prominence * (top - baseline));
+  const n = depth.length, sep = Math.round(p.min_separation_s / grid.dt);
+  const segments = [];
+  for (let i = 0; i < n;) {
+    if (!Number.isFinite(depth[i])) { i++; continue; }
+    let j = i;
+    while (j < n && Number.isFinite(depth[j])) j++;
+    segments.push([i, j]);
+    i = j;
+  }
+  const reps = [], rejected = [], covered = segments.map(() => [false, false]);
+  let open = null;
+  segments.forEach(([s0, s1], si) => {
+    const d = depth.slice(s0, s1), m = d.length, cands = [];
+    for (let k = 1; k + 1 < m;) {
+      if (d[k] > d[k - 1]) {
+        let e = k;
+        while (e + 1 < m && d[e + 1] === d[k]) e++;
+        if (e + 1 < m && d[e + 1] < d[k]) cands.push(k);
+        k = e + 1;
+      } else k++;
+    }
+    let peaks = [];
+    for (const c of cands) {
+      const h = d[c];
+      let lmin = h, a = c, rmin = h, b = c;
+      while (a > 0 && d[a - 1] <= h) { a--; lmin = Math.min(lmin, d[a]); }
+      while (b + 1 < m && d[b + 1] <= h) { b++; rmin = Math.min(rmin, d[b]); }
+      const prom = h - Math.max(lmin, rmin);
+      if (prom >= prominence && h >= baseline + prominence) peaks.push([c, prom]);
+    }
+    peaks.sort((x, y) => d[y[0]] - d[x[0]]);
+    const kept = [];
+    for (const pk of peaks) if (kept.every((k) => Math.abs(k[0] - pk[0]) >= sep)) kept.push(pk);
+    kept.sort((x, y) => x[0] - y[0]);
+    const last = si + 1 === segments.length;
+    kept.forEach(([pk, prom], q) => {
+      const lo = q === 0 ? 0 : kept[q - 1][0], hi = q + 1 === kept.length ? m - 1 : kept[q + 1][0];
+      const h = d[pk];
+      const [lv, li] = argmin(d, lo, pk), [rv, ri] = argmin(d, pk, hi);
+      const tPeak = grid.time(s0 + pk);
+      const nearStanding = baseline + 0.2 * (h - baseline);
+      const cutL = li === 0 && lv > nearStanding, cutR = ri === m - 1 && rv > nearStanding;
+      const levelL = lv + Math.max(p.standing_margin_deg, p.standing_fraction * (h - lv));
+      const levelR = rv + Math.max(p.standing_margin_deg, p.standing_fraction * (h - rv));
+      let a = pk, b = pk;
+      while (a > li && d[a] > levelL) a--;
+      while (b < ri && d[b] > levelR) b++;
+      const cross = (i, j, level) => {
+        const x = d[i], y = d[j];
+        const f = Math.abs(y - x) > 1e-12 ? Math.min(1, Math.max(0, (level - x) / (y - x))) : 0;
+        return grid.time(s0 + i) + f * (grid.time(s0 + j) - grid.time(s0 + i));
+      };
+      const startS = d[a] <= levelL && a < pk ? cross(a, a + 1, levelL) : grid.time(s0 + a);
+      if (cutL || cutR) {
+        covered[si][0] ||= cutL; covered[si][1] ||= cutR;
+        const atEnd = (cutL && si === 0) || (cutR && last);
+        rejected.push({ time_s: tPeak, knee_deg: h, reason: atEnd ? "partial repetition at the start or end of the recording" : "interrupted by missing data" });
+        if (cutR && last && !cutL) open = { start: s0 + a, start_s: startS };
+        return;
+      }
+      const endS = d[b] <= levelR && b > pk ? cross(b - 1, b, levelR) : grid.time(s0 + b);
+      const returned = lv <= baseline + prominence * 0.5 && rv <= baseline + prominence * 0.5;
+      const dur = endS - startS;
+      if (!(dur >= p.min_duration_s && dur <= p.max_duration_s)) {
+        rejected.push({ time_s: tPeak, knee_deg: h, reason: `implausible duration ${dur.toFixed(3)} s` });
+        return;
+      }
+      let bridged = 0;
+      for (let i = s0 + a; i <= s0 + b; i++) if (grid.missing[i]) bridged++;
+      if (bridged > p.max_bridged_fraction * (b - a + 1)) {
+        rejected.push({ time_s: tPeak, knee_deg: h, reason: `${(100 * bridged / (b - a + 1)).toFixed(0)} % of the repetition is missing data` });
+        return;
+      }
+      for (let i = s0 + a; i <= s0 + b; i++) {
+        const c = grid.angles[i].findIndex((v, k) => Math.abs(v - LIMITS[k][0]) < 0.01 || Math.abs(v - LIMITS[k][1]) < 0.01);
+        if (c >= 0) {
+          rejected.push({ time_s: tPeak, knee_deg: h, reason: `${ANGLES[c].replace(/_/g, " ")} reaches the estimator's joint limit` });
+          return;
+        }
+      }
+      reps.push({ start: s0 + a, peak: s0 + pk, end: s0 + b, start_s: startS, end_s: endS, returned });
+    });
+  });
+  // A knee going down at the end of the data, no peak yet: the repetition in progress.
+  if (!open && segments.length) {
+    const s1 = segments[segments.length - 1][1];
+    const lastRep = reps.length ? reps[reps.length - 1].end : -1;
+    if (depth[s1 - 1] > baseline + 0.5 * prominence && s1 - 1 > lastRep) {
+      // its start as the report will find it: the standing valley since the last
+      // repetition, and 5 % of the depth so far (at least 2°) above it
+      const floor = Math.max(lastRep, segments[segments.length - 1][0]);
+      const [v] = argmin(depth, floor, s1 - 1);
+      const level = v + Math.max(p.standing_margin_deg, p.standing_fraction * (depth[s1 - 1] - v));
+      let a = s1 - 1;
+      while (a > floor && depth[a] > level) a--;
+      open = { start: a, start_s: grid.time(a) };
     }
   }
+  return { grid, depth, baseline, prominence, reps, rejected, open };
+}
+
+// Leg lengths of the report's frontal-plane measures: the session's, else the tables
+// (docs/formats.md#session-subject: tibia 0.246 × height, thigh 0.245 × height).
+function segmentLengths(subject) {
+  const h = (subject && subject.height) || 1.70;
+  return { tibia: (subject && subject.tibia_length) || 0.246 * h, thigh: (subject && subject.thigh_length) || 0.245 * h };
+}
+
+// The report's measures of one window [a, b] (grid indices) from angles smoothed over
+// 0.05 s: peaks of knee flexion, hip flexion, hip adduction and the FPPA (report/mod.rs).
+function repMeasures(det, a, b, leg, len, p = REP) {
+  const g = det.grid, half = Math.round(p.peak_smooth_s / g.dt / 2);
+  // smoothed as the whole series is: the window with its neighbours
+  const lo = Math.max(0, a - half), hi = Math.min(g.angles.length - 1, b + half);
+  const sm = [0, 1, 2, 3, 4, 5, 6].map((c) => smooth(g.angles.slice(lo, hi + 1).map((r) => r[c]), half).slice(a - lo, b - lo + 1));
+  const peak = (c) => Math.max(...sm[c].filter(Number.isFinite));
+  let f = -Infinity;
+  for (let i = 0; i <= b - a; i++) {
+    const row = sm.map((s) => s[i]);
+    if (row.every(Number.isFinite)) {
+      const v = fppa(legPoints(row, leg, len.tibia, len.thigh), leg);
+      if (v != null) f = Math.max(f, v);
+    }
+  }
+  return { knee: peak(3), hipFlex: peak(4), hipAdd: peak(5), fppa: f };
+}
+
+// The table's rows from the session so far.
+function repRows(t, rows, leg, subject) {
+  const det = detectReps(t, rows);
+  if (!det) return { reps: [], open: null, rejected: [] };
+  const len = segmentLengths(subject);
+  const reps = det.reps.map((r) => Object.assign({ start: r.start_s, end: r.end_s, returned: r.returned }, repMeasures(det, r.start, r.end, leg, len)));
+  let open = null;
+  if (det.open) {
+    const last = det.grid.angles.length - 1;
+    open = Object.assign({ start: det.open.start_s, end: det.grid.time(last) }, repMeasures(det, det.open.start, last, leg, len));
+  }
+  return { reps, open, rejected: det.rejected };
+}
+
+// Recomputes the table from the session so far (at most every REPS_EVERY_MS).
+function updateReps(force) {
+  const h = state.hist, now = performance.now();
+  if (!force && (h.t.length === state.histDone || now - state.repsAt < REPS_EVERY_MS)) return;
+  state.histDone = h.t.length; state.repsAt = now;
+  const r = repRows(h.t, h.a, state.leg, state.subject);
+  state.reps = r.reps; state.rep = r.open;
+  state.notCounted = r.rejected.length - (r.open && r.rejected.length && r.rejected[r.rejected.length - 1].time_s >= r.open.start ? 1 : 0);
+  renderReps();
+}
+
+function resetReps() {
+  state.hist = { t: [], a: [] }; state.histDone = 0; state.reps = []; state.rep = null; state.notCounted = 0;
+  renderReps();
 }
 
 function fmt(v) { return v == null || !isFinite(v) ? "–" : v.toFixed(1); }
@@ -205,13 +443,14 @@ function renderReps() {
     const tr = document.createElement("tr");
     if (live) tr.className = "live";
     if (cells.some((c) => c[1])) tr.classList.add("over");
-    tr.innerHTML = `<td>${n}${live ? " (now)" : ""}</td><td>${(r.end - r.start).toFixed(1)}</td>` +
+    tr.innerHTML = `<td>${n}${live ? " (now)" : ""}${!live && r.returned === false ? " *" : ""}</td><td>${(r.end - r.start).toFixed(1)}</td>` +
       cells.map(([v, over]) => `<td class="${over ? "over" : ""}">${fmt(v)}°</td>`).join("");
     tb.appendChild(tr);
   }
-  if (!rows.length) tb.innerHTML = `<tr><td colspan="6" style="text-align:left;color:#5d6878">No repetition yet: squat below ${REP_START}° of knee flexion and back up.</td></tr>`;
+  if (!rows.length) tb.innerHTML = `<tr><td colspan="6" style="text-align:left;color:#5d6878">No repetition yet: squat and stand back up.</td></tr>`;
+  $("reps-rejected").textContent = state.notCounted ? `${state.notCounted} not counted (as the report will list them)` : "";
 }
-$("reps-clear").addEventListener("click", () => { state.reps = []; state.rep = null; renderReps(); });
+$("reps-clear").addEventListener("click", resetReps);
 
 // ---------------------------------------------------------------------------------------
 // Stream.
@@ -224,8 +463,9 @@ function onMessage(m) {
       state.leg = m.leg || "right";
       if (state.session !== null && m.session !== state.session) {
         // A new patient session: new numbering, fresh plots and repetitions.
-        state.t = []; state.a = ANGLES.map(() => []); state.reps = []; state.rep = null; renderReps();
+        state.t = []; state.a = ANGLES.map(() => []); resetReps();
       }
+      if (m.session !== state.session || state.subject === null) loadSubject();
       state.session = m.session ?? null;
       $("session-id").textContent = m.session || "–";
       $("leg").textContent = state.leg;
@@ -242,11 +482,10 @@ function onMessage(m) {
       state.last = m; state.samples++;
       state.settled = !!m.settled;
       if (out !== !!state.outOfModel) { state.outOfModel = out; renderBanner(); }
-      // Repetitions are counted only from motion the model describes.
-      if (!out) {
-        const p = legPoints(m.angles, state.leg);
-        trackRep(t, m.angles, fppa(p, state.leg));
-      }
+      // Repetitions are counted only from motion the model describes: out of it the
+      // angles are missing, as a NaN row is to the report.
+      state.hist.t.push(t);
+      state.hist.a.push(out ? [null, null, null, null, null, null, null] : m.angles);
       break;
     }
     case "status":
@@ -260,6 +499,7 @@ function onMessage(m) {
     case "gap":
       break;
     case "bye": case "end":
+      updateReps(true);
       setConn(false, m.type === "bye" ? "daemon stopped" : "source ended");
       break;
   }
@@ -357,7 +597,16 @@ function frame(now) {
   const st = $("settled");
   st.textContent = state.settled ? "settled" : "not settled";
   st.className = "pill " + (state.settled ? "ok" : "warn");
-  if (state.rep) renderReps();
+  updateReps(false);
+}
+
+// The subject's segment lengths for the frontal-plane angle, as the report takes them.
+async function loadSubject() {
+  try {
+    const r = await api("/api/session");
+    if (r.ok) { const j = await r.json(); state.subject = (j.session && j.session.subject) || {}; }
+    else state.subject = {};
+  } catch (e) { state.subject = {}; }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -436,6 +685,9 @@ $("cal-cancel").addEventListener("click", async () => {
   const r = await api("/api/calibration", { action: "cancel" });
   if (r.ok) renderCalibration(await r.json());
 });
+
+// for tests: the detection itself, to run on a whole recording's angles
+state.repRows = repRows;
 
 loadThresholds();
 renderReps();

@@ -42,6 +42,8 @@ struct RawSubject {
     hip_offset: Option<toml::Spanned<[f64; 2]>>,
     /// Extension: knee flexion axis in the shank frame (unit vector near +y).
     knee_axis: Option<toml::Spanned<[f64; 3]>>,
+    /// Extension: the clinic's pseudonymous patient id ([`check_patient_id`]).
+    patient: Option<toml::Spanned<String>>,
 }
 
 #[derive(Deserialize, Debug, Clone, Default)]
@@ -99,6 +101,39 @@ pub struct Session {
     pub placements: [Placement; 3],
     /// Calibration table pose `R_W←S`; identity when absent.
     pub table_orientation: [f64; 4],
+    /// The clinic's pseudonymous patient id (extension key `[subject] patient`), checked
+    /// by [`check_patient_id`]; `None`: the session is filed as unassigned.
+    pub patient: Option<String>,
+}
+
+/// Longest patient id, characters.
+pub const PATIENT_ID_MAX: usize = 64;
+
+/// Checks a patient id: 1 to [`PATIENT_ID_MAX`] characters of `A-Z a-z 0-9 . _ -`, not
+/// `.` or `..` (so that it is safe anywhere, even though imupose never uses it raw in a
+/// path). The error says what is wrong, in plain words, without repeating the value.
+pub fn check_patient_id(id: &str) -> std::result::Result<(), String> {
+    if id.is_empty() {
+        return Err("expected a patient id of 1 to 64 characters, found an empty text".into());
+    }
+    if id.chars().count() > PATIENT_ID_MAX {
+        return Err(format!(
+            "expected a patient id of 1 to {PATIENT_ID_MAX} characters, found {}",
+            id.chars().count()
+        ));
+    }
+    if let Some(c) = id
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-')))
+    {
+        return Err(format!(
+            "expected a patient id of the characters A-Z, a-z, 0-9, '.', '_' and '-' (e.g. \"P-0042\"), found {c:?}"
+        ));
+    }
+    if id == "." || id == ".." {
+        return Err("expected a patient id other than \".\" or \"..\"".into());
+    }
+    Ok(())
 }
 
 /// True when `text` is TOML with the tables of a session file (`[subject]`, a
@@ -190,6 +225,10 @@ pub const SESSION_KEYS: &[KeySpec] = &[
     KeySpec {
         key: "subject.knee_axis",
         expect: "a unit vector [x, y, z] within 45° of +y (e.g. [0.0, 1.0, 0.0])",
+    },
+    KeySpec {
+        key: "subject.patient",
+        expect: "the clinic's pseudonymous patient id: 1 to 64 characters of A-Z, a-z, 0-9, '.', '_', '-' in double quotes (e.g. patient = \"P-0042\")",
     },
     KeySpec {
         key: "sensors",
@@ -388,6 +427,14 @@ impl Session {
                 Some((a / n).into())
             }
         };
+        let patient = match &subject.patient {
+            None => None,
+            Some(p) => {
+                check_patient_id(p.get_ref())
+                    .map_err(|msg| at(p.span(), "subject.patient", msg))?;
+                Some(p.get_ref().clone())
+            }
+        };
         let sensors = raw.sensors.unwrap_or_default();
         let mut placements = [Placement::default(); 3];
         for (k, (name, pl)) in [
@@ -435,6 +482,7 @@ impl Session {
             knee_axis,
             placements,
             table_orientation,
+            patient,
         })
     }
 
@@ -494,6 +542,21 @@ mod tests {
     }
 
     #[test]
+    fn the_patient_key_is_optional_and_checked() {
+        assert_eq!(parse("[subject]\nheight = 1.7\n").unwrap().patient, None);
+        let s = parse("[subject]\nheight = 1.7\npatient = \"P-0042\"\n").unwrap();
+        assert_eq!(s.patient.as_deref(), Some("P-0042"));
+        assert!(check_patient_id(&"a".repeat(64)).is_ok());
+        assert!(check_patient_id(&"a".repeat(65)).is_err());
+        for bad in ["", ".", "..", "P 1", "P/1", "P\\1", "é", "P\n"] {
+            assert!(check_patient_id(bad).is_err(), "{bad:?}");
+        }
+        for good in ["P-0042", "a.b_c-D9", "..x"] {
+            assert!(check_patient_id(good).is_ok(), "{good:?}");
+        }
+    }
+
+    #[test]
     fn errors_name_file_line_and_key() {
         let cases = [
             (
@@ -528,6 +591,21 @@ mod tests {
                 "[subject]\nheight = 1.7\nknee_axis = [1.0, 0.0, 0.0]\n",
                 "s.toml:3",
                 "knee_axis",
+            ),
+            (
+                "[subject]\nheight = 1.7\npatient = \"../etc/passwd\"\n",
+                "s.toml:3",
+                "key `subject.patient`: expected a patient id of the characters",
+            ),
+            (
+                "[subject]\nheight = 1.7\npatient = \"\"\n",
+                "s.toml:3",
+                "found an empty text",
+            ),
+            (
+                "[subject]\nheight = 1.7\npatient = 42\n",
+                "s.toml:3",
+                "subject.patient",
             ),
         ];
         for (text, place, word) in cases {

@@ -251,6 +251,78 @@ fn report_survives_nan_rows_gaps_and_partial_reps() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `reps.csv` read with a CSV reader (as a spreadsheet or pandas would): every column
+/// name once; the report's header names the session and date from `--session` and the
+/// angle file's comments; its links are to imupose's own docs.
+#[test]
+fn reps_csv_columns_are_unique_and_the_header_is_filled() {
+    let dir = temp_dir("header");
+    let plain = dir.join("plain.csv");
+    squat_file(&plain, 3, |_, _| true);
+    let f = dir.join("S4-angles.csv");
+    std::fs::write(
+        &f,
+        format!(
+            "# session_id: S4-2026-12-20T10-00-00Z\n# started_utc: 2026-12-20T10:00:00Z\n{}",
+            std::fs::read_to_string(&plain).unwrap()
+        ),
+    )
+    .unwrap();
+    let session = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/demo/session.toml");
+    ok(&run(&[
+        os("report"),
+        f.as_os_str(),
+        os("--session"),
+        session.as_os_str(),
+        os("--out"),
+        dir.join("r").as_os_str(),
+    ]));
+    let mut rd = csv::Reader::from_path(dir.join("r/reps.csv")).unwrap();
+    let headers: Vec<String> = rd.headers().unwrap().iter().map(String::from).collect();
+    let unique: std::collections::BTreeSet<&String> = headers.iter().collect();
+    assert_eq!(
+        unique.len(),
+        headers.len(),
+        "column names repeat: {headers:?}"
+    );
+    for a in [
+        "ankle_internal_rotation",
+        "ankle_adduction",
+        "ankle_flexion",
+        "knee_flexion",
+        "hip_flexion",
+        "hip_adduction",
+        "hip_internal_rotation",
+    ] {
+        assert!(headers.contains(&format!("peak_{a}_deg")), "peak of {a}");
+    }
+    let rows: Vec<csv::StringRecord> = rd.records().map(|r| r.unwrap()).collect();
+    assert_eq!(rows.len(), 3);
+    assert!(rows.iter().all(|r| r.len() == headers.len()));
+    let html = std::fs::read_to_string(dir.join("r/report.html")).unwrap();
+    assert!(
+        html.contains("<dt>Session</dt><dd>S4-2026-12-20T10-00-00Z</dd>")
+            && html.contains("<dt>Date</dt><dd>2026-12-20T10:00:00Z</dd>")
+            && html.contains("<dt>Height</dt><dd>1.72 m</dd>"),
+        "header filled"
+    );
+    assert!(!html.contains("../shared") && !html.contains("interfaces.md"));
+    assert!(html.contains("imupose docs report") && html.contains("docs/formats.md"));
+    // without comments: the file's name names the session, the date says why it is missing
+    ok(&run(&[
+        os("report"),
+        plain.as_os_str(),
+        os("--session"),
+        session.as_os_str(),
+        os("--out"),
+        dir.join("r2").as_os_str(),
+    ]));
+    let html = std::fs::read_to_string(dir.join("r2/report.html")).unwrap();
+    assert!(html.contains("<dt>Session</dt><dd>plain</dd>"), "file stem");
+    assert!(html.contains("<dt>Date</dt><dd>not recorded"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn report_without_a_squat_says_so() {
     let dir = temp_dir("flat");

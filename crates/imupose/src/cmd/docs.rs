@@ -6,7 +6,7 @@ use anyhow::{Result, bail};
 /// Arguments of `imupose docs`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The page to print (Markdown, on stdout): formats, stream or estimator. Without it,
+    /// The page to print (Markdown, on stdout): formats, stream, report or estimator. Without it,
     /// the list of pages.
     #[arg(value_name = "PAGE")]
     pub page: Option<String>,
@@ -23,6 +23,11 @@ pub const PAGES: &[(&str, &str, &str)] = &[
         "stream",
         "the live stream's behaviour: TCP, Server-Sent Events, WebSocket, rates, slow clients",
         include_str!("../../../../docs/stream.md"),
+    ),
+    (
+        "report",
+        "the single-leg-squat report: how repetitions are found, the measures, reps.csv and curves.csv",
+        include_str!("../../../../docs/report.md"),
     ),
     (
         "estimator",

@@ -84,6 +84,8 @@ pub fn meta_from_args(
     if let Some(side) = leg {
         meta.side = side;
     }
+    // what the recording did not say, the angle file's comments may
+    meta.fill_from_comments(angle_comments.iter().map(String::as_str));
     Ok(meta)
 }
 
@@ -97,6 +99,13 @@ pub fn run(args: Args) -> Result<()> {
         &comments,
     )?;
     meta.sources.insert(0, args.angles.display().to_string());
+    if meta.session_id.is_none() {
+        // nothing names the session: the angle file's name does (`S2-….angles.csv`)
+        meta.session_id = args
+            .angles
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned());
+    }
     let p = args.angles.display();
     let w =
         write_report_with(&angles, &meta, &args.out).map_err(|e| anyhow::anyhow!("{p}: {e:#}"))?;

@@ -425,7 +425,10 @@ pub fn render(r: &Report) -> String {
             .as_deref()
             .map(esc)
             .unwrap_or_else(|| "–".into()),
-        m.date.as_deref().map(esc).unwrap_or_else(|| "–".into()),
+        m.date
+            .as_deref()
+            .map(esc)
+            .unwrap_or_else(|| "not recorded (the recording has no start time)".into()),
         m.height_m
             .map(|h| format!("{h:.2} m"))
             .unwrap_or_else(|| "–".into()),
@@ -645,14 +648,14 @@ pub fn render(r: &Report) -> String {
     // Method
     let _ = write!(
         o,
-        r#"<h2>Method</h2><p class="note">Repetitions: peaks of knee flexion (smoothed over 0.2 s) with a prominence of at least {}° and at least 1 s apart; a repetition starts and ends where knee flexion comes back to within 5 % of its depth (at least 2°) of the standing level on each side; peaks cut by the start or end of the recording or by missing data are not counted. Peaks and the angles at peak knee flexion and at {KNEE_60_DEG:.0}° are read from angles smoothed over 0.05 s. Frontal-plane projection angle: the angle between the hip–knee and knee–ankle lines seen from the front, from the joint angles and the segment lengths (tibia {:.3} m, thigh {:.3} m) with the foot fixed; knee medial displacement: the knee centre's medial movement over the foot since the start of the repetition. Angle conventions: <code>docs/formats.md</code>, section Angle definitions, or <code>imupose docs formats</code>; details in <code>docs/report.md</code>.</p><p class="note">[1] Nakagawa et al. 2012, JOSPT 42 (single-leg squat, with vs without patellofemoral pain; marker-based). [2] Herrington 2014, Knee 21 (2D FPPA, female controls vs patellofemoral pain); smallest detectable change of 2D FPPA 7.5–8.9° (Munro et al. 2012).</p>"#,
+        r#"<h2>Method</h2><p class="note">Repetitions: peaks of knee flexion (smoothed over 0.2 s) with a prominence of at least {}° and at least 1 s apart; a repetition starts and ends where knee flexion comes back to within 5 % of its depth (at least 2°) of the standing level on each side; peaks cut by the start or end of the recording or by missing data are not counted. Peaks and the angles at peak knee flexion and at {KNEE_60_DEG:.0}° are read from angles smoothed over 0.05 s. Frontal-plane projection angle: the angle between the hip–knee and knee–ankle lines seen from the front, from the joint angles and the segment lengths (tibia {:.3} m, thigh {:.3} m) with the foot fixed; knee medial displacement: the knee centre's medial movement over the foot since the start of the repetition. Angle conventions: imupose's own documentation, <code>docs/formats.md</code> section Angle definitions (printed by <code>imupose docs formats</code>; a running daemon serves it at <code>/docs/formats.md</code>); this report's method and columns: <code>docs/report.md</code> (<code>imupose docs report</code>).</p><p class="note">[1] Nakagawa et al. 2012, JOSPT 42 (single-leg squat, with vs without patellofemoral pain; marker-based). [2] Herrington 2014, Knee 21 (2D FPPA, female controls vs patellofemoral pain); smallest detectable change of 2D FPPA 7.5–8.9° (Munro et al. 2012).</p>"#,
         f(r.detection.prominence_deg, 0),
         m.tibia_length_m,
         m.thigh_length_m
     );
     let _ = writeln!(
         o,
-        "<footer>Sources: {}. Columns of reps.csv and curves.csv: docs/report.md. Angles: {}.</footer></main></body></html>",
+        "<footer>Sources: {}. Columns of reps.csv and curves.csv: docs/report.md (imupose docs report). Angles: {}.</footer></main></body></html>",
         if m.sources.is_empty() {
             "–".into()
         } else {

@@ -123,20 +123,58 @@ impl ReportMeta {
                 ReportMeta::for_side(side)
             }
         };
-        for line in header.lines() {
-            let l = line.trim_start_matches('#').trim();
-            if let Some(v) = l.strip_prefix("started_utc:") {
-                meta.date = Some(v.trim().to_string());
-            }
-            for key in ["session_id:", "session id:", "session_id ="] {
-                if let Some(v) = l.strip_prefix(key) {
-                    meta.session_id = Some(v.trim().trim_matches('"').to_string());
-                }
-            }
+        let (id, date) = ids_in_comments(header.lines());
+        if id.is_some() {
+            meta.session_id = id;
+        }
+        if date.is_some() {
+            meta.date = date;
+        }
+        if meta.session_id.is_none() {
+            // a simulated or hand-made recording: its file name is what names it
+            meta.session_id = path.file_stem().map(|s| s.to_string_lossy().into_owned());
         }
         meta.sources.push(path.display().to_string());
         Ok(Some(meta))
     }
+
+    /// Fills the session id and date that are still unknown from comment lines (an angle
+    /// file's, with or without the `#`): `session_id: X` (or `session id: X`), `started_utc: T`.
+    pub fn fill_from_comments<'a>(&mut self, lines: impl Iterator<Item = &'a str>) {
+        let (id, date) = ids_in_comments(lines);
+        if self.session_id.is_none() {
+            self.session_id = id;
+        }
+        if self.date.is_none() {
+            self.date = date;
+        }
+    }
+}
+
+/// The session id and start date named in comment lines: `session_id: X`,
+/// `session id: X (POST /api/session)` (the daemon's header), `session_id = "X"`, and
+/// `started_utc: T`. The last of each wins.
+pub fn ids_in_comments<'a>(
+    lines: impl Iterator<Item = &'a str>,
+) -> (Option<String>, Option<String>) {
+    let (mut id, mut date) = (None, None);
+    for line in lines {
+        let l = line.trim_start_matches('#').trim();
+        if let Some(v) = l.strip_prefix("started_utc:") {
+            date = Some(v.trim().to_string());
+        }
+        for key in ["session_id:", "session id:", "session_id ="] {
+            if let Some(v) = l.strip_prefix(key) {
+                // `S2-… (POST /api/session)`: the id is the first word
+                let v = v.trim().trim_matches('"');
+                let v = v.split_whitespace().next().unwrap_or("");
+                if !v.is_empty() {
+                    id = Some(v.to_string());
+                }
+            }
+        }
+    }
+    (id, date)
 }
 
 /// The leg named in comment lines such as `leg right`, `leg: left`, `leg = "left"`.
@@ -403,6 +441,11 @@ pub const REPS_FIRST_COLUMNS: [&str; 7] = [
     "peak_ankle_flexion_deg",
 ];
 
+/// The angles (contract indices) whose peaks come after the first columns: the three
+/// that [`REPS_FIRST_COLUMNS`] leaves out (knee flexion, hip flexion, hip adduction and
+/// ankle flexion are there already; each column name appears once).
+const PEAKS_AFTER: [usize; 3] = [0, 1, 6];
+
 fn num(out: &mut String, v: f64, decimals: usize) {
     out.push(',');
     if v.is_finite() {
@@ -433,7 +476,12 @@ pub fn reps_csv(r: &Report) -> String {
     h.push("knee60_time_s".into());
     h.push("fppa_at_knee60_deg".into());
     h.extend(ANGLE_NAMES.iter().map(|n| format!("{n}_at_knee60_deg")));
-    h.extend(ANGLE_NAMES.iter().map(|n| format!("peak_{n}_deg")));
+    // the peaks of the three angles the first columns do not have
+    h.extend(
+        PEAKS_AFTER
+            .iter()
+            .map(|&c| format!("peak_{}_deg", ANGLE_NAMES[c])),
+    );
     h.push("returned_to_standing".into());
     let mut out = h.join(",");
     out.push('\n');
@@ -459,8 +507,8 @@ pub fn reps_csv(r: &Report) -> String {
         for v in m.at_knee60 {
             num(&mut out, v, 2);
         }
-        for v in m.peak {
-            num(&mut out, v, 2);
+        for c in PEAKS_AFTER {
+            num(&mut out, m.peak[c], 2);
         }
         let _ = writeln!(out, ",{}", m.returned_to_standing);
     }
@@ -597,6 +645,54 @@ mod tests {
         );
         assert!(fppa_deg(Side::Right, &k, &h).abs() < 1e-9);
         assert!(k.x > 0.0 && h.x < k.x, "knee forward, hip behind it");
+    }
+
+    #[test]
+    fn reps_csv_names_each_column_once() {
+        let rows: Vec<(f64, [f64; 7])> = (0..1600)
+            .map(|i| {
+                let t = i as f64 * 0.005;
+                let k = 60.0 * (-((t - 4.0) / 0.6).powi(2)).exp();
+                (t, [1.0, 2.0, 0.3 * k, k, 0.6 * k, 3.0, 4.0])
+            })
+            .collect();
+        let r = analyse(
+            &rows,
+            &ReportMeta::for_side(Side::Right),
+            &DetectParams::default(),
+        )
+        .unwrap();
+        let text = reps_csv(&r);
+        let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+        let mut seen = std::collections::HashSet::new();
+        for h in &header {
+            assert!(seen.insert(*h), "{h} twice in {header:?}");
+        }
+        for n in ANGLE_NAMES {
+            assert!(header.contains(&format!("peak_{n}_deg").as_str()), "{n}");
+        }
+        let row: Vec<&str> = text.lines().nth(1).unwrap().split(',').collect();
+        assert_eq!(row.len(), header.len());
+        let col = |n: &str| row[header.iter().position(|h| *h == n).unwrap()];
+        assert_eq!(col("peak_ankle_internal_rotation_deg"), "1.00");
+        assert_eq!(col("peak_hip_internal_rotation_deg"), "4.00");
+    }
+
+    #[test]
+    fn ids_in_comments_reads_the_daemon_header_and_angle_comments() {
+        let (id, date) = ids_in_comments(
+            [
+                "# started_utc: 2026-12-16T19:20:00Z",
+                "# session id: S2-2026-12-16T19-20-00Z (POST /api/session)",
+            ]
+            .into_iter(),
+        );
+        assert_eq!(id.as_deref(), Some("S2-2026-12-16T19-20-00Z"));
+        assert_eq!(date.as_deref(), Some("2026-12-16T19:20:00Z"));
+        let mut m = ReportMeta::for_side(Side::Left);
+        m.fill_from_comments([" session_id: P1", " started_utc: 2027-01-02T03:04:05Z"].into_iter());
+        assert_eq!(m.session_id.as_deref(), Some("P1"));
+        assert_eq!(m.date.as_deref(), Some("2027-01-02T03:04:05Z"));
     }
 
     #[test]
