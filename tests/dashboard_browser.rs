@@ -586,3 +586,78 @@ fn live_repetitions_are_the_reports() {
         }
     }
 }
+
+/// The page at a wide screen, a clinic laptop and a tablet: every plot at least 150 px high
+/// (its plotting area, axes not counted) with at least three labelled y-ticks, nothing
+/// wider or taller than its box, no page scrolling; a screenshot of each size.
+#[test]
+fn dashboard_reads_at_1920_1366_and_1024() {
+    let Some((chromedriver, chromium)) = browser_tools("dashboard_reads_at_1920_1366_and_1024")
+    else {
+        return;
+    };
+    let dir = temp_dir("dashboard-sizes");
+    let rec = recording_with_a_silent_thigh(&dir);
+    let (_, session) = demo_files();
+    let cfg = write_replay_config_of(&dir, &rec, &session, true, true, SERVE);
+    let d = WebDaemon::spawn(&cfg);
+    let b = Driver::start(&chromedriver, &chromium);
+    let shots = screenshot_dir();
+    for (w, h) in [(1920, 1080), (1366, 768), (1024, 768)] {
+        open_dashboard(&b, &d, w, h);
+        b.wait_for(
+            "live samples over 6 s",
+            "const s = window.imupose; return s.samples > 300 && s.t.length > 2 && s.t[s.t.length - 1] - s.t[0] > 6",
+            Duration::from_secs(20),
+        );
+        // a redraw at this size with data (≈ 15 frames per second)
+        std::thread::sleep(Duration::from_millis(400));
+        assert_eq!(
+            b.js("return [window.innerWidth, window.innerHeight]"),
+            json!([w, h])
+        );
+        let plots = b.js(
+            r#"return window.imupose.plots.map(p => {
+                 const over = p.el.querySelector('.u-over').getBoundingClientRect();
+                 const ax = p.u.axes[1];
+                 const [lo, hi] = [p.u.scales.y.min, p.u.scales.y.max];
+                 const labelled = (ax._splits || []).filter((v, i) => v >= lo && v <= hi && ax._values && ax._values[i] != null && String(ax._values[i]).trim() !== '');
+                 return {id: p.el.id, area: over.height, height: p.u.height, width: over.width, ticks: labelled.length, labels: ax._values};
+               })"#,
+        );
+        eprintln!("{w}×{h}: {plots}");
+        for p in plots.as_array().unwrap() {
+            assert!(
+                p["area"].as_f64().unwrap() >= 150.0,
+                "{w}×{h}: {} plotting area {} px high",
+                p["id"],
+                p["area"]
+            );
+            assert!(
+                p["ticks"].as_u64().unwrap() >= 3,
+                "{w}×{h}: {} has {} labelled y-ticks: {}",
+                p["id"],
+                p["ticks"],
+                p["labels"]
+            );
+        }
+        let overflow = b.js(
+            r#"const bad = [];
+               const de = document.documentElement;
+               if (de.scrollHeight > innerHeight || de.scrollWidth > innerWidth) bad.push(`page ${de.scrollWidth}×${de.scrollHeight}`);
+               for (const el of document.querySelectorAll('header, header *, main, main *')) {
+                 if (el.closest('.modal') || el.closest('.reps-wrap')) continue;
+                 const r = el.getBoundingClientRect();
+                 if (r.width === 0 && r.height === 0) continue;
+                 const name = el.tagName.toLowerCase() + (el.id ? '#' + el.id : '') + (el.className && typeof el.className === 'string' ? '.' + el.className.split(' ').join('.') : '');
+                 if (r.right > innerWidth + 0.5 || r.bottom > innerHeight + 0.5 || r.left < -0.5 || r.top < -0.5) bad.push(`${name} outside the window`);
+                 const cs = getComputedStyle(el);
+                 if (el.scrollWidth > el.clientWidth + 1 && cs.overflowX !== 'visible' && el.clientWidth > 0) bad.push(`${name} clips its content's width (${el.scrollWidth} > ${el.clientWidth})`);
+                 if (el.matches('.card, aside, .plot') && el.scrollHeight > el.clientHeight + 1) bad.push(`${name} clips its content's height (${el.scrollHeight} > ${el.clientHeight})`);
+               }
+               return bad;"#,
+        );
+        assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
+        b.screenshot(&shots.join(format!("dashboard-{w}x{h}.png")));
+    }
+}

@@ -13,6 +13,7 @@ const $ = (id) => document.getElementById(id);
 const WINDOW_S = 10;        // plotted history, s
 const RATE_HZ = 50;         // asked of the daemon
 const REPS_EVERY_MS = 300; // the repetition table is recomputed at most this often
+const PLOT_MIN_PX = 150;    // no plot (axes included) is drawn lower
 
 const ANGLES = ["ankle_internal_rotation", "ankle_adduction", "ankle_flexion", "knee_flexion",
   "hip_flexion", "hip_adduction", "hip_internal_rotation"];
@@ -40,32 +41,38 @@ window.imupose = state; // for tests and the curious
 // ---------------------------------------------------------------------------------------
 // Plots.
 
+// The series' names go in each card's title (the key), not in a legend under the plot:
+// the plot keeps the card's height (docs/dashboard.md, "Laid out for ...").
+// (on a narrow screen "internal rotation" reads "int. rotation": style.css)
+const SHORT = (n) => LABELS[n].replace(/^(ankle|knee|hip) /, "")
+  .replace("internal ", '<span class="full">internal </span><span class="abbr">int. </span>');
 const plots = GROUPS.map((g) => {
   const el = $(g.el);
-  const series = [{ label: "t (s)", value: (u, v) => (v == null ? "–" : v.toFixed(2)) }].concat(g.idx.map((i) => ({
+  const keys = document.querySelector(`.keys[data-for="${g.el}"]`);
+  if (keys) keys.innerHTML = g.idx.map((i) => `<span class="key"><span class="swatch" style="background:${COLORS[i]}"></span>${SHORT(ANGLES[i])}</span>`).join("");
+  const series = [{ label: "t (s)" }].concat(g.idx.map((i) => ({
     label: LABELS[ANGLES[i]], stroke: COLORS[i], width: 1.6,
-    value: (u, v) => (v == null ? "–" : v.toFixed(1) + "°"),
   })));
+  const font = "11px system-ui, sans-serif";
   const opts = {
-    width: el.clientWidth || 600, height: Math.max(60, (el.clientHeight || 120) - 28),
-    series, legend: { live: false },
+    width: el.clientWidth || 600, height: Math.max(PLOT_MIN_PX, el.clientHeight || 180),
+    series, legend: { show: false },
     scales: { x: { time: false } },
     axes: [
-      { size: 28, font: "11px system-ui, sans-serif", stroke: "#5d6878", grid: { stroke: "#eef1f4" } },
-      { size: 38, font: "11px system-ui, sans-serif", stroke: "#5d6878", grid: { stroke: "#eef1f4" } },
+      { size: 24, font, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 4 } },
+      // at least one labelled tick every 40 px: three or more on any plot the layout gives
+      { size: 40, font, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 4 }, space: 24,
+        values: (u, splits) => splits.map((v) => (Math.abs(v) < 1e-9 ? "0" : String(+v.toFixed(1)))) },
     ],
     cursor: { show: false },
   };
   const data = [[]].concat(g.idx.map(() => []));
   return { g, el, u: new uPlot(opts, data, el) };
 });
+state.plots = plots; // for tests: their sizes and ticks
 
 function resizePlots() {
-  for (const p of plots) {
-    const legend = p.el.querySelector(".u-legend");
-    const lh = legend ? legend.offsetHeight : 22;
-    p.u.setSize({ width: p.el.clientWidth, height: Math.max(60, p.el.clientHeight - lh - 2) });
-  }
+  for (const p of plots) p.u.setSize({ width: p.el.clientWidth, height: Math.max(PLOT_MIN_PX, p.el.clientHeight) });
 }
 window.addEventListener("resize", resizePlots);
 
