@@ -128,8 +128,12 @@ const NETWORK: [&str; 5] = [
 ];
 
 #[test]
-fn the_formats_and_offline_crates_hold_no_network() {
-    for dir in ["crates/formats/src", "crates/offline/src"] {
+fn the_formats_offline_and_archive_crates_hold_no_network() {
+    for dir in [
+        "crates/formats/src",
+        "crates/offline/src",
+        "crates/archive/src",
+    ] {
         let bad = offending(&repo_root().join(dir), &NETWORK);
         assert!(
             bad.is_empty(),
@@ -189,7 +193,7 @@ fn the_scanner_sees_what_it_looks_for() {
 
 /// Every workspace crate and the workspace crates it may name in `[dependencies]`, lowest
 /// first: a crate names only crates above it in this list, so the arrows point one way.
-const CRATES: [(&str, &str, &[&str]); 9] = [
+const CRATES: [(&str, &str, &[&str]); 10] = [
     ("crates/types", "imupose-types", &[]),
     ("crates/model", "imupose-model", &["imupose-types"]),
     (
@@ -224,6 +228,11 @@ const CRATES: [(&str, &str, &[&str]); 9] = [
         ],
     ),
     (
+        "crates/archive",
+        "imupose-archive",
+        &["imupose-types", "imupose-formats", "imupose-offline"],
+    ),
+    (
         "crates/daemon",
         "imupose-daemon",
         &[
@@ -233,6 +242,7 @@ const CRATES: [(&str, &str, &[&str]); 9] = [
             "imupose-threespace",
             "imupose-formats",
             "imupose-offline",
+            "imupose-archive",
         ],
     ),
     (
@@ -246,6 +256,7 @@ const CRATES: [(&str, &str, &[&str]); 9] = [
             "imupose-threespace",
             "imupose-formats",
             "imupose-offline",
+            "imupose-archive",
             "imupose-daemon",
         ],
     ),

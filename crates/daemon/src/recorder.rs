@@ -201,6 +201,38 @@ fn create_file(dir: &Path, stem: Option<&str>) -> anyhow::Result<(File, PathBuf,
     }
 }
 
+/// The archive's hook when a session recording opens (not a calibration recording,
+/// `calibration-*.csv`): its row in the index beside it (docs/archive.md), and, on a thread
+/// of its own, the metrics of sessions a crash left without them. A failure is a warning:
+/// the recording goes on.
+fn index_started(path: &Path, header: &str) {
+    let calibration = path
+        .file_name()
+        .is_some_and(|n| n.to_string_lossy().starts_with("calibration-"));
+    if calibration {
+        return;
+    }
+    match imupose_archive::on_recording_started(path, header, std::process::id()) {
+        Ok(true) => {
+            let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+            let _ = std::thread::Builder::new()
+                .name("imupose-archive".into())
+                .spawn(move || match imupose_archive::Archive::open(&dir) {
+                    Ok(a) => match a.recover() {
+                        Ok(n) if n > 0 => {
+                            tracing::info!("archive: metrics of {n} crashed session(s) computed")
+                        }
+                        Ok(_) => {}
+                        Err(e) => tracing::warn!("archive: {e:#}"),
+                    },
+                    Err(e) => tracing::warn!("archive: {e:#}"),
+                });
+        }
+        Ok(false) => {}
+        Err(e) => tracing::warn!("archive: {}: not indexed: {e:#}", path.display()),
+    }
+}
+
 /// (device, inode) of an open file or a path.
 fn file_id(m: &std::fs::Metadata) -> (u64, u64) {
     use std::os::unix::fs::MetadataExt as _;
@@ -377,6 +409,7 @@ impl Writer {
                 if self.chunk_rows > 0 {
                     self.write_chunk();
                 }
+                self.write_trailer();
                 if let Some(s) = self.sink.as_mut() {
                     let _ = s.sync();
                 }
@@ -403,7 +436,9 @@ impl Writer {
                 t.next_check = Instant::now() + Duration::from_secs_f64(CHECK_INTERVAL_S);
                 self.sink = Some(Box::new(file));
                 self.committed = 0;
-                self.header = header(&self.opts, &started).into_bytes();
+                let text = header(&self.opts, &started);
+                index_started(&path, &text);
+                self.header = text.into_bytes();
                 if let Ok(mut f) = self.stats.record_file.lock() {
                     *f = Some(path.display().to_string());
                 }
@@ -448,6 +483,38 @@ impl Writer {
             }
             self.fault(&msg, 0);
             self.ensure_open();
+        }
+    }
+
+    /// At the end of a recording that has rows: the line `# ended_utc: …` (what tells the
+    /// archive that the session ended normally, not by a crash; docs/archive.md). Written
+    /// whole or cut back.
+    fn write_trailer(&mut self) {
+        let Some(sink) = self.sink.as_mut() else {
+            return;
+        };
+        if self.committed == 0 {
+            return;
+        }
+        let line = format!(
+            "# {} {}\n",
+            imupose_archive::ENDED_COMMENT,
+            utc_string(unix_now_s(), ':')
+        );
+        let mut off = 0;
+        while off < line.len() {
+            match sink.write(&line.as_bytes()[off..]) {
+                Ok(0) => break,
+                Ok(n) => off += n,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                Err(_) => break,
+            }
+        }
+        if off == line.len() {
+            self.committed += off as u64;
+            self.dirty = true;
+        } else if off > 0 {
+            let _ = sink.truncate(self.committed);
         }
     }
 
@@ -748,8 +815,14 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.starts_with("# imupose recording"), "{text}");
         assert_eq!(data_rows(&text), 30, "the rows after the deletion are kept");
+        // the last row, then the trailer that tells the archive the session ended normally
+        let (rows, trailer) = text.rsplit_once("# ended_utc: ").expect("the trailer");
         assert!(
-            text.ends_with("0.147000,thigh,0.100000,0.200000,0.300000,0.00000,9.81000,0.00000\n")
+            rows.ends_with("0.147000,thigh,0.100000,0.200000,0.300000,0.00000,9.81000,0.00000\n")
+        );
+        assert!(
+            trailer.len() == 21 && trailer.ends_with("Z\n"),
+            "{trailer:?}"
         );
         assert!(warned(&warnings, &first.display().to_string()));
         let _ = std::fs::remove_dir_all(&dir);

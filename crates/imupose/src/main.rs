@@ -50,6 +50,8 @@ enum Command {
     Export(cmd::export::Args),
     /// Print the reference pages compiled into the binary (`imupose docs formats`).
     Docs(cmd::docs::Args),
+    /// The index of recorded sessions: list, show, export or delete a patient, reindex.
+    Archive(cmd::archive::Args),
 }
 
 /// Offline verbs print their results on stdout; when the reader goes away (`| head`) they
@@ -92,6 +94,7 @@ fn main() {
         Command::Report(a) => cmd::report::run(a),
         Command::Export(a) => cmd::export::run(a),
         Command::Docs(a) => cmd::docs::run(a),
+        Command::Archive(a) => cmd::archive::run(a),
     };
     if let Err(e) = result {
         // One line, the whole context chain, no backtrace.

@@ -5,7 +5,7 @@ use imupose_testkit::{assert_clean_failure, bin, repo_root, stdout_of};
 
 #[test]
 fn printed_pages_are_the_files_in_the_repository() {
-    for name in ["formats", "stream", "report", "estimator"] {
+    for name in ["formats", "stream", "report", "archive", "estimator"] {
         let file = std::fs::read_to_string(repo_root().join(format!("docs/{name}.md")))
             .expect("read the page");
         let printed = stdout_of(&["docs", name]);
@@ -38,7 +38,7 @@ fn the_page_says_how_to_print_it() {
 #[test]
 fn without_a_page_it_lists_them() {
     let list = stdout_of(&["docs"]);
-    for name in ["formats", "stream", "report", "estimator"] {
+    for name in ["formats", "stream", "report", "archive", "estimator"] {
         assert!(
             list.lines().any(|l| l.starts_with(&format!("{name} "))),
             "{name} listed: {list}"

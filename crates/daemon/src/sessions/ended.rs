@@ -3,7 +3,6 @@
 
 use std::path::{Path, PathBuf};
 
-use imupose_formats::recording::Recording;
 use imupose_formats::session::Session;
 
 use crate::recorder::utc_string;
@@ -42,43 +41,57 @@ pub fn session_ended(s: &EndedSession) {
             .unwrap_or_default()
     );
     if let Some(rec) = &s.recording {
-        match session_report(s, rec) {
-            Ok(dir) => tracing::info!("session {}: report in {}", s.id, dir.display()),
-            Err(e) => tracing::warn!("session {}: no report: {e:#}", s.id),
+        let ended = utc_string(s.ended_unix_s, ':');
+        // the archive beside the recordings (docs/archive.md): the session's row, `ended`,
+        // with the report's repetitions and quality
+        let indexed = match analysed_report(s, rec) {
+            Ok((dir, analysed)) => {
+                tracing::info!("session {}: report in {}", s.id, dir.display());
+                imupose_archive::on_recording_ended(rec, &analysed, Some(&dir), &ended)
+            }
+            Err(e) => {
+                tracing::warn!("session {}: no report: {e:#}", s.id);
+                imupose_archive::Archive::open(rec.parent().unwrap_or(Path::new(".")))
+                    .and_then(|a| a.mark_ended(rec, &ended))
+            }
+        };
+        if let Err(e) = indexed {
+            tracing::warn!("session {}: not in the archive: {e:#}", s.id);
         }
     }
 }
 
 /// The end-of-session report of [`session_ended`]; returns its directory.
 pub fn session_report(s: &EndedSession, recording: &Path) -> anyhow::Result<PathBuf> {
+    Ok(analysed_report(s, recording)?.0)
+}
+
+/// The session analysed (`offline::report::recorded`: the angles estimated again with
+/// `imupose replay`'s default recipe, the repetitions, the quality) and its report
+/// written; returns the report's directory and the analysis.
+fn analysed_report(
+    s: &EndedSession,
+    recording: &Path,
+) -> anyhow::Result<(PathBuf, imupose_offline::report::recorded::RecordedSession)> {
     use anyhow::Context as _;
     let session = Session::parse(&s.session_text, recording)?;
-    let rec = Recording::read_csv(recording)?;
-    let cal = match &s.calibration {
-        Some(p) => Some(imupose_offline::replay::run_calibration(
-            &session,
-            &Recording::read_csv(p)?,
-            p,
-        )?),
-        None => None,
-    };
-    let recipe = imupose_offline::replay::recipe(
-        &session,
-        cal.as_ref(),
-        &imupose_pipeline::RecipeOptions::default(),
-    );
-    let angles = imupose_offline::replay::estimate_recipe(&recipe, &rec.samples);
+    let mut meta = imupose_offline::report::ReportMeta::from_session(&session);
+    meta.session_id = Some(s.id.clone());
+    meta.date = Some(utc_string(s.started_unix_s, ':'));
+    let analysed = imupose_offline::report::recorded::analyse_recording(
+        recording,
+        Some(&session),
+        s.calibration.as_deref(),
+        Some(meta.clone()),
+    )?;
     let stem = recording
         .file_stem()
         .map(|x| x.to_string_lossy().into_owned())
         .unwrap_or_else(|| s.id.clone());
     let dir = recording.with_file_name(format!("{stem}-report"));
-    let mut meta = imupose_offline::report::ReportMeta::from_session(&session);
-    meta.session_id = Some(s.id.clone());
-    meta.date = Some(utc_string(s.started_unix_s, ':'));
-    imupose_offline::report::write_report_with(&angles, &meta, &dir)
+    imupose_offline::report::write_report_with(&analysed.angles, &meta, &dir)
         .with_context(|| format!("{}", dir.display()))?;
-    Ok(dir)
+    Ok((dir, analysed))
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@ use anyhow::{Result, bail};
 /// Arguments of `imupose docs`.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The page to print (Markdown, on stdout): formats, stream, report or estimator. Without it,
+    /// The page to print (Markdown, on stdout): formats, stream, report, archive or estimator. Without it,
     /// the list of pages.
     #[arg(value_name = "PAGE")]
     pub page: Option<String>,
@@ -28,6 +28,11 @@ pub const PAGES: &[(&str, &str, &str)] = &[
         "report",
         "the single-leg-squat report: how repetitions are found, the measures, reps.csv and curves.csv",
         include_str!("../../../../docs/report.md"),
+    ),
+    (
+        "archive",
+        "the archive: sessions by patient, what is stored, crashes, reindex, export and delete",
+        include_str!("../../../../docs/archive.md"),
     ),
     (
         "estimator",

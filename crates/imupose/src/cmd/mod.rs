@@ -1,5 +1,6 @@
 //! One module per command-line verb; each has `Args` (clap) and `run`.
 
+pub mod archive;
 pub mod check_config;
 pub mod compare;
 pub mod docs;

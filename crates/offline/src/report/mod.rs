@@ -7,6 +7,7 @@
 
 pub mod detect;
 pub mod html;
+pub mod recorded;
 
 use std::fmt::Write as _;
 use std::io::BufRead;

@@ -1,0 +1,1121 @@
+//! The archive: an index of every recorded session in the recording directory
+//! (docs/archive.md). One SQLite file, [`INDEX_FILE`], sits beside the recordings; the
+//! recordings stay the source of truth, and [`Archive::reindex`] rebuilds the index from
+//! them (the metrics recomputed by the running version, which is stored beside them).
+//!
+//! - The daemon indexes a session when its recording opens ([`Archive::recording_started`],
+//!   state `live`) and when it ends ([`Archive::recording_ended`], state `ended`, with the
+//!   repetitions and the quality of the end-of-session report). A session whose daemon
+//!   died (`kill -9`, power loss) is `crashed`: its row stays, with its recording as far as
+//!   it was written, and its metrics are computed at the next [`Archive::recover`].
+//! - WAL journal, `synchronous = NORMAL`: a process killed at any point leaves a readable
+//!   index; `secure_delete` and a VACUUM after [`Archive::delete_patient`] leave no byte of
+//!   a deleted patient in the files.
+//! - The schema is versioned ([`MIGRATIONS`], `PRAGMA user_version`); an older index is
+//!   migrated when opened.
+//! - The queries ([`Archive::patients`], [`Archive::sessions`], [`Archive::session`])
+//!   return serialisable values: an HTTP route is a thin call that turns one into JSON.
+//!
+//! Patient ids are the clinic's pseudonyms (`[subject] patient`, checked by
+//! [`imupose_formats::session::check_patient_id`]); they are never used in a path, and
+//! nothing here logs them.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use imupose_formats::recording::embedded_session;
+use imupose_formats::session::{Session, check_patient_id};
+use imupose_offline::report::recorded::{RECIPE, RecordedSession, analyse_recording};
+use imupose_offline::report::{ReportMeta, ids_in_comments};
+use rusqlite::{Connection, OptionalExtension, params};
+use serde::Serialize;
+
+/// The index's file name, in the recording directory (with SQLite's `-wal` and `-shm`
+/// beside it while open).
+pub const INDEX_FILE: &str = "imupose-archive.sqlite";
+
+/// The software that computes the metrics, stored beside them.
+pub const SOFTWARE: &str = concat!("imupose ", env!("CARGO_PKG_VERSION"));
+
+/// The comment line a recording ends with when its session ended normally
+/// (`# ended_utc: 2026-12-24T10:00:00Z`, written by the daemon's recorder); a recording
+/// without it that is not being written ended by a crash.
+pub const ENDED_COMMENT: &str = "ended_utc:";
+
+/// Schema migrations: entry `i` takes an index from version `i` to `i + 1`
+/// (`PRAGMA user_version`). Never edit one that has shipped: add the next.
+pub const MIGRATIONS: &[&str] = &[
+    // 1: sessions and their repetitions
+    "CREATE TABLE sessions (
+        id TEXT PRIMARY KEY,            -- the recording's file stem (S2-2026-…, or its UTC start)
+        session_id TEXT,                -- the daemon's session id, when the header names one
+        patient TEXT,                   -- NULL: unassigned
+        started_utc TEXT,
+        ended_utc TEXT,
+        state TEXT NOT NULL,            -- live, ended, crashed
+        pid INTEGER,                    -- the recording daemon's process while live
+        leg TEXT,
+        height_m REAL,
+        sex TEXT,
+        recording TEXT NOT NULL,        -- file name in the archive directory
+        report TEXT,                    -- report directory name, when there is one
+        reps INTEGER,
+        software TEXT,                  -- what computed the metrics
+        indexed_utc TEXT
+    );
+    CREATE INDEX sessions_by_patient ON sessions (patient, started_utc);
+    CREATE TABLE reps (
+        session TEXT NOT NULL REFERENCES sessions (id) ON DELETE CASCADE,
+        rep INTEGER NOT NULL,
+        start_s REAL, end_s REAL, duration_s REAL,
+        peak_knee_flexion_deg REAL, peak_hip_flexion_deg REAL,
+        peak_hip_adduction_deg REAL, peak_ankle_flexion_deg REAL,
+        peak_fppa_deg REAL, knee_flexion_rom_deg REAL,
+        returned_to_standing INTEGER,
+        PRIMARY KEY (session, rep)
+    );",
+    // 2: the recipe and calibration behind the metrics, and their quality
+    "ALTER TABLE sessions ADD COLUMN recipe TEXT;
+    ALTER TABLE sessions ADD COLUMN calibration TEXT;
+    ALTER TABLE sessions ADD COLUMN valid_share REAL;
+    ALTER TABLE sessions ADD COLUMN baseline_drift_deg REAL;
+    ALTER TABLE sessions ADD COLUMN quality TEXT;",
+];
+
+/// The schema version this build writes.
+pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
+
+/// Which sessions a query is about.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PatientFilter {
+    /// Every session.
+    All,
+    /// Sessions without a patient id.
+    Unassigned,
+    /// One patient's sessions.
+    Patient(String),
+}
+
+/// One patient: how many sessions, when, and the last session's body (what the session
+/// form offers next time).
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct PatientSummary {
+    /// The clinic's patient id.
+    pub patient: String,
+    /// Number of sessions.
+    pub sessions: u64,
+    /// Start of the first and of the last session (UTC, ISO 8601).
+    pub first_utc: Option<String>,
+    /// See `first_utc`.
+    pub last_utc: Option<String>,
+    /// Height, sex and leg of the last session.
+    pub last_height_m: Option<f64>,
+    /// See `last_height_m`.
+    pub last_sex: Option<String>,
+    /// See `last_height_m`.
+    pub last_leg: Option<String>,
+}
+
+/// A session's row, with the mean ± SD of its repetitions' key measures.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SessionSummary {
+    /// The archive's key: the recording's file stem.
+    pub id: String,
+    /// The daemon's session id, when the recording names one.
+    pub session_id: Option<String>,
+    /// Patient id, `None` for unassigned.
+    pub patient: Option<String>,
+    /// Start and end (UTC, ISO 8601).
+    pub started_utc: Option<String>,
+    /// See `started_utc`.
+    pub ended_utc: Option<String>,
+    /// `live`, `ended` or `crashed` (the daemon died while recording it).
+    pub state: String,
+    /// `right` or `left`.
+    pub leg: Option<String>,
+    /// Subject height, m.
+    pub height_m: Option<f64>,
+    /// `female` or `male`.
+    pub sex: Option<String>,
+    /// The recording's path.
+    pub recording: PathBuf,
+    /// The report's directory, when there is one.
+    pub report: Option<PathBuf>,
+    /// Counted repetitions (`None` until the metrics are computed).
+    pub reps: Option<u64>,
+    /// Mean and SD over the repetitions: peak knee flexion, peak FPPA, peak hip adduction
+    /// (degrees; `None` without repetitions, SD `None` with one).
+    pub peak_knee_flexion_deg: MeanSd,
+    /// See `peak_knee_flexion_deg`.
+    pub peak_fppa_deg: MeanSd,
+    /// See `peak_knee_flexion_deg`.
+    pub peak_hip_adduction_deg: MeanSd,
+    /// The metrics' quality: `ok`, `check: …`, or `None` until computed.
+    pub quality: Option<String>,
+    /// Share of the frames in the model and valid, 0–1.
+    pub valid_share: Option<f64>,
+    /// Drift of the standing knee flexion over the session, degrees.
+    pub baseline_drift_deg: Option<f64>,
+    /// What computed the metrics (`imupose 0.1.0`) and with which recipe.
+    pub software: Option<String>,
+    /// See `software`.
+    pub recipe: Option<String>,
+}
+
+/// Mean and sample SD.
+#[derive(Clone, Copy, Debug, Default, Serialize, PartialEq)]
+pub struct MeanSd {
+    /// Mean.
+    pub mean: Option<f64>,
+    /// Sample standard deviation.
+    pub sd: Option<f64>,
+}
+
+/// One repetition's metrics.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct RepRow {
+    /// 1-based number.
+    pub rep: u64,
+    /// Start, end (s, the recording's clock) and duration (s).
+    pub start_s: f64,
+    /// See `start_s`.
+    pub end_s: f64,
+    /// See `start_s`.
+    pub duration_s: f64,
+    /// Peaks, degrees (`None` where not defined).
+    pub peak_knee_flexion_deg: Option<f64>,
+    /// See `peak_knee_flexion_deg`.
+    pub peak_hip_flexion_deg: Option<f64>,
+    /// See `peak_knee_flexion_deg`.
+    pub peak_hip_adduction_deg: Option<f64>,
+    /// See `peak_knee_flexion_deg`.
+    pub peak_ankle_flexion_deg: Option<f64>,
+    /// See `peak_knee_flexion_deg`.
+    pub peak_fppa_deg: Option<f64>,
+    /// Knee flexion range of motion, degrees.
+    pub knee_flexion_rom_deg: Option<f64>,
+    /// False when the knee did not come back near standing beside it.
+    pub returned_to_standing: bool,
+}
+
+/// A session with its repetitions.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SessionDetail {
+    /// The session's row.
+    #[serde(flatten)]
+    pub summary: SessionSummary,
+    /// Its repetitions.
+    pub repetitions: Vec<RepRow>,
+}
+
+/// What [`Archive::reindex`] did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Reindexed {
+    /// Recordings indexed with their metrics.
+    pub indexed: usize,
+    /// Recordings being written by a running daemon, left as they are.
+    pub live: usize,
+    /// Files that are not session recordings, or could not be analysed: (file, reason).
+    pub skipped: Vec<(String, String)>,
+    /// Rows dropped because their recording is gone.
+    pub dropped: usize,
+    /// A damaged index moved aside (its new name), if there was one.
+    pub moved_aside: Option<PathBuf>,
+}
+
+/// What [`Archive::delete_patient`] removed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Deleted {
+    /// Sessions (index rows) removed.
+    pub sessions: usize,
+    /// Files and directories removed.
+    pub files: Vec<PathBuf>,
+}
+
+/// What [`Archive::export_patient`] wrote.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Exported {
+    /// Sessions exported.
+    pub sessions: usize,
+    /// Repetitions in `repetitions.csv`.
+    pub repetitions: usize,
+}
+
+/// An open archive: the index of one recording directory.
+pub struct Archive {
+    dir: PathBuf,
+    conn: Connection,
+}
+
+fn now_utc() -> String {
+    let s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    utc(s)
+}
+
+/// Unix seconds as `YYYY-MM-DDTHH:MM:SSZ`.
+pub fn utc(unix_s: u64) -> String {
+    let days = (unix_s / 86_400) as i64;
+    let secs = unix_s % 86_400;
+    // civil from days (H. Hinnant)
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        secs / 3600,
+        (secs / 60) % 60,
+        secs % 60
+    )
+}
+
+/// True while process `pid` runs (Linux: `/proc/PID` exists and is not a zombie).
+fn process_alive(pid: i64) -> bool {
+    if pid <= 0 {
+        return false;
+    }
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // the state follows the command name in parentheses: `Z` is a zombie
+        Ok(s) => s
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| !rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+/// The comment header of a recording (its `#` lines up to the CSV header, with the `#`).
+fn read_header(path: &Path) -> Result<String> {
+    use std::io::BufRead as _;
+    let f =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut h = String::new();
+    for line in std::io::BufReader::new(f).lines() {
+        let line = line.with_context(|| format!("{}: cannot read", path.display()))?;
+        if !line.starts_with('#') {
+            break;
+        }
+        h.push_str(&line);
+        h.push('\n');
+    }
+    Ok(h)
+}
+
+/// True when the recording's last line is the [`ENDED_COMMENT`] trailer.
+fn ended_normally(path: &Path) -> Option<String> {
+    use std::io::{Read as _, Seek as _, SeekFrom};
+    let mut f = std::fs::File::open(path).ok()?;
+    let len = f.metadata().ok()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(200))).ok()?;
+    let mut tail = String::new();
+    f.read_to_string(&mut tail).ok()?;
+    let last = tail.lines().next_back()?;
+    last.strip_prefix('#')
+        .and_then(|l| l.trim().strip_prefix(ENDED_COMMENT))
+        .map(|v| v.trim().to_string())
+}
+
+/// Is `name` a session recording of the directory (not a calibration recording)?
+fn is_session_recording(path: &Path) -> bool {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    path.is_file() && name.ends_with(".csv") && !name.starts_with("calibration-")
+}
+
+/// What a recording's header says of its session.
+struct HeaderInfo {
+    session_id: Option<String>,
+    started_utc: Option<String>,
+    session: Option<Session>,
+}
+
+fn header_info(path: &Path, header: &str) -> HeaderInfo {
+    let (session_id, started_utc) = ids_in_comments(header.lines());
+    let session = embedded_session(header)
+        .and_then(|t| Session::parse(&t, &path.with_extension("csv (embedded session)")).ok());
+    HeaderInfo {
+        session_id,
+        started_utc,
+        session,
+    }
+}
+
+fn mean_sd(v: &[f64]) -> MeanSd {
+    let (m, s, n) = imupose_offline::report::mean_sd(v.iter().copied());
+    MeanSd {
+        mean: (n > 0).then_some(m),
+        sd: (n > 1).then_some(s),
+    }
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl Archive {
+    /// The index's path in `dir`.
+    pub fn index_path(dir: &Path) -> PathBuf {
+        dir.join(INDEX_FILE)
+    }
+
+    /// Opens (creating it and `dir` when needed) the archive of recording directory
+    /// `dir`: WAL, `secure_delete`, foreign keys, the schema migrated to
+    /// [`SCHEMA_VERSION`]; sessions left `live` by a daemon that no longer runs are
+    /// marked `crashed`.
+    pub fn open(dir: &Path) -> Result<Archive> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create the directory", dir.display()))?;
+        let path = Self::index_path(dir);
+        let conn = Connection::open(&path)
+            .with_context(|| format!("{}: cannot open the index", path.display()))?;
+        let a = Archive {
+            dir: dir.to_path_buf(),
+            conn,
+        };
+        a.setup()
+            .with_context(|| format!("{}: not a usable index", path.display()))?;
+        a.mark_crashed()?;
+        Ok(a)
+    }
+
+    /// Opens the archive of `dir` only if its index exists (for the read-only verbs).
+    pub fn open_existing(dir: &Path) -> Result<Archive> {
+        let path = Self::index_path(dir);
+        if !path.is_file() {
+            bail!(
+                "{}: no archive index (the daemon writes it beside its recordings; `imupose archive reindex {}` builds it from them)",
+                path.display(),
+                dir.display()
+            );
+        }
+        Self::open(dir)
+    }
+
+    fn setup(&self) -> Result<()> {
+        let c = &self.conn;
+        c.busy_timeout(std::time::Duration::from_secs(5))?;
+        // WAL: readers never block the writer, a killed writer leaves the last committed
+        // state; NORMAL: commits are durable once the WAL is checkpointed or synced
+        let mode: String = c.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            bail!("cannot switch the index to WAL (journal mode {mode})");
+        }
+        c.execute_batch(
+            "PRAGMA synchronous = NORMAL; PRAGMA secure_delete = ON; PRAGMA foreign_keys = ON;",
+        )?;
+        let version: i64 = c.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+        if version > SCHEMA_VERSION {
+            bail!(
+                "the index has schema version {version}, newer than this imupose's {SCHEMA_VERSION}: use a newer imupose, or move it aside and `imupose archive reindex`"
+            );
+        }
+        for (v, sql) in MIGRATIONS.iter().enumerate().skip(version as usize) {
+            let tx = c.unchecked_transaction()?;
+            tx.execute_batch(sql)
+                .with_context(|| format!("migrating the index to schema {}", v + 1))?;
+            tx.pragma_update(None, "user_version", (v + 1) as i64)?;
+            tx.commit()?;
+        }
+        Ok(())
+    }
+
+    /// The schema version of the open index.
+    pub fn schema_version(&self) -> Result<i64> {
+        Ok(self
+            .conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))?)
+    }
+
+    /// SQLite's own check of the index file (`PRAGMA integrity_check`): `ok`, or what is
+    /// wrong.
+    pub fn integrity(&self) -> Result<String> {
+        Ok(self
+            .conn
+            .query_row("PRAGMA integrity_check", [], |r| r.get(0))?)
+    }
+
+    /// The recording directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn mark_crashed(&self) -> Result<usize> {
+        let mut st = self
+            .conn
+            .prepare("SELECT id, pid FROM sessions WHERE state = 'live'")?;
+        let dead: Vec<String> = st
+            .query_map([], |r| {
+                Ok((r.get::<_, String>(0)?, r.get::<_, Option<i64>>(1)?))
+            })?
+            .filter_map(|r| r.ok())
+            .filter(|(_, pid)| !pid.is_some_and(process_alive))
+            .map(|(id, _)| id)
+            .collect();
+        for id in &dead {
+            self.conn.execute(
+                "UPDATE sessions SET state = 'crashed', pid = NULL WHERE id = ?1",
+                params![id],
+            )?;
+        }
+        Ok(dead.len())
+    }
+
+    /// Indexes a session whose recording was just created (the daemon's recorder calls
+    /// this with the header it writes): state `live`, process `writer_pid` writing it
+    /// (while that process runs, the session is not taken for crashed).
+    pub fn recording_started(
+        &self,
+        recording: &Path,
+        header: &str,
+        writer_pid: u32,
+    ) -> Result<String> {
+        let id = stem(recording)?;
+        let h = header_info(recording, header);
+        let s = h.session.as_ref();
+        self.conn.execute(
+            "INSERT INTO sessions (id, session_id, patient, started_utc, state, pid, leg, height_m, sex, recording, indexed_utc)
+             VALUES (?1, ?2, ?3, ?4, 'live', ?5, ?6, ?7, ?8, ?9, ?10)
+             ON CONFLICT (id) DO UPDATE SET session_id = ?2, patient = ?3, started_utc = ?4, state = 'live', pid = ?5,
+               leg = ?6, height_m = ?7, sex = ?8, recording = ?9, indexed_utc = ?10, ended_utc = NULL",
+            params![
+                id,
+                h.session_id,
+                s.and_then(|s| s.patient.clone()),
+                h.started_utc,
+                i64::from(writer_pid),
+                s.map(|s| s.side.name()),
+                s.map(|s| s.height),
+                s.map(|s| sex_name(s.sex)),
+                file_name(recording),
+                now_utc(),
+            ],
+        )?;
+        Ok(id)
+    }
+
+    /// Indexes a session that ended (the daemon, after its end-of-session report): state
+    /// `ended` (`crashed` when `crashed`), the repetitions and quality of `analysed`, the
+    /// report directory when it exists.
+    pub fn recording_ended(
+        &self,
+        recording: &Path,
+        analysed: &RecordedSession,
+        report_dir: Option<&Path>,
+        ended_utc: Option<&str>,
+    ) -> Result<String> {
+        let header = read_header(recording)?;
+        let id = stem(recording)?;
+        let h = header_info(recording, &header);
+        let state = if ended_utc.is_some() {
+            "ended"
+        } else {
+            "crashed"
+        };
+        let s = &analysed.session;
+        let r = &analysed.report;
+        let q = &analysed.quality;
+        let tx = self.conn.unchecked_transaction()?;
+        tx.execute("DELETE FROM reps WHERE session = ?1", params![id])?;
+        tx.execute(
+            "INSERT INTO sessions (id, session_id, patient, started_utc, ended_utc, state, pid, leg, height_m, sex,
+                recording, report, reps, software, indexed_utc, recipe, calibration, valid_share, baseline_drift_deg, quality)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, NULL, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)
+             ON CONFLICT (id) DO UPDATE SET session_id = ?2, patient = ?3, started_utc = ?4, ended_utc = ?5, state = ?6,
+                pid = NULL, leg = ?7, height_m = ?8, sex = ?9, recording = ?10, report = ?11, reps = ?12, software = ?13,
+                indexed_utc = ?14, recipe = ?15, calibration = ?16, valid_share = ?17, baseline_drift_deg = ?18, quality = ?19",
+            params![
+                id,
+                h.session_id,
+                s.patient,
+                h.started_utc,
+                ended_utc,
+                state,
+                s.side.name(),
+                s.height,
+                sex_name(s.sex),
+                file_name(recording),
+                report_dir.filter(|d| d.is_dir()).map(file_name),
+                r.reps.len() as i64,
+                SOFTWARE,
+                now_utc(),
+                RECIPE,
+                analysed.calibration.as_deref().map(|p| p.display().to_string()),
+                finite(q.valid_share),
+                finite(q.baseline_drift_deg),
+                q.flag(),
+            ],
+        )?;
+        for m in &r.reps {
+            tx.execute(
+                "INSERT INTO reps (session, rep, start_s, end_s, duration_s, peak_knee_flexion_deg, peak_hip_flexion_deg,
+                    peak_hip_adduction_deg, peak_ankle_flexion_deg, peak_fppa_deg, knee_flexion_rom_deg, returned_to_standing)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                params![
+                    id,
+                    m.rep as i64,
+                    m.start_s,
+                    m.end_s,
+                    m.end_s - m.start_s,
+                    finite(m.peak[3]),
+                    finite(m.peak[4]),
+                    finite(m.peak[5]),
+                    finite(m.peak[2]),
+                    finite(m.peak_fppa),
+                    finite(m.knee_rom),
+                    m.returned_to_standing,
+                ],
+            )?;
+        }
+        tx.commit()?;
+        Ok(id)
+    }
+
+    /// Marks a session `ended` without metrics (its report could not be made: too
+    /// short, unreadable).
+    pub fn mark_ended(&self, recording: &Path, ended_utc: &str) -> Result<()> {
+        let id = stem(recording)?;
+        let n = self.conn.execute(
+            "UPDATE sessions SET state = 'ended', pid = NULL, ended_utc = ?2 WHERE id = ?1",
+            params![id, ended_utc],
+        )?;
+        if n == 0 {
+            self.recording_started(recording, &read_header(recording)?, 0)?;
+            self.conn.execute(
+                "UPDATE sessions SET state = 'ended', pid = NULL, ended_utc = ?2 WHERE id = ?1",
+                params![id, ended_utc],
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Analyses one recording of the directory and indexes it: `ended` when it ends with
+    /// the [`ENDED_COMMENT`] trailer, else `crashed`; its report written beside it when
+    /// missing. Returns the archive's id.
+    pub fn index_recording(&self, recording: &Path) -> Result<String> {
+        let analysed = analyse_recording(recording, None, None, None)?;
+        let report_dir = report_dir_of(recording);
+        if !report_dir.is_dir() {
+            let mut meta = ReportMeta::from_recording(recording)?
+                .unwrap_or_else(|| ReportMeta::from_session(&analysed.session));
+            meta.height_m = Some(analysed.session.height);
+            meta.sex = Some(analysed.session.sex);
+            imupose_offline::report::write_report_with(&analysed.angles, &meta, &report_dir)?;
+        }
+        let ended = ended_normally(recording);
+        self.recording_ended(recording, &analysed, Some(&report_dir), ended.as_deref())
+    }
+
+    /// Computes the metrics of `crashed` sessions that have none yet (from their
+    /// recordings as far as they were written). Returns how many; a recording that cannot
+    /// be analysed (too short) keeps its row without metrics.
+    pub fn recover(&self) -> Result<usize> {
+        let ids: Vec<String> = {
+            let mut st = self.conn.prepare(
+                "SELECT recording FROM sessions WHERE state = 'crashed' AND software IS NULL",
+            )?;
+            st.query_map([], |r| r.get(0))?
+                .filter_map(|r| r.ok())
+                .collect()
+        };
+        let mut n = 0;
+        for name in ids {
+            let rec = self.dir.join(&name);
+            if rec.is_file() && self.index_recording(&rec).is_ok() {
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
+    /// Rebuilds the index of `dir` from its recordings: every session recording (not
+    /// `calibration-*.csv`) analysed again with this version, rows of vanished recordings
+    /// dropped; a recording a running daemon is writing is left `live`. A damaged index
+    /// file is moved aside first (`imupose-archive.sqlite.damaged-<UTC>`) and a new one
+    /// built.
+    pub fn reindex(dir: &Path) -> Result<(Archive, Reindexed)> {
+        let mut out = Reindexed::default();
+        let a = match Self::open(dir) {
+            Ok(a) => a,
+            Err(e) if Self::index_path(dir).is_file() => {
+                let aside = dir.join(format!(
+                    "{INDEX_FILE}.damaged-{}",
+                    now_utc().replace(':', "-")
+                ));
+                for ext in ["", "-wal", "-shm"] {
+                    let p = PathBuf::from(format!("{}{ext}", Self::index_path(dir).display()));
+                    if p.exists() {
+                        let to = PathBuf::from(format!("{}{ext}", aside.display()));
+                        std::fs::rename(&p, &to).with_context(|| {
+                            format!("{e:#}; and it cannot be moved aside to {}", to.display())
+                        })?;
+                    }
+                }
+                out.moved_aside = Some(aside);
+                Self::open(dir)?
+            }
+            Err(e) => return Err(e),
+        };
+        let mut recs: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| format!("{}: cannot list", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| is_session_recording(p))
+            .collect();
+        recs.sort();
+        let live: Vec<String> = {
+            let mut st = a
+                .conn
+                .prepare("SELECT recording FROM sessions WHERE state = 'live'")?;
+            st.query_map([], |r| r.get(0))?
+                .filter_map(|r| r.ok())
+                .collect()
+        };
+        let mut keep = Vec::new();
+        for rec in &recs {
+            let name = file_name(rec);
+            if live.contains(&name) {
+                out.live += 1;
+                keep.push(stem(rec)?);
+                continue;
+            }
+            match a.index_recording(rec) {
+                Ok(id) => {
+                    out.indexed += 1;
+                    keep.push(id);
+                }
+                Err(e) => {
+                    // a recording without metrics (too short, not a daemon recording) is
+                    // still a session of the archive when its header says whose it is
+                    let header = read_header(rec).unwrap_or_default();
+                    if embedded_session(&header).is_some() {
+                        let id = a.recording_started(rec, &header, 0)?;
+                        let state = if ended_normally(rec).is_some() {
+                            "ended"
+                        } else {
+                            "crashed"
+                        };
+                        a.conn.execute(
+                            "UPDATE sessions SET state = ?2, pid = NULL, software = ?3 WHERE id = ?1",
+                            params![id, state, SOFTWARE],
+                        )?;
+                        keep.push(id);
+                    }
+                    out.skipped.push((name, format!("{e:#}")));
+                }
+            }
+        }
+        let all: Vec<String> = {
+            let mut st = a.conn.prepare("SELECT id FROM sessions")?;
+            st.query_map([], |r| r.get(0))?
+                .filter_map(|r| r.ok())
+                .collect()
+        };
+        for id in all.iter().filter(|id| !keep.contains(id)) {
+            a.conn
+                .execute("DELETE FROM sessions WHERE id = ?1", params![id])?;
+            out.dropped += 1;
+        }
+        Ok((a, out))
+    }
+
+    fn summaries(&self, filter: &PatientFilter, id: Option<&str>) -> Result<Vec<SessionSummary>> {
+        let mut sql = String::from(
+            "SELECT id, session_id, patient, started_utc, ended_utc, state, leg, height_m, sex, recording, report, reps,
+                    quality, valid_share, baseline_drift_deg, software, recipe FROM sessions",
+        );
+        let mut args: Vec<String> = Vec::new();
+        match (filter, id) {
+            (_, Some(id)) => {
+                sql.push_str(" WHERE id = ?1 OR session_id = ?1");
+                args.push(id.to_string());
+            }
+            (PatientFilter::All, None) => {}
+            (PatientFilter::Unassigned, None) => sql.push_str(" WHERE patient IS NULL"),
+            (PatientFilter::Patient(p), None) => {
+                sql.push_str(" WHERE patient = ?1");
+                args.push(p.clone());
+            }
+        }
+        sql.push_str(" ORDER BY started_utc, id");
+        let mut st = self.conn.prepare(&sql)?;
+        let rows = st.query_map(rusqlite::params_from_iter(args.iter()), |r| {
+            Ok(SessionSummary {
+                id: r.get(0)?,
+                session_id: r.get(1)?,
+                patient: r.get(2)?,
+                started_utc: r.get(3)?,
+                ended_utc: r.get(4)?,
+                state: r.get(5)?,
+                leg: r.get(6)?,
+                height_m: r.get(7)?,
+                sex: r.get(8)?,
+                recording: self.dir.join(r.get::<_, String>(9)?),
+                report: r.get::<_, Option<String>>(10)?.map(|d| self.dir.join(d)),
+                reps: r.get::<_, Option<i64>>(11)?.map(|n| n as u64),
+                peak_knee_flexion_deg: MeanSd::default(),
+                peak_fppa_deg: MeanSd::default(),
+                peak_hip_adduction_deg: MeanSd::default(),
+                quality: r.get(12)?,
+                valid_share: r.get(13)?,
+                baseline_drift_deg: r.get(14)?,
+                software: r.get(15)?,
+                recipe: r.get(16)?,
+            })
+        })?;
+        let mut out: Vec<SessionSummary> = rows.collect::<rusqlite::Result<_>>()?;
+        for s in &mut out {
+            let reps = self.reps(&s.id)?;
+            let col =
+                |f: fn(&RepRow) -> Option<f64>| -> Vec<f64> { reps.iter().filter_map(f).collect() };
+            s.peak_knee_flexion_deg = mean_sd(&col(|r| r.peak_knee_flexion_deg));
+            s.peak_fppa_deg = mean_sd(&col(|r| r.peak_fppa_deg));
+            s.peak_hip_adduction_deg = mean_sd(&col(|r| r.peak_hip_adduction_deg));
+        }
+        Ok(out)
+    }
+
+    fn reps(&self, id: &str) -> Result<Vec<RepRow>> {
+        let mut st = self.conn.prepare(
+            "SELECT rep, start_s, end_s, duration_s, peak_knee_flexion_deg, peak_hip_flexion_deg, peak_hip_adduction_deg,
+                    peak_ankle_flexion_deg, peak_fppa_deg, knee_flexion_rom_deg, returned_to_standing
+             FROM reps WHERE session = ?1 ORDER BY rep",
+        )?;
+        let rows = st.query_map(params![id], |r| {
+            Ok(RepRow {
+                rep: r.get::<_, i64>(0)? as u64,
+                start_s: r.get(1)?,
+                end_s: r.get(2)?,
+                duration_s: r.get(3)?,
+                peak_knee_flexion_deg: r.get(4)?,
+                peak_hip_flexion_deg: r.get(5)?,
+                peak_hip_adduction_deg: r.get(6)?,
+                peak_ankle_flexion_deg: r.get(7)?,
+                peak_fppa_deg: r.get(8)?,
+                knee_flexion_rom_deg: r.get(9)?,
+                returned_to_standing: r.get(10)?,
+            })
+        })?;
+        Ok(rows.collect::<rusqlite::Result<_>>()?)
+    }
+
+    /// Every patient, by id (for `GET /api/patients`).
+    pub fn patients(&self) -> Result<Vec<PatientSummary>> {
+        let mut st = self.conn.prepare(
+            "SELECT patient, COUNT(*), MIN(started_utc), MAX(started_utc) FROM sessions
+             WHERE patient IS NOT NULL GROUP BY patient ORDER BY patient",
+        )?;
+        let mut out: Vec<PatientSummary> = st
+            .query_map([], |r| {
+                Ok(PatientSummary {
+                    patient: r.get(0)?,
+                    sessions: r.get::<_, i64>(1)? as u64,
+                    first_utc: r.get(2)?,
+                    last_utc: r.get(3)?,
+                    last_height_m: None,
+                    last_sex: None,
+                    last_leg: None,
+                })
+            })?
+            .collect::<rusqlite::Result<_>>()?;
+        for p in &mut out {
+            let last = self
+                .conn
+                .query_row(
+                    "SELECT height_m, sex, leg FROM sessions WHERE patient = ?1
+                     ORDER BY started_utc DESC, id DESC LIMIT 1",
+                    params![p.patient],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+                )
+                .optional()?;
+            if let Some((h, s, l)) = last {
+                p.last_height_m = h;
+                p.last_sex = s;
+                p.last_leg = l;
+            }
+        }
+        Ok(out)
+    }
+
+    /// The sessions `filter` selects, oldest first (for `GET /api/patients/{id}/sessions`).
+    pub fn sessions(&self, filter: &PatientFilter) -> Result<Vec<SessionSummary>> {
+        self.summaries(filter, None)
+    }
+
+    /// One session by the archive's id or the daemon's session id, with its repetitions
+    /// (for `GET /api/sessions/{id}`).
+    pub fn session(&self, id: &str) -> Result<Option<SessionDetail>> {
+        let Some(summary) = self
+            .summaries(&PatientFilter::All, Some(id))?
+            .into_iter()
+            .next()
+        else {
+            return Ok(None);
+        };
+        let repetitions = self.reps(&summary.id)?;
+        Ok(Some(SessionDetail {
+            summary,
+            repetitions,
+        }))
+    }
+
+    /// Copies a patient's recordings, reports and calibration recordings into `out`
+    /// (created; one entry per session, named by the archive's id), with
+    /// `sessions.csv` (one row per session) and `repetitions.csv` (one row per
+    /// repetition of every session).
+    pub fn export_patient(&self, patient: &str, out: &Path) -> Result<Exported> {
+        check_patient_id(patient).map_err(|e| anyhow::anyhow!("--patient: {e}"))?;
+        let sessions = self.sessions(&PatientFilter::Patient(patient.to_string()))?;
+        if sessions.is_empty() {
+            bail!("no session of this patient in {}", self.dir.display());
+        }
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("{}: cannot create", out.display()))?;
+        let mut sess_csv = String::from(
+            "session,session_id,started_utc,ended_utc,state,leg,height_m,sex,reps,quality,valid_share,baseline_drift_deg,software,recipe\n",
+        );
+        let mut reps_csv = String::from(
+            "session,started_utc,leg,rep,start_s,end_s,duration_s,peak_knee_flexion_deg,peak_hip_flexion_deg,peak_hip_adduction_deg,peak_ankle_flexion_deg,peak_fppa_deg,knee_flexion_rom_deg,returned_to_standing\n",
+        );
+        let o = |v: Option<f64>| v.map(|x| format!("{x:.3}")).unwrap_or_default();
+        let t = |v: &Option<String>| v.clone().unwrap_or_default().replace(',', ";");
+        let mut n_reps = 0;
+        for s in &sessions {
+            copy_into(&s.recording, out)?;
+            if let Some(r) = &s.report {
+                copy_into(r, out)?;
+            }
+            for cal in self.calibrations_of(&s.id)? {
+                copy_into(&cal, out)?;
+            }
+            sess_csv.push_str(&format!(
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+                s.id,
+                t(&s.session_id),
+                t(&s.started_utc),
+                t(&s.ended_utc),
+                s.state,
+                t(&s.leg),
+                o(s.height_m),
+                t(&s.sex),
+                s.reps.map(|n| n.to_string()).unwrap_or_default(),
+                t(&s.quality),
+                o(s.valid_share),
+                o(s.baseline_drift_deg),
+                t(&s.software),
+                t(&s.recipe),
+            ));
+            for r in self.reps(&s.id)? {
+                n_reps += 1;
+                reps_csv.push_str(&format!(
+                    "{},{},{},{},{:.3},{:.3},{:.3},{},{},{},{},{},{},{}\n",
+                    s.id,
+                    t(&s.started_utc),
+                    t(&s.leg),
+                    r.rep,
+                    r.start_s,
+                    r.end_s,
+                    r.duration_s,
+                    o(r.peak_knee_flexion_deg),
+                    o(r.peak_hip_flexion_deg),
+                    o(r.peak_hip_adduction_deg),
+                    o(r.peak_ankle_flexion_deg),
+                    o(r.peak_fppa_deg),
+                    o(r.knee_flexion_rom_deg),
+                    r.returned_to_standing,
+                ));
+            }
+        }
+        for (name, text) in [("sessions.csv", sess_csv), ("repetitions.csv", reps_csv)] {
+            let p = out.join(name);
+            std::fs::write(&p, text).with_context(|| format!("{}: cannot write", p.display()))?;
+        }
+        Ok(Exported {
+            sessions: sessions.len(),
+            repetitions: n_reps,
+        })
+    }
+
+    /// The calibration recordings a session used that lie in the archive directory.
+    fn calibrations_of(&self, id: &str) -> Result<Vec<PathBuf>> {
+        let cal: Option<Option<String>> = self
+            .conn
+            .query_row(
+                "SELECT calibration FROM sessions WHERE id = ?1",
+                params![id],
+                |r| r.get(0),
+            )
+            .optional()?;
+        Ok(cal
+            .flatten()
+            .map(PathBuf::from)
+            .filter(|p| p.is_file() && p.parent() == Some(self.dir.as_path()))
+            .into_iter()
+            .collect())
+    }
+
+    /// Deletes everything of one patient: the recordings and reports of their sessions,
+    /// the calibration recordings those used, any other recording of the directory whose
+    /// header names them, and their rows; then VACUUM and a WAL checkpoint, so that with
+    /// `secure_delete` no byte of theirs stays in the index's files. Refused while one of
+    /// their sessions is live.
+    pub fn delete_patient(&self, patient: &str) -> Result<Deleted> {
+        check_patient_id(patient).map_err(|e| anyhow::anyhow!("--patient: {e}"))?;
+        let sessions = self.sessions(&PatientFilter::Patient(patient.to_string()))?;
+        if let Some(s) = sessions.iter().find(|s| s.state == "live") {
+            bail!(
+                "session {} of this patient is being recorded: end it (start another session, or stop the daemon) first",
+                s.id
+            );
+        }
+        let mut doomed: Vec<PathBuf> = Vec::new();
+        for s in &sessions {
+            doomed.push(s.recording.clone());
+            doomed.push(report_dir_of(&s.recording));
+            doomed.extend(self.calibrations_of(&s.id)?);
+        }
+        // recordings the index does not know (or files of the patient left by a crash)
+        for e in std::fs::read_dir(&self.dir)
+            .with_context(|| format!("{}: cannot list", self.dir.display()))?
+            .flatten()
+        {
+            let p = e.path();
+            if !p.is_file() || p.extension().is_none_or(|x| x != "csv") {
+                continue;
+            }
+            let header = read_header(&p).unwrap_or_default();
+            let names = embedded_session(&header)
+                .and_then(|t| Session::parse(&t, &p).ok().and_then(|s| s.patient));
+            if names.as_deref() == Some(patient) {
+                doomed.push(report_dir_of(&p));
+                doomed.push(p);
+            }
+        }
+        doomed.sort();
+        doomed.dedup();
+        let mut out = Deleted::default();
+        for p in doomed {
+            let r = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else if p.exists() {
+                std::fs::remove_file(&p)
+            } else {
+                continue;
+            };
+            r.with_context(|| format!("{}: cannot delete", p.display()))?;
+            out.files.push(p);
+        }
+        out.sessions = self
+            .conn
+            .execute("DELETE FROM sessions WHERE patient = ?1", params![patient])?;
+        self.conn.execute_batch("VACUUM;")?;
+        let (busy, _, _): (i64, i64, i64) =
+            self.conn
+                .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
+                    Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+                })?;
+        if busy != 0 {
+            bail!(
+                "the patient's rows are deleted, but another process holds the index open: its write-ahead log still holds old pages until that process closes it (stop the daemon and run the delete again)"
+            );
+        }
+        Ok(out)
+    }
+}
+
+/// `female` or `male` (the model's `Sex`, named as the session file names it).
+fn sex_name(s: impl std::fmt::Debug) -> String {
+    format!("{s:?}").to_lowercase()
+}
+
+fn stem(p: &Path) -> Result<String> {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .with_context(|| format!("{}: no file name", p.display()))
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+/// The report directory of a recording: `<stem>-report` beside it.
+pub fn report_dir_of(recording: &Path) -> PathBuf {
+    let stem = recording
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    recording.with_file_name(format!("{stem}-report"))
+}
+
+fn copy_into(src: &Path, out: &Path) -> Result<()> {
+    let to = out.join(src.file_name().context("no file name")?);
+    if src.is_dir() {
+        std::fs::create_dir_all(&to)?;
+        for e in std::fs::read_dir(src)?.flatten() {
+            copy_into(&e.path(), &to)?;
+        }
+    } else if src.is_file() {
+        std::fs::copy(src, &to)
+            .with_context(|| format!("{} → {}: cannot copy", src.display(), to.display()))?;
+    }
+    Ok(())
+}
+
+/// The daemon's hook when a recording opens: indexes it as `live` in the archive of its
+/// directory, written by process `pid` (the daemon's). Returns whether crashed sessions
+/// wait for their metrics ([`Archive::recover`], which the caller runs on a thread of its
+/// own). Errors are returned for the caller to log (they never name the patient).
+pub fn on_recording_started(recording: &Path, header: &str, pid: u32) -> Result<bool> {
+    let dir = recording.parent().unwrap_or(Path::new("."));
+    let a = Archive::open(dir)?;
+    a.recording_started(recording, header, pid)?;
+    Ok(a.conn.query_row(
+        "SELECT EXISTS (SELECT 1 FROM sessions WHERE state = 'crashed' AND software IS NULL)",
+        [],
+        |r| r.get(0),
+    )?)
+}
+
+/// The daemon's hook when a session ended and its report was written: indexes it as
+/// `ended` with the report's repetitions and quality.
+pub fn on_recording_ended(
+    recording: &Path,
+    analysed: &RecordedSession,
+    report_dir: Option<&Path>,
+    ended_utc: &str,
+) -> Result<()> {
+    let dir = recording.parent().unwrap_or(Path::new("."));
+    Archive::open(dir)?.recording_ended(recording, analysed, report_dir, Some(ended_utc))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_formats_unix_seconds() {
+        assert_eq!(utc(0), "1970-01-01T00:00:00Z");
+        assert_eq!(utc(1_797_242_400), "2026-12-14T10:00:00Z");
+    }
+
+    #[test]
+    fn this_process_is_alive_and_pid_0_is_not() {
+        let me: i64 = std::fs::read_link("/proc/self")
+            .unwrap()
+            .to_string_lossy()
+            .parse()
+            .unwrap();
+        assert!(process_alive(me));
+        assert!(!process_alive(0));
+    }
+}
