@@ -376,6 +376,7 @@ fn dashboard_in_headless_chromium() {
     // The session form starts a session; the page gets the new hello.
     b.click("#open-session");
     b.type_into("#session-form input[name=height]", "1.62");
+    b.type_into("#session-form input[name=patient]", "P-0042");
     b.click("#session-form select[name=leg] option:nth-child(2)");
     b.screenshot(&shots.join("dashboard-session-form.png"));
     b.click("#session-start");
@@ -386,6 +387,7 @@ fn dashboard_in_headless_chromium() {
     );
     let s = get(d.http, "/api/session").json();
     assert_eq!(s["session"]["subject"]["height"], 1.62);
+    assert_eq!(s["session"]["subject"]["patient"], "P-0042");
     assert_eq!(s["leg"], "left");
     b.click("#session-cancel");
     b.wait_for(

@@ -627,6 +627,8 @@ $("session-form").addEventListener("submit", async (ev) => {
   ev.preventDefault();
   const f = ev.target.elements;
   const subject = { height: Number(f.height.value), sex: f.sex.value, leg: f.leg.value };
+  // the archive's patient id ([subject] patient); the daemon checks it as a session file's
+  if (f.patient.value.trim() !== "") subject.patient = f.patient.value.trim();
   for (const k of ["tibia_length", "thigh_length", "pelvic_width", "pelvic_depth", "leg_length", "calf_circumference"]) {
     if (f[k].value !== "") subject[k] = Number(f[k].value);
   }
