@@ -424,6 +424,8 @@ fn run_cell(cell: Cell, replay_of_demo: &[(f64, [f64; 7])]) -> CellResult {
     let files: Vec<_> = std::fs::read_dir(d.join("recs"))
         .unwrap()
         .map(|e| e.unwrap().path())
+        // the recordings (beside them: the archive's index, docs/archive.md)
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
         .collect();
     assert_eq!(files.len(), 1, "{name}");
     let recording = imupose_formats::recording::Recording::read_csv(&files[0]).unwrap();

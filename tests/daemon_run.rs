@@ -96,6 +96,8 @@ fn sigterm_while_streaming_exits_0_quickly_with_a_parseable_recording() {
     let files: Vec<_> = std::fs::read_dir(&rec_dir)
         .unwrap()
         .map(|e| e.unwrap().path())
+        // the recordings (beside them: the archive's index, docs/archive.md)
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
         .collect();
     assert_eq!(files.len(), 1, "{files:?}");
     let name = files[0].file_name().unwrap().to_string_lossy().to_string();
@@ -340,6 +342,8 @@ fn kill_9_leaves_a_parseable_recording_missing_at_most_half_a_second() {
     let files: Vec<_> = std::fs::read_dir(&rec_dir)
         .unwrap()
         .map(|e| e.unwrap().path())
+        // the recordings (beside them: the archive's index, docs/archive.md)
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
         .collect();
     assert_eq!(files.len(), 1);
     let rec =

@@ -737,6 +737,8 @@ fn soak(kind: &str) {
     let files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
         .unwrap()
         .map(|e| e.unwrap().path())
+        // the recordings (beside them: the archive's index, docs/archive.md)
+        .filter(|p| p.extension().is_some_and(|x| x == "csv"))
         .collect();
     assert_eq!(files.len(), 1, "one recording: {files:?}");
     let recording =
