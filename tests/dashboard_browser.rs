@@ -432,16 +432,31 @@ fn dashboard_marks_walking_out_of_the_model() {
     );
     let shots = screenshot_dir();
     b.screenshot(&shots.join("dashboard-out-of-model.png"));
-    // The angle rows are greyed (no joint fresh) and show no number.
-    assert_eq!(
-        b.js("return [...document.querySelectorAll('#angles tr')].filter(r => r.classList.contains('stale') && r.cells[1].textContent === '–').length"),
-        json!(7)
+    // The angle rows are greyed (no joint fresh): the chain's angles are not shown. The
+    // ankle's three show no number and say why (the stream's null_reason, beside the
+    // dash); knee and hip show the free angles (stream `mode` "free", `free_angles`),
+    // marked as such.
+    b.wait_for(
+        "the free angles while walking",
+        "return [...document.querySelectorAll('#angles tr')].filter(r => r.cells[1].dataset.reason === 'free (segments)').length === 4",
+        Duration::from_secs(10),
     );
-    // and say why: the stream's null_reason, as a label beside the dash
-    assert_eq!(
-        b.js("return [...document.querySelectorAll('#angles tr')].filter(r => r.cells[1].dataset.reason === 'outside model').length"),
-        json!(7)
+    b.screenshot(&shots.join("dashboard-free-mode.png"));
+    let rows = b.js(
+        "return [...document.querySelectorAll('#angles tr')].map(r => [r.classList.contains('stale'), r.cells[1].textContent, r.cells[1].dataset.reason || ''])",
     );
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 7, "{rows:?}");
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r[0], json!(true), "row {i} greyed: {rows:?}");
+        if i < 3 {
+            assert_eq!(r[1], json!("–"), "{rows:?}");
+            assert_eq!(r[2], json!("outside model"), "{rows:?}");
+        } else {
+            assert!(r[1].as_str().unwrap().ends_with('°'), "{rows:?}");
+            assert_eq!(r[2], json!("free (segments)"), "{rows:?}");
+        }
+    }
     b.wait_for(
         "the banner gone after the quiet standing",
         "return document.getElementById('banner').classList.contains('hidden')",

@@ -30,7 +30,7 @@ const GROUPS = [
 ];
 
 const state = {
-  names: ANGLES.slice(), leg: "right", t: [], a: ANGLES.map(() => []), last: null,
+  names: ANGLES.slice(), leg: "right", t: [], a: ANGLES.map(() => []), f: ANGLES.map(() => []), last: null,
   samples: 0, settled: false, sensors: {}, lastMsgAt: 0, reps: [], rep: null, session: null,
   warning: null, connected: false,
   // the whole session as received (times, seven angles or nulls): the repetitions' input
@@ -50,8 +50,12 @@ const plots = GROUPS.map((g) => {
   const el = $(g.el);
   const keys = document.querySelector(`.keys[data-for="${g.el}"]`);
   if (keys) keys.innerHTML = g.idx.map((i) => `<span class="key"><span class="swatch" style="background:${COLORS[i]}"></span>${SHORT(ANGLES[i])}</span>`).join("");
+  // (then each angle's free estimate, dashed: out of the model, from the segments' own
+  // orientations; stream `free_angles`)
   const series = [{ label: "t (s)" }].concat(g.idx.map((i) => ({
     label: LABELS[ANGLES[i]], stroke: COLORS[i], width: 1.6,
+  })), g.idx.map((i) => ({
+    label: LABELS[ANGLES[i]] + " (free)", stroke: COLORS[i], width: 1.2, dash: [5, 4],
   })));
   const font = "11px system-ui, sans-serif";
   const opts = {
@@ -66,7 +70,7 @@ const plots = GROUPS.map((g) => {
     ],
     cursor: { show: false },
   };
-  const data = [[]].concat(g.idx.map(() => []));
+  const data = [[]].concat(g.idx.map(() => []), g.idx.map(() => []));
   return { g, el, u: new uPlot(opts, data, el) };
 });
 state.plots = plots; // for tests: their sizes and ticks
@@ -470,7 +474,7 @@ function onMessage(m) {
       state.leg = m.leg || "right";
       if (state.session !== null && m.session !== state.session) {
         // A new patient session: new numbering, fresh plots and repetitions.
-        state.t = []; state.a = ANGLES.map(() => []); resetReps();
+        state.t = []; state.a = ANGLES.map(() => []); state.f = ANGLES.map(() => []); resetReps();
       }
       if (m.session !== state.session || state.subject === null) loadSubject();
       state.session = m.session ?? null;
@@ -485,7 +489,11 @@ function onMessage(m) {
       state.t.push(t);
       // Out of the model the angles are not measurements: the plots show a gap.
       for (let i = 0; i < 7; i++) state.a[i].push(out ? null : m.angles[i]);
-      while (state.t.length && state.t[0] < t - WINDOW_S) { state.t.shift(); for (const s of state.a) s.shift(); }
+      // Free mode (stream `mode`, `free_angles`; absent from older daemons): the segments'
+      // own angles, drawn dashed beside the gap.
+      const free = m.mode === "free" && Array.isArray(m.free_angles) ? m.free_angles : null;
+      for (let i = 0; i < 7; i++) state.f[i].push(free ? free[i] : null);
+      while (state.t.length && state.t[0] < t - WINDOW_S) { state.t.shift(); for (const s of state.a) s.shift(); for (const s of state.f) s.shift(); }
       state.last = m; state.samples++;
       state.settled = !!m.settled;
       if (out !== !!state.outOfModel) { state.outOfModel = out; renderBanner(); }
@@ -561,12 +569,14 @@ const REASON_TEXT = {
   out_of_model: "outside model",
   inconsistent: "inconsistent",
   settling: "settling",
+  free: "free (segments)",
 };
 const REASON_TITLE = {
   stale: "A sensor of this joint has sent nothing for over a second.",
   out_of_model: "The motion is outside the leg model (the foot left the floor); angles return at the next quiet standing.",
   inconsistent: "The estimate disagrees with the sensors' own orientations; not shown until they agree again.",
   settling: "The estimator has just restarted at a standing and is converging.",
+  free: "Outside the leg model (walking, stepping): the angle between the segments' own orientations, less accurate than the model's; no ankle without a foot sensor.",
 };
 
 let lastDraw = 0;
@@ -578,20 +588,25 @@ function frame(now) {
   else if (!state.connected && now - state.lastMsgAt < 500 && es && es.readyState === 1) setConn(true, "live");
   const m = state.last;
   if (!m) return;
-  for (const p of plots) p.u.setData([state.t.slice()].concat(p.g.idx.map((i) => state.a[i].slice())));
+  for (const p of plots) p.u.setData([state.t.slice()].concat(p.g.idx.map((i) => state.a[i].slice()), p.g.idx.map((i) => state.f[i].slice())));
   const fresh = m.joint_fresh || [true, true, true];
   const out = m.in_model === false;
   // (absent from older daemons: no reasons)
   const reasons = m.null_reason || [];
+  const free = m.mode === "free" && Array.isArray(m.free_angles) ? m.free_angles : null;
   ANGLES.forEach((n, i) => {
     const v = out ? null : m.angles[i];
+    const fv = v == null && free ? free[i] : null;
     const joint = i < 3 ? 0 : i === 3 ? 1 : 2;
     const cell = angleRows[i].cells[1];
-    cell.textContent = v == null ? "–" : v.toFixed(1) + "°";
-    // Why a joint shows nothing (stream `null_reason`), as a label beside the dash.
-    const why = v == null ? (REASON_TEXT[reasons[joint]] || (out ? REASON_TEXT.out_of_model : "")) : "";
-    if (why) { cell.dataset.reason = why; cell.title = REASON_TITLE[reasons[joint] || "out_of_model"] || why; }
+    cell.textContent = v != null ? v.toFixed(1) + "°" : fv != null ? fv.toFixed(1) + "°" : "–";
+    // Why a joint shows nothing (stream `null_reason`), as a label beside the dash; a free
+    // estimate is marked as such.
+    const why = fv != null ? REASON_TEXT.free
+      : v == null ? (REASON_TEXT[reasons[joint]] || (out ? REASON_TEXT.out_of_model : "")) : "";
+    if (why) { cell.dataset.reason = why; cell.title = fv != null ? REASON_TITLE.free : REASON_TITLE[reasons[joint] || "out_of_model"] || why; }
     else { delete cell.dataset.reason; cell.removeAttribute("title"); }
+    cell.classList.toggle("free", fv != null);
     angleRows[i].classList.toggle("stale", !fresh[joint]);
   });
   // Out of the model the figures keep the last pose the model described.
