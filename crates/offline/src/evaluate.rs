@@ -250,6 +250,10 @@ pub struct Args {
     /// square-root second (default: the family's 0.005).
     #[arg(long)]
     pub gyro_bias_walk_deg: Option<f64>,
+    /// With --whole-sessions, diagnosis: the same sessions without their sensor slips and
+    /// re-straps (every other draw kept).
+    #[arg(long)]
+    pub no_slips: bool,
 }
 
 /// Parses `--detector`.
@@ -325,6 +329,7 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         realistic: args.realistic,
         mode: placement_mode(&args.placement)?,
         gyro_bias_walk: walk,
+        no_mount_changes: args.no_slips,
     };
     let scores = sessions::evaluate(
         args.first_seed..args.first_seed + args.sessions,
@@ -332,8 +337,13 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         &recipe_options(args, tuning)?,
     );
     println!(
-        "whole sessions of {} min, seeds {}..{}, {} bodies, {} placement, gyro bias walk {} °/s/√s, detector {}{}",
+        "whole sessions of {} min{}, seeds {}..{}, {} bodies, {} placement, gyro bias walk {} °/s/√s, detector {}{}",
         args.minutes,
+        if args.no_slips {
+            " without slips and re-straps"
+        } else {
+            ""
+        },
         args.first_seed,
         args.first_seed + args.sessions,
         if args.realistic {

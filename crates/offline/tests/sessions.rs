@@ -183,3 +183,29 @@ fn the_tables_have_every_phase_set_turn_and_mount_change() {
     assert_eq!(j["mount_events"].as_array().unwrap().len(), 2);
     assert!(j["free"]["frames"].as_u64().unwrap() > 1000);
 }
+
+/// `--no-slips`: the same session without its slips and re-straps, every other draw kept:
+/// the same truth, phases but the re-strap's, and samples.
+#[test]
+fn without_slips_the_session_is_the_same_but_for_the_mounts() {
+    use imupose_offline::analysis::sessions::without_mount_changes;
+    let cfg = SimConfig::family(7011, Side::Left);
+    let (a, b) = (
+        SimSession::generate_plan(&cfg, &plan()),
+        SimSession::generate_plan(&cfg, &without_mount_changes(&plan())),
+    );
+    assert_eq!(a.truth, b.truth);
+    assert!(b.annotations.mount_changes.is_empty());
+    assert_eq!(a.annotations.mount_changes.len(), 2);
+    let t0 = a.annotations.mount_changes[0].t0;
+    let mut after = 0;
+    for (x, y) in a.recording.iter().zip(&b.recording) {
+        assert_eq!((x.time_s, x.sensor), (y.time_s, y.sensor));
+        if x.time_s < t0 {
+            assert_eq!(x, y);
+        } else if x != y {
+            after += 1;
+        }
+    }
+    assert!(after > 1000, "{after}");
+}

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use super::activities::{Mode, config_of, run};
 use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::types::{FrameMode, JOINT_ANGLES, JointFrame, NullReason};
-use imupose_sim::{MountChangeKind, PhaseKind, Plans, SimSession};
+use imupose_sim::{Activity, MountChangeKind, PhaseKind, Plans, SimSession};
 
 /// What to simulate.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -24,6 +24,9 @@ pub struct SessionOptions {
     pub mode: Mode,
     /// The sensors' gyro bias random walk, rad/s/√s (`None`: the family's 0.005 °/s/√s).
     pub gyro_bias_walk: Option<f64>,
+    /// Diagnosis: the same sessions without their slips and re-straps (a re-strap's
+    /// standing kept; every other draw, hence the motion and the truth, the same).
+    pub no_mount_changes: bool,
 }
 
 /// Frames pooled: the share valid and the errors of the valid ones, per angle.
@@ -301,7 +304,24 @@ pub fn session_of(seed: u64, options: &SessionOptions) -> SimSession {
     if let Some(w) = options.gyro_bias_walk {
         cfg.errors.gyro_bias_walk = w;
     }
-    SimSession::generate_plan(&cfg, &Plans::session(seed, options.minutes))
+    let mut plan = Plans::session(seed, options.minutes);
+    if options.no_mount_changes {
+        plan = without_mount_changes(&plan);
+    }
+    SimSession::generate_plan(&cfg, &plan)
+}
+
+/// `plan` without its slips, its re-straps standing as long.
+pub fn without_mount_changes(plan: &[Activity]) -> Vec<Activity> {
+    plan.iter()
+        .filter(|a| !matches!(a, Activity::Slip { .. }))
+        .map(|a| match *a {
+            Activity::Restrap { seconds, .. } => Activity::Standing {
+                seconds: seconds.max(4.0),
+            },
+            a => a,
+        })
+        .collect()
 }
 
 /// Runs the estimator (`recipe`: the default pipeline recipe with the evaluate flags) over
