@@ -537,17 +537,19 @@ impl Plans {
     /// knee 60–90°) with rests between in which the body does what patients do, one to
     /// three of: a trunk turn over the stance foot (±5–25°, held 2–15 s, 70–90 % at the
     /// hip), a weight shift (2–4° of ankle adduction), a relaxed knee (5–15°), a step to
-    /// reposition the foot, walking away and back (3–5 gait cycles, a turn on the spot of
-    /// 160–200° in 4–6 steps, 3–5 cycles back, a small step to the mark: a new standing,
-    /// its heading and posture changed), sitting on a chair for 5–30 s, and once a deck a
-    /// sensor slip (2–8° about the segment's long axis with up to 30 % of it in tilt, over
-    /// 0.7–1.5 s, during the next set's first repetitions) or, the next time, a re-strap (a
-    /// new mount 3–15° about the long axis and up to 5° of tilt from the first, while
-    /// standing 8–15 s); each item from a shuffled deck of eleven (three turns, two weight
-    /// shifts, a relaxed knee, two steps, walking away and back, sitting, a slip or
-    /// re-strap), so that every kind comes round within a few rests; 2–6 s of standing between items and 3–6
-    /// s before each set; 4–30 s of standing at the end (what fills the session up to its
-    /// length). Sensor sizes: docs/simulator.md, "Whole sessions".
+    /// reposition the foot (to a place drawn around the first one: −6 to 8 cm forward,
+    /// ±4 cm medial, ±10° of toe-out, so that the standing posture stays near the first),
+    /// walking away and back (3–5 gait cycles, a turn on the spot of 160–200° in 4–6
+    /// steps, 3–5 cycles back, a step to the mark, 0.7× the reposition's range: a new
+    /// standing, its heading and posture changed), sitting on a chair for 5–30 s, and once
+    /// a deck a sensor slip (2–8° about the segment's long axis with up to 30 % of it in
+    /// tilt, over 0.7–1.5 s, during the next set's first repetitions) or, the next time, a
+    /// re-strap (a new mount 3–15° about the long axis and up to 5° of tilt from the first,
+    /// while standing 8–15 s); each item from a shuffled deck of eleven (three turns, two
+    /// weight shifts, a relaxed knee, two steps, walking away and back, sitting, a slip or
+    /// re-strap), so that every kind comes round within a few rests; 2–6 s of standing
+    /// between items and 3–6 s before each set; 4–30 s of standing at the end (what fills
+    /// the session up to its length). Sensor sizes: docs/simulator.md, "Whole sessions".
     pub fn session(seed: u64, minutes: f64) -> Vec<Activity> {
         use Activity::*;
         #[derive(Clone, Copy, PartialEq)]
@@ -594,6 +596,26 @@ impl Plans {
         }];
         let mut t = plan[0].nominal_seconds();
         let mut deck: Vec<Rest> = Vec::new();
+        // Where the foot stands against the first standing (forward m, medial m, toe-out
+        // degrees): each step puts it at a new place drawn near the first, so that the
+        // posture does not wander off step by step (a step adds its displacement and its
+        // toe-out to the standing posture, `Builder::step`).
+        let mut foot = [0.0f64; 3];
+        let reposition = |rng: &mut StdRng, foot: &mut [f64; 3], scale: f64| {
+            let to = [
+                scale * rng.random_range(-0.06..0.08),
+                scale * rng.random_range(-0.04..0.04),
+                scale * rng.random_range(-10.0..10.0),
+            ];
+            let step = Step {
+                forward_m: to[0] - foot[0],
+                medial_m: to[1] - foot[1],
+                turn_out_deg: to[2] - foot[2],
+                seconds: rng.random_range(0.7..1.1),
+            };
+            *foot = to;
+            step
+        };
         let mut pending_slip: Option<Activity> = None;
         let mut next_is_slip: bool = rng.random();
         let mut sets = 0;
@@ -655,12 +677,7 @@ impl Plans {
                         knee_deg: u(&mut rng, 5.0, 15.0),
                         seconds: u(&mut rng, 3.0, 10.0),
                     }),
-                    Rest::Step => rest.push(Step {
-                        forward_m: u(&mut rng, -0.08, 0.15),
-                        medial_m: u(&mut rng, -0.06, 0.06),
-                        turn_out_deg: u(&mut rng, -10.0, 10.0),
-                        seconds: u(&mut rng, 0.7, 1.1),
-                    }),
+                    Rest::Step => rest.push(reposition(&mut rng, &mut foot, 1.0)),
                     Rest::WalkAway => {
                         let cycle_s = u(&mut rng, 1.0, 1.2);
                         rest.push(Walk {
@@ -678,12 +695,7 @@ impl Plans {
                         rest.push(Standing {
                             seconds: u(&mut rng, 0.5, 1.5),
                         });
-                        rest.push(Step {
-                            forward_m: u(&mut rng, -0.05, 0.05),
-                            medial_m: u(&mut rng, -0.03, 0.03),
-                            turn_out_deg: u(&mut rng, -8.0, 8.0),
-                            seconds: u(&mut rng, 0.7, 1.0),
-                        });
+                        rest.push(reposition(&mut rng, &mut foot, 0.7));
                     }
                     Rest::Sit => rest.push(Sitting {
                         seconds: u(&mut rng, 5.0, 30.0),

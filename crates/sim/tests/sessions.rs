@@ -371,6 +371,27 @@ fn a_session_plan_covers_every_kind() {
             );
         }
         assert!(matches!(plan[0], Activity::Standing { seconds } if seconds >= 8.0));
+        // the steps keep the foot near its first place: the standing posture does not
+        // wander off step by step
+        let (mut fwd, mut med, mut toe) = (0.0, 0.0, 0.0);
+        for a in &plan {
+            if let Activity::Step {
+                forward_m,
+                medial_m,
+                turn_out_deg,
+                ..
+            } = *a
+            {
+                fwd += forward_m;
+                med += medial_m;
+                toe += turn_out_deg;
+                assert!((-0.0601..=0.0801).contains(&fwd), "{seed}: {fwd} m forward");
+                assert!(
+                    med.abs() <= 0.04 && toe.abs() <= 10.0,
+                    "{seed}: {med} m, {toe}°"
+                );
+            }
+        }
     }
     for kind in [
         "Standing",
