@@ -252,6 +252,8 @@ pub const MODE_COLUMN: &str = "mode";
 pub struct AngleWriter<W: Write> {
     out: W,
     line: Vec<u8>,
+    /// Write the [`MODE_COLUMN`] (replay's estimates); not for reference angles.
+    mode: bool,
 }
 
 /// `s` as a recording stores it and a replay reads it back: time (s) and gyro (rad/s)
@@ -330,6 +332,18 @@ impl<W: Write> AngleWriter<W> {
         Ok(AngleWriter {
             out,
             line: Vec::with_capacity(96),
+            mode: true,
+        })
+    }
+
+    /// Starts a file of the contract's eight columns only (reference angles, exports):
+    /// rows as [`AngleWriter::write`] writes them, without the mode column.
+    pub fn without_mode(mut out: W) -> std::io::Result<Self> {
+        writeln!(out, "{}", angles_header())?;
+        Ok(AngleWriter {
+            out,
+            line: Vec::with_capacity(96),
+            mode: false,
         })
     }
 
@@ -351,8 +365,10 @@ impl<W: Write> AngleWriter<W> {
                 push_fixed(&mut self.line, *a, 4);
             }
         }
-        self.line.push(b',');
-        self.line.extend_from_slice(f.mode.as_str().as_bytes());
+        if self.mode {
+            self.line.push(b',');
+            self.line.extend_from_slice(f.mode.as_str().as_bytes());
+        }
         self.line.push(b'\n');
         self.out.write_all(&self.line)
     }
@@ -874,7 +890,7 @@ mod tests {
         let row = text.lines().nth(1).unwrap();
         assert_eq!(
             row,
-            "0.000,0.0000,0.0000,0.0000,1.0000,-2.5000,0.0000,-0.0001"
+            "0.000,0.0000,0.0000,0.0000,1.0000,-2.5000,0.0000,-0.0001,chain"
         );
         assert!(!text.contains("-0.0000"), "{text}");
     }

@@ -164,7 +164,8 @@ fn read(p: &Path) -> Vec<(f64, [f64; 7])> {
         .lines()
         .skip(1)
         .map(|l| {
-            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            // (the contract's eight columns; replay adds a `mode` column after them)
+            let v: Vec<f64> = l.split(',').take(8).map(|x| x.parse().unwrap()).collect();
             (v[0], std::array::from_fn(|i| v[i + 1]))
         })
         .collect()

@@ -198,7 +198,7 @@ pub fn export(
     let res: std::io::Result<()> = (|| {
         match format {
             Format::Csv => {
-                let mut aw = AngleWriter::new(&mut w)?;
+                let mut aw = AngleWriter::without_mode(&mut w)?;
                 for (i, r) in kept.iter().enumerate() {
                     aw.write(&JointFrame {
                         seq: i as u64,

@@ -99,7 +99,7 @@ pub fn write_session_dir(s: &SimSession, dir: &Path) -> Result<()> {
     let path = dir.join("truth.csv");
     let file = std::fs::File::create(&path)
         .with_context(|| format!("{}: cannot create", path.display()))?;
-    let mut w = AngleWriter::new(std::io::BufWriter::new(file))?;
+    let mut w = AngleWriter::without_mode(std::io::BufWriter::new(file))?;
     for (i, (t, a)) in s.truth.iter().enumerate() {
         let f = imupose_pipeline::types::JointFrame {
             seq: i as u64,

@@ -356,6 +356,7 @@ impl SimConfig {
     }
 }
 
+mod mount;
 mod plan;
 mod realism;
 pub use plan::{

@@ -9,6 +9,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 
+pub use super::mount::{MountChange, MountChangeKind};
 use super::realism::{Impact, Pose, Realizer, signals_of_pose, statics};
 use super::{
     AngleSource, DEG, ErrorState, KneeCoupling, SimConfig, SimSession, corrupt, draw_errors,
@@ -349,45 +350,6 @@ pub struct TurnMark {
     /// The pelvis' heading change while held (about the vertical, counter-clockwise from
     /// above positive), degrees.
     pub pelvis_deg: f64,
-}
-
-/// What moved a sensor on its segment.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum MountChangeKind {
-    /// A slip during motion ([`Activity::Slip`]).
-    Slip,
-    /// A re-strap while standing ([`Activity::Restrap`]).
-    Restrap,
-}
-
-impl MountChangeKind {
-    /// "slip" or "restrap".
-    pub fn name(self) -> &'static str {
-        match self {
-            MountChangeKind::Slip => "slip",
-            MountChangeKind::Restrap => "restrap",
-        }
-    }
-}
-
-/// A change of a sensor's mount on its segment, from `t0` to `t1` (smoothstep in time),
-/// kept after: a slip turns the mount by `rotation`, a re-strap turns it to `rotation`
-/// from the session's first mount (undoing the slips before it). The body does not move.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MountChange {
-    /// Which sensor.
-    pub sensor: SensorId,
-    /// Slip or re-strap.
-    pub kind: MountChangeKind,
-    /// Start, s.
-    pub t0: f64,
-    /// End, s.
-    pub t1: f64,
-    /// Rotation vector in the segment frame (x anterior, y left, z up), rad: tilts about x
-    /// and y, the heading about the long axis z (for the tibia and the thigh the sensor's
-    /// position turns about the long axis with it); a slip's is what it adds, a
-    /// re-strap's the new mount's from the first.
-    pub rotation: [f64; 3],
 }
 
 /// The annotations of a plan session.

@@ -284,7 +284,7 @@ pub struct Realizer {
     impact_dirs: [(Vector3<f64>, Vector3<f64>); 3],
     impacts: Vec<Impact>,
     /// Slips and re-straps of a plan session (none elsewhere), in time order.
-    pub(crate) mount_changes: Vec<crate::plan::MountChange>,
+    pub(crate) mount_changes: Vec<crate::mount::MountChange>,
 }
 
 fn waves(rng: &mut StdRng, rms: f64, band: (f64, f64), n: usize) -> Waves {
@@ -370,7 +370,7 @@ impl Realizer {
     /// slip adds its rotation; a re-strap goes from the turn before it to its own (from the
     /// first mount).
     pub(crate) fn mount_change(&self, k: usize, t: f64) -> Option<(Matrix3<f64>, f64)> {
-        use crate::plan::MountChangeKind;
+        use crate::mount::MountChangeKind;
         let mut out: Option<(Matrix3<f64>, f64)> = None;
         for c in &self.mount_changes {
             if c.sensor.index() != k || t <= c.t0 {
