@@ -572,7 +572,9 @@ fn live_repetitions_are_the_reports() {
         page.len(),
         finished.len()
     );
-    for (i, p) in page.iter().enumerate() {
+    // (a repetition the report has not finished by then, a second before the page's last
+    // sample, is provisional on the page: its end may still move; the issue allows that)
+    for (i, p) in page.iter().take(finished.len()).enumerate() {
         let r = &rows[i];
         let f = |k: &str| p[k].as_f64().unwrap();
         let close = [
