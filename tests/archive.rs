@@ -23,13 +23,7 @@ fn archive(args: &[&str], dir: &Path) -> Output {
 }
 
 fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    imupose_testkit::ok_stdout(&out)
 }
 
 /// A daemon replaying the demo in real time, looping, recording into `recs`, its config

@@ -260,6 +260,33 @@ pub struct Args {
     pub no_slips: bool,
 }
 
+/// What a run on plan sessions (`--activities`, `--whole-sessions`) was: seeds, bodies,
+/// placement, detector and the ablations that apply to it.
+fn plan_run(args: &Args) -> String {
+    format!(
+        "seeds {}..{}, {} bodies, {} placement, detector {}{}{}",
+        args.first_seed,
+        args.first_seed + args.sessions,
+        if args.realistic {
+            "realistic"
+        } else {
+            "family"
+        },
+        args.placement,
+        args.detector,
+        if args.no_consistency {
+            ", no consistency check"
+        } else {
+            ""
+        },
+        if args.no_keep_turns {
+            ", turns not kept"
+        } else {
+            ""
+        }
+    )
+}
+
 /// Parses `--detector`.
 pub fn detector_named(name: &str) -> Result<imupose_pipeline::estimator::Detector> {
     use imupose_pipeline::estimator::Detector;
@@ -342,28 +369,15 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         &recipe_options(args, tuning)?,
     );
     println!(
-        "whole sessions of {} min{}, seeds {}..{}, {} bodies, {} placement, gyro bias walk {} °/s/√s, detector {}{}",
+        "whole sessions of {} min{}, {}, gyro bias walk {} °/s/√s",
         args.minutes,
         if args.no_slips {
             " without slips and re-straps"
         } else {
             ""
         },
-        args.first_seed,
-        args.first_seed + args.sessions,
-        if args.realistic {
-            "realistic"
-        } else {
-            "family"
-        },
-        args.placement,
+        plan_run(args),
         args.gyro_bias_walk_deg.unwrap_or(0.005),
-        args.detector,
-        if args.no_consistency {
-            ", no consistency check"
-        } else {
-            ""
-        }
     );
     print!("{}", sessions::render(&scores));
     if let Some(p) = &args.json {
@@ -961,23 +975,7 @@ pub fn run(args: Args) -> Result<()> {
             mode,
             &recipe_options(&args, tuning)?,
         );
-        println!(
-            "plan sessions, seeds {}..{}, {} bodies, {} placement, detector {}{}",
-            args.first_seed,
-            args.first_seed + args.sessions,
-            if args.realistic {
-                "realistic"
-            } else {
-                "family"
-            },
-            args.placement,
-            args.detector,
-            if args.no_consistency {
-                ", no consistency check"
-            } else {
-                ""
-            }
-        );
+        println!("plan sessions, {}", plan_run(&args));
         print!("{}", activities::render(&kinds));
         return Ok(());
     }

@@ -1445,7 +1445,8 @@ impl Pipeline {
         if settled && self.config.keep_turns {
             self.track_turns();
         }
-        let free_angles_deg = if settled {
+        // (only where they are published: out of the model)
+        let free_angles_deg = if settled && self.out_of_model.is_some() {
             self.free_angles()
         } else {
             [f64::NAN; 7]

@@ -64,8 +64,8 @@ pub struct JointFrame {
     pub mode: FrameMode,
     /// The seven contract angles from the segments' own orientations (each sensor's 6-axis
     /// filter and its mount), degrees, contract order; `NaN` where they cannot be had (the
-    /// ankle's three always: no foot sensor; every entry before the first quiet standing).
-    /// Meant for [`FrameMode::Free`] frames; filled in chain mode too, for comparison.
+    /// ankle's three always: no foot sensor; every entry before the first quiet standing,
+    /// and every entry in the model, where the chain's angles stand).
     pub free_angles_deg: [f64; 7],
 }
 

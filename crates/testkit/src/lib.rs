@@ -54,14 +54,19 @@ pub fn bin() -> Command {
 
 /// `imupose ARGS`, which must succeed: its standard output.
 pub fn stdout_of<S: AsRef<OsStr>>(args: &[S]) -> String {
-    let out = bin().args(args).output().expect("run imupose");
-    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    ok_stdout(&bin().args(args).output().expect("run imupose"))
+}
+
+/// The standard output of a run that must have succeeded; fails the test with both
+/// streams otherwise.
+pub fn ok_stdout(out: &std::process::Output) -> String {
     assert!(
         out.status.success(),
-        "{text}{}",
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    text
+    String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
 /// A fresh, empty temporary directory, removed when dropped (also when the test fails).
