@@ -260,6 +260,7 @@ fn full_disk_warning_reaches_clients_and_streaming_goes_on() {
             time_s: i as f64 * 0.01,
             gyro: [0.0; 3],
             accel: [0.0, 0.0, 9.81],
+            mag: None,
         });
     }
     let t = Instant::now();
@@ -321,6 +322,7 @@ fn a_dead_estimator_thread_is_reported_as_a_failure() {
             time_s: i as f64 * 0.003,
             gyro: [0.0; 3],
             accel: [0.0, 0.0, 9.81],
+            mag: None,
         })
         .collect();
     let daemon = imupose_daemon::Daemon::start(

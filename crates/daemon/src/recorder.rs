@@ -676,6 +676,7 @@ mod tests {
             time_s: i as f64 * 0.003,
             gyro: [0.1, 0.2, 0.3],
             accel: [0.0, 9.81, 0.0],
+            mag: None,
         }
     }
 

@@ -174,6 +174,7 @@ mod tests {
                 time_s: 10.0 + (i / 3) as f64 * 0.01,
                 gyro: [0.0; 3],
                 accel: [0.0, 0.0, 9.81],
+                mag: None,
             })
             .collect()
     }

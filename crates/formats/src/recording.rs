@@ -30,6 +30,10 @@ const HEADER: [&str; 8] = [
 
 /// Header line of the raw CSV.
 pub const RAW_HEADER: &str = "time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z";
+/// The optional magnetometer columns (an extension of the contract's eight, documented in
+/// docs/formats.md): the field in the sensor frame, µT, empty cells for a sample without
+/// one. Readers find them by name anywhere after the eight.
+pub const MAG_COLUMNS: [&str; 3] = ["mag_x", "mag_y", "mag_z"];
 /// Comment line opening the session file embedded in a live recording's header.
 pub const SESSION_BEGIN: &str = "# --- session file begin ---";
 /// Comment line closing the embedded session file.
@@ -105,6 +109,7 @@ impl Recording {
         let p = path.display();
         let mut rec = Recording::default();
         let mut header_seen = false;
+        let mut mag_cols: Option<[usize; 3]> = None;
         let mut last_time = [f64::NEG_INFINITY; 3];
         let ends_with_newline = text.ends_with('\n');
         let n_lines = text.lines().count();
@@ -123,11 +128,20 @@ impl Recording {
                 if cols.len() < 8 || cols[..8] != HEADER {
                     bail!("{p}:{line_no}: expected the header {RAW_HEADER}");
                 }
+                let at = MAG_COLUMNS.map(|m| cols.iter().position(|c| *c == m));
+                mag_cols = match at {
+                    [Some(x), Some(y), Some(z)] => Some([x, y, z]),
+                    [None, None, None] => None,
+                    _ => bail!(
+                        "{p}:{line_no}: the magnetometer columns come as all three of {} or none",
+                        MAG_COLUMNS.join(", ")
+                    ),
+                };
                 header_seen = true;
                 continue;
             }
             let is_last = line_no == n_lines;
-            match parse_row(line) {
+            match parse_row(line, mag_cols) {
                 Ok(s) => {
                     let k = s.sensor.index();
                     if s.time_s < last_time[k] {
@@ -160,7 +174,13 @@ impl Recording {
         Ok(rec)
     }
 
-    /// Writes the recording as CSV (comments first).
+    /// Whether any sample carries a magnetometer reading.
+    pub fn has_mag(&self) -> bool {
+        self.samples.iter().any(|s| s.mag.is_some())
+    }
+
+    /// Writes the recording as CSV (comments first); with the [`MAG_COLUMNS`] when any
+    /// sample carries a magnetometer reading.
     pub fn write_csv(&self, path: &Path) -> Result<()> {
         let mut w = std::io::BufWriter::new(
             std::fs::File::create(path)
@@ -169,11 +189,20 @@ impl Recording {
         for c in &self.comments {
             writeln!(w, "#{c}")?;
         }
-        writeln!(w, "{RAW_HEADER}")?;
-        let mut line = Vec::with_capacity(96);
+        let mag = self.has_mag();
+        if mag {
+            writeln!(w, "{RAW_HEADER},{}", MAG_COLUMNS.join(","))?;
+        } else {
+            writeln!(w, "{RAW_HEADER}")?;
+        }
+        let mut line = Vec::with_capacity(128);
         for s in &self.samples {
             line.clear();
-            push_raw_row(&mut line, s);
+            if mag {
+                push_raw_row_mag(&mut line, s);
+            } else {
+                push_raw_row(&mut line, s);
+            }
             w.write_all(&line)?;
         }
         w.flush()
@@ -199,8 +228,28 @@ pub fn push_raw_row(buf: &mut Vec<u8>, s: &ImuSample) {
     buf.push(b'\n');
 }
 
+/// As [`push_raw_row`], followed by the three [`MAG_COLUMNS`] (µT, 3 decimals; empty cells
+/// for a sample without a reading). Allocates nothing once `buf` has grown.
+pub fn push_raw_row_mag(buf: &mut Vec<u8>, s: &ImuSample) {
+    push_raw_row(buf, s);
+    buf.pop();
+    match s.mag {
+        Some(m) => {
+            for v in m {
+                buf.push(b',');
+                push_fixed(buf, v, 3);
+            }
+        }
+        None => buf.extend_from_slice(b",,,"),
+    }
+    buf.push(b'\n');
+}
+
 /// Column (1-based) and message of a bad row.
-fn parse_row(line: &str) -> std::result::Result<ImuSample, (usize, String)> {
+fn parse_row(
+    line: &str,
+    mag_cols: Option<[usize; 3]>,
+) -> std::result::Result<ImuSample, (usize, String)> {
     let mut cols = line.split(',');
     let mut col_start = 1;
     let mut next = |name: &str| -> std::result::Result<(usize, &str), (usize, String)> {
@@ -230,11 +279,36 @@ fn parse_row(line: &str) -> std::result::Result<ImuSample, (usize, String)> {
     for (j, n) in HEADER[2..].iter().enumerate() {
         v[j] = num(next(n)?, n)?;
     }
+    let mut mag = None;
+    if let Some(at) = mag_cols {
+        // (the columns after the eight, by their place in the header)
+        let mut cells: [Option<(usize, &str)>; 3] = [None; 3];
+        let mut i = 8;
+        while let Ok(c) = next("") {
+            if let Some(j) = at.iter().position(|&a| a == i) {
+                cells[j] = Some(c);
+            }
+            i += 1;
+            if i > at.iter().copied().max().unwrap_or(0) {
+                break;
+            }
+        }
+        let empty = cells.iter().all(|c| c.is_none_or(|(_, v)| v.is_empty()));
+        if !empty {
+            let mut m = [0.0; 3];
+            for (j, n) in MAG_COLUMNS.iter().enumerate() {
+                let c = cells[j].ok_or((1, format!("missing column {n} (truncated row)")))?;
+                m[j] = num(c, n)?;
+            }
+            mag = Some(m);
+        }
+    }
     Ok(ImuSample {
         sensor,
         time_s,
         gyro: [v[0], v[1], v[2]],
         accel: [v[3], v[4], v[5]],
+        mag,
     })
 }
 
@@ -257,7 +331,7 @@ pub struct AngleWriter<W: Write> {
 }
 
 /// `s` as a recording stores it and a replay reads it back: time (s) and gyro (rad/s)
-/// rounded to 6 decimals, accelerometer (m/s²) to 5, bit for bit the value the CSV reader
+/// rounded to 6 decimals, accelerometer (m/s²) to 5, magnetometer (µT) to 3, bit for bit the value the CSV reader
 /// parses from what [`push_raw_row`] writes. The daemon feeds the estimator these values,
 /// so that a replay of its recording reproduces its live stream exactly: discrete
 /// decisions (a still window, the timestamp of a bias update, a gated update) cannot flip on
@@ -268,6 +342,7 @@ pub fn as_recorded(s: &ImuSample) -> ImuSample {
         time_s: quantized(s.time_s, 6),
         gyro: s.gyro.map(|g| quantized(g, 6)),
         accel: s.accel.map(|a| quantized(a, 5)),
+        mag: s.mag.map(|m| m.map(|v| quantized(v, 3))),
     }
 }
 
@@ -627,6 +702,7 @@ mod tests {
                 time_s: t + if i % 11 == 0 { 4294.0 } else { 0.0 },
                 gyro: [v(), v(), v()],
                 accel: [v(), v(), v()],
+                mag: None,
             });
         }
         samples.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
@@ -863,6 +939,7 @@ mod tests {
                 time_s: 1.5,
                 gyro: [-1e-9, 0.25, -0.0],
                 accel: [-0.000001, 9.80665, -3.0],
+                mag: None,
             },
         );
         assert_eq!(
@@ -893,6 +970,60 @@ mod tests {
             "0.000,0.0000,0.0000,0.0000,1.0000,-2.5000,0.0000,-0.0001,chain"
         );
         assert!(!text.contains("-0.0000"), "{text}");
+    }
+
+    #[test]
+    fn magnetometer_columns_are_optional_and_round_trip() {
+        // Columns after the eight, by name, in any place; empty cells: no reading.
+        let text = "time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z,note,mag_z,mag_x,mag_y\n\
+                    0.0,tibia,0,0,0,9.8,0,0,a,-40.5,20.25,1\n\
+                    0.01,thigh,0,0,0,9.8,0,0,b,,,\n\
+                    0.005,back,0,0,0,9.8,0,0\n";
+        let rec = Recording::parse_csv(text, Path::new("m.csv")).unwrap();
+        assert_eq!(rec.samples[0].mag, Some([20.25, 1.0, -40.5]));
+        assert_eq!(rec.samples[1].mag, None);
+        assert_eq!(rec.samples[2].mag, None);
+        assert!(rec.has_mag());
+        // Written back: the three columns after the eight, read back equal.
+        let dir = std::env::temp_dir().join(format!("imupose-mag-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("r.csv");
+        rec.write_csv(&f).unwrap();
+        let written = std::fs::read_to_string(&f).unwrap();
+        assert!(
+            written.contains(&format!("{RAW_HEADER},mag_x,mag_y,mag_z\n")),
+            "{written}"
+        );
+        let back = Recording::read_csv(&f).unwrap();
+        assert_eq!(
+            back.samples.iter().map(|s| s.mag).collect::<Vec<_>>(),
+            rec.samples.iter().map(|s| s.mag).collect::<Vec<_>>()
+        );
+        std::fs::remove_dir_all(&dir).ok();
+        // Half a set of columns, a bad number, a row cut short: named errors.
+        let two = "time_s,sensor,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z,mag_x,mag_y\n";
+        let e = Recording::parse_csv(two, Path::new("m.csv"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("all three of mag_x, mag_y, mag_z"), "{e}");
+        let bad = format!("{RAW_HEADER},mag_x,mag_y,mag_z\n0.0,tibia,0,0,0,9.8,0,0,1,x,3\n");
+        let e = Recording::parse_csv(&bad, Path::new("m.csv"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("m.csv:2:") && e.contains("mag_y"), "{e}");
+        let cut = format!(
+            "{RAW_HEADER},mag_x,mag_y,mag_z\n0.0,tibia,0,0,0,9.8,0,0,1,2\n0.1,tibia,0,0,0,9.8,0,0\n"
+        );
+        let e = Recording::parse_csv(&cut, Path::new("m.csv"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("m.csv:2:") && e.contains("mag_z"), "{e}");
+        // as_recorded keeps the reading at the written resolution
+        let q = as_recorded(&ImuSample {
+            mag: Some([12.34567, -0.0004, 3.0]),
+            ..rec.samples[0]
+        });
+        assert_eq!(q.mag, Some([12.346, 0.0, 3.0]));
     }
 
     #[test]

@@ -646,6 +646,7 @@ mod tests {
                 time_s: i as f64 * 0.01,
                 gyro: [0.5 * (i as f64 * 0.3).sin(), 0.0, 0.0],
                 accel: [0.0, 0.0, 9.8],
+                mag: None,
             })
             .collect();
         let refs: Vec<&ImuSample> = samples.iter().collect();

@@ -1238,6 +1238,19 @@ impl FilterChain {
     /// (ankle and hip internal rotation), which gravity cannot see, stay 0. Returns joint
     /// coordinates, rad, clamped to the limits.
     pub fn static_pose(&self, accel: &[Vector3<f64>; 3]) -> [f64; N_JOINTS] {
+        self.static_pose_with_rotations(accel, 0.0, 0.0)
+    }
+
+    /// [`FilterChain::static_pose`] with the rotations about the vertical given: ankle
+    /// and hip internal rotation (rad) are held at `ankle_ir` and `hip_ir` while the other
+    /// coordinates are fitted to gravity (a hip rotated by `hip_ir` tilts the pelvis
+    /// differently for the same flexion and adduction).
+    pub fn static_pose_with_rotations(
+        &self,
+        accel: &[Vector3<f64>; 3],
+        ankle_ir: f64,
+        hip_ir: f64,
+    ) -> [f64; N_JOINTS] {
         // With the mounts in use and the accelerometers less their estimated biases.
         let mut model = self.model;
         model.mounts = self.mounts_in_use();
@@ -1246,6 +1259,8 @@ impl FilterChain {
         let accel = &accel;
         let zero3 = [0.0; 3];
         let mut q = [0.0; N_JOINTS];
+        q[0] = ankle_ir;
+        q[6] = hip_ir;
         // Generic damped Gauss–Newton over the free coordinates `free` of `q`.
         let fit =
             |q: &mut [f64; N_JOINTS], free: &[usize], sensor: usize, target: &Vector3<f64>| {

@@ -7,7 +7,9 @@
 //! tilt (the vertical in the sensor frame) is absolute: gravity observes it, with the time
 //! constant [`TILT_TAU_S`], through accelerometer readings whose norm is near gravity. Its
 //! heading about the vertical is the gyro's integral: it drifts with the residual gyro
-//! bias, and nothing here observes it.
+//! bias, unless a compass reading is given ([`OrientationFilter::correct_heading`]), which
+//! holds the heading at which the field points where the field's norm and dip say it is
+//! the one of the reference standing.
 //!
 //! Fixed size, no allocation.
 
@@ -25,6 +27,56 @@ pub const TILT_TAU_S: f64 = 2.0;
 /// correct the tilt at all; closer ones correct it with a weight falling linearly from 1
 /// at gravity to 0 here (a free fall, an impact or a swing says nothing of the vertical).
 pub const TILT_ACCEL_BAND: f64 = 2.0;
+
+/// Time constant of the compass's heading correction ([`OrientationFilter::correct_heading`]),
+/// s: slow against a squat (a field distorted for a second moves the heading by a
+/// twentieth of the distortion), quick against gyro drift (0.01°/s is held to 0.2°).
+/// Chosen by ablation on whole sessions (4, 20 and 60 s; docs/estimator.md, "The
+/// compass").
+pub const MAG_TAU_S: f64 = 20.0;
+
+/// A compass reading is trusted only while its field's norm is within this fraction of the
+/// reference's (docs/real-sensor-effects.md: disturbance declared beyond 10 %; tighter
+/// here, because a distortion that moves the norm by 3 % can turn the horizontal part by a
+/// few degrees).
+pub const MAG_NORM_TOL: f64 = 0.03;
+
+/// … and its dip within this of the reference's, degrees (the same source says 10°).
+pub const MAG_DIP_TOL_DEG: f64 = 2.0;
+
+/// A compass reference: the field as one sensor saw it at a standing, in the frame its
+/// orientation shares with the chain (heading of the horizontal part, rad), with its norm
+/// (µT) and dip below the horizontal (rad).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MagReference {
+    /// Heading of the field's horizontal part in the world frame, rad from +x.
+    pub heading: f64,
+    /// Field norm, µT.
+    pub norm: f64,
+    /// Dip below the horizontal, rad.
+    pub dip: f64,
+}
+
+impl MagReference {
+    /// The reference a world-frame field `b` (µT) gives; `None` if it has no usable
+    /// horizontal part (under a twentieth of its norm) or is not finite.
+    pub fn of_world_field(b: &Vector3<f64>) -> Option<MagReference> {
+        let h = (b.x * b.x + b.y * b.y).sqrt();
+        let n = b.norm();
+        (n.is_finite() && n > 1e-6 && h > 0.05 * n).then(|| MagReference {
+            heading: b.y.atan2(b.x),
+            norm: n,
+            dip: (-b.z).atan2(h),
+        })
+    }
+
+    /// Whether a field `other` agrees with this reference in norm and dip
+    /// ([`MAG_NORM_TOL`], [`MAG_DIP_TOL_DEG`]).
+    pub fn agrees(&self, other: &MagReference) -> bool {
+        (other.norm / self.norm - 1.0).abs() <= MAG_NORM_TOL
+            && (other.dip - self.dip).abs() <= MAG_DIP_TOL_DEG.to_radians()
+    }
+}
 
 /// A sensor's orientation `R_W←S` from its gyro and accelerometer alone.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -95,6 +147,41 @@ impl OrientationFilter {
         self.q = UnitQuaternion::new_normalize(*self.q.quaternion());
     }
 
+    /// The field `mag` (sensor frame, µT) in the world frame as this orientation sees it.
+    pub fn world_field(&self, mag: &Vector3<f64>) -> Vector3<f64> {
+        self.q.transform_vector(mag)
+    }
+
+    /// One step of the compass's heading correction over `dt` seconds: turns the
+    /// orientation about the world's vertical towards the heading at which the field
+    /// `mag` (sensor frame, µT) points as `reference` says, with the time constant
+    /// [`MAG_TAU_S`]; the tilt is left alone. Skipped (returns `false`) unless the field
+    /// agrees with `session` in norm and dip ([`MagReference::agrees`]), where `session`
+    /// is this sensor's field at the session's first standing.
+    pub fn correct_heading(
+        &mut self,
+        mag: &Vector3<f64>,
+        reference: &MagReference,
+        session: &MagReference,
+        dt: f64,
+    ) -> bool {
+        if !self.ready || !dt.is_finite() || dt <= 0.0 {
+            return false;
+        }
+        let Some(now) = MagReference::of_world_field(&self.world_field(mag)) else {
+            return false;
+        };
+        if !session.agrees(&now) {
+            return false;
+        }
+        let e = (reference.heading - now.heading + std::f64::consts::PI)
+            .rem_euclid(std::f64::consts::TAU)
+            - std::f64::consts::PI;
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), e * (dt / MAG_TAU_S));
+        self.q = UnitQuaternion::new_normalize(*(turn * self.q).quaternion());
+        true
+    }
+
     /// The orientation `R_W←S`.
     pub fn rotation(&self) -> Matrix3<f64> {
         self.q.to_rotation_matrix().into_inner()
@@ -159,6 +246,41 @@ mod tests {
             f.step(&Vector3::zeros(), &Vector3::new(0.0, 0.0, 0.3), 0.005);
         }
         assert!(angle_between(&f.up_in_sensor(), &before) < 1e-12);
+    }
+
+    #[test]
+    fn the_compass_holds_the_heading_and_refuses_a_distorted_field() {
+        let earth = Vector3::new(20.0, 5.0, -45.0);
+        let reference = MagReference::of_world_field(&earth).unwrap();
+        let truth = Rotation3::from_euler_angles(0.1, -0.2, 0.7).into_inner();
+        let mag = truth.transpose() * earth;
+        let g = truth.transpose() * Vector3::new(0.0, 0.0, GRAVITY);
+        // 10° of heading off: one time constant leaves e^-1 of it
+        let mut f = OrientationFilter::new();
+        let off = Rotation3::from_axis_angle(&Vector3::z_axis(), 10f64.to_radians()).into_inner();
+        f.reset(&(off * truth));
+        let yaw = |f: &OrientationFilter| {
+            let d = f.rotation() * truth.transpose();
+            d[(1, 0)].atan2(d[(0, 0)])
+        };
+        let e0 = yaw(&f);
+        for _ in 0..(MAG_TAU_S / 0.005) as usize {
+            f.step(&Vector3::zeros(), &g, 0.005);
+            assert!(f.correct_heading(&mag, &reference, &reference, 0.005));
+        }
+        let e1 = yaw(&f);
+        assert!((e1 / e0 - (-1.0f64).exp()).abs() < 0.02, "{e0} -> {e1}");
+        // the tilt is not touched
+        assert!(angle_between(&f.up_in_sensor(), &g) < 1e-6);
+        // a field 5 % stronger, or dipping 3° more, is refused and moves nothing
+        let stronger = mag * 1.05;
+        let before = f.rotation();
+        assert!(!f.correct_heading(&stronger, &reference, &reference, 0.005));
+        let tilted = Rotation3::from_axis_angle(&Vector3::y_axis(), 3f64.to_radians()) * earth;
+        assert!(!f.correct_heading(&(truth.transpose() * tilted), &reference, &reference, 0.005));
+        assert_eq!(f.rotation(), before);
+        // a vertical field has no heading
+        assert!(MagReference::of_world_field(&Vector3::new(0.0, 0.0, -50.0)).is_none());
     }
 
     #[test]

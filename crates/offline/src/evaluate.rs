@@ -258,13 +258,24 @@ pub struct Args {
     /// re-straps (every other draw kept).
     #[arg(long)]
     pub no_slips: bool,
+    /// With --whole-sessions: the sensors stream their compass in a simulated room:
+    /// exact (diagnosis: the Earth's field, exact compasses), homogeneous (the Earth's
+    /// field alone), table (a treatment table's steel frame beside
+    /// the patient) or treadmill (steel under the feet); docs/simulator.md, "The compass".
+    #[arg(long)]
+    pub room: Option<String>,
+    /// Use the sensors' compass where the recording or the room has it (each sensor's own
+    /// orientation held at the field's heading where the field's norm and dip agree with
+    /// the first standing's; docs/estimator.md, "The compass").
+    #[arg(long)]
+    pub compass: bool,
 }
 
 /// What a run on plan sessions (`--activities`, `--whole-sessions`) was: seeds, bodies,
 /// placement, detector and the ablations that apply to it.
 fn plan_run(args: &Args) -> String {
     format!(
-        "seeds {}..{}, {} bodies, {} placement, detector {}{}{}",
+        "seeds {}..{}, {} bodies, {} placement, detector {}{}{}{}",
         args.first_seed,
         args.first_seed + args.sessions,
         if args.realistic {
@@ -283,6 +294,11 @@ fn plan_run(args: &Args) -> String {
             ", turns not kept"
         } else {
             ""
+        },
+        match (&args.room, args.compass) {
+            (Some(r), true) => format!(", compass in a {r} room, used"),
+            (Some(r), false) => format!(", compass in a {r} room, not used"),
+            (None, _) => String::new(),
         }
     )
 }
@@ -308,6 +324,7 @@ fn recipe_options(args: &Args, tuning: Tuning) -> Result<imupose_pipeline::Recip
         detector: detector_named(&args.detector)?,
         consistency: !args.no_consistency,
         keep_turns: !args.no_keep_turns,
+        compass: args.compass,
         remove_bias: !args.no_bias,
         bias_over_run: !args.bias_window_only,
         ..imupose_pipeline::RecipeOptions::default()
@@ -362,6 +379,12 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         mode: placement_mode(&args.placement)?,
         gyro_bias_walk: walk,
         no_mount_changes: args.no_slips,
+        room: match &args.room {
+            None => None,
+            Some(r) => Some(imupose_sim::magnetic::Room::from_name(r).ok_or_else(|| {
+                anyhow::anyhow!("--room {r:?}: expected exact, homogeneous, table or treadmill")
+            })?),
+        },
     };
     let scores = sessions::evaluate(
         args.first_seed..args.first_seed + args.sessions,

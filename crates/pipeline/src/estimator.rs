@@ -29,7 +29,7 @@
 
 use imupose_model::filters::{ANATOMICAL_LIMITS_DEG, FilterChain, Measurement, StepReport, Tuning};
 use imupose_model::kinematics::{LegModel, N_JOINTS, contract_angles};
-use imupose_model::orientation::{OrientationFilter, angle_between};
+use imupose_model::orientation::{MagReference, OrientationFilter, angle_between};
 use nalgebra::{Matrix3, Vector3};
 
 use crate::resample::{GridFrame, Resampler};
@@ -121,6 +121,20 @@ pub const TURN_RETURN_DEG: f64 = 1.0;
 /// this long (1.5 × its tilt time constant [`imupose_model::orientation::TILT_TAU_S`]:
 /// while its tilt converges, its segment's heading moves with it), s.
 pub const TURN_LOST_S: f64 = 3.0;
+
+/// The compass reference of a sensor is its world-frame field averaged over this long
+/// after its orientation was first aligned with the chain at a standing, s (0.3 µT of
+/// noise per axis averages to 0.03 µT, a tenth of a degree).
+pub const COMPASS_REF_S: f64 = 0.5;
+
+/// The compass corrects a sensor's own heading only while its gyro reads less than this,
+/// rad/s, …
+pub const COMPASS_QUIET_GYRO: f64 = 0.3;
+/// … and its accelerometer's norm is within this of gravity, m/s² (the 6-axis filter's
+/// tilt is then within a fraction of a degree; through motion, its tilt errors of a degree
+/// or two would turn the field's horizontal part by 2–3 times as much at a dip of 60–70°).
+/// Chosen by ablation on whole sessions (docs/estimator.md, "The compass").
+pub const COMPASS_QUIET_ACCEL: f64 = 0.3;
 /// A kept turn's offset is held this long once its stance gate closes (a fidget while
 /// turned), then let go, s.
 pub const TURN_HOLD_MOVING_S: f64 = 2.0;
@@ -199,6 +213,12 @@ pub struct PipelineConfig {
     /// gyros measured since the chain's standing reference, instead of letting the
     /// stance-gated heading aids pull it back ([`TURN_KEEP_DEG`]; docs/estimator.md).
     pub keep_turns: bool,
+    /// Where the sensors stream their compass: hold each sensor's own orientation at the
+    /// heading its field gives, while the field's norm and dip agree with the session's
+    /// first standing ([`OrientationFilter::correct_heading`]); and give a sensor that
+    /// restarted from gravity its heading back from the field. Without compass readings
+    /// this changes nothing. docs/estimator.md, "The compass".
+    pub compass: bool,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -361,6 +381,12 @@ pub struct PipelineStats {
     /// Per joint: frames in the model whose joint was not valid because the chain
     /// disagreed with its sensors' own orientations ([`CONSISTENCY_TOL_DEG`]).
     pub inconsistent_frames: [u64; 3],
+    /// Per sensor: grid frames whose compass reading corrected its own orientation's
+    /// heading ([`PipelineConfig::compass`]).
+    pub compass_used: [u64; 3],
+    /// Per sensor: grid frames whose compass reading was refused (its field's norm or dip
+    /// away from the session's first standing: steel nearby).
+    pub compass_refused: [u64; 3],
 }
 
 /// Online identification of the knee axis (see [`Pipeline::enable_online_knee`]).
@@ -503,6 +529,18 @@ pub struct Pipeline {
     /// The mounts (`R_seg←S`) in use at the last alignment: turns are measured through
     /// them, not through mounts that the chain's accelerometer-bias coupling keeps turning.
     turn_mounts: [Matrix3<f64>; 3],
+    /// Per sensor: the compass reference in the frame its orientation shares with the
+    /// chain (taken over [`COMPASS_REF_S`] after the first alignment, turned with the
+    /// orientation at every later one).
+    mag_ref: [Option<MagReference>; 3],
+    /// Per sensor: its field at the session's first standing (norm and dip: the trust
+    /// test).
+    mag_session: [Option<MagReference>; 3],
+    /// Per sensor: world-frame field sum (µT) and count while the reference is taken.
+    mag_acc: [(Vector3<f64>, u32); 3],
+    /// Per sensor: its orientation restarted from gravity and waits for a trusted compass
+    /// reading to get its heading back.
+    mag_snap: [bool; 3],
     /// Counters.
     pub stats: PipelineStats,
 }
@@ -585,6 +623,10 @@ impl Pipeline {
             turn_gate: [false; 2],
             turn_lost: [0; 2],
             turn_mounts: [Matrix3::identity(); 3],
+            mag_ref: [None; 3],
+            mag_session: [None; 3],
+            mag_acc: [(Vector3::zeros(), 0); 3],
+            mag_snap: [false; 3],
             stats: PipelineStats::default(),
         }
     }
@@ -748,7 +790,22 @@ impl Pipeline {
     /// Aligns the sensors' own orientations with the chain's (after a restart).
     fn align_orientations(&mut self) {
         let r = self.chain_sensor_rotations(&self.chain.state());
-        for (f, r) in self.orientation.iter_mut().zip(&r) {
+        for (k, (f, r)) in self.orientation.iter_mut().zip(&r).enumerate() {
+            // The compass reference turns with the orientation (the field has not moved;
+            // the frame the orientation shares with the chain has).
+            match &mut self.mag_ref[k] {
+                Some(m) if f.ready() && !self.mag_snap[k] => {
+                    let d = r * f.rotation().transpose();
+                    m.heading = wrap_angle(m.heading + d[(1, 0)].atan2(d[(0, 0)]));
+                }
+                _ => {
+                    // (none yet, or its heading unknown since a restart from gravity: the
+                    // reference is taken again from here)
+                    self.mag_ref[k] = None;
+                    self.mag_acc[k] = (Vector3::zeros(), 0);
+                    self.mag_snap[k] = false;
+                }
+            }
             f.reset(r);
         }
         self.inconsistent = [false; 3];
@@ -1229,13 +1286,16 @@ impl Pipeline {
 
     /// The consistency check: steps each sensor's own 6-axis orientation with this grid
     /// frame's (bias-corrected) signals and compares its vertical with the chain's
-    /// ([`CONSISTENCY_TOL_DEG`], hysteresis down to [`CONSISTENCY_CLEAR_DEG`]).
+    /// ([`CONSISTENCY_TOL_DEG`], hysteresis down to [`CONSISTENCY_CLEAR_DEG`]); with the
+    /// compass ([`PipelineConfig::compass`]) each orientation's heading is held by it.
     fn check_consistency(
         &mut self,
+        g: &GridFrame,
         m: &Measurement,
         sensor_fresh: &[bool; 3],
         state: &imupose_model::kinematics::JointState,
     ) {
+        let settled = self.settled();
         for (k, f) in self.orientation.iter_mut().enumerate() {
             if !sensor_fresh[k] {
                 self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
@@ -1248,6 +1308,7 @@ impl Pipeline {
                 *f = OrientationFilter::new();
                 self.check_hold[k] = steps(CONSISTENCY_REACQUIRE_S);
                 self.aligned[k] = false;
+                self.mag_snap[k] = self.mag_ref[k].is_some();
                 if k != 1 {
                     self.turn_lost[k / 2] = steps(TURN_LOST_S);
                 }
@@ -1255,6 +1316,51 @@ impl Pipeline {
             self.sensor_gap[k] = 0;
             self.check_hold[k] = self.check_hold[k].saturating_sub(1);
             f.step(&m.gyro[k], &m.accel[k], crate::resample::GRID_DT);
+            if self.config.compass && g.mag_fresh[k] && f.ready() {
+                let b = Vector3::from(g.mag[k]);
+                match (self.mag_ref[k], self.mag_session[k]) {
+                    (Some(r), Some(sref)) => {
+                        // a sensor that restarted from gravity gets its heading back at
+                        // once (the correction over one time constant), the others are
+                        // held at theirs
+                        // (only a quiet sensor's: its own tilt is right then, and a tilt
+                        // error turns the field's horizontal part by tan(dip) times as much)
+                        let quiet = m.gyro[k].norm() < COMPASS_QUIET_GYRO
+                            && (m.accel[k].norm() - imupose_model::kinematics::GRAVITY).abs()
+                                < COMPASS_QUIET_ACCEL;
+                        let dt = if self.mag_snap[k] {
+                            imupose_model::orientation::MAG_TAU_S
+                        } else {
+                            crate::resample::GRID_DT
+                        };
+                        if (quiet || self.mag_snap[k]) && f.correct_heading(&b, &r, &sref, dt) {
+                            self.stats.compass_used[k] += 1;
+                            if self.mag_snap[k] {
+                                self.mag_snap[k] = false;
+                                self.aligned[k] = true;
+                            }
+                        } else {
+                            self.stats.compass_refused[k] += 1;
+                        }
+                    }
+                    _ if self.aligned[k] && settled => {
+                        // the reference: the mean world-frame field over COMPASS_REF_S after
+                        // the first alignment at a standing
+                        let acc = &mut self.mag_acc[k];
+                        acc.0 += f.world_field(&b);
+                        acc.1 += 1;
+                        if acc.1 >= steps(COMPASS_REF_S) {
+                            let mean = acc.0 / acc.1 as f64;
+                            self.mag_ref[k] = MagReference::of_world_field(&mean);
+                            if self.mag_session[k].is_none() {
+                                self.mag_session[k] = self.mag_ref[k];
+                            }
+                            *acc = (Vector3::zeros(), 0);
+                        }
+                    }
+                    _ => {}
+                }
+            }
         }
         if !self.settled() {
             return;
@@ -1324,10 +1430,22 @@ impl Pipeline {
         }
         let mut q = q;
         if self.config.consistency
-            && let Some(ir) = self.hip_rotation_from_sensors(&chain, &q)
+            && let Some(mut ir) = self.hip_rotation_from_sensors(&chain, &q)
         {
             // The hip's rotation the gyros measured through the episode, not 0: a patient
-            // who walked and stands again need not stand as at first.
+            // who walked and stands again need not stand as at first. Hip flexion and
+            // adduction are fitted to gravity again with that rotation (the pelvis's tilt
+            // depends on it), and the rotation solved again at that pose.
+            for _ in 0..2 {
+                let q2 = chain.static_pose_with_rotations(&accel, 0.0, ir);
+                match self.hip_rotation_from_sensors(&chain, &q2) {
+                    Some(i2) => {
+                        q = q2;
+                        ir = i2;
+                    }
+                    None => break,
+                }
+            }
             q[6] = ir;
         }
         chain.restart_all(&q);
@@ -1440,7 +1558,7 @@ impl Pipeline {
         }
         let s = self.chain.state();
         // (after the damping, which changes rates only: the check reads orientations)
-        self.check_consistency(&m, &g.fresh, &s);
+        self.check_consistency(g, &m, &g.fresh, &s);
         let settled = self.settled();
         if settled && self.config.keep_turns {
             self.track_turns();
@@ -1682,6 +1800,7 @@ mod bias_run_tests {
                 time_s: t,
                 gyro: [b[0], b[1] + w, b[2]],
                 accel: [9.81, 0.0, 0.0],
+                mag: None,
             };
             if d.push(&s) && t > 5.0 {
                 let (_, g, _) = d.latest.unwrap();
@@ -1714,6 +1833,7 @@ mod bias_run_tests {
                 time_s: t,
                 gyro: g,
                 accel: [9.81, 0.0, 0.0],
+                mag: None,
             })
         };
         // 5 s still at bias 0.01, 1 s of motion, 5 s still at bias 0.02 (a new run)
@@ -1775,6 +1895,7 @@ mod bias_run_tests {
                         time_s: t + 0.001 * k as f64,
                         gyro: [b[k][0], b[k][1] + w, b[k][2]],
                         accel: [up.x, up.y, up.z],
+                        mag: None,
                     });
                 }
                 while p.pop().is_some() {}

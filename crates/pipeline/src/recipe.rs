@@ -73,6 +73,9 @@ pub struct RecipeOptions {
     /// Keep turns the sensors measured at a standing ([`PipelineConfig::keep_turns`];
     /// `evaluate --no-keep-turns` turns it off).
     pub keep_turns: bool,
+    /// Use the sensors' compass where they stream it ([`PipelineConfig::compass`];
+    /// `evaluate --compass` turns it on).
+    pub compass: bool,
 }
 
 impl Default for RecipeOptions {
@@ -91,6 +94,7 @@ impl Default for RecipeOptions {
             detector: Detector::FixedFoot,
             consistency: true,
             keep_turns: true,
+            compass: false,
         }
     }
 }
@@ -171,6 +175,8 @@ pub struct Recipe {
     pub consistency: bool,
     /// Turns kept at a standing (see [`PipelineConfig::keep_turns`]).
     pub keep_turns: bool,
+    /// The compass holds the sensors' own headings (see [`PipelineConfig::compass`]).
+    pub compass: bool,
 }
 
 impl Recipe {
@@ -219,6 +225,7 @@ impl Recipe {
             detector: options.detector,
             consistency: options.consistency,
             keep_turns: options.keep_turns,
+            compass: options.compass,
         }
     }
 
@@ -239,6 +246,7 @@ impl Recipe {
             detector: config.detector,
             consistency: config.consistency,
             keep_turns: config.keep_turns,
+            compass: config.compass,
         }
     }
 
@@ -256,6 +264,7 @@ impl Recipe {
             detector: self.detector,
             consistency: self.consistency,
             keep_turns: self.keep_turns,
+            compass: self.compass,
         }
     }
 }

@@ -36,6 +36,11 @@ pub struct GridFrame {
     pub accel: [[f64; 3]; 3],
     /// Whether each sensor's values are interpolated from fresh samples.
     pub fresh: [bool; 3],
+    /// Magnetic field per sensor, µT, where [`GridFrame::mag_fresh`] (zeros otherwise).
+    pub mag: [[f64; 3]; 3],
+    /// Whether each sensor's field is interpolated from two fresh samples that both carry
+    /// one (a sensor without a compass never is).
+    pub mag_fresh: [bool; 3],
 }
 
 #[derive(Clone, Copy)]
@@ -105,6 +110,7 @@ impl Resampler {
             time_s: 0.0,
             gyro: [0.0; 3],
             accel: [0.0; 3],
+            mag: None,
         };
         Resampler {
             rings: [Ring {
@@ -121,7 +127,11 @@ impl Resampler {
 
     /// Adds one raw sample. Samples whose time goes backwards for their sensor, or with
     /// non-finite values, are refused and counted (returns false).
-    pub fn push(&mut self, s: ImuSample) -> bool {
+    /// A non-finite magnetometer reading is dropped, the sample kept.
+    pub fn push(&mut self, mut s: ImuSample) -> bool {
+        if s.mag.is_some_and(|m| m.iter().any(|v| !v.is_finite())) {
+            s.mag = None;
+        }
         let k = s.sensor.index();
         let finite =
             s.time_s.is_finite() && s.gyro.iter().chain(s.accel.iter()).all(|v| v.is_finite());
@@ -174,6 +184,8 @@ impl Resampler {
             gyro: [[0.0; 3]; 3],
             accel: [[0.0; 3]; 3],
             fresh: [false; 3],
+            mag: [[0.0; 3]; 3],
+            mag_fresh: [false; 3],
         };
         for (i, r) in self.rings.iter_mut().enumerate() {
             while r.len >= 2 && r.get(1).time_s <= t {
@@ -193,11 +205,21 @@ impl Resampler {
                         f.accel[i][j] = a.accel[j] + w * (b.accel[j] - a.accel[j]);
                     }
                     f.fresh[i] = true;
+                    if let (Some(ma), Some(mb)) = (a.mag, b.mag) {
+                        for j in 0..3 {
+                            f.mag[i][j] = ma[j] + w * (mb[j] - ma[j]);
+                        }
+                        f.mag_fresh[i] = true;
+                    }
                 }
             } else if r.len == 1 && r.get(0).time_s == t {
                 f.gyro[i] = r.get(0).gyro;
                 f.accel[i] = r.get(0).accel;
                 f.fresh[i] = true;
+                if let Some(m) = r.get(0).mag {
+                    f.mag[i] = m;
+                    f.mag_fresh[i] = true;
+                }
             }
             if !f.fresh[i] {
                 self.stats.stale[i] += 1;
@@ -220,6 +242,7 @@ mod tests {
             time_s: t,
             gyro: [v; 3],
             accel: [v; 3],
+            mag: None,
         }
     }
 

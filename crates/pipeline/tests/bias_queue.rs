@@ -33,6 +33,7 @@ fn still_samples(seconds: f64) -> Vec<ImuSample> {
                 time_s: t,
                 gyro: bias(k, t),
                 accel: [0.0, 0.0, 9.81],
+                mag: None,
             });
         }
     }

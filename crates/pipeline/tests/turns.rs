@@ -100,6 +100,7 @@ fn samples(script: &Script, side: Side) -> (Vec<ImuSample>, imupose_model::kinem
                 time_s: t,
                 gyro: sig.gyro.into(),
                 accel: sig.accel.into(),
+                mag: None,
             });
         }
     }

@@ -21,6 +21,7 @@
 //!
 //! Angles are in radians inside; every public field states its unit.
 
+pub use magnetic::MagField;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
@@ -184,6 +185,10 @@ pub struct SimConfig {
     /// [`Realism::NONE`] everywhere but in [`SimConfig::realistic`]. docs/simulator.md,
     /// "The realistic family".
     pub realism: Realism,
+    /// The room's magnetic field and the sensors' compasses ([`MagField::OFF`]: none
+    /// streamed). Only plan sessions (`Plan`, `Plans`) read it; its draws are its own, so
+    /// turning it on changes no other signal. docs/simulator.md, "The compass".
+    pub mag: MagField,
 }
 
 /// The knee's secondary rotations as functions of (contract) knee flexion θ, Grood–Suntay:
@@ -290,6 +295,7 @@ impl Default for SimConfig {
             postural_sway: 0.0,
             pelvis_turn: 0.0,
             realism: Realism::NONE,
+            mag: MagField::OFF,
         }
     }
 }
@@ -356,6 +362,7 @@ impl SimConfig {
     }
 }
 
+pub mod magnetic;
 mod mount;
 mod plan;
 mod realism;
@@ -893,6 +900,7 @@ impl SimSession {
                     time_s: t,
                     gyro: g.into(),
                     accel: a.into(),
+                    mag: None,
                 });
             }
         }
@@ -1113,6 +1121,7 @@ impl SimSession {
                     time_s: t,
                     gyro: g.into(),
                     accel: a.into(),
+                    mag: None,
                 });
             }
         }
@@ -1207,6 +1216,7 @@ impl SimSession {
                         a.y + 0.04 * noise(),
                         a.z + 0.04 * noise(),
                     ],
+                    mag: None,
                 });
             }
         }

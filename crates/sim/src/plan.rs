@@ -1557,6 +1557,7 @@ impl SimSession {
         let mut real = Realizer::new(cfg, b.impacts);
         real.mount_changes = annotations.mount_changes.clone();
         let mut recording = Vec::new();
+        let mut compasses = crate::magnetic::Compasses::new(&cfg.mag, cfg.seed);
         for (k, err) in errors.iter_mut().enumerate() {
             let times = sample_times(&mut rng, cfg, duration);
             let mut last = 0.0;
@@ -1567,11 +1568,18 @@ impl SimSession {
                 let (gyro, accel) = signals_of_pose(pose, t);
                 let (g, a) = corrupt(&mut rng, &cfg.errors, err, t - last, 90.0, gyro, accel);
                 last = t;
+                let mag = if cfg.mag.on {
+                    let (r, p) = pose(t);
+                    compasses.read(k, &r, &p)
+                } else {
+                    None
+                };
                 recording.push(ImuSample {
                     sensor: SensorId::ALL[k],
                     time_s: t,
                     gyro: g.into(),
                     accel: a.into(),
+                    mag,
                 });
             }
         }

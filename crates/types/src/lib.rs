@@ -95,6 +95,10 @@ pub struct ImuSample {
     pub gyro: [f64; 3],
     /// Specific force in the sensor frame, m/s² (reads +9.81 along up at rest).
     pub accel: [f64; 3],
+    /// Magnetic flux density in the sensor frame, µT, when the sensor's compass is
+    /// streamed or recorded (the optional `mag_*` columns of the raw recording); `None`
+    /// otherwise. (The 3-Space reports gauss: 1 G = 100 µT.)
+    pub mag: Option<[f64; 3]>,
 }
 
 #[cfg(test)]

@@ -238,6 +238,10 @@ pub struct VariantScore {
     pub episodes: (u64, u64),
     /// Per joint: frames not valid because inconsistent with the sensors' orientations.
     pub inconsistent_frames: [u64; 3],
+    /// Per sensor: grid frames whose compass reading held its orientation's heading, and
+    /// frames whose reading was refused (`PipelineStats::compass_used`, `compass_refused`;
+    /// zeros without `--compass` or without compass columns).
+    pub compass: [[u64; 3]; 2],
 }
 
 /// The reference at time `t` (s), linearly interpolated; NaN where a neighbour is NaN or
@@ -448,6 +452,7 @@ pub fn evaluate(
             knee_lag_ms: knee_lag_ms(&frames, &trial.truth),
             episodes: (stats.model_episodes, stats.out_of_model_frames),
             inconsistent_frames: stats.inconsistent_frames,
+            compass: [stats.compass_used, stats.compass_refused],
         });
     }
     Ok(out)
@@ -484,6 +489,13 @@ pub fn render(trial: &RealTrial, scores: &[VariantScore]) -> String {
             v.knee_lag_ms
                 .map_or_else(|| "-".to_string(), |x| format!("{x:.1}"))
         );
+        if v.compass != [[0; 3]; 2] {
+            let _ = writeln!(
+                s,
+                "compass frames used / refused, tibia thigh back: {:?} / {:?}",
+                v.compass[0], v.compass[1]
+            );
+        }
         let _ = write!(s, "{:<26}", "window");
         for p in &v.phases {
             let _ = write!(
@@ -551,6 +563,8 @@ pub fn to_json(scores: &[VariantScore]) -> serde_json::Value {
                 "episodes_out_of_model": v.episodes.0,
                 "frames_out_of_model": v.episodes.1,
                 "inconsistent_frames": v.inconsistent_frames,
+                "compass_used": v.compass[0],
+                "compass_refused": v.compass[1],
                 "reps": {"csv": v.reps[0], "stream": v.reps[1], "reference": v.reps[2]},
                 "knee_lag_ms": v.knee_lag_ms,
                 "phases": v.phases.iter().map(|p| json!({

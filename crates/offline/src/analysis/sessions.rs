@@ -27,6 +27,9 @@ pub struct SessionOptions {
     /// Diagnosis: the same sessions without their slips and re-straps (a re-strap's
     /// standing kept; every other draw, hence the motion and the truth, the same).
     pub no_mount_changes: bool,
+    /// The sensors stream their compass in a room of this kind (`None`: no compass; the
+    /// field's draws are its own, every other signal the same).
+    pub room: Option<imupose_sim::magnetic::Room>,
 }
 
 /// Frames pooled: the share valid and the errors of the valid ones, per angle.
@@ -303,6 +306,9 @@ pub fn session_of(seed: u64, options: &SessionOptions) -> SimSession {
     let mut cfg = config_of(seed, options.realistic);
     if let Some(w) = options.gyro_bias_walk {
         cfg.errors.gyro_bias_walk = w;
+    }
+    if let Some(room) = options.room {
+        cfg.mag = imupose_sim::MagField::draw(room, seed);
     }
     let mut plan = Plans::session(seed, options.minutes);
     if options.no_mount_changes {

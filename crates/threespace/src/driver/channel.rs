@@ -129,6 +129,7 @@ mod tests {
                 time_s: t as f64,
                 gyro: [0.0; 3],
                 accel: [0.0, 0.0, 9.81],
+                mag: None,
             },
             sensor_time_us: t,
             arrival: Instant::now(),

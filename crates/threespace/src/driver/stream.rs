@@ -378,6 +378,7 @@ fn emit(role: SensorRole, a: Accepted<Values>, sink: &mut dyn SampleSink) {
                 f64::from(acc[1]) * STANDARD_GRAVITY,
                 f64::from(acc[2]) * STANDARD_GRAVITY,
             ],
+            mag: None,
         },
         sensor_time_us: a.sensor_us,
         arrival: a.item.arrival,
