@@ -48,14 +48,16 @@
 //! Every error names the file, the line and column, and the key at fault, on one line.
 
 use std::collections::BTreeMap;
-use std::net::SocketAddr;
+use std::net::{Ipv4Addr, SocketAddr};
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+use imupose_formats::toml_table;
+use imupose_formats::tomlfile::{
+    self, Absent, Doc, Key, KeySpec, Spanned, TomlTable, address, custom, device, file, flag, int,
+    missing, optional_table, parsed, path, real, table, tables, with,
+};
 use imupose_pipeline::types::SensorId;
-use serde::Deserialize;
-use toml::Spanned;
-
-use imupose_formats::tomlfile::{self, KeySpec};
 
 /// Where `imupose run` looks for its config when `--config` is not given.
 pub const SYSTEM_CONFIG: &str = "/etc/imupose/imupose.toml";
@@ -72,150 +74,174 @@ pub const MAX_LOGICAL_ID: i64 = 14;
 pub use imupose_formats::tomlfile::TomlError as ConfigError;
 pub use imupose_formats::tomlfile::line_col;
 
+toml_table! {
+    /// The daemon config file as declared: each key once, with its type, check, default
+    /// and what it expects. A new key is one line here (top level) or in its table below.
+    struct ConfigFile / RawConfig () {
+        session: PathBuf = file().required(), "the session file's path in double quotes (e.g. session = \"session.toml\")";
+        calibration: Option<PathBuf> = file().optional(), "the calibration recording's path (CSV) in double quotes";
+        tuning: Option<PathBuf> = file().optional(), "the tuning file's path in double quotes (as written by imupose tune)";
+        serve: ServeConfig = table(()), "a [serve] table";
+        sensor: Vec<WiredSensor> = tables(()), "[[sensor]] tables, one per wired sensor";
+        dongle: Vec<Dongle> = tables(()), "[[dongle]] tables, one per wireless dongle";
+        replay: Option<ReplaySource> = optional_table(()), "a [replay] table";
+        // Defaults that depend on the source kind (checked to be one kind afterwards).
+        record: RecordConfig = table((replay.is_none(),)), "a [record] table";
+        sensors: SensorsConfig = table((!sensor.is_empty(),)), "a [sensors] table";
+        realtime: RealtimeConfig = table(()), "a [realtime] table";
+    }
+}
+
 /// Every key of the daemon config and what it expects, in plain words (error messages
-/// quote it). A new key: one line here, one field in its `Raw…` struct below.
-pub const CONFIG_KEYS: &[KeySpec] = &[
-    KeySpec {
-        key: "session",
-        expect: "the session file's path in double quotes (e.g. session = \"session.toml\")",
-    },
-    KeySpec {
-        key: "calibration",
-        expect: "the calibration recording's path (CSV) in double quotes",
-    },
-    KeySpec {
-        key: "tuning",
-        expect: "the tuning file's path in double quotes (as written by imupose tune)",
-    },
-    KeySpec {
-        key: "serve",
-        expect: "a [serve] table",
-    },
-    KeySpec {
-        key: "serve.tcp",
-        expect: "an address IP:PORT in double quotes (e.g. \"127.0.0.1:7600\")",
-    },
-    KeySpec {
-        key: "serve.max_clients",
-        expect: "a whole number of clients, 1 to 10000",
-    },
-    KeySpec {
-        key: "serve.buffer_s",
-        expect: "a number of seconds, above 0 and at most 60 (e.g. 2.0)",
-    },
-    KeySpec {
-        key: "serve.client_timeout_s",
-        expect: "a number of seconds above 0 (e.g. 10.0)",
-    },
-    KeySpec {
-        key: "serve.status_interval_s",
-        expect: "a number of seconds above 0 (e.g. 1.0)",
-    },
-    KeySpec {
-        key: "serve.send_buffer_bytes",
-        expect: "a whole number of bytes, 1024 to 1073741824",
-    },
-    KeySpec {
-        key: "serve.http",
-        expect: "an address IP:PORT in double quotes for the dashboard and HTTP API (e.g. \"127.0.0.1:7601\"); a non-loopback address needs serve.token_file",
-    },
-    KeySpec {
-        key: "serve.token_file",
-        expect: "the path, in double quotes, of a file holding the access token (at least 16 characters)",
-    },
-    KeySpec {
-        key: "realtime",
-        expect: "a [realtime] table",
-    },
-    KeySpec {
-        key: "realtime.priority",
-        expect: "a whole number 0 to 99: the SCHED_FIFO priority of the reader, estimator and network threads (0 = normal scheduling)",
-    },
-    KeySpec {
-        key: "record",
-        expect: "a [record] table",
-    },
-    KeySpec {
-        key: "record.enabled",
-        expect: "true or false",
-    },
-    KeySpec {
-        key: "record.dir",
-        expect: "a directory path in double quotes (e.g. \"/var/lib/imupose\")",
-    },
-    KeySpec {
-        key: "record.flush_interval_s",
-        expect: "a number of seconds above 0 (at most 0.5 is used)",
-    },
-    KeySpec {
-        key: "record.sync_interval_s",
-        expect: "a number of seconds above 0 (e.g. 5.0)",
-    },
-    KeySpec {
-        key: "record.queue_samples",
-        expect: "a whole number of samples, 64 to 16777216",
-    },
-    KeySpec {
-        key: "sensors",
-        expect: "a [sensors] table",
-    },
-    KeySpec {
-        key: "sensors.stream_interval_us",
-        expect: "a whole number of microseconds, 1000 to 1000000 (5000 = 200 Hz)",
-    },
-    KeySpec {
-        key: "sensors.stale_after_s",
-        expect: "a number of seconds above 0 (e.g. 0.25)",
-    },
-    KeySpec {
-        key: "sensor",
-        expect: "[[sensor]] tables, one per wired sensor",
-    },
-    KeySpec {
-        key: "sensor.name",
-        expect: "\"tibia\", \"thigh\" or \"back\"",
-    },
-    KeySpec {
-        key: "sensor.port",
-        expect: "the serial port's path in double quotes (e.g. \"/dev/imu/tibia\")",
-    },
-    KeySpec {
-        key: "sensor.serial",
-        expect: "the sensor's serial number in hex, in double quotes (e.g. \"0001A2B3\")",
-    },
-    KeySpec {
-        key: "dongle",
-        expect: "[[dongle]] tables, one per wireless dongle",
-    },
-    KeySpec {
-        key: "dongle.port",
-        expect: "the dongle's serial port path in double quotes (e.g. \"/dev/imu/dongle\")",
-    },
-    KeySpec {
-        key: "dongle.sensors",
-        expect: "the logical ids of the paired sensors, e.g. { tibia = 0, thigh = 1, back = 2 }",
-    },
-    KeySpec {
-        key: "dongle.sensors.*",
-        expect: "a logical id, a whole number 0 to 14",
-    },
-    KeySpec {
-        key: "replay",
-        expect: "a [replay] table",
-    },
-    KeySpec {
-        key: "replay.recording",
-        expect: "the recording's path (CSV) in double quotes",
-    },
-    KeySpec {
-        key: "replay.realtime",
-        expect: "true or false",
-    },
-    KeySpec {
-        key: "replay.loop",
-        expect: "true or false",
-    },
-];
+/// quote it): the table [`toml_table!`] writes from the declarations in this module.
+pub const CONFIG_KEYS: &[KeySpec] = <ConfigFile as TomlTable>::KEYS;
+
+toml_table! {
+    /// `[serve]`: the live TCP stream.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct ServeConfig / RawServe () {
+        /// Listening address; loopback 127.0.0.1:7600 by default.
+        pub tcp: SocketAddr = address().or(default_tcp()), "an address IP:PORT in double quotes (e.g. \"127.0.0.1:7600\")";
+        /// Most clients served at once; further ones get an `error` line and are closed.
+        pub max_clients: usize = int(1, 10_000).or(32), "a whole number of clients, 1 to 10000";
+        /// Per-client backlog, seconds of frames, before a client is counted as lagging.
+        pub buffer_s: f64 = real().above(0.0).at_most(60.0).or(2.0), "a number of seconds, above 0 and at most 60 (e.g. 2.0)";
+        /// A client whose socket accepts no bytes for this long is disconnected, seconds.
+        pub client_timeout_s: f64 = real().above(0.0).or(10.0), "a number of seconds above 0 (e.g. 10.0)";
+        /// Period of `status` messages, seconds.
+        pub status_interval_s: f64 = real().above(0.0).or(1.0), "a number of seconds above 0 (e.g. 1.0)";
+        /// Kernel send buffer (SO_SNDBUF) per client socket, bytes; `None` = kernel default.
+        pub send_buffer_bytes: Option<usize> = int(1024, 1 << 30).optional(), "a whole number of bytes, 1024 to 1073741824";
+        /// HTTP server address (dashboard, SSE, WebSocket, API); `None` = off.
+        pub http: Option<SocketAddr> = address().optional(), "an address IP:PORT in double quotes for the dashboard and HTTP API (e.g. \"127.0.0.1:7601\"); a non-loopback address needs serve.token_file";
+        /// File holding the HTTP access token (required when `http` is not loopback).
+        pub token_file: Option<PathBuf> = file().optional(), "the path, in double quotes, of a file holding the access token (at least 16 characters)";
+    }
+}
+
+toml_table! {
+    /// `[record]`: one CSV file per session of every raw sample.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct RecordConfig / RawRecord (hardware: bool) {
+        /// Whether samples are recorded (default: for sensors, not for a replay).
+        pub enabled: bool = flag().or(hardware), "true or false";
+        /// Directory of the recordings.
+        pub dir: PathBuf = path().or(default_record_dir()), "a directory path in double quotes (e.g. \"/var/lib/imupose\")";
+        /// Buffered lines reach the file at least this often, seconds.
+        pub flush_interval_s: f64 = real().above(0.0).use_at_most(0.5).or(0.25), "a number of seconds above 0 (at most 0.5 is used)";
+        /// fdatasync period, seconds.
+        pub sync_interval_s: f64 = real().above(0.0).or(5.0), "a number of seconds above 0 (e.g. 5.0)";
+        /// Capacity of the estimator → writer queue, samples.
+        pub queue_samples: usize = int(64, 1 << 24).or(8192), "a whole number of samples, 64 to 16777216";
+    }
+}
+
+toml_table! {
+    /// `[sensors]`: settings common to all sensors.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct SensorsConfig / RawSensors (wired: bool) {
+        /// Streaming period asked of each sensor, microseconds (default 5000 = 200 Hz for
+        /// wired sensors, 10000 = 100 Hz behind a dongle).
+        pub stream_interval_us: u32 = int(1_000, 1_000_000).or(if wired { 5_000 } else { 10_000 }), "a whole number of microseconds, 1000 to 1000000 (5000 = 200 Hz)";
+        /// A sensor with no sample for this long is reported stale, seconds.
+        pub stale_after_s: f64 = real().above(0.0).or(0.25), "a number of seconds above 0 (e.g. 0.25)";
+    }
+}
+
+toml_table! {
+    /// `[realtime]`: scheduling of the driver's reader threads and the estimator thread.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct RealtimeConfig / RawRealtime () {
+        /// `SCHED_FIFO` priority, 1..=99; 0 = normal scheduling (default 10). When the
+        /// policy is refused the threads fall back to nice −10, logged.
+        pub priority: u8 = int(0, 99).or(10), "a whole number 0 to 99: the SCHED_FIFO priority of the reader, estimator and network threads (0 = normal scheduling)";
+    }
+}
+
+toml_table! {
+    /// One wired sensor: `[[sensor]]`.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct WiredSensor / RawWiredSensor () {
+        /// Which body segment it sits on (key `name`).
+        pub id = "name": SensorId as String = parsed(SensorId::from_name).required(), "\"tibia\", \"thigh\" or \"back\"";
+        /// Serial port path.
+        pub port: PathBuf = device().required(), "the serial port's path in double quotes (e.g. \"/dev/imu/tibia\")";
+        /// Expected serial number, when given.
+        pub serial: Option<u32> as String = custom(|s: &String| {
+            u32::from_str_radix(s.trim().trim_start_matches("0x"), 16)
+                .map_err(|_| format!("`{s}` is not a hex serial number (up to 8 digits)"))
+        }).optional(), "the sensor's serial number in hex, in double quotes (e.g. \"0001A2B3\")";
+    }
+}
+
+toml_table! {
+    /// One wireless dongle: `[[dongle]]`.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct Dongle / RawDongle () {
+        /// Serial port path of the dongle.
+        pub port: PathBuf = device().required(), "the dongle's serial port path in double quotes (e.g. \"/dev/imu/dongle\")";
+        /// The sensors paired with it, by logical id (0..=14), in sensor order.
+        pub sensors: Vec<(SensorId, u8)> as BTreeMap<String, Spanned<i64>> = with(paired), "the logical ids of the paired sensors, e.g. { tibia = 0, thigh = 1, back = 2 }",
+            "*" => "a logical id, a whole number 0 to 14";
+    }
+}
+
+toml_table! {
+    /// `[replay]`: a recording stands in for the sensors.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct ReplaySource / RawReplay () {
+        /// The recording (interfaces.md §2 CSV).
+        pub recording: PathBuf = file().required(), "the recording's path (CSV) in double quotes";
+        /// Paced at recording speed when true, else as fast as possible.
+        pub realtime: bool = flag().or(true), "true or false";
+        /// Start over at the end, time shifted so that `time_s` keeps increasing (key
+        /// `loop`).
+        pub looping = "loop": bool = flag().or(true), "true or false";
+    }
+}
+
+/// The live stream's default address, [`DEFAULT_TCP`].
+fn default_tcp() -> SocketAddr {
+    SocketAddr::from((Ipv4Addr::LOCALHOST, 7600))
+}
+
+/// `[[dongle]] sensors`: each name a sensor, each logical id 0..=14 and used once.
+fn paired(
+    doc: &Doc<'_>,
+    key: &Key,
+    v: Option<&Spanned<BTreeMap<String, Spanned<i64>>>>,
+) -> Result<Vec<(SensorId, u8)>, ConfigError> {
+    let Some(map) = v else {
+        return Err(missing(doc, key));
+    };
+    if map.get_ref().is_empty() {
+        return Err(doc.error(Some(map.span()), &key.path, "no sensors paired"));
+    }
+    let mut ids: Vec<(SensorId, u8)> = Vec::new();
+    for (name, lid) in map.get_ref() {
+        let at = |msg: String| doc.error(Some(lid.span()), &format!("{}.{name}", key.path), msg);
+        let id = SensorId::from_name(name).ok_or_else(|| {
+            at(format!(
+                "unknown sensor `{name}`; expected tibia, thigh or back"
+            ))
+        })?;
+        let v = *lid.get_ref();
+        let l = u8::try_from(v)
+            .ok()
+            .filter(|l| i64::from(*l) <= MAX_LOGICAL_ID)
+            .ok_or_else(|| {
+                at(format!(
+                    "expected a logical id from 0 to {MAX_LOGICAL_ID}, found {v}"
+                ))
+            })?;
+        if let Some((other, _)) = ids.iter().find(|(_, o)| *o == l) {
+            return Err(at(format!("logical id {v} already used by `{other}`")));
+        }
+        ids.push((id, l));
+    }
+    ids.sort();
+    Ok(ids)
+}
 
 /// The whole daemon configuration, validated, with every path absolute or as given
 /// when absolute, and every default filled in.
@@ -245,91 +271,6 @@ pub struct Config {
     pub warnings: Vec<ConfigError>,
 }
 
-/// `[serve]`: the live TCP stream.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ServeConfig {
-    /// Listening address; loopback 127.0.0.1:7600 by default.
-    pub tcp: SocketAddr,
-    /// Most clients served at once; further ones get an `error` line and are closed.
-    pub max_clients: usize,
-    /// Per-client backlog, seconds of frames, before a client is counted as lagging.
-    pub buffer_s: f64,
-    /// A client whose socket accepts no bytes for this long is disconnected, seconds.
-    pub client_timeout_s: f64,
-    /// Period of `status` messages, seconds.
-    pub status_interval_s: f64,
-    /// Kernel send buffer (SO_SNDBUF) per client socket, bytes; `None` = kernel default.
-    pub send_buffer_bytes: Option<usize>,
-    /// HTTP server address (dashboard, SSE, WebSocket, API); `None` = off.
-    pub http: Option<SocketAddr>,
-    /// File holding the HTTP access token (required when `http` is not loopback).
-    pub token_file: Option<PathBuf>,
-}
-
-/// `[record]`: one CSV file per session of every raw sample.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RecordConfig {
-    /// Whether samples are recorded.
-    pub enabled: bool,
-    /// Directory of the recordings.
-    pub dir: PathBuf,
-    /// Buffered lines reach the file at least this often, seconds.
-    pub flush_interval_s: f64,
-    /// fdatasync period, seconds.
-    pub sync_interval_s: f64,
-    /// Capacity of the estimator → writer queue, samples.
-    pub queue_samples: usize,
-}
-
-/// `[sensors]`: settings common to all sensors.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SensorsConfig {
-    /// Streaming period asked of each sensor, microseconds (default 5000 = 200 Hz for
-    /// wired sensors, 10000 = 100 Hz behind a dongle).
-    pub stream_interval_us: u32,
-    /// A sensor with no sample for this long is reported stale, seconds.
-    pub stale_after_s: f64,
-}
-
-/// `[realtime]`: scheduling of the driver's reader threads and the estimator thread.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RealtimeConfig {
-    /// `SCHED_FIFO` priority, 1..=99; 0 = normal scheduling (default 10). When the
-    /// policy is refused the threads fall back to nice −10, logged.
-    pub priority: u8,
-}
-
-/// One wired sensor: `[[sensor]]`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct WiredSensor {
-    /// Which body segment it sits on.
-    pub id: SensorId,
-    /// Serial port path.
-    pub port: PathBuf,
-    /// Expected serial number, when given.
-    pub serial: Option<u32>,
-}
-
-/// One wireless dongle: `[[dongle]]`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Dongle {
-    /// Serial port path of the dongle.
-    pub port: PathBuf,
-    /// The sensors paired with it, by logical id (0..=14).
-    pub sensors: Vec<(SensorId, u8)>,
-}
-
-/// `[replay]`: a recording stands in for the sensors.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ReplaySource {
-    /// The recording (interfaces.md §2 CSV).
-    pub recording: PathBuf,
-    /// Paced at recording speed when true, else as fast as possible.
-    pub realtime: bool,
-    /// Start over at the end, time shifted so that `time_s` keeps increasing.
-    pub looping: bool,
-}
-
 /// Where the samples come from: exactly one kind.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Source {
@@ -348,173 +289,6 @@ impl Source {
     }
 }
 
-// ---------------------------------------------------------------------------------------
-// Raw (serde) shapes.
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawConfig {
-    session: Option<Spanned<String>>,
-    calibration: Option<Spanned<String>>,
-    tuning: Option<Spanned<String>>,
-    serve: Option<RawServe>,
-    record: Option<RawRecord>,
-    sensors: Option<RawSensors>,
-    realtime: Option<RawRealtime>,
-    #[serde(default)]
-    sensor: Vec<Spanned<RawSensor>>,
-    #[serde(default)]
-    dongle: Vec<Spanned<RawDongle>>,
-    replay: Option<Spanned<RawReplay>>,
-}
-
-#[derive(Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct RawServe {
-    tcp: Option<Spanned<String>>,
-    max_clients: Option<Spanned<i64>>,
-    buffer_s: Option<Spanned<f64>>,
-    client_timeout_s: Option<Spanned<f64>>,
-    status_interval_s: Option<Spanned<f64>>,
-    send_buffer_bytes: Option<Spanned<i64>>,
-    http: Option<Spanned<String>>,
-    token_file: Option<Spanned<String>>,
-}
-
-#[derive(Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct RawRecord {
-    enabled: Option<bool>,
-    dir: Option<Spanned<String>>,
-    flush_interval_s: Option<Spanned<f64>>,
-    sync_interval_s: Option<Spanned<f64>>,
-    queue_samples: Option<Spanned<i64>>,
-}
-
-#[derive(Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct RawSensors {
-    stream_interval_us: Option<Spanned<i64>>,
-    stale_after_s: Option<Spanned<f64>>,
-}
-
-#[derive(Deserialize, Default)]
-#[serde(deny_unknown_fields)]
-struct RawRealtime {
-    priority: Option<Spanned<i64>>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSensor {
-    name: Spanned<String>,
-    port: Spanned<String>,
-    serial: Option<Spanned<String>>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawDongle {
-    port: Spanned<String>,
-    sensors: Spanned<BTreeMap<String, Spanned<i64>>>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawReplay {
-    recording: Spanned<String>,
-    realtime: Option<bool>,
-    #[serde(rename = "loop")]
-    looping: Option<bool>,
-}
-
-// ---------------------------------------------------------------------------------------
-
-struct Ctx<'a> {
-    file: &'a Path,
-    text: &'a str,
-    dir: PathBuf,
-}
-
-impl Ctx<'_> {
-    fn err_at(
-        &self,
-        span: std::ops::Range<usize>,
-        key: &str,
-        msg: impl Into<String>,
-    ) -> ConfigError {
-        tomlfile::error_at(self.file, self.text, span, key, msg)
-    }
-
-    fn resolve(&self, p: &str) -> PathBuf {
-        let p = Path::new(p);
-        if p.is_absolute() {
-            p.to_path_buf()
-        } else {
-            self.dir.join(p)
-        }
-    }
-
-    fn path(
-        &self,
-        s: &Spanned<String>,
-        key: &str,
-        must_exist: bool,
-    ) -> Result<PathBuf, ConfigError> {
-        if s.get_ref().trim().is_empty() {
-            return Err(self.err_at(
-                s.span(),
-                key,
-                "expected a file path in double quotes, found an empty text",
-            ));
-        }
-        let p = self.resolve(s.get_ref());
-        if must_exist && !p.is_file() {
-            return Err(self.err_at(s.span(), key, format!("file not found: {}", p.display())));
-        }
-        Ok(p)
-    }
-
-    fn positive(
-        &self,
-        v: &Option<Spanned<f64>>,
-        key: &str,
-        default: f64,
-    ) -> Result<f64, ConfigError> {
-        match v {
-            None => Ok(default),
-            Some(s) if s.get_ref().is_finite() && *s.get_ref() > 0.0 => Ok(*s.get_ref()),
-            Some(s) => Err(self.err_at(
-                s.span(),
-                key,
-                format!("expected a number above 0, found {}", s.get_ref()),
-            )),
-        }
-    }
-
-    fn int_range(
-        &self,
-        v: &Option<Spanned<i64>>,
-        key: &str,
-        default: i64,
-        lo: i64,
-        hi: i64,
-    ) -> Result<i64, ConfigError> {
-        match v {
-            None => Ok(default),
-            Some(s) if (lo..=hi).contains(s.get_ref()) => Ok(*s.get_ref()),
-            Some(s) => Err(self.err_at(
-                s.span(),
-                key,
-                format!(
-                    "expected a whole number from {lo} to {hi}, found {}",
-                    s.get_ref()
-                ),
-            )),
-        }
-    }
-}
-
 impl Config {
     /// Reads and validates the config file at `path`. Referenced files (session,
     /// calibration, tuning, replay recording) must exist; serial ports need not (a sensor
@@ -530,25 +304,9 @@ impl Config {
     }
 
     /// Validates config `text` as if read from `path` (relative paths resolve against
-    /// `path`'s directory).
+    /// `path`'s directory). Each key is checked as declared above; what follows here are
+    /// the rules across keys.
     pub fn parse(path: &Path, text: &str) -> Result<Config, ConfigError> {
-        let abs = if path.is_absolute() {
-            path.to_path_buf()
-        } else {
-            std::env::current_dir()
-                .map(|d| d.join(path))
-                .unwrap_or_else(|_| path.to_path_buf())
-        };
-        let dir = abs
-            .parent()
-            .map(Path::to_path_buf)
-            .unwrap_or_else(|| PathBuf::from("."));
-        let cx = Ctx {
-            file: path,
-            text,
-            dir,
-        };
-
         if imupose_formats::session::looks_like_session(text) {
             return Err(ConfigError {
                 file: path.to_path_buf(),
@@ -562,271 +320,111 @@ impl Config {
                 ),
             });
         }
-        let raw: RawConfig = tomlfile::from_str(path, text, CONFIG_KEYS)?;
+        let (file, raw) = tomlfile::read::<ConfigFile>(path, text, ())?;
+        let doc = Doc::new(path, text);
+        let raw_sensor = |i: usize| {
+            raw.sensor
+                .as_ref()
+                .and_then(|v| v.get_ref().get(i))
+                .map(Spanned::get_ref)
+        };
+        let raw_dongle = |i: usize| {
+            raw.dongle
+                .as_ref()
+                .and_then(|v| v.get_ref().get(i))
+                .map(Spanned::get_ref)
+        };
+        let span = |s: Option<&Spanned<String>>| s.map(Spanned::span);
 
-        let session = match &raw.session {
-            Some(s) => cx.path(s, "session", true)?,
-            None => {
-                return Err(ConfigError {
-                    file: path.to_path_buf(),
-                    line_col: Some((1, 1)),
-                    key: Some("session".into()),
-                    message: "missing: the session file (docs/formats.md#session-file) is required"
-                        .into(),
-                });
-            }
-        };
-        let calibration = raw
-            .calibration
-            .as_ref()
-            .map(|s| cx.path(s, "calibration", true))
-            .transpose()?;
-        let tuning = raw
-            .tuning
-            .as_ref()
-            .map(|s| cx.path(s, "tuning", true))
-            .transpose()?;
-
-        // [serve]
-        let rs = raw.serve.unwrap_or_default();
-        let tcp = match &rs.tcp {
-            None => DEFAULT_TCP.parse().expect("default address parses"),
-            Some(s) => s.get_ref().trim().parse::<SocketAddr>().map_err(|_| {
-                cx.err_at(
-                    s.span(),
-                    "serve.tcp",
-                    format!("`{}` is not IP:PORT (e.g. 127.0.0.1:7600)", s.get_ref()),
-                )
-            })?,
-        };
-        let http = match &rs.http {
-            None => None,
-            Some(s) => Some(s.get_ref().trim().parse::<SocketAddr>().map_err(|_| {
-                cx.err_at(
-                    s.span(),
-                    "serve.http",
-                    format!("`{}` is not IP:PORT (e.g. 127.0.0.1:7601)", s.get_ref()),
-                )
-            })?),
-        };
-        let token_file = rs
-            .token_file
-            .as_ref()
-            .map(|s| cx.path(s, "serve.token_file", true))
-            .transpose()?;
-        if let (Some(h), None) = (&http, &token_file)
+        // A non-loopback HTTP server needs a token.
+        if let (Some(h), None) = (&file.serve.http, &file.serve.token_file)
             && !h.ip().is_loopback()
         {
-            let s = rs.http.as_ref().expect("set");
-            return Err(cx.err_at(
-                s.span(),
+            let at = raw
+                .serve
+                .as_ref()
+                .and_then(|s| span(s.get_ref().http.as_ref()));
+            return Err(doc.error(
+                at,
                 "serve.http",
                 format!(
                     "{h} is not loopback: set [serve] token_file (a file holding the access token)"
                 ),
             ));
         }
-        let serve = ServeConfig {
-            http,
-            token_file,
-            tcp,
-            max_clients: cx.int_range(&rs.max_clients, "serve.max_clients", 32, 1, 10_000)?
-                as usize,
-            buffer_s: cx.positive(&rs.buffer_s, "serve.buffer_s", 2.0)?,
-            client_timeout_s: cx.positive(&rs.client_timeout_s, "serve.client_timeout_s", 10.0)?,
-            status_interval_s: cx.positive(
-                &rs.status_interval_s,
-                "serve.status_interval_s",
-                1.0,
-            )?,
-            send_buffer_bytes: rs
-                .send_buffer_bytes
-                .as_ref()
-                .map(|_| {
-                    cx.int_range(
-                        &rs.send_buffer_bytes,
-                        "serve.send_buffer_bytes",
-                        0,
-                        1024,
-                        1 << 30,
-                    )
-                    .map(|v| v as usize)
-                })
-                .transpose()?,
-        };
-        if serve.buffer_s > 60.0 {
-            let s = rs.buffer_s.as_ref().expect("set");
-            return Err(cx.err_at(s.span(), "serve.buffer_s", "at most 60 seconds"));
-        }
 
-        // Source.
+        // Exactly one source kind.
         let kinds = [
-            !raw.sensor.is_empty(),
-            !raw.dongle.is_empty(),
-            raw.replay.is_some(),
+            !file.sensor.is_empty(),
+            !file.dongle.is_empty(),
+            file.replay.is_some(),
         ];
         let n_kinds = kinds.iter().filter(|k| **k).count();
         if n_kinds != 1 {
-            let msg = if n_kinds == 0 {
-                "no source: give [[sensor]] entries, [[dongle]] entries or a [replay] table"
-            } else {
-                "more than one source kind: give only one of [[sensor]], [[dongle]] or [replay]"
-            };
-            let span = raw
-                .replay
-                .as_ref()
-                .map(|r| r.span())
-                .or_else(|| raw.dongle.first().map(|d| d.span()))
-                .unwrap_or(0..0);
-            let mut e = cx.err_at(span, "sensor/dongle/replay", msg);
-            if n_kinds == 0 {
-                e.line_col = None;
-            }
-            return Err(e);
-        }
-        let mut seen: [Option<usize>; 3] = [None; 3];
-        let mut note =
-            |id: SensorId, span: std::ops::Range<usize>, key: &str| -> Result<(), ConfigError> {
-                if let Some(prev) = seen[id.index()] {
-                    let (pl, _) = line_col(text, prev);
-                    return Err(cx.err_at(
-                        span,
-                        key,
-                        format!("sensor `{id}` given twice (also on line {pl})"),
-                    ));
-                }
-                seen[id.index()] = Some(span.start);
-                Ok(())
-            };
-        let sensor_id = |s: &Spanned<String>, key: &str| -> Result<SensorId, ConfigError> {
-            SensorId::from_name(s.get_ref()).ok_or_else(|| {
-                cx.err_at(
-                    s.span(),
-                    key,
-                    format!(
-                        "unknown sensor `{}`; expected tibia, thigh or back",
-                        s.get_ref()
-                    ),
+            let (msg, at) = if n_kinds == 0 {
+                (
+                    "no source: give [[sensor]] entries, [[dongle]] entries or a [replay] table",
+                    None,
                 )
-            })
-        };
-        let source = if !raw.sensor.is_empty() {
-            let mut out = Vec::new();
-            for (i, s) in raw.sensor.iter().enumerate() {
-                let s = s.get_ref();
-                let id = sensor_id(&s.name, &format!("sensor[{i}].name"))?;
-                note(id, s.name.span(), &format!("sensor[{i}].name"))?;
-                if s.port.get_ref().trim().is_empty() {
-                    return Err(cx.err_at(
-                        s.port.span(),
-                        &format!("sensor[{i}].port"),
-                        "empty port",
-                    ));
-                }
-                let serial = match &s.serial {
-                    None => None,
-                    Some(sr) => {
-                        let t = sr.get_ref().trim().trim_start_matches("0x");
-                        Some(u32::from_str_radix(t, 16).map_err(|_| {
-                            cx.err_at(
-                                sr.span(),
-                                &format!("sensor[{i}].serial"),
-                                format!(
-                                    "`{}` is not a hex serial number (up to 8 digits)",
-                                    sr.get_ref()
-                                ),
-                            )
-                        })?)
-                    }
-                };
-                out.push(WiredSensor {
-                    id,
-                    port: PathBuf::from(s.port.get_ref()),
-                    serial,
+            } else {
+                let at = raw.replay.as_ref().map(Spanned::span).or_else(|| {
+                    raw.dongle
+                        .as_ref()
+                        .and_then(|d| d.get_ref().first())
+                        .map(Spanned::span)
                 });
+                (
+                    "more than one source kind: give only one of [[sensor]], [[dongle]] or [replay]",
+                    at,
+                )
+            };
+            return Err(doc.error(at, "sensor/dongle/replay", msg));
+        }
+
+        // Each sensor once, across the [[sensor]] or [[dongle]] entries.
+        let mut seen: [Option<usize>; 3] = [None; 3];
+        let mut note = |id: SensorId, at: Option<Range<usize>>, key: &str| {
+            let at = at.unwrap_or(0..0);
+            if let Some(prev) = seen[id.index()] {
+                let (pl, _) = line_col(text, prev);
+                return Err(doc.error(
+                    Some(at),
+                    key,
+                    format!("sensor `{id}` given twice (also on line {pl})"),
+                ));
             }
-            Source::Wired(out)
-        } else if !raw.dongle.is_empty() {
-            let mut out = Vec::new();
-            for (i, d) in raw.dongle.iter().enumerate() {
-                let d = d.get_ref();
-                if d.port.get_ref().trim().is_empty() {
-                    return Err(cx.err_at(
-                        d.port.span(),
-                        &format!("dongle[{i}].port"),
-                        "empty port",
-                    ));
-                }
-                if d.sensors.get_ref().is_empty() {
-                    return Err(cx.err_at(
-                        d.sensors.span(),
-                        &format!("dongle[{i}].sensors"),
-                        "no sensors paired",
-                    ));
-                }
-                let mut ids: Vec<(SensorId, u8)> = Vec::new();
-                for (name, lid) in d.sensors.get_ref() {
-                    let key = format!("dongle[{i}].sensors.{name}");
-                    let id = SensorId::from_name(name).ok_or_else(|| {
-                        cx.err_at(
-                            lid.span(),
-                            &key,
-                            format!("unknown sensor `{name}`; expected tibia, thigh or back"),
-                        )
-                    })?;
-                    let v = *lid.get_ref();
-                    if !(0..=MAX_LOGICAL_ID).contains(&v) {
-                        return Err(cx.err_at(
-                            lid.span(),
-                            &key,
-                            format!("expected a logical id from 0 to {MAX_LOGICAL_ID}, found {v}"),
-                        ));
-                    }
-                    if let Some((other, _)) = ids.iter().find(|(_, l)| i64::from(*l) == v) {
-                        return Err(cx.err_at(
-                            lid.span(),
-                            &key,
-                            format!("logical id {v} already used by `{other}`"),
-                        ));
-                    }
-                    note(id, lid.span(), &key)?;
-                    ids.push((id, v as u8));
-                }
-                ids.sort();
-                out.push(Dongle {
-                    port: PathBuf::from(d.port.get_ref()),
-                    sensors: ids,
-                });
-            }
-            Source::Dongle(out)
-        } else {
-            let r = raw.replay.as_ref().expect("one kind").get_ref();
-            Source::Replay(ReplaySource {
-                recording: cx.path(&r.recording, "replay.recording", true)?,
-                realtime: r.realtime.unwrap_or(true),
-                looping: r.looping.unwrap_or(true),
-            })
+            seen[id.index()] = Some(at.start);
+            Ok(())
         };
-        if source.is_hardware() {
+        for (i, s) in file.sensor.iter().enumerate() {
+            let at = raw_sensor(i).and_then(|r| span(r.id.as_ref()));
+            note(s.id, at, &format!("sensor[{i}].name"))?;
+        }
+        for (i, d) in file.dongle.iter().enumerate() {
+            for (id, _) in &d.sensors {
+                let at = raw_dongle(i)
+                    .and_then(|r| r.sensors.as_ref())
+                    .and_then(|m| m.get_ref().get(id.name()))
+                    .map(Spanned::span);
+                note(*id, at, &format!("dongle[{i}].sensors.{id}"))?;
+            }
+        }
+        if file.replay.is_none() {
             let missing: Vec<&str> = SensorId::ALL
                 .iter()
                 .filter(|id| seen[id.index()].is_none())
                 .map(|id| id.name())
                 .collect();
             if !missing.is_empty() {
-                let span = raw
-                    .sensor
-                    .first()
-                    .map(|s| s.span())
-                    .or_else(|| raw.dongle.first().map(|d| d.span()))
-                    .unwrap_or(0..0);
-                let key = if raw.sensor.is_empty() {
-                    "dongle"
+                let (key, at) = if file.sensor.is_empty() {
+                    let first = raw.dongle.as_ref().and_then(|d| d.get_ref().first());
+                    ("dongle", first.map(Spanned::span))
                 } else {
-                    "sensor"
+                    let first = raw.sensor.as_ref().and_then(|s| s.get_ref().first());
+                    ("sensor", first.map(Spanned::span))
                 };
-                return Err(cx.err_at(
-                    span,
+                return Err(doc.error(
+                    at,
                     key,
                     format!(
                         "all three sensors are needed; missing: {}",
@@ -836,73 +434,33 @@ impl Config {
             }
         }
 
-        // [record]
-        let rr = raw.record.unwrap_or_default();
-        let dir = match &rr.dir {
-            Some(d) => cx.path(d, "record.dir", false)?,
-            None => default_record_dir(),
-        };
-        let record = RecordConfig {
-            enabled: rr.enabled.unwrap_or(source.is_hardware()),
-            dir,
-            flush_interval_s: cx
-                .positive(&rr.flush_interval_s, "record.flush_interval_s", 0.25)?
-                .min(0.5),
-            sync_interval_s: cx.positive(&rr.sync_interval_s, "record.sync_interval_s", 5.0)?,
-            queue_samples: cx.int_range(
-                &rr.queue_samples,
-                "record.queue_samples",
-                8192,
-                64,
-                1 << 24,
-            )? as usize,
-        };
-
-        // [sensors]
-        let rn = raw.sensors.unwrap_or_default();
-        let sensors = SensorsConfig {
-            stream_interval_us: cx.int_range(
-                &rn.stream_interval_us,
-                "sensors.stream_interval_us",
-                if matches!(source, Source::Wired(_)) {
-                    5_000
-                } else {
-                    10_000
-                },
-                1_000,
-                1_000_000,
-            )? as u32,
-            stale_after_s: cx.positive(&rn.stale_after_s, "sensors.stale_after_s", 0.25)?,
-        };
-
         // What exists on this machine: warnings, not errors.
         let mut warnings = Vec::new();
-        for (i, s) in raw.sensor.iter().enumerate() {
-            let s = s.get_ref();
-            if !Path::new(s.port.get_ref()).exists() {
-                warnings.push(cx.err_at(
-                    s.port.span(),
-                    &format!("sensor[{i}].port"),
+        let ports = file
+            .sensor
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let at = raw_sensor(i).and_then(|r| span(r.port.as_ref()));
+                (format!("sensor[{i}].port"), &s.port, at, "sensor")
+            })
+            .chain(file.dongle.iter().enumerate().map(|(i, d)| {
+                let at = raw_dongle(i).and_then(|r| span(r.port.as_ref()));
+                (format!("dongle[{i}].port"), &d.port, at, "dongle")
+            }));
+        for (key, port, at, what) in ports {
+            if !port.exists() {
+                warnings.push(doc.error(
+                    at,
+                    &key,
                     format!(
-                        "{} does not exist (sensor unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
-                        s.port.get_ref()
+                        "{} does not exist ({what} unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
+                        port.display()
                     ),
                 ));
             }
         }
-        for (i, d) in raw.dongle.iter().enumerate() {
-            let d = d.get_ref();
-            if !Path::new(d.port.get_ref()).exists() {
-                warnings.push(cx.err_at(
-                    d.port.span(),
-                    &format!("dongle[{i}].port"),
-                    format!(
-                        "{} does not exist (dongle unplugged, or no udev rule: docs/install.md §3); the daemon retries until it appears",
-                        d.port.get_ref()
-                    ),
-                ));
-            }
-        }
+        let record = file.record;
         if record.enabled {
             let problem = if !record.dir.exists() {
                 Some(
@@ -915,32 +473,36 @@ impl Config {
             };
             if let Some(p) = problem {
                 let msg = format!("recording directory {} {p}", record.dir.display());
-                warnings.push(match &rr.dir {
-                    Some(d) => cx.err_at(d.span(), "record.dir", msg),
-                    None => ConfigError {
-                        file: path.to_path_buf(),
-                        line_col: None,
-                        key: Some("record.dir".into()),
-                        message: format!("{msg} (the default: set [record] dir to choose another)"),
-                    },
+                let at = raw
+                    .record
+                    .as_ref()
+                    .and_then(|r| span(r.get_ref().dir.as_ref()));
+                warnings.push(match at {
+                    Some(at) => doc.error(Some(at), "record.dir", msg),
+                    None => doc.error(
+                        None,
+                        "record.dir",
+                        format!("{msg} (the default: set [record] dir to choose another)"),
+                    ),
                 });
             }
         }
 
-        let rt = raw.realtime.unwrap_or_default();
-        let realtime = RealtimeConfig {
-            priority: cx.int_range(&rt.priority, "realtime.priority", 10, 0, 99)? as u8,
+        let source = match file.replay {
+            Some(r) => Source::Replay(r),
+            None if !file.sensor.is_empty() => Source::Wired(file.sensor),
+            None => Source::Dongle(file.dongle),
         };
         Ok(Config {
             warnings,
             path: path.to_path_buf(),
-            session,
-            calibration,
-            tuning,
-            serve,
+            session: file.session,
+            calibration: file.calibration,
+            tuning: file.tuning,
+            serve: file.serve,
             record,
-            sensors,
-            realtime,
+            sensors: file.sensors,
+            realtime: file.realtime,
             source,
         })
     }
@@ -1143,6 +705,157 @@ mod tests {
         let c = Config::parse(&cfg, "session = \"sub/s.toml\"\n[record]\ndir = \"recs\"\n[replay]\nrecording = \"rec.csv\"\n").unwrap();
         assert_eq!(c.session, dir.join("sub/s.toml"));
         assert_eq!(c.record.dir, dir.join("recs"));
+    }
+
+    /// Every dotted key of `keys` (tables and their keys; `*` as written).
+    fn declared(keys: &[KeySpec], prefix: &str, out: &mut Vec<String>) {
+        for k in keys {
+            let p = if prefix.is_empty() {
+                k.key.to_string()
+            } else {
+                format!("{prefix}.{}", k.key)
+            };
+            declared(k.sub, &p, out);
+            out.push(p);
+        }
+    }
+
+    /// Every dotted key a TOML text sets (array indices left out).
+    fn set_keys(v: &toml::Value, prefix: &str, out: &mut Vec<String>) {
+        let mut walk_table = |t: &toml::Table| {
+            for (k, v) in t {
+                let p = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                set_keys(v, &p, out);
+                out.push(p);
+            }
+        };
+        match v {
+            toml::Value::Table(t) => walk_table(t),
+            toml::Value::Array(a) => {
+                for v in a {
+                    if let toml::Value::Table(t) = v {
+                        walk_table(t);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn the_key_table_and_the_shape_cannot_disagree() {
+        // The serde shape refuses an unknown key in each table naming exactly the
+        // declared keys, and every key says what it expects.
+        tomlfile::keys_agree::<ConfigFile>().unwrap();
+        assert_eq!(default_tcp().to_string(), DEFAULT_TCP);
+        // Every declared key is accepted by a file that sets it.
+        let (dir, cfg) = setup();
+        std::fs::write(dir.join("token"), "0123456789abcdef0123").unwrap();
+        let common = "session = \"session.toml\"\ncalibration = \"rec.csv\"\ntuning = \"session.toml\"\n\
+            [serve]\ntcp = \"127.0.0.1:7600\"\nmax_clients = 4\nbuffer_s = 1.5\nclient_timeout_s = 3.0\n\
+            status_interval_s = 0.5\nsend_buffer_bytes = 65536\nhttp = \"0.0.0.0:7601\"\ntoken_file = \"token\"\n\
+            [record]\nenabled = false\ndir = \"recs\"\nflush_interval_s = 2.0\nsync_interval_s = 4.0\nqueue_samples = 128\n\
+            [sensors]\nstream_interval_us = 2500\nstale_after_s = 0.5\n[realtime]\npriority = 0\n";
+        let files = [
+            format!("{common}[replay]\nrecording = \"rec.csv\"\nrealtime = false\nloop = false\n"),
+            format!(
+                "{common}[[sensor]]\nname = \"tibia\"\nport = \"/dev/a\"\nserial = \"0001A2B3\"\n\
+                 [[sensor]]\nname = \"thigh\"\nport = \"/dev/b\"\n[[sensor]]\nname = \"back\"\nport = \"/dev/c\"\n"
+            ),
+            format!(
+                "{common}[[dongle]]\nport = \"/dev/d\"\nsensors = {{ tibia = 0, thigh = 1, back = 14 }}\n"
+            ),
+        ];
+        let mut set = Vec::new();
+        for f in &files {
+            let c = Config::parse(&cfg, f).unwrap_or_else(|e| panic!("{e}\n{f}"));
+            assert_eq!(c.serve.max_clients, 4);
+            assert_eq!(c.record.flush_interval_s, 0.5, "at most 0.5 is used");
+            assert_eq!(c.record.queue_samples, 128);
+            assert_eq!(c.sensors.stream_interval_us, 2500);
+            assert_eq!(c.realtime.priority, 0);
+            assert_eq!(c.serve.send_buffer_bytes, Some(65536));
+            assert!(!c.record.enabled);
+            set_keys(&toml::Value::Table(f.parse().unwrap()), "", &mut set);
+        }
+        let mut keys = Vec::new();
+        declared(CONFIG_KEYS, "", &mut keys);
+        for k in &keys {
+            let pat: Vec<&str> = k.split('.').collect();
+            let hit = set.iter().any(|s| {
+                let seg: Vec<&str> = s.split('.').collect();
+                seg.len() == pat.len() && pat.iter().zip(&seg).all(|(p, s)| *p == "*" || p == s)
+            });
+            assert!(hit, "declared key `{k}` is not set by any test file");
+        }
+        assert!(keys.len() >= 35, "{keys:?}");
+    }
+
+    #[test]
+    fn ranges_and_defaults_come_from_the_declarations() {
+        let cases = [
+            (
+                "[serve]\nbuffer_s = 75\n",
+                "key `serve.buffer_s`: expected a number of seconds, above 0 and at most 60 (e.g. 2.0), found 75 (out of range)",
+            ),
+            (
+                "[realtime]\npriority = 100\n",
+                "key `realtime.priority`: expected a whole number 0 to 99",
+            ),
+            (
+                "[serve]\nmax_clients = 0\n",
+                "key `serve.max_clients`: expected a whole number of clients, 1 to 10000, found 0 (out of range)",
+            ),
+            (
+                "[sensors]\nstale_after_s = nan\n",
+                "key `sensors.stale_after_s`: expected a number of seconds above 0 (e.g. 0.25), found NaN",
+            ),
+            (
+                "[serve]\ntcp = \"localhost\"\n",
+                "key `serve.tcp`: expected an address IP:PORT in double quotes (e.g. \"127.0.0.1:7600\"), found the text \"localhost\"",
+            ),
+            (
+                "[record]\ndir = \"\"\n",
+                "key `record.dir`: expected a directory path in double quotes (e.g. \"/var/lib/imupose\"), found an empty text",
+            ),
+        ];
+        for (body, words) in cases {
+            let e = parse(&format!("{REPLAY}{body}")).unwrap_err().to_string();
+            assert!(e.contains(words), "{body:?} -> {e}");
+            assert!(e.contains("imupose.toml:5:"), "{body:?} -> {e}");
+        }
+        let e = parse("[replay]\nrecording = \"rec.csv\"\n").unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("session"));
+        assert!(
+            e.message.contains(
+                "the required key `session` is missing: expected the session file's path"
+            ),
+            "{e}"
+        );
+        let c = parse(REPLAY).unwrap();
+        assert_eq!(
+            (
+                c.serve.max_clients,
+                c.serve.buffer_s,
+                c.record.queue_samples
+            ),
+            (32, 2.0, 8192)
+        );
+        assert_eq!(c.sensors.stream_interval_us, 10_000, "not wired: 100 Hz");
+        assert_eq!(c.realtime.priority, 10);
+        assert_eq!(c.serve.send_buffer_bytes, None);
+    }
+
+    #[test]
+    fn non_loopback_http_needs_a_token_file() {
+        let e = parse(&format!("{REPLAY}[serve]\nhttp = \"0.0.0.0:7601\"\n")).unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("serve.http"), "{e}");
+        assert_eq!(e.line_col.map(|l| l.0), Some(5), "{e}");
+        assert!(e.message.contains("token_file"), "{e}");
     }
 
     #[test]

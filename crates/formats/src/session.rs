@@ -4,76 +4,113 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::tomlfile::{
+    self, Absent, KeySpec, Optional, Real, TomlTable, custom, fits, parsed, real, table,
+};
 use anyhow::{Context, Result};
 use imupose_model::anthropometrics::{BodyMeasures, Sex, nominal_model};
 use imupose_model::calibration::SensorCalibration;
 use imupose_model::kinematics::{LegModel, Side, quat_to_matrix};
 use nalgebra::{Matrix3, Vector3};
-use serde::Deserialize;
 
-use crate::tomlfile::{self, KeySpec};
-
-#[derive(Deserialize, Debug, Clone, Default)]
-#[serde(deny_unknown_fields)]
-struct RawSession {
-    subject: Option<RawSubject>,
-    sensors: Option<RawSensors>,
-    calibration: Option<RawCalibration>,
+crate::toml_table! {
+    /// The session file as declared: its three tables.
+    struct SessionFile / RawSession () {
+        subject: Subject = table(()), "a [subject] table";
+        sensors: Sensors = table(()), "[sensors.tibia], [sensors.thigh] or [sensors.back] tables";
+        calibration: Calibration = table(()), "a [calibration] table";
+    }
 }
 
-#[derive(Deserialize, Debug, Clone, Default)]
-#[serde(deny_unknown_fields)]
-struct RawSubject {
-    height: Option<toml::Spanned<f64>>,
-    sex: Option<toml::Spanned<String>>,
-    leg: Option<toml::Spanned<String>>,
-    tibia_length: Option<toml::Spanned<f64>>,
-    thigh_length: Option<toml::Spanned<f64>>,
-    pelvic_width: Option<toml::Spanned<f64>>,
-    pelvic_depth: Option<toml::Spanned<f64>>,
-    leg_length: Option<toml::Spanned<f64>>,
-    calf_circumference: Option<toml::Spanned<f64>>,
-    thigh_circumference: Option<toml::Spanned<f64>>,
-    tibia_sensor_to_knee: Option<toml::Spanned<f64>>,
-    thigh_sensor_to_knee: Option<toml::Spanned<f64>>,
-    /// Extension: knee centre offset from the shank axis, [anterior, left], m.
-    knee_offset: Option<toml::Spanned<[f64; 2]>>,
-    /// Extension: hip centre offset from the thigh axis, [anterior, left], m.
-    hip_offset: Option<toml::Spanned<[f64; 2]>>,
-    /// Extension: knee flexion axis in the shank frame (unit vector near +y).
-    knee_axis: Option<toml::Spanned<[f64; 3]>>,
-    /// Extension: the clinic's pseudonymous patient id ([`check_patient_id`]).
-    patient: Option<toml::Spanned<String>>,
+crate::toml_table! {
+    /// `[subject]`: who wears the sensors; the measured lengths override the tables.
+    struct Subject / RawSubject () {
+        height: f64 = real().within(0.5, 2.6).required(), "the subject's height in metres, 0.5 to 2.6 (e.g. height = 1.72)";
+        sex: Sex as String = parsed(sex).or(Sex::Female), "\"female\" or \"male\" (selects the anthropometric table)";
+        leg: Side as String = parsed(side).or(Side::Right), "\"right\" or \"left\" (the leg that wears the sensors)";
+        tibia_length: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.42)";
+        thigh_length: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.42)";
+        pelvic_width: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.25)";
+        pelvic_depth: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.15)";
+        leg_length: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.9)";
+        calf_circumference: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.36)";
+        thigh_circumference: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.52)";
+        tibia_sensor_to_knee: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.1)";
+        thigh_sensor_to_knee: Option<f64> = length(), "a length in metres, above 0 and under 2 (e.g. 0.15)";
+        // Extensions.
+        knee_offset: [f64; 2] = real().above(-0.2).below(0.2).or([0.0; 2]), "two offsets [anterior, left] in metres, each under 0.2 either way (e.g. [0.0, 0.0])";
+        hip_offset: [f64; 2] = real().above(-0.2).below(0.2).or([0.0; 2]), "two offsets [anterior, left] in metres, each under 0.2 either way (e.g. [0.0, 0.0])";
+        knee_axis: Option<[f64; 3]> = fits(knee_axis).optional(), "a unit vector [x, y, z] within 45° of +y, medio-lateral in the shank frame (e.g. [0.0, 1.0, 0.0])";
+        patient: Option<String> = custom(|p: &String| check_patient_id(p).map(|()| p.clone())).optional(), "the clinic's pseudonymous patient id: 1 to 64 characters of A-Z, a-z, 0-9, '.', '_', '-' in double quotes (e.g. patient = \"P-0042\")";
+    }
 }
 
-#[derive(Deserialize, Debug, Clone, Default)]
-#[serde(deny_unknown_fields)]
-struct RawSensors {
-    tibia: Option<RawPlacement>,
-    thigh: Option<RawPlacement>,
-    back: Option<RawPlacement>,
+crate::toml_table! {
+    /// `[sensors.*]`: where each sensor sits, when known.
+    struct Sensors / RawSensors () {
+        tibia: Placement = table(()), "a table with orientation and/or position";
+        thigh: Placement = table(()), "a table with orientation and/or position";
+        back: Placement = table(()), "a table with orientation and/or position";
+    }
 }
 
-#[derive(Deserialize, Debug, Clone, Default)]
-#[serde(deny_unknown_fields)]
-struct RawPlacement {
-    orientation: Option<toml::Spanned<[f64; 4]>>,
-    position: Option<toml::Spanned<[f64; 3]>>,
+crate::toml_table! {
+    /// A sensor's placement as the session file gives it (`[sensors.tibia]`, …).
+    #[derive(Clone, Copy, Debug, Default, PartialEq)]
+    pub struct Placement / RawPlacement () {
+        /// Unit quaternion `[w, x, y, z]` taking sensor-frame vectors into the segment
+        /// frame (normalised).
+        pub orientation: Option<[f64; 4]> = custom(unit_quaternion).optional(), "a unit quaternion [w, x, y, z] (sensor frame into segment frame)";
+        /// Position in the segment frame, m (from ankle / knee / hip centre).
+        pub position: Option<[f64; 3]> = real().above(-1.0).below(1.0).optional(), "three numbers [x, y, z] in metres, each within 1 m";
+    }
 }
 
-#[derive(Deserialize, Debug, Clone, Default)]
-#[serde(deny_unknown_fields)]
-struct RawCalibration {
-    table_orientation: Option<toml::Spanned<[f64; 4]>>,
+crate::toml_table! {
+    /// `[calibration]`: the protocol's table pose.
+    struct Calibration / RawCalibration () {
+        table_orientation: [f64; 4] = custom(unit_quaternion).or([1.0, 0.0, 0.0, 0.0]), "a unit quaternion [w, x, y, z] (the calibration table's pose)";
+    }
 }
 
-/// A sensor's placement as the session file gives it.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct Placement {
-    /// Unit quaternion `[w, x, y, z]` taking sensor-frame vectors into the segment frame.
-    pub orientation: Option<[f64; 4]>,
-    /// Position in the segment frame, m (from ankle / knee / hip centre).
-    pub position: Option<[f64; 3]>,
+/// A measured length: above 0 and under 2 m, optional (the tables' value otherwise).
+fn length() -> Optional<Real> {
+    real().above(0.0).below(2.0).optional()
+}
+
+fn sex(s: &str) -> Option<Sex> {
+    match s {
+        "female" => Some(Sex::Female),
+        "male" => Some(Sex::Male),
+        _ => None,
+    }
+}
+
+fn side(s: &str) -> Option<Side> {
+    match s {
+        "right" => Some(Side::Right),
+        "left" => Some(Side::Left),
+        _ => None,
+    }
+}
+
+/// A knee axis within 45° of +y and of norm 1 (±1 %), normalised.
+fn knee_axis(v: &[f64; 3]) -> Option<[f64; 3]> {
+    let a = Vector3::from(*v);
+    let n = a.norm();
+    (a.iter().all(|x| x.is_finite()) && (n - 1.0).abs() < 0.01 && a.y / n > 0.7)
+        .then(|| (a / n).into())
+}
+
+/// A quaternion of norm 1 (±0.001), normalised.
+fn unit_quaternion(v: &[f64; 4]) -> std::result::Result<[f64; 4], String> {
+    let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if !v.iter().all(|x| x.is_finite()) || (n - 1.0).abs() > 1e-3 {
+        return Err(format!(
+            "expected a unit quaternion [w, x, y, z] (norm 1), found norm {n:.6}"
+        ));
+    }
+    Ok(v.map(|x| x / n))
 }
 
 /// A validated session file.
@@ -160,101 +197,9 @@ pub fn looks_like_session(text: &str) -> bool {
             })
 }
 
-/// What each key of a session file expects, in plain words (for error messages).
-pub const SESSION_KEYS: &[KeySpec] = &[
-    KeySpec {
-        key: "subject",
-        expect: "a [subject] table",
-    },
-    KeySpec {
-        key: "subject.height",
-        expect: "the subject's height in metres, 0.5 to 2.6 (e.g. height = 1.72)",
-    },
-    KeySpec {
-        key: "subject.sex",
-        expect: "\"female\" or \"male\" (selects the anthropometric table)",
-    },
-    KeySpec {
-        key: "subject.leg",
-        expect: "\"right\" or \"left\" (the leg that wears the sensors)",
-    },
-    KeySpec {
-        key: "subject.tibia_length",
-        expect: "a length in metres (e.g. 0.42)",
-    },
-    KeySpec {
-        key: "subject.thigh_length",
-        expect: "a length in metres (e.g. 0.42)",
-    },
-    KeySpec {
-        key: "subject.pelvic_width",
-        expect: "a length in metres (e.g. 0.25)",
-    },
-    KeySpec {
-        key: "subject.pelvic_depth",
-        expect: "a length in metres (e.g. 0.15)",
-    },
-    KeySpec {
-        key: "subject.leg_length",
-        expect: "a length in metres (e.g. 0.9)",
-    },
-    KeySpec {
-        key: "subject.calf_circumference",
-        expect: "a length in metres (e.g. 0.36)",
-    },
-    KeySpec {
-        key: "subject.thigh_circumference",
-        expect: "a length in metres (e.g. 0.52)",
-    },
-    KeySpec {
-        key: "subject.tibia_sensor_to_knee",
-        expect: "a length in metres (e.g. 0.1)",
-    },
-    KeySpec {
-        key: "subject.thigh_sensor_to_knee",
-        expect: "a length in metres (e.g. 0.15)",
-    },
-    KeySpec {
-        key: "subject.knee_offset",
-        expect: "two offsets [anterior, left] in metres, each under 0.2 (e.g. [0.0, 0.0])",
-    },
-    KeySpec {
-        key: "subject.hip_offset",
-        expect: "two offsets [anterior, left] in metres, each under 0.2 (e.g. [0.0, 0.0])",
-    },
-    KeySpec {
-        key: "subject.knee_axis",
-        expect: "a unit vector [x, y, z] within 45° of +y (e.g. [0.0, 1.0, 0.0])",
-    },
-    KeySpec {
-        key: "subject.patient",
-        expect: "the clinic's pseudonymous patient id: 1 to 64 characters of A-Z, a-z, 0-9, '.', '_', '-' in double quotes (e.g. patient = \"P-0042\")",
-    },
-    KeySpec {
-        key: "sensors",
-        expect: "[sensors.tibia], [sensors.thigh] or [sensors.back] tables",
-    },
-    KeySpec {
-        key: "sensors.*",
-        expect: "a table with orientation and/or position",
-    },
-    KeySpec {
-        key: "sensors.*.orientation",
-        expect: "a unit quaternion [w, x, y, z] (sensor frame into segment frame)",
-    },
-    KeySpec {
-        key: "sensors.*.position",
-        expect: "three numbers [x, y, z] in metres, each within 1 m",
-    },
-    KeySpec {
-        key: "calibration",
-        expect: "a [calibration] table",
-    },
-    KeySpec {
-        key: "calibration.table_orientation",
-        expect: "a unit quaternion [w, x, y, z] (the calibration table's pose)",
-    },
-];
+/// What each key of a session file expects, in plain words (for error messages): the
+/// table [`toml_table!`](crate::toml_table) writes from the declarations above.
+pub const SESSION_KEYS: &[KeySpec] = <SessionFile as TomlTable>::KEYS;
 
 /// A one-line TOML parse error naming the file, the line and the key, in plain words
 /// (for TOML files without a key table of their own, e.g. tuning files).
@@ -267,31 +212,6 @@ pub fn line_of(text: &str, offset: usize) -> usize {
     tomlfile::line_col(text, offset).0
 }
 
-fn err_at(
-    path: &Path,
-    text: &str,
-    span: std::ops::Range<usize>,
-    key: &str,
-    msg: String,
-) -> anyhow::Error {
-    tomlfile::error_at(path, text, span, key, msg).into()
-}
-
-fn check_quat(path: &Path, text: &str, key: &str, q: &toml::Spanned<[f64; 4]>) -> Result<[f64; 4]> {
-    let v = *q.get_ref();
-    let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-    if !v.iter().all(|x| x.is_finite()) || (n - 1.0).abs() > 1e-3 {
-        return Err(err_at(
-            path,
-            text,
-            q.span(),
-            key,
-            format!("expected a unit quaternion [w, x, y, z] (norm 1), found norm {n:.6}"),
-        ));
-    }
-    Ok(v.map(|x| x / n))
-}
-
 impl Session {
     /// Reads and validates a session file.
     pub fn load(path: &Path) -> Result<Session> {
@@ -302,187 +222,37 @@ impl Session {
 
     /// Parses and validates session text; `path` names it in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Session> {
-        let raw: RawSession = tomlfile::from_str(path, text, SESSION_KEYS)?;
-        let subject = raw.subject.unwrap_or_default();
-        let at = |span: std::ops::Range<usize>, key: &str, msg: String| {
-            err_at(path, text, span, key, msg)
-        };
-        let Some(height) = subject.height.as_ref() else {
-            return Err(tomlfile::TomlError {
-                file: path.to_path_buf(),
-                line_col: None,
-                key: Some("subject.height".into()),
-                message: "the required key is missing: expected [subject] with height = the subject's height in metres (e.g. 1.72)".into(),
-            }
-            .into());
-        };
-        let h = *height.get_ref();
-        if !(h.is_finite() && (0.5..=2.6).contains(&h)) {
-            return Err(at(
-                height.span(),
-                "subject.height",
-                format!("expected a height in metres, 0.5 to 2.6, found {h} (out of range)"),
-            ));
-        }
-        let sex = match subject.sex.as_ref() {
-            None => Sex::Female,
-            Some(s) => match s.get_ref().as_str() {
-                "female" => Sex::Female,
-                "male" => Sex::Male,
-                other => {
-                    return Err(at(
-                        s.span(),
-                        "subject.sex",
-                        format!("expected \"female\" or \"male\", found {other:?}"),
-                    ));
-                }
-            },
-        };
-        let side = match subject.leg.as_ref() {
-            None => Side::Right,
-            Some(s) => match s.get_ref().as_str() {
-                "right" => Side::Right,
-                "left" => Side::Left,
-                other => {
-                    return Err(at(
-                        s.span(),
-                        "subject.leg",
-                        format!("expected \"right\" or \"left\", found {other:?}"),
-                    ));
-                }
-            },
-        };
-        let mut m = BodyMeasures::from_height(h, sex);
-        let measured = |key: &str,
-                        value: &Option<toml::Spanned<f64>>,
-                        slot: &mut f64|
-         -> Result<()> {
-            if let Some(v) = value {
-                let x = *v.get_ref();
-                if !(x.is_finite() && x > 0.0 && x < 2.0) {
-                    return Err(at(
-                        v.span(),
-                        &format!("subject.{key}"),
-                        format!(
-                            "expected a length in metres, above 0 and under 2, found {x} (out of range)"
-                        ),
-                    ));
-                }
+        let (file, _) = tomlfile::read::<SessionFile>(path, text, ())?;
+        let subject = file.subject;
+        let mut m = BodyMeasures::from_height(subject.height, subject.sex);
+        for (measured, slot) in [
+            (subject.tibia_length, &mut m.tibia_length),
+            (subject.thigh_length, &mut m.thigh_length),
+            (subject.pelvic_width, &mut m.pelvic_width),
+            (subject.pelvic_depth, &mut m.pelvic_depth),
+            (subject.leg_length, &mut m.leg_length),
+            (subject.calf_circumference, &mut m.calf_circumference),
+            (subject.thigh_circumference, &mut m.thigh_circumference),
+            (subject.tibia_sensor_to_knee, &mut m.tibia_sensor_to_knee),
+            (subject.thigh_sensor_to_knee, &mut m.thigh_sensor_to_knee),
+        ] {
+            if let Some(x) = measured {
                 *slot = x;
             }
-            Ok(())
-        };
-        measured("tibia_length", &subject.tibia_length, &mut m.tibia_length)?;
-        measured("thigh_length", &subject.thigh_length, &mut m.thigh_length)?;
-        measured("pelvic_width", &subject.pelvic_width, &mut m.pelvic_width)?;
-        measured("pelvic_depth", &subject.pelvic_depth, &mut m.pelvic_depth)?;
-        measured("leg_length", &subject.leg_length, &mut m.leg_length)?;
-        measured(
-            "calf_circumference",
-            &subject.calf_circumference,
-            &mut m.calf_circumference,
-        )?;
-        measured(
-            "thigh_circumference",
-            &subject.thigh_circumference,
-            &mut m.thigh_circumference,
-        )?;
-        measured(
-            "tibia_sensor_to_knee",
-            &subject.tibia_sensor_to_knee,
-            &mut m.tibia_sensor_to_knee,
-        )?;
-        measured(
-            "thigh_sensor_to_knee",
-            &subject.thigh_sensor_to_knee,
-            &mut m.thigh_sensor_to_knee,
-        )?;
-        let offset = |v: &Option<toml::Spanned<[f64; 2]>>, key: &str| -> Result<[f64; 2]> {
-            match v {
-                None => Ok([0.0; 2]),
-                Some(s) if s.get_ref().iter().all(|x| x.is_finite() && x.abs() < 0.2) => {
-                    Ok(*s.get_ref())
-                }
-                Some(s) => Err(at(
-                    s.span(),
-                    &format!("subject.{key}"),
-                    "expected two offsets [anterior, left] in metres, each under 0.2 (out of range)".into(),
-                )),
-            }
-        };
-        let knee_offset = offset(&subject.knee_offset, "knee_offset")?;
-        let hip_offset = offset(&subject.hip_offset, "hip_offset")?;
-        let knee_axis = match &subject.knee_axis {
-            None => None,
-            Some(v) => {
-                let a = Vector3::from(*v.get_ref());
-                let n = a.norm();
-                if !(a.iter().all(|x| x.is_finite()) && (n - 1.0).abs() < 0.01 && a.y / n > 0.7) {
-                    return Err(at(
-                        v.span(),
-                        "subject.knee_axis",
-                        "expected a unit vector [x, y, z] within 45° of +y (medio-lateral), e.g. [0.0, 1.0, 0.0]".into(),
-                    ));
-                }
-                Some((a / n).into())
-            }
-        };
-        let patient = match &subject.patient {
-            None => None,
-            Some(p) => {
-                check_patient_id(p.get_ref())
-                    .map_err(|msg| at(p.span(), "subject.patient", msg))?;
-                Some(p.get_ref().clone())
-            }
-        };
-        let sensors = raw.sensors.unwrap_or_default();
-        let mut placements = [Placement::default(); 3];
-        for (k, (name, pl)) in [
-            ("tibia", &sensors.tibia),
-            ("thigh", &sensors.thigh),
-            ("back", &sensors.back),
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            let Some(pl) = pl else { continue };
-            if let Some(q) = &pl.orientation {
-                placements[k].orientation = Some(check_quat(
-                    path,
-                    text,
-                    &format!("sensors.{name}.orientation"),
-                    q,
-                )?);
-            }
-            if let Some(pos) = &pl.position {
-                let v = *pos.get_ref();
-                if !v.iter().all(|x| x.is_finite() && x.abs() < 1.0) {
-                    return Err(at(
-                        pos.span(),
-                        &format!("sensors.{name}.position"),
-                        "expected three numbers [x, y, z] in metres, each within 1 m (out of range)".into(),
-                    ));
-                }
-                placements[k].position = Some(v);
-            }
         }
-        let table_orientation = match raw.calibration.and_then(|c| c.table_orientation) {
-            Some(q) => check_quat(path, text, "calibration.table_orientation", &q)?,
-            None => [1.0, 0.0, 0.0, 0.0],
-        };
         Ok(Session {
             path: path.to_path_buf(),
             text: text.to_string(),
-            height: h,
-            sex,
-            side,
+            height: subject.height,
+            sex: subject.sex,
+            side: subject.leg,
             measures: m,
-            knee_offset,
-            hip_offset,
-            knee_axis,
-            placements,
-            table_orientation,
-            patient,
+            knee_offset: subject.knee_offset,
+            hip_offset: subject.hip_offset,
+            knee_axis: subject.knee_axis,
+            placements: [file.sensors.tibia, file.sensors.thigh, file.sensors.back],
+            table_orientation: file.calibration.table_orientation,
+            patient: subject.patient,
         })
     }
 
@@ -542,6 +312,42 @@ mod tests {
     }
 
     #[test]
+    fn the_key_table_and_the_shape_agree() {
+        tomlfile::keys_agree::<SessionFile>().unwrap();
+        assert_eq!(
+            tomlfile::expectation(SESSION_KEYS, "sensors.back.position"),
+            Some("three numbers [x, y, z] in metres, each within 1 m")
+        );
+        // Every declared key is accepted by a file that sets it.
+        let full = "[subject]\nheight = 1.7\nsex = \"male\"\nleg = \"left\"\ntibia_length = 0.4\n\
+            thigh_length = 0.41\npelvic_width = 0.3\npelvic_depth = 0.2\nleg_length = 0.9\n\
+            calf_circumference = 0.35\nthigh_circumference = 0.5\ntibia_sensor_to_knee = 0.1\n\
+            thigh_sensor_to_knee = 0.12\nknee_offset = [0.01, 0.0]\nhip_offset = [0.0, -0.01]\n\
+            knee_axis = [0.0, 2.0, 0.0]\npatient = \"P-1\"\n\
+            [sensors.tibia]\norientation = [0.0, 0.0, 0.0, 1.0]\nposition = [0.0, 0.05, 0.3]\n\
+            [sensors.thigh]\norientation = [1.0, 0.0, 0.0, 0.0]\n[sensors.back]\nposition = [0.1, 0.0, 0.0]\n\
+            [calibration]\ntable_orientation = [0.0, 1.0, 0.0, 0.0]\n";
+        let e = format!("{:#}", parse(full).unwrap_err());
+        assert!(e.contains("s.toml:16:") && e.contains("knee_axis"), "{e}");
+        let s = parse(&full.replace("[0.0, 2.0, 0.0]", "[0.0, 1.0, 0.0]")).unwrap();
+        assert_eq!((s.sex, s.side), (Sex::Male, Side::Left));
+        assert_eq!(s.measures.thigh_sensor_to_knee, 0.12);
+        assert_eq!(s.measures.calf_circumference, 0.35);
+        assert_eq!((s.knee_offset, s.hip_offset), ([0.01, 0.0], [0.0, -0.01]));
+        assert_eq!(s.placements[2].position, Some([0.1, 0.0, 0.0]));
+        assert_eq!(s.placements[0].orientation, Some([0.0, 0.0, 0.0, 1.0]));
+        assert_eq!(s.table_orientation, [0.0, 1.0, 0.0, 0.0]);
+        assert_eq!(s.patient.as_deref(), Some("P-1"));
+        let doc: toml::Table = full.parse().unwrap();
+        for k in SESSION_KEYS {
+            let t = doc[k.key].as_table().unwrap();
+            for sub in k.sub {
+                assert!(t.contains_key(sub.key), "`{}.{}` not set", k.key, sub.key);
+            }
+        }
+    }
+
+    #[test]
     fn the_patient_key_is_optional_and_checked() {
         assert_eq!(parse("[subject]\nheight = 1.7\n").unwrap().patient, None);
         let s = parse("[subject]\nheight = 1.7\npatient = \"P-0042\"\n").unwrap();
@@ -583,7 +389,7 @@ mod tests {
             (
                 "[subject]\nsex = \"male\"\n",
                 "s.toml",
-                "key `subject.height`: the required key is missing",
+                "key `subject.height`: the required key `height` is missing: expected the subject's height in metres",
             ),
             ("[subject]\nheight = nan\n", "s.toml:2", "out of range"),
             ("[sensors.knee]\n", "s.toml:1", "knee"),

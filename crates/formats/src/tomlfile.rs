@@ -8,14 +8,21 @@
 //! serde message text is read. Only TOML syntax errors, which the parser reports as text
 //! alone, have their wording (`string values must be quoted`) translated.
 //!
-//! Each file kind lists its keys once, with what each expects, in a [`KeySpec`] table;
-//! a new key is one more line there.
+//! Each file kind declares each key once, with [`toml_table!`](crate::toml_table): its
+//! name, its type, how it is checked (range, default, required) and what it expects in
+//! plain words. The macro writes the serde shape (every key optional, with its place),
+//! the validated struct, the [`KeySpec`] table the messages quote and the checks; a new
+//! key is one line there.
 
 use std::fmt;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 pub mod de;
+mod keys;
+
+pub use keys::*;
+pub use toml::Spanned;
 
 /// A fault in a TOML file: file, 1-based line and column (when known), dotted key (when
 /// known), and what is wrong or expected, in plain words. Displayed on one line as
@@ -48,26 +55,34 @@ impl fmt::Display for TomlError {
 impl std::error::Error for TomlError {}
 
 /// One key of a file kind and what it expects, in plain words (`"a number of seconds,
-/// above 0"`). `key` is dotted; `*` matches any one segment (`sensors.*.orientation`);
-/// array-of-tables indices are left out (`sensor.port` matches `sensor[2].port`).
+/// above 0"`), with the keys below it (a table's keys). `key` is one segment; `*` matches
+/// any one segment (`sensors = { tibia = 0 }`: `dongle.sensors.*`). Written by
+/// [`toml_table!`](crate::toml_table), which declares each key once.
 #[derive(Debug, Clone, Copy)]
 pub struct KeySpec {
-    /// Dotted key pattern.
+    /// The key's name in its table (one segment), or `*`.
     pub key: &'static str,
     /// What a valid value looks like.
     pub expect: &'static str,
+    /// The keys of the table (or map) this key holds; empty for plain values.
+    pub sub: &'static [KeySpec],
 }
 
-/// What `key` (dotted, indices allowed) expects according to `keys`.
+/// What `key` (dotted, array indices allowed: `sensor[2].port`) expects according to
+/// `keys` (the file's top-level keys, each with its table's keys below).
 pub fn expectation(keys: &[KeySpec], key: &str) -> Option<&'static str> {
     let norm = strip_indices(key);
-    let segs: Vec<&str> = norm.split('.').collect();
-    keys.iter()
-        .find(|k| {
-            let pat: Vec<&str> = k.key.split('.').collect();
-            pat.len() == segs.len() && pat.iter().zip(&segs).all(|(p, s)| *p == "*" || p == s)
-        })
-        .map(|k| k.expect)
+    let mut level = keys;
+    let mut found = None;
+    for seg in norm.split('.') {
+        let spec = level
+            .iter()
+            .find(|k| k.key == seg)
+            .or_else(|| level.iter().find(|k| k.key == "*"))?;
+        found = Some(spec.expect);
+        level = spec.sub;
+    }
+    found
 }
 
 fn strip_indices(key: &str) -> String {
@@ -425,62 +440,75 @@ fn syntax_message(raw: &str, expect: Option<&str>, key: Option<&str>) -> String 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::BTreeMap;
 
-    const KEYS: &[KeySpec] = &[
-        KeySpec {
-            key: "a.flag",
-            expect: "true or false",
-        },
-        KeySpec {
-            key: "a.n",
-            expect: "a whole number of things, 1 to 9",
-        },
-        KeySpec {
-            key: "a.name",
-            expect: "a name in double quotes",
-        },
-        KeySpec {
-            key: "s.port",
-            expect: "a port path in double quotes",
-        },
-        KeySpec {
-            key: "t.*.q",
-            expect: "four numbers",
-        },
-    ];
+    crate::toml_table! {
+        #[derive(Debug)]
+        #[allow(dead_code)]
+        struct A / RawA () {
+            flag: Option<bool> = flag().optional(), "true or false";
+            n: i64 = int(1, 9).or(5), "a whole number of things, 1 to 9";
+            name: Option<String> = text().optional(), "a name in double quotes";
+        }
+    }
+    crate::toml_table! {
+        #[derive(Debug)]
+        #[allow(dead_code)]
+        struct S / RawS () {
+            port: String = text().required(), "a port path in double quotes";
+        }
+    }
+    crate::toml_table! {
+        #[derive(Debug)]
+        #[allow(dead_code)]
+        struct T / RawT () {
+            q: [f64; 4] = real().within(-1.0, 1.0).required(), "four numbers";
+        }
+    }
+    crate::toml_table! {
+        #[derive(Debug)]
+        #[allow(dead_code)]
+        struct Root / Raw () {
+            a: A = table(()), "an [a] table";
+            s: Vec<S> = tables(()), "[[s]] tables";
+            t: BTreeMap<String, T> as BTreeMap<String, RawT> = with(|_, _, _| Ok(BTreeMap::new())),
+                "[t.NAME] tables", "*" => "a table with q";
+        }
+    }
+    const KEYS: &[KeySpec] = <Root as TomlTable>::KEYS;
 
-    #[derive(serde::Deserialize, Debug)]
-    #[serde(deny_unknown_fields)]
-    #[allow(dead_code)]
-    struct Raw {
-        a: Option<A>,
-        #[serde(default)]
-        s: Vec<S>,
-        t: Option<std::collections::BTreeMap<String, T>>,
-    }
-    #[derive(serde::Deserialize, Debug)]
-    #[serde(deny_unknown_fields)]
-    #[allow(dead_code)]
-    struct A {
-        flag: Option<bool>,
-        n: Option<i64>,
-        name: Option<String>,
-    }
-    #[derive(serde::Deserialize, Debug)]
-    #[serde(deny_unknown_fields)]
-    #[allow(dead_code)]
-    struct S {
-        port: String,
-    }
-    #[derive(serde::Deserialize, Debug)]
-    #[serde(deny_unknown_fields)]
-    #[allow(dead_code)]
-    struct T {
-        q: [f64; 4],
+    #[test]
+    fn the_declared_keys_and_the_shape_agree() {
+        keys_agree::<Root>().unwrap();
+        assert_eq!(
+            expectation(KEYS, "a.n"),
+            Some("a whole number of things, 1 to 9")
+        );
+        assert_eq!(
+            expectation(KEYS, "s[1].port"),
+            Some("a port path in double quotes")
+        );
+        assert_eq!(expectation(KEYS, "t.x"), Some("a table with q"));
+        assert_eq!(expectation(KEYS, "a.zz"), None);
+        // Defaults, ranges and required keys: from the one declaration.
+        let (r, _) = read::<Root>(Path::new("f.toml"), "[a]\n[[s]]\nport = \"p\"\n", ()).unwrap();
+        assert_eq!((r.a.n, r.a.flag, r.s[0].port.as_str()), (5, None, "p"));
+        let e = read::<Root>(Path::new("f.toml"), "[a]\nn = 10\n", ()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "f.toml:2:5: key `a.n`: expected a whole number of things, 1 to 9, found 10 (out of range)"
+        );
+        let e = read::<Root>(Path::new("f.toml"), "[[s]]\n", ()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "f.toml:1:1: key `s[0].port`: the required key `port` is missing: expected a port path in double quotes"
+        );
     }
 
     fn err(text: &str) -> TomlError {
-        from_str::<Raw>(Path::new("f.toml"), text, KEYS).unwrap_err()
+        read::<Root>(Path::new("f.toml"), text, ())
+            .map(|_| ())
+            .unwrap_err()
     }
 
     #[test]
@@ -521,7 +549,7 @@ mod tests {
                 "[t.x]\nq = [1.0, 0.0]\n",
                 2,
                 "t.x.q",
-                "expected four numbers, found a list of 2 values",
+                "expected a list of 4 numbers, found a list of 2 values",
             ),
             ("[a]\nflag = true\nflag = false\n", 3, "a.flag", "twice"),
             (
@@ -592,11 +620,11 @@ mod tests {
         assert_eq!(line_col("ab\ncd", 0), (1, 1));
         assert_eq!(line_col("ab\ncd", 4), (2, 2));
         assert_eq!(line_col("é\nµx", 5), (2, 2));
-        assert_eq!(expectation(KEYS, "t.tibia.q"), Some("four numbers"));
+        assert_eq!(expectation(KEYS, "t.tibia"), Some("a table with q"));
         assert_eq!(
             expectation(KEYS, "s[3].port"),
             Some("a port path in double quotes")
         );
-        assert_eq!(expectation(KEYS, "t.q"), None);
+        assert_eq!(expectation(KEYS, "s.q"), None);
     }
 }

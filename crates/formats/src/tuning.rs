@@ -3,24 +3,30 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result};
 use imupose_model::filters::Tuning;
-use serde::Deserialize;
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawTuning {
-    sigma_jerk: Option<[f64; 3]>,
-    sigma_gyro: Option<[f64; 3]>,
-    sigma_acc: Option<[f64; 3]>,
-    sigma_yaw: Option<f64>,
-    sigma_yaw_moving: Option<f64>,
-    sigma_yaw_upright: Option<f64>,
-    accel_bias_mg: Option<f64>,
-    accel_bias_walk_mg: Option<f64>,
-    /// Free-form provenance written by `imupose tune`.
-    #[allow(dead_code)]
-    comment: Option<String>,
+use crate::tomlfile::{Absent, Optional, Real, real, text};
+
+crate::toml_table! {
+    /// The tuning file as declared (keys are top-level); an absent key keeps the default.
+    struct TuningFile / RawTuning () {
+        sigma_jerk: Option<[f64; 3]> = positive(), "three numbers above 0 [ankle, knee, hip], rad/s^2.5 (e.g. [10.0, 20.0, 40.0])";
+        sigma_gyro: Option<[f64; 3]> = positive(), "three numbers above 0 [ankle, knee, hip], rad/s";
+        sigma_acc: Option<[f64; 3]> = positive(), "three numbers above 0 [ankle, knee, hip], m/s²";
+        sigma_yaw: Option<f64> = positive(), "a number above 0, rad per 200 Hz step (the virtual yaw sensor standing still)";
+        sigma_yaw_moving: Option<f64> = positive(), "a number above 0, rad per 200 Hz step (the virtual yaw sensor while moving)";
+        sigma_yaw_upright: Option<f64> = real().above(0.0).or_infinite().optional(), "a number above 0, rad per 200 Hz step, or inf (off: the moving value applies)";
+        accel_bias_mg: Option<f64> = real().at_least(0.0).optional(), "a number of mg, at least 0 (0 switches the accelerometer-bias estimate off)";
+        accel_bias_walk_mg: Option<f64> = real().at_least(0.0).optional(), "a number of mg/√s, at least 0 (the biases' random walk)";
+        #[allow(dead_code)]
+        comment: Option<String> = text().optional(), "free text in double quotes (provenance, written by imupose tune)";
+    }
+}
+
+/// A noise parameter: finite and above 0, optional.
+fn positive() -> Optional<Real> {
+    real().above(0.0).optional()
 }
 
 /// Reads a tuning file (TOML: `sigma_jerk`, `sigma_gyro`, `sigma_acc` as [ankle, knee,
@@ -38,66 +44,27 @@ pub fn load_tuning(path: &Path) -> Result<Tuning> {
 
 /// Parses tuning text; `path` names it in errors.
 pub fn parse_tuning(text: &str, path: &Path) -> Result<Tuning> {
-    let raw: RawTuning = crate::tomlfile::from_str(path, text, &[])?;
+    let (raw, _) = crate::tomlfile::read::<TuningFile>(path, text, ())?;
     let mut t = Tuning::default();
-    let positive = |v: &[f64], key: &str| -> Result<()> {
-        if v.iter().all(|x| x.is_finite() && *x > 0.0) {
-            Ok(())
-        } else {
-            Err(anyhow!(
-                "{}: {key} must be positive and finite",
-                path.display()
-            ))
-        }
-    };
-    if let Some(v) = raw.sigma_jerk {
-        positive(&v, "sigma_jerk")?;
-        t.sigma_jerk = v;
-    }
-    if let Some(v) = raw.sigma_gyro {
-        positive(&v, "sigma_gyro")?;
-        t.sigma_gyro = v;
-    }
-    if let Some(v) = raw.sigma_acc {
-        positive(&v, "sigma_acc")?;
-        t.sigma_acc = v;
-    }
-    if let Some(v) = raw.sigma_yaw {
-        positive(&[v], "sigma_yaw")?;
-        t.sigma_yaw = v;
-    }
-    if let Some(v) = raw.sigma_yaw_moving {
-        positive(&[v], "sigma_yaw_moving")?;
-        t.sigma_yaw_moving = v;
-    }
-    if let Some(v) = raw.sigma_yaw_upright {
-        // (inf: off, the moving value applies)
-        if v.is_nan() || v <= 0.0 {
-            return Err(anyhow!(
-                "{}: sigma_yaw_upright must be positive (inf: off)",
-                path.display()
-            ));
-        }
-        t.sigma_yaw_upright = v;
-    }
     let mg = imupose_model::filters::STANDARD_GRAVITY * 1e-3;
-    for (v, key, dst) in [
-        (raw.accel_bias_mg, "accel_bias_mg", &mut t.accel_bias_sd),
+    for (v, slot) in [
+        (raw.sigma_jerk, &mut t.sigma_jerk),
+        (raw.sigma_gyro, &mut t.sigma_gyro),
+        (raw.sigma_acc, &mut t.sigma_acc),
+    ] {
+        *slot = v.unwrap_or(*slot);
+    }
+    for (v, slot) in [
+        (raw.sigma_yaw, &mut t.sigma_yaw),
+        (raw.sigma_yaw_moving, &mut t.sigma_yaw_moving),
+        (raw.sigma_yaw_upright, &mut t.sigma_yaw_upright),
+        (raw.accel_bias_mg.map(|v| v * mg), &mut t.accel_bias_sd),
         (
-            raw.accel_bias_walk_mg,
-            "accel_bias_walk_mg",
+            raw.accel_bias_walk_mg.map(|v| v * mg),
             &mut t.accel_bias_walk,
         ),
     ] {
-        if let Some(v) = v {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(anyhow!(
-                    "{}: {key} must be finite and at least 0",
-                    path.display()
-                ));
-            }
-            *dst = v * mg;
-        }
+        *slot = v.unwrap_or(*slot);
     }
     Ok(t)
 }
@@ -122,6 +89,24 @@ pub fn tuning_toml(t: &Tuning, comment: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_key_table_and_the_shape_agree() {
+        crate::tomlfile::keys_agree::<TuningFile>().unwrap();
+        // What `tuning_toml` writes sets every declared key.
+        let written: toml::Table = tuning_toml(&Tuning::default(), "x").parse().unwrap();
+        for k in <TuningFile as crate::tomlfile::TomlTable>::KEYS {
+            assert!(written.contains_key(k.key), "`{}` not written", k.key);
+        }
+        let e = format!(
+            "{:#}",
+            parse_tuning("\nsigma_gyro = [1.0, 0.0, 1.0]\n", Path::new("t.toml")).unwrap_err()
+        );
+        assert_eq!(
+            e,
+            "t.toml:2:14: key `sigma_gyro`: expected three numbers above 0 [ankle, knee, hip], rad/s, found [1.0, 0.0, 1.0] (out of range)"
+        );
+    }
 
     #[test]
     fn tuning_round_trip_and_errors() {
