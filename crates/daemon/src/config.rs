@@ -76,7 +76,10 @@ pub use imupose_formats::tomlfile::line_col;
 
 toml_table! {
     /// The daemon config file as declared: each key once, with its type, check, default
-    /// and what it expects. A new key is one line here (top level) or in its table below.
+    /// and what it expects. A new key of a table is one line in its table's block below
+    /// (`[serve] tls_cert`: one line in `ServeConfig`). A new top-level key or table is
+    /// one line here (a table: plus its block), plus its field in [`Config`] and the
+    /// line that moves it there at the end of [`Config::parse`].
     struct ConfigFile / RawConfig () {
         session: PathBuf = file().required(), "the session file's path in double quotes (e.g. session = \"session.toml\")";
         calibration: Option<PathBuf> = file().optional(), "the calibration recording's path (CSV) in double quotes";

@@ -5,8 +5,10 @@
 //! [`from_str`] reads a file as the shape its serde struct declares: `toml_edit` parses it
 //! (keeping every key's and value's place) and [`de`] builds the struct with a structured
 //! error (what kind of fault, the key path, the span), from which the message is made; no
-//! serde message text is read. Only TOML syntax errors, which the parser reports as text
-//! alone, have their wording (`string values must be quoted`) translated.
+//! serde message text is read. Only TOML syntax errors have their wording (`string
+//! values must be quoted`) translated: `toml_edit`'s error holds a message and a span
+//! only, and the parser under it (`toml_parser::ParseError`) has no kind either, just a
+//! description text and a list of expected tokens, so the wording is all there is.
 //!
 //! Each file kind declares each key once, with [`toml_table!`](crate::toml_table): its
 //! name, its type, how it is checked (range, default, required) and what it expects in
@@ -477,9 +479,57 @@ mod tests {
     }
     const KEYS: &[KeySpec] = <Root as TomlTable>::KEYS;
 
+    /// A table written by hand whose key table forgets a key of its shape, or says
+    /// nothing of what one expects: what `keys_agree` is there to catch.
+    struct Bad<const EMPTY: bool>;
+    #[derive(serde::Deserialize, Default)]
+    #[serde(deny_unknown_fields)]
+    #[allow(dead_code)]
+    struct RawBad {
+        x: Option<i64>,
+        y: Option<i64>,
+    }
+    impl<const EMPTY: bool> TomlTable for Bad<EMPTY> {
+        type Raw = RawBad;
+        type Args = ();
+        const KEYS: &'static [KeySpec] = if EMPTY {
+            &[
+                KeySpec {
+                    key: "x",
+                    expect: "a number",
+                    sub: &[],
+                },
+                KeySpec {
+                    key: "y",
+                    expect: " ",
+                    sub: &[],
+                },
+            ]
+        } else {
+            &[KeySpec {
+                key: "x",
+                expect: "a number",
+                sub: &[],
+            }]
+        };
+        fn from_toml(
+            _: Option<&RawBad>,
+            _: Option<Range<usize>>,
+            _: &Doc<'_>,
+            _: &str,
+            _: (),
+        ) -> Result<Self, TomlError> {
+            Ok(Bad)
+        }
+    }
+
     #[test]
     fn the_declared_keys_and_the_shape_agree() {
         keys_agree::<Root>().unwrap();
+        let e = keys_agree::<Bad<false>>().unwrap_err();
+        assert!(e.contains(r#"["x", "y"]"#) && e.contains(r#"["x"]"#), "{e}");
+        let e = keys_agree::<Bad<true>>().unwrap_err();
+        assert!(e.contains("`y` says nothing"), "{e}");
         assert_eq!(
             expectation(KEYS, "a.n"),
             Some("a whole number of things, 1 to 9")
