@@ -803,7 +803,7 @@ mod tests {
         let cases = [
             (
                 "[serve]\nbuffer_s = 75\n",
-                "key `serve.buffer_s`: expected a number of seconds, above 0 and at most 60 (e.g. 2.0), found 75 (out of range)",
+                "key `serve.buffer_s`: expected a number of seconds, above 0 and at most 60 (e.g. 2.0), found 75.0 (out of range)",
             ),
             (
                 "[realtime]\npriority = 100\n",

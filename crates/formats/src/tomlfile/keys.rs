@@ -8,9 +8,9 @@
 //! conversion that runs the checks in declaration order. Rules across keys (one source
 //! kind, unique names, …) stay as code in the file kind's module.
 
+use core::net::SocketAddr; // a value type (core): no network here
 use std::fmt::Debug;
 use std::marker::PhantomData;
-use std::net::SocketAddr;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
@@ -366,7 +366,7 @@ impl Value<f64, f64> for Real {
         if self.fits(*x) {
             Ok(self.used(*x))
         } else {
-            Err(format!("expected {expect}, found {x} (out of range)"))
+            Err(format!("expected {expect}, found {x:?} (out of range)"))
         }
     }
 }
