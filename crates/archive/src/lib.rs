@@ -80,7 +80,23 @@ pub const MIGRATIONS: &[&str] = &[
     ALTER TABLE sessions ADD COLUMN valid_share REAL;
     ALTER TABLE sessions ADD COLUMN baseline_drift_deg REAL;
     ALTER TABLE sessions ADD COLUMN quality TEXT;",
+    // 3: each repetition's time-normalised curves (the History view's overlay)
+    "CREATE TABLE rep_curves (
+        session TEXT NOT NULL REFERENCES sessions (id) ON DELETE CASCADE,
+        rep INTEGER NOT NULL,
+        quantity TEXT NOT NULL,         -- knee_flexion, hip_flexion, hip_adduction, fppa
+        deg TEXT NOT NULL,              -- 101 comma-separated values (0, 1, …, 100 % of the repetition), degrees; empty where undefined
+        PRIMARY KEY (session, rep, quantity)
+    );",
 ];
+
+/// The quantities whose time-normalised curves the index keeps per repetition
+/// ([`Archive::curves`]): knee flexion, hip flexion, hip adduction and the frontal-plane
+/// projection angle, all in degrees (docs/report.md).
+pub const CURVE_QUANTITIES: [&str; 4] = ["knee_flexion", "hip_flexion", "hip_adduction", "fppa"];
+
+/// Points of a stored curve: 0, 1, …, 100 % of the repetition.
+pub const CURVE_POINTS: usize = imupose_offline::report::CURVE_POINTS;
 
 /// The schema version this build writes.
 pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
@@ -206,6 +222,36 @@ pub struct SessionDetail {
     pub summary: SessionSummary,
     /// Its repetitions.
     pub repetitions: Vec<RepRow>,
+}
+
+/// One quantity's time-normalised curves over a session's repetitions
+/// ([`CURVE_POINTS`] values each, 0–100 % of the repetition, degrees; `None` where
+/// undefined).
+#[derive(Clone, Debug, Default, Serialize, PartialEq)]
+pub struct CurveSet {
+    /// Mean over the repetitions at each point, degrees (`None` where no repetition has a
+    /// value).
+    pub mean: Vec<Option<f64>>,
+    /// Sample SD over the repetitions at each point, degrees (`None` with fewer than two
+    /// values).
+    pub sd: Vec<Option<f64>>,
+    /// Each repetition's curve, in the order of [`SessionCurves::reps`], degrees.
+    pub reps: Vec<Vec<Option<f64>>>,
+}
+
+/// A session's time-normalised repetition curves (for `GET /api/sessions/{id}/curves`):
+/// per quantity of [`CURVE_QUANTITIES`], every repetition's curve and their mean ± SD.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SessionCurves {
+    /// The archive's id of the session.
+    pub id: String,
+    /// Points per curve ([`CURVE_POINTS`]: 0, 1, …, 100 % of the repetition).
+    pub points: usize,
+    /// The repetitions (1-based numbers) that have curves; empty for a session indexed
+    /// before schema 3 until `imupose archive reindex` recomputes it.
+    pub reps: Vec<u64>,
+    /// Quantity name ([`CURVE_QUANTITIES`]) → its curves, degrees.
+    pub curves: std::collections::BTreeMap<String, CurveSet>,
 }
 
 /// What [`Archive::reindex`] did.
@@ -525,6 +571,7 @@ impl Archive {
         let q = &analysed.quality;
         let tx = self.conn.unchecked_transaction()?;
         tx.execute("DELETE FROM reps WHERE session = ?1", params![id])?;
+        tx.execute("DELETE FROM rep_curves WHERE session = ?1", params![id])?;
         tx.execute(
             "INSERT INTO sessions (id, session_id, patient, started_utc, ended_utc, state, pid, leg, height_m, sex,
                 recording, report, reps, software, indexed_utc, recipe, calibration, valid_share, baseline_drift_deg, quality)
@@ -574,6 +621,17 @@ impl Archive {
                     m.returned_to_standing,
                 ],
             )?;
+            for (quantity, curve) in CURVE_QUANTITIES.iter().zip([
+                &m.curves[3],
+                &m.curves[4],
+                &m.curves[5],
+                &m.fppa_curve,
+            ]) {
+                tx.execute(
+                    "INSERT INTO rep_curves (session, rep, quantity, deg) VALUES (?1, ?2, ?3, ?4)",
+                    params![id, m.rep as i64, quantity, curve_text(curve)],
+                )?;
+            }
         }
         tx.commit()?;
         Ok(id)
@@ -866,6 +924,114 @@ impl Archive {
         }))
     }
 
+    /// A session's time-normalised repetition curves (by the archive's id or the daemon's
+    /// session id), with their mean ± SD per point; `None` for an unknown session.
+    pub fn curves(&self, id: &str) -> Result<Option<SessionCurves>> {
+        let Some(key) = self.key_of(id)? else {
+            return Ok(None);
+        };
+        let mut st = self.conn.prepare(
+            "SELECT rep, quantity, deg FROM rep_curves WHERE session = ?1 ORDER BY rep, quantity",
+        )?;
+        let rows: Vec<(i64, String, String)> = st
+            .query_map(params![key], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+            .collect::<rusqlite::Result<_>>()?;
+        let mut reps: Vec<u64> = rows.iter().map(|r| r.0 as u64).collect();
+        reps.dedup();
+        let mut curves = std::collections::BTreeMap::new();
+        for q in CURVE_QUANTITIES {
+            let per_rep: Vec<Vec<Option<f64>>> = reps
+                .iter()
+                .map(|&rep| {
+                    rows.iter()
+                        .find(|r| r.0 as u64 == rep && r.1 == q)
+                        .map(|r| parse_curve(&r.2))
+                        .unwrap_or_else(|| vec![None; CURVE_POINTS])
+                })
+                .collect();
+            let (mut mean, mut sd) = (Vec::new(), Vec::new());
+            for i in 0..CURVE_POINTS {
+                let m = mean_sd(
+                    &per_rep
+                        .iter()
+                        .filter_map(|c| c.get(i).copied().flatten())
+                        .collect::<Vec<f64>>(),
+                );
+                mean.push(m.mean);
+                sd.push(m.sd);
+            }
+            curves.insert(
+                q.to_string(),
+                CurveSet {
+                    mean,
+                    sd,
+                    reps: per_rep,
+                },
+            );
+        }
+        Ok(Some(SessionCurves {
+            id: key,
+            points: CURVE_POINTS,
+            reps,
+            curves,
+        }))
+    }
+
+    /// The archive's id of a session named by its id or the daemon's session id.
+    fn key_of(&self, id: &str) -> Result<Option<String>> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT id FROM sessions WHERE id = ?1 OR session_id = ?1 ORDER BY id LIMIT 1",
+                params![id],
+                |r| r.get(0),
+            )
+            .optional()?)
+    }
+
+    /// A file of a session's report (`report.html`, `reps.csv`, `curves.csv`): its path
+    /// when `name` is a plain file name (no separator, not hidden) of a regular file
+    /// directly inside the report directory the index names for the session; `None`
+    /// otherwise (unknown session, no report, no such file, a symlink or a directory).
+    /// Nothing outside the report directory can be named.
+    pub fn report_file(&self, id: &str, name: &str) -> Result<Option<PathBuf>> {
+        let plain = |n: &str| {
+            !n.is_empty()
+                && n.len() <= 128
+                && !n.starts_with('.')
+                && n.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+        };
+        if !plain(name) {
+            return Ok(None);
+        }
+        let Some(key) = self.key_of(id)? else {
+            return Ok(None);
+        };
+        let report: Option<String> = self
+            .conn
+            .query_row(
+                "SELECT report FROM sessions WHERE id = ?1",
+                params![key],
+                |r| r.get(0),
+            )
+            .optional()?
+            .flatten();
+        let Some(report) = report.filter(|r| plain(r)) else {
+            return Ok(None);
+        };
+        let dir = self.dir.join(report);
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            return Ok(None);
+        };
+        for e in entries.flatten() {
+            if e.file_name().to_str() == Some(name) && e.file_type().is_ok_and(|t| t.is_file()) {
+                return Ok(Some(e.path()));
+            }
+        }
+        Ok(None)
+    }
+
     /// Copies a patient's recordings, reports and calibration recordings into `out`
     /// (created; one entry per session, named by the archive's id), with
     /// `sessions.csv` (one row per session) and `repetitions.csv` (one row per
@@ -1030,6 +1196,31 @@ impl Archive {
     }
 }
 
+/// A curve as stored: comma-separated values with 3 decimals, empty where undefined.
+fn curve_text(c: &[f64]) -> String {
+    c.iter()
+        .map(|v| {
+            if v.is_finite() {
+                format!("{v:.3}")
+            } else {
+                String::new()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
+/// A stored curve read back ([`CURVE_POINTS`] values; a value that does not parse is
+/// undefined).
+fn parse_curve(t: &str) -> Vec<Option<f64>> {
+    let mut v: Vec<Option<f64>> = t
+        .split(',')
+        .map(|x| x.trim().parse::<f64>().ok().filter(|y| y.is_finite()))
+        .collect();
+    v.resize(CURVE_POINTS, None);
+    v
+}
+
 /// `female` or `male` (the model's `Sex`, named as the session file names it).
 fn sex_name(s: impl std::fmt::Debug) -> String {
     format!("{s:?}").to_lowercase()
@@ -1101,6 +1292,24 @@ pub fn on_recording_ended(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn curves_round_trip_with_undefined_points() {
+        let mut c = [0.0; CURVE_POINTS];
+        for (i, v) in c.iter_mut().enumerate() {
+            *v = i as f64 * 0.5 - 3.0;
+        }
+        c[7] = f64::NAN;
+        let back = parse_curve(&curve_text(&c));
+        assert_eq!(back.len(), CURVE_POINTS);
+        assert_eq!(back[0], Some(-3.0));
+        assert_eq!(back[7], None);
+        assert_eq!(back[100], Some(47.0));
+        // short or damaged text: padded, junk undefined
+        let b = parse_curve("1.5,x,2");
+        assert_eq!(b.len(), CURVE_POINTS);
+        assert_eq!(&b[..4], &[Some(1.5), None, Some(2.0), None]);
+    }
 
     #[test]
     fn utc_formats_unix_seconds() {
