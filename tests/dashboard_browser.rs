@@ -3,6 +3,9 @@
 //! which the thigh sensor falls silent for 4 s of every loop. Checks: the seven angle
 //! labels, the three plots changing over 2 s, the stale sensor's warning, a repetition
 //! lighting up past a clinician's threshold, and the session form starting a session.
+//! And the History view (`history_of_five_emulated_sessions`): five sessions of one
+//! patient made by `imupose run` on `imupose emulate`, read back through the archive's
+//! routes and shown at three screen sizes.
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them). Without
 //! them the test says so loudly and passes, except under CI=true, where it fails.
@@ -679,4 +682,443 @@ fn dashboard_reads_at_1920_1366_and_1024() {
         assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
         b.screenshot(&shots.join(format!("dashboard-{w}x{h}.png")));
     }
+}
+
+/// The History view's patient.
+const PATIENT: &str = "P-0042";
+
+/// `imupose run` on `imupose emulate` (a dongle with the three sensors, replaying two of
+/// the demo's squats, looping), recording into `recs`: the config's session and four started
+/// through the API, all of [`PATIENT`] (heights 1.60 to 1.64 m, male), then a sixth of
+/// `P-0099` that ends the fifth (and stays live). Returns the daemon, its emulator and the
+/// five session ids, once all five are indexed with their metrics.
+fn five_emulated_sessions(
+    dir: &std::path::Path,
+    recs: &std::path::Path,
+) -> (WebDaemon, imupose_e2e::pty::EmulatorProcess, Vec<String>) {
+    // The demo from 1.0 s to 9.95 s: 2 s of quiet standing, two squats (3.3 s each),
+    // back at standing, re-timed from 0; the emulator loops it (period: the last time plus
+    // a step), and each session starts at a loop's beginning (a session recorded from a
+    // standing start, as the estimator and the report expect).
+    let (demo, _) = demo_files();
+    let two_squats = dir.join("two-squats.csv");
+    let text = std::fs::read_to_string(demo).unwrap();
+    let mut kept = String::new();
+    let mut last = 0.0f64;
+    for l in text.lines() {
+        match l.split_once(',') {
+            Some((t, rest)) if t.parse::<f64>().is_ok() => {
+                let t: f64 = t.parse().unwrap();
+                if (1.0..9.95).contains(&t) {
+                    last = last.max(t - 1.0);
+                    kept.push_str(&format!("{:.6},{rest}\n", t - 1.0));
+                }
+            }
+            _ => {
+                kept.push_str(l);
+                kept.push('\n');
+            }
+        }
+    }
+    std::fs::write(&two_squats, kept).unwrap();
+    let loop_s = last + 0.005;
+    let link = dir.join("dongle");
+    let t_emu = Instant::now();
+    let emu = imupose_e2e::pty::EmulatorProcess::spawn(
+        &link,
+        &[
+            "--dongle",
+            "--sensors",
+            "tibia,thigh,back",
+            "--recording",
+            &two_squats.display().to_string(),
+        ],
+    )
+    .expect("spawn the emulator");
+    let session = dir.join("session.toml");
+    std::fs::write(
+        &session,
+        format!(
+            "[subject]\nheight = 1.60\nsex = \"male\"\nleg = \"right\"\npatient = \"{PATIENT}\"\n"
+        ),
+    )
+    .unwrap();
+    let cfg = dir.join("imupose.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "session = {:?}\n{SERVE}\n[record]\nenabled = true\ndir = {:?}\n[sensors]\nstream_interval_us = 10000\n[[dongle]]\nport = {:?}\nsensors = {{ tibia = 0, thigh = 1, back = 2 }}\n",
+            session.display().to_string(),
+            recs.display().to_string(),
+            link.display().to_string()
+        ),
+    )
+    .unwrap();
+    // the config's session starts with the daemon, in the first loop's standing
+    let d = WebDaemon::spawn(&cfg);
+    let up = t_emu.elapsed();
+    eprintln!("emulator and daemon up in {:.2} s", up.as_secs_f64());
+    assert!(
+        up < Duration::from_secs_f64(1.6),
+        "the daemon took {up:?} to start: its first session would miss the standing"
+    );
+    for (k, (patient, height)) in [
+        (PATIENT, 1.61),
+        (PATIENT, 1.62),
+        (PATIENT, 1.63),
+        (PATIENT, 1.64),
+        ("P-0099", 1.80),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        // at the start of loop k + 1 (its standing), the emulator's track time
+        let at = Duration::from_secs_f64((k + 1) as f64 * loop_s + 0.3);
+        std::thread::sleep(at.saturating_sub(t_emu.elapsed()));
+        let body = format!(
+            r#"{{"subject": {{"height": {height}, "sex": "male", "leg": "right", "patient": "{patient}"}}}}"#
+        );
+        let r = imupose_testkit::http::post_json(d.http, "/api/session", &body);
+        assert_eq!(r.status, 200, "{}", r.text());
+    }
+    // The ended sessions' reports and metrics are made on a worker: wait for all five.
+    let t = Instant::now();
+    let path = format!("/api/patients/{PATIENT}/sessions");
+    loop {
+        let r = get(d.http, &path);
+        if r.status == 200 {
+            let s = r.json()["sessions"].as_array().unwrap().clone();
+            if s.len() == 5
+                && s.iter()
+                    .all(|s| s["state"] == "ended" && s["software"].is_string())
+            {
+                let ids = s
+                    .iter()
+                    .map(|s| s["id"].as_str().unwrap().to_string())
+                    .collect();
+                return (d, emu, ids);
+            }
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(40),
+            "five indexed sessions: {} {}",
+            r.status,
+            r.text()
+        );
+        std::thread::sleep(Duration::from_millis(250));
+    }
+}
+
+/// Issue 25's History: five sessions made by `imupose run` on the emulator, read back
+/// through the archive's routes (JSON as `imupose archive show --json` prints it, curves,
+/// report files; 400 for malformed ids, 404 for unknown ones, the Origin rule), then the
+/// History view in Chromium at 1920×1080, 1366×768 and 1024×768 (the table of the five
+/// sessions with their quality and report links, the four progress plots with a value per
+/// session, two sessions' curves overlaid, nothing clipped; a screenshot each), a report
+/// opened from it, and the session form filling in the patient's last height, sex and leg.
+#[test]
+fn history_of_five_emulated_sessions() {
+    let t0 = Instant::now();
+    let dir = temp_dir("dashboard-history");
+    let recs = dir.join("recs");
+    let (d, _emu, ids) = five_emulated_sessions(&dir, &recs);
+    eprintln!(
+        "five sessions in {:.1} s: {ids:?}",
+        t0.elapsed().as_secs_f64()
+    );
+
+    // The routes.
+    let pats = get(d.http, "/api/patients").json();
+    let p: Vec<&Value> = pats["patients"].as_array().unwrap().iter().collect();
+    assert_eq!(p.len(), 2, "{pats}");
+    assert_eq!(p[0]["patient"], PATIENT);
+    assert_eq!(p[0]["sessions"], 5);
+    assert_eq!(p[0]["last_height_m"], 1.64);
+    assert_eq!(p[0]["last_sex"], "male");
+    assert_eq!(p[0]["last_leg"], "right");
+    assert_eq!(p[1]["patient"], "P-0099");
+    let list = get(d.http, &format!("/api/patients/{PATIENT}/sessions")).json();
+    let sessions = list["sessions"].as_array().unwrap();
+    for s in sessions {
+        eprintln!(
+            "{}: {} reps, knee {}, quality {}",
+            s["id"], s["reps"], s["peak_knee_flexion_deg"], s["quality"]
+        );
+        assert!(s["reps"].as_u64().unwrap() >= 1, "{s}");
+        assert!(s["quality"].is_string(), "{s}");
+        assert!(
+            s["peak_knee_flexion_deg"]["mean"].as_f64().unwrap() > 30.0,
+            "{s}"
+        );
+    }
+    for id in [&ids[0], &ids[4]] {
+        let r = get(d.http, &format!("/api/sessions/{id}"));
+        assert_eq!(r.status, 200);
+        assert_eq!(r.header("content-type"), Some("application/json"));
+        let cli: Value = serde_json::from_str(&imupose_testkit::ok_stdout(
+            &imupose_testkit::bin()
+                .args(["archive", "show", id, "--json", "--dir"])
+                .arg(&recs)
+                .output()
+                .unwrap(),
+        ))
+        .unwrap();
+        assert_eq!(
+            r.json(),
+            cli,
+            "GET /api/sessions/{id} is `archive show --json`"
+        );
+        let c = get(d.http, &format!("/api/sessions/{id}/curves")).json();
+        assert_eq!(c["points"], 101);
+        let n = cli["repetitions"].as_array().unwrap().len();
+        assert_eq!(c["reps"].as_array().unwrap().len(), n, "{c}");
+        let knee = &c["curves"]["knee_flexion"];
+        assert_eq!(knee["reps"].as_array().unwrap().len(), n);
+        assert!(knee["mean"].as_array().unwrap().iter().all(Value::is_f64));
+        let r = get(d.http, &format!("/api/sessions/{id}/report"));
+        assert_eq!(r.status, 200);
+        assert_eq!(r.header("content-type"), Some("text/html; charset=utf-8"));
+        assert!(r.text().contains("Single-leg squat report"));
+        assert!(
+            r.header("content-security-policy")
+                .unwrap()
+                .contains("default-src 'none'")
+        );
+        let r = get(d.http, &format!("/api/sessions/{id}/report/reps.csv"));
+        assert_eq!(r.status, 200);
+        assert!(r.text().starts_with("rep,"), "{}", r.text());
+    }
+    let id = &ids[0];
+    for (path, code) in [
+        (format!("/api/patients/{}/sessions", "x".repeat(65)), 400),
+        ("/api/patients/%2E%2E/sessions".to_string(), 400),
+        ("/api/patients/a%20b/sessions".to_string(), 400),
+        ("/api/patients/P%2F0042/sessions".to_string(), 400),
+        ("/api/patients/P-7777/sessions".to_string(), 404),
+        ("/api/sessions/S9-2026-01-01T00-00-00Z".to_string(), 404),
+        (
+            "/api/sessions/S9-2026-01-01T00-00-00Z/curves".to_string(),
+            404,
+        ),
+        (
+            "/api/sessions/S9-2026-01-01T00-00-00Z/report".to_string(),
+            404,
+        ),
+        ("/api/sessions/%2E%2E/report".to_string(), 400),
+        (
+            format!("/api/sessions/{id}/report/..%2F..%2Fimupose.toml"),
+            400,
+        ),
+        (format!("/api/sessions/{id}/report/.hidden"), 400),
+        (format!("/api/sessions/{id}/report/%2Fetc%2Fpasswd"), 400),
+        (format!("/api/sessions/{id}/report/nothing.html"), 404),
+        (format!("/api/sessions/{id}/report/../../imupose.toml"), 404),
+    ] {
+        let r = get(d.http, &path);
+        assert_eq!(r.status, code, "{path}: {}", r.text());
+        assert!(r.json()["error"].is_string(), "{path}");
+        assert!(!r.text().contains("[subject]"), "{path}");
+    }
+    let evil = request(
+        d.http,
+        "GET",
+        &format!("/api/patients/{PATIENT}/sessions"),
+        &["Origin: http://evil.example"],
+        None,
+    );
+    assert_eq!(evil.status, 403);
+    // the daemon's log names session ids, never the patients'
+    let log = d.proc.drain_log().join("\n");
+    assert!(log.contains(&ids[1]), "{log}");
+    assert!(!log.contains(PATIENT) && !log.contains("P-0099"), "{log}");
+
+    let Some((chromedriver, chromium)) = browser_tools("history_of_five_emulated_sessions") else {
+        return;
+    };
+    let b = Driver::start(&chromedriver, &chromium);
+    let shots = screenshot_dir();
+    for (w, h) in [(1920, 1080), (1366, 768), (1024, 768)] {
+        open_dashboard(&b, &d, w, h);
+        b.wait_for(
+            "the page",
+            "return !!(window.imupose && window.imupose.history)",
+            Duration::from_secs(10),
+        );
+        b.click("#open-history");
+        // (it opens on the current session's patient, P-0099's: choose P-0042)
+        b.wait_for(
+            "the patients",
+            "return document.querySelectorAll('#hist-patient option').length === 2",
+            Duration::from_secs(10),
+        );
+        b.js("const s = document.getElementById('hist-patient'); s.value = 'P-0042'; s.dispatchEvent(new Event('change')); return true");
+        b.wait_for(
+            "the History of five sessions",
+            "const h = window.imupose.history; return h.ready && h.patient === 'P-0042' && document.querySelectorAll('#hist-sessions tbody tr').length === 5",
+            Duration::from_secs(10),
+        );
+        // a redraw at this size
+        std::thread::sleep(Duration::from_millis(300));
+        assert_eq!(
+            b.js("return [window.innerWidth, window.innerHeight]"),
+            json!([w, h])
+        );
+        let v = b.js(
+            r#"const h = window.imupose.history;
+               const area = (p) => p.el.querySelector('.u-over').getBoundingClientRect().height;
+               return {
+                 rows: [...document.querySelectorAll('#hist-sessions tbody tr')].map(r => [r.cells[3].textContent, r.cells[4].textContent, r.cells[7].textContent, r.querySelector('a') ? r.querySelector('a').getAttribute('href') : null]),
+                 progress: h.plots.progress.map(p => ({id: p.el.id, n: p.u.data[1].filter(v => v != null).length, area: area(p), drawn: p.el.querySelector('canvas').toDataURL().length})),
+                 curves: h.plots.curves.map(p => ({id: p.el.id, a: p.u.data[1].filter(v => v != null).length, b: p.u.data[4].filter(v => v != null).length, area: area(p)})),
+                 shown: h.shown, ids: h.sessions.map(s => s.id),
+               };"#,
+        );
+        eprintln!("{w}×{h}: {v}");
+        let rows = v["rows"].as_array().unwrap();
+        for (i, r) in rows.iter().enumerate() {
+            assert!(r[0].as_str().unwrap().parse::<u64>().unwrap() >= 1, "{r}");
+            // mean ± SD of the session's peak knee flexion, as the API's
+            let s = &sessions[i]["peak_knee_flexion_deg"];
+            let mean = format!("{:.1}", s["mean"].as_f64().unwrap());
+            let shown = match s["sd"].as_f64() {
+                Some(sd) => format!("{mean} ± {sd:.1}"),
+                None => mean,
+            };
+            assert_eq!(r[1], json!(shown), "{r}");
+            let q = r[2].as_str().unwrap();
+            assert!(q == "ok" || q == "check", "quality shown: {r}");
+            assert_eq!(
+                r[3],
+                json!(format!("/api/sessions/{}/report", ids[i])),
+                "{r}"
+            );
+        }
+        for p in v["progress"].as_array().unwrap() {
+            assert_eq!(p["n"], 5, "a value per session: {p}");
+            assert!(p["drawn"].as_u64().unwrap() > 2000, "{p}");
+            assert!(p["area"].as_f64().unwrap() >= 100.0, "{w}×{h}: {p}");
+        }
+        for c in v["curves"].as_array().unwrap() {
+            assert_eq!(c["a"], 101, "{c}");
+            assert_eq!(c["b"], 101, "{c}");
+            assert!(c["area"].as_f64().unwrap() >= 120.0, "{w}×{h}: {c}");
+        }
+        assert_eq!(
+            v["shown"],
+            json!([ids[0], ids[4]]),
+            "oldest and newest overlaid"
+        );
+        let overflow = b.js(
+            r#"const bad = [];
+               const de = document.documentElement;
+               if (de.scrollHeight > innerHeight || de.scrollWidth > innerWidth) bad.push(`page ${de.scrollWidth}×${de.scrollHeight}`);
+               for (const el of document.querySelectorAll('header, header *, #history, #history *')) {
+                 if (el.closest('.hist-table-wrap table')) continue;
+                 const r = el.getBoundingClientRect();
+                 if (r.width === 0 && r.height === 0) continue;
+                 const name = el.tagName.toLowerCase() + (el.id ? '#' + el.id : '') + (el.className && typeof el.className === 'string' ? '.' + el.className.split(' ').join('.') : '');
+                 if (r.right > innerWidth + 0.5 || r.bottom > innerHeight + 0.5 || r.left < -0.5 || r.top < -0.5) bad.push(`${name} outside the window`);
+                 const cs = getComputedStyle(el);
+                 if (el.scrollWidth > el.clientWidth + 1 && cs.overflowX !== 'visible' && el.clientWidth > 0) bad.push(`${name} clips its content's width (${el.scrollWidth} > ${el.clientWidth})`);
+                 if (el.matches('.card, .plot, .hist-table-wrap') && el.scrollHeight > el.clientHeight + 1) bad.push(`${name} clips its content's height (${el.scrollHeight} > ${el.clientHeight})`);
+               }
+               return bad;"#,
+        );
+        assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
+        b.screenshot(&shots.join(format!("history-{w}x{h}.png")));
+    }
+
+    // Another pair overlaid: the second and the fourth session.
+    b.js(&format!(
+        "document.getElementById('curve-a').value = {:?}; document.getElementById('curve-a').dispatchEvent(new Event('change')); document.getElementById('curve-b').value = {:?}; document.getElementById('curve-b').dispatchEvent(new Event('change')); return true",
+        ids[1], ids[3]
+    ));
+    b.wait_for(
+        "sessions 2 and 4 overlaid",
+        &format!(
+            "const h = window.imupose.history; return JSON.stringify(h.shown) === JSON.stringify([{:?}, {:?}]) && document.querySelector('#hist-sessions tbody tr:nth-child(2)').classList.contains('a')",
+            ids[1], ids[3]
+        ),
+        Duration::from_secs(5),
+    );
+
+    // The session form: the patient's last height, sex and leg filled in.
+    b.click("#hist-back");
+    b.click("#open-session");
+    b.wait_for(
+        "the patients loaded",
+        "return document.querySelectorAll('#patient-ids option').length === 2",
+        Duration::from_secs(5),
+    );
+    b.type_into("#session-form input[name=patient]", PATIENT);
+    b.wait_for(
+        "the last body filled in",
+        "const f = document.getElementById('session-form').elements; return f.height.value === '1.64' && f.sex.value === 'male' && f.leg.value === 'right' && document.getElementById('patient-prefill').textContent.includes('1.64 m')",
+        Duration::from_secs(5),
+    );
+    b.screenshot(&shots.join("history-session-form.png"));
+    b.type_into("#session-form input[name=patient]", "P-0100");
+    b.wait_for(
+        "a new patient said so",
+        "return document.getElementById('patient-prefill').textContent.startsWith('new patient')",
+        Duration::from_secs(5),
+    );
+    b.click("#session-cancel");
+
+    // A report one click away: the first session's, from the History table.
+    b.click("#open-history");
+    b.wait_for(
+        "the History again",
+        "return window.imupose.history.ready && document.querySelectorAll('#hist-sessions tbody tr a').length === 5",
+        Duration::from_secs(10),
+    );
+    b.js("document.querySelector('#hist-sessions tbody tr a').removeAttribute('target'); return true");
+    b.click("#hist-sessions tbody tr a");
+    b.wait_for(
+        "the report page",
+        "return document.title.startsWith('Single-leg squat report') && document.querySelectorAll('svg').length > 0",
+        Duration::from_secs(10),
+    );
+    b.screenshot(&shots.join("history-report.png"));
+    eprintln!("the whole test: {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+/// The archive's routes behind the token like every other route.
+#[test]
+fn archive_routes_need_the_token() {
+    let dir = temp_dir("history-token");
+    let token = "s3cret-token-0123456789";
+    std::fs::write(dir.join("token"), format!("{token}\n")).unwrap();
+    let recs = dir.join("recs");
+    let d = WebDaemon::start(
+        &dir,
+        "token_file = \"token\"\n",
+        &format!(
+            "[record]\nenabled = true\ndir = {:?}\n",
+            recs.display().to_string()
+        ),
+    );
+    for p in [
+        "/api/patients",
+        "/api/patients/P-0042/sessions",
+        "/api/sessions/S1-x",
+        "/api/sessions/S1-x/curves",
+        "/api/sessions/S1-x/report",
+        "/api/sessions/S1-x/report/report.html",
+    ] {
+        let r = get(d.http, p);
+        assert_eq!(r.status, 401, "{p} without a token");
+        let r = get(d.http, &format!("{p}?token=wrong-token-000000000"));
+        assert_eq!(r.status, 401, "{p} with a wrong token");
+    }
+    let r = get(d.http, &format!("/api/patients?token={token}"));
+    assert_eq!(r.status, 200, "{}", r.text());
+    assert_eq!(
+        r.json()["patients"],
+        json!([]),
+        "the demo's session has no patient"
+    );
+    let auth = format!("Authorization: Bearer {token}");
+    let r = request(d.http, "GET", "/api/sessions/S1-x", &[&auth], None);
+    assert_eq!(r.status, 404, "{}", r.text());
 }

@@ -1,6 +1,7 @@
 // imupose dashboard: reads the live stream as Server-Sent Events (/events), plots the
-// seven angles (uPlot), draws the leg, tracks sensor states and repetitions, and
-// starts patient sessions (/api/session) and guided calibrations (/api/calibration).
+// seven angles (uPlot), draws the leg, tracks sensor states and repetitions, starts
+// patient sessions (/api/session) and guided calibrations (/api/calibration), and shows
+// a patient's history from the archive (/api/patients, /api/sessions/…).
 "use strict";
 
 const TOKEN = new URLSearchParams(location.search).get("token");
@@ -636,6 +637,7 @@ async function loadSubject() {
 
 const dlg = $("session-dialog");
 $("open-session").addEventListener("click", () => { dlg.classList.remove("hidden"); pollCalibration(); });
+// (and the archive's patients for the patient id: below)
 $("session-cancel").addEventListener("click", () => dlg.classList.add("hidden"));
 
 $("session-form").addEventListener("submit", async (ev) => {
@@ -709,6 +711,246 @@ $("cal-cancel").addEventListener("click", async () => {
   const r = await api("/api/calibration", { action: "cancel" });
   if (r.ok) renderCalibration(await r.json());
 });
+
+// ---------------------------------------------------------------------------------------
+// The session form's patient id: the archive's patients (GET /api/patients) offered as
+// the field's suggestions; a known id fills in the patient's last height, sex and leg.
+
+let knownPatients = [];
+async function loadPatientList() {
+  try {
+    const r = await api("/api/patients");
+    knownPatients = r.ok ? (await r.json()).patients || [] : [];
+  } catch (e) { knownPatients = []; }
+  const dl = $("patient-ids");
+  dl.innerHTML = "";
+  for (const p of knownPatients) { const o = document.createElement("option"); o.value = p.patient; dl.appendChild(o); }
+  return knownPatients;
+}
+const shortUtc = (u) => (u ? u.replace("T", " ").replace(/:\d\dZ$/, "") : "–");
+function prefillPatient() {
+  const f = $("session-form").elements, id = f.patient.value.trim(), out = $("patient-prefill");
+  const p = knownPatients.find((x) => x.patient === id);
+  if (!p) { out.textContent = id ? "new patient: no session in the archive yet" : ""; return; }
+  if (p.last_height_m != null) f.height.value = p.last_height_m.toFixed(2);
+  if (p.last_sex) f.sex.value = p.last_sex;
+  if (p.last_leg) f.leg.value = p.last_leg;
+  out.textContent = `last session ${shortUtc(p.last_utc)}: ${p.last_height_m != null ? p.last_height_m.toFixed(2) + " m" : "–"}, ${p.last_sex || "–"}, ${p.last_leg || "–"} leg (filled in)`;
+}
+$("session-form").elements.patient.addEventListener("input", prefillPatient);
+$("session-form").elements.patient.addEventListener("change", prefillPatient);
+$("open-session").addEventListener("click", () => loadPatientList().then(prefillPatient));
+
+// ---------------------------------------------------------------------------------------
+// History: one patient's sessions from the archive (GET /api/patients/{id}/sessions), the
+// progress of the key measures across them (mean ± SD per session), two sessions'
+// time-normalised curves overlaid (GET /api/sessions/{id}/curves), each report a click
+// away (GET /api/sessions/{id}/report).
+
+const HIST = { open: false, patients: [], patient: null, sessions: [], curves: {}, plots: null, ready: false, error: null };
+state.history = HIST; // for tests
+const enc = encodeURIComponent;
+const esc = (t) => String(t).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+const CA = "#1f6feb", CB = "#d35400";
+const PROGRESS = [
+  { el: "prog-knee", key: "peak_knee_flexion_deg", color: "#c62828" },
+  { el: "prog-fppa", key: "peak_fppa_deg", color: "#8e44ad" },
+  { el: "prog-hipadd", key: "peak_hip_adduction_deg", color: "#d35400" },
+  { el: "prog-reps", key: "reps", color: "#16202e" },
+];
+const CURVES = [
+  { el: "curve-knee", q: "knee_flexion" },
+  { el: "curve-hipflex", q: "hip_flexion" },
+  { el: "curve-hipadd", q: "hip_adduction" },
+];
+const HFONT = "11px system-ui, sans-serif";
+const yAxis = () => ({ size: 40, font: HFONT, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 4 }, space: 22,
+  values: (u, splits) => splits.map((v) => (Math.abs(v) < 1e-9 ? "0" : String(+v.toFixed(1)))) });
+const plotSize = (el) => ({ width: Math.max(80, el.clientWidth), height: Math.max(60, el.clientHeight) });
+
+// A y-range holding [lo, hi] with 5 % margins, at least `span` tall (centred; from 0 for
+// counts).
+function yRange(lo, hi, span, fromZero) {
+  if (lo == null || hi == null) return fromZero ? [0, span] : [-span / 2, span / 2];
+  if (fromZero) return [0, Math.max(span, hi + 1)];
+  const pad = 0.05 * (hi - lo), mid = (lo + hi) / 2;
+  const half = Math.max(span / 2, (hi - lo) / 2 + pad);
+  return [mid - half, mid + half];
+}
+
+function makeHistoryPlots() {
+  const progress = PROGRESS.map((p) => {
+    const el = $(p.el);
+    const band = p.key !== "reps";
+    const series = [{ label: "session" },
+      { label: "mean", stroke: p.color, width: 1.6, points: { show: true, size: 6, fill: p.color } }];
+    if (band) series.push({ label: "mean + SD", stroke: p.color + "55", width: 1 }, { label: "mean − SD", stroke: p.color + "55", width: 1 });
+    const opts = Object.assign(plotSize(el), {
+      series, legend: { show: false }, cursor: { show: false },
+      bands: band ? [{ series: [2, 3], fill: p.color + "22" }] : [],
+      scales: { x: { time: false, range: (u, lo, hi) => [Math.min(lo, 1) - 0.5, Math.max(hi, 1) + 0.5] },
+        // at least 10° (4 repetitions) tall: a fraction of a degree between sessions is not
+        // drawn as a trend
+        y: { range: (u, lo, hi) => yRange(lo, hi, band ? 10 : 4, !band) } },
+      axes: [
+        { size: 22, font: HFONT, stroke: "#5d6878", grid: { show: false }, ticks: { size: 3 }, space: 26, incrs: [1, 2, 5, 10, 20, 50, 100],
+          values: (u, splits) => splits.map((v) => (Number.isInteger(v) ? "#" + v : "")) },
+        yAxis(),
+      ],
+    });
+    return { p, el, u: new uPlot(opts, [[]].concat(series.slice(1).map(() => [])), el) };
+  });
+  const curves = CURVES.map((c) => {
+    const el = $(c.el);
+    const series = [{ label: "% of repetition" }];
+    for (const [name, col] of [["A", CA], ["B", CB]]) {
+      series.push({ label: `${name} mean`, stroke: col, width: 1.8 },
+        { label: `${name} + SD`, stroke: col + "44", width: 1 }, { label: `${name} − SD`, stroke: col + "44", width: 1 });
+    }
+    const opts = Object.assign(plotSize(el), {
+      series, legend: { show: false }, cursor: { show: false },
+      bands: [{ series: [2, 3], fill: CA + "22" }, { series: [5, 6], fill: CB + "22" }],
+      scales: { x: { time: false, range: [0, 100] } },
+      axes: [{ size: 22, font: HFONT, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 3 }, space: 40,
+        values: (u, splits) => splits.map((v) => v + " %") }, yAxis()],
+    });
+    return { c, el, u: new uPlot(opts, [[]].concat(series.slice(1).map(() => [])), el) };
+  });
+  HIST.plots = { progress, curves };
+}
+
+function resizeHistory() {
+  if (!HIST.plots || !HIST.open) return;
+  for (const p of HIST.plots.progress.concat(HIST.plots.curves)) p.u.setSize(plotSize(p.el));
+}
+window.addEventListener("resize", resizeHistory);
+
+function showHistory(open) {
+  HIST.open = open;
+  document.querySelector("main").classList.toggle("hidden", open);
+  $("history").classList.toggle("hidden", !open);
+  $("open-history").textContent = open ? "Live" : "History";
+  if (open) {
+    if (!HIST.plots) makeHistoryPlots();
+    resizeHistory();
+    loadHistory();
+  } else requestAnimationFrame(resizePlots);
+}
+$("open-history").addEventListener("click", () => showHistory(!HIST.open));
+$("hist-back").addEventListener("click", () => showHistory(false));
+
+function histMessage(text, err) {
+  const m = $("hist-msg");
+  m.textContent = text || "";
+  m.className = "result" + (err ? " err" : "");
+}
+
+async function getJson(path) {
+  const r = await api(path);
+  const j = await r.json().catch(() => ({}));
+  if (!r.ok) throw new Error(`${r.status}: ${j.error || "error"}`);
+  return j;
+}
+
+// The patients; the one shown: the chosen one, else the current session's, else the first.
+async function loadHistory() {
+  HIST.ready = false; HIST.error = null;
+  try {
+    HIST.patients = (await getJson("/api/patients")).patients || [];
+  } catch (e) { HIST.error = String(e); histMessage(`archive: ${e.message}`, true); return; }
+  const sel = $("hist-patient");
+  sel.innerHTML = HIST.patients.map((p) => `<option value="${esc(p.patient)}">${esc(p.patient)} (${p.sessions})</option>`).join("");
+  if (!HIST.patients.length) {
+    histMessage("No patient in the archive yet: sessions started with a patient id appear here.");
+    renderSessions([]); HIST.ready = true; return;
+  }
+  const current = state.subject && state.subject.patient;
+  const pick = [HIST.patient, current, HIST.patients[0].patient].find((p) => p && HIST.patients.some((x) => x.patient === p));
+  sel.value = pick;
+  await loadPatient(pick);
+}
+$("hist-patient").addEventListener("change", (ev) => loadPatient(ev.target.value));
+
+async function loadPatient(id) {
+  HIST.ready = false; HIST.patient = id;
+  histMessage("loading…");
+  let j;
+  try { j = await getJson(`/api/patients/${enc(id)}/sessions`); } catch (e) { HIST.error = String(e); histMessage(e.message, true); return; }
+  if (HIST.patient !== id) return; // another patient chosen meanwhile
+  HIST.sessions = j.sessions || [];
+  const p = HIST.patients.find((x) => x.patient === id) || {};
+  $("hist-summary").textContent = `${HIST.sessions.length} session(s), ${shortUtc(p.first_utc)} to ${shortUtc(p.last_utc)}; last: ${p.last_height_m != null ? p.last_height_m.toFixed(2) + " m" : "–"}, ${p.last_sex || "–"}, ${p.last_leg || "–"} leg`;
+  renderSessions(HIST.sessions);
+  renderProgress(HIST.sessions);
+  const withReps = HIST.sessions.filter((s) => s.reps > 0);
+  // (short: the month, day and time of the start; the whole start and id on hover)
+  const opts = withReps.map((s) => `<option value="${esc(s.id)}" title="${esc(s.id)}, ${esc(s.started_utc || "")}">#${HIST.sessions.indexOf(s) + 1} ${esc(shortUtc(s.started_utc).slice(5))}</option>`).join("");
+  $("curve-a").innerHTML = opts; $("curve-b").innerHTML = opts;
+  if (withReps.length) {
+    $("curve-a").value = withReps[0].id;
+    $("curve-b").value = withReps[withReps.length - 1].id;
+  }
+  await renderCurves();
+  histMessage(withReps.length ? "" : "No repetition in these sessions yet.");
+  HIST.ready = true;
+}
+$("curve-a").addEventListener("change", () => renderCurves());
+$("curve-b").addEventListener("change", () => renderCurves());
+
+const meanSd = (m) => (m && m.mean != null ? `${m.mean.toFixed(1)}${m.sd != null ? " ± " + m.sd.toFixed(1) : ""}` : "–");
+
+function renderSessions(list) {
+  const tb = $("hist-sessions").tBodies[0];
+  const a = $("curve-a").value, b = $("curve-b").value;
+  tb.innerHTML = list.map((s, i) => {
+    const q = s.quality == null ? ["none", "not computed"] : s.quality === "ok" ? ["ok", "ok"] : ["check", s.quality];
+    const cls = [s.id === a && s.id === b ? "ab" : s.id === a ? "a" : s.id === b ? "b" : ""].join(" ");
+    const report = s.report ? `<a href="${withToken(`/api/sessions/${enc(s.id)}/report`)}" target="_blank" rel="noopener">open</a>` : "–";
+    const started = shortUtc(s.started_utc).replace(/^(\d{4}-)/, '<span class="year">$1</span>');
+    return `<tr class="${cls}" data-id="${esc(s.id)}" title="session ${esc(s.id)}"><td>${i + 1}</td>` +
+      `<td>${started}${s.state !== "ended" ? " <small>" + esc(s.state) + "</small>" : ""}</td>` +
+      `<td>${esc(s.leg || "–")}</td><td>${s.reps == null ? "–" : s.reps}</td>` +
+      `<td>${meanSd(s.peak_knee_flexion_deg)}</td><td>${meanSd(s.peak_fppa_deg)}</td><td>${meanSd(s.peak_hip_adduction_deg)}</td>` +
+      `<td class="q"><span class="quality ${q[0]}" title="${esc(q[1])}">${esc(q[0] === "check" ? "check" : q[1])}</span></td><td>${report}</td></tr>`;
+  }).join("") || `<tr><td colspan="9" style="text-align:left;color:#5d6878">No session.</td></tr>`;
+}
+
+function renderProgress(list) {
+  const x = list.map((s, i) => i + 1);
+  for (const { p, u } of HIST.plots.progress) {
+    if (p.key === "reps") { u.setData([x, list.map((s) => s.reps)]); continue; }
+    const m = list.map((s) => s[p.key] || {});
+    const mean = m.map((v) => v.mean ?? null);
+    const hi = m.map((v) => (v.mean != null && v.sd != null ? v.mean + v.sd : null));
+    const lo = m.map((v) => (v.mean != null && v.sd != null ? v.mean - v.sd : null));
+    u.setData([x, mean, hi, lo]);
+  }
+}
+
+async function sessionCurves(id) {
+  if (!id) return null;
+  if (!HIST.curves[id]) HIST.curves[id] = await getJson(`/api/sessions/${enc(id)}/curves`);
+  return HIST.curves[id];
+}
+
+async function renderCurves() {
+  const ids = [$("curve-a").value, $("curve-b").value];
+  let cs;
+  try { cs = await Promise.all(ids.map(sessionCurves)); } catch (e) { histMessage(e.message, true); return; }
+  const x = Array.from({ length: 101 }, (_, i) => i);
+  for (const { c, u } of HIST.plots.curves) {
+    const data = [x];
+    for (const k of [0, 1]) {
+      const set = cs[k] && cs[k].curves[c.q];
+      const mean = set ? set.mean : x.map(() => null);
+      const sd = set ? set.sd : x.map(() => null);
+      data.push(mean, mean.map((v, i) => (v != null && sd[i] != null ? v + sd[i] : null)), mean.map((v, i) => (v != null && sd[i] != null ? v - sd[i] : null)));
+    }
+    u.setData(data);
+  }
+  HIST.shown = ids;
+  renderSessions(HIST.sessions);
+}
 
 // for tests: the detection itself, to run on a whole recording's angles
 state.repRows = repRows;

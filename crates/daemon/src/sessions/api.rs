@@ -68,6 +68,12 @@ pub(super) fn toml_to_json(text: &str) -> serde_json::Value {
 }
 
 impl Sessions {
+    /// The recording directory (`[record] dir`), where the archive's index lies
+    /// (`GET /api/patients` and the other archive routes read it).
+    pub fn archive_dir(&self) -> &Path {
+        &self.config.record.dir
+    }
+
     /// `GET /api/session`: the current session.
     pub fn current_json(&self) -> Vec<u8> {
         let c = self.current.lock().expect("session lock");

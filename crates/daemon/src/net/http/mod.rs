@@ -1,7 +1,8 @@
 //! The HTTP server beside the TCP stream (`[serve] http`, docs/dashboard.md): the
 //! dashboard (every asset compiled in), the stream as Server-Sent Events (`/events`) and
 //! WebSocket (`/ws`), and a small JSON API (`/api/status`, `/api/session`,
-//! `/api/calibration`).
+//! `/api/calibration`, and the archive's `/api/patients…` and `/api/sessions/…`:
+//! the `archive` module).
 //!
 //! HTTP/1.1 with keep-alive on hyper (its connection builder bounds the request head's
 //! size and header count and the time a client may take to send a head; the accept loop
@@ -45,6 +46,8 @@ use crate::net::stream::Shared;
 use crate::net::stream::client::{self, ClientSlot, Ended, Transport};
 use crate::net::ws;
 use crate::sessions::Sessions;
+
+mod archive;
 
 /// Bounds on what a client may send.
 #[derive(Clone, Copy, Debug)]
@@ -408,6 +411,7 @@ fn router(server: Arc<Server>) -> Router {
             "/api/calibration",
             get(calibration_get).post(calibration_post),
         );
+    r = archive::routes(r);
     for p in ASSETS {
         r = r.route(p, get(move || async move { asset_response(p) }));
     }
