@@ -819,6 +819,9 @@ fn five_emulated_sessions(
 #[test]
 fn history_of_five_emulated_sessions() {
     let t0 = Instant::now();
+    // (the browser first: it starts while nothing else runs, then waits idle)
+    let browser = browser_tools("history_of_five_emulated_sessions")
+        .map(|(chromedriver, chromium)| Driver::start(&chromedriver, &chromium));
     let dir = temp_dir("dashboard-history");
     let recs = dir.join("recs");
     let (d, _emu, ids) = five_emulated_sessions(&dir, &recs);
@@ -932,31 +935,32 @@ fn history_of_five_emulated_sessions() {
     assert!(log.contains(&ids[1]), "{log}");
     assert!(!log.contains(PATIENT) && !log.contains("P-0099"), "{log}");
 
-    let Some((chromedriver, chromium)) = browser_tools("history_of_five_emulated_sessions") else {
+    let Some(b) = browser else {
         return;
     };
-    let b = Driver::start(&chromedriver, &chromium);
     let shots = screenshot_dir();
+    // Opened at 1920×1080, then the window resized (the page follows its resize events).
+    open_dashboard(&b, &d, 1920, 1080);
+    b.wait_for(
+        "the page",
+        "return !!(window.imupose && window.imupose.history)",
+        Duration::from_secs(10),
+    );
+    b.click("#open-history");
+    // (it opens on the current session's patient, P-0099's: choose P-0042)
+    b.wait_for(
+        "the patients",
+        "return document.querySelectorAll('#hist-patient option').length === 2",
+        Duration::from_secs(10),
+    );
+    b.js("const s = document.getElementById('hist-patient'); s.value = 'P-0042'; s.dispatchEvent(new Event('change')); return true");
+    b.wait_for(
+        "the History of five sessions",
+        "const h = window.imupose.history; return h.ready && h.patient === 'P-0042' && document.querySelectorAll('#hist-sessions tbody tr').length === 5",
+        Duration::from_secs(10),
+    );
     for (w, h) in [(1920, 1080), (1366, 768), (1024, 768)] {
-        open_dashboard(&b, &d, w, h);
-        b.wait_for(
-            "the page",
-            "return !!(window.imupose && window.imupose.history)",
-            Duration::from_secs(10),
-        );
-        b.click("#open-history");
-        // (it opens on the current session's patient, P-0099's: choose P-0042)
-        b.wait_for(
-            "the patients",
-            "return document.querySelectorAll('#hist-patient option').length === 2",
-            Duration::from_secs(10),
-        );
-        b.js("const s = document.getElementById('hist-patient'); s.value = 'P-0042'; s.dispatchEvent(new Event('change')); return true");
-        b.wait_for(
-            "the History of five sessions",
-            "const h = window.imupose.history; return h.ready && h.patient === 'P-0042' && document.querySelectorAll('#hist-sessions tbody tr').length === 5",
-            Duration::from_secs(10),
-        );
+        set_viewport(&b, w, h);
         // a redraw at this size
         std::thread::sleep(Duration::from_millis(300));
         assert_eq!(
