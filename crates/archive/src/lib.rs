@@ -464,12 +464,33 @@ impl Archive {
                 "the index has schema version {version}, newer than this imupose's {SCHEMA_VERSION}: use a newer imupose, or move it aside and `imupose archive reindex`"
             );
         }
-        for (v, sql) in MIGRATIONS.iter().enumerate().skip(version as usize) {
-            let tx = c.unchecked_transaction()?;
-            tx.execute_batch(sql)
-                .with_context(|| format!("migrating the index to schema {}", v + 1))?;
-            tx.pragma_update(None, "user_version", (v + 1) as i64)?;
-            tx.commit()?;
+        // Each step under the write lock, the version read again inside it: another
+        // process (the recorder and an HTTP route, two daemons) may be opening the same new
+        // index at this moment and have migrated it already.
+        while (version as usize) < MIGRATIONS.len() {
+            c.execute_batch("BEGIN IMMEDIATE")?;
+            let step = (|| -> Result<bool> {
+                let v: i64 = c.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+                let Some(sql) = MIGRATIONS.get(v as usize) else {
+                    return Ok(false);
+                };
+                c.execute_batch(sql)
+                    .with_context(|| format!("migrating the index to schema {}", v + 1))?;
+                c.pragma_update(None, "user_version", v + 1)?;
+                Ok(true)
+            })();
+            match step {
+                Ok(more) => {
+                    c.execute_batch("COMMIT")?;
+                    if !more {
+                        break;
+                    }
+                }
+                Err(e) => {
+                    let _ = c.execute_batch("ROLLBACK");
+                    return Err(e);
+                }
+            }
         }
         Ok(())
     }

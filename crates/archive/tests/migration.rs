@@ -73,3 +73,32 @@ fn rusqlite_free_bump(dir: &std::path::Path) -> u32 {
     std::fs::write(&p, b).unwrap();
     v
 }
+
+/// A new index opened by several processes at once (the recorder at a session's start and
+/// an HTTP route; two daemons on one directory): every open succeeds and the schema is
+/// made once (before 2026-12-24 the second migrator failed with "table sessions already
+/// exists", and the History's first request answered 500).
+#[test]
+fn a_new_index_opened_at_once_from_many_connections_is_made_once() {
+    for round in 0..5 {
+        let dir = imupose_testkit::temp_dir(&format!("archive-race-{round}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let barrier = std::sync::Arc::new(std::sync::Barrier::new(8));
+        let opens: Vec<_> = (0..8)
+            .map(|_| {
+                let (dir, barrier) = (dir.to_path_buf(), barrier.clone());
+                std::thread::spawn(move || {
+                    barrier.wait();
+                    Archive::open(&dir).map(|a| a.schema_version().unwrap())
+                })
+            })
+            .collect();
+        for o in opens {
+            let v = o.join().unwrap().expect("every open succeeds");
+            assert_eq!(v, SCHEMA_VERSION);
+        }
+        let a = Archive::open(&dir).unwrap();
+        assert_eq!(a.integrity().unwrap(), "ok");
+        assert!(a.sessions(&PatientFilter::All).unwrap().is_empty());
+    }
+}
