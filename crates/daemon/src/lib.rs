@@ -410,9 +410,13 @@ fn estimator_loop(
         }
         let now = stats.now_ns();
         // The estimator gets the values the recording stores (6 and 5 decimals), so that a
-        // replay of the recording reproduces this stream exactly.
+        // replay of the recording reproduces this stream exactly. The daemon's recordings
+        // carry no compass columns yet (the driver does not stream the compass), so the
+        // compass of a replayed recording is left out here too (`imupose replay` uses it;
+        // docs/estimator.md, "The compass").
         for s in batch.iter_mut() {
             *s = imupose_formats::recording::as_recorded(s);
+            s.mag = None;
         }
         for s in &batch {
             stats.sample_in(s.sensor, now);

@@ -29,10 +29,10 @@ pub const TILT_TAU_S: f64 = 2.0;
 pub const TILT_ACCEL_BAND: f64 = 2.0;
 
 /// Time constant of the compass's heading correction ([`OrientationFilter::correct_heading`]),
-/// s: slow against a squat (a field distorted for a second moves the heading by a
-/// twentieth of the distortion), quick against gyro drift (0.01°/s is held to 0.2°).
-/// Chosen by ablation on whole sessions (4, 20 and 60 s; docs/estimator.md, "The
-/// compass").
+/// s: slow against a squat (a field distorted, or a tilt error turning the field's
+/// horizontal part, for a second moves the heading by a twentieth of it), quick against
+/// gyro drift (0.05°/s is held to 1°). Chosen by ablation on whole sessions and the real
+/// trial (4, 10, 20 and 60 s; docs/estimator.md, "The compass").
 pub const MAG_TAU_S: f64 = 20.0;
 
 /// A compass reading is trusted only while its field's norm is within this fraction of the

@@ -127,14 +127,13 @@ pub const TURN_LOST_S: f64 = 3.0;
 /// noise per axis averages to 0.03 µT, a tenth of a degree).
 pub const COMPASS_REF_S: f64 = 0.5;
 
-/// The compass corrects a sensor's own heading only while its gyro reads less than this,
-/// rad/s, …
+/// In the model, the compass corrects a sensor's own heading only while its gyro reads
+/// less than this, rad/s, …
 pub const COMPASS_QUIET_GYRO: f64 = 0.3;
-/// … and its accelerometer's norm is within this of gravity, m/s² (the 6-axis filter's
-/// tilt is then within a fraction of a degree; through motion, its tilt errors of a degree
-/// or two would turn the field's horizontal part by 2–3 times as much at a dip of 60–70°).
-/// Chosen by ablation on whole sessions (docs/estimator.md, "The compass").
+/// … and its accelerometer's norm is within this of gravity, m/s² (its 6-axis tilt is then
+/// within a fraction of a degree). Chosen by ablation (docs/estimator.md, "The compass").
 pub const COMPASS_QUIET_ACCEL: f64 = 0.3;
+
 /// A kept turn's offset is held this long once its stance gate closes (a fidget while
 /// turned), then let go, s.
 pub const TURN_HOLD_MOVING_S: f64 = 2.0;
@@ -1296,6 +1295,7 @@ impl Pipeline {
         state: &imupose_model::kinematics::JointState,
     ) {
         let settled = self.settled();
+        let out_of_model = self.out_of_model.is_some();
         for (k, f) in self.orientation.iter_mut().enumerate() {
             if !sensor_fresh[k] {
                 self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
@@ -1323,17 +1323,25 @@ impl Pipeline {
                         // a sensor that restarted from gravity gets its heading back at
                         // once (the correction over one time constant), the others are
                         // held at theirs
-                        // (only a quiet sensor's: its own tilt is right then, and a tilt
-                        // error turns the field's horizontal part by tan(dip) times as much)
-                        let quiet = m.gyro[k].norm() < COMPASS_QUIET_GYRO
-                            && (m.accel[k].norm() - imupose_model::kinematics::GRAVITY).abs()
-                                < COMPASS_QUIET_ACCEL;
+                        // In the model only a quiet sensor's reading corrects (its tilt is
+                        // right then; through a squat a tilt error of a degree turns the
+                        // field's horizontal part by tan(dip) ≈ 2× as much). Out of the
+                        // model (walking, stepping) every reading does: the segments' own
+                        // orientations are then what is published and what the next
+                        // standing re-acquires the hip's rotation from.
+                        let quiet = out_of_model
+                            || (m.gyro[k].norm() < COMPASS_QUIET_GYRO
+                                && (m.accel[k].norm() - imupose_model::kinematics::GRAVITY)
+                                    .abs()
+                                    < COMPASS_QUIET_ACCEL);
                         let dt = if self.mag_snap[k] {
                             imupose_model::orientation::MAG_TAU_S
                         } else {
                             crate::resample::GRID_DT
                         };
-                        if (quiet || self.mag_snap[k]) && f.correct_heading(&b, &r, &sref, dt) {
+                        if !quiet && !self.mag_snap[k] {
+                            // (moving in the model: not asked)
+                        } else if f.correct_heading(&b, &r, &sref, dt) {
                             self.stats.compass_used[k] += 1;
                             if self.mag_snap[k] {
                                 self.mag_snap[k] = false;
