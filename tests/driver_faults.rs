@@ -601,3 +601,112 @@ fn wrong_device_kind_is_refused_and_retried() {
         assert!(!c.streaming);
     }
 }
+
+/// Issue 26 item 5: a dongle unplugged for 2 s, ten times. The driver waits for the port's
+/// node to reappear (inotify) instead of backing off, so every replug streams again within
+/// the connect sequence's time of the node's return; with the old back-off (0.1 → 1.6 s)
+/// the port was reopened up to 1.1 s late. Prints the median and worst time from the node
+/// reappearing to the first frame read (docs/sensor-timing.md §7); fails if any replug
+/// takes longer than 0.8 s (four times the 0.2 s target: a loaded CI host).
+#[test]
+fn a_replugged_dongle_is_read_again_at_once() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    let dir = temp_dir("replug-fast");
+    let link = dir.join("port");
+    let emu = EmulatorProcess::spawn(
+        &link,
+        &[
+            "--dongle",
+            "--sensors",
+            "tibia,thigh,back",
+            "--disconnect-after",
+            "0.5",
+            "--reconnect-after",
+            "2",
+            "--duration",
+            "60",
+        ],
+    )
+    .expect("emulator");
+    // The node's appearances, seen by polling every millisecond.
+    let appeared: Arc<Mutex<Vec<Instant>>> = Arc::default();
+    let done = Arc::new(AtomicBool::new(false));
+    let watcher = {
+        let (appeared, done, link) = (appeared.clone(), done.clone(), link.clone());
+        std::thread::spawn(move || {
+            let mut was = true;
+            while !done.load(Ordering::Relaxed) {
+                let is = std::fs::metadata(&link).is_ok();
+                if is && !was {
+                    appeared.lock().unwrap().push(Instant::now());
+                }
+                was = is;
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        })
+    };
+    let cfg = DriverConfig {
+        dongles: vec![DongleConfig {
+            port: link.clone(),
+            sensors: SensorId::ALL
+                .iter()
+                .enumerate()
+                .map(|(i, &role)| DongleSensor {
+                    role,
+                    matcher: SensorMatch::LogicalId(i as u8),
+                })
+                .collect(),
+        }],
+        ..imupose_e2e::pty::driver_defaults()
+    };
+    let rec = Recorder::default();
+    let h = Driver::start(cfg, rec.clone()).expect("driver");
+    let replugs = 10;
+    wait_until("ten replugs", Duration::from_secs(50), || {
+        let a = appeared.lock().unwrap();
+        a.len() >= replugs && a.last().is_some_and(|t| t.elapsed() > Duration::from_millis(1000))
+    });
+    h.stop();
+    done.store(true, Ordering::Relaxed);
+    watcher.join().unwrap();
+    emu.terminate().expect("emulator exits");
+    let r = rec.snapshot();
+    let appeared = appeared.lock().unwrap().clone();
+    let mut to_frame = Vec::new();
+    let mut to_connected = Vec::new();
+    for &a in &appeared {
+        let first = r
+            .samples
+            .iter()
+            .map(|s| s.arrival)
+            .filter(|&t| t > a)
+            .min()
+            .expect("frames after every replug");
+        let connected = r
+            .events
+            .iter()
+            .filter(|(t, e)| *t > a && matches!(e, DriverEvent::Connected { .. }))
+            .map(|(t, _)| *t)
+            .min()
+            .expect("connected after every replug");
+        to_frame.push(first - a);
+        to_connected.push(connected - a);
+    }
+    let median = |v: &mut Vec<Duration>| {
+        v.sort();
+        v[v.len() / 2]
+    };
+    let worst = to_frame.iter().max().copied().unwrap();
+    eprintln!(
+        "replug: {} replugs; node back → connected: median {:?}; node back → first frame: median {:?}, worst {worst:?}; all {to_frame:?}",
+        appeared.len(),
+        median(&mut to_connected),
+        median(&mut to_frame.clone()),
+    );
+    assert!(appeared.len() >= replugs);
+    assert!(
+        worst < Duration::from_millis(800),
+        "a replugged port read again only after {worst:?}: {to_frame:?}"
+    );
+}

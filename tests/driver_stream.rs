@@ -218,6 +218,7 @@ fn dongle_streams_three_sensors_cleanly() {
     for (role, c) in counters {
         assert_eq!(c.reconnects, 0, "{role}: {c:?}");
         assert_eq!(c.port_checksum_errors, 0, "{role}: {c:?}");
+        assert_eq!(c.jump_rejects + c.value_rejects, 0, "{role}: {c:?}");
     }
 }
 
@@ -286,6 +287,7 @@ fn three_wired_ports_stream_cleanly() {
     for (role, c) in counters {
         assert_eq!(c.reconnects, 0, "{role}: {c:?}");
         assert_eq!(c.gaps, 0, "{role}: {c:?}");
+        assert_eq!(c.jump_rejects + c.value_rejects, 0, "{role}: {c:?}");
     }
 }
 
@@ -423,6 +425,7 @@ fn lost_wireless_frames_are_counted_exactly() {
             refused.len()
         );
         assert!(dropped >= 10, "{role}: the emulator dropped only {dropped}");
+        assert_eq!(c.jump_rejects, 0, "{role}: no genuine frame refused for its values");
         assert_eq!(
             got + refused.len(),
             expected,
@@ -448,4 +451,106 @@ fn lost_wireless_frames_are_counted_exactly() {
         );
         assert_eq!(c.gaps, runs, "{role}: one gap per run of lost frames");
     }
+}
+
+/// Issue 26: every bit of the link flipped independently (2e-3 per bit, about 1.6 % per
+/// byte: two flips in one frame are common, and one 0→1 with one 1→0 at the same bit of
+/// two payload bytes passes the 8-bit checksum). No sample may differ from what was sent by
+/// more than 0.05 rad/s (gyro) or 0.02 g (accelerometer); smaller differences that slip
+/// through are counted and printed (their rate and size are in docs/sensor-timing.md §6).
+#[test]
+fn independent_bit_flips_never_yield_a_large_error() {
+    let dir = temp_dir("dongle-bitflip");
+    let link = dir.join("dongle");
+    let log = dir.join("sent.csv");
+    let emu = EmulatorProcess::spawn(
+        &link,
+        &[
+            "--dongle",
+            "--sensors",
+            "tibia,thigh,back",
+            "--bit-flip-rate",
+            "0.002",
+            "--seed",
+            &std::process::id().to_string(),
+            "--sent-log",
+            log.to_str().unwrap(),
+            "--duration",
+            "60",
+        ],
+    )
+    .expect("emulator");
+    let rec = Recorder::default();
+    let h = Driver::start(dongle_config(&link), rec.clone()).expect("driver starts");
+    rec.wait_for(
+        "every sensor to deliver 2500 samples",
+        Duration::from_secs(55),
+        |r| SensorId::ALL.iter().all(|&role| r.count(role) >= 2500),
+    );
+    let counters = h.all_counters();
+    h.stop();
+    emu.terminate().expect("emulator exits");
+    let rec = rec.snapshot();
+    let sent = read_sent_log(&log).expect("sent-log");
+    let corrupted = sent.iter().filter(|f| f.corrupted).count();
+    assert!(corrupted >= 1000, "only {corrupted} corrupted frames");
+    let idx = index(&sent);
+    let (mut altered, mut unmatched) = (0usize, 0usize);
+    let (mut worst_g, mut worst_a) = (0f32, 0f32);
+    for s in &rec.samples {
+        let key = (s.sample.sensor.as_str().to_string(), s.sensor_time_us as u32);
+        let got = wire_values(s);
+        let cands: Vec<[f32; 6]> = match idx.get(&key) {
+            Some(c) => c.iter().filter_map(|f| sent_values(f)).collect(),
+            // A timestamp changed by less than the link's timing noise: the frame sent
+            // nearest in time.
+            None => {
+                unmatched += 1;
+                let near = sent
+                    .iter()
+                    .filter(|f| f.sensor == s.sample.sensor.as_str())
+                    .min_by_key(|f| {
+                        i64::from(f.timestamp_us.wrapping_sub(s.sensor_time_us as u32) as i32)
+                            .abs()
+                    })
+                    .and_then(sent_values);
+                near.into_iter().collect()
+            }
+        };
+        if cands.contains(&got) {
+            continue;
+        }
+        // The smallest error against any candidate (one timestamp, several sessions).
+        let err = cands
+            .iter()
+            .map(|v| {
+                let e = |r: std::ops::Range<usize>| {
+                    r.map(|i| (got[i] - v[i]).abs()).fold(0f32, f32::max)
+                };
+                (e(0..3), e(3..6))
+            })
+            .min_by(|a, b| (a.0 / 0.05 + a.1 / 0.02).total_cmp(&(b.0 / 0.05 + b.1 / 0.02)))
+            .expect("a sent frame for every sample");
+        altered += 1;
+        worst_g = worst_g.max(err.0);
+        worst_a = worst_a.max(err.1);
+        eprintln!("bitflip: altered sample {s:?}: error {err:?} (rad/s, g)");
+        assert!(
+            err.0 <= 0.05 && err.1 <= 0.02,
+            "a corrupted frame was taken for a measurement: {s:?}, off by {err:?} (rad/s, g)"
+        );
+    }
+    let mut jumps = 0;
+    let mut range = 0;
+    for (role, c) in &counters {
+        eprintln!("bitflip {role}: {c:?}");
+        jumps += c.jump_rejects;
+        range += c.value_rejects;
+    }
+    eprintln!(
+        "bitflip: {} samples, {corrupted} corrupted frames sent, {altered} samples altered \
+         (worst {worst_g} rad/s, {worst_a} g), {unmatched} with a changed timestamp, \
+         refused: {range} range, {jumps} jump",
+        rec.samples.len()
+    );
 }

@@ -112,11 +112,16 @@ impl SampleSink for RingSink {
                 error,
                 retry_in,
             } => {
-                format!(
-                    "{}: cannot connect: {error}; retrying in {:.1} s",
-                    port.display(),
-                    retry_in.as_secs_f64()
-                )
+                if retry_in.is_zero() {
+                    // The driver waits for the device node and reopens it when it is back.
+                    format!("{}: cannot connect: {error}", port.display())
+                } else {
+                    format!(
+                        "{}: cannot connect: {error}; retrying in {:.1} s",
+                        port.display(),
+                        retry_in.as_secs_f64()
+                    )
+                }
             }
             DriverEvent::Disconnected {
                 role, port, reason, ..

@@ -289,6 +289,7 @@ impl Stats {
                 "rejected": {
                     "checksum": k.port_checksum_errors,
                     "framing": k.port_framing_errors,
+                    "jump": k.jump_rejects,
                     "range": k.value_rejects,
                     "status": k.bad_frames,
                     "timestamp": k.timestamp_rejects,
@@ -437,18 +438,20 @@ mod tests {
         assert_eq!(v["rate_hz"], 88.0);
         assert!(v.get("link").is_none(), "no driver: no link block");
         let l = linked(&st, SensorId::Thigh);
-        l.sensor.received.store(100, Relaxed);
+        l.sensor.received.store(103, Relaxed);
         l.sensor.frames.store(97, Relaxed);
         l.sensor.timestamp_rejects.store(2, Relaxed);
         l.sensor.ts_ahead.store(2, Relaxed);
         l.sensor.value_rejects.store(1, Relaxed);
+        l.sensor.jump_rejects.store(3, Relaxed);
         l.port.checksum_errors.store(5, Relaxed);
         let v = st.sensor_status_json(SensorId::Thigh, st.now_ns(), 0.25, 0.0);
         let link = &v["link"];
-        assert_eq!(link["received"], 100);
+        assert_eq!(link["received"], 103);
         assert_eq!(link["accepted"], 97);
         assert_eq!(link["rejected"]["timestamp"], 2);
         assert_eq!(link["rejected"]["range"], 1);
+        assert_eq!(link["rejected"]["jump"], 3);
         assert_eq!(link["rejected"]["checksum"], 5);
         assert_eq!(link["timestamp_rejects"]["ahead"], 2);
         assert_eq!(link["driver"]["checksum_errors"], 5);

@@ -39,6 +39,10 @@ pub struct Args {
     /// Probability per sent byte of corruption (a flipped bit or an inserted garbage byte).
     #[arg(long, default_value_t = 0.0)]
     pub corrupt_rate: f64,
+    /// Probability per sent bit that it is flipped, every bit independently (two flips can
+    /// cancel in the 8-bit checksum; 1e-4 per bit ≈ 8e-4 per byte).
+    #[arg(long, default_value_t = 0.0)]
+    pub bit_flip_rate: f64,
     /// Probability per streamed frame that it is dropped.
     #[arg(long, default_value_t = 0.0)]
     pub drop_rate: f64,
@@ -95,6 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let ids = parse_sensors(&args.sensors)?;
     for (name, p) in [
         ("--corrupt-rate", args.corrupt_rate),
+        ("--bit-flip-rate", args.bit_flip_rate),
         ("--drop-rate", args.drop_rate),
     ] {
         if !(0.0..=1.0).contains(&p) {
@@ -174,6 +179,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let opts = ServeOptions {
         corrupt_rate: args.corrupt_rate,
+        bit_flip_rate: args.bit_flip_rate,
         drop_rate: args.drop_rate,
         jitter: args.jitter,
         jitter_ms: args.jitter_ms,

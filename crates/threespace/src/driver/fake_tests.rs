@@ -575,13 +575,14 @@ fn wrong_serial_is_refused_and_retried() {
 }
 
 #[test]
-fn missing_port_backs_off_and_stop_joins_quickly() {
+fn failing_port_backs_off_and_stop_joins_quickly() {
+    // A node that is there but is no serial port (a regular file): opening fails.
+    let dir = std::env::temp_dir().join(format!("imupose-failing-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let node = dir.join("not-a-tty");
+    std::fs::write(&node, b"").unwrap();
     let sink = Shared::default();
-    let h = Driver::start(
-        config(Path::new("/nonexistent/imupose-tty"), None),
-        sink.clone(),
-    )
-    .unwrap();
+    let h = Driver::start(config(&node, None), sink.clone()).unwrap();
     wait_until(
         &sink,
         Duration::from_secs(10),
@@ -602,6 +603,38 @@ fn missing_port_backs_off_and_stop_joins_quickly() {
     // 100, 200, 400 ms... within 800 ms: 3 or 4 attempts, doubling.
     assert!((3..=4).contains(&delays.len()), "{delays:?}");
     assert!(delays.windows(2).all(|w| w[1] == w[0] * 2));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// An absent node (unplugged) is not retried on a back-off: the driver reports it once and
+/// waits for the node to reappear (issue 26 item 5); stop still joins quickly.
+#[test]
+fn absent_port_waits_for_its_node_and_stop_joins_quickly() {
+    let sink = Shared::default();
+    let h = Driver::start(
+        config(Path::new("/nonexistent/imupose-tty"), None),
+        sink.clone(),
+    )
+    .unwrap();
+    wait_until(&sink, Duration::from_secs(10), "a connect failure", |l| {
+        count_events(l, |e| matches!(e, DriverEvent::ConnectFailed { .. })) >= 1
+    });
+    std::thread::sleep(Duration::from_millis(700));
+    let t = Instant::now();
+    h.stop();
+    assert!(t.elapsed() < Duration::from_millis(500));
+    let (_, events) = sink.0.lock().unwrap().clone();
+    let failed: Vec<&DriverEvent> = events
+        .iter()
+        .map(|(_, e)| e)
+        .filter(|e| matches!(e, DriverEvent::ConnectFailed { .. }))
+        .collect();
+    assert_eq!(failed.len(), 1, "no retries while the node is absent: {failed:?}");
+    assert!(
+        matches!(failed[0], DriverEvent::ConnectFailed { retry_in, error, .. }
+            if retry_in.is_zero() && error.contains("reappears")),
+        "{failed:?}"
+    );
 }
 
 /// A scripted dongle with wireless sensors at lids 0 and 1; lid 1 goes out of range

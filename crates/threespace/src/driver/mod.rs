@@ -94,10 +94,13 @@
 //! A read returning `Ok(0)`, an I/O error other than a timeout (EIO, ENXIO, hang-up), or
 //! no valid frame for [`DriverConfig::silence_timeout`] (200 ms) while streaming is a
 //! disconnect: it is reported as [`DriverEvent::Disconnected`], the port is closed and
-//! reopened by its path at once, then with exponential backoff (100 ms doubling to 2 s)
-//! while opening or configuring fails (each failure is a [`DriverEvent::ConnectFailed`];
-//! a session that configured but never delivered a frame counts as a failure too), and
-//! reconfigured and streaming again. Stale data never leak across sessions: each session
+//! reopened by its path at once. While the path does not exist (the device is unplugged),
+//! the thread waits for its node to reappear (inotify on its directory, checked at least
+//! every 50 ms: [`wait_for_node`]) and reopens it at once, within milliseconds of the
+//! replug; while the path is there but opening or configuring fails, it retries with
+//! exponential backoff (100 ms doubling to 2 s; each failure is a
+//! [`DriverEvent::ConnectFailed`]; a session that configured but never delivered a frame
+//! counts as a failure too), and is then reconfigured and streaming again. Stale data never leak across sessions: each session
 //! starts a fresh decoder, timestamp gate (anchor, unwrapping, clock estimate). On a dongle, one silent sensor (the others still streaming) is reported
 //! as [`DriverEvent::SensorSilent`] and re-armed (slots, timing, start) with backoff.
 //! Corrupt bytes, short reads and lost frames are counted ([`CounterSnapshot`]) and never
@@ -105,25 +108,36 @@
 //! checksum, and the driver also checks status, logical id, payload length, value range and
 //! that the header timestamp moves forward and agrees with the frame's arrival under the
 //! sensor's clock estimate ([`TimestampGate`]; no streaming grid is assumed), since the 2.x
-//! checksum does not cover the header. Every frame a sensor receives is either accepted
-//! or counted under one reason: `received = frames + bad_frames + value_rejects +
-//! timestamp_rejects + held` (held: at most a few frames waiting in the gate).
+//! checksum does not cover the header. Since the 8-bit checksum lets a pair of flipped bits
+//! through (one 0→1 and one 1→0 at the same bit position of two bytes), each frame is also
+//! held until the next one and refused when a value jumps from its neighbours the way a
+//! flipped bit makes it jump ([`JumpCheck`], module `values`; one frame of latency). Every
+//! frame a sensor receives is either accepted or counted under one reason: `received =
+//! frames + bad_frames + value_rejects + timestamp_rejects + jump_rejects + held` (held: at
+//! most a few frames waiting in the gate, and one in the neighbour test).
 
 mod channel;
 mod gate;
+mod node;
 mod port;
 mod session;
 mod stream;
+mod values;
 
 #[cfg(test)]
 mod fake_tests;
 
 pub use channel::{ChannelSink, DriverReceiver, channel};
 pub use gate::{Accepted, GateConfig, GateCounts, GateOutcome, TimestampGate, TsReject};
+pub use node::{NODE_POLL, node_absent, wait_for_node};
 pub use port::{BAUD, Port, ReadOutcome};
 pub use stream::{
     MAX_ACCEL_G, MAX_GYRO_RAD_S, STANDARD_GRAVITY, STREAM_PAYLOAD_LEN, StreamProcessor,
     StreamSensor,
+};
+pub use values::{
+    FLOOR_G, FLOOR_RAD_S, FRESH_US, HOLD_MAX_US, JumpCheck, JumpCounts, JumpVerdict, VALUES,
+    flip_explains,
 };
 
 use std::path::PathBuf;
@@ -376,7 +390,8 @@ pub enum DriverEvent {
         /// Device type (`USB`, `WL`, ...) of the sensor.
         device_type: String,
     },
-    /// Opening or configuring the port failed; retried after `retry_in`.
+    /// Opening or configuring the port failed; retried after `retry_in` (zero: the port's
+    /// node is absent, retried as soon as it reappears).
     ConnectFailed {
         /// Port path.
         port: PathBuf,
@@ -458,8 +473,9 @@ impl SampleSink for Box<dyn SampleSink> {
 ///
 /// Accounting: every streamed frame routed to the sensor (by logical id on a dongle) is
 /// `received`; it is then either accepted (`frames`) or refused under exactly one of
-/// `bad_frames`, `value_rejects`, `timestamp_rejects` (split into the `ts_*` reasons), or
-/// still held by the timestamp gate (at most 4 frames). Frames lost on the link, or whose
+/// `bad_frames`, `value_rejects`, `timestamp_rejects` (split into the `ts_*` reasons),
+/// `jump_rejects`, or still held by the timestamp gate (at most 4 frames) or the neighbour
+/// test (at most 1 frame, for at most 30 ms). Frames lost on the link, or whose
 /// checksum failed, never reach a sensor: see [`PortCounters`] and `lost_frames`.
 #[derive(Debug, Default)]
 pub struct SensorCounters {
@@ -487,6 +503,9 @@ pub struct SensorCounters {
     pub late_accepted: AtomicU64,
     /// Frames dropped for non-finite or out-of-range values.
     pub value_rejects: AtomicU64,
+    /// Frames dropped because a value jumped from its neighbours in time the way a
+    /// corrupted bit makes it jump (a checksum-cancelling bit pair; `driver::values`).
+    pub jump_rejects: AtomicU64,
     /// Frames dropped for a failure status or wrong payload length.
     pub bad_frames: AtomicU64,
     /// Times the gate re-anchored (clock resets plus chains of late frames).
@@ -555,6 +574,8 @@ pub struct CounterSnapshot {
     pub late_accepted: u64,
     /// See [`SensorCounters::value_rejects`].
     pub value_rejects: u64,
+    /// See [`SensorCounters::jump_rejects`].
+    pub jump_rejects: u64,
     /// See [`SensorCounters::bad_frames`].
     pub bad_frames: u64,
     /// See [`SensorCounters::relocks`].
@@ -604,6 +625,7 @@ impl CounterSnapshot {
             ts_unconfirmed: l(&s.ts_unconfirmed),
             late_accepted: l(&s.late_accepted),
             value_rejects: l(&s.value_rejects),
+            jump_rejects: l(&s.jump_rejects),
             bad_frames: l(&s.bad_frames),
             relocks: l(&s.relocks),
             clock_resets: l(&s.clock_resets),

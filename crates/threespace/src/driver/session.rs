@@ -6,6 +6,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use super::node::{node_absent, wait_for_node};
 use super::port::{Port, ReadOutcome};
 use super::stream::{StreamProcessor, StreamSensor};
 use super::{
@@ -138,6 +139,22 @@ impl Worker {
         !self.stopping()
     }
 
+    /// Like [`Worker::sleep`], but a node that disappears during the wait cuts it short
+    /// (the next open then fails on the absent node and waits for it to reappear instead).
+    fn sleep_unless_replugged(&self, d: Duration, path: &Path) -> bool {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            if self.stopping() {
+                return false;
+            }
+            if node_absent(path) {
+                return true;
+            }
+            std::thread::sleep((end - Instant::now()).min(Duration::from_millis(10)));
+        }
+        !self.stopping()
+    }
+
     fn counters(&self, role: SensorId) -> &Arc<SensorCounters> {
         &self
             .sensors
@@ -178,12 +195,27 @@ impl Worker {
                     self.port_counters
                         .connect_failures
                         .fetch_add(1, Ordering::Relaxed);
+                    if node_absent(&path) {
+                        // Unplugged: reopen as soon as the node is back (module `node`),
+                        // then back off from the start if it fails.
+                        self.sink.event(DriverEvent::ConnectFailed {
+                            port: path.clone(),
+                            error: format!("{error} (reopened when the device node reappears)"),
+                            retry_in: Duration::ZERO,
+                        });
+                        let stop = self.stop.clone();
+                        if !wait_for_node(&path, &|| stop.load(Ordering::Relaxed)) {
+                            break;
+                        }
+                        backoff = self.cfg.backoff_initial;
+                        continue;
+                    }
                     self.sink.event(DriverEvent::ConnectFailed {
                         port: path.clone(),
                         error,
                         retry_in: backoff,
                     });
-                    if !self.sleep(backoff) {
+                    if !self.sleep_unless_replugged(backoff, &path) {
                         break;
                     }
                     backoff = (backoff * 2).min(self.cfg.backoff_max);
@@ -241,7 +273,7 @@ impl Worker {
                 s.silent = c.missing.is_some();
             }
             let (reason, since) = self.stream(&mut port, &mut proc);
-            proc.finish_session();
+            proc.finish_session(&mut self.sink);
             for s in proc.sensors() {
                 s.counters.streaming.store(0, Ordering::Relaxed);
             }
@@ -307,6 +339,8 @@ impl Worker {
             let now = Instant::now();
             if n > 0 {
                 proc.feed(&self.buf[..n], now, &mut self.sink);
+            } else {
+                proc.release_stale(now, &mut self.sink);
             }
             // Newest valid frame of any sensor on the port.
             let newest = proc

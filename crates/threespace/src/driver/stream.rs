@@ -26,6 +26,7 @@ use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use super::gate::{Accepted, GateConfig, GateCounts, GateOutcome, TimestampGate};
+use super::values::{HOLD_MAX_US, JumpCheck, JumpCounts};
 use super::{
     DriverEvent, DriverSample, ImuSample, PortCounters, SampleSink, SensorCounters, SensorRole,
 };
@@ -34,10 +35,13 @@ use crate::codec::{Decoder, DecoderConfig, DecoderStats, HeaderFields, Item, MAX
 
 /// Standard gravity, m/s² per g (the accelerometer reports g).
 pub const STANDARD_GRAVITY: f64 = 9.806_65;
-/// Largest plausible angular rate, rad/s (2000 °/s ≈ 34.9 rad/s is the widest 2.x range).
-pub const MAX_GYRO_RAD_S: f32 = 70.0;
-/// Largest plausible accelerometer reading, g (the widest 2.x range is ±8 g; margin ×4).
-pub const MAX_ACCEL_G: f32 = 32.0;
+/// Largest plausible angular rate, rad/s: the widest 2.x range, 2000 °/s ≈ 34.9 rad/s,
+/// plus 15 % for the calibration's gain on a saturated reading (a corrected value is the
+/// raw one times a calibration matrix close to identity).
+pub const MAX_GYRO_RAD_S: f32 = 40.0;
+/// Largest plausible accelerometer reading, g: the widest 2.x range, ±8 g, plus 12.5 %
+/// for the calibration's gain.
+pub const MAX_ACCEL_G: f32 = 9.0;
 /// Payload bytes of the driver's streamed frame: corrected gyro (3×f32) + corrected
 /// accelerometer (3×f32).
 pub const STREAM_PAYLOAD_LEN: u8 = 24;
@@ -68,13 +72,17 @@ pub(crate) struct SensorStream {
     pub(crate) counters: Arc<SensorCounters>,
     gate: TimestampGate<Values>,
     synced: GateCounts,
+    jumps: JumpCheck<Accepted<Values>>,
+    synced_jumps: JumpCounts,
     pub(crate) last_frame_at: Option<Instant>,
     pub(crate) silent: bool,
 }
 
 impl SensorStream {
-    fn reset_session(&mut self) {
+    fn reset_session(&mut self, sink: &mut dyn SampleSink) {
         self.gate.reset();
+        let role = self.role;
+        self.jumps.reset(&mut |a| emit(role, a, sink));
         self.sync_counts();
         self.last_frame_at = None;
         self.silent = false;
@@ -90,7 +98,10 @@ impl SensorStream {
                 a.fetch_add(new - old, Ordering::Relaxed);
             }
         };
-        add(&c.frames, g.accepted, o.accepted);
+        let (j, oj) = (self.jumps.counts(), self.synced_jumps);
+        add(&c.frames, j.taken, oj.taken);
+        add(&c.jump_rejects, j.refused, oj.refused);
+        self.synced_jumps = j;
         add(&c.ts_backward, g.backward, o.backward);
         add(&c.ts_order, g.order, o.order);
         add(&c.ts_ahead, g.ahead, o.ahead);
@@ -183,6 +194,8 @@ impl StreamProcessor {
                     counters: s.counters,
                     gate: TimestampGate::new(gate_cfg),
                     synced: GateCounts::default(),
+                    jumps: JumpCheck::new(),
+                    synced_jumps: JumpCounts::default(),
                     last_frame_at: None,
                     silent: false,
                 }
@@ -204,20 +217,51 @@ impl StreamProcessor {
     }
 
     /// Starts a new session on the same sensors (after a reconnect): decoder, clock
-    /// estimates and anchors are reset (frames held by a gate count as refused); counters
-    /// are kept.
-    pub fn reset_session(&mut self) {
+    /// estimates and anchors are reset (frames held by a timestamp gate count as refused,
+    /// a frame held by the neighbour test is judged on its past and emitted or refused);
+    /// counters are kept.
+    pub fn reset_session(&mut self, sink: &mut dyn SampleSink) {
         self.decoder.reset();
         for s in &mut self.sensors {
-            s.reset_session();
+            s.reset_session(sink);
         }
     }
 
-    /// End of a session: frames still held by the gates are counted as refused.
-    pub fn finish_session(&mut self) {
+    /// End of a session: frames still held by the timestamp gates are counted as refused;
+    /// a frame held by the neighbour test is judged on its past (emitted or refused).
+    pub fn finish_session(&mut self, sink: &mut dyn SampleSink) {
         for s in &mut self.sensors {
             s.gate.reset();
+            let role = s.role;
+            s.jumps.flush(&mut |a| emit(role, a, sink));
             s.sync_counts();
+        }
+    }
+
+    /// Judges the frames the neighbour test holds on their past alone and emits those it
+    /// takes (the stream ended; the timestamp gates are left as they are).
+    pub fn flush_held(&mut self, sink: &mut dyn SampleSink) {
+        for s in &mut self.sensors {
+            let role = s.role;
+            s.jumps.flush(&mut |a| emit(role, a, sink));
+            s.sync_counts();
+        }
+    }
+
+    /// Releases frames the neighbour test has held for more than
+    /// [`HOLD_MAX_US`](super::values::HOLD_MAX_US) (30 ms) of host time without a
+    /// successor (a sensor that fell silent): they are judged on their past. Called after
+    /// every read and every read timeout.
+    pub fn release_stale(&mut self, now: Instant, sink: &mut dyn SampleSink) {
+        for s in &mut self.sensors {
+            let stale = s.jumps.held_item().is_some_and(|a| {
+                now.saturating_duration_since(a.item.arrival).as_micros() as u64 > HOLD_MAX_US
+            });
+            if stale {
+                let role = s.role;
+                s.jumps.flush(&mut |a| emit(role, a, sink));
+                s.sync_counts();
+            }
         }
     }
 
@@ -249,6 +293,7 @@ impl StreamProcessor {
             }
         }
         self.judge_read(arrival, sink);
+        self.release_stale(arrival, sink);
         self.sync_decoder_counters();
     }
 
@@ -329,8 +374,13 @@ impl StreamProcessor {
                 accel,
                 arrival,
             };
+            let jumps = &mut s.jumps;
             let outcome = s.gate.check(fr.raw_us, arrival_s, next, item, &mut |a| {
-                emit(role, a, sink)
+                let v = a.item;
+                let vals = [
+                    v.gyro[0], v.gyro[1], v.gyro[2], v.accel[0], v.accel[1], v.accel[2],
+                ];
+                jumps.push(vals, a.sensor_us, a, &mut |a| emit(role, a, sink));
             });
             if let GateOutcome::Anchored {
                 clock_reset: true, ..
@@ -499,6 +549,7 @@ mod tests {
             }
             p.feed(&bytes, epoch + Duration::from_micros(at), &mut sink);
         }
+        p.flush_held(&mut sink);
         sink
     }
 
@@ -565,7 +616,11 @@ mod tests {
         let l = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
         (
             l(&c.received),
-            l(&c.frames) + l(&c.timestamp_rejects) + l(&c.value_rejects) + l(&c.bad_frames),
+            l(&c.frames)
+                + l(&c.timestamp_rejects)
+                + l(&c.value_rejects)
+                + l(&c.bad_frames)
+                + l(&c.jump_rejects),
         )
     }
 
@@ -589,6 +644,9 @@ mod tests {
             t = epoch + Duration::from_micros(u64::from(k) * 5000 + 700);
             p.feed(&bytes, t, &mut sink);
         }
+        // The neighbour test holds the last frame until the next one or the session's end.
+        assert_eq!(sink.samples.len(), 37);
+        p.flush_held(&mut sink);
         assert_eq!(sink.samples.len(), 38);
         let s = sink.samples[0];
         assert_eq!(s.sample.sensor, SensorRole::Tibia);
@@ -796,6 +854,7 @@ mod tests {
                 &mut sink,
             );
         }
+        p.flush_held(&mut sink);
         assert_eq!(sink.samples.len(), 100);
         assert_eq!(c.timestamp_rejects.load(Ordering::Relaxed), 0);
         let t: Vec<u64> = sink.samples.iter().map(|s| s.sensor_time_us).collect();
@@ -975,6 +1034,7 @@ mod tests {
                 &mut sink,
             );
         }
+        p.flush_held(&mut sink);
         assert_eq!(sink.samples.len(), 18);
         assert_eq!(c.value_rejects.load(Ordering::Relaxed), 1);
         assert!(pc.checksum_errors.load(Ordering::Relaxed) >= 1);
@@ -1031,6 +1091,7 @@ mod tests {
                 );
             }
         }
+        p.flush_held(&mut sink);
         for (role, gx) in [
             (SensorRole::Thigh, 1.0),
             (SensorRole::Tibia, 2.0),

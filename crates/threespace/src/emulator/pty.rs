@@ -21,6 +21,11 @@ pub struct ServeOptions {
     /// Probability per output byte (0..=1) that it is corrupted: half the time one bit is
     /// flipped, half the time a random garbage byte is inserted before it.
     pub corrupt_rate: f64,
+    /// Probability per output **bit** (0..=1) that it is flipped, each bit independently
+    /// of every other (a noisy line: two flips in one frame happen, and one 0→1 with one
+    /// 1→0 at the same bit of two payload bytes passes the 8-bit checksum). 1e-4 per bit
+    /// is about 8e-4 per byte.
+    pub bit_flip_rate: f64,
     /// Probability per streamed frame (0..=1) that it is dropped (never sent).
     pub drop_rate: f64,
     /// Wireless-style delivery: streamed frames are held and written in bursts at
@@ -57,6 +62,8 @@ pub struct ServeStats {
     pub frames_muted: u64,
     /// Bytes corrupted or inserted by `corrupt_rate`.
     pub bytes_corrupted: u64,
+    /// Bits flipped by `bit_flip_rate`.
+    pub bits_flipped: u64,
     /// Bytes discarded because the client did not read (output queue full).
     pub bytes_overflowed: u64,
     /// Times the link was taken down.
@@ -359,7 +366,7 @@ fn serve_loop(
                     stats.bytes_overflowed += f.bytes.len() as u64;
                     unsent = true;
                 } else {
-                    corrupted = corrupt_into(&f.bytes, opts.corrupt_rate, rng, dst, stats);
+                    corrupted = corrupt_into(&f.bytes, opts, rng, dst, stats);
                 }
                 if !unsent && timed && !opts.jitter {
                     let ready = if opts.burst > 1 {
@@ -462,7 +469,7 @@ fn serve_loop(
                 Ok(n) if n > 0 => {
                     replies.clear();
                     emu.handle_input(&in_buf[..n], now(), &mut replies);
-                    let _ = corrupt_into(&replies, opts.corrupt_rate, rng, &mut out_queue, stats);
+                    let _ = corrupt_into(&replies, opts, rng, &mut out_queue, stats);
                 }
                 Ok(_) => {}
                 Err(e)
@@ -513,20 +520,32 @@ fn sleep_until(now: &dyn Fn() -> f64, deadline: f64) {
     std::thread::sleep(Duration::from_secs_f64(wait));
 }
 
-/// Appends `bytes` to `out`, corrupting each with probability `rate`; true if any was.
+/// Appends `bytes` to `out`, corrupting each byte with probability `opts.corrupt_rate`
+/// and flipping each bit with probability `opts.bit_flip_rate`; true if any was.
 fn corrupt_into(
     bytes: &[u8],
-    rate: f64,
+    opts: &ServeOptions,
     rng: &mut SplitMix64,
     out: &mut Vec<u8>,
     stats: &mut ServeStats,
 ) -> bool {
-    if rate <= 0.0 {
+    let (rate, flip) = (opts.corrupt_rate, opts.bit_flip_rate);
+    if rate <= 0.0 && flip <= 0.0 {
         out.extend_from_slice(bytes);
         return false;
     }
     let mut any = false;
     for &b in bytes {
+        let mut b = b;
+        if flip > 0.0 {
+            for bit in 0..8 {
+                if rng.next_f64() < flip {
+                    b ^= 1 << bit;
+                    stats.bits_flipped += 1;
+                    any = true;
+                }
+            }
+        }
         if rng.next_f64() < rate {
             any = true;
             stats.bytes_corrupted += 1;

@@ -1,5 +1,10 @@
 //! One emulated sensor: settings, clock, streaming schedule and the data it reports.
 
+/// Full scale of the emulated accelerometer, g: the 3-Space 2.x's widest range, ±8 g.
+pub const FULL_SCALE_G: f64 = 8.0;
+/// Full scale of the emulated rate gyro, rad/s: the widest range, ±2000 °/s.
+pub const FULL_SCALE_RAD_S: f64 = 2000.0 * std::f64::consts::PI / 180.0;
+
 use super::{FIRMWARE_VERSION, STANDARD_GRAVITY, SensorSpec, TrackSample, hardware_version};
 use crate::codec::{DeviceClass, Framing, HeaderFields, StreamSlots, cmd};
 use std::collections::HashMap;
@@ -344,7 +349,9 @@ impl SensorState {
             Some(r) => (r.gyro_rad_s.map(f64::from), r.accel_m_s2.map(f64::from)),
             None => sample_track(&self.spec.track, t),
         };
-        let a_g = a.map(|v| v / f64::from(STANDARD_GRAVITY));
+        // A real sensor saturates at its full scale (the widest 2.x ranges).
+        let a_g = a.map(|v| (v / f64::from(STANDARD_GRAVITY)).clamp(-FULL_SCALE_G, FULL_SCALE_G));
+        let g = g.map(|v| v.clamp(-FULL_SCALE_RAD_S, FULL_SCALE_RAD_S));
         (g, a_g)
     }
 
