@@ -42,8 +42,8 @@ fn replug_case(tag: &str, emu_args: &[&str], cfg: DriverConfig, roles: &[SensorI
         d.port = link.clone();
     }
     let h = Driver::start(cfg, rec.clone()).expect("driver");
-    // Reopen attempts back off 100, 200, 400, 800 ms: the driver is back by ~2.8 s on a
-    // quiet machine. Wait until every sensor has streamed 60 samples after its replug.
+    // The driver waits for the node to reappear and reopens it at once: back by ~2.3 s on
+    // a quiet machine. Wait until every sensor has streamed 60 samples after its replug.
     rec.wait_for(
         "every sensor back after the replug",
         Duration::from_secs(60),
@@ -665,7 +665,9 @@ fn a_replugged_dongle_is_read_again_at_once() {
     let replugs = 10;
     wait_until("ten replugs", Duration::from_secs(50), || {
         let a = appeared.lock().unwrap();
-        a.len() >= replugs && a.last().is_some_and(|t| t.elapsed() > Duration::from_millis(1000))
+        a.len() >= replugs
+            && a.last()
+                .is_some_and(|t| t.elapsed() > Duration::from_millis(1000))
     });
     h.stop();
     done.store(true, Ordering::Relaxed);

@@ -629,7 +629,11 @@ fn absent_port_waits_for_its_node_and_stop_joins_quickly() {
         .map(|(_, e)| e)
         .filter(|e| matches!(e, DriverEvent::ConnectFailed { .. }))
         .collect();
-    assert_eq!(failed.len(), 1, "no retries while the node is absent: {failed:?}");
+    assert_eq!(
+        failed.len(),
+        1,
+        "no retries while the node is absent: {failed:?}"
+    );
     assert!(
         matches!(failed[0], DriverEvent::ConnectFailed { retry_in, error, .. }
             if retry_in.is_zero() && error.contains("reappears")),

@@ -153,7 +153,10 @@ mod tests {
         delays.sort();
         eprintln!("link seen after (sorted): {delays:?}");
         assert!(delays[5] < Duration::from_millis(20), "{delays:?}");
-        assert!(delays[9] <= NODE_POLL + Duration::from_millis(20), "{delays:?}");
+        assert!(
+            delays[9] <= NODE_POLL + Duration::from_millis(20),
+            "{delays:?}"
+        );
         // A dangling link is absent; a stop request ends the wait.
         std::os::unix::fs::symlink(dir.join("nothing"), &link).unwrap();
         assert!(node_absent(&link));

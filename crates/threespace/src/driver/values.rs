@@ -386,11 +386,17 @@ impl<T: Copy> JumpCheck<T> {
         // A cancelling pair changes one value (two bits) or two values (one bit each, at the
         // same bit of a byte): three or more values beyond their noise is an event of the
         // body (an impact), not a corrupted frame.
-        let beyond_noise = judged
-            .iter()
-            .flatten()
-            .filter(|&&(_, r, base, _)| r > base)
-            .count();
+        // (Judged on its past alone, the extrapolation's own misses exceed the noise: the
+        // rule is for frames between two neighbours.)
+        let beyond_noise = if next.is_some() {
+            judged
+                .iter()
+                .flatten()
+                .filter(|&&(_, r, base, _)| r > base)
+                .count()
+        } else {
+            0
+        };
         let refused = match &off[..if beyond_noise >= 3 { 0 } else { n_off }] {
             [(i, pred, tol)] => flip_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i),
             [a, b] => pair_explains(
@@ -401,10 +407,6 @@ impl<T: Copy> JumpCheck<T> {
             _ => None,
         };
         if let Some(index) = refused {
-            #[cfg(test)]
-            if std::env::var("JUMP_DEBUG").is_ok() {
-                eprintln!("refused value {index} at {}: H {:?} P {:?} next {:?} noise {:?} off {:?}", h.t_us, h.v, p.v, next, self.noise, &off[..n_off]);
-            }
             self.counts.refused += 1;
             return JumpVerdict::Refused { index };
         }
@@ -485,6 +487,9 @@ mod tests {
         let mut out = Vec::new();
         for p in files {
             let text = std::fs::read_to_string(&p).unwrap();
+            if !text.lines().any(|l| l.starts_with("time_s,sensor,gyro_x")) {
+                continue; // not a raw recording (e.g. the truth's angles)
+            }
             let mut per: std::collections::BTreeMap<String, Stream> = Default::default();
             for line in text.lines().filter(|l| !l.starts_with('#')) {
                 let f: Vec<&str> = line.trim_end_matches('\r').split(',').collect();
@@ -492,7 +497,10 @@ mod tests {
                     continue;
                 }
                 let Ok(t) = f[0].parse::<f64>() else { continue };
-                let Ok(v) = f[2..8].iter().map(|x| x.parse::<f64>()).collect::<Result<Vec<_>, _>>()
+                let Ok(v) = f[2..8]
+                    .iter()
+                    .map(|x| x.parse::<f64>())
+                    .collect::<Result<Vec<_>, _>>()
                 else {
                     continue;
                 };
@@ -570,7 +578,11 @@ mod tests {
             }
             for h in hits.iter().filter(|h| t >= h.t && t < h.t + 0.4) {
                 let s = t - h.t;
-                let pulse = if s < h.dur { (std::f64::consts::PI * s / h.dur).sin() } else { 0.0 };
+                let pulse = if s < h.dur {
+                    (std::f64::consts::PI * s / h.dur).sin()
+                } else {
+                    0.0
+                };
                 // The segment's rotation is stopped: a smooth step over the pulse.
                 let step = 0.5 - 0.5 * (std::f64::consts::PI * (s / h.dur).min(1.0)).cos();
                 // A damped oscillation set off by the blow: the displacement starts at
@@ -598,21 +610,44 @@ mod tests {
     #[test]
     fn one_and_two_bit_flips_are_recognised() {
         let v = f32::from_bits(0x3F80_1000); // 1.0 and bit 12
-        assert!(flip_explains(f32::from_bits(v.to_bits() ^ (1 << 20)), v, 1e-6, 0.1));
+        assert!(flip_explains(
+            f32::from_bits(v.to_bits() ^ (1 << 20)),
+            v,
+            1e-6,
+            0.1
+        ));
         // Below the least change worth looking for (bit 20 of 1.0 is 0.125).
-        assert!(!flip_explains(f32::from_bits(v.to_bits() ^ (1 << 20)), v, 1e-6, 0.2));
+        assert!(!flip_explains(
+            f32::from_bits(v.to_bits() ^ (1 << 20)),
+            v,
+            1e-6,
+            0.2
+        ));
         // Bit 20 0→1 and bit 12 1→0: +16 and −16 in two bytes, a cancelling pair.
         let two = f32::from_bits(v.to_bits() ^ (1 << 20) ^ (1 << 12));
         assert!(flip_explains(two, v, 1e-6, 0.1));
         // Both 0→1 (bits 20 and 4): +16 + 16, the checksum sees it; not a cancelling pair.
-        assert!(!flip_explains(f32::from_bits(v.to_bits() ^ (1 << 20) ^ (1 << 4)), v, 1e-6, 0.0));
+        assert!(!flip_explains(
+            f32::from_bits(v.to_bits() ^ (1 << 20) ^ (1 << 4)),
+            v,
+            1e-6,
+            0.0
+        ));
         // Two bits at positions that are not the same bit of two bytes: no cancelling pair.
-        assert!(!flip_explains(f32::from_bits(v.to_bits() ^ (1 << 20) ^ (1 << 13)), v, 1e-6, 0.0));
+        assert!(!flip_explains(
+            f32::from_bits(v.to_bits() ^ (1 << 20) ^ (1 << 13)),
+            v,
+            1e-6,
+            0.0
+        ));
         // A value far from the prediction that no flip explains.
         assert!(!flip_explains(1.7, 1.0, 0.01, 0.0));
         // Across two values: bit 20 of x (0→1) with bit 4 of y (1→0).
         let (x, y) = (1.0f32, f32::from_bits(0x3F80_0010));
-        let (cx, cy) = (f32::from_bits(x.to_bits() ^ (1 << 20)), f32::from_bits(y.to_bits() ^ (1 << 4)));
+        let (cx, cy) = (
+            f32::from_bits(x.to_bits() ^ (1 << 20)),
+            f32::from_bits(y.to_bits() ^ (1 << 4)),
+        );
         assert!(pair_explains((cx, x, 1e-6, 0.1), (cy, y, 1e-6, 0.1)));
         // Bit 20 with bit 5: not the same bit of a byte.
         let cy5 = f32::from_bits(y.to_bits() ^ (1 << 5));
@@ -628,6 +663,7 @@ mod tests {
             assert_eq!(counts.taken as usize, s.len(), "{name}");
             frames += s.len();
         }
+        eprintln!("{frames} frames of recordings, none refused");
         assert!(frames > 10_000, "{frames} frames");
     }
 
@@ -655,9 +691,25 @@ mod tests {
     fn cancelling_bit_pairs_are_refused_or_small() {
         let mut report = Vec::new();
         for (name, streams) in [
-            ("recordings", repository_recordings().into_iter().map(|x| x.1).collect::<Vec<_>>()),
-            ("walking", (1..=4u64).map(|s| impacts(s * 31, 3000, (9.0, 13.0), false)).collect()),
-            ("impacts", (1..=4u64).map(|s| impacts(s * 31, 3000, (9.0, 13.0), true)).collect()),
+            (
+                "recordings",
+                repository_recordings()
+                    .into_iter()
+                    .map(|x| x.1)
+                    .collect::<Vec<_>>(),
+            ),
+            (
+                "walking",
+                (1..=4u64)
+                    .map(|s| impacts(s * 31, 3000, (9.0, 13.0), false))
+                    .collect(),
+            ),
+            (
+                "impacts",
+                (1..=4u64)
+                    .map(|s| impacts(s * 31, 3000, (9.0, 13.0), true))
+                    .collect(),
+            ),
         ] {
             let (mut pairs, mut taken, mut big) = (0u64, 0u64, 0u64);
             let (mut worst_g, mut worst_a) = (0f32, 0f32);
@@ -689,7 +741,9 @@ mod tests {
                                     });
                                     pairs += 1;
                                     // The range check of `stream.rs`.
-                                    let in_range = v[..3].iter().all(|g| g.is_finite() && g.abs() <= 40.0)
+                                    let in_range = v[..3]
+                                        .iter()
+                                        .all(|g| g.is_finite() && g.abs() <= 40.0)
                                         && v[3..].iter().all(|a| a.is_finite() && a.abs() <= 9.0);
                                     if !in_range {
                                         continue;
@@ -704,15 +758,16 @@ mod tests {
                                     });
                                     if got.is_some() {
                                         taken += 1;
-                                        let eg = (0..3).map(|q| (v[q] - s[k].1[q]).abs()).fold(0f32, f32::max);
-                                        let ea = (3..6).map(|q| (v[q] - s[k].1[q]).abs()).fold(0f32, f32::max);
+                                        let eg = (0..3)
+                                            .map(|q| (v[q] - s[k].1[q]).abs())
+                                            .fold(0f32, f32::max);
+                                        let ea = (3..6)
+                                            .map(|q| (v[q] - s[k].1[q]).abs())
+                                            .fold(0f32, f32::max);
                                         worst_g = worst_g.max(eg);
                                         worst_a = worst_a.max(ea);
                                         if eg > 0.05 || ea > 0.02 {
                                             big += 1;
-                                            if std::env::var("JUMP_DEBUG").is_ok() && k > 100 && big < 3000 {
-                                                eprintln!("{name} k={k} bytes {i},{j} bit {b}: sent {:?} got {v:?} prev {:?} next {:?}", s[k].1, s[k-1].1, s[k+1].1);
-                                            }
                                         }
                                         let bin = [1e-4, 1e-3, 0.005, 0.01, 0.02, 0.05, 0.2]
                                             .iter()
@@ -741,8 +796,14 @@ mod tests {
             report.iter().zip([(10_000, 0.05, 0.035), (30, 0.15, 0.15)])
         {
             assert!(pairs > 100_000 && taken > 0, "{name}");
-            assert!(big * per <= pairs, "{name}: {big} of {pairs} beyond the targets");
-            assert!(worst_g <= g && worst_a <= a, "{name}: {worst_g} rad/s {worst_a} g");
+            assert!(
+                big * per <= pairs,
+                "{name}: {big} of {pairs} beyond the targets"
+            );
+            assert!(
+                worst_g <= g && worst_a <= a,
+                "{name}: {worst_g} rad/s {worst_a} g"
+            );
         }
     }
 }
