@@ -606,8 +606,9 @@ fn failing_port_backs_off_and_stop_joins_quickly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// An absent node (unplugged) is not retried on a back-off: the driver reports it once and
-/// waits for the node to reappear (issue 26 item 5); stop still joins quickly.
+/// An absent node (unplugged) is not retried on a back-off: the driver reports it (again
+/// every `backoff_max`, 2 s, while it lasts: once in the 0.7 s here) and waits for the node
+/// to reappear (issue 26 item 5); stop still joins quickly.
 #[test]
 fn absent_port_waits_for_its_node_and_stop_joins_quickly() {
     let sink = Shared::default();

@@ -197,14 +197,24 @@ impl Worker {
                         .fetch_add(1, Ordering::Relaxed);
                     if node_absent(&path) {
                         // Unplugged: reopen as soon as the node is back (module `node`),
-                        // then back off from the start if it fails.
-                        self.sink.event(DriverEvent::ConnectFailed {
-                            port: path.clone(),
-                            error: format!("{error} (reopened when the device node reappears)"),
-                            retry_in: Duration::ZERO,
-                        });
+                        // then back off from the start if it fails. Said again every
+                        // `backoff_max` while the node stays absent.
                         let stop = self.stop.clone();
-                        if !wait_for_node(&path, &|| stop.load(Ordering::Relaxed)) {
+                        loop {
+                            self.sink.event(DriverEvent::ConnectFailed {
+                                port: path.clone(),
+                                error: format!("{error} (reopened when the device node reappears)"),
+                                retry_in: Duration::ZERO,
+                            });
+                            let until = Instant::now() + self.cfg.backoff_max;
+                            if wait_for_node(&path, &|| {
+                                stop.load(Ordering::Relaxed) || Instant::now() >= until
+                            }) || self.stopping()
+                            {
+                                break;
+                            }
+                        }
+                        if self.stopping() {
                             break;
                         }
                         backoff = self.cfg.backoff_initial;
