@@ -298,7 +298,7 @@ impl Worker {
                 self.sink.event(DriverEvent::Disconnected {
                     role: s.role,
                     port: path.clone(),
-                    reason: reason.clone(),
+                    reason: reason.to_string(),
                     since_last_frame: since,
                 });
             }
@@ -328,7 +328,14 @@ impl Worker {
 
     /// Streams until the port is lost or stop is requested. Returns why, and the time since
     /// the last valid frame.
-    fn stream(&mut self, port: &mut Port, proc: &mut StreamProcessor) -> (String, Duration) {
+    ///
+    /// The reason is borrowed when static: a stop allocates nothing before the frames
+    /// still held by the neighbour test are emitted (`tests/driver_alloc.rs`).
+    fn stream(
+        &mut self,
+        port: &mut Port,
+        proc: &mut StreamProcessor,
+    ) -> (std::borrow::Cow<'static, str>, Duration) {
         let started = Instant::now();
         let mut last_any = started;
         // Never shorter than 2.5 streaming intervals (slow streams).
@@ -344,7 +351,7 @@ impl Worker {
             let n = match port.read(&mut self.buf[..]) {
                 ReadOutcome::Data(n) => n,
                 ReadOutcome::Timeout => 0,
-                ReadOutcome::Disconnected(why) => return (why, last_any.elapsed()),
+                ReadOutcome::Disconnected(why) => return (why.into(), last_any.elapsed()),
             };
             let now = Instant::now();
             if n > 0 {
@@ -362,7 +369,7 @@ impl Worker {
             last_any = newest.max(started);
             if now.duration_since(last_any) > silence {
                 return (
-                    format!("no valid frame for {} ms", silence.as_millis()),
+                    format!("no valid frame for {} ms", silence.as_millis()).into(),
                     now.duration_since(last_any),
                 );
             }
@@ -394,7 +401,7 @@ impl Worker {
                             ];
                             for p in pkts {
                                 if let Err(e) = port.write_all(p.as_bytes()) {
-                                    return (format!("write: {e}"), age);
+                                    return (format!("write: {e}").into(), age);
                                 }
                             }
                             let next = (rearm_at[i].1 * 2).min(self.cfg.backoff_max);

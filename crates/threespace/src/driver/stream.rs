@@ -13,7 +13,11 @@
 //!    sensor's clock estimate ([`TimestampGate`], module [`gate`](super::gate)): the 2.x
 //!    checksum covers only the payload, so a corrupted timestamp would otherwise be taken
 //!    as real time. The gate also unwraps the u32 timestamp, counts gaps and clock resets,
-//!    and maps the sample onto host time.
+//!    and maps the sample onto host time;
+//! 4. the values must not jump from the frames before and after the way a flipped bit
+//!    makes them jump ([`JumpCheck`](super::values::JumpCheck), module `values`: the 8-bit
+//!    checksum lets a cancelling pair of flipped bits through); each frame waits for the
+//!    next one of its sensor for this (at most 30 ms), else `jump_rejects`.
 //!
 //! The frames of one read are decoded first, so that each frame's timestamp can be checked
 //! against the next frame of the same sensor in the same read (a burst) at no latency
@@ -80,9 +84,9 @@ pub(crate) struct SensorStream {
 
 impl SensorStream {
     fn reset_session(&mut self, sink: &mut dyn SampleSink) {
-        self.gate.reset();
         let role = self.role;
         self.jumps.reset(&mut |a| emit(role, a, sink));
+        self.gate.reset();
         self.sync_counts();
         self.last_frame_at = None;
         self.silent = false;
@@ -230,10 +234,11 @@ impl StreamProcessor {
     /// End of a session: frames still held by the timestamp gates are counted as refused;
     /// a frame held by the neighbour test is judged on its past (emitted or refused).
     pub fn finish_session(&mut self, sink: &mut dyn SampleSink) {
+        // The held frames first: resetting a gate allocates (a new clock estimate), and
+        // the last samples must not wait for it (`tests/driver_alloc.rs`).
+        self.flush_held(sink);
         for s in &mut self.sensors {
             s.gate.reset();
-            let role = s.role;
-            s.jumps.flush(&mut |a| emit(role, a, sink));
             s.sync_counts();
         }
     }
