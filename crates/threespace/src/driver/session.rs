@@ -6,6 +6,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use super::node::{node_absent, wait_for_node};
 use super::port::{Port, ReadOutcome};
 use super::stream::{StreamProcessor, StreamSensor};
 use super::{
@@ -138,6 +139,22 @@ impl Worker {
         !self.stopping()
     }
 
+    /// Like [`Worker::sleep`], but a node that disappears during the wait cuts it short
+    /// (the next open then fails on the absent node and waits for it to reappear instead).
+    fn sleep_unless_replugged(&self, d: Duration, path: &Path) -> bool {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            if self.stopping() {
+                return false;
+            }
+            if node_absent(path) {
+                return true;
+            }
+            std::thread::sleep((end - Instant::now()).min(Duration::from_millis(10)));
+        }
+        !self.stopping()
+    }
+
     fn counters(&self, role: SensorId) -> &Arc<SensorCounters> {
         &self
             .sensors
@@ -178,12 +195,37 @@ impl Worker {
                     self.port_counters
                         .connect_failures
                         .fetch_add(1, Ordering::Relaxed);
+                    if node_absent(&path) {
+                        // Unplugged: reopen as soon as the node is back (module `node`),
+                        // then back off from the start if it fails. Said again every
+                        // `backoff_max` while the node stays absent.
+                        let stop = self.stop.clone();
+                        loop {
+                            self.sink.event(DriverEvent::ConnectFailed {
+                                port: path.clone(),
+                                error: format!("{error} (reopened when the device node reappears)"),
+                                retry_in: Duration::ZERO,
+                            });
+                            let until = Instant::now() + self.cfg.backoff_max;
+                            if wait_for_node(&path, &|| {
+                                stop.load(Ordering::Relaxed) || Instant::now() >= until
+                            }) || self.stopping()
+                            {
+                                break;
+                            }
+                        }
+                        if self.stopping() {
+                            break;
+                        }
+                        backoff = self.cfg.backoff_initial;
+                        continue;
+                    }
                     self.sink.event(DriverEvent::ConnectFailed {
                         port: path.clone(),
                         error,
                         retry_in: backoff,
                     });
-                    if !self.sleep(backoff) {
+                    if !self.sleep_unless_replugged(backoff, &path) {
                         break;
                     }
                     backoff = (backoff * 2).min(self.cfg.backoff_max);
@@ -241,7 +283,7 @@ impl Worker {
                 s.silent = c.missing.is_some();
             }
             let (reason, since) = self.stream(&mut port, &mut proc);
-            proc.finish_session();
+            proc.finish_session(&mut self.sink);
             for s in proc.sensors() {
                 s.counters.streaming.store(0, Ordering::Relaxed);
             }
@@ -256,7 +298,7 @@ impl Worker {
                 self.sink.event(DriverEvent::Disconnected {
                     role: s.role,
                     port: path.clone(),
-                    reason: reason.clone(),
+                    reason: reason.to_string(),
                     since_last_frame: since,
                 });
             }
@@ -286,7 +328,14 @@ impl Worker {
 
     /// Streams until the port is lost or stop is requested. Returns why, and the time since
     /// the last valid frame.
-    fn stream(&mut self, port: &mut Port, proc: &mut StreamProcessor) -> (String, Duration) {
+    ///
+    /// The reason is borrowed when static: a stop allocates nothing before the frames
+    /// still held by the neighbour test are emitted (`tests/driver_alloc.rs`).
+    fn stream(
+        &mut self,
+        port: &mut Port,
+        proc: &mut StreamProcessor,
+    ) -> (std::borrow::Cow<'static, str>, Duration) {
         let started = Instant::now();
         let mut last_any = started;
         // Never shorter than 2.5 streaming intervals (slow streams).
@@ -302,11 +351,13 @@ impl Worker {
             let n = match port.read(&mut self.buf[..]) {
                 ReadOutcome::Data(n) => n,
                 ReadOutcome::Timeout => 0,
-                ReadOutcome::Disconnected(why) => return (why, last_any.elapsed()),
+                ReadOutcome::Disconnected(why) => return (why.into(), last_any.elapsed()),
             };
             let now = Instant::now();
             if n > 0 {
                 proc.feed(&self.buf[..n], now, &mut self.sink);
+            } else {
+                proc.release_stale(now, &mut self.sink);
             }
             // Newest valid frame of any sensor on the port.
             let newest = proc
@@ -318,7 +369,7 @@ impl Worker {
             last_any = newest.max(started);
             if now.duration_since(last_any) > silence {
                 return (
-                    format!("no valid frame for {} ms", silence.as_millis()),
+                    format!("no valid frame for {} ms", silence.as_millis()).into(),
                     now.duration_since(last_any),
                 );
             }
@@ -350,7 +401,7 @@ impl Worker {
                             ];
                             for p in pkts {
                                 if let Err(e) = port.write_all(p.as_bytes()) {
-                                    return (format!("write: {e}"), age);
+                                    return (format!("write: {e}").into(), age);
                                 }
                             }
                             let next = (rearm_at[i].1 * 2).min(self.cfg.backoff_max);
