@@ -1331,8 +1331,7 @@ impl Pipeline {
                         // standing re-acquires the hip's rotation from.
                         let quiet = out_of_model
                             || (m.gyro[k].norm() < COMPASS_QUIET_GYRO
-                                && (m.accel[k].norm() - imupose_model::kinematics::GRAVITY)
-                                    .abs()
+                                && (m.accel[k].norm() - imupose_model::kinematics::GRAVITY).abs()
                                     < COMPASS_QUIET_ACCEL);
                         let dt = if self.mag_snap[k] {
                             imupose_model::orientation::MAG_TAU_S
