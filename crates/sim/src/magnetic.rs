@@ -8,7 +8,7 @@
 //! A 5 A·m² frame adds about 1 µT at 1 m (a degree of heading against a 20 µT horizontal
 //! Earth field) and 8 µT at 0.5 m: distortion grows with the inverse cube of distance,
 //! which is why indoor magnetometry is trusted only where the field's norm and dip agree
-//! with a reference (docs/real-sensor-effects.md, gating after Sabatini [45]).
+//! with a reference (docs/real-sensor-effects.md, gating after Sabatini \[45\]).
 //!
 //! The sensor reads the field in its own frame through what its calibration left: a
 //! residual hard-iron offset (fixed in the sensor frame, µT), a residual soft-iron scale
