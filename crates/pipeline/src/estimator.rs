@@ -1320,15 +1320,14 @@ impl Pipeline {
                 let b = Vector3::from(g.mag[k]);
                 match (self.mag_ref[k], self.mag_session[k]) {
                     (Some(r), Some(sref)) => {
-                        // a sensor that restarted from gravity gets its heading back at
+                        // A sensor that restarted from gravity gets its heading back at
                         // once (the correction over one time constant), the others are
-                        // held at theirs
-                        // In the model only a quiet sensor's reading corrects (its tilt is
-                        // right then; through a squat a tilt error of a degree turns the
-                        // field's horizontal part by tan(dip) ≈ 2× as much). Out of the
-                        // model (walking, stepping) every reading does: the segments' own
-                        // orientations are then what is published and what the next
-                        // standing re-acquires the hip's rotation from.
+                        // held at theirs. In the model only a quiet sensor's reading
+                        // corrects (its tilt is right then; through a squat a tilt error
+                        // of a degree turns the field's horizontal part by tan(dip) ≈ 2×
+                        // as much). Out of the model (walking, stepping) every reading
+                        // does: the segments' own orientations are then what is published
+                        // and what the next standing re-acquires the hip's rotation from.
                         let quiet = out_of_model
                             || (m.gyro[k].norm() < COMPASS_QUIET_GYRO
                                 && (m.accel[k].norm() - imupose_model::kinematics::GRAVITY).abs()
