@@ -403,6 +403,17 @@ fn mean_sd(v: &[f64]) -> MeanSd {
     }
 }
 
+/// Whether `e` is SQLite's "busy" or "locked" (another connection holds the lock).
+fn is_busy(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        matches!(
+            c.downcast_ref::<rusqlite::Error>(),
+            Some(rusqlite::Error::SqliteFailure(f, _))
+                if matches!(f.code, rusqlite::ErrorCode::DatabaseBusy | rusqlite::ErrorCode::DatabaseLocked)
+        )
+    })
+}
+
 fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
@@ -427,8 +438,22 @@ impl Archive {
             dir: dir.to_path_buf(),
             conn,
         };
-        a.setup()
-            .with_context(|| format!("{}: not a usable index", path.display()))?;
+        // Another connection making the same new index (its switch to WAL, its first
+        // migration) can answer "database is locked" at once, without the busy timeout:
+        // the setup is tried again for up to about 5 s.
+        let mut tries = 0;
+        loop {
+            match a.setup() {
+                Err(e) if tries < 50 && is_busy(&e) => {
+                    tries += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(20 + 5 * tries));
+                }
+                r => {
+                    r.with_context(|| format!("{}: not a usable index", path.display()))?;
+                    break;
+                }
+            }
+        }
         a.mark_crashed()?;
         Ok(a)
     }
