@@ -440,13 +440,14 @@ impl Archive {
         };
         // Another connection making the same new index (its switch to WAL, its first
         // migration) can answer "database is locked" at once, without the busy timeout:
-        // the setup is tried again for up to about 5 s.
+        // then wait for its write lock (`BEGIN IMMEDIATE` waits with the busy timeout, up
+        // to 5 s) and try the setup again, at most 50 times.
         let mut tries = 0;
         loop {
             match a.setup() {
                 Err(e) if tries < 50 && is_busy(&e) => {
                     tries += 1;
-                    std::thread::sleep(std::time::Duration::from_millis(20 + 5 * tries));
+                    let _ = a.conn.execute_batch("BEGIN IMMEDIATE; COMMIT;");
                 }
                 r => {
                     r.with_context(|| format!("{}: not a usable index", path.display()))?;
