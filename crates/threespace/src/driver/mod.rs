@@ -122,6 +122,8 @@ mod node;
 mod port;
 mod session;
 mod stream;
+#[cfg(test)]
+mod test_rng;
 mod values;
 
 #[cfg(test)]

@@ -508,16 +508,7 @@ mod tests {
         (p, cs.remove(0), pc)
     }
 
-    /// A small deterministic generator (xorshift) for the test streams.
-    struct Rng(u64);
-    impl Rng {
-        fn f(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
+    use crate::driver::test_rng::Rng;
 
     /// One frame of a test stream: sensor index, timestamp on the wire, the true
     /// timestamp, arrival (µs since the epoch), gyro x (a unique tag).

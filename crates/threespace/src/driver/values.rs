@@ -437,23 +437,7 @@ impl<T: Copy> JumpCheck<T> {
 mod tests {
     use super::*;
 
-    /// A small deterministic generator (xorshift) with a normal deviate.
-    struct Rng(u64);
-    impl Rng {
-        fn f(&mut self) -> f64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn u(&mut self, lo: f64, hi: f64) -> f64 {
-            lo + (hi - lo) * self.f()
-        }
-        fn normal(&mut self) -> f64 {
-            let (a, b) = (self.f().max(1e-300), self.f());
-            (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
-        }
-    }
+    use crate::driver::test_rng::Rng;
 
     /// One sensor's frames: sensor time µs and the six values as sent.
     type Stream = Vec<(u64, [f32; VALUES])>;
