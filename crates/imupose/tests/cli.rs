@@ -701,3 +701,25 @@ fn evaluate_whole_sessions_scores_a_clinic_session() {
         assert_clean_failure(&out, words);
     }
 }
+
+#[test]
+fn a_room_that_does_not_exist_is_named() {
+    let out = bin()
+        .args([
+            "evaluate",
+            "--whole-sessions",
+            "--room",
+            "kitchen",
+            "--compass",
+        ])
+        .output()
+        .unwrap();
+    assert_clean_failure(
+        &out,
+        &[
+            "--room",
+            "kitchen",
+            "exact, homogeneous, table or treadmill",
+        ],
+    );
+}

@@ -316,4 +316,46 @@ mod tests {
         assert!(!r.push(s(SensorId::Tibia, 1.1, f64::NAN)));
         assert_eq!(r.stats.rejected[0], 2);
     }
+
+    #[test]
+    fn interpolates_the_compass_where_both_neighbours_carry_it_and_drops_a_bad_reading() {
+        let with = |sensor, t: f64, m: Option<[f64; 3]>| ImuSample {
+            mag: m,
+            ..s(sensor, t, 0.0)
+        };
+        let mut r = Resampler::new();
+        let mut out = Vec::new();
+        for k in 0..=20 {
+            let t = k as f64 * 0.01;
+            // the tibia's compass: 10·t µT on x, but one non-finite reading at 0.1 s
+            let tibia = if k == 10 {
+                Some([f64::NAN, 0.0, 0.0])
+            } else {
+                Some([10.0 * t, 0.0, 0.0])
+            };
+            assert!(
+                r.push(with(SensorId::Tibia, t, tibia)),
+                "the sample is kept"
+            );
+            assert!(r.push(with(SensorId::Thigh, t, None)));
+            assert!(r.push(with(SensorId::Back, t, Some([1.0, 2.0, 3.0]))));
+            while let Some(f) = r.pop(false) {
+                out.push(f);
+            }
+        }
+        assert!(out.len() > 30);
+        for f in &out {
+            assert!(f.fresh == [true; 3]);
+            // no compass on the thigh, the back's constant
+            assert!(!f.mag_fresh[1]);
+            assert!(f.mag_fresh[2] && f.mag[2] == [1.0, 2.0, 3.0]);
+            // the tibia's: interpolated, except next to the dropped reading
+            let near_bad = (f.time_s - 0.1).abs() < 0.01 - 1e-9;
+            assert_eq!(f.mag_fresh[0], !near_bad, "{}", f.time_s);
+            if f.mag_fresh[0] {
+                assert!((f.mag[0][0] - 10.0 * f.time_s).abs() < 1e-9);
+            }
+        }
+        assert_eq!(r.stats.rejected, [0; 3]);
+    }
 }
