@@ -13,6 +13,8 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use imupose_pipeline::types::{ANGLE_NAMES, FrameMode, ImuSample, JointFrame, SensorId};
 
+use crate::csvlines::{Line, Row, for_each_line};
+
 /// A raw recording: samples of the three sensors, ordered by time (stable per sensor).
 #[derive(Clone, Debug, Default)]
 pub struct Recording {
@@ -111,20 +113,17 @@ impl Recording {
         let mut header_seen = false;
         let mut mag_cols: Option<[usize; 3]> = None;
         let mut last_time = [f64::NEG_INFINITY; 3];
-        let ends_with_newline = text.ends_with('\n');
-        let n_lines = text.lines().count();
-        for (i, line) in text.lines().enumerate() {
-            let line_no = i + 1;
-            let line = line.strip_suffix('\r').unwrap_or(line);
-            if let Some(c) = line.strip_prefix('#') {
-                rec.comments.push(c.to_string());
-                continue;
-            }
-            if line.trim().is_empty() {
-                continue;
-            }
+        for_each_line(text, path, |line| {
+            let row = match line {
+                Line::Comment(c) => {
+                    rec.comments.push(c);
+                    return Ok(());
+                }
+                Line::Row(row) => row,
+            };
+            let line_no = row.line;
             if !header_seen {
-                let cols: Vec<&str> = line.split(',').map(str::trim).collect();
+                let cols: Vec<&str> = (0..row.len()).map(|i| row.cell(i).1.trim()).collect();
                 if cols.len() < 8 || cols[..8] != HEADER {
                     bail!("{p}:{line_no}: expected the header {RAW_HEADER}");
                 }
@@ -138,10 +137,9 @@ impl Recording {
                     ),
                 };
                 header_seen = true;
-                continue;
+                return Ok(());
             }
-            let is_last = line_no == n_lines;
-            match parse_row(line, mag_cols) {
+            match parse_row(&row, mag_cols) {
                 Ok(s) => {
                     let k = s.sensor.index();
                     if s.time_s < last_time[k] {
@@ -155,10 +153,11 @@ impl Recording {
                     last_time[k] = s.time_s;
                     rec.samples.push(s);
                 }
-                Err(_) if is_last && !ends_with_newline => rec.truncated_tail = true,
+                Err(_) if row.unterminated_tail => rec.truncated_tail = true,
                 Err((col, msg)) => bail!("{p}:{line_no}:{col}: {msg}"),
             }
-        }
+            Ok(())
+        })?;
         if !header_seen {
             bail!("{p}: empty recording (no header line {RAW_HEADER})");
         }
@@ -247,18 +246,15 @@ pub fn push_raw_row_mag(buf: &mut Vec<u8>, s: &ImuSample) {
 
 /// Column (1-based) and message of a bad row.
 fn parse_row(
-    line: &str,
+    row: &Row<'_>,
     mag_cols: Option<[usize; 3]>,
 ) -> std::result::Result<ImuSample, (usize, String)> {
-    let mut cols = line.split(',');
-    let mut col_start = 1;
-    let mut next = |name: &str| -> std::result::Result<(usize, &str), (usize, String)> {
-        let c = cols
-            .next()
-            .ok_or((col_start, format!("missing column {name} (truncated row)")))?;
-        let at = col_start;
-        col_start += c.len() + 1;
-        Ok((at, c.trim()))
+    let cell = |i: usize, name: &str| -> std::result::Result<(usize, &str), (usize, String)> {
+        let (at, v) = row.cell(i);
+        if i >= row.len() {
+            return Err((at, format!("missing column {name} (truncated row)")));
+        }
+        Ok((at, v.trim()))
     };
     let num = |(at, v): (usize, &str), name: &str| -> std::result::Result<f64, (usize, String)> {
         let x: f64 = v
@@ -269,36 +265,26 @@ fn parse_row(
         }
         Ok(x)
     };
-    let time_s = num(next("time_s")?, "time_s")?;
-    let (at, name) = next("sensor")?;
+    let time_s = num(cell(0, "time_s")?, "time_s")?;
+    let (at, name) = cell(1, "sensor")?;
     let sensor = SensorId::from_name(name).ok_or((
         at,
         format!("unknown sensor {name:?} (expected tibia, thigh or back)"),
     ))?;
     let mut v = [0.0; 6];
     for (j, n) in HEADER[2..].iter().enumerate() {
-        v[j] = num(next(n)?, n)?;
+        v[j] = num(cell(2 + j, n)?, n)?;
     }
     let mut mag = None;
     if let Some(at) = mag_cols {
-        // (the columns after the eight, by their place in the header)
-        let mut cells: [Option<(usize, &str)>; 3] = [None; 3];
-        let mut i = 8;
-        while let Ok(c) = next("") {
-            if let Some(j) = at.iter().position(|&a| a == i) {
-                cells[j] = Some(c);
-            }
-            i += 1;
-            if i > at.iter().copied().max().unwrap_or(0) {
-                break;
-            }
-        }
-        let empty = cells.iter().all(|c| c.is_none_or(|(_, v)| v.is_empty()));
+        // (by their place in the header; a row that ends before them has no reading)
+        let empty = at
+            .iter()
+            .all(|&i| i >= row.len() || row.cell(i).1.trim().is_empty());
         if !empty {
             let mut m = [0.0; 3];
             for (j, n) in MAG_COLUMNS.iter().enumerate() {
-                let c = cells[j].ok_or((1, format!("missing column {n} (truncated row)")))?;
-                m[j] = num(c, n)?;
+                m[j] = num(cell(at[j], n)?, n)?;
             }
             mag = Some(m);
         }
@@ -496,50 +482,51 @@ pub fn read_angle_file(path: &Path, allow_missing: bool) -> Result<AngleFile> {
     let mut modes = Vec::new();
     let mut mode_col = None;
     let mut header = false;
-    for (i, line) in text.lines().enumerate() {
-        if let Some(c) = line.strip_prefix('#') {
-            comments.push(c.to_string());
-            continue;
-        }
-        if line.trim().is_empty() {
-            continue;
-        }
+    for_each_line(&text, path, |line| {
+        let row = match line {
+            Line::Comment(c) => {
+                comments.push(c);
+                return Ok(());
+            }
+            Line::Row(row) => row,
+        };
+        let line_no = row.line;
         if !header {
-            let names: Vec<&str> = line.trim().split(',').map(str::trim).collect();
+            let names: Vec<&str> = (0..row.len()).map(|i| row.cell(i).1.trim()).collect();
             if names.len() < 8 || names[..8].join(",") != angles_header() {
-                bail!("{p}:{}: expected the header {}", i + 1, angles_header());
+                bail!("{p}:{line_no}: expected the header {}", angles_header());
             }
             mode_col = names.iter().position(|&n| n == MODE_COLUMN);
             header = true;
-            continue;
+            return Ok(());
         }
-        let vals: Vec<&str> = line.split(',').collect();
-        if vals.len() < 8 {
-            bail!("{p}:{}: expected 8 columns, found {}", i + 1, vals.len());
+        if row.len() < 8 {
+            bail!("{p}:{line_no}: expected 8 columns, found {}", row.len());
         }
-        let mut row = [0.0; 8];
-        for (j, v) in vals[..8].iter().enumerate() {
-            let v = v.trim();
-            let x: Option<f64> = v.parse().ok();
-            row[j] = match x {
+        let mut vals = [0.0; 8];
+        for (j, x) in vals.iter_mut().enumerate() {
+            let v = row.cell(j).1.trim();
+            let parsed: Option<f64> = v.parse().ok();
+            *x = match parsed {
                 Some(x) if x.is_finite() => x,
-                _ if allow_missing && j > 0 && (v.is_empty() || x.is_some()) => f64::NAN,
-                _ => bail!("{p}:{}:{}: {v:?} is not a finite number", i + 1, j + 1),
+                _ if allow_missing && j > 0 && (v.is_empty() || parsed.is_some()) => f64::NAN,
+                _ => bail!("{p}:{line_no}:{}: {v:?} is not a finite number", j + 1),
             };
         }
         out.push((
-            row[0],
-            [row[1], row[2], row[3], row[4], row[5], row[6], row[7]],
+            vals[0],
+            [
+                vals[1], vals[2], vals[3], vals[4], vals[5], vals[6], vals[7],
+            ],
         ));
-        let free = mode_col
-            .and_then(|c| vals.get(c))
-            .is_some_and(|m| m.trim() == "free");
+        let free = mode_col.is_some_and(|c| c < row.len() && row.cell(c).1.trim() == "free");
         modes.push(if free {
             FrameMode::Free
         } else {
             FrameMode::Chain
         });
-    }
+        Ok(())
+    })?;
     if !header {
         bail!("{p}: empty angle file (no header line {})", angles_header());
     }
@@ -793,6 +780,57 @@ mod tests {
             let e = format!("{:#}", parse(&text).unwrap_err());
             assert!(e.contains(place) && e.contains(word), "{text:?} -> {e}");
         }
+    }
+
+    #[test]
+    fn crlf_blank_lines_and_comments_with_quotes_anywhere() {
+        // a quote or a comma in a comment opens no field; CRLF and blank lines are read
+        // as the writer's own LF file; a comment after the rows (the recorder's trailer)
+        // is kept in order
+        let text = format!(
+            "# name = \"a, b\n{}\n   \n# ended: \"ok\"\n",
+            OK.replace("# c\n", "").replace('\n', "\r\n")
+        );
+        let r = parse(&text).unwrap();
+        assert_eq!(r.samples.len(), 3);
+        assert!(!r.truncated_tail);
+        assert_eq!(
+            r.comments,
+            vec![" name = \"a, b".to_string(), " ended: \"ok\"".to_string()]
+        );
+        let lf = parse(OK).unwrap();
+        for (a, b) in r.samples.iter().zip(&lf.samples) {
+            assert_eq!(
+                (a.sensor, a.time_s, a.gyro, a.accel),
+                (b.sensor, b.time_s, b.gyro, b.accel)
+            );
+        }
+        // a fault after CRLF lines still names its line and column
+        let bad = text.replace("0.01,thigh,0,0,0", "0.01,thigh,0,zz,0");
+        let e = format!("{:#}", parse(&bad).unwrap_err());
+        assert!(e.contains("r.csv:4:") && e.contains("gyro_y"), "{e}");
+        // a good last row without its newline is read, not skipped
+        let r = parse(OK.trim_end()).unwrap();
+        assert_eq!((r.samples.len(), r.truncated_tail), (3, false));
+    }
+
+    #[test]
+    fn angle_files_read_with_crlf_missing_cells_and_the_mode_column() {
+        let dir = imupose_testkit::temp_dir("angles-crlf");
+        let path = dir.join("a.csv");
+        let text = format!(
+            "# from a spreadsheet\r\n{},mode\r\n0.0,1,2,3,4,5,6,7,chain\r\n0.005,1,,3,4,5,6,7,free\r\n",
+            angles_header()
+        );
+        std::fs::write(&path, &text).unwrap();
+        let f = read_angle_file(&path, true).unwrap();
+        assert_eq!(f.rows.len(), 2);
+        assert_eq!(f.modes, vec![FrameMode::Chain, FrameMode::Free]);
+        assert!(f.rows[1].1[1].is_nan() && f.rows[1].1[6] == 7.0);
+        assert_eq!(f.comments, vec![" from a spreadsheet".to_string()]);
+        // without missing cells allowed, the empty cell is named by line and column
+        let e = format!("{:#}", read_angle_file(&path, false).unwrap_err());
+        assert!(e.contains("a.csv:4:3"), "{e}");
     }
 
     #[test]

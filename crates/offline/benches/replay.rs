@@ -47,6 +47,19 @@ fn ten_minute_session_csv_to_angles(bencher: divan::Bencher) {
     std::fs::remove_dir_all(f.path.parent().unwrap()).ok();
 }
 
+/// Reading the same recording alone (the raw CSV reader, docs/formats.md): 160k rows,
+/// 11 MB.
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn ten_minute_session_csv_only(bencher: divan::Bencher) {
+    let f = fixture();
+    bencher.bench_local(|| {
+        let rec = Recording::read_csv(&f.path).unwrap();
+        assert!(rec.samples.len() > 100_000);
+        rec.samples.len()
+    });
+    std::fs::remove_dir_all(f.path.parent().unwrap()).ok();
+}
+
 /// What `imupose replay` runs by default: the same session with the recipe's knee
 /// pre-pass (one extra resampling pass and the hinge fit) before the estimate.
 #[divan::bench(sample_count = 10, sample_size = 1)]

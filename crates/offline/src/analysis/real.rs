@@ -26,47 +26,9 @@ use imupose_pipeline::runner::run_offline;
 use imupose_pipeline::types::{ANGLE_NAMES, FrameMode, JOINT_ANGLES, JointFrame};
 
 use crate::report::detect::{DetectParams, detect};
+pub use imupose_formats::phases::{Phase, read_phases};
 use imupose_formats::recording::{AngleTable, Recording, read_angles_with};
 use imupose_formats::session::Session;
-
-/// A scored window of a trial.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Phase {
-    /// Its name (e.g. `standing`, `walking`, `sit_to_stand`).
-    pub name: String,
-    /// Start, s (recording clock).
-    pub start_s: f64,
-    /// End, s.
-    pub end_s: f64,
-}
-
-impl Phase {
-    /// Parses `NAME=START:END` (seconds), the command line's form.
-    pub fn parse(text: &str) -> Result<Phase> {
-        let (name, range) = text
-            .split_once('=')
-            .with_context(|| format!("phase {text:?}: expected NAME=START:END (seconds)"))?;
-        let (a, b) = range
-            .split_once(':')
-            .with_context(|| format!("phase {text:?}: expected NAME=START:END (seconds)"))?;
-        let num = |v: &str| -> Result<f64> {
-            v.trim()
-                .parse::<f64>()
-                .ok()
-                .filter(|x| x.is_finite())
-                .with_context(|| format!("phase {text:?}: {v:?} is not a number of seconds"))
-        };
-        let p = Phase {
-            name: name.trim().to_string(),
-            start_s: num(a)?,
-            end_s: num(b)?,
-        };
-        if p.name.is_empty() || p.end_s <= p.start_s {
-            bail!("phase {text:?}: needs a name and an end after its start");
-        }
-        Ok(p)
-    }
-}
 
 /// A trial: its recording, reference, placement variants and phases.
 #[derive(Debug)]
@@ -82,44 +44,6 @@ pub struct RealTrial {
     pub sessions: Vec<(String, Session)>,
     /// Windows scored separately (`phases.csv`, then the command line's).
     pub phases: Vec<Phase>,
-}
-
-fn read_phases(path: &Path) -> Result<Vec<Phase>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    let mut out = Vec::new();
-    let mut header = false;
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        if !header {
-            if line.replace(' ', "") != "phase,start_s,end_s" {
-                bail!(
-                    "{}:{}: expected the header phase,start_s,end_s",
-                    path.display(),
-                    i + 1
-                );
-            }
-            header = true;
-            continue;
-        }
-        let cols: Vec<&str> = line.split(',').collect();
-        if cols.len() != 3 {
-            bail!(
-                "{}:{}: expected 3 columns, found {}",
-                path.display(),
-                i + 1,
-                cols.len()
-            );
-        }
-        out.push(
-            Phase::parse(&format!("{}={}:{}", cols[0], cols[1], cols[2]))
-                .with_context(|| format!("{}:{}", path.display(), i + 1))?,
-        );
-    }
-    Ok(out)
 }
 
 impl RealTrial {
