@@ -6,35 +6,12 @@
 //! objective function receives that threshold and may return `None` ("not below it"). This
 //! changes no decision of the algorithm, only its cost.
 
-/// A small deterministic generator (SplitMix64), so that a seed gives the same run on
-/// every platform.
-#[derive(Clone, Debug)]
-pub struct Rng(u64);
+use rand::{RngExt, SeedableRng, rngs::StdRng};
 
-impl Rng {
-    /// A generator from a seed.
-    pub fn new(seed: u64) -> Rng {
-        Rng(seed ^ 0x9e37_79b9_7f4a_7c15)
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-
-    /// Uniform integer in 0..n (n > 0).
-    pub fn below(&mut self, n: usize) -> usize {
-        (self.uniform() * n as f64) as usize % n
-    }
+/// The generator of a run: rand's `StdRng` seeded from [`DeOptions::seed`] (as the
+/// simulator's), so a seed gives the same run on every platform for a given rand release.
+fn rng(seed: u64) -> StdRng {
+    StdRng::seed_from_u64(seed)
 }
 
 /// Options of [`minimise`].
@@ -100,16 +77,16 @@ pub fn minimise(
 ) -> DeResult {
     let d = lower.len();
     let np = opts.population.max(4).min(opts.budget.max(4));
-    let mut rng = Rng::new(opts.seed);
+    let mut rng = rng(opts.seed);
     // Latin hypercube.
     let mut pop: Vec<Vec<f64>> = vec![vec![0.0; d]; np];
     for k in 0..d {
         let mut perm: Vec<usize> = (0..np).collect();
         for i in (1..np).rev() {
-            perm.swap(i, rng.below(i + 1));
+            perm.swap(i, rng.random_range(0..i + 1));
         }
         for i in 0..np {
-            let u = (perm[i] as f64 + rng.uniform()) / np as f64;
+            let u = (perm[i] as f64 + rng.random::<f64>()) / np as f64;
             pop[i][k] = lower[k] + u * (upper[k] - lower[k]);
         }
     }
@@ -140,22 +117,22 @@ pub fn minimise(
             break;
         }
         let n = np.min(opts.budget - evaluations);
-        let f = opts.f_range.0 + rng.uniform() * (opts.f_range.1 - opts.f_range.0);
+        let f = opts.f_range.0 + rng.random::<f64>() * (opts.f_range.1 - opts.f_range.0);
         let mut trials = Vec::with_capacity(n);
         let targets: Vec<usize> = (0..n).collect();
         for &i in &targets {
-            let (mut r1, mut r2) = (rng.below(np), rng.below(np));
+            let (mut r1, mut r2) = (rng.random_range(0..np), rng.random_range(0..np));
             while r1 == i {
-                r1 = rng.below(np);
+                r1 = rng.random_range(0..np);
             }
             while r2 == i || r2 == r1 {
-                r2 = rng.below(np);
+                r2 = rng.random_range(0..np);
             }
-            let jr = rng.below(d);
+            let jr = rng.random_range(0..d);
             let x = &pop[i];
             let trial: Vec<f64> = (0..d)
                 .map(|k| {
-                    if k == jr || rng.uniform() < opts.cr {
+                    if k == jr || rng.random::<f64>() < opts.cr {
                         let v = x[k] + f * (pop[best][k] - x[k]) + f * (pop[r1][k] - pop[r2][k]);
                         // Out of the box: halfway between the parent and the violated bound.
                         if v < lower[k] {
