@@ -227,6 +227,7 @@ impl Daemon {
             let stats = stats.clone();
             let est = parts.estimator;
             let live = live.clone();
+            let warner = warner.clone();
             let priority = config.realtime.priority;
             std::thread::Builder::new()
                 .name("imupose-est".into())
@@ -235,7 +236,9 @@ impl Daemon {
                         let got = imupose_threespace::rt::raise_current_thread(priority);
                         tracing::info!("estimator thread: {got}");
                     }
-                    estimator_loop(est, src, publisher, sample_tx, &stats, &stop, live, control)
+                    estimator_loop(
+                        est, src, publisher, sample_tx, &stats, &stop, live, control, warner,
+                    )
                 })?
         };
 
@@ -375,6 +378,16 @@ impl Drop for Daemon {
     }
 }
 
+/// The `warning` a sensor's move on its segment sends ([`imupose_pipeline::estimator::MountMoves`]).
+pub fn mount_move_warning(m: &imupose_pipeline::estimator::MountMoves) -> String {
+    format!(
+        "the tibia or thigh sensor moved on the leg ({:.1}° since the last standing, at {:.1} s): \
+         check its strap, then start a new session from a quiet standing so that the mounts are \
+         measured again; until then the angles use the old mount",
+        m.last_deg, m.last_time_s
+    )
+}
+
 #[allow(clippy::too_many_arguments)] // the loop's inputs, each from its own owner
 fn estimator_loop(
     mut est: Box<dyn Estimator + Send>,
@@ -385,6 +398,7 @@ fn estimator_loop(
     stop: &AtomicBool,
     live: Arc<Liveness>,
     mut control: Option<sessions::ControlRx>,
+    warner: publish::Warner,
 ) {
     let live = notify::ExitGuard(live);
     let mut batch: Vec<ImuSample> = Vec::with_capacity(256);
@@ -458,6 +472,15 @@ fn estimator_loop(
             }
             if let Some((b, bound)) = est.accel_bias() {
                 stats.set_accel_bias(&b, bound);
+            }
+            if let Some(m) = est.mount_moves() {
+                let before = stats.mount_moves.swap(m.count, Relaxed);
+                if m.count > before {
+                    // (a new session's estimator starts again from 0)
+                    let text = mount_move_warning(&m);
+                    tracing::warn!("{text}");
+                    warner.warn(&text);
+                }
             }
         }
         live.0.beat();

@@ -73,6 +73,8 @@ pub struct Stats {
     pub accel_bias_bound_bits: AtomicU64,
     /// The largest mean squared innovation seen in the model, `f64` bits (NaN: not yet).
     pub innovation_peak_bits: AtomicU64,
+    /// Sensor moves the mount check found this session ([`Stats::mount_moved`]).
+    pub mount_moves: AtomicU64,
     /// Frames serialised and fanned out to clients.
     pub frames_sent: AtomicU64,
     /// [`Stats::now_ns`] when the newest frame was produced, 0 = none yet.
@@ -126,6 +128,7 @@ impl Stats {
             accel_bias_bits: std::array::from_fn(|_| AtomicU64::new(f64::NAN.to_bits())),
             accel_bias_bound_bits: AtomicU64::new(f64::NAN.to_bits()),
             innovation_peak_bits: AtomicU64::new(f64::NAN.to_bits()),
+            mount_moves: AtomicU64::new(0),
             frames_sent: AtomicU64::new(0),
             last_frame_ns: AtomicU64::new(0),
             clients: AtomicUsize::new(0),
@@ -196,6 +199,7 @@ impl Stats {
                 .filter(|v| v.is_finite())
                 .map(|v| (v * 1e4).round() / 1e4),
             "innovation_limit": imupose_pipeline::estimator::MODEL_NIS_MAX,
+            "mount_moves": self.mount_moves.load(Relaxed),
         })
     }
 

@@ -227,6 +227,12 @@ pub struct Args {
     /// the standing's heading (the behaviour before 2026-12-24).
     #[arg(long)]
     pub no_keep_turns: bool,
+    /// The mount check's threshold: a tibia or thigh sensor moved on its segment when the
+    /// two sensors' relative orientation outside the knee's flexion changed by more than
+    /// this between two standings, degrees (`inf`: never; docs/estimator.md, "Slips and
+    /// re-straps")
+    #[arg(long, default_value_t = imupose_pipeline::estimator::MOUNT_MOVE_DEG)]
+    pub mount_move_deg: f64,
     /// Score the out-of-model detector on simulated plan sessions instead (squats slow to
     /// fast, sit-to-stands, sitting, lunges, step-downs, walking, stepping, jumps, hops, a
     /// stumble), per activity: share in the model and valid, RMS of the valid frames,
@@ -325,6 +331,7 @@ fn recipe_options(args: &Args, tuning: Tuning) -> Result<imupose_pipeline::Recip
         consistency: !args.no_consistency,
         keep_turns: !args.no_keep_turns,
         compass: args.compass,
+        mount_move_deg: args.mount_move_deg,
         remove_bias: !args.no_bias,
         bias_over_run: !args.bias_window_only,
         ..imupose_pipeline::RecipeOptions::default()

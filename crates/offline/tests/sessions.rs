@@ -170,6 +170,18 @@ fn the_tables_have_every_phase_set_turn_and_mount_change() {
             None => assert!(text.contains("not flagged") && e.flagged_share == 0.0),
         }
     }
+    // the mount check finds both at the standings after them (the slip in a set, at the
+    // re-strap's first second of standing; the re-strap once its sensor is still again),
+    // and finds nothing else
+    let found: Vec<Option<f64>> = sc.mount_events.iter().map(|e| e.found_after_s).collect();
+    assert!(
+        found
+            .iter()
+            .all(|f| f.is_some_and(|d| (0.0..30.0).contains(&d))),
+        "{found:?}"
+    );
+    assert_eq!(sc.mount_false, 0);
+    assert!(text.contains("found after"));
     // the JSON has it all
     let j = to_json(&sc);
     for g in ["squats", "standing", "turned", "sitting", "whole_session"] {
@@ -208,4 +220,16 @@ fn without_slips_the_session_is_the_same_but_for_the_mounts() {
         }
     }
     assert!(after > 1000, "{after}");
+    // with the mounts left alone the mount check finds no move; with them, it finds both
+    let (with, without) = (
+        score(7011, &a, Mode::Known, &RecipeOptions::default()),
+        score(7011, &b, Mode::Known, &RecipeOptions::default()),
+    );
+    assert_eq!(without.mount_false, 0);
+    assert_eq!(with.mount_false, 0);
+    assert!(
+        with.mount_events.iter().all(|e| e.found_after_s.is_some()),
+        "{:?}",
+        with.mount_events
+    );
 }

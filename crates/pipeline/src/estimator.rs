@@ -114,6 +114,16 @@ pub const SETTLE_AFTER_RESTART_S: f64 = 0.25;
 /// and the measure restarts from the standing, degrees. (Drift of a sensor's own heading
 /// between two standings is its gyro bias's residual times the time, ≈ 0.02 °/s · 60 s.)
 pub const TURN_KEEP_DEG: f64 = 2.0;
+/// A sensor on the tibia or the thigh moved on its segment (slipped, re-strapped) when the
+/// rotation between the two sensors' own orientations, outside the knee's flexion, differs
+/// by more than this between two standings of the same stretch in the model, degrees
+/// ([`Pipeline::mount_moves`]). Chosen on the whole-session family (docs/estimator.md,
+/// "Slips and re-straps"): drift between standings reaches 1.5–3°, the simulated slips
+/// and re-straps 2.4–7.9°.
+pub const MOUNT_MOVE_DEG: f64 = 3.0;
+/// A standing is compared for [`MOUNT_MOVE_DEG`] once both stance gates have been open
+/// this long, s (the mean over that second is the standing's).
+pub const MOUNT_CHECK_S: f64 = 1.0;
 /// A kept turn is over when the sensors say the body is back within this of the standing
 /// reference at an open stance gate, degrees.
 pub const TURN_RETURN_DEG: f64 = 1.0;
@@ -218,6 +228,11 @@ pub struct PipelineConfig {
     /// restarted from gravity its heading back from the field. Without compass readings
     /// this changes nothing. docs/estimator.md, "The compass".
     pub compass: bool,
+    /// The mount check ([`Pipeline::mount_moves`]): a sensor on the tibia or thigh moved on
+    /// its segment when the two sensors' relative orientation outside the knee's flexion
+    /// changed by more than this between two standings, degrees ([`MOUNT_MOVE_DEG`] by
+    /// default; infinite: never).
+    pub mount_move_deg: f64,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -388,6 +403,19 @@ pub struct PipelineStats {
     pub compass_refused: [u64; 3],
 }
 
+/// What the mount check ([`MOUNT_MOVE_DEG`]) found: a sensor on the tibia or the thigh
+/// that moved on its segment. The chain goes on with the mounts of its standing; the
+/// clinician is asked to check the strap and take a new standing.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MountMoves {
+    /// Moves found.
+    pub count: u64,
+    /// The last one's rotation outside the knee's flexion, degrees (0 if none).
+    pub last_deg: f64,
+    /// Grid time of the standing that found it, s (0 if none).
+    pub last_time_s: f64,
+}
+
 /// Online identification of the knee axis (see [`Pipeline::enable_online_knee`]).
 struct OnlineKnee {
     tibia: Vec<Vector3<f64>>,
@@ -525,6 +553,16 @@ pub struct Pipeline {
     /// from gravity (its heading lost, its tilt converging); the measure starts again
     /// from the chain's standing reference afterwards ([`TURN_LOST_S`]).
     turn_lost: [u32; 2],
+    /// The mount check ([`MOUNT_MOVE_DEG`]): the tibia sensor's orientation in the thigh
+    /// sensor's (their own filters) at the first standing since the last alignment.
+    mount_ref: Option<Matrix3<f64>>,
+    /// Steps of the current standing and the sum of its rotation vectors from
+    /// `mount_ref`, in the thigh's segment frame (rad).
+    mount_run: (u32, Vector3<f64>),
+    /// The mean rotation of the last standing compared (rad); NaN until one was.
+    mount_prev: Vector3<f64>,
+    /// Moves found: count, the last one's size (degrees) and grid time (s).
+    mount_moves: MountMoves,
     /// The mounts (`R_seg←S`) in use at the last alignment: turns are measured through
     /// them, not through mounts that the chain's accelerometer-bias coupling keeps turning.
     turn_mounts: [Matrix3<f64>; 3],
@@ -621,6 +659,10 @@ impl Pipeline {
             turned: [false; 2],
             turn_gate: [false; 2],
             turn_lost: [0; 2],
+            mount_ref: None,
+            mount_run: (0, Vector3::zeros()),
+            mount_prev: Vector3::repeat(f64::NAN),
+            mount_moves: MountMoves::default(),
             turn_mounts: [Matrix3::identity(); 3],
             mag_ref: [None; 3],
             mag_session: [None; 3],
@@ -816,6 +858,10 @@ impl Pipeline {
         self.turned = [false; 2];
         self.turn_lost = [0; 2];
         self.chain.set_heading_offsets([0.0; 2]);
+        // (the orientations now share the chain's pose: a new stretch of standings)
+        self.mount_ref = None;
+        self.mount_run = (0, Vector3::zeros());
+        self.mount_prev = Vector3::repeat(f64::NAN);
     }
 
     /// Sensor `k`'s segment orientation `R_W←seg` from the sensor's own filter and the
@@ -830,6 +876,48 @@ impl Pipeline {
     fn segment_heading(&self, k: usize) -> f64 {
         let r = self.orientation[k].rotation() * self.turn_mounts[k].transpose();
         r[(1, 0)].atan2(r[(0, 0)])
+    }
+
+    /// The mount check ([`MOUNT_MOVE_DEG`]): at every standing (both stance gates open for
+    /// [`MOUNT_CHECK_S`]) the rotation between the tibia's and the thigh's sensors, each
+    /// from its own gyro-carried orientation, against the previous standing's. A body that
+    /// stands again stands with the same knee, up to its flexion (a relaxed knee) and a
+    /// little coupled rotation; a sensor that slipped round the limb or was strapped on
+    /// again turns it about the other two axes. Between two alignments only (a restart
+    /// aligns the orientations with the chain again, and a move before it is not seen).
+    fn check_mounts(&mut self, t: f64) {
+        let open = self.chain.standing_still() && self.chain.tibia_standing_still();
+        if !open {
+            self.mount_run = (0, Vector3::zeros());
+            return;
+        }
+        let q = self.orientation[1].rotation().transpose() * self.orientation[0].rotation();
+        let Some(r) = self.mount_ref else {
+            self.mount_ref = Some(q);
+            return;
+        };
+        let v = nalgebra::Rotation3::from_matrix_unchecked(q * r.transpose()).scaled_axis();
+        self.mount_run.0 += 1;
+        self.mount_run.1 += self.turn_mounts[1] * v;
+        if self.mount_run.0 != steps(MOUNT_CHECK_S) {
+            return;
+        }
+        let mean = self.mount_run.1 / f64::from(self.mount_run.0);
+        let d = mean - self.mount_prev;
+        // (x: the segment's anterior axis, z its long axis; y, the flexion axis, left out)
+        let moved = d.x.hypot(d.z).to_degrees();
+        if moved > self.config.mount_move_deg {
+            self.mount_moves.count += 1;
+            self.mount_moves.last_deg = moved;
+            self.mount_moves.last_time_s = t;
+        }
+        self.mount_prev = mean;
+    }
+
+    /// Moves of the tibia or thigh sensor on its segment found so far
+    /// ([`MOUNT_MOVE_DEG`]).
+    pub fn mount_moves(&self) -> MountMoves {
+        self.mount_moves
     }
 
     /// Turn keeping ([`PipelineConfig::keep_turns`]): measures the tibia's and the
@@ -1568,6 +1656,9 @@ impl Pipeline {
         let settled = self.settled();
         if settled && self.config.keep_turns {
             self.track_turns();
+        }
+        if settled && self.out_of_model.is_none() {
+            self.check_mounts(g.time_s);
         }
         // (only where they are published: out of the model)
         let free_angles_deg = if settled && self.out_of_model.is_some() {

@@ -76,6 +76,9 @@ pub struct RecipeOptions {
     /// Use the sensors' compass where they stream it ([`PipelineConfig::compass`];
     /// `evaluate --compass` turns it on).
     pub compass: bool,
+    /// The mount check's threshold, degrees ([`PipelineConfig::mount_move_deg`];
+    /// `evaluate --mount-move-deg`).
+    pub mount_move_deg: f64,
 }
 
 impl Default for RecipeOptions {
@@ -95,6 +98,7 @@ impl Default for RecipeOptions {
             consistency: true,
             keep_turns: true,
             compass: false,
+            mount_move_deg: crate::estimator::MOUNT_MOVE_DEG,
         }
     }
 }
@@ -177,6 +181,8 @@ pub struct Recipe {
     pub keep_turns: bool,
     /// The compass holds the sensors' own headings (see [`PipelineConfig::compass`]).
     pub compass: bool,
+    /// The mount check's threshold, degrees (see [`PipelineConfig::mount_move_deg`]).
+    pub mount_move_deg: f64,
 }
 
 impl Recipe {
@@ -226,6 +232,7 @@ impl Recipe {
             consistency: options.consistency,
             keep_turns: options.keep_turns,
             compass: options.compass,
+            mount_move_deg: options.mount_move_deg,
         }
     }
 
@@ -247,6 +254,7 @@ impl Recipe {
             consistency: config.consistency,
             keep_turns: config.keep_turns,
             compass: config.compass,
+            mount_move_deg: config.mount_move_deg,
         }
     }
 
@@ -265,6 +273,7 @@ impl Recipe {
             consistency: self.consistency,
             keep_turns: self.keep_turns,
             compass: self.compass,
+            mount_move_deg: self.mount_move_deg,
         }
     }
 }

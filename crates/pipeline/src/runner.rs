@@ -37,6 +37,11 @@ pub trait Estimator {
     fn innovation_peak(&self) -> Option<f64> {
         None
     }
+    /// What the mount check found so far ([`Pipeline::mount_moves`]: a sensor on the
+    /// tibia or thigh that moved on its segment), if this estimator checks.
+    fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
+        None
+    }
 }
 
 /// [`Estimator::accel_bias`] of a pipeline.
@@ -62,6 +67,9 @@ impl Estimator for Pipeline {
     fn innovation_peak(&self) -> Option<f64> {
         Some(self.model_nis_peak())
     }
+    fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
+        Some(Pipeline::mount_moves(self))
+    }
 }
 
 impl<E: Estimator + ?Sized> Estimator for Box<E> {
@@ -79,6 +87,9 @@ impl<E: Estimator + ?Sized> Estimator for Box<E> {
     }
     fn innovation_peak(&self) -> Option<f64> {
         (**self).innovation_peak()
+    }
+    fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
+        (**self).mount_moves()
     }
 }
 
@@ -326,6 +337,9 @@ impl Estimator for Runner {
     }
     fn innovation_peak(&self) -> Option<f64> {
         self.pipeline.innovation_peak()
+    }
+    fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
+        Some(self.pipeline.mount_moves())
     }
 }
 

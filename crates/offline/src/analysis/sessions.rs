@@ -197,7 +197,15 @@ pub struct MountEvent {
     /// The share of the frames of in-model phases in those 30 s with a joint
     /// `inconsistent`.
     pub flagged_share: f64,
+    /// From its start to the standing at which the mount check
+    /// ([`imupose_pipeline::estimator::MOUNT_MOVE_DEG`]) found a move, s (`None`: not in
+    /// the [`FOUND_WINDOW_S`] after it).
+    pub found_after_s: Option<f64>,
 }
+
+/// Window after a slip or re-strap in which the mount check's find counts, s (a slip in
+/// a set is seen at the next standing after it, which may come a set later).
+pub const FOUND_WINDOW_S: f64 = 60.0;
 
 /// Window after a slip or re-strap in which a flag counts, s.
 pub const FLAG_WINDOW_S: f64 = 30.0;
@@ -219,6 +227,9 @@ pub struct SessionScores {
     pub free: FreeScore,
     /// Slips and re-straps.
     pub mount_events: Vec<MountEvent>,
+    /// Moves the mount check found with no slip or re-strap in the [`FOUND_WINDOW_S`]
+    /// before them (false alarms; a second find of one already found is not counted).
+    pub mount_false: usize,
     /// Every frame of the sessions (after the first quiet standing).
     pub whole: Pool,
     /// The frames in chain mode.
@@ -295,6 +306,7 @@ impl SessionScores {
         self.turned_hold.merge(&o.turned_hold);
         self.free.merge(&o.free);
         self.mount_events.extend(o.mount_events);
+        self.mount_false += o.mount_false;
         self.whole.merge(&o.whole);
         self.chain_mode.merge(&o.chain_mode);
     }
@@ -419,13 +431,21 @@ pub fn score(seed: u64, sim: &SimSession, mode: Mode, recipe: &RecipeOptions) ->
                 tilt_deg: r.xy().norm().to_degrees(),
                 flagged_after_s: None,
                 flagged_share: 0.0,
+                found_after_s: None,
             }
         })
         .collect();
     let mut event_frames = vec![(0usize, 0usize); events.len()];
     let t_first = sim.truth.first().map_or(0.0, |r| r.0);
     let mut cursor = 0usize;
-    run(sim, mode, recipe, |_, f| {
+    let mut moves_seen = 0;
+    let mut moves: Vec<f64> = Vec::new();
+    run(sim, mode, recipe, |p, f| {
+        let m = p.mount_moves();
+        if m.count > moves_seen {
+            moves_seen = m.count;
+            moves.push(m.last_time_s);
+        }
         if !f.settled {
             return;
         }
@@ -487,6 +507,19 @@ pub fn score(seed: u64, sim: &SimSession, mode: Mode, recipe: &RecipeOptions) ->
         } else {
             0.0
         };
+    }
+    for t in moves {
+        let within = |e: &MountEvent| t >= e.t0 && t < e.t0 + FOUND_WINDOW_S;
+        let near = events.iter().any(within);
+        match events
+            .iter_mut()
+            .find(|e| e.found_after_s.is_none() && within(e))
+        {
+            Some(e) => e.found_after_s = Some(t - e.t0),
+            // (a second find of a change already found, e.g. a re-strap in two moves)
+            None if near => {}
+            None => out.mount_false += 1,
+        }
     }
     out.mount_events = events;
     out
@@ -685,17 +718,26 @@ pub fn render(sc: &SessionScores) -> String {
     if !sc.mount_events.is_empty() {
         let _ = writeln!(
             s,
-            "\nslips and re-straps (flagged: the first frame with a joint inconsistent within {FLAG_WINDOW_S:.0} s)"
+            "\nslips and re-straps (flagged: the first frame with a joint inconsistent within {FLAG_WINDOW_S:.0} s; found: the mount check's move within {FOUND_WINDOW_S:.0} s); moves found with none before them: {}",
+            sc.mount_false
         );
         let _ = writeln!(
             s,
-            "{:>6} {:<8} {:<6} {:>8} {:>8} {:>6} {:>14} {:>8}",
-            "seed", "kind", "sensor", "at s", "heading", "tilt", "flagged after", "share"
+            "{:>6} {:<8} {:<6} {:>8} {:>8} {:>6} {:>14} {:>8} {:>10}",
+            "seed",
+            "kind",
+            "sensor",
+            "at s",
+            "heading",
+            "tilt",
+            "flagged after",
+            "share",
+            "found after"
         );
         for e in &sc.mount_events {
             let _ = writeln!(
                 s,
-                "{:>6} {:<8} {:<6} {:>8.1} {:>8.1} {:>6.1} {:>14} {:>8}",
+                "{:>6} {:<8} {:<6} {:>8.1} {:>8.1} {:>6.1} {:>14} {:>8} {:>10}",
                 e.seed,
                 e.kind,
                 e.sensor,
@@ -704,7 +746,9 @@ pub fn render(sc: &SessionScores) -> String {
                 e.tilt_deg,
                 e.flagged_after_s
                     .map_or_else(|| "not flagged".into(), |d| format!("{d:.2} s")),
-                pct(Some(e.flagged_share))
+                pct(Some(e.flagged_share)),
+                e.found_after_s
+                    .map_or_else(|| "no".into(), |d| format!("{d:.1} s"))
             );
         }
     }
@@ -792,6 +836,8 @@ pub fn to_json(sc: &SessionScores) -> serde_json::Value {
             "tilt_deg": e.tilt_deg,
             "flagged_after_s": e.flagged_after_s,
             "flagged_share": e.flagged_share,
+            "found_after_s": e.found_after_s,
         })).collect::<Vec<_>>(),
+        "mount_false": sc.mount_false,
     })
 }
