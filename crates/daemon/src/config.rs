@@ -13,7 +13,11 @@
 //! status_interval_s = 1.0         # period of `status` messages, seconds
 //! # send_buffer_bytes = 65536     # kernel send buffer per client (SO_SNDBUF), bytes
 //! # http = "127.0.0.1:7601"       # dashboard, SSE, WebSocket, JSON API (docs/dashboard.md)
-//! # token_file = "token"          # required when `http` is not loopback
+//! # token_file = "token"          # one access token; required when `http` is not loopback
+//! # tokens_file = "tokens"        # named tokens, one `NAME TOKEN` a line (reloaded on SIGHUP)
+//! # tls_cert = "cert.pem"         # TLS for HTTP, and for `tcp` off loopback (`init --tls`)
+//! # tls_key = "key.pem"
+//! # plaintext_lan = false         # true: a non-loopback `http` without TLS (warned at start)
 //!
 //! [record]
 //! enabled = true                  # default: true for sensors, false for [replay]
@@ -117,8 +121,20 @@ toml_table! {
         pub send_buffer_bytes: Option<usize> = int(1024, 1 << 30).optional(), "a whole number of bytes, 1024 to 1073741824";
         /// HTTP server address (dashboard, SSE, WebSocket, API); `None` = off.
         pub http: Option<SocketAddr> = address().optional(), "an address IP:PORT in double quotes for the dashboard and HTTP API (e.g. \"127.0.0.1:7601\"); a non-loopback address needs serve.token_file";
-        /// File holding the HTTP access token (required when `http` is not loopback).
+        /// File holding one access token, unnamed (logged as `token_file`); a token is
+        /// required when `http` or `tcp` is not loopback.
         pub token_file: Option<PathBuf> = file().optional(), "the path, in double quotes, of a file holding the access token (at least 16 characters)";
+        /// File of named access tokens, one `NAME TOKEN` a line (docs/dashboard.md,
+        /// "Tokens"); reloaded on SIGHUP; logs name who connected, never the token.
+        pub tokens_file: Option<PathBuf> = file().optional(), "the path, in double quotes, of a file of named tokens, one `NAME TOKEN` a line (e.g. \"tokens\")";
+        /// TLS certificate chain (PEM) for HTTP, and for `tcp` when it is not loopback;
+        /// reloaded on SIGHUP and when the file changes.
+        pub tls_cert: Option<PathBuf> = file().optional(), "the path, in double quotes, of the PEM certificate (e.g. \"cert.pem\", written by imupose init --tls)";
+        /// TLS private key (PEM, PKCS#8, PKCS#1 or SEC1) of `tls_cert`.
+        pub tls_key: Option<PathBuf> = file().optional(), "the path, in double quotes, of the certificate's PEM private key (e.g. \"key.pem\")";
+        /// Serve a non-loopback `http` without TLS (tokens and patient data in clear text
+        /// on the network); warned about at every start.
+        pub plaintext_lan: bool = flag().or(false), "true or false: allow a non-loopback http address without TLS (not recommended)";
     }
 }
 
@@ -339,19 +355,52 @@ impl Config {
         };
         let span = |s: Option<&Spanned<String>>| s.map(Spanned::span);
 
-        // A non-loopback HTTP server needs a token.
-        if let (Some(h), None) = (&file.serve.http, &file.serve.token_file)
-            && !h.ip().is_loopback()
-        {
-            let at = raw
-                .serve
-                .as_ref()
-                .and_then(|s| span(s.get_ref().http.as_ref()));
+        // Off loopback: tokens, and TLS (the TCP stream always; HTTP unless
+        // plaintext_lan), both files of a certificate or neither.
+        let serve = &file.serve;
+        let serve_span = |k: fn(&RawServe) -> Option<&Spanned<String>>| {
+            raw.serve.as_ref().and_then(|s| span(k(s.get_ref())))
+        };
+        let has_token = serve.token_file.is_some() || serve.tokens_file.is_some();
+        let has_tls = serve.tls_cert.is_some() && serve.tls_key.is_some();
+        if serve.tls_cert.is_some() != serve.tls_key.is_some() {
+            let (key, at) = if serve.tls_cert.is_some() {
+                ("serve.tls_key", serve_span(|s| s.tls_cert.as_ref()))
+            } else {
+                ("serve.tls_cert", serve_span(|s| s.tls_key.as_ref()))
+            };
             return Err(doc.error(
                 at,
+                key,
+                "set both [serve] tls_cert and tls_key (`imupose init --tls --out DIR` writes a pair)",
+            ));
+        }
+        if let Some(h) = &serve.http
+            && !h.ip().is_loopback()
+            && (!has_token || !(has_tls || serve.plaintext_lan))
+        {
+            let need = match (has_token, has_tls || serve.plaintext_lan) {
+                (false, false) => {
+                    "set [serve] token_file or tokens_file (the access tokens) and tls_cert and tls_key (`imupose init --tls`)"
+                }
+                (false, true) => "set [serve] token_file or tokens_file (the access tokens)",
+                _ => {
+                    "set [serve] tls_cert and tls_key (`imupose init --tls`), or plaintext_lan = true to send tokens and patient data in clear text"
+                }
+            };
+            return Err(doc.error(
+                serve_span(|s| s.http.as_ref()),
                 "serve.http",
+                format!("{h} is not loopback: {need}"),
+            ));
+        }
+        if !(serve.tcp.ip().is_loopback() || has_token && has_tls) {
+            return Err(doc.error(
+                serve_span(|s| s.tcp.as_ref()),
+                "serve.tcp",
                 format!(
-                    "{h} is not loopback: set [serve] token_file (a file holding the access token)"
+                    "{} is not loopback: the stream off loopback needs TLS and a token: set [serve] tls_cert, tls_key and token_file or tokens_file (docs/stream.md, \"Off loopback\")",
+                    serve.tcp
                 ),
             ));
         }
@@ -761,6 +810,7 @@ mod tests {
         let common = "session = \"session.toml\"\ncalibration = \"rec.csv\"\ntuning = \"session.toml\"\n\
             [serve]\ntcp = \"127.0.0.1:7600\"\nmax_clients = 4\nbuffer_s = 1.5\nclient_timeout_s = 3.0\n\
             status_interval_s = 0.5\nsend_buffer_bytes = 65536\nhttp = \"0.0.0.0:7601\"\ntoken_file = \"token\"\n\
+            tokens_file = \"token\"\ntls_cert = \"token\"\ntls_key = \"token\"\nplaintext_lan = true\n\
             [record]\nenabled = false\ndir = \"recs\"\nflush_interval_s = 2.0\nsync_interval_s = 4.0\nqueue_samples = 128\n\
             [sensors]\nstream_interval_us = 2500\nstale_after_s = 0.5\n[realtime]\npriority = 0\n";
         let files = [
@@ -859,6 +909,71 @@ mod tests {
         assert_eq!(e.key.as_deref(), Some("serve.http"), "{e}");
         assert_eq!(e.line_col.map(|l| l.0), Some(5), "{e}");
         assert!(e.message.contains("token_file"), "{e}");
+    }
+
+    #[test]
+    fn off_loopback_needs_tls_and_a_token() {
+        let (dir, cfg) = setup();
+        for f in ["token", "cert.pem", "key.pem"] {
+            std::fs::write(dir.join(f), "x").unwrap();
+        }
+        let tok = "token_file = \"token\"\n";
+        let tls = "tls_cert = \"cert.pem\"\ntls_key = \"key.pem\"\n";
+        let cases = [
+            // (serve keys, Err(key, words) or Ok)
+            (
+                format!("http = \"0.0.0.0:7601\"\n{tok}"),
+                Err(("serve.http", "tls_cert")),
+            ),
+            (
+                format!("http = \"0.0.0.0:7601\"\n{tls}"),
+                Err(("serve.http", "tokens_file")),
+            ),
+            (format!("http = \"0.0.0.0:7601\"\n{tok}{tls}"), Ok(())),
+            (
+                format!("http = \"0.0.0.0:7601\"\n{tok}plaintext_lan = true\n"),
+                Ok(()),
+            ),
+            (
+                format!("tcp = \"0.0.0.0:7600\"\n{tok}"),
+                Err(("serve.tcp", "TLS and a token")),
+            ),
+            (
+                format!("tcp = \"0.0.0.0:7600\"\n{tls}"),
+                Err(("serve.tcp", "TLS and a token")),
+            ),
+            // plaintext_lan is for HTTP only: the stream off loopback is TLS or nothing.
+            (
+                format!("tcp = \"0.0.0.0:7600\"\n{tok}plaintext_lan = true\n"),
+                Err(("serve.tcp", "tls_cert")),
+            ),
+            (format!("tcp = \"10.0.0.1:7600\"\n{tok}{tls}"), Ok(())),
+            (
+                "tls_cert = \"cert.pem\"\n".to_string(),
+                Err(("serve.tls_key", "both")),
+            ),
+            (
+                "tls_key = \"key.pem\"\n".to_string(),
+                Err(("serve.tls_cert", "both")),
+            ),
+            // Loopback as before: nothing needed.
+            (
+                "tcp = \"127.0.0.1:7600\"\nhttp = \"127.0.0.1:7601\"\n".to_string(),
+                Ok(()),
+            ),
+        ];
+        for (serve, want) in cases {
+            let r = Config::parse(&cfg, &format!("{REPLAY}[serve]\n{serve}"));
+            match (r, want) {
+                (Ok(_), Ok(())) => {}
+                (Err(e), Err((key, words))) => {
+                    assert_eq!(e.key.as_deref(), Some(key), "{serve:?}: {e}");
+                    assert!(e.message.contains(words), "{serve:?}: {e}");
+                    assert!(!e.to_string().contains('\n'), "one line: {e}");
+                }
+                (r, w) => panic!("{serve:?}: {r:?}, expected {w:?}"),
+            }
+        }
     }
 
     #[test]

@@ -127,7 +127,7 @@ impl Daemon {
             stats.sensors[id.index()].expected.store(true, Relaxed);
         }
         let notifier = Arc::new(Notifier::from_env());
-        let mut opts = StreamOptions::from_config(config, &parts.leg);
+        let mut opts = StreamOptions::from_config(config, &parts.leg)?;
         // Patient sessions come with the HTTP API ([serve] http).
         let (sessions, control) = match http::options_from_config(config)? {
             Some(h) => {
@@ -161,7 +161,7 @@ impl Daemon {
         if let Some(s) = &sessions {
             s.set_warner(warner.clone());
             if let Some(a) = server.http_addr() {
-                tracing::info!("dashboard on http://{a}/");
+                tracing::info!("dashboard on {}://{a}/", server.http_scheme());
             }
         }
 

@@ -21,10 +21,19 @@
 //!
 //! Modules: [`stream`] (the TCP stream and the fan-out every client shares), [`http`]
 //! (hyper and axum), [`ws`] (WebSocket on tokio-tungstenite: the upgrade's checks and the
-//! server side the stream's WebSocket clients are written to).
+//! server side the stream's WebSocket clients are written to), [`tls`] (rustls, the
+//! certificate and its reload) and [`auth`] (named tokens, the limit on failed ones).
+//!
+//! Off loopback ([`Security`]): HTTP needs a token and TLS (or `plaintext_lan`); the TCP
+//! stream needs both, and there a client's first line must be
+//! `{"type":"auth","token":"…"}` before anything is sent to it. SIGHUP reloads the
+//! certificate and the tokens; a changed certificate file is reloaded within
+//! [`RELOAD_POLL`] too.
 
+pub mod auth;
 pub mod http;
 pub mod stream;
+pub mod tls;
 pub mod ws;
 
 use std::net::SocketAddr;
@@ -39,6 +48,61 @@ use tokio::sync::{broadcast, mpsc, watch};
 use crate::publish::{FramePublisher, HelloInfo, RING_FRAMES, Warner};
 use crate::stats::Stats;
 use stream::{BASE_RATE_HZ, Shared, client, hub};
+
+/// How often the certificate files are looked at for a change, seconds (as a `Duration`).
+pub const RELOAD_POLL: Duration = Duration::from_secs(2);
+
+/// TLS and tokens, shared by the HTTP server and the TCP stream.
+#[derive(Debug, Clone, Default)]
+pub struct Security {
+    /// The certificate (`[serve] tls_cert`, `tls_key`): HTTP is HTTPS with it, and the TCP
+    /// stream off loopback is TLS.
+    pub tls: Option<Arc<tls::Tls>>,
+    /// The tokens (`[serve] token_file`, `tokens_file`): every HTTP request needs one,
+    /// and a TCP stream client off loopback.
+    pub tokens: Option<Arc<auth::TokenStore>>,
+    /// A non-loopback HTTP address without TLS is allowed (`[serve] plaintext_lan`).
+    pub plaintext_lan: bool,
+}
+
+impl Security {
+    /// Reads the certificate and the tokens a config names.
+    pub fn from_config(c: &crate::config::Config) -> anyhow::Result<Security> {
+        let s = &c.serve;
+        let tls = match (&s.tls_cert, &s.tls_key) {
+            (Some(cert), Some(key)) => Some(tls::Tls::load(cert, key)?),
+            _ => None,
+        };
+        let tokens = if s.token_file.is_some() || s.tokens_file.is_some() {
+            Some(Arc::new(auth::TokenStore::load(
+                s.token_file.as_deref(),
+                s.tokens_file.as_deref(),
+            )?))
+        } else {
+            None
+        };
+        Ok(Security {
+            tls,
+            tokens,
+            plaintext_lan: s.plaintext_lan,
+        })
+    }
+
+    /// Why `addr` (the TCP stream's) cannot be served, if it cannot: off loopback it
+    /// needs TLS and a token.
+    pub fn refuse_stream(&self, addr: SocketAddr) -> Option<String> {
+        (!addr.ip().is_loopback() && (self.tls.is_none() || self.tokens.is_none())).then(|| {
+            format!(
+                "[serve] tcp = {addr} is not loopback: the stream off loopback needs TLS and a token (set [serve] tls_cert, tls_key and token_file or tokens_file; docs/stream.md)"
+            )
+        })
+    }
+
+    /// True when the TCP stream on `addr` is TLS with an `auth` line first (off loopback).
+    pub fn stream_locked(&self, addr: SocketAddr) -> bool {
+        !addr.ip().is_loopback() && self.tls.is_some() && self.tokens.is_some()
+    }
+}
 
 /// Options of the stream server.
 #[derive(Debug, Clone)]
@@ -61,6 +125,8 @@ pub struct StreamOptions {
     pub stale_after_s: f64,
     /// The HTTP server (dashboard, SSE, WebSocket, API); `None` = off.
     pub http: Option<http::HttpOptions>,
+    /// TLS and tokens (none by default).
+    pub security: Security,
 }
 
 impl StreamOptions {
@@ -76,12 +142,13 @@ impl StreamOptions {
             send_buffer_bytes: None,
             stale_after_s: 0.25,
             http: None,
+            security: Security::default(),
         }
     }
 
-    /// From the daemon config.
-    pub fn from_config(c: &crate::config::Config, leg: &str) -> StreamOptions {
-        StreamOptions {
+    /// From the daemon config; reads its certificate and tokens ([`Security`]).
+    pub fn from_config(c: &crate::config::Config, leg: &str) -> anyhow::Result<StreamOptions> {
+        Ok(StreamOptions {
             addr: c.serve.tcp,
             leg: leg.to_string(),
             max_clients: c.serve.max_clients,
@@ -91,7 +158,8 @@ impl StreamOptions {
             send_buffer_bytes: c.serve.send_buffer_bytes,
             stale_after_s: c.sensors.stale_after_s,
             http: None,
-        }
+            security: Security::from_config(c)?,
+        })
     }
 }
 
@@ -103,6 +171,7 @@ pub struct StreamServer {
     thread: Option<std::thread::JoinHandle<()>>,
     ended: Arc<tokio::sync::Notify>,
     http_addr: Option<SocketAddr>,
+    https: bool,
 }
 
 impl StreamServer {
@@ -122,15 +191,20 @@ impl StreamServer {
         stats: Arc<Stats>,
         sessions: Option<Arc<crate::sessions::Sessions>>,
     ) -> anyhow::Result<(StreamServer, FramePublisher)> {
+        if let Some(why) = opts.security.refuse_stream(opts.addr) {
+            anyhow::bail!("{why}");
+        }
         let std_listener = std::net::TcpListener::bind(opts.addr)
             .with_context(|| format!("cannot listen on {}", opts.addr))?;
         std_listener.set_nonblocking(true)?;
         let local_addr = std_listener.local_addr()?;
-        if !local_addr.ip().is_loopback() {
-            tracing::warn!("live stream on {local_addr} is reachable from the network");
+        if opts.security.stream_locked(local_addr) {
+            tracing::info!(
+                "live stream on {local_addr}: TLS, first line {{\"type\":\"auth\",\"token\":…}}"
+            );
         }
         let http_listener = match &opts.http {
-            Some(h) => Some(http::bind(h)?),
+            Some(h) => Some(http::bind(h, &opts.security)?),
             None => None,
         };
         let http_addr = http_listener
@@ -147,6 +221,7 @@ impl StreamServer {
         let ended2 = ended.clone();
         let cap = ((opts.buffer_s * f64::from(BASE_RATE_HZ)).ceil() as usize).max(16);
         let (btx, _) = broadcast::channel(cap);
+        let https = opts.security.tls.is_some();
         let hello_info = match &sessions {
             Some(s) => s.hello_info(),
             None => Arc::new(Mutex::new(HelloInfo {
@@ -154,7 +229,9 @@ impl StreamServer {
                 session: None,
             })),
         };
+        let access = auth::Access::new(opts.security.tokens.clone());
         let shared = Arc::new(Shared {
+            access,
             opts,
             stats: stats.clone(),
             tx: btx,
@@ -191,6 +268,7 @@ impl StreamServer {
                         }
                     };
                     let hub = tokio::spawn(hub::hub(shared.clone(), prx, wake, wrx, ended2));
+                    let reloads = tokio::spawn(reloader(shared.clone()));
                     let http = match http_listener {
                         Some(l) => match TcpListener::from_std(l) {
                             Ok(l) => Some(tokio::spawn(http::serve(shared.clone(), l, sessions))),
@@ -206,6 +284,7 @@ impl StreamServer {
                         let _ = h.await;
                     }
                     let _ = hub.await;
+                    let _ = reloads.await;
                     // Give client tasks a moment to send their `bye` and close.
                     let deadline = tokio::time::Instant::now() + Duration::from_millis(300);
                     while shared.stats.clients.load(Relaxed) > 0
@@ -223,6 +302,7 @@ impl StreamServer {
                 thread: Some(thread),
                 ended,
                 http_addr,
+                https,
             },
             FramePublisher {
                 tx: ptx,
@@ -241,6 +321,11 @@ impl StreamServer {
     /// The HTTP server's bound address, when `[serve] http` is set.
     pub fn http_addr(&self) -> Option<SocketAddr> {
         self.http_addr
+    }
+
+    /// The HTTP server's URL scheme: `https` with a certificate, else `http`.
+    pub fn http_scheme(&self) -> &'static str {
+        if self.https { "https" } else { "http" }
     }
 
     /// A handle that sends `warning` messages to all clients.
@@ -270,5 +355,92 @@ impl StreamServer {
 impl Drop for StreamServer {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+/// Reloads the certificate and the tokens on SIGHUP, and the certificate when one of its
+/// files changed ([`RELOAD_POLL`]); warns (log and `warning` message) when the certificate
+/// expires within [`tls::EXPIRY_WARNING_DAYS`], at start, after a reload and daily. Runs
+/// only when there is a certificate or tokens (otherwise SIGHUP keeps its default).
+async fn reloader(shared: Arc<Shared>) {
+    let sec = shared.opts.security.clone();
+    if sec.tls.is_none() && sec.tokens.is_none() {
+        return;
+    }
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut hup = match signal(SignalKind::hangup()) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            tracing::warn!("no reload on SIGHUP: {e}");
+            None
+        }
+    };
+    let mut shutdown = shared.shutdown.clone();
+    let mut poll = tokio::time::interval(RELOAD_POLL);
+    poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let warn_expiry = |tls: &tls::Tls| {
+        if let Some(w) = tls.info().warning(tls::now_unix_s()) {
+            tracing::warn!("{w}");
+            let line = format!("{}\n", serde_json::json!({"type": "warning", "message": w}));
+            let _ = shared.tx.send(hub::Msg {
+                kind: hub::Kind::Other,
+                bytes: bytes::Bytes::from(line),
+            });
+        }
+    };
+    if let Some(t) = &sec.tls {
+        warn_expiry(t);
+    }
+    let mut last_expiry_check = tokio::time::Instant::now();
+    loop {
+        let hangup = async {
+            match &mut hup {
+                Some(h) => {
+                    h.recv().await;
+                }
+                None => std::future::pending::<()>().await,
+            }
+        };
+        let (sighup, changed) = tokio::select! {
+            _ = shutdown.changed() => return,
+            _ = hangup => (true, false),
+            _ = poll.tick() => (false, sec.tls.as_ref().is_some_and(|t| t.files_changed())),
+        };
+        if let Some(t) = &sec.tls
+            && (sighup || changed)
+        {
+            let why = if sighup { "SIGHUP" } else { "file changed" };
+            match t.reload() {
+                Ok(i) => {
+                    tracing::info!(
+                        "TLS certificate reloaded ({why}): {}, valid until {}",
+                        i.subject,
+                        i.not_after()
+                    );
+                    warn_expiry(t);
+                }
+                Err(e) => tracing::error!(
+                    "TLS certificate not reloaded ({why}); the previous one stays in use: {e:#}"
+                ),
+            }
+        }
+        if let Some(tok) = &sec.tokens
+            && sighup
+        {
+            match tok.reload() {
+                Ok(names) => {
+                    tracing::info!("tokens reloaded (SIGHUP): {}", names.join(", "))
+                }
+                Err(e) => tracing::error!(
+                    "tokens not reloaded (SIGHUP); the previous ones stay in use: {e:#}"
+                ),
+            }
+        }
+        if let Some(t) = &sec.tls
+            && last_expiry_check.elapsed() >= Duration::from_secs(86_400)
+        {
+            last_expiry_check = tokio::time::Instant::now();
+            warn_expiry(t);
+        }
     }
 }

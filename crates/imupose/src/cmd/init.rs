@@ -2,6 +2,11 @@
 //! (`imupose.toml`) and session file (`session.toml`) to start from; `check-config`
 //! accepts both as written (it only warns about the ports until the sensors are plugged
 //! in).
+//!
+//! `imupose init --tls --out DIR`: writes only a self-signed TLS certificate
+//! (`DIR/cert.pem`) and its key (`DIR/key.pem`, mode 0600) for this machine's hostname,
+//! `localhost`, the loopback addresses and every interface address (rcgen), and prints
+//! the `[serve]` lines that use them and how to trust the certificate.
 
 use std::path::{Path, PathBuf};
 
@@ -22,6 +27,17 @@ pub struct Args {
     /// Replace files that exist already.
     #[arg(long)]
     pub force: bool,
+    /// Write only a self-signed TLS certificate and key (`cert.pem`, `key.pem`) for this
+    /// machine, for `[serve] tls_cert` and `tls_key`.
+    #[arg(long, conflicts_with_all = ["wired", "dongle"])]
+    pub tls: bool,
+    /// With `--tls`: another name or address the certificate is for (repeatable; the
+    /// hostname, localhost, loopback and interface addresses are always in).
+    #[arg(long, value_name = "NAME", requires = "tls")]
+    pub san: Vec<String>,
+    /// With `--tls`: days the certificate is valid, 1 to 3650.
+    #[arg(long, default_value_t = 825, requires = "tls")]
+    pub days: u32,
 }
 
 /// The daemon config's common part (`{SOURCE}` is replaced by the sensor section).
@@ -127,10 +143,14 @@ fn write_new(path: &Path, text: &str, force: bool) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("{}: cannot write", path.display()))
 }
 
-/// Runs the verb: writes both files, prints their paths and what to do next.
+/// Runs the verb: writes both files (or, with `--tls`, the certificate and key), prints
+/// their paths and what to do next.
 pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create the directory", args.out.display()))?;
+    if args.tls {
+        return run_tls(&args);
+    }
     let config = args.out.join("imupose.toml");
     let session = args.out.join("session.toml");
     // Check both before writing either, so that a refusal leaves nothing half done.
@@ -160,6 +180,141 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The names a certificate for this machine is for: the hostname, `localhost`, the
+/// loopback addresses, every interface address (link-local IPv6 left out), then `extra`;
+/// each once.
+pub fn machine_names(extra: &[String]) -> Vec<String> {
+    let mut v: Vec<String> = Vec::new();
+    if let Ok(h) = nix::unistd::gethostname()
+        && let Some(h) = h.to_str()
+        && !h.is_empty()
+    {
+        v.push(h.to_string());
+    }
+    v.extend(["localhost", "127.0.0.1", "::1"].map(String::from));
+    if let Ok(addrs) = nix::ifaddrs::getifaddrs() {
+        for a in addrs {
+            let Some(sa) = a.address else { continue };
+            // `1.2.3.4:0` or `[fe80::1%2]:0`: the address is the part before the port.
+            let Ok(sock) = sa.to_string().parse::<std::net::SocketAddr>() else {
+                continue;
+            };
+            let ip = sock.ip();
+            if let std::net::IpAddr::V6(v6) = ip
+                && (v6.segments()[0] & 0xffc0) == 0xfe80
+            {
+                continue;
+            }
+            v.push(ip.to_string());
+        }
+    }
+    v.extend(extra.iter().cloned());
+    let mut seen = std::collections::HashSet::new();
+    v.retain(|n| seen.insert(n.to_ascii_lowercase()));
+    v
+}
+
+/// A self-signed certificate (ECDSA P-256, server authentication) for `names`, valid for
+/// `days` days from a day ago (clocks differ): `(cert PEM, key PEM, cert DER)`.
+pub fn self_signed(names: &[String], days: u32) -> anyhow::Result<(String, String, Vec<u8>)> {
+    let mut p = rcgen::CertificateParams::new(names.to_vec()).context("the certificate's names")?;
+    let mut dn = rcgen::DistinguishedName::new();
+    dn.push(
+        rcgen::DnType::CommonName,
+        names.first().map_or("imupose", String::as_str),
+    );
+    dn.push(rcgen::DnType::OrganizationName, "imupose (self-signed)");
+    p.distinguished_name = dn;
+    let now = time::OffsetDateTime::now_utc();
+    p.not_before = now - time::Duration::days(1);
+    p.not_after = now + time::Duration::days(i64::from(days));
+    p.extended_key_usages = vec![rcgen::ExtendedKeyUsagePurpose::ServerAuth];
+    p.key_usages = vec![rcgen::KeyUsagePurpose::DigitalSignature];
+    let key = rcgen::KeyPair::generate().context("cannot make a key")?;
+    let cert = p.self_signed(&key).context("cannot sign the certificate")?;
+    Ok((cert.pem(), key.serialize_pem(), cert.der().to_vec()))
+}
+
+/// Writes `text` to a new file of mode `mode` (replacing one only with `force`).
+fn write_mode(path: &Path, text: &str, mode: u32, force: bool) -> anyhow::Result<()> {
+    use std::io::Write as _;
+    use std::os::unix::fs::{OpenOptionsExt as _, PermissionsExt as _};
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).mode(mode);
+    if force {
+        o.create(true).truncate(true);
+    } else {
+        o.create_new(true);
+    }
+    let mut f = o
+        .open(path)
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    // An existing file kept its mode: set it.
+    f.set_permissions(std::fs::Permissions::from_mode(mode))
+        .with_context(|| format!("{}: cannot set its mode", path.display()))?;
+    f.write_all(text.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// `init --tls`: the certificate, the key, and how to use and trust them.
+fn run_tls(args: &Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=3650).contains(&args.days),
+        "--days must be 1 to 3650, got {}",
+        args.days
+    );
+    let cert = args.out.join("cert.pem");
+    let key = args.out.join("key.pem");
+    for p in [&cert, &key] {
+        if p.exists() && !args.force {
+            bail!(
+                "{} exists already: not replaced (give --force to replace it)",
+                p.display()
+            );
+        }
+    }
+    let names = machine_names(&args.san);
+    let (cert_pem, key_pem, der) = self_signed(&names, args.days)?;
+    write_mode(&key, &key_pem, 0o600, args.force)?;
+    write_mode(&cert, &cert_pem, 0o644, args.force)?;
+    let info = imupose_daemon::net::tls::cert_info(&der)?;
+    let fingerprint: Vec<String> = ring::digest::digest(&ring::digest::SHA256, &der)
+        .as_ref()
+        .iter()
+        .map(|b| format!("{b:02X}"))
+        .collect();
+    let (c, k) = (cert.display(), key.display());
+    println!(
+        "wrote {c} (self-signed, valid until {}; for {})",
+        info.not_after(),
+        names.join(", ")
+    );
+    println!("wrote {k} (mode 0600: the daemon's user must be able to read it; never copy it)");
+    println!("SHA-256 fingerprint: {}", fingerprint.join(":"));
+    println!(
+        r#"
+In the daemon config's [serve] table (relative paths are relative to the config file):
+  tls_cert = "{c}"
+  tls_key = "{k}"
+  tokens_file = "tokens"        # one `NAME TOKEN` a line (docs/dashboard.md, "Tokens")
+A new certificate later: replace both files (reloaded within 2 s) or send SIGHUP.
+
+Trust the certificate on each device that connects (copy cert.pem, never key.pem), or
+compare the fingerprint above when the browser shows it:
+  imupose watch / session:  --tls-ca {c} --token-file FILE
+  Firefox:    Settings > Privacy & Security > Certificates > View Certificates >
+              Servers > Add Exception (https://ADDRESS:7601/), or Authorities > Import
+  Chromium:   certutil -d sql:$HOME/.pki/nssdb -A -t "P,," -n imupose -i {c}
+              (package libnss3-tools); Windows: certutil -addstore Root cert.pem
+  The OS store (Debian/Ubuntu: curl, Python, most programs):
+              cp {c} /usr/local/share/ca-certificates/imupose.crt && update-ca-certificates
+  Android:    Settings > Security > Encryption & credentials > Install a certificate > CA
+  iPad/iPhone: open cert.pem, install the profile, then Settings > General > About >
+              Certificate Trust Settings: turn it on"#
+    );
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,6 +338,9 @@ mod tests {
                 wired: !dongle,
                 dongle,
                 force: false,
+                tls: false,
+                san: Vec::new(),
+                days: 825,
             })
             .unwrap();
             let c = Config::load(&d.join("imupose.toml")).unwrap();
@@ -209,6 +367,9 @@ mod tests {
                 wired: false,
                 dongle,
                 force: false,
+                tls: false,
+                san: Vec::new(),
+                days: 825,
             })
             .unwrap_err()
             .to_string();
@@ -219,5 +380,50 @@ mod tests {
             );
             std::fs::remove_dir_all(&d).ok();
         }
+    }
+
+    #[test]
+    fn tls_writes_a_certificate_for_this_machine_and_a_private_key() {
+        use std::os::unix::fs::PermissionsExt as _;
+        let (_t, d) = dir("tls");
+        let args = |force| Args {
+            out: d.clone(),
+            wired: false,
+            dongle: false,
+            force,
+            tls: true,
+            san: vec!["clinic-pc.local".into(), "10.213.7.2".into()],
+            days: 40,
+        };
+        run(args(false)).unwrap();
+        let mode = |f: &str| std::fs::metadata(d.join(f)).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode("key.pem"), 0o600);
+        assert_eq!(mode("cert.pem"), 0o644);
+        assert!(
+            !d.join("imupose.toml").exists(),
+            "--tls writes only the pair"
+        );
+        // The daemon loads the pair; the names and expiry are as asked.
+        let (_, info) =
+            imupose_daemon::net::tls::load_pair(&d.join("cert.pem"), &d.join("key.pem")).unwrap();
+        let days = info.days_left(imupose_daemon::net::tls::now_unix_s());
+        assert!((39.9..40.1).contains(&days), "{days}");
+        let names = machine_names(&["clinic-pc.local".into()]);
+        assert!(names.iter().any(|n| n == "localhost"));
+        assert!(names.iter().any(|n| n == "127.0.0.1"));
+        assert_eq!(names.iter().filter(|n| *n == "clinic-pc.local").count(), 1);
+        let pem = std::fs::read_to_string(d.join("cert.pem")).unwrap();
+        assert!(pem.starts_with("-----BEGIN CERTIFICATE-----"));
+        // A second run refuses to replace them; --force does, keeping the key private.
+        let e = run(args(false)).unwrap_err().to_string();
+        assert!(e.contains("exists already"), "{e}");
+        std::fs::set_permissions(d.join("key.pem"), std::fs::Permissions::from_mode(0o644))
+            .unwrap();
+        run(args(true)).unwrap();
+        assert_eq!(mode("key.pem"), 0o600);
+        assert_ne!(std::fs::read_to_string(d.join("cert.pem")).unwrap(), pem);
+        let mut bad = args(true);
+        bad.days = 0;
+        assert!(run(bad).unwrap_err().to_string().contains("--days"));
     }
 }

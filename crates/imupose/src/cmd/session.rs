@@ -1,7 +1,8 @@
 //! `imupose session start|show --server ADDR`: patient sessions of a running daemon over
-//! its HTTP API (`[serve] http`, docs/dashboard.md).
+//! its HTTP API (`[serve] http`, docs/dashboard.md); HTTPS with `--tls-ca FILE` (the
+//! daemon's certificate to trust), the token with `--token-file FILE`.
 
-use std::io::{Read as _, Write as _};
+use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -31,9 +32,14 @@ pub struct Conn {
     /// The daemon's `[serve] http` address.
     #[arg(long, default_value = "127.0.0.1:7601")]
     pub server: String,
-    /// File holding the access token (needed when the daemon has `[serve] token_file`).
-    #[arg(long)]
+    /// File holding the access token (needed when the daemon has `[serve] token_file`
+    /// or `tokens_file`).
+    #[arg(long, value_name = "FILE")]
     pub token_file: Option<PathBuf>,
+    /// HTTPS, trusting the certificate(s) in FILE (PEM: the daemon's `cert.pem` from
+    /// `imupose init --tls`); needed when the daemon has `[serve] tls_cert`.
+    #[arg(long, value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
 }
 
 /// Arguments of `imupose session start`.
@@ -71,15 +77,16 @@ pub struct StartArgs {
     pub session: Option<PathBuf>,
 }
 
-/// One HTTP/1.1 request; returns (status, body).
+/// One HTTP/1.1 request, over TLS trusting `tls_ca` when given; returns (status, body).
 pub fn http_request(
     server: &str,
     method: &str,
     path: &str,
     token: Option<&str>,
     body: Option<&[u8]>,
+    tls_ca: Option<&std::path::Path>,
 ) -> anyhow::Result<(u16, String)> {
-    let mut s = TcpStream::connect(server)
+    let s = TcpStream::connect(server)
         .with_context(|| format!("cannot connect to the daemon's HTTP API at {server}"))?;
     s.set_read_timeout(Some(Duration::from_secs(30)))?;
     let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {server}\r\nConnection: close\r\n");
@@ -93,20 +100,49 @@ pub fn http_request(
         ));
     }
     req.push_str("\r\n");
-    s.write_all(req.as_bytes())?;
-    if let Some(b) = body {
-        s.write_all(b)?;
-    }
-    let mut resp = Vec::new();
-    s.read_to_end(&mut resp)?;
+    let mut out = req.into_bytes();
+    out.extend_from_slice(body.unwrap_or_default());
+    let resp = match tls_ca {
+        None => exchange(s, &out)?,
+        Some(ca) => {
+            let cfg = imupose_daemon::net::tls::client_config(ca, &[b"http/1.1"])?;
+            let name = imupose_daemon::net::tls::server_name(server)?;
+            let conn = rustls::ClientConnection::new(cfg, name)?;
+            exchange(rustls::StreamOwned::new(conn, s), &out).map_err(|e| {
+                anyhow::anyhow!(
+                    "{server}: {e:#} (is --tls-ca the daemon's certificate, and the address one of its names?)"
+                )
+            })?
+        }
+    };
     let text = String::from_utf8_lossy(&resp).into_owned();
     let (head, body) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
     let status: u16 = head
         .split(' ')
         .nth(1)
         .and_then(|c| c.parse().ok())
-        .with_context(|| format!("{server}: not an HTTP response"))?;
+        .with_context(|| {
+            format!("{server}: not an HTTP response (an HTTPS server without --tls-ca?)")
+        })?;
     Ok((status, body.to_string()))
+}
+
+/// Writes `req` and reads the answer to the end of the connection (a TLS peer that closes
+/// without `close_notify` after its answer ends it too).
+fn exchange<S: Read + Write>(mut s: S, req: &[u8]) -> anyhow::Result<Vec<u8>> {
+    s.write_all(req)?;
+    s.flush()?;
+    let mut resp = Vec::new();
+    let mut chunk = [0u8; 8192];
+    loop {
+        match s.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => resp.extend_from_slice(&chunk[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof && !resp.is_empty() => break,
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(resp)
 }
 
 fn token(c: &Conn) -> anyhow::Result<Option<String>> {
@@ -170,6 +206,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         path,
         token.as_deref(),
         body.as_deref(),
+        conn.tls_ca.as_deref(),
     )?;
     if status != 200 {
         let reason = serde_json::from_str::<serde_json::Value>(&text)

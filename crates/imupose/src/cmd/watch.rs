@@ -3,7 +3,9 @@
 //! Shows the seven angles (deg) and their velocities (deg/s) as a table redrawn in place
 //! with ANSI escapes, or with `--plain` one `key=value` line per received sample. Asks the
 //! daemon for `--rate` Hz (default 10), shows stale sensors and joints, reconnects when
-//! the daemon restarts, exits 0 on Ctrl-C.
+//! the daemon restarts, exits 0 on Ctrl-C. A daemon whose stream is off loopback is
+//! reached with `--tls-ca FILE` (the certificate to trust) and `--token-file FILE` (the
+//! token, sent as the first line `{"type":"auth","token":"…"}`, docs/stream.md).
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -11,8 +13,11 @@ use std::time::{Duration, Instant};
 
 use imupose_pipeline::types::{ANGLE_NAMES, JOINT_NAMES, SensorId};
 
+use std::path::PathBuf;
+
+use anyhow::Context as _;
 use imupose_daemon::net::stream::Message;
-use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::io::{AsyncBufReadExt, AsyncRead, AsyncWrite, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
 /// Arguments of `imupose watch`.
@@ -30,6 +35,97 @@ pub struct Args {
     /// Exit 0 after this many samples (0 = run until Ctrl-C).
     #[arg(long, default_value_t = 0)]
     pub count: u64,
+    /// Connect with TLS, trusting the certificate(s) in FILE (PEM: the daemon's
+    /// `cert.pem` from `imupose init --tls`); needed when the stream is off loopback.
+    #[arg(long, value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
+    /// File holding the access token, sent as the stream's first line (off loopback).
+    #[arg(long, value_name = "FILE")]
+    pub token_file: Option<PathBuf>,
+}
+
+/// How `watch` reaches the stream: TLS and the token when given.
+struct Link {
+    tls: Option<(
+        tokio_rustls::TlsConnector,
+        rustls_pki_types::ServerName<'static>,
+    )>,
+    token: Option<String>,
+}
+
+impl Link {
+    fn new(args: &Args) -> anyhow::Result<Link> {
+        let tls = match &args.tls_ca {
+            Some(ca) => {
+                let c = imupose_daemon::net::tls::client_config(ca, &[])?;
+                Some((
+                    tokio_rustls::TlsConnector::from(c),
+                    imupose_daemon::net::tls::server_name(&args.addr)?,
+                ))
+            }
+            None => None,
+        };
+        let token = match &args.token_file {
+            Some(f) => Some(read_token(f)?),
+            None => None,
+        };
+        Ok(Link { tls, token })
+    }
+}
+
+/// The token in `f` (its content, trimmed).
+pub fn read_token(f: &std::path::Path) -> anyhow::Result<String> {
+    let t = std::fs::read_to_string(f)
+        .with_context(|| format!("{}: cannot read the token", f.display()))?;
+    let t = t.trim().to_string();
+    anyhow::ensure!(!t.is_empty(), "{}: the token file is empty", f.display());
+    Ok(t)
+}
+
+/// An error that retrying will not mend (the certificate is not trusted).
+#[derive(Debug)]
+struct Fatal(String);
+
+impl std::fmt::Display for Fatal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Fatal {}
+
+type Halves = (
+    Box<dyn AsyncRead + Send + Unpin>,
+    Box<dyn AsyncWrite + Send + Unpin>,
+);
+
+async fn connect(args: &Args, link: &Link) -> anyhow::Result<Halves> {
+    let sock = TcpStream::connect(&args.addr).await?;
+    sock.set_nodelay(true)?;
+    let (rd, mut wr): Halves = match &link.tls {
+        None => {
+            let (r, w) = sock.into_split();
+            (Box::new(r), Box::new(w))
+        }
+        Some((c, name)) => {
+            let s = c.connect(name.clone(), sock).await.map_err(|e| {
+                anyhow::Error::new(Fatal(format!(
+                    "{}: TLS handshake failed: {e} (is --tls-ca the daemon's certificate, and the address one of its names?)",
+                    args.addr
+                )))
+            })?;
+            let (r, w) = tokio::io::split(s);
+            (Box::new(r), Box::new(w))
+        }
+    };
+    if let Some(t) = &link.token {
+        let line = serde_json::json!({"type": "auth", "token": t});
+        wr.write_all(format!("{line}\n").as_bytes()).await?;
+    }
+    wr.write_all(format!("{{\"rate_hz\": {}}}\n", args.rate).as_bytes())
+        .await?;
+    wr.flush().await?;
+    Ok((rd, wr))
 }
 
 #[derive(Default)]
@@ -241,19 +337,19 @@ impl View {
 enum Outcome {
     Quit,
     Reconnect(String),
+    /// Refused before `hello` (a wrong or missing token, TLS needed): no retry.
+    Refused(String),
 }
 
 async fn session(
     args: &Args,
+    link: &Link,
     view: &mut View,
     out: &mut std::io::Stdout,
 ) -> anyhow::Result<Outcome> {
-    let sock = TcpStream::connect(&args.addr).await?;
-    sock.set_nodelay(true)?;
-    let (rd, mut wr) = sock.into_split();
-    wr.write_all(format!("{{\"rate_hz\": {}}}\n", args.rate).as_bytes())
-        .await?;
+    let (rd, _wr) = connect(args, link).await?;
     let mut lines = BufReader::new(rd).lines();
+    let mut greeted = false;
     if args.plain {
         writeln!(out, "# connected to {}", args.addr)?;
     }
@@ -270,6 +366,11 @@ async fn session(
         let Ok(m) = Message::parse(line.as_bytes()) else {
             continue;
         };
+        match &m {
+            Message::Hello(_) => greeted = true,
+            Message::Error(e) if !greeted => return Ok(Outcome::Refused(e.message.clone())),
+            _ => {}
+        }
         let is_sample = view.apply(&m);
         if args.plain {
             if is_sample {
@@ -299,6 +400,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.rate.is_finite() && args.rate > 0.0,
         "--rate must be a positive number of Hz"
     );
+    let link = Link::new(&args)?;
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;
@@ -314,10 +416,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let outcome = tokio::select! {
                 _ = tokio::signal::ctrl_c() => Ok(Outcome::Quit),
                 _ = term.recv() => Ok(Outcome::Quit),
-                r = session(&args, &mut view, &mut out) => r,
+                r = session(&args, &link, &mut view, &mut out) => r,
             };
             match outcome {
                 Ok(Outcome::Quit) => return anyhow::Ok(()),
+                Ok(Outcome::Refused(why)) => {
+                    anyhow::bail!("{}: the daemon refused the connection: {why}", args.addr)
+                }
                 Ok(Outcome::Reconnect(why)) => {
                     if !args.plain {
                         // The table ends mid-line ("(Ctrl-C quits)"): end it first, so
@@ -328,6 +433,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     eprintln!("imupose watch: {}: {why}; reconnecting", args.addr);
                     waiting_said = false;
                 }
+                Err(e) if e.downcast_ref::<Fatal>().is_some() => return Err(e),
                 Err(e) => {
                     if !waiting_said {
                         eprintln!(

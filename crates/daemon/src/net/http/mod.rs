@@ -10,14 +10,20 @@
 //! tower-http, and one middleware for the access checks), on the stream's tokio runtime.
 //! WebSocket is tokio-tungstenite over hyper's upgrade ([`crate::net::ws`]).
 //!
-//! Security: loopback by default; a non-loopback address needs `[serve] token_file`, and
-//! then every request must carry the token (`Authorization: Bearer T` or `?token=T`).
-//! A request whose `Origin` is not this server (`http://` + its `Host`) is refused, and
-//! without a token the `Host` must name a loopback address or the bound address (a page
-//! on another site, even through DNS rebinding, cannot read the stream from a
-//! clinician's browser). Request heads, header counts, bodies, connections and the time
-//! a client may take to send its request are bounded; slow stream readers are dropped as
-//! on TCP.
+//! Security: loopback by default. With `[serve] tls_cert` and `tls_key` the server speaks
+//! HTTPS only (rustls, [`crate::net::tls`]; a plain-text request gets a one-line 400 that
+//! says so). A non-loopback address needs tokens (`[serve] token_file` or `tokens_file`)
+//! and TLS, or `plaintext_lan = true` (warned about at every start); with tokens every
+//! request must carry one (`Authorization: Bearer T` or `?token=T`), failed ones are
+//! limited per address ([`crate::net::auth`]: 401, then 429 with `Retry-After`), and the
+//! log names the token of each stream opened and each session change (with the client's
+//! address and the session id, never the patient's).
+//! A request whose `Origin` is not this server (`http://` or `https://` + its `Host`) is
+//! refused, and without a token the `Host` must name a loopback address or the bound
+//! address (a page on another site, even through DNS rebinding, cannot read the stream
+//! from a clinician's browser). Request heads, header counts, bodies, connections and the
+//! time a client may take to send its request are bounded; slow stream readers are
+//! dropped as on TCP.
 
 use std::convert::Infallible;
 use std::net::SocketAddr;
@@ -42,6 +48,8 @@ use tokio::sync::{Notify, mpsc};
 use tower::ServiceExt as _;
 use tower_http::limit::RequestBodyLimitLayer;
 
+use crate::net::Security;
+use crate::net::auth::Auth;
 use crate::net::stream::Shared;
 use crate::net::stream::client::{self, ClientSlot, Ended, Transport};
 use crate::net::ws;
@@ -73,10 +81,9 @@ impl Default for Limits {
 /// Options of the HTTP server.
 #[derive(Debug, Clone)]
 pub struct HttpOptions {
-    /// Listening address (`[serve] http`).
+    /// Listening address (`[serve] http`). Tokens and TLS are the stream's
+    /// ([`crate::net::StreamOptions::security`]).
     pub addr: SocketAddr,
-    /// The access token (`[serve] token_file`'s content, trimmed); required off loopback.
-    pub token: Option<String>,
     /// Request bounds.
     pub limits: Limits,
     /// Most HTTP connections at once that are not streams (pages, API calls, idle
@@ -88,11 +95,10 @@ pub struct HttpOptions {
 }
 
 impl HttpOptions {
-    /// Defaults for `addr`, no token.
+    /// Defaults for `addr`.
     pub fn new(addr: SocketAddr) -> HttpOptions {
         HttpOptions {
             addr,
-            token: None,
             limits: Limits::default(),
             max_connections: 64,
             request_timeout_s: 5.0,
@@ -100,8 +106,8 @@ impl HttpOptions {
     }
 }
 
-/// The HTTP options of a daemon config (`None` when `[serve] http` is not set); reads the
-/// token file.
+/// The HTTP options of a daemon config (`None` when `[serve] http` is not set). A
+/// non-loopback address without TLS (`plaintext_lan`) is warned about here, at every start.
 pub fn options_from_config(c: &crate::config::Config) -> anyhow::Result<Option<HttpOptions>> {
     let Some(addr) = c.serve.http else {
         return Ok(None);
@@ -109,27 +115,29 @@ pub fn options_from_config(c: &crate::config::Config) -> anyhow::Result<Option<H
     let mut o = HttpOptions::new(addr);
     o.max_connections = c.serve.max_clients.max(8) * 2;
     o.request_timeout_s = c.serve.client_timeout_s.min(5.0);
-    if let Some(f) = &c.serve.token_file {
-        let t = std::fs::read_to_string(f)
-            .with_context(|| format!("{}: cannot read [serve] token_file", f.display()))?;
-        let t = t.trim().to_string();
-        anyhow::ensure!(
-            t.len() >= 16 && t.bytes().all(|b| b.is_ascii_graphic()),
-            "{}: [serve] token_file must hold one token of at least 16 printable characters",
-            f.display()
+    if !addr.ip().is_loopback() && c.serve.tls_cert.is_none() {
+        tracing::warn!(
+            "[serve] http = {addr} without TLS (plaintext_lan = true): tokens and patient data cross the network in clear text; set [serve] tls_cert and tls_key (`imupose init --tls`)"
         );
-        o.token = Some(t);
     }
     Ok(Some(o))
 }
 
-/// Binds the listener; refuses a non-loopback address without a token.
-pub fn bind(opts: &HttpOptions) -> anyhow::Result<std::net::TcpListener> {
-    anyhow::ensure!(
-        opts.addr.ip().is_loopback() || opts.token.is_some(),
-        "[serve] http = {} is not loopback: set [serve] token_file (see docs/dashboard.md)",
-        opts.addr
-    );
+/// Binds the listener; refuses a non-loopback address without a token, or without TLS
+/// unless `plaintext_lan`.
+pub fn bind(opts: &HttpOptions, sec: &Security) -> anyhow::Result<std::net::TcpListener> {
+    if !opts.addr.ip().is_loopback() {
+        anyhow::ensure!(
+            sec.tokens.is_some(),
+            "[serve] http = {} is not loopback: set [serve] token_file or tokens_file (see docs/dashboard.md)",
+            opts.addr
+        );
+        anyhow::ensure!(
+            sec.tls.is_some() || sec.plaintext_lan,
+            "[serve] http = {} is not loopback: set [serve] tls_cert and tls_key, or plaintext_lan = true (see docs/dashboard.md)",
+            opts.addr
+        );
+    }
     let l = std::net::TcpListener::bind(opts.addr)
         .with_context(|| format!("cannot listen on {} ([serve] http)", opts.addr))?;
     l.set_nonblocking(true)?;
@@ -227,7 +235,20 @@ pub(crate) async fn serve(
                     server.live.fetch_add(1, Relaxed);
                     let live = Live(server.clone());
                     let held = Held::take(&server);
-                    tokio::spawn(connection(live, app.clone(), sock, peer, held));
+                    match shared.opts.security.tls.clone() {
+                        None => {
+                            tokio::spawn(connection(live, app.clone(), sock, peer, held));
+                        }
+                        Some(tls) => {
+                            let app = app.clone();
+                            let timeout = Duration::from_secs_f64(server.opts.request_timeout_s);
+                            tokio::spawn(async move {
+                                if let Some(s) = tls_handshake(&tls, sock, peer, timeout).await {
+                                    connection(live, app, s, peer, held).await;
+                                }
+                            });
+                        }
+                    }
                 }
                 Err(e) => {
                     tracing::info!("http accept: {e}");
@@ -239,6 +260,43 @@ pub(crate) async fn serve(
     let deadline = tokio::time::Instant::now() + Duration::from_millis(300);
     while server.live.load(Relaxed) > 0 && tokio::time::Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// The TLS handshake of an HTTPS connection (within `timeout`); a client that speaks
+/// plain HTTP gets a 400 saying to use `https://`.
+async fn tls_handshake(
+    tls: &crate::net::tls::Tls,
+    mut sock: tokio::net::TcpStream,
+    peer: SocketAddr,
+    timeout: Duration,
+) -> Option<tokio_rustls::server::TlsStream<tokio::net::TcpStream>> {
+    if let Ok(true) = tokio::time::timeout(timeout, crate::net::tls::plain_text_client(&sock)).await
+    {
+        let body = err_body("this server speaks HTTPS only: use https://");
+        let mut r = format!(
+            "HTTP/1.1 400 Bad Request\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+            body.len()
+        )
+        .into_bytes();
+        r.extend_from_slice(&body);
+        let _ = tokio::time::timeout(Duration::from_secs(1), async {
+            sock.write_all(&r).await?;
+            sock.shutdown().await
+        })
+        .await;
+        return None;
+    }
+    match tokio::time::timeout(timeout, tls.http_acceptor().accept(sock)).await {
+        Ok(Ok(s)) => Some(s),
+        Ok(Err(e)) => {
+            tracing::info!("http client {peer}: TLS handshake failed: {e}");
+            None
+        }
+        Err(_) => {
+            tracing::info!("http client {peer}: no TLS handshake in time");
+            None
+        }
     }
 }
 
@@ -257,6 +315,7 @@ where
     opts.max_clients = 4;
     opts.http = Some(HttpOptions::new(addr));
     let shared = Arc::new(Shared {
+        access: crate::net::auth::Access::new(None),
         opts,
         stats: Arc::new(crate::stats::Stats::new()),
         tx: tokio::sync::broadcast::channel(16).0,
@@ -456,11 +515,6 @@ async fn not_allowed(req: Request) -> Response {
     )
 }
 
-/// Constant-time equality (the token).
-fn same(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
-}
-
 fn host_is_local(host: &str, local: &SocketAddr) -> bool {
     let name = match host.rsplit_once(':') {
         Some((h, p)) if p.bytes().all(|b| b.is_ascii_digit()) && !h.ends_with(':') => h,
@@ -490,7 +544,7 @@ fn header_str<'a>(req: &'a Request, name: &str) -> Option<&'a str> {
 
 /// The middleware before every route: no chunked bodies, an origin-form target, then the
 /// token, `Host` and `Origin` checks (module doc).
-async fn access(State(server): State<Arc<Server>>, req: Request, next: Next) -> Response {
+async fn access(State(server): State<Arc<Server>>, mut req: Request, next: Next) -> Response {
     if req.headers().contains_key(header::TRANSFER_ENCODING) {
         return error(
             StatusCode::NOT_IMPLEMENTED,
@@ -503,32 +557,74 @@ async fn access(State(server): State<Arc<Server>>, req: Request, next: Next) -> 
             "request target must be an absolute path",
         );
     }
-    let host = header_str(&req, "host").unwrap_or("");
-    if let Some(token) = &server.opts.token {
+    let host = header_str(&req, "host").unwrap_or("").to_string();
+    if server.shared.access.tokens.is_some() {
         let given = header_str(&req, "authorization")
             .and_then(|v| v.strip_prefix("Bearer "))
             .map(|s| s.trim().to_string())
             .or_else(|| query_param(&req, "token"));
-        match given {
-            Some(g) if same(g.as_bytes(), token.as_bytes()) => {}
-            Some(_) => return error(StatusCode::UNAUTHORIZED, "wrong token"),
-            None => {
+        let peer = req
+            .extensions()
+            .get::<Arc<Conn>>()
+            .map_or(server.local, |c| c.peer);
+        match server
+            .shared
+            .access
+            .authenticate(peer.ip(), given.as_deref(), "http")
+        {
+            Auth::Ok(name) => {
+                req.extensions_mut().insert(Who(name));
+            }
+            Auth::Wrong => return error(StatusCode::UNAUTHORIZED, "wrong token"),
+            Auth::Missing => {
                 return error(
                     StatusCode::UNAUTHORIZED,
                     "token required: Authorization: Bearer TOKEN or ?token=TOKEN",
                 );
             }
+            Auth::Limited(w) => {
+                let secs = w.as_secs_f64().ceil().max(1.0) as u64;
+                let mut r = error(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    &format!("too many wrong tokens from this address: retry in {secs} s"),
+                );
+                r.headers_mut()
+                    .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+                return r;
+            }
         }
-    } else if !host_is_local(host, &server.local) {
+    } else if !host_is_local(&host, &server.local) {
         return error(StatusCode::FORBIDDEN, "Host is not this machine's address");
     }
     if let Some(origin) = header_str(&req, "origin") {
-        let own = format!("http://{host}");
+        let scheme = if server.shared.opts.security.tls.is_some() {
+            "https"
+        } else {
+            "http"
+        };
+        let own = format!("{scheme}://{host}");
         if !origin.eq_ignore_ascii_case(&own) {
             return error(StatusCode::FORBIDDEN, "cross-origin request refused");
         }
     }
     next.run(req).await
+}
+
+/// The name of the token a request carried (in its extensions, after [`access`]).
+#[derive(Clone, Debug)]
+struct Who(String);
+
+/// `client ADDR (token `NAME`)` for the log: who sent `req`.
+fn who(req: &Request) -> String {
+    let peer = req
+        .extensions()
+        .get::<Arc<Conn>>()
+        .map(|c| c.peer.to_string())
+        .unwrap_or_default();
+    match req.extensions().get::<Who>() {
+        Some(Who(n)) if !n.is_empty() => format!("client {peer} (token `{n}`)"),
+        _ => format!("client {peer}"),
+    }
 }
 
 /// The dashboard's files and the formats reference (`/docs/formats.md`), compiled into the
@@ -675,8 +771,24 @@ async fn session_post(State(server): State<Arc<Server>>, req: Request) -> Respon
     let Some(s) = server.sessions.clone() else {
         return no_sessions();
     };
+    let by = who(&req);
     match json_body(&server, req).await {
-        Ok(body) => answer(s.start_session(&body).await),
+        Ok(body) => {
+            let r = s.start_session(&body).await;
+            match &r {
+                Ok(b) => {
+                    let id = serde_json::from_slice::<serde_json::Value>(b)
+                        .ok()
+                        .and_then(|v| v["id"].as_str().map(String::from))
+                        .unwrap_or_default();
+                    tracing::info!("session {id} started through the API by {by}");
+                }
+                Err((code, why)) => {
+                    tracing::info!("session start by {by} refused ({code}): {why}")
+                }
+            }
+            answer(r)
+        }
         Err(r) => r,
     }
 }
@@ -685,8 +797,28 @@ async fn calibration_post(State(server): State<Arc<Server>>, req: Request) -> Re
     let Some(s) = server.sessions.clone() else {
         return no_sessions();
     };
+    let by = who(&req);
     match json_body(&server, req).await {
-        Ok(body) => answer(s.calibration_action(&body).await),
+        Ok(body) => {
+            let action = serde_json::from_slice::<serde_json::Value>(&body)
+                .ok()
+                .and_then(|v| v["action"].as_str().map(String::from))
+                .unwrap_or_default();
+            let r = s.calibration_action(&body).await;
+            let session = serde_json::from_slice::<serde_json::Value>(&s.current_json())
+                .ok()
+                .and_then(|v| v["id"].as_str().map(String::from))
+                .unwrap_or_default();
+            match &r {
+                Ok(_) => tracing::info!(
+                    "calibration `{action}` in session {session} through the API by {by}"
+                ),
+                Err((code, why)) => tracing::info!(
+                    "calibration `{action}` in session {session} by {by} refused ({code}): {why}"
+                ),
+            }
+            answer(r)
+        }
         Err(r) => r,
     }
 }
@@ -841,6 +973,7 @@ mod tests {
         assert!(!host_is_local("", &l));
         let l: SocketAddr = "192.0.2.5:80".parse().unwrap();
         assert!(host_is_local("192.0.2.5", &l));
+        use crate::net::auth::same;
         assert!(same(b"abc", b"abc"));
         assert!(!same(b"abc", b"abd"));
         assert!(!same(b"abc", b"ab"));

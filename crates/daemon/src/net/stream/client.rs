@@ -11,8 +11,9 @@ use std::time::Duration;
 
 use bytes::Bytes;
 use futures_util::{SinkExt as _, StreamExt as _};
-use tokio::io::{AsyncBufReadExt, AsyncReadExt as _, AsyncWriteExt, BufReader};
-use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
+use tokio::io::{
+    AsyncBufReadExt, AsyncRead, AsyncReadExt as _, AsyncWrite, AsyncWriteExt, BufReader,
+};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{broadcast, mpsc, watch};
 use tokio_tungstenite::tungstenite::protocol::CloseFrame;
@@ -21,8 +22,14 @@ use tokio_tungstenite::tungstenite::{self, Message, Utf8Bytes};
 
 use super::hub::{Kind, Msg};
 use super::wire::{BASE_RATE_HZ, decimation_for, error_line};
-use super::{FIRST_LINE_WAIT, Shared};
+use super::{AUTH_WAIT, FIRST_LINE_WAIT, Shared};
+use crate::net::auth::Auth;
 use crate::net::ws::WsStream;
+
+/// The read side of a TCP stream client: the socket, or TLS over it.
+pub(crate) type ReadSide = Box<dyn AsyncRead + Send + Unpin>;
+/// The write side of a TCP stream client.
+pub(crate) type WriteSide = Box<dyn AsyncWrite + Send + Unpin>;
 
 /// Longest request a client may send: one line (TCP) or one WebSocket message, bytes.
 /// Clients send tiny ones (`{"rate_hz": 50}`).
@@ -129,12 +136,12 @@ impl Outbox {
 
 /// A client's connection.
 pub(crate) enum Transport {
-    /// The TCP stream: NDJSON lines both ways.
+    /// The TCP stream: NDJSON lines both ways (in TLS off loopback).
     Tcp {
         /// Requests.
-        rd: BufReader<OwnedReadHalf>,
+        rd: BufReader<ReadSide>,
         /// Messages.
-        wr: OwnedWriteHalf,
+        wr: WriteSide,
     },
     /// Server-Sent Events: chunks of the HTTP response body (hyper writes them); nothing
     /// comes back. The channel closes when hyper drops the body (the client left).
@@ -365,10 +372,55 @@ async fn serve_tcp(
     if let Some(n) = shared.opts.send_buffer_bytes {
         socket2::SockRef::from(&sock).set_send_buffer_size(n)?;
     }
-    let (rd, wr) = sock.into_split();
-    let mut t = Transport::Tcp {
-        rd: BufReader::new(rd),
-        wr,
+    let tls = match &shared.opts.security.tls {
+        Some(t) if shared.opts.security.stream_locked(shared.opts.addr) => Some(t.clone()),
+        _ => None,
+    };
+    let mut t = match tls {
+        None => {
+            let (rd, wr) = sock.into_split();
+            Transport::Tcp {
+                rd: BufReader::new(Box::new(rd)),
+                wr: Box::new(wr),
+            }
+        }
+        Some(tls) => {
+            let first =
+                tokio::time::timeout(AUTH_WAIT, crate::net::tls::plain_text_client(&sock)).await;
+            if matches!(first, Ok(true)) {
+                let mut sock = sock;
+                refuse_line(
+                    &mut sock,
+                    "this stream is TLS: connect with TLS (imupose watch --tls-ca FILE --token-file FILE)",
+                )
+                .await;
+                return Ok(());
+            }
+            let s = match tokio::time::timeout(AUTH_WAIT, tls.stream_acceptor().accept(sock)).await
+            {
+                Ok(Ok(s)) => s,
+                Ok(Err(e)) => {
+                    tracing::info!("client {peer}: TLS handshake failed: {e}");
+                    return Ok(());
+                }
+                Err(_) => {
+                    tracing::info!(
+                        "client {peer}: no TLS handshake within {} s",
+                        AUTH_WAIT.as_secs()
+                    );
+                    return Ok(());
+                }
+            };
+            let (rd, wr) = tokio::io::split(s);
+            let mut t = Transport::Tcp {
+                rd: BufReader::new(Box::new(rd)),
+                wr: Box::new(wr),
+            };
+            if !authenticate(&shared, &mut t, peer).await {
+                return Ok(());
+            }
+            t
+        }
     };
     let mut line: Vec<u8> = Vec::new();
     let mut decimation = 1u32;
@@ -391,6 +443,70 @@ async fn serve_tcp(
     }
     run(shared, t, decimation, pending, rx, peer).await?;
     Ok(())
+}
+
+/// The parts of an `auth` line (`{"type":"auth","token":"…"}`, docs/stream.md): the token,
+/// or the message of the `error` reply.
+pub fn parse_auth_line(line: &[u8]) -> Result<String, String> {
+    let v: serde_json::Value = serde_json::from_slice(line.trim_ascii())
+        .map_err(|_| "the first line must be {\"type\":\"auth\",\"token\":\"…\"}".to_string())?;
+    if v.get("type").and_then(serde_json::Value::as_str) != Some("auth") {
+        return Err("the first line must be {\"type\":\"auth\",\"token\":\"…\"}".into());
+    }
+    v.get("token")
+        .and_then(serde_json::Value::as_str)
+        .map(str::to_string)
+        .ok_or_else(|| "the auth line has no \"token\" text".into())
+}
+
+/// Reads and checks the `auth` line of a client off loopback (within [`AUTH_WAIT`], at most
+/// [`MAX_REQUEST_BYTES`]); nothing is sent before it passes. A failure gets one `error`
+/// line and the connection is closed. Returns true when the client may be served.
+async fn authenticate(shared: &Arc<Shared>, t: &mut Transport, peer: SocketAddr) -> bool {
+    let mut line = Vec::new();
+    let why = match tokio::time::timeout(AUTH_WAIT, t.next(&mut line)).await {
+        Err(_) => format!(
+            "no auth line within {} s: send {{\"type\":\"auth\",\"token\":\"…\"}} first",
+            AUTH_WAIT.as_secs()
+        ),
+        Ok(Request::Line) => {
+            let given = parse_auth_line(&line);
+            let token = given.as_ref().ok().map(String::as_str);
+            match shared.access.authenticate(peer.ip(), token, "stream") {
+                Auth::Ok(name) => {
+                    tracing::info!("client {peer}: token `{name}`");
+                    return true;
+                }
+                // Not an auth line: its reason (a malformed line is not a guess).
+                Auth::Missing => given.err().unwrap_or_default(),
+                Auth::Wrong => "wrong token".into(),
+                Auth::Limited(w) => format!(
+                    "too many wrong tokens from this address: retry in {:.0} s",
+                    w.as_secs_f64().ceil()
+                ),
+            }
+        }
+        Ok(Request::Abuse(why)) => why,
+        Ok(_) => return false,
+    };
+    tracing::info!("client {peer}: refused: {why}");
+    let mut out = Outbox::new(Framing::Lines);
+    out.line(error_line(&why).as_bytes());
+    write_briefly(t, &mut out).await;
+    if let Transport::Tcp { wr, .. } = t {
+        let _ = tokio::time::timeout(Duration::from_millis(200), wr.shutdown()).await;
+    }
+    false
+}
+
+/// One `error` line on a plain socket, then close (best effort, ≤ 0.5 s).
+async fn refuse_line(sock: &mut TcpStream, why: &str) {
+    let line = error_line(why);
+    let _ = tokio::time::timeout(Duration::from_millis(500), async {
+        sock.write_all(line.as_bytes()).await?;
+        sock.shutdown().await
+    })
+    .await;
 }
 
 /// Closes a client that broke the request limits: one `error` (and a WebSocket close,
@@ -626,6 +742,17 @@ mod tests {
 
     #[test]
     fn control_lines() {
+        assert_eq!(
+            parse_auth_line(b"{\"type\":\"auth\",\"token\":\"abc\"}\n"),
+            Ok("abc".into())
+        );
+        assert!(parse_auth_line(b"{\"rate_hz\": 10}").is_err());
+        assert!(
+            parse_auth_line(b"{\"type\":\"auth\"}")
+                .unwrap_err()
+                .contains("no \"token\"")
+        );
+        assert!(parse_auth_line(b"not json").is_err());
         assert_eq!(parse_control(b"{\"rate_hz\": 10}"), Ok(20));
         assert!(parse_control(b"hello").is_err());
         assert!(parse_control(b"{\"rate_hz\": -1}").is_err());

@@ -70,6 +70,13 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
             "error": st.record_error.lock().map(|e| e.clone()).unwrap_or(None),
         },
     });
+    let mut v = v;
+    if let Some(t) = &shared.opts.security.tls {
+        v["tls"] = t.info().status_json(crate::net::tls::now_unix_s());
+    }
+    if shared.access.tokens.is_some() {
+        v["tokens"] = shared.access.status_json();
+    }
     format!("{v}\n")
 }
 

@@ -32,8 +32,14 @@ pub const HUB_PERIOD: Duration = Duration::from_millis(20);
 /// `hello` goes out.
 pub const FIRST_LINE_WAIT: Duration = Duration::from_millis(150);
 
+/// How long a client off loopback has for its TLS handshake and, separately, its `auth`
+/// line, seconds (as a `Duration`).
+pub const AUTH_WAIT: Duration = Duration::from_secs(5);
+
 /// State shared by the network thread's tasks.
 pub struct Shared {
+    /// Tokens and the limit on failed ones (HTTP and the TCP stream alike).
+    pub(crate) access: crate::net::auth::Access,
     pub(crate) opts: StreamOptions,
     pub(crate) stats: Arc<Stats>,
     pub(crate) tx: broadcast::Sender<Msg>,
