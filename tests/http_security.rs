@@ -1,15 +1,22 @@
 //! The HTTP surface's security (docs/dashboard.md): token on HTTP, SSE and WebSocket,
 //! `Origin` and `Host` checks, a non-loopback address refused without a token, and the
 //! bounds on request heads, header counts, bodies, connections, slow senders and slow
-//! readers.
+//! readers. Off loopback (docs/dashboard.md, "On a clinic network"; docs/stream.md, "Off
+//! loopback"), each test inside a network namespace of its own (testkit `netns`): HTTPS
+//! with a client that trusts the generated certificate and one that does not, the token
+//! and the `auth` line on the TCP stream, the limit on failed tokens, and the reload of
+//! the tokens and the certificate.
 
 use std::io::{Read, Write};
-use std::net::TcpStream;
+use std::net::{SocketAddr, TcpStream};
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use imupose_testkit::daemon::write_replay_config;
-use imupose_testkit::http::{Sse, WebDaemon, Ws, get, get_ok, raw, request};
-use imupose_testkit::temp_dir;
+use imupose_testkit::http::{Sse, WebDaemon, Ws, get, get_ok, https_request, raw, request};
+use imupose_testkit::netns::{self, isolated};
+use imupose_testkit::tls::StreamClient;
+use imupose_testkit::{TestDir, temp_dir};
 
 const TOKEN: &str = "s3cret-token-0123456789";
 
@@ -238,4 +245,417 @@ fn a_stream_client_that_stops_reading_is_dropped() {
     // Others are still served.
     let mut e = Sse::open(d.http, "/events", &[]);
     assert_eq!(e.event().unwrap()["type"], "hello");
+}
+
+/// The next line of the daemon's log that `pred` accepts, within `limit`.
+fn log_line(
+    rx: &std::sync::mpsc::Receiver<String>,
+    limit: Duration,
+    pred: impl Fn(&str) -> bool,
+) -> Option<String> {
+    let end = Instant::now() + limit;
+    loop {
+        let line = rx
+            .recv_timeout(end.saturating_duration_since(Instant::now()))
+            .ok()?;
+        if pred(&line) {
+            return Some(line);
+        }
+    }
+}
+
+const ALICE: &str = "alice-token-0123456789";
+const BOB: &str = "bob-token-0123456789abc";
+
+/// `imupose init --tls --out DIR` (inside the namespace: its addresses are 127.0.0.1 and
+/// 10.213.7.2); returns `DIR/cert.pem`.
+fn init_tls(dir: &Path, force: bool) -> PathBuf {
+    let mut c = imupose_testkit::bin();
+    c.args(["init", "--tls", "--out"]).arg(dir);
+    if force {
+        c.arg("--force");
+    }
+    let out = c.output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains(netns::ADDR),
+        "a name of the certificate: {text}"
+    );
+    assert!(text.contains("--tls-ca"), "how to trust it: {text}");
+    dir.join("cert.pem")
+}
+
+/// A daemon on 10.213.7.2 (stream and HTTP, ephemeral ports) with TLS and the named
+/// tokens `alice`; its directory, certificate and addresses (stream, HTTP).
+struct Lan {
+    dir: TestDir,
+    cert: PathBuf,
+    d: WebDaemon,
+}
+
+fn lan(tag: &str) -> Lan {
+    let dir = temp_dir(tag);
+    let cert = init_tls(&dir, false);
+    std::fs::write(dir.join("tokens"), format!("# who\nalice {ALICE}\n")).unwrap();
+    std::fs::write(dir.join("alice.token"), format!("{ALICE}\n")).unwrap();
+    let a = netns::ADDR;
+    let cfg = write_replay_config(
+        &dir,
+        true,
+        true,
+        &format!(
+            "[serve]\ntcp = \"{a}:0\"\nhttp = \"{a}:0\"\ntls_cert = \"cert.pem\"\ntls_key = \"key.pem\"\ntokens_file = \"tokens\"\n"
+        ),
+    );
+    let d = WebDaemon::spawn(&cfg);
+    Lan { dir, cert, d }
+}
+
+fn bearer(t: &str) -> String {
+    format!("Authorization: Bearer {t}")
+}
+
+#[test]
+fn dashboard_off_loopback_only_over_tls_with_a_token() {
+    isolated("dashboard_off_loopback_only_over_tls_with_a_token", || {
+        let l = lan("lan-https");
+        let h = l.d.http;
+        assert_eq!(h.ip().to_string(), netns::ADDR);
+        let ok = |p: &str, t: &str| https_request(h, &l.cert, "GET", p, &[&bearer(t)], None);
+        // A client that trusts the generated certificate, with the token: the dashboard,
+        // the API, the event stream.
+        let r = ok("/", ALICE).unwrap();
+        assert_eq!(r.status, 200, "{}", r.text());
+        assert!(r.text().contains("<html"), "the dashboard");
+        let st = get_ok_tls(h, &l.cert, "/api/status");
+        assert!(st["tls"]["days_left"].as_f64().unwrap() > 800.0, "{st}");
+        assert!(st["tls"]["warning"].is_null(), "{st}");
+        assert_eq!(st["tokens"]["names"], serde_json::json!(["alice"]), "{st}");
+        let mut e = Sse::open_tls(h, &l.cert, "/events", &[&bearer(ALICE)]).unwrap();
+        assert_eq!(e.status, 200);
+        assert_eq!(e.event().unwrap()["type"], "hello");
+        // The page's own origin is https://HOST.
+        let own = format!("Origin: https://{h}");
+        let r = https_request(
+            h,
+            &l.cert,
+            "GET",
+            "/api/session",
+            &[&bearer(ALICE), &own],
+            None,
+        );
+        assert_eq!(r.unwrap().status, 200);
+        // Over TLS but without the token, or with another: refused.
+        let r = https_request(h, &l.cert, "GET", "/", &[], None).unwrap();
+        assert_eq!(r.status, 401);
+        assert_eq!(ok("/", BOB).unwrap().status, 401);
+        // A client that does not trust it (another machine's certificate): no handshake.
+        let other = temp_dir("lan-other");
+        let other_cert = init_tls(&other, false);
+        let e = https_request(h, &other_cert, "GET", "/", &[&bearer(ALICE)], None).unwrap_err();
+        assert!(e.contains("certificate"), "{e}");
+        // Plain HTTP on the TLS port: a readable refusal, no data.
+        let r = request(h, "GET", &format!("/?token={ALICE}"), &[], None);
+        assert_eq!(r.status, 400);
+        assert!(
+            r.json()["error"].as_str().unwrap().contains("HTTPS"),
+            "{}",
+            r.text()
+        );
+        // A session started through the API is logged with the client's address, the
+        // token's name and the session id.
+        let r = https_request(
+            h,
+            &l.cert,
+            "POST",
+            "/api/session",
+            &[&bearer(ALICE), "Content-Type: application/json"],
+            Some(r#"{"subject":{"height":1.62}}"#),
+        )
+        .unwrap();
+        assert_eq!(r.status, 200, "{}", r.text());
+        let id = r.json()["id"].as_str().unwrap().to_string();
+        let line = log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+            l.contains("started through the API")
+        })
+        .expect("the session change in the log");
+        assert!(line.contains(&id), "{line}");
+        assert!(line.contains(&format!("client {}:", netns::ADDR)), "{line}");
+        assert!(line.contains("token `alice`"), "{line}");
+        assert!(!line.contains(ALICE), "never the token: {line}");
+        // `imupose session` takes --tls-ca and --token-file.
+        let out = imupose_testkit::bin()
+            .args(["session", "show", "--server", &h.to_string(), "--tls-ca"])
+            .arg(&l.cert)
+            .arg("--token-file")
+            .arg(l.dir.join("alice.token"))
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(String::from_utf8_lossy(&out.stdout).contains(&id));
+        let out = imupose_testkit::bin()
+            .args(["session", "show", "--server", &h.to_string(), "--tls-ca"])
+            .arg(&other_cert)
+            .arg("--token-file")
+            .arg(l.dir.join("alice.token"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(e.contains("certificate"), "{e}");
+    });
+}
+
+/// `GET path` over HTTPS with alice's token until it answers 200 (≤ 10 s): its JSON.
+fn get_ok_tls(h: SocketAddr, ca: &Path, path: &str) -> serde_json::Value {
+    let t = Instant::now();
+    loop {
+        let r = https_request(h, ca, "GET", path, &[&bearer(ALICE)], None).unwrap();
+        if r.status == 200 {
+            return r.json();
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "{path}: {}",
+            r.text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn tcp_stream_off_loopback_needs_tls_and_the_auth_line() {
+    isolated(
+        "tcp_stream_off_loopback_needs_tls_and_the_auth_line",
+        || {
+            let l = lan("lan-tcp");
+            let s = l.d.proc.addr;
+            assert_eq!(s.ip().to_string(), netns::ADDR);
+            let auth = |t: &str| format!(r#"{{"type":"auth","token":"{t}"}}"#);
+            // With TLS and the token: hello, then samples; the log names the token.
+            let mut c =
+                StreamClient::connect(s, &l.cert, &[&auth(ALICE), r#"{"rate_hz": 50}"#]).unwrap();
+            let h = c.msg();
+            assert_eq!(h["type"], "hello", "{h}");
+            assert_eq!(h["rate_hz"], 50.0);
+            let t = Instant::now();
+            while c.msg()["type"] != "sample" {
+                assert!(t.elapsed() < Duration::from_secs(10));
+            }
+            log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+                l.contains("token `alice`") && !l.contains(ALICE)
+            })
+            .expect("the token's name in the log");
+            // With TLS, before the auth line: nothing at all, not even hello.
+            let mut quiet = StreamClient::connect(s, &l.cert, &[]).unwrap();
+            assert!(quiet.silent_for(Duration::from_millis(800)));
+            // A first line that is not auth: an error, then the end.
+            let mut c = StreamClient::connect(s, &l.cert, &[r#"{"rate_hz": 10}"#]).unwrap();
+            let m = c.msg();
+            assert_eq!(m["type"], "error", "{m}");
+            assert!(m["message"].as_str().unwrap().contains("auth"), "{m}");
+            assert!(c.try_msg().is_none(), "closed");
+            // A wrong token likewise.
+            let mut c =
+                StreamClient::connect(s, &l.cert, &[&auth("wrong-token-0123456789")]).unwrap();
+            let m = c.msg();
+            assert_eq!(m["message"], "wrong token", "{m}");
+            assert!(c.try_msg().is_none(), "closed");
+            // A plain-text client: one error line saying it is TLS.
+            let mut p = TcpStream::connect(s).unwrap();
+            p.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+            p.write_all(format!("{}\n", auth(ALICE)).as_bytes())
+                .unwrap();
+            let mut got = String::new();
+            let _ = p.read_to_string(&mut got);
+            assert!(
+                got.contains("\"type\":\"error\"") && got.contains("TLS"),
+                "{got}"
+            );
+            assert!(!got.contains("hello"), "{got}");
+            // A client that does not trust the certificate: no handshake.
+            let other = temp_dir("lan-tcp-other");
+            let other_cert = init_tls(&other, false);
+            let e = StreamClient::connect(s, &other_cert, &[&auth(ALICE)])
+                .err()
+                .unwrap();
+            assert!(e.contains("certificate"), "{e}");
+            // `imupose watch` with --tls-ca and --token-file; without them it is refused.
+            let watch = |extra: &[&std::ffi::OsStr]| {
+                imupose_testkit::bin()
+                    .args([
+                        "watch",
+                        &s.to_string(),
+                        "--plain",
+                        "--count",
+                        "3",
+                        "--rate",
+                        "50",
+                    ])
+                    .args(extra)
+                    .output()
+                    .unwrap()
+            };
+            let tok = l.dir.join("alice.token");
+            let out = watch(&[
+                "--tls-ca".as_ref(),
+                l.cert.as_os_str(),
+                "--token-file".as_ref(),
+                tok.as_os_str(),
+            ]);
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(
+                out.status.success(),
+                "{text}{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            assert_eq!(
+                text.lines().filter(|l| l.starts_with("seq=")).count(),
+                3,
+                "{text}"
+            );
+            let out = watch(&[]);
+            assert!(!out.status.success());
+            let e = String::from_utf8_lossy(&out.stderr);
+            assert!(e.contains("refused") && e.contains("TLS"), "{e}");
+            let out = watch(&[
+                "--tls-ca".as_ref(),
+                other_cert.as_os_str(),
+                "--token-file".as_ref(),
+                tok.as_os_str(),
+            ]);
+            assert!(!out.status.success());
+            assert!(String::from_utf8_lossy(&out.stderr).contains("certificate"));
+        },
+    );
+}
+
+#[test]
+fn failed_tokens_are_limited_and_tokens_and_certificate_reload() {
+    isolated(
+        "failed_tokens_are_limited_and_tokens_and_certificate_reload",
+        || {
+            let l = lan("lan-limit");
+            let h = l.d.http;
+            let s = l.d.proc.addr;
+            let get_with = |ca: &Path, t: &str| {
+                https_request(h, ca, "GET", "/api/session", &[&bearer(t)], None)
+            };
+            // A stream open before the reloads lives through them.
+            let mut live =
+                Sse::open_tls(h, &l.cert, "/events?rate_hz=10", &[&bearer(ALICE)]).unwrap();
+            assert_eq!(live.event().unwrap()["type"], "hello");
+            // Tokens reload on SIGHUP: bob added, alice kept.
+            assert_eq!(get_with(&l.cert, BOB).unwrap().status, 401);
+            std::fs::write(l.dir.join("tokens"), format!("alice {ALICE}\nbob {BOB}\n")).unwrap();
+            l.d.proc.signal("HUP");
+            log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+                l.contains("tokens reloaded (SIGHUP): alice, bob")
+            })
+            .expect("the reload in the log");
+            assert_eq!(get_with(&l.cert, BOB).unwrap().status, 200);
+            // A new certificate in place of the old: reloaded on the file change; new
+            // handshakes get it, the open stream goes on.
+            let old = l.dir.join("old-cert.pem");
+            std::fs::copy(&l.cert, &old).unwrap();
+            init_tls(&l.dir, true);
+            log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+                l.contains("TLS certificate reloaded (file changed)")
+            })
+            .expect("the certificate reload in the log");
+            let e = get_with(&old, ALICE).unwrap_err();
+            assert!(
+                e.contains("certificate"),
+                "the old certificate is gone: {e}"
+            );
+            assert_eq!(get_with(&l.cert, ALICE).unwrap().status, 200);
+            for _ in 0..3 {
+                assert!(
+                    live.event().is_some(),
+                    "the stream lives through the reload"
+                );
+            }
+            // FAIL_BURST wrong tokens from this address (bob's before the reload was
+            // the first): 401 each, then 429 for any token (the right one too) on HTTP
+            // and on the TCP stream, and the log says so.
+            for i in 1..imupose_daemon::net::auth::FAIL_BURST {
+                let r = get_with(&l.cert, "wrong-token-0123456789").unwrap();
+                assert_eq!(r.status, 401, "attempt {i}: {}", r.text());
+            }
+            let r = get_with(&l.cert, ALICE).unwrap();
+            assert_eq!(r.status, 429, "{}", r.text());
+            let wait: u64 = r.header("retry-after").unwrap().parse().unwrap();
+            let refill = imupose_daemon::net::auth::FAIL_REFILL.as_secs();
+            assert!((1..=refill).contains(&wait), "{wait}");
+            assert!(
+                r.json()["error"]
+                    .as_str()
+                    .unwrap()
+                    .contains("too many wrong tokens")
+            );
+            let mut c = StreamClient::connect(
+                s,
+                &l.cert,
+                &[&format!(r#"{{"type":"auth","token":"{ALICE}"}}"#)],
+            )
+            .unwrap();
+            let m = c.msg();
+            assert!(
+                m["message"]
+                    .as_str()
+                    .unwrap()
+                    .contains("too many wrong tokens"),
+                "{m}"
+            );
+            log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+                l.contains("this address is refused for")
+            })
+            .expect("the limit in the log");
+            // The open stream is not cut by the limit.
+            assert!(live.event().is_some());
+        },
+    );
+}
+
+#[test]
+fn stream_off_loopback_without_tls_or_token_is_refused_at_start() {
+    let dir = temp_dir("tcp-nonloopback");
+    std::fs::write(dir.join("token"), format!("{TOKEN}\n")).unwrap();
+    let cfg = write_replay_config(
+        &dir,
+        true,
+        true,
+        &format!(
+            "[serve]\ntcp = \"{}:7600\"\ntoken_file = \"token\"\n",
+            netns::ADDR
+        ),
+    );
+    let check = imupose_testkit::bin()
+        .arg("check-config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let run = imupose_testkit::bin()
+        .args(["run", "--config"])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    for out in [&check, &run] {
+        assert!(!out.status.success());
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            e.contains("serve.tcp") && e.contains("needs TLS and a token"),
+            "{e}"
+        );
+        assert_eq!(e.trim().lines().count(), 1, "one line: {e}");
+    }
 }

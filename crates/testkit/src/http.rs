@@ -31,7 +31,8 @@ impl WebDaemon {
         Self::spawn(&cfg)
     }
 
-    /// Starts `imupose run --config cfg` and reads the dashboard's address from its log.
+    /// Starts `imupose run --config cfg` and reads the dashboard's address (`http://` or
+    /// `https://`) from its log.
     pub fn spawn(cfg: &Path) -> WebDaemon {
         let proc = DaemonProc::spawn(cfg, &[]);
         let deadline = Instant::now() + Duration::from_secs(20);
@@ -41,7 +42,10 @@ impl WebDaemon {
                 .log
                 .recv_timeout(left)
                 .expect("the daemon logs `dashboard on http://ADDR/`");
-            if let Some(rest) = line.strip_prefix("imupose: dashboard on http://") {
+            if let Some(rest) = line
+                .strip_prefix("imupose: dashboard on http://")
+                .or_else(|| line.strip_prefix("imupose: dashboard on https://"))
+            {
                 let http = rest.trim_end_matches('/').parse().expect("address");
                 return WebDaemon { proc, http };
             }
@@ -82,9 +86,14 @@ impl Response {
 /// Sends `raw` bytes as they are and reads the response: up to its `Content-Length`, or
 /// to the end of the connection.
 pub fn raw(addr: SocketAddr, raw: &[u8]) -> Response {
-    let mut s = TcpStream::connect(addr).expect("connect");
+    let s = TcpStream::connect(addr).expect("connect");
     // Long enough for chromedriver to start a browser on a loaded machine.
     s.set_read_timeout(Some(Duration::from_secs(90))).unwrap();
+    raw_over(s, raw)
+}
+
+/// [`raw`] over an open connection (TLS: [`crate::tls::connect`]).
+pub fn raw_over<S: Read + Write>(mut s: S, raw: &[u8]) -> Response {
     // A server may answer (and close) before all of a refused request is sent.
     let _ = s.write_all(raw);
     let mut buf = Vec::new();
@@ -181,6 +190,32 @@ pub fn request(
     raw(addr, r.as_bytes())
 }
 
+/// [`request`] over HTTPS, trusting only the certificates in `ca` (PEM); `Err` with the
+/// handshake's error when the server's certificate is not trusted.
+pub fn https_request(
+    addr: SocketAddr,
+    ca: &Path,
+    method: &str,
+    path: &str,
+    extra: &[&str],
+    body: Option<&str>,
+) -> Result<Response, String> {
+    let s = crate::tls::connect(addr, ca, &[b"http/1.1"])?;
+    let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
+    for h in extra {
+        r.push_str(h);
+        r.push_str("\r\n");
+    }
+    if let Some(b) = body {
+        r.push_str(&format!("Content-Length: {}\r\n", b.len()));
+    }
+    r.push_str("\r\n");
+    if let Some(b) = body {
+        r.push_str(b);
+    }
+    Ok(raw_over(s, r.as_bytes()))
+}
+
 /// `GET path`.
 pub fn get(addr: SocketAddr, path: &str) -> Response {
     request(addr, "GET", path, &[], None)
@@ -220,7 +255,7 @@ pub struct Sse {
 /// A response body as it arrives: as sent, or de-chunked (RFC 9112 §7.1) when the
 /// response is `Transfer-Encoding: chunked`, as a keep-alive server sends a stream.
 pub struct Body {
-    rd: BufReader<TcpStream>,
+    rd: BufReader<Box<dyn Read + Send>>,
     chunked: bool,
     /// Bytes left in the current chunk.
     left: usize,
@@ -262,8 +297,32 @@ impl Read for Body {
 impl Sse {
     /// `GET path` with `extra` headers; reads the head.
     pub fn open(addr: SocketAddr, path: &str, extra: &[&str]) -> Sse {
-        let mut s = TcpStream::connect(addr).expect("connect");
+        let s = TcpStream::connect(addr).expect("connect");
         s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        Self::open_over(s, addr, path, extra)
+    }
+
+    /// [`Sse::open`] over HTTPS, trusting only the certificates in `ca` (PEM).
+    pub fn open_tls(
+        addr: SocketAddr,
+        ca: &Path,
+        path: &str,
+        extra: &[&str],
+    ) -> Result<Sse, String> {
+        Ok(Self::open_over(
+            crate::tls::connect(addr, ca, &[b"http/1.1"])?,
+            addr,
+            path,
+            extra,
+        ))
+    }
+
+    fn open_over<S: Read + Write + Send + 'static>(
+        mut s: S,
+        addr: SocketAddr,
+        path: &str,
+        extra: &[&str],
+    ) -> Sse {
         let mut r = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nAccept: text/event-stream\r\n");
         for h in extra {
             r.push_str(h);
@@ -271,7 +330,8 @@ impl Sse {
         }
         r.push_str("\r\n");
         s.write_all(r.as_bytes()).unwrap();
-        let mut rd = BufReader::new(s);
+        s.flush().unwrap();
+        let mut rd = BufReader::new(Box::new(s) as Box<dyn Read + Send>);
         let mut line = String::new();
         rd.read_line(&mut line).unwrap();
         let status = line

@@ -26,9 +26,10 @@ use anyhow::Context as _;
 /// Shortest token accepted, characters.
 pub const MIN_TOKEN_LEN: usize = 16;
 /// Failed tokens an address may send before it is refused, failures.
-pub const FAIL_BURST: u32 = 5;
-/// Time after which an address may fail once more, seconds (as a `Duration`).
-pub const FAIL_REFILL: Duration = Duration::from_secs(12);
+pub const FAIL_BURST: u32 = 10;
+/// Time after which an address may fail once more, seconds (as a `Duration`): ten a
+/// minute once the burst is spent.
+pub const FAIL_REFILL: Duration = Duration::from_secs(6);
 /// Addresses tracked at once; beyond, the longest-recovered one is forgotten.
 pub const MAX_TRACKED: usize = 4096;
 /// Longest token name, characters.

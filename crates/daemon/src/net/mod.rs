@@ -200,7 +200,7 @@ impl StreamServer {
         let local_addr = std_listener.local_addr()?;
         if opts.security.stream_locked(local_addr) {
             tracing::info!(
-                "live stream on {local_addr}: TLS, first line {{\"type\":\"auth\",\"token\":…}}"
+                "the stream on {local_addr} is TLS, and a client's first line must be {{\"type\":\"auth\",\"token\":…}}"
             );
         }
         let http_listener = match &opts.http {
