@@ -18,8 +18,10 @@ pub struct Args {
 }
 
 /// Runs the verb: one `ok` line on stdout (preceded by one `warning` line on stderr per
-/// port or directory that does not exist yet) and exit 0, or one error line naming the
-/// file, line, key and what is expected, and a non-zero exit.
+/// port or directory that does not exist yet, a certificate that expires within 30 days,
+/// HTTP off loopback in plain text) and exit 0, or one error line naming the file, line,
+/// key and what is expected (or the certificate or token file and what is wrong with it),
+/// and a non-zero exit.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let text = std::fs::read_to_string(&args.file)
         .with_context(|| format!("{}: cannot read", args.file.display()))?;
@@ -35,8 +37,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             config.path.display()
         )
     })?;
+    // The certificate and the tokens as the daemon reads them at start.
+    let sec = imupose_daemon::net::Security::from_config(&config)?;
     for w in &config.warnings {
         eprintln!("imupose: warning: {w}");
+    }
+    if let Some(w) = sec
+        .tls
+        .as_ref()
+        .and_then(|t| t.info().warning(imupose_daemon::net::tls::now_unix_s()))
+    {
+        eprintln!("imupose: warning: {w}");
+    }
+    if let Some(h) = config.serve.http
+        && !h.ip().is_loopback()
+        && sec.tls.is_none()
+    {
+        eprintln!(
+            "imupose: warning: [serve] http = {h} without TLS (plaintext_lan = true): tokens and patient data cross the network in clear text"
+        );
     }
     println!("{}", config.summary());
     Ok(())
