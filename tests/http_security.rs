@@ -339,6 +339,11 @@ fn dashboard_off_loopback_only_over_tls_with_a_token() {
         let mut e = Sse::open_tls(h, &l.cert, "/events", &[&bearer(ALICE)]).unwrap();
         assert_eq!(e.status, 200);
         assert_eq!(e.event().unwrap()["type"], "hello");
+        let line = log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+            l.contains("event stream opened by")
+        })
+        .expect("the stream's opening in the log");
+        assert!(line.contains("token `alice`") && !line.contains(ALICE), "{line}");
         // The page's own origin is https://HOST.
         let own = format!("Origin: https://{h}");
         let r = https_request(

@@ -863,6 +863,9 @@ async fn events(State(server): State<Arc<Server>>, req: Request) -> Response {
     let Some(slot) = ClientSlot::take(&server.shared) else {
         return too_many_clients(&server);
     };
+    if server.shared.access.tokens.is_some() {
+        tracing::info!("event stream opened by {}", who(&req));
+    }
     conn.release_place();
     let (tx, rx) = mpsc::channel::<Bytes>(2);
     let shared = server.shared.clone();
@@ -919,6 +922,9 @@ async fn websocket(State(server): State<Arc<Server>>, mut req: Request) -> Respo
     let Some(slot) = ClientSlot::take(&server.shared) else {
         return too_many_clients(&server);
     };
+    if server.shared.access.tokens.is_some() {
+        tracing::info!("WebSocket stream opened by {}", who(&req));
+    }
     conn.release_place();
     let upgrade = hyper::upgrade::on(&mut req);
     let shared = server.shared.clone();
