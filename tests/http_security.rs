@@ -343,7 +343,10 @@ fn dashboard_off_loopback_only_over_tls_with_a_token() {
             l.contains("event stream opened by")
         })
         .expect("the stream's opening in the log");
-        assert!(line.contains("token `alice`") && !line.contains(ALICE), "{line}");
+        assert!(
+            line.contains("token `alice`") && !line.contains(ALICE),
+            "{line}"
+        );
         // The page's own origin is https://HOST.
         let own = format!("Origin: https://{h}");
         let r = https_request(
@@ -662,5 +665,54 @@ fn stream_off_loopback_without_tls_or_token_is_refused_at_start() {
             "{e}"
         );
         assert_eq!(e.trim().lines().count(), 1, "one line: {e}");
+    }
+}
+
+#[test]
+fn check_config_reads_the_certificate_and_warns_before_it_expires() {
+    // (No address is bound: outside a namespace. The certificate names this machine.)
+    let dir = temp_dir("tls-check");
+    let other = temp_dir("tls-check-other");
+    for (d, days) in [(&dir, "20"), (&other, "30")] {
+        let out = imupose_testkit::bin()
+            .args(["init", "--tls", "--days", days, "--out"])
+            .arg(d.path())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    std::fs::write(dir.join("token"), format!("{TOKEN}\n")).unwrap();
+    let serve = "[serve]\nhttp = \"127.0.0.1:7601\"\ntls_cert = \"cert.pem\"\ntls_key = \"key.pem\"\ntoken_file = \"token\"\n";
+    let cfg = write_replay_config(&dir, true, true, serve);
+    let out = imupose_testkit::bin()
+        .arg("check-config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{e}");
+    assert!(
+        e.contains("the TLS certificate") && e.contains("expires in") && e.contains("days"),
+        "30 days before: {e}"
+    );
+    // Another machine's key with this certificate: refused, one line, at check and start.
+    std::fs::copy(other.join("key.pem"), dir.join("key.pem")).unwrap();
+    for args in [&["check-config"][..], &["run", "--config"][..]] {
+        let out = imupose_testkit::bin()
+            .args(args)
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            e.contains("the key is not the certificate's"),
+            "{args:?}: {e}"
+        );
+        assert!(!e.contains("panicked"), "{e}");
     }
 }
