@@ -716,3 +716,20 @@ fn check_config_reads_the_certificate_and_warns_before_it_expires() {
         assert!(!e.contains("panicked"), "{e}");
     }
 }
+
+#[test]
+fn sighup_never_ends_the_daemon() {
+    // Nothing to reload (no certificate, no tokens): `systemctl reload` must still be safe.
+    let dir = temp_dir("sighup-plain");
+    let mut d = WebDaemon::start(&dir, "", "");
+    d.proc.signal("HUP");
+    log_line(&d.proc.log, Duration::from_secs(10), |l| {
+        l.contains("SIGHUP: no certificate or tokens to reload")
+    })
+    .expect("the SIGHUP in the log");
+    assert!(d.proc.child.try_wait().unwrap().is_none(), "still running");
+    assert_eq!(
+        get_ok(d.http, "/api/status", Duration::from_secs(5)).status,
+        200
+    );
+}

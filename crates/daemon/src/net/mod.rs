@@ -63,6 +63,9 @@ pub struct Security {
     pub tokens: Option<Arc<auth::TokenStore>>,
     /// A non-loopback HTTP address without TLS is allowed (`[serve] plaintext_lan`).
     pub plaintext_lan: bool,
+    /// SIGHUP reloads (and never ends the process), even with nothing to reload: set for
+    /// the daemon ([`Security::from_config`]), so that `systemctl reload` is always safe.
+    pub sighup: bool,
 }
 
 impl Security {
@@ -85,6 +88,7 @@ impl Security {
             tls,
             tokens,
             plaintext_lan: s.plaintext_lan,
+            sighup: true,
         })
     }
 
@@ -239,6 +243,7 @@ impl StreamServer {
             last_status: Mutex::new(None),
             hello_info,
         });
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<()>();
         let thread = std::thread::Builder::new()
             .name("imupose-net".into())
             .spawn(move || {
@@ -253,6 +258,9 @@ impl StreamServer {
                     }
                 };
                 rt.block_on(async move {
+                    // SIGHUP's handler is in place before `start` returns.
+                    let hup = reload_signal(&shared.opts.security);
+                    let _ = ready_tx.send(());
                     let listener = match TcpListener::from_std(std_listener) {
                         Ok(l) => l,
                         Err(e) => {
@@ -268,7 +276,7 @@ impl StreamServer {
                         }
                     };
                     let hub = tokio::spawn(hub::hub(shared.clone(), prx, wake, wrx, ended2));
-                    let reloads = tokio::spawn(reloader(shared.clone()));
+                    let reloads = tokio::spawn(reloader(shared.clone(), hup));
                     let http = match http_listener {
                         Some(l) => match TcpListener::from_std(l) {
                             Ok(l) => Some(tokio::spawn(http::serve(shared.clone(), l, sessions))),
@@ -294,6 +302,8 @@ impl StreamServer {
                     }
                 });
             })?;
+        // (An error there ends the thread, and the sender with it.)
+        let _ = ready_rx.recv_timeout(Duration::from_secs(5));
         Ok((
             StreamServer {
                 local_addr,
@@ -358,23 +368,31 @@ impl Drop for StreamServer {
     }
 }
 
-/// Reloads the certificate and the tokens on SIGHUP, and the certificate when one of its
-/// files changed ([`RELOAD_POLL`]); warns (log and `warning` message) when the certificate
-/// expires within [`tls::EXPIRY_WARNING_DAYS`], at start, after a reload and daily. Runs
-/// only when there is a certificate or tokens (otherwise SIGHUP keeps its default).
-async fn reloader(shared: Arc<Shared>) {
-    let sec = shared.opts.security.clone();
-    if sec.tls.is_none() && sec.tokens.is_none() {
-        return;
+/// SIGHUP's handler when [`reloader`] runs (inside the network thread's runtime).
+fn reload_signal(sec: &Security) -> Option<tokio::signal::unix::Signal> {
+    if !sec.sighup && sec.tls.is_none() && sec.tokens.is_none() {
+        return None;
     }
     use tokio::signal::unix::{SignalKind, signal};
-    let mut hup = match signal(SignalKind::hangup()) {
+    match signal(SignalKind::hangup()) {
         Ok(s) => Some(s),
         Err(e) => {
             tracing::warn!("no reload on SIGHUP: {e}");
             None
         }
-    };
+    }
+}
+
+/// Reloads the certificate and the tokens on SIGHUP, and the certificate when one of its
+/// files changed ([`RELOAD_POLL`]); warns (log and `warning` message) when the certificate
+/// expires within [`tls::EXPIRY_WARNING_DAYS`], at start, after a reload and daily. Runs
+/// for the daemon ([`Security::sighup`]) or when there is a certificate or tokens
+/// (otherwise SIGHUP keeps its default).
+async fn reloader(shared: Arc<Shared>, mut hup: Option<tokio::signal::unix::Signal>) {
+    let sec = shared.opts.security.clone();
+    if !sec.sighup && sec.tls.is_none() && sec.tokens.is_none() {
+        return;
+    }
     let mut shutdown = shared.shutdown.clone();
     let mut poll = tokio::time::interval(RELOAD_POLL);
     poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -423,6 +441,9 @@ async fn reloader(shared: Arc<Shared>) {
                     "TLS certificate not reloaded ({why}); the previous one stays in use: {e:#}"
                 ),
             }
+        }
+        if sighup && sec.tls.is_none() && sec.tokens.is_none() {
+            tracing::info!("SIGHUP: no certificate or tokens to reload");
         }
         if let Some(tok) = &sec.tokens
             && sighup
