@@ -47,7 +47,7 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
         let block = st.sensor_status_json(id, now, shared.opts.stale_after_s, rate);
         sensors.insert(id.name().into(), block);
     }
-    let v = serde_json::json!({
+    let mut v = serde_json::json!({
         "type": "status",
         "uptime_s": (st.now_s() * 1000.0).round() / 1000.0,
         "clients": st.clients.load(Relaxed),
@@ -70,7 +70,6 @@ fn status_line(shared: &Shared, lat: &mut LatencyWindow, sent_at_last: &mut [u64
             "error": st.record_error.lock().map(|e| e.clone()).unwrap_or(None),
         },
     });
-    let mut v = v;
     if let Some(t) = &shared.opts.security.tls {
         v["tls"] = t.info().status_json(crate::net::tls::now_unix_s());
     }
