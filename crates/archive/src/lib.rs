@@ -16,6 +16,12 @@
 //! - The queries ([`Archive::patients`], [`Archive::sessions`], [`Archive::session`])
 //!   return serialisable values: an HTTP route is a thin call that turns one into JSON.
 //!
+//! - With `[archive] url = "postgres://…"` ([`Store::Postgres`]) the same schema lives on a
+//!   clinic's PostgreSQL server ([`PG_MIGRATIONS`]): every station writes its sessions
+//!   there with its name, the files of each session (recording, report, calibration) as
+//!   `bytea` rows, and any station reads every session. The recordings on each station
+//!   stay the source of truth: [`Archive::reindex_with`] uploads a station's again.
+//!
 //! Patient ids are the clinic's pseudonyms (`[subject] patient`, checked by
 //! [`imupose_formats::session::check_patient_id`]); they are never used in a path, and
 //! nothing here logs them.
@@ -27,8 +33,14 @@ use imupose_formats::recording::embedded_session;
 use imupose_formats::session::{Session, check_patient_id};
 use imupose_offline::report::recorded::{RECIPE, RecordedSession, analyse_recording};
 use imupose_offline::report::{ReportMeta, ids_in_comments};
-use rusqlite::{Connection, OptionalExtension, params};
+use rusqlite::Connection;
 use serde::Serialize;
+
+mod db;
+mod pg;
+
+use db::{Db, Val, vals};
+pub use pg::{PG_MIGRATIONS, PgSettings, check_station, redacted, station_from_hostname};
 
 /// The index's file name, in the recording directory (with SQLite's `-wal` and `-shm`
 /// beside it while open).
@@ -100,6 +112,39 @@ pub const CURVE_POINTS: usize = imupose_offline::report::CURVE_POINTS;
 
 /// The schema version this build writes.
 pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
+
+/// Largest file a server archive stores per row, bytes (PostgreSQL's `bytea` holds up to
+/// 1 GiB; a recording is read whole to be sent): 512 MiB, over 1 h of 200-Hz samples.
+pub const MAX_FILE_BYTES: u64 = 512 << 20;
+
+/// Where the archive is kept.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum Store {
+    /// SQLite, [`INDEX_FILE`] beside the recordings (the default).
+    #[default]
+    Sqlite,
+    /// A clinic's PostgreSQL server shared by its stations (`[archive] url`).
+    Postgres(PgSettings),
+}
+
+static PROCESS_STORE: std::sync::RwLock<Option<Store>> = std::sync::RwLock::new(None);
+
+/// Sets where this process's archive is ([`Archive::open`]): the daemon calls it once at
+/// start with its config's `[archive]`.
+pub fn set_process_store(store: Store) {
+    if let Ok(mut s) = PROCESS_STORE.write() {
+        *s = Some(store);
+    }
+}
+
+/// Where this process's archive is: what [`set_process_store`] set, else SQLite.
+pub fn process_store() -> Store {
+    PROCESS_STORE
+        .read()
+        .ok()
+        .and_then(|s| s.clone())
+        .unwrap_or_default()
+}
 
 /// Which sessions a query is about.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -176,6 +221,8 @@ pub struct SessionSummary {
     pub software: Option<String>,
     /// See `software`.
     pub recipe: Option<String>,
+    /// The station that recorded it (a server archive; `None` on SQLite).
+    pub station: Option<String>,
 }
 
 /// Mean and sample SD.
@@ -276,6 +323,11 @@ pub struct Deleted {
     pub sessions: usize,
     /// Files and directories removed.
     pub files: Vec<PathBuf>,
+    /// Other stations that recorded sessions of the patient (a server archive): their
+    /// own recordings stay on them until `imupose archive delete` runs there.
+    pub other_stations: Vec<String>,
+    /// What is left for the server's administrator, if anything.
+    pub note: Option<String>,
 }
 
 /// What [`Archive::export_patient`] wrote.
@@ -290,7 +342,9 @@ pub struct Exported {
 /// An open archive: the index of one recording directory.
 pub struct Archive {
     dir: PathBuf,
-    conn: Connection,
+    db: Db,
+    /// This station's name (a server archive).
+    station: Option<String>,
 }
 
 fn now_utc() -> String {
@@ -418,36 +472,123 @@ fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
 }
 
+/// A plain file name: no separator, not hidden, at most 128 of `A-Z a-z 0-9 . _ -`.
+fn plain_name(n: &str) -> bool {
+    !n.is_empty()
+        && n.len() <= 128
+        && !n.starts_with('.')
+        && n.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
+}
+
+/// A file read for a server archive, refused above [`MAX_FILE_BYTES`].
+fn read_for_upload(p: &Path) -> Result<Vec<u8>> {
+    let len = std::fs::metadata(p)
+        .with_context(|| format!("{}: cannot read", p.display()))?
+        .len();
+    if len > MAX_FILE_BYTES {
+        bail!(
+            "{}: {len} bytes, over the {MAX_FILE_BYTES} a server archive stores per file (the recording stays on this station)",
+            p.display()
+        );
+    }
+    std::fs::read(p).with_context(|| format!("{}: cannot read", p.display()))
+}
+
+/// The files of a session a server archive keeps: (kind, name, bytes) of the recording,
+/// the report directory's plain regular files, and the calibration recording.
+fn session_files(
+    recording: &Path,
+    report_dir: Option<&Path>,
+    calibration: Option<&Path>,
+) -> Result<Vec<(&'static str, String, Vec<u8>)>> {
+    let mut out = vec![("recording", file_name(recording), read_for_upload(recording)?)];
+    if let Some(d) = report_dir {
+        let mut names: Vec<PathBuf> = std::fs::read_dir(d)
+            .with_context(|| format!("{}: cannot list", d.display()))?
+            .flatten()
+            .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+            .map(|e| e.path())
+            .collect();
+        names.sort();
+        for p in names {
+            let name = file_name(&p);
+            if plain_name(&name) {
+                out.push(("report", name, read_for_upload(&p)?));
+            }
+        }
+    }
+    if let Some(c) = calibration.filter(|c| c.is_file()) {
+        let name = file_name(c);
+        if plain_name(&name) {
+            out.push(("calibration", name, read_for_upload(c)?));
+        }
+    }
+    Ok(out)
+}
+
 impl Archive {
     /// The index's path in `dir`.
     pub fn index_path(dir: &Path) -> PathBuf {
         dir.join(INDEX_FILE)
     }
 
-    /// Opens (creating it and `dir` when needed) the archive of recording directory
-    /// `dir`: WAL, `secure_delete`, foreign keys, the schema migrated to
-    /// [`SCHEMA_VERSION`]; sessions left `live` by a daemon that no longer runs are
-    /// marked `crashed`.
+    /// Opens the archive of recording directory `dir` in the process's [`Store`]
+    /// ([`set_process_store`]; SQLite beside the recordings unless the daemon's config
+    /// names a server): see [`Archive::open_with`].
     pub fn open(dir: &Path) -> Result<Archive> {
+        Self::open_with(dir, &process_store())
+    }
+
+    /// Whether `dir` has an archive to read in the process's [`Store`]: its index file
+    /// exists (SQLite), or always (a server: any station's sessions are there).
+    pub fn exists(dir: &Path) -> bool {
+        match process_store() {
+            Store::Sqlite => Self::index_path(dir).is_file(),
+            Store::Postgres(_) => true,
+        }
+    }
+
+    /// Opens (creating it and `dir` when needed) the archive of recording directory
+    /// `dir` in `store`: on SQLite WAL, `secure_delete`, foreign keys; on a server, the
+    /// connection (TLS off loopback). The schema is migrated to [`SCHEMA_VERSION`]
+    /// (server: [`PG_MIGRATIONS`]); this station's sessions left `live` by a daemon that
+    /// no longer runs are marked `crashed`.
+    pub fn open_with(dir: &Path, store: &Store) -> Result<Archive> {
+        let a = match store {
+            Store::Sqlite => Self::open_sqlite(dir)?,
+            Store::Postgres(s) => {
+                let mut client = pg::connect(s)?;
+                pg::migrate(&mut client).with_context(|| {
+                    format!("archive server {}: not a usable archive", pg::redacted(&s.url))
+                })?;
+                Archive {
+                    dir: dir.to_path_buf(),
+                    db: Db::Pg(std::cell::RefCell::new(client)),
+                    station: Some(s.station.clone()),
+                }
+            }
+        };
+        a.mark_crashed()?;
+        Ok(a)
+    }
+
+    fn open_sqlite(dir: &Path) -> Result<Archive> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("{}: cannot create the directory", dir.display()))?;
         let path = Self::index_path(dir);
         let conn = Connection::open(&path)
             .with_context(|| format!("{}: cannot open the index", path.display()))?;
-        let a = Archive {
-            dir: dir.to_path_buf(),
-            conn,
-        };
         // Another connection making the same new index (its switch to WAL, its first
         // migration) can answer "database is locked" at once, without the busy timeout:
         // then wait for its write lock (`BEGIN IMMEDIATE` waits with the busy timeout, up
         // to 5 s) and try the setup again, at most 50 times.
         let mut tries = 0;
         loop {
-            match a.setup() {
+            match setup_sqlite(&conn) {
                 Err(e) if tries < 50 && is_busy(&e) => {
                     tries += 1;
-                    let _ = a.conn.execute_batch("BEGIN IMMEDIATE; COMMIT;");
+                    let _ = conn.execute_batch("BEGIN IMMEDIATE; COMMIT;");
                 }
                 r => {
                     r.with_context(|| format!("{}: not a usable index", path.display()))?;
@@ -455,85 +596,47 @@ impl Archive {
                 }
             }
         }
-        a.mark_crashed()?;
-        Ok(a)
+        Ok(Archive {
+            dir: dir.to_path_buf(),
+            db: Db::Lite(conn),
+            station: None,
+        })
     }
 
-    /// Opens the archive of `dir` only if its index exists (for the read-only verbs).
+    /// Opens the archive of `dir` only if its index exists (for the read-only verbs); a
+    /// server's archive is opened as it is.
     pub fn open_existing(dir: &Path) -> Result<Archive> {
+        Self::open_existing_with(dir, &process_store())
+    }
+
+    /// [`Archive::open_existing`] in `store`.
+    pub fn open_existing_with(dir: &Path, store: &Store) -> Result<Archive> {
         let path = Self::index_path(dir);
-        if !path.is_file() {
+        if *store == Store::Sqlite && !path.is_file() {
             bail!(
                 "{}: no archive index (the daemon writes it beside its recordings; `imupose archive reindex {}` builds it from them)",
                 path.display(),
                 dir.display()
             );
         }
-        Self::open(dir)
+        Self::open_with(dir, store)
     }
 
-    fn setup(&self) -> Result<()> {
-        let c = &self.conn;
-        c.busy_timeout(std::time::Duration::from_secs(5))?;
-        // WAL: readers never block the writer, a killed writer leaves the last committed
-        // state; NORMAL: commits are durable once the WAL is checkpointed or synced
-        let mode: String = c.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))?;
-        if !mode.eq_ignore_ascii_case("wal") {
-            bail!("cannot switch the index to WAL (journal mode {mode})");
-        }
-        c.execute_batch(
-            "PRAGMA synchronous = NORMAL; PRAGMA secure_delete = ON; PRAGMA foreign_keys = ON;",
-        )?;
-        let version: i64 = c.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-        if version > SCHEMA_VERSION {
-            bail!(
-                "the index has schema version {version}, newer than this imupose's {SCHEMA_VERSION}: use a newer imupose, or move it aside and `imupose archive reindex`"
-            );
-        }
-        // Each step under the write lock, the version read again inside it: another
-        // process (the recorder and an HTTP route, two daemons) may be opening the same new
-        // index at this moment and have migrated it already.
-        while (version as usize) < MIGRATIONS.len() {
-            c.execute_batch("BEGIN IMMEDIATE")?;
-            let step = (|| -> Result<bool> {
-                let v: i64 = c.query_row("PRAGMA user_version", [], |r| r.get(0))?;
-                let Some(sql) = MIGRATIONS.get(v as usize) else {
-                    return Ok(false);
-                };
-                c.execute_batch(sql)
-                    .with_context(|| format!("migrating the index to schema {}", v + 1))?;
-                c.pragma_update(None, "user_version", v + 1)?;
-                Ok(true)
-            })();
-            match step {
-                Ok(more) => {
-                    c.execute_batch("COMMIT")?;
-                    if !more {
-                        break;
-                    }
-                }
-                Err(e) => {
-                    let _ = c.execute_batch("ROLLBACK");
-                    return Err(e);
-                }
-            }
-        }
-        Ok(())
-    }
-
-    /// The schema version of the open index.
+    /// The schema version of the open index (server: of its schema).
     pub fn schema_version(&self) -> Result<i64> {
-        Ok(self
-            .conn
-            .query_row("PRAGMA user_version", [], |r| r.get(0))?)
+        match &self.db {
+            Db::Lite(c) => Ok(c.query_row("PRAGMA user_version", [], |r| r.get(0))?),
+            Db::Pg(c) => pg::schema_version(&mut c.borrow_mut()),
+        }
     }
 
     /// SQLite's own check of the index file (`PRAGMA integrity_check`): `ok`, or what is
-    /// wrong.
+    /// wrong. A server checks its own files: an error here.
     pub fn integrity(&self) -> Result<String> {
-        Ok(self
-            .conn
-            .query_row("PRAGMA integrity_check", [], |r| r.get(0))?)
+        match &self.db {
+            Db::Lite(c) => Ok(c.query_row("PRAGMA integrity_check", [], |r| r.get(0))?),
+            Db::Pg(_) => bail!("the archive is on a PostgreSQL server: it checks its own files"),
+        }
     }
 
     /// The recording directory.
@@ -541,22 +644,66 @@ impl Archive {
         &self.dir
     }
 
+    /// This station's name on a server archive (`None` on SQLite).
+    pub fn station(&self) -> Option<&str> {
+        self.station.as_deref()
+    }
+
+    /// Where the archive is, for messages: the index file, or the server (no password).
+    pub fn place(&self) -> String {
+        match &self.db {
+            Db::Lite(_) => Self::index_path(&self.dir).display().to_string(),
+            Db::Pg(_) => match process_store() {
+                Store::Postgres(s) => format!(
+                    "the archive server {} (station {})",
+                    pg::redacted(&s.url),
+                    s.station
+                ),
+                Store::Sqlite => "the archive server".into(),
+            },
+        }
+    }
+
+    /// The archive's key of a recording of this station: its file stem, prefixed on a
+    /// server by the station (`<station>.<stem>`: two stations may name a file alike).
+    fn key(&self, recording: &Path) -> Result<String> {
+        let stem = stem(recording)?;
+        Ok(match &self.station {
+            Some(st) => format!("{st}.{stem}"),
+            None => stem,
+        })
+    }
+
+    /// ` AND station = ?n` on a server (this station's rows only), with its parameter;
+    /// nothing on SQLite.
+    fn own(&self, n: usize, params: &mut Vec<Val>) -> String {
+        match &self.station {
+            Some(st) => {
+                params.push(Val::from(st));
+                format!(" AND station = ?{n}")
+            }
+            None => String::new(),
+        }
+    }
+
     fn mark_crashed(&self) -> Result<usize> {
-        let mut st = self
-            .conn
-            .prepare("SELECT id, pid FROM sessions WHERE state = 'live'")?;
-        let dead: Vec<String> = st
-            .query_map([], |r| {
-                Ok((r.get::<_, String>(0)?, r.get::<_, Option<i64>>(1)?))
-            })?
-            .filter_map(|r| r.ok())
-            .filter(|(_, pid)| !pid.is_some_and(process_alive))
-            .map(|(id, _)| id)
-            .collect();
+        let mut p = Vec::new();
+        let own = self.own(1, &mut p);
+        let rows = self.db.query(
+            &format!("SELECT id, pid FROM sessions WHERE state = 'live'{own}"),
+            &p,
+        )?;
+        let mut dead = Vec::new();
+        for r in rows {
+            let (id, pid): (String, Option<i64>) = (r.get(0)?, r.get(1)?);
+            if !pid.is_some_and(process_alive) {
+                dead.push(id);
+            }
+        }
         for id in &dead {
-            self.conn.execute(
+            self.db.exec(
                 "UPDATE sessions SET state = 'crashed', pid = NULL WHERE id = ?1",
-                params![id],
+                vals![id],
             )?;
         }
         Ok(dead.len())
@@ -571,33 +718,47 @@ impl Archive {
         header: &str,
         writer_pid: u32,
     ) -> Result<String> {
-        let id = stem(recording)?;
+        let id = self.key(recording)?;
         let h = header_info(recording, header);
         let s = h.session.as_ref();
-        self.conn.execute(
-            "INSERT INTO sessions (id, session_id, patient, started_utc, state, pid, leg, height_m, sex, recording, indexed_utc)
-             VALUES (?1, ?2, ?3, ?4, 'live', ?5, ?6, ?7, ?8, ?9, ?10)
-             ON CONFLICT (id) DO UPDATE SET session_id = ?2, patient = ?3, started_utc = ?4, state = 'live', pid = ?5,
-               leg = ?6, height_m = ?7, sex = ?8, recording = ?9, indexed_utc = ?10, ended_utc = NULL",
-            params![
-                id,
-                h.session_id,
-                s.and_then(|s| s.patient.clone()),
-                h.started_utc,
-                i64::from(writer_pid),
-                s.map(|s| s.side.name()),
-                s.map(|s| s.height),
-                s.map(|s| sex_name(s.sex)),
-                file_name(recording),
-                now_utc(),
-            ],
+        let (st_col, st_val, guard) = match self.db.is_pg() {
+            // on a server the end of a session may be indexed before its start (the
+            // start is indexed off the recorder's thread): an ended row stays ended
+            true => (", station", ", ?11", " WHERE sessions.ended_utc IS NULL"),
+            false => ("", "", ""),
+        };
+        let mut p: Vec<Val> = vals![
+            &id,
+            h.session_id,
+            s.and_then(|s| s.patient.clone()),
+            h.started_utc,
+            i64::from(writer_pid),
+            s.map(|s| s.side.name()),
+            s.map(|s| s.height),
+            s.map(|s| sex_name(s.sex)),
+            file_name(recording),
+            now_utc(),
+        ]
+        .to_vec();
+        if let Some(st) = &self.station {
+            p.push(Val::from(st));
+        }
+        self.db.exec(
+            &format!(
+                "INSERT INTO sessions (id, session_id, patient, started_utc, state, pid, leg, height_m, sex, recording, indexed_utc{st_col})
+                 VALUES (?1, ?2, ?3, ?4, 'live', ?5, ?6, ?7, ?8, ?9, ?10{st_val})
+                 ON CONFLICT (id) DO UPDATE SET session_id = ?2, patient = ?3, started_utc = ?4, state = 'live', pid = ?5,
+                   leg = ?6, height_m = ?7, sex = ?8, recording = ?9, indexed_utc = ?10, ended_utc = NULL{guard}"
+            ),
+            &p,
         )?;
         Ok(id)
     }
 
     /// Indexes a session that ended (the daemon, after its end-of-session report): state
     /// `ended` (`crashed` when `crashed`), the repetitions and quality of `analysed`, the
-    /// report directory when it exists.
+    /// report directory when it exists. On a server, the recording, the report's files
+    /// and the calibration recording go with it (each at most [`MAX_FILE_BYTES`]).
     pub fn recording_ended(
         &self,
         recording: &Path,
@@ -606,7 +767,7 @@ impl Archive {
         ended_utc: Option<&str>,
     ) -> Result<String> {
         let header = read_header(recording)?;
-        let id = stem(recording)?;
+        let id = self.key(recording)?;
         let h = header_info(recording, &header);
         let state = if ended_utc.is_some() {
             "ended"
@@ -616,88 +777,121 @@ impl Archive {
         let s = &analysed.session;
         let r = &analysed.report;
         let q = &analysed.quality;
-        let tx = self.conn.unchecked_transaction()?;
-        tx.execute("DELETE FROM reps WHERE session = ?1", params![id])?;
-        tx.execute("DELETE FROM rep_curves WHERE session = ?1", params![id])?;
-        tx.execute(
-            "INSERT INTO sessions (id, session_id, patient, started_utc, ended_utc, state, pid, leg, height_m, sex,
-                recording, report, reps, software, indexed_utc, recipe, calibration, valid_share, baseline_drift_deg, quality)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, NULL, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19)
-             ON CONFLICT (id) DO UPDATE SET session_id = ?2, patient = ?3, started_utc = ?4, ended_utc = ?5, state = ?6,
-                pid = NULL, leg = ?7, height_m = ?8, sex = ?9, recording = ?10, report = ?11, reps = ?12, software = ?13,
-                indexed_utc = ?14, recipe = ?15, calibration = ?16, valid_share = ?17, baseline_drift_deg = ?18, quality = ?19",
-            params![
-                id,
-                h.session_id,
-                s.patient,
-                h.started_utc,
-                ended_utc,
-                state,
-                s.side.name(),
-                s.height,
-                sex_name(s.sex),
-                file_name(recording),
-                report_dir.filter(|d| d.is_dir()).map(file_name),
-                r.reps.len() as i64,
-                SOFTWARE,
-                now_utc(),
-                RECIPE,
-                analysed.calibration.as_deref().map(|p| p.display().to_string()),
-                finite(q.valid_share),
-                finite(q.baseline_drift_deg),
-                q.flag(),
-            ],
-        )?;
-        for m in &r.reps {
-            tx.execute(
-                "INSERT INTO reps (session, rep, start_s, end_s, duration_s, peak_knee_flexion_deg, peak_hip_flexion_deg,
-                    peak_hip_adduction_deg, peak_ankle_flexion_deg, peak_fppa_deg, knee_flexion_rom_deg, returned_to_standing)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
-                params![
-                    id,
-                    m.rep as i64,
-                    m.start_s,
-                    m.end_s,
-                    m.end_s - m.start_s,
-                    finite(m.peak[3]),
-                    finite(m.peak[4]),
-                    finite(m.peak[5]),
-                    finite(m.peak[2]),
-                    finite(m.peak_fppa),
-                    finite(m.knee_rom),
-                    m.returned_to_standing,
-                ],
-            )?;
-            for (quantity, curve) in CURVE_QUANTITIES.iter().zip([
-                &m.curves[3],
-                &m.curves[4],
-                &m.curves[5],
-                &m.fppa_curve,
-            ]) {
-                tx.execute(
-                    "INSERT INTO rep_curves (session, rep, quantity, deg) VALUES (?1, ?2, ?3, ?4)",
-                    params![id, m.rep as i64, quantity, curve_text(curve)],
-                )?;
-            }
+        let report_dir = report_dir.filter(|d| d.is_dir());
+        // the files a server keeps, read before the transaction
+        let files = if self.db.is_pg() {
+            session_files(recording, report_dir, analysed.calibration.as_deref())?
+        } else {
+            Vec::new()
+        };
+        let (st_col, st_val, st_set) = match self.db.is_pg() {
+            true => (", station", ", ?20", ", station = ?20"),
+            false => ("", "", ""),
+        };
+        let mut p: Vec<Val> = vals![
+            &id,
+            h.session_id,
+            s.patient.clone(),
+            h.started_utc,
+            ended_utc,
+            state,
+            s.side.name(),
+            s.height,
+            sex_name(s.sex),
+            file_name(recording),
+            report_dir.map(file_name),
+            r.reps.len() as i64,
+            SOFTWARE,
+            now_utc(),
+            RECIPE,
+            analysed.calibration.as_deref().map(|p| p.display().to_string()),
+            finite(q.valid_share),
+            finite(q.baseline_drift_deg),
+            q.flag(),
+        ]
+        .to_vec();
+        if let Some(st) = &self.station {
+            p.push(Val::from(st));
         }
-        tx.commit()?;
+        self.db.transaction(|tx| {
+            tx.exec("DELETE FROM reps WHERE session = ?1", vals![&id])?;
+            tx.exec("DELETE FROM rep_curves WHERE session = ?1", vals![&id])?;
+            tx.exec(
+                &format!("INSERT INTO sessions (id, session_id, patient, started_utc, ended_utc, state, pid, leg, height_m, sex,
+                    recording, report, reps, software, indexed_utc, recipe, calibration, valid_share, baseline_drift_deg, quality{st_col})
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, NULL, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15, ?16, ?17, ?18, ?19{st_val})
+                 ON CONFLICT (id) DO UPDATE SET session_id = ?2, patient = ?3, started_utc = ?4, ended_utc = ?5, state = ?6,
+                    pid = NULL, leg = ?7, height_m = ?8, sex = ?9, recording = ?10, report = ?11, reps = ?12, software = ?13,
+                    indexed_utc = ?14, recipe = ?15, calibration = ?16, valid_share = ?17, baseline_drift_deg = ?18, quality = ?19{st_set}"),
+                &p,
+            )?;
+            for m in &r.reps {
+                tx.exec(
+                    "INSERT INTO reps (session, rep, start_s, end_s, duration_s, peak_knee_flexion_deg, peak_hip_flexion_deg,
+                        peak_hip_adduction_deg, peak_ankle_flexion_deg, peak_fppa_deg, knee_flexion_rom_deg, returned_to_standing)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                    vals![
+                        &id,
+                        m.rep as i64,
+                        m.start_s,
+                        m.end_s,
+                        m.end_s - m.start_s,
+                        finite(m.peak[3]),
+                        finite(m.peak[4]),
+                        finite(m.peak[5]),
+                        finite(m.peak[2]),
+                        finite(m.peak_fppa),
+                        finite(m.knee_rom),
+                        m.returned_to_standing,
+                    ],
+                )?;
+                for (quantity, curve) in CURVE_QUANTITIES.iter().zip([
+                    &m.curves[3],
+                    &m.curves[4],
+                    &m.curves[5],
+                    &m.fppa_curve,
+                ]) {
+                    tx.exec(
+                        "INSERT INTO rep_curves (session, rep, quantity, deg) VALUES (?1, ?2, ?3, ?4)",
+                        vals![&id, m.rep as i64, *quantity, curve_text(curve)],
+                    )?;
+                }
+            }
+            if tx.is_pg() {
+                tx.exec("DELETE FROM files WHERE session = ?1", vals![&id])?;
+                for (kind, name, bytes) in files {
+                    tx.exec(
+                        "INSERT INTO files (session, kind, name, bytes) VALUES (?1, ?2, ?3, ?4)",
+                        vals![&id, kind, name, bytes],
+                    )?;
+                }
+            }
+            Ok(())
+        })?;
         Ok(id)
     }
 
     /// Marks a session `ended` without metrics (its report could not be made: too
-    /// short, unreadable).
+    /// short, unreadable). On a server its recording goes with it.
     pub fn mark_ended(&self, recording: &Path, ended_utc: &str) -> Result<()> {
-        let id = stem(recording)?;
-        let n = self.conn.execute(
-            "UPDATE sessions SET state = 'ended', pid = NULL, ended_utc = ?2 WHERE id = ?1",
-            params![id, ended_utc],
-        )?;
-        if n == 0 {
+        let id = self.key(recording)?;
+        let sql = "UPDATE sessions SET state = 'ended', pid = NULL, ended_utc = ?2 WHERE id = ?1";
+        if self.db.exec(sql, vals![&id, ended_utc])? == 0 {
             self.recording_started(recording, &read_header(recording)?, 0)?;
-            self.conn.execute(
-                "UPDATE sessions SET state = 'ended', pid = NULL, ended_utc = ?2 WHERE id = ?1",
-                params![id, ended_utc],
-            )?;
+            self.db.exec(sql, vals![&id, ended_utc])?;
+        }
+        if self.db.is_pg() {
+            let files = session_files(recording, None, None)?;
+            self.db.transaction(|tx| {
+                tx.exec("DELETE FROM files WHERE session = ?1", vals![&id])?;
+                for (kind, name, bytes) in files {
+                    tx.exec(
+                        "INSERT INTO files (session, kind, name, bytes) VALUES (?1, ?2, ?3, ?4)",
+                        vals![&id, kind, name, bytes],
+                    )?;
+                }
+                Ok(())
+            })?;
         }
         Ok(())
     }
@@ -719,20 +913,13 @@ impl Archive {
         self.recording_ended(recording, &analysed, Some(&report_dir), ended.as_deref())
     }
 
-    /// Computes the metrics of `crashed` sessions that have none yet (from their
-    /// recordings as far as they were written). Returns how many; a recording that cannot
-    /// be analysed (too short) keeps its row without metrics.
+    /// Computes the metrics of this station's `crashed` sessions that have none yet
+    /// (from their recordings as far as they were written). Returns how many; a
+    /// recording that cannot be analysed (too short) keeps its row without metrics.
     pub fn recover(&self) -> Result<usize> {
-        let ids: Vec<String> = {
-            let mut st = self.conn.prepare(
-                "SELECT recording FROM sessions WHERE state = 'crashed' AND software IS NULL",
-            )?;
-            st.query_map([], |r| r.get(0))?
-                .filter_map(|r| r.ok())
-                .collect()
-        };
+        let names = self.crashed_without_metrics()?;
         let mut n = 0;
-        for name in ids {
+        for name in names {
             let rec = self.dir.join(&name);
             if rec.is_file() && self.index_recording(&rec).is_ok() {
                 n += 1;
@@ -741,16 +928,39 @@ impl Archive {
         Ok(n)
     }
 
+    /// The recordings (file names) of this station's crashed sessions without metrics.
+    fn crashed_without_metrics(&self) -> Result<Vec<String>> {
+        let mut p = Vec::new();
+        let own = self.own(1, &mut p);
+        self.db
+            .query(
+                &format!(
+                    "SELECT recording FROM sessions WHERE state = 'crashed' AND software IS NULL{own}"
+                ),
+                &p,
+            )?
+            .iter()
+            .map(|r| r.get(0))
+            .collect()
+    }
+
+    /// Rebuilds the index of `dir` from its recordings in the process's [`Store`]: see
+    /// [`Archive::reindex_with`].
+    pub fn reindex(dir: &Path) -> Result<(Archive, Reindexed)> {
+        Self::reindex_with(dir, &process_store())
+    }
+
     /// Rebuilds the index of `dir` from its recordings: every session recording (not
     /// `calibration-*.csv`) analysed again with this version, rows of vanished recordings
     /// dropped; a recording a running daemon is writing is left `live`. A damaged index
     /// file is moved aside first (`imupose-archive.sqlite.damaged-<UTC>`) and a new one
-    /// built.
-    pub fn reindex(dir: &Path) -> Result<(Archive, Reindexed)> {
+    /// built. On a server, this station's recordings are uploaded with their rows and
+    /// only this station's rows are dropped.
+    pub fn reindex_with(dir: &Path, store: &Store) -> Result<(Archive, Reindexed)> {
         let mut out = Reindexed::default();
-        let a = match Self::open(dir) {
+        let a = match Self::open_with(dir, store) {
             Ok(a) => a,
-            Err(e) if Self::index_path(dir).is_file() => {
+            Err(e) if *store == Store::Sqlite && Self::index_path(dir).is_file() => {
                 let aside = dir.join(format!(
                     "{INDEX_FILE}.damaged-{}",
                     now_utc().replace(':', "-")
@@ -765,7 +975,7 @@ impl Archive {
                     }
                 }
                 out.moved_aside = Some(aside);
-                Self::open(dir)?
+                Self::open_with(dir, store)?
             }
             Err(e) => return Err(e),
         };
@@ -775,20 +985,23 @@ impl Archive {
             .filter(|p| is_session_recording(p))
             .collect();
         recs.sort();
-        let live: Vec<String> = {
-            let mut st = a
-                .conn
-                .prepare("SELECT recording FROM sessions WHERE state = 'live'")?;
-            st.query_map([], |r| r.get(0))?
-                .filter_map(|r| r.ok())
-                .collect()
-        };
+        let mut p = Vec::new();
+        let own = a.own(1, &mut p);
+        let live: Vec<String> = a
+            .db
+            .query(
+                &format!("SELECT recording FROM sessions WHERE state = 'live'{own}"),
+                &p,
+            )?
+            .iter()
+            .map(|r| r.get(0))
+            .collect::<Result<_>>()?;
         let mut keep = Vec::new();
         for rec in &recs {
             let name = file_name(rec);
             if live.contains(&name) {
                 out.live += 1;
-                keep.push(stem(rec)?);
+                keep.push(a.key(rec)?);
                 continue;
             }
             match a.index_recording(rec) {
@@ -807,9 +1020,9 @@ impl Archive {
                         } else {
                             "crashed"
                         };
-                        a.conn.execute(
+                        a.db.exec(
                             "UPDATE sessions SET state = ?2, pid = NULL, software = ?3 WHERE id = ?1",
-                            params![id, state, SOFTWARE],
+                            vals![&id, state, SOFTWARE],
                         )?;
                         keep.push(id);
                     }
@@ -817,42 +1030,54 @@ impl Archive {
                 }
             }
         }
-        let all: Vec<String> = {
-            let mut st = a.conn.prepare("SELECT id FROM sessions")?;
-            st.query_map([], |r| r.get(0))?
-                .filter_map(|r| r.ok())
-                .collect()
-        };
+        let mut p = Vec::new();
+        let own = a.own(1, &mut p);
+        let all: Vec<String> = a
+            .db
+            .query(&format!("SELECT id FROM sessions WHERE TRUE{own}"), &p)?
+            .iter()
+            .map(|r| r.get(0))
+            .collect::<Result<_>>()?;
         for id in all.iter().filter(|id| !keep.contains(id)) {
-            a.conn
-                .execute("DELETE FROM sessions WHERE id = ?1", params![id])?;
+            a.db.exec("DELETE FROM sessions WHERE id = ?1", vals![id])?;
             out.dropped += 1;
         }
         Ok((a, out))
     }
 
     fn summaries(&self, filter: &PatientFilter, id: Option<&str>) -> Result<Vec<SessionSummary>> {
-        let mut sql = String::from(
+        let station = if self.db.is_pg() { "station" } else { "NULL" };
+        let mut sql = format!(
             "SELECT id, session_id, patient, started_utc, ended_utc, state, leg, height_m, sex, recording, report, reps,
-                    quality, valid_share, baseline_drift_deg, software, recipe FROM sessions",
+                    quality, valid_share, baseline_drift_deg, software, recipe, {station} FROM sessions",
         );
-        let mut args: Vec<String> = Vec::new();
+        let mut args: Vec<Val> = Vec::new();
         match (filter, id) {
             (_, Some(id)) => {
                 sql.push_str(" WHERE id = ?1 OR session_id = ?1");
-                args.push(id.to_string());
+                args.push(id.into());
             }
             (PatientFilter::All, None) => {}
             (PatientFilter::Unassigned, None) => sql.push_str(" WHERE patient IS NULL"),
             (PatientFilter::Patient(p), None) => {
                 sql.push_str(" WHERE patient = ?1");
-                args.push(p.clone());
+                args.push(p.into());
             }
         }
         sql.push_str(" ORDER BY started_utc, id");
-        let mut st = self.conn.prepare(&sql)?;
-        let rows = st.query_map(rusqlite::params_from_iter(args.iter()), |r| {
-            Ok(SessionSummary {
+        let mut out = Vec::new();
+        for r in self.db.query(&sql, &args)? {
+            let station: Option<String> = r.get(17)?;
+            // a file of this station is in its directory; another station's is named only
+            let here = station.is_none() || station == self.station;
+            let at = |name: String| {
+                if here {
+                    self.dir.join(name)
+                } else {
+                    PathBuf::from(name)
+                }
+            };
+            out.push(SessionSummary {
                 id: r.get(0)?,
                 session_id: r.get(1)?,
                 patient: r.get(2)?,
@@ -862,9 +1087,9 @@ impl Archive {
                 leg: r.get(6)?,
                 height_m: r.get(7)?,
                 sex: r.get(8)?,
-                recording: self.dir.join(r.get::<_, String>(9)?),
-                report: r.get::<_, Option<String>>(10)?.map(|d| self.dir.join(d)),
-                reps: r.get::<_, Option<i64>>(11)?.map(|n| n as u64),
+                recording: at(r.get(9)?),
+                report: r.get::<Option<String>>(10)?.map(at),
+                reps: r.get::<Option<i64>>(11)?.map(|n| n as u64),
                 peak_knee_flexion_deg: MeanSd::default(),
                 peak_fppa_deg: MeanSd::default(),
                 peak_hip_adduction_deg: MeanSd::default(),
@@ -873,9 +1098,9 @@ impl Archive {
                 baseline_drift_deg: r.get(14)?,
                 software: r.get(15)?,
                 recipe: r.get(16)?,
-            })
-        })?;
-        let mut out: Vec<SessionSummary> = rows.collect::<rusqlite::Result<_>>()?;
+                station,
+            });
+        }
         for s in &mut out {
             let reps = self.reps(&s.id)?;
             let col =
@@ -888,62 +1113,59 @@ impl Archive {
     }
 
     fn reps(&self, id: &str) -> Result<Vec<RepRow>> {
-        let mut st = self.conn.prepare(
-            "SELECT rep, start_s, end_s, duration_s, peak_knee_flexion_deg, peak_hip_flexion_deg, peak_hip_adduction_deg,
+        self.db
+            .query(
+                "SELECT rep, start_s, end_s, duration_s, peak_knee_flexion_deg, peak_hip_flexion_deg, peak_hip_adduction_deg,
                     peak_ankle_flexion_deg, peak_fppa_deg, knee_flexion_rom_deg, returned_to_standing
              FROM reps WHERE session = ?1 ORDER BY rep",
-        )?;
-        let rows = st.query_map(params![id], |r| {
-            Ok(RepRow {
-                rep: r.get::<_, i64>(0)? as u64,
-                start_s: r.get(1)?,
-                end_s: r.get(2)?,
-                duration_s: r.get(3)?,
-                peak_knee_flexion_deg: r.get(4)?,
-                peak_hip_flexion_deg: r.get(5)?,
-                peak_hip_adduction_deg: r.get(6)?,
-                peak_ankle_flexion_deg: r.get(7)?,
-                peak_fppa_deg: r.get(8)?,
-                knee_flexion_rom_deg: r.get(9)?,
-                returned_to_standing: r.get(10)?,
+                vals![id],
+            )?
+            .iter()
+            .map(|r| {
+                Ok(RepRow {
+                    rep: r.get::<i64>(0)? as u64,
+                    start_s: r.get(1)?,
+                    end_s: r.get(2)?,
+                    duration_s: r.get(3)?,
+                    peak_knee_flexion_deg: r.get(4)?,
+                    peak_hip_flexion_deg: r.get(5)?,
+                    peak_hip_adduction_deg: r.get(6)?,
+                    peak_ankle_flexion_deg: r.get(7)?,
+                    peak_fppa_deg: r.get(8)?,
+                    knee_flexion_rom_deg: r.get(9)?,
+                    returned_to_standing: r.get(10)?,
+                })
             })
-        })?;
-        Ok(rows.collect::<rusqlite::Result<_>>()?)
+            .collect()
     }
 
     /// Every patient, by id (for `GET /api/patients`).
     pub fn patients(&self) -> Result<Vec<PatientSummary>> {
-        let mut st = self.conn.prepare(
+        let mut out = Vec::new();
+        for r in self.db.query(
             "SELECT patient, COUNT(*), MIN(started_utc), MAX(started_utc) FROM sessions
              WHERE patient IS NOT NULL GROUP BY patient ORDER BY patient",
-        )?;
-        let mut out: Vec<PatientSummary> = st
-            .query_map([], |r| {
-                Ok(PatientSummary {
-                    patient: r.get(0)?,
-                    sessions: r.get::<_, i64>(1)? as u64,
-                    first_utc: r.get(2)?,
-                    last_utc: r.get(3)?,
-                    last_height_m: None,
-                    last_sex: None,
-                    last_leg: None,
-                })
-            })?
-            .collect::<rusqlite::Result<_>>()?;
+            &[],
+        )? {
+            out.push(PatientSummary {
+                patient: r.get(0)?,
+                sessions: r.get::<i64>(1)? as u64,
+                first_utc: r.get(2)?,
+                last_utc: r.get(3)?,
+                last_height_m: None,
+                last_sex: None,
+                last_leg: None,
+            });
+        }
         for p in &mut out {
-            let last = self
-                .conn
-                .query_row(
-                    "SELECT height_m, sex, leg FROM sessions WHERE patient = ?1
+            if let Some(r) = self.db.query_opt(
+                "SELECT height_m, sex, leg FROM sessions WHERE patient = ?1
                      ORDER BY started_utc DESC, id DESC LIMIT 1",
-                    params![p.patient],
-                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-                )
-                .optional()?;
-            if let Some((h, s, l)) = last {
-                p.last_height_m = h;
-                p.last_sex = s;
-                p.last_leg = l;
+                vals![&p.patient],
+            )? {
+                p.last_height_m = r.get(0)?;
+                p.last_sex = r.get(1)?;
+                p.last_leg = r.get(2)?;
             }
         }
         Ok(out)
@@ -977,12 +1199,15 @@ impl Archive {
         let Some(key) = self.key_of(id)? else {
             return Ok(None);
         };
-        let mut st = self.conn.prepare(
-            "SELECT rep, quantity, deg FROM rep_curves WHERE session = ?1 ORDER BY rep, quantity",
-        )?;
-        let rows: Vec<(i64, String, String)> = st
-            .query_map(params![key], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
-            .collect::<rusqlite::Result<_>>()?;
+        let rows: Vec<(i64, String, String)> = self
+            .db
+            .query(
+                "SELECT rep, quantity, deg FROM rep_curves WHERE session = ?1 ORDER BY rep, quantity",
+                vals![&key],
+            )?
+            .iter()
+            .map(|r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+            .collect::<Result<_>>()?;
         let mut reps: Vec<u64> = rows.iter().map(|r| r.0 as u64).collect();
         reps.dedup();
         let mut curves = std::collections::BTreeMap::new();
@@ -1026,45 +1251,35 @@ impl Archive {
 
     /// The archive's id of a session named by its id or the daemon's session id.
     fn key_of(&self, id: &str) -> Result<Option<String>> {
-        Ok(self
-            .conn
-            .query_row(
+        self.db
+            .query_opt(
                 "SELECT id FROM sessions WHERE id = ?1 OR session_id = ?1 ORDER BY id LIMIT 1",
-                params![id],
-                |r| r.get(0),
-            )
-            .optional()?)
+                vals![id],
+            )?
+            .map(|r| r.get(0))
+            .transpose()
     }
 
     /// A file of a session's report (`report.html`, `reps.csv`, `curves.csv`): its path
     /// when `name` is a plain file name (no separator, not hidden) of a regular file
     /// directly inside the report directory the index names for the session; `None`
-    /// otherwise (unknown session, no report, no such file, a symlink or a directory).
-    /// Nothing outside the report directory can be named.
+    /// otherwise (unknown session, no report, no such file, a symlink or a directory, a
+    /// server archive: see [`Archive::report_bytes`]). Nothing outside the report
+    /// directory can be named.
     pub fn report_file(&self, id: &str, name: &str) -> Result<Option<PathBuf>> {
-        let plain = |n: &str| {
-            !n.is_empty()
-                && n.len() <= 128
-                && !n.starts_with('.')
-                && n.bytes()
-                    .all(|b| b.is_ascii_alphanumeric() || b"._-".contains(&b))
-        };
-        if !plain(name) {
+        if !plain_name(name) || self.db.is_pg() {
             return Ok(None);
         }
         let Some(key) = self.key_of(id)? else {
             return Ok(None);
         };
         let report: Option<String> = self
-            .conn
-            .query_row(
-                "SELECT report FROM sessions WHERE id = ?1",
-                params![key],
-                |r| r.get(0),
-            )
-            .optional()?
+            .db
+            .query_opt("SELECT report FROM sessions WHERE id = ?1", vals![&key])?
+            .map(|r| r.get(0))
+            .transpose()?
             .flatten();
-        let Some(report) = report.filter(|r| plain(r)) else {
+        let Some(report) = report.filter(|r| plain_name(r)) else {
             return Ok(None);
         };
         let dir = self.dir.join(report);
@@ -1079,15 +1294,43 @@ impl Archive {
         Ok(None)
     }
 
+    /// The bytes of a file of a session's report (as [`Archive::report_file`] names it):
+    /// read from the report directory (SQLite), or from the server, whichever station
+    /// made it. `None` for an unknown session or file.
+    pub fn report_bytes(&self, id: &str, name: &str) -> Result<Option<Vec<u8>>> {
+        if !plain_name(name) {
+            return Ok(None);
+        }
+        if !self.db.is_pg() {
+            return match self.report_file(id, name)? {
+                Some(p) => Ok(Some(
+                    std::fs::read(&p).with_context(|| format!("{}: cannot read", p.display()))?,
+                )),
+                None => Ok(None),
+            };
+        }
+        let Some(key) = self.key_of(id)? else {
+            return Ok(None);
+        };
+        self.db
+            .query_opt(
+                "SELECT bytes FROM files WHERE session = ?1 AND kind = 'report' AND name = ?2",
+                vals![&key, name],
+            )?
+            .map(|r| r.get(0))
+            .transpose()
+    }
+
     /// Copies a patient's recordings, reports and calibration recordings into `out`
     /// (created; one entry per session, named by the archive's id), with
     /// `sessions.csv` (one row per session) and `repetitions.csv` (one row per
-    /// repetition of every session).
+    /// repetition of every session). On a server, the files are those it stores, from
+    /// every station.
     pub fn export_patient(&self, patient: &str, out: &Path) -> Result<Exported> {
         check_patient_id(patient).map_err(|e| anyhow::anyhow!("--patient: {e}"))?;
         let sessions = self.sessions(&PatientFilter::Patient(patient.to_string()))?;
         if sessions.is_empty() {
-            bail!("no session of this patient in {}", self.dir.display());
+            bail!("no session of this patient in {}", self.place());
         }
         std::fs::create_dir_all(out)
             .with_context(|| format!("{}: cannot create", out.display()))?;
@@ -1101,12 +1344,16 @@ impl Archive {
         let t = |v: &Option<String>| v.clone().unwrap_or_default().replace(',', ";");
         let mut n_reps = 0;
         for s in &sessions {
-            copy_into(&s.recording, out)?;
-            if let Some(r) = &s.report {
-                copy_into(r, out)?;
-            }
-            for cal in self.calibrations_of(&s.id)? {
-                copy_into(&cal, out)?;
+            if self.db.is_pg() {
+                self.export_files(&s.id, out)?;
+            } else {
+                copy_into(&s.recording, out)?;
+                if let Some(r) = &s.report {
+                    copy_into(r, out)?;
+                }
+                for cal in self.calibrations_of(&s.id)? {
+                    copy_into(&cal, out)?;
+                }
             }
             sess_csv.push_str(&format!(
                 "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
@@ -1156,18 +1403,42 @@ impl Archive {
         })
     }
 
+    /// A server session's files written into `out`: the recording as `<id>.csv`, the
+    /// report's files in `<id>-report/`, the calibration recording by its name.
+    fn export_files(&self, id: &str, out: &Path) -> Result<()> {
+        for r in self.db.query(
+            "SELECT kind, name, bytes FROM files WHERE session = ?1 ORDER BY kind, name",
+            vals![id],
+        )? {
+            let (kind, name, bytes): (String, String, Vec<u8>) = (r.get(0)?, r.get(1)?, r.get(2)?);
+            if !plain_name(&name) {
+                continue;
+            }
+            let to = match kind.as_str() {
+                "recording" => out.join(format!("{id}.csv")),
+                "report" => {
+                    let d = out.join(format!("{id}-report"));
+                    std::fs::create_dir_all(&d)
+                        .with_context(|| format!("{}: cannot create", d.display()))?;
+                    d.join(&name)
+                }
+                _ => out.join(&name),
+            };
+            std::fs::write(&to, bytes)
+                .with_context(|| format!("{}: cannot write", to.display()))?;
+        }
+        Ok(())
+    }
+
     /// The calibration recordings a session used that lie in the archive directory.
     fn calibrations_of(&self, id: &str) -> Result<Vec<PathBuf>> {
-        let cal: Option<Option<String>> = self
-            .conn
-            .query_row(
-                "SELECT calibration FROM sessions WHERE id = ?1",
-                params![id],
-                |r| r.get(0),
-            )
-            .optional()?;
+        let cal: Option<String> = self
+            .db
+            .query_opt("SELECT calibration FROM sessions WHERE id = ?1", vals![id])?
+            .map(|r| r.get(0))
+            .transpose()?
+            .flatten();
         Ok(cal
-            .flatten()
             .map(PathBuf::from)
             .filter(|p| p.is_file() && p.parent() == Some(self.dir.as_path()))
             .into_iter()
@@ -1179,41 +1450,59 @@ impl Archive {
     /// header names them, and their rows; then VACUUM and a WAL checkpoint, so that with
     /// `secure_delete` no byte of theirs stays in the index's files. Refused while one of
     /// their sessions is live.
+    ///
+    /// On a server: every row of theirs from every station (sessions, repetitions,
+    /// curves, stored files), then `VACUUM FULL` of those tables (their files rewritten
+    /// without the rows) and, when the role may, a WAL switch and a `CHECKPOINT` (so the
+    /// server's old WAL segments can go); this station's own files of theirs as above.
+    /// The other stations that recorded them are named in [`Deleted::other_stations`]:
+    /// their local recordings stay until `archive delete` runs there.
     pub fn delete_patient(&self, patient: &str) -> Result<Deleted> {
         check_patient_id(patient).map_err(|e| anyhow::anyhow!("--patient: {e}"))?;
         let sessions = self.sessions(&PatientFilter::Patient(patient.to_string()))?;
         if let Some(s) = sessions.iter().find(|s| s.state == "live") {
             bail!(
-                "session {} of this patient is being recorded: end it (start another session, or stop the daemon) first",
-                s.id
+                "session {} of this patient is being recorded{}: end it (start another session, or stop the daemon) first",
+                s.id,
+                s.station
+                    .as_ref()
+                    .map(|st| format!(" on station {st}"))
+                    .unwrap_or_default()
             );
         }
         let mut doomed: Vec<PathBuf> = Vec::new();
+        let mut out = Deleted::default();
         for s in &sessions {
+            if s.station.is_some() && s.station != self.station {
+                out.other_stations.extend(s.station.clone());
+                continue;
+            }
             doomed.push(s.recording.clone());
             doomed.push(report_dir_of(&s.recording));
             doomed.extend(self.calibrations_of(&s.id)?);
         }
+        out.other_stations.sort();
+        out.other_stations.dedup();
         // recordings the index does not know (or files of the patient left by a crash)
-        for e in std::fs::read_dir(&self.dir)
-            .with_context(|| format!("{}: cannot list", self.dir.display()))?
-            .flatten()
-        {
-            let p = e.path();
-            if !p.is_file() || p.extension().is_none_or(|x| x != "csv") {
-                continue;
+        if let Ok(entries) = std::fs::read_dir(&self.dir) {
+            for e in entries.flatten() {
+                let p = e.path();
+                if !p.is_file() || p.extension().is_none_or(|x| x != "csv") {
+                    continue;
+                }
+                let header = read_header(&p).unwrap_or_default();
+                let names = embedded_session(&header)
+                    .and_then(|t| Session::parse(&t, &p).ok().and_then(|s| s.patient));
+                if names.as_deref() == Some(patient) {
+                    doomed.push(report_dir_of(&p));
+                    doomed.push(p);
+                }
             }
-            let header = read_header(&p).unwrap_or_default();
-            let names = embedded_session(&header)
-                .and_then(|t| Session::parse(&t, &p).ok().and_then(|s| s.patient));
-            if names.as_deref() == Some(patient) {
-                doomed.push(report_dir_of(&p));
-                doomed.push(p);
-            }
+        } else if !self.db.is_pg() {
+            bail!("{}: cannot list", self.dir.display());
         }
         doomed.sort();
         doomed.dedup();
-        let mut out = Deleted::default();
         for p in doomed {
             let r = if p.is_dir() {
                 std::fs::remove_dir_all(&p)
@@ -1226,21 +1515,83 @@ impl Archive {
             out.files.push(p);
         }
         out.sessions = self
-            .conn
-            .execute("DELETE FROM sessions WHERE patient = ?1", params![patient])?;
-        self.conn.execute_batch("VACUUM;")?;
-        let (busy, _, _): (i64, i64, i64) =
-            self.conn
-                .query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
-                    Ok((r.get(0)?, r.get(1)?, r.get(2)?))
-                })?;
-        if busy != 0 {
-            bail!(
-                "the patient's rows are deleted, but another process holds the index open: its write-ahead log still holds old pages until that process closes it (stop the daemon and run the delete again)"
-            );
+            .db
+            .exec("DELETE FROM sessions WHERE patient = ?1", vals![patient])?
+            as usize;
+        match &self.db {
+            Db::Lite(c) => {
+                c.execute_batch("VACUUM;")?;
+                let (busy, _, _): (i64, i64, i64) =
+                    c.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |r| {
+                        Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+                    })?;
+                if busy != 0 {
+                    bail!(
+                        "the patient's rows are deleted, but another process holds the index open: its write-ahead log still holds old pages until that process closes it (stop the daemon and run the delete again)"
+                    );
+                }
+            }
+            Db::Pg(_) => {
+                self.db
+                    .batch(&format!("VACUUM FULL {}", pg::PG_TABLES))
+                    .context("the patient's rows are deleted, but VACUUM FULL failed (the role must own the archive's tables): their bytes stay in the server's files until it runs")?;
+                if let Err(e) = self.db.batch("SELECT pg_switch_wal(); CHECKPOINT;") {
+                    out.note = Some(format!(
+                        "the server's write-ahead log holds the deleted rows until its next checkpoints recycle it (this role may not run pg_switch_wal() and CHECKPOINT: {e}); for them to go at once, its administrator runs `SELECT pg_switch_wal(); CHECKPOINT;` (with wal_recycle = off, docs/archive.md)"
+                    ));
+                }
+            }
         }
         Ok(out)
     }
+}
+
+fn setup_sqlite(c: &Connection) -> Result<()> {
+    c.busy_timeout(std::time::Duration::from_secs(5))?;
+    // WAL: readers never block the writer, a killed writer leaves the last committed
+    // state; NORMAL: commits are durable once the WAL is checkpointed or synced
+    let mode: String = c.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))?;
+    if !mode.eq_ignore_ascii_case("wal") {
+        bail!("cannot switch the index to WAL (journal mode {mode})");
+    }
+    c.execute_batch(
+        "PRAGMA synchronous = NORMAL; PRAGMA secure_delete = ON; PRAGMA foreign_keys = ON;",
+    )?;
+    let version: i64 = c.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+    if version > SCHEMA_VERSION {
+        bail!(
+            "the index has schema version {version}, newer than this imupose's {SCHEMA_VERSION}: use a newer imupose, or move it aside and `imupose archive reindex`"
+        );
+    }
+    // Each step under the write lock, the version read again inside it: another
+    // process (the recorder and an HTTP route, two daemons) may be opening the same new
+    // index at this moment and have migrated it already.
+    while (version as usize) < MIGRATIONS.len() {
+        c.execute_batch("BEGIN IMMEDIATE")?;
+        let step = (|| -> Result<bool> {
+            let v: i64 = c.query_row("PRAGMA user_version", [], |r| r.get(0))?;
+            let Some(sql) = MIGRATIONS.get(v as usize) else {
+                return Ok(false);
+            };
+            c.execute_batch(sql)
+                .with_context(|| format!("migrating the index to schema {}", v + 1))?;
+            c.pragma_update(None, "user_version", v + 1)?;
+            Ok(true)
+        })();
+        match step {
+            Ok(more) => {
+                c.execute_batch("COMMIT")?;
+                if !more {
+                    break;
+                }
+            }
+            Err(e) => {
+                let _ = c.execute_batch("ROLLBACK");
+                return Err(e);
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A curve as stored: comma-separated values with 3 decimals, empty where undefined.
@@ -1316,11 +1667,7 @@ pub fn on_recording_started(recording: &Path, header: &str, pid: u32) -> Result<
     let dir = recording.parent().unwrap_or(Path::new("."));
     let a = Archive::open(dir)?;
     a.recording_started(recording, header, pid)?;
-    Ok(a.conn.query_row(
-        "SELECT EXISTS (SELECT 1 FROM sessions WHERE state = 'crashed' AND software IS NULL)",
-        [],
-        |r| r.get(0),
-    )?)
+    Ok(!a.crashed_without_metrics()?.is_empty())
 }
 
 /// The daemon's hook when a session ended and its report was written: indexes it as

@@ -2,7 +2,8 @@
 //! temporary directories ([`temp_dir`], on the `tempfile` crate), the built binary and the
 //! CLI's error contract ([`bin`], [`stdout_of`], [`cli`]), the daemon launcher
 //! ([`daemon`]), clients of the daemon's TCP stream ([`stream`]) and of its HTTP server:
-//! plain requests, SSE and WebSocket ([`http`]), process and filesystem fixtures
+//! plain requests, SSE and WebSocket ([`http`]), a PostgreSQL server in a temp dir
+//! ([`pg`]), process and filesystem fixtures
 //! ([`proc`]) and a counting allocator ([`alloc`]).
 //!
 //! Test outputs meant to be looked at afterwards (screenshots) go under the test's own
@@ -18,6 +19,7 @@ pub mod alloc;
 pub mod cli;
 pub mod daemon;
 pub mod http;
+pub mod pg;
 pub mod proc;
 pub mod stream;
 
