@@ -336,7 +336,9 @@ mod tests {
             vals![None::<i64>, None::<f64>, None::<String>, None::<Vec<u8>>],
         )
         .unwrap();
-        let rows = db.query("SELECT i, x, s, b FROM t ORDER BY i", &[]).unwrap();
+        let rows = db
+            .query("SELECT i, x, s, b FROM t ORDER BY i", &[])
+            .unwrap();
         assert_eq!(rows[0].get::<Option<i64>>(0).unwrap(), None);
         assert_eq!(rows[1].get::<i64>(0).unwrap(), 7);
         assert_eq!(rows[1].get::<f64>(1).unwrap(), 1.5);

@@ -40,7 +40,9 @@ mod db;
 mod pg;
 
 use db::{Db, Val, vals};
-pub use pg::{PG_MIGRATIONS, PgSettings, check_station, redacted, station_from_hostname};
+pub use pg::{
+    PG_MIGRATIONS, PgSettings, check_station, check_url, redacted, station_from_hostname,
+};
 
 /// The index's file name, in the recording directory (with SQLite's `-wal` and `-shm`
 /// beside it while open).
@@ -345,6 +347,8 @@ pub struct Archive {
     db: Db,
     /// This station's name (a server archive).
     station: Option<String>,
+    /// The server's URL without its password (a server archive).
+    server: Option<String>,
 }
 
 fn now_utc() -> String {
@@ -502,7 +506,11 @@ fn session_files(
     report_dir: Option<&Path>,
     calibration: Option<&Path>,
 ) -> Result<Vec<(&'static str, String, Vec<u8>)>> {
-    let mut out = vec![("recording", file_name(recording), read_for_upload(recording)?)];
+    let mut out = vec![(
+        "recording",
+        file_name(recording),
+        read_for_upload(recording)?,
+    )];
     if let Some(d) = report_dir {
         let mut names: Vec<PathBuf> = std::fs::read_dir(d)
             .with_context(|| format!("{}: cannot list", d.display()))?
@@ -560,12 +568,16 @@ impl Archive {
             Store::Postgres(s) => {
                 let mut client = pg::connect(s)?;
                 pg::migrate(&mut client).with_context(|| {
-                    format!("archive server {}: not a usable archive", pg::redacted(&s.url))
+                    format!(
+                        "archive server {}: not a usable archive",
+                        pg::redacted(&s.url)
+                    )
                 })?;
                 Archive {
                     dir: dir.to_path_buf(),
                     db: Db::Pg(std::cell::RefCell::new(client)),
                     station: Some(s.station.clone()),
+                    server: Some(pg::redacted(&s.url)),
                 }
             }
         };
@@ -600,6 +612,7 @@ impl Archive {
             dir: dir.to_path_buf(),
             db: Db::Lite(conn),
             station: None,
+            server: None,
         })
     }
 
@@ -651,16 +664,9 @@ impl Archive {
 
     /// Where the archive is, for messages: the index file, or the server (no password).
     pub fn place(&self) -> String {
-        match &self.db {
-            Db::Lite(_) => Self::index_path(&self.dir).display().to_string(),
-            Db::Pg(_) => match process_store() {
-                Store::Postgres(s) => format!(
-                    "the archive server {} (station {})",
-                    pg::redacted(&s.url),
-                    s.station
-                ),
-                Store::Sqlite => "the archive server".into(),
-            },
+        match (&self.server, &self.station) {
+            (Some(url), Some(st)) => format!("the archive server {url} (station {st})"),
+            _ => Self::index_path(&self.dir).display().to_string(),
         }
     }
 
@@ -804,7 +810,10 @@ impl Archive {
             SOFTWARE,
             now_utc(),
             RECIPE,
-            analysed.calibration.as_deref().map(|p| p.display().to_string()),
+            analysed
+                .calibration
+                .as_deref()
+                .map(|p| p.display().to_string()),
             finite(q.valid_share),
             finite(q.baseline_drift_deg),
             q.flag(),
@@ -987,9 +996,8 @@ impl Archive {
         recs.sort();
         let mut p = Vec::new();
         let own = a.own(1, &mut p);
-        let live: Vec<String> = a
-            .db
-            .query(
+        let live: Vec<String> =
+            a.db.query(
                 &format!("SELECT recording FROM sessions WHERE state = 'live'{own}"),
                 &p,
             )?
@@ -1032,12 +1040,11 @@ impl Archive {
         }
         let mut p = Vec::new();
         let own = a.own(1, &mut p);
-        let all: Vec<String> = a
-            .db
-            .query(&format!("SELECT id FROM sessions WHERE TRUE{own}"), &p)?
-            .iter()
-            .map(|r| r.get(0))
-            .collect::<Result<_>>()?;
+        let all: Vec<String> =
+            a.db.query(&format!("SELECT id FROM sessions WHERE TRUE{own}"), &p)?
+                .iter()
+                .map(|r| r.get(0))
+                .collect::<Result<_>>()?;
         for id in all.iter().filter(|id| !keep.contains(id)) {
             a.db.exec("DELETE FROM sessions WHERE id = ?1", vals![id])?;
             out.dropped += 1;
@@ -1053,9 +1060,9 @@ impl Archive {
         );
         let mut args: Vec<Val> = Vec::new();
         match (filter, id) {
-            (_, Some(id)) => {
-                sql.push_str(" WHERE id = ?1 OR session_id = ?1");
-                args.push(id.into());
+            (_, Some(key)) => {
+                sql.push_str(" WHERE id = ?1");
+                args.push(key.into());
             }
             (PatientFilter::All, None) => {}
             (PatientFilter::Unassigned, None) => sql.push_str(" WHERE patient IS NULL"),
@@ -1179,8 +1186,11 @@ impl Archive {
     /// One session by the archive's id or the daemon's session id, with its repetitions
     /// (for `GET /api/sessions/{id}`).
     pub fn session(&self, id: &str) -> Result<Option<SessionDetail>> {
+        let Some(key) = self.key_of(id)? else {
+            return Ok(None);
+        };
         let Some(summary) = self
-            .summaries(&PatientFilter::All, Some(id))?
+            .summaries(&PatientFilter::All, Some(&key))?
             .into_iter()
             .next()
         else {
@@ -1249,15 +1259,22 @@ impl Archive {
         }))
     }
 
-    /// The archive's id of a session named by its id or the daemon's session id.
+    /// The archive's id of a session named by its id or the daemon's session id. On a
+    /// server two stations' daemons may have given the same session id (`S2-<start>`):
+    /// the archive's id wins, then this station's session.
     fn key_of(&self, id: &str) -> Result<Option<String>> {
-        self.db
-            .query_opt(
+        let row = match &self.station {
+            Some(st) => self.db.query_opt(
+                "SELECT id FROM sessions WHERE id = ?1 OR session_id = ?1
+                 ORDER BY (id = ?1) DESC, (station = ?2) DESC, id LIMIT 1",
+                vals![id, st],
+            )?,
+            None => self.db.query_opt(
                 "SELECT id FROM sessions WHERE id = ?1 OR session_id = ?1 ORDER BY id LIMIT 1",
                 vals![id],
-            )?
-            .map(|r| r.get(0))
-            .transpose()
+            )?,
+        };
+        row.map(|r| r.get(0)).transpose()
     }
 
     /// A file of a session's report (`report.html`, `reps.csv`, `curves.csv`): its path
@@ -1303,9 +1320,11 @@ impl Archive {
         }
         if !self.db.is_pg() {
             return match self.report_file(id, name)? {
-                Some(p) => Ok(Some(
-                    std::fs::read(&p).with_context(|| format!("{}: cannot read", p.display()))?,
-                )),
+                Some(p) => {
+                    Ok(Some(std::fs::read(&p).with_context(|| {
+                        format!("{}: cannot read", p.display())
+                    })?))
+                }
                 None => Ok(None),
             };
         }

@@ -135,32 +135,50 @@ pub fn pgpass_lookup(text: &str, host: &str, port: u16, db: &str, user: &str) ->
         }
         let port = port.to_string();
         let m = |f: &str, v: &str| f == "*" || f == v;
-        if m(&fields[0], host) && m(&fields[1], &port) && m(&fields[2], db) && m(&fields[3], user)
-        {
+        if m(&fields[0], host) && m(&fields[1], &port) && m(&fields[2], db) && m(&fields[3], user) {
             return Some(fields[4].clone());
         }
     }
     None
 }
 
-/// The URL parsed, with the password filled in from `password_file` or the password
-/// file (`$PGPASSFILE`, else `~/.pgpass`) when the URL has none.
-pub fn config(s: &PgSettings) -> Result<postgres::Config> {
-    if !(s.url.starts_with("postgres://") || s.url.starts_with("postgresql://")) {
+/// Checks an `[archive] url` without connecting: a `postgres://` URL that parses, names
+/// a database, and does not turn TLS off for a server off loopback. The message never
+/// holds the password.
+pub fn check_url(url: &str) -> std::result::Result<(), String> {
+    parse_url(url).map(|_| ()).map_err(|e| format!("{e:#}"))
+}
+
+fn parse_url(url: &str) -> Result<postgres::Config> {
+    if !(url.starts_with("postgres://") || url.starts_with("postgresql://")) {
         bail!(
-            "[archive] url {}: expected postgres://user@host[:port]/database",
-            redacted(&s.url)
+            "url {}: expected postgres://user@host[:port]/database",
+            redacted(url)
         );
     }
-    check_station(&s.station).map_err(|e| anyhow::anyhow!("[archive] station: {e}"))?;
-    let mut cfg = postgres::Config::from_str(&s.url)
-        .map_err(|e| anyhow::anyhow!("[archive] url {}: {e}", redacted(&s.url)))?;
+    let cfg = postgres::Config::from_str(url)
+        .map_err(|e| anyhow::anyhow!("url {}: {e}", redacted(url)))?;
     if cfg.get_dbname().is_none() {
         bail!(
-            "[archive] url {}: names no database (postgres://user@host/DATABASE)",
-            redacted(&s.url)
+            "url {}: names no database (postgres://user@host/DATABASE)",
+            redacted(url)
         );
     }
+    if cfg.get_ssl_mode() == SslMode::Disable && !is_local(&cfg) {
+        bail!(
+            "url {}: sslmode=disable off loopback: the server is reached over the network, TLS is required",
+            redacted(url)
+        );
+    }
+    Ok(cfg)
+}
+
+/// The URL parsed, with the password filled in from `password_file` or the password
+/// file (`$PGPASSFILE`, else `~/.pgpass`) when the URL has none; TLS required off
+/// loopback.
+pub fn config(s: &PgSettings) -> Result<postgres::Config> {
+    check_station(&s.station).map_err(|e| anyhow::anyhow!("[archive] station: {e}"))?;
+    let mut cfg = parse_url(&s.url).context("[archive]")?;
     cfg.connect_timeout(Duration::from_secs(5));
     cfg.application_name(&format!("imupose {}", s.station));
     if cfg.get_password().is_none() {
@@ -176,16 +194,8 @@ pub fn config(s: &PgSettings) -> Result<postgres::Config> {
             cfg.password(pw);
         }
     }
-    let local = is_local(&cfg);
-    match cfg.get_ssl_mode() {
-        SslMode::Disable if !local => bail!(
-            "[archive] url {}: sslmode=disable off loopback: the server is reached over the network, TLS is required",
-            redacted(&s.url)
-        ),
-        _ if !local => {
-            cfg.ssl_mode(SslMode::Require);
-        }
-        _ => {}
+    if !is_local(&cfg) {
+        cfg.ssl_mode(SslMode::Require);
     }
     Ok(cfg)
 }
@@ -223,7 +233,9 @@ fn tls(ca_file: Option<&Path>) -> Result<pg_rustls::MakeRustlsConnect> {
             let certs: Vec<CertificateDer<'static>> = CertificateDer::pem_file_iter(f)
                 .with_context(|| format!("[archive] ca_file {}: cannot read", f.display()))?
                 .collect::<std::result::Result<_, _>>()
-                .with_context(|| format!("[archive] ca_file {}: not PEM certificates", f.display()))?;
+                .with_context(|| {
+                    format!("[archive] ca_file {}: not PEM certificates", f.display())
+                })?;
             let (added, _) = roots.add_parsable_certificates(certs);
             if added == 0 {
                 bail!("[archive] ca_file {}: no certificate in it", f.display());
@@ -325,8 +337,10 @@ pub fn schema_version(c: &mut postgres::Client) -> Result<i64> {
     if !exists {
         return Ok(0);
     }
-    Ok(c.query_one("SELECT COALESCE(MAX(version), 0) FROM imupose_schema", &[])?
-        .get(0))
+    Ok(
+        c.query_one("SELECT COALESCE(MAX(version), 0) FROM imupose_schema", &[])?
+            .get(0),
+    )
 }
 
 /// Migrates the server's schema to [`PG_MIGRATIONS`]'s last version, each step in a
@@ -354,7 +368,10 @@ pub fn migrate(c: &mut postgres::Client) -> Result<()> {
             .with_context(|| format!("migrating the archive server to schema {}", i + 1))?;
     }
     tx.execute("DELETE FROM imupose_schema", &[])?;
-    tx.execute("INSERT INTO imupose_schema (version) VALUES ($1)", &[&target])?;
+    tx.execute(
+        "INSERT INTO imupose_schema (version) VALUES ($1)",
+        &[&target],
+    )?;
     tx.commit()?;
     Ok(())
 }

@@ -85,7 +85,9 @@ fn an_archive_at_schema_1_is_migrated(server: &PgServer) {
     let a = Archive::open_with(&dir, &store(&url, "st")).expect("a schema-1 archive opens");
     assert_eq!(a.schema_version().unwrap(), PG_MIGRATIONS.len() as i64);
     assert_eq!(
-        server.psql("old", "SELECT version FROM imupose_schema").trim(),
+        server
+            .psql("old", "SELECT version FROM imupose_schema")
+            .trim(),
         PG_MIGRATIONS.len().to_string()
     );
     let p = a
@@ -121,7 +123,10 @@ fn an_archive_at_schema_1_is_migrated(server: &PgServer) {
     .err()
     .unwrap();
     let msg = format!("{e:#}");
-    assert!(msg.contains("cannot connect") && !msg.contains("s3cret"), "{msg}");
+    assert!(
+        msg.contains("cannot connect") && !msg.contains("s3cret"),
+        "{msg}"
+    );
     assert!(redacted("postgres://imu:s3cret@h/x").contains("***"));
 }
 
@@ -133,11 +138,36 @@ fn two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(server: &PgServ
     std::fs::create_dir_all(&db).unwrap();
     // five sessions: three on station A, two on B; the same file name on both
     for (dir, id, patient, started) in [
-        (&da, "S2-2026-12-20T10-00-00Z", "P-0042", "2026-12-20T10:00:00Z"),
-        (&da, "S3-2026-12-21T10-00-00Z", "P-0099", "2026-12-21T10:00:00Z"),
-        (&da, "S4-2026-12-22T10-00-00Z", "P-0042", "2026-12-22T10:00:00Z"),
-        (&db, "S2-2026-12-20T10-00-00Z", "P-0042", "2026-12-20T10:00:30Z"),
-        (&db, "S3-2026-12-23T10-00-00Z", "P-0042", "2026-12-23T10:00:00Z"),
+        (
+            &da,
+            "S2-2026-12-20T10-00-00Z",
+            "P-0042",
+            "2026-12-20T10:00:00Z",
+        ),
+        (
+            &da,
+            "S3-2026-12-21T10-00-00Z",
+            "P-0099",
+            "2026-12-21T10:00:00Z",
+        ),
+        (
+            &da,
+            "S4-2026-12-22T10-00-00Z",
+            "P-0042",
+            "2026-12-22T10:00:00Z",
+        ),
+        (
+            &db,
+            "S2-2026-12-20T10-00-00Z",
+            "P-0042",
+            "2026-12-20T10:00:30Z",
+        ),
+        (
+            &db,
+            "S3-2026-12-23T10-00-00Z",
+            "P-0042",
+            "2026-12-23T10:00:00Z",
+        ),
     ] {
         daemon_recording(dir, id, patient, started);
     }
@@ -159,13 +189,24 @@ fn two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(server: &PgServ
     let all = c.sessions(&PatientFilter::All).unwrap();
     assert_eq!(all.len(), 5, "{all:?}");
     assert_eq!(
-        all.iter().filter(|s| s.station.as_deref() == Some("station-a")).count(),
+        all.iter()
+            .filter(|s| s.station.as_deref() == Some("station-a"))
+            .count(),
         3
     );
     let ids: Vec<&str> = all.iter().map(|s| s.id.as_str()).collect();
-    assert!(ids.contains(&"station-a.S2-2026-12-20T10-00-00Z"), "{ids:?}");
-    assert!(ids.contains(&"station-b.S2-2026-12-20T10-00-00Z"), "{ids:?}");
-    assert!(all.iter().all(|s| s.state == "ended" && s.reps.unwrap() >= 3));
+    assert!(
+        ids.contains(&"station-a.S2-2026-12-20T10-00-00Z"),
+        "{ids:?}"
+    );
+    assert!(
+        ids.contains(&"station-b.S2-2026-12-20T10-00-00Z"),
+        "{ids:?}"
+    );
+    assert!(
+        all.iter()
+            .all(|s| s.state == "ended" && s.reps.unwrap() >= 3)
+    );
     let pats = c.patients().unwrap();
     assert_eq!(pats.len(), 2);
     assert_eq!(pats[0].patient, "P-0042");
@@ -182,18 +223,25 @@ fn two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(server: &PgServ
     assert!(curves.reps.len() >= 3);
     assert!(curves.curves["knee_flexion"].mean.iter().flatten().count() > 90);
     let html = c.report_bytes(id, "report.html").unwrap().expect("report");
-    let local = std::fs::read(report_dir_of(&db.join("S3-2026-12-23T10-00-00Z.csv")).join("report.html"))
-        .unwrap();
+    let local =
+        std::fs::read(report_dir_of(&db.join("S3-2026-12-23T10-00-00Z.csv")).join("report.html"))
+            .unwrap();
     assert_eq!(html, local, "the report as station B wrote it");
     assert!(c.report_bytes(id, "../report.html").unwrap().is_none());
     assert!(c.report_bytes(id, "nothing.csv").unwrap().is_none());
-    assert!(c.report_file(id, "report.html").unwrap().is_none(), "no local path");
+    assert!(
+        c.report_file(id, "report.html").unwrap().is_none(),
+        "no local path"
+    );
     // the export from station C carries every station's files
     let out = root.join("export");
     let e = c.export_patient("P-0042", &out).unwrap();
     assert_eq!(e.sessions, 4);
     let rec = std::fs::read(out.join(format!("{id}.csv"))).unwrap();
-    assert_eq!(rec, std::fs::read(db.join("S3-2026-12-23T10-00-00Z.csv")).unwrap());
+    assert_eq!(
+        rec,
+        std::fs::read(db.join("S3-2026-12-23T10-00-00Z.csv")).unwrap()
+    );
     assert!(out.join(format!("{id}-report/reps.csv")).is_file());
     let reps = std::fs::read_to_string(out.join("repetitions.csv")).unwrap();
     assert!(reps.lines().count() > 12, "{reps}");
@@ -213,7 +261,10 @@ fn two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(server: &PgServ
     let d = c.delete_patient("P-0042").unwrap();
     assert_eq!(d.sessions, 3);
     assert_eq!(d.other_stations, ["station-a", "station-b"]);
-    assert_eq!(d.note, None, "the superuser switches the WAL and checkpoints");
+    assert_eq!(
+        d.note, None,
+        "the superuser switches the WAL and checkpoints"
+    );
     for table in ["reps", "rep_curves", "files"] {
         let n = server.psql(
             "clinic",
@@ -223,7 +274,10 @@ fn two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(server: &PgServ
     }
     assert_eq!(
         server
-            .psql("clinic", "SELECT COUNT(*) FROM sessions WHERE patient = 'P-0042'")
+            .psql(
+                "clinic",
+                "SELECT COUNT(*) FROM sessions WHERE patient = 'P-0042'"
+            )
             .trim(),
         "0"
     );

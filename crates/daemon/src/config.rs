@@ -30,6 +30,12 @@
 //! priority = 10                   # SCHED_FIFO priority of the reader and estimator threads
 //!                                 # (1..=99; 0 = normal scheduling); nice -10 if refused
 //!
+//! # [archive]                     # default: SQLite beside the recordings (docs/archive.md)
+//! # url = "postgres://imupose@db.clinic/imupose"   # a clinic's server (TLS off loopback)
+//! # station = "room-2"            # this station's name (default: the host name)
+//! # password_file = "pg-password" # else the URL's password, or $PGPASSFILE / ~/.pgpass
+//! # ca_file = "clinic-ca.pem"     # the server certificate's authorities (else web roots)
+//!
 //! [[sensor]]                      # wired sensors, one per port ...
 //! name = "tibia"                  # tibia | thigh | back
 //! port = "/dev/serial/by-id/usb-YEI_TECHNOLOGY_USB_Unit_0001A2B3-if00"
@@ -92,6 +98,7 @@ toml_table! {
         record: RecordConfig = table((replay.is_none(),)), "a [record] table";
         sensors: SensorsConfig = table((!sensor.is_empty(),)), "a [sensors] table";
         realtime: RealtimeConfig = table(()), "a [realtime] table";
+        archive: ArchiveConfig = table(()), "an [archive] table";
     }
 }
 
@@ -136,6 +143,54 @@ toml_table! {
         pub sync_interval_s: f64 = real().above(0.0).or(5.0), "a number of seconds above 0 (e.g. 5.0)";
         /// Capacity of the estimator → writer queue, samples.
         pub queue_samples: usize = int(64, 1 << 24).or(8192), "a whole number of samples, 64 to 16777216";
+    }
+}
+
+/// `[archive] url`: a `postgres://` URL, shown without its password (`Debug` too).
+#[derive(Clone, PartialEq, Eq)]
+pub struct ArchiveUrl(pub String);
+
+impl std::fmt::Debug for ArchiveUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", imupose_archive::redacted(&self.0))
+    }
+}
+
+toml_table! {
+    /// `[archive]`: where the session archive is (docs/archive.md): SQLite beside the
+    /// recordings by default, or a clinic's PostgreSQL server shared by its stations.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct ArchiveConfig / RawArchive () {
+        /// The server, `postgres://user@host[:port]/database`; `None`: SQLite beside the recordings.
+        pub url: Option<ArchiveUrl> as String = custom(|u: &String| imupose_archive::check_url(u).map(|_| ArchiveUrl(u.clone()))).optional(), "a postgres://user@host[:port]/database URL in double quotes (TLS is used off loopback)";
+        /// This station's name, stored with its sessions (default: the host name).
+        pub station: String = custom(|s: &String| imupose_archive::check_station(s).map(|_| s.clone())).or(default_station()), "a station name in double quotes, 1 to 32 of A-Z a-z 0-9 . _ - (default: the host name)";
+        /// File whose first line is the server's password (else the URL's, or the PostgreSQL password file).
+        pub password_file: Option<PathBuf> = file().optional(), "the path, in double quotes, of a file holding the archive server's password";
+        /// PEM file of the authorities that sign the server's certificate (else the public web roots).
+        pub ca_file: Option<PathBuf> = file().optional(), "the path, in double quotes, of a PEM file of the certificate authorities of the archive server";
+    }
+}
+
+/// This machine's host name as a station name (`/proc/sys/kernel/hostname`).
+fn default_station() -> String {
+    imupose_archive::station_from_hostname(
+        &std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default(),
+    )
+}
+
+impl ArchiveConfig {
+    /// Where the archive is: the server of `url`, else SQLite beside the recordings.
+    pub fn store(&self) -> imupose_archive::Store {
+        match &self.url {
+            None => imupose_archive::Store::Sqlite,
+            Some(u) => imupose_archive::Store::Postgres(imupose_archive::PgSettings {
+                url: u.0.clone(),
+                station: self.station.clone(),
+                password_file: self.password_file.clone(),
+                ca_file: self.ca_file.clone(),
+            }),
+        }
     }
 }
 
@@ -266,6 +321,8 @@ pub struct Config {
     pub sensors: SensorsConfig,
     /// Thread scheduling of the latency-critical threads.
     pub realtime: RealtimeConfig,
+    /// Where the session archive is.
+    pub archive: ArchiveConfig,
     /// Where samples come from.
     pub source: Source,
     /// What is not wrong but will not work yet: serial ports that do not exist (a sensor
@@ -506,6 +563,7 @@ impl Config {
             record,
             sensors: file.sensors,
             realtime: file.realtime,
+            archive: file.archive,
             source,
         })
     }
@@ -611,6 +669,41 @@ mod tests {
             s => panic!("{s:?}"),
         }
         assert!(c.summary().contains("ok: replay of"));
+    }
+
+    #[test]
+    fn the_archive_table() {
+        let c = parse(REPLAY).unwrap();
+        assert_eq!(c.archive.store(), imupose_archive::Store::Sqlite);
+        assert!(imupose_archive::check_station(&c.archive.station).is_ok());
+        let c = parse(&format!(
+            "{REPLAY}[archive]\nurl = \"postgres://imu:s3cret@db.clinic/imupose\"\nstation = \"room-2\"\n"
+        ))
+        .unwrap();
+        match c.archive.store() {
+            imupose_archive::Store::Postgres(s) => {
+                assert_eq!(s.station, "room-2");
+                assert_eq!(s.url, "postgres://imu:s3cret@db.clinic/imupose");
+            }
+            s => panic!("{s:?}"),
+        }
+        assert!(!format!("{c:?}").contains("s3cret"), "never printed");
+        for (bad, key, want) in [
+            ("url = \"mysql://x/y\"", "archive.url", "postgres://"),
+            (
+                "url = \"postgres://u:s3cret@10.1.1.1/db?sslmode=disable\"",
+                "archive.url",
+                "TLS is required",
+            ),
+            ("station = \"a b\"", "archive.station", "station name"),
+            ("user = \"x\"", "archive.user", "user"),
+        ] {
+            let e = parse(&format!("{REPLAY}[archive]\n{bad}\n")).unwrap_err();
+            assert_eq!(e.key.as_deref(), Some(key), "{e}");
+            assert_eq!(e.line_col.map(|l| l.0), Some(5), "{e}");
+            assert!(e.message.contains(want), "{e}");
+            assert!(!e.to_string().contains("s3cret"), "{e}");
+        }
     }
 
     #[test]
@@ -762,7 +855,8 @@ mod tests {
             [serve]\ntcp = \"127.0.0.1:7600\"\nmax_clients = 4\nbuffer_s = 1.5\nclient_timeout_s = 3.0\n\
             status_interval_s = 0.5\nsend_buffer_bytes = 65536\nhttp = \"0.0.0.0:7601\"\ntoken_file = \"token\"\n\
             [record]\nenabled = false\ndir = \"recs\"\nflush_interval_s = 2.0\nsync_interval_s = 4.0\nqueue_samples = 128\n\
-            [sensors]\nstream_interval_us = 2500\nstale_after_s = 0.5\n[realtime]\npriority = 0\n";
+            [sensors]\nstream_interval_us = 2500\nstale_after_s = 0.5\n[realtime]\npriority = 0\n\
+            [archive]\nurl = \"postgres://imu@db.clinic/imupose\"\nstation = \"room-2\"\npassword_file = \"token\"\nca_file = \"token\"\n";
         let files = [
             format!("{common}[replay]\nrecording = \"rec.csv\"\nrealtime = false\nloop = false\n"),
             format!(

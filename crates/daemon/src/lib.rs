@@ -123,6 +123,16 @@ impl Daemon {
     /// starts the estimator thread and, once all of that is up, sends `READY=1`.
     pub fn start(config: &Config, parts: DaemonParts) -> anyhow::Result<Daemon> {
         let stats = Arc::new(Stats::new());
+        // the session archive's place (docs/archive.md): beside the recordings, or the
+        // clinic's server of `[archive] url`, for the recorder's and the API's opens
+        imupose_archive::set_process_store(config.archive.store());
+        if let imupose_archive::Store::Postgres(s) = config.archive.store() {
+            tracing::info!(
+                "archive on {} as station {}",
+                imupose_archive::redacted(&s.url),
+                s.station
+            );
+        }
         for id in parts.source.sensors() {
             stats.sensors[id.index()].expected.store(true, Relaxed);
         }

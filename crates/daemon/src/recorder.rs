@@ -206,6 +206,23 @@ fn index_started(path: &Path, header: &str) {
     if calibration {
         return;
     }
+    // On a server (`[archive] url`) the row is written off the recorder's thread: a slow
+    // or unreachable server (5-s connect timeout) must not hold up the samples.
+    if matches!(
+        imupose_archive::process_store(),
+        imupose_archive::Store::Postgres(_)
+    ) {
+        let (path, header) = (path.to_path_buf(), header.to_string());
+        let _ = std::thread::Builder::new()
+            .name("imupose-archive".into())
+            .spawn(move || indexed_started(&path, &header));
+    } else {
+        indexed_started(path, header);
+    }
+}
+
+/// [`index_started`]'s work: the row, then the crashed sessions' metrics on a thread.
+fn indexed_started(path: &Path, header: &str) {
     match imupose_archive::on_recording_started(path, header, std::process::id()) {
         Ok(true) => {
             let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();

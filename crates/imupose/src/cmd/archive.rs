@@ -1,11 +1,12 @@
-//! `imupose archive`: the index of the recorded sessions beside the recordings
-//! (docs/archive.md): list, show, export, delete a patient, reindex. Each subcommand
-//! parses its arguments and calls `imupose_archive`.
+//! `imupose archive`: the index of the recorded sessions beside the recordings, or on the
+//! clinic's server of the config's `[archive] url` (docs/archive.md): list, show, export,
+//! delete a patient, reindex. Each subcommand parses its arguments and calls
+//! `imupose_archive`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Result, bail};
-use imupose_archive::{Archive, PatientFilter, SessionSummary};
+use imupose_archive::{Archive, PatientFilter, SessionSummary, Store};
 
 /// Arguments of `imupose archive`.
 #[derive(clap::Args, Debug)]
@@ -14,26 +15,27 @@ pub struct Args {
     pub command: Command,
 }
 
-/// Where the archive is: the recording directory of `--config` (default the service's
-/// config), or `--dir`.
+/// Where the archive is: that of `--config` (default the service's config: its `[record]
+/// dir`, and its `[archive] url` when it names a server), or the SQLite index in `--dir`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Place {
     /// The recording directory holding the archive (instead of the config's `[record] dir`).
     #[arg(long, conflicts_with = "config")]
     pub dir: Option<PathBuf>,
-    /// The daemon config whose `[record] dir` holds the archive.
+    /// The daemon config whose archive it is (`[record] dir`, `[archive]`).
     #[arg(long, default_value = imupose_daemon::config::SYSTEM_CONFIG)]
     pub config: PathBuf,
 }
 
 impl Place {
-    fn dir(&self) -> Result<PathBuf> {
+    /// The recording directory and where the archive is kept.
+    fn resolve(&self) -> Result<(PathBuf, Store)> {
         if let Some(d) = &self.dir {
-            return Ok(d.clone());
+            return Ok((d.clone(), Store::Sqlite));
         }
         let c = imupose_daemon::config::Config::load(&self.config)
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        Ok(c.record.dir)
+        Ok((c.record.dir, c.archive.store()))
     }
 }
 
@@ -84,10 +86,16 @@ pub enum Command {
         #[command(flatten)]
         place: Place,
     },
-    /// Rebuilds the index of DIR from its recordings (metrics recomputed by this version).
+    /// Rebuilds the index of DIR from its recordings (metrics recomputed by this version);
+    /// with `--config` naming a server (`[archive] url`), uploads this station's
+    /// recordings there.
     Reindex {
         /// The recording directory.
         dir: PathBuf,
+        /// A daemon config whose `[archive]` says where the archive is (default: the
+        /// SQLite index in DIR).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
 }
 
@@ -137,7 +145,8 @@ fn print_sessions(v: &[SessionSummary]) {
 }
 
 fn open(place: &Place) -> Result<Archive> {
-    Archive::open_existing(&place.dir()?)
+    let (dir, store) = place.resolve()?;
+    Archive::open_existing_with(&dir, &store)
 }
 
 /// Runs the verb.
@@ -181,7 +190,7 @@ pub fn run(args: Args) -> Result<()> {
         } => {
             let a = open(&place)?;
             let Some(d) = a.session(&session)? else {
-                bail!("no session {session:?} in {}", a.dir().display());
+                bail!("no session {session:?} in {}", a.place());
             };
             if json {
                 println!("{}", serde_json::to_string_pretty(&d)?);
@@ -191,6 +200,9 @@ pub fn run(args: Args) -> Result<()> {
             println!("session      {}", s.id);
             if let Some(id) = &s.session_id {
                 println!("session id   {id}");
+            }
+            if let Some(st) = &s.station {
+                println!("station      {st}");
             }
             println!(
                 "patient      {}",
@@ -279,23 +291,42 @@ pub fn run(args: Args) -> Result<()> {
             );
         }
         Command::Delete { patient, place } => {
-            let d = open(&place)?.delete_patient(&patient)?;
+            let a = open(&place)?;
+            let d = a.delete_patient(&patient)?;
             println!(
                 "deleted {} session(s) from the index and {} file(s) or folder(s); the index was vacuumed",
                 d.sessions,
                 d.files.len()
             );
+            if !d.other_stations.is_empty() {
+                println!(
+                    "recorded on other stations too: {} (their own recordings stay there: run this delete on each)",
+                    d.other_stations.join(", ")
+                );
+            }
+            if let Some(n) = &d.note {
+                println!("note: {n}");
+            }
         }
-        Command::Reindex { dir } => reindex(&dir)?,
+        Command::Reindex { dir, config } => {
+            let store = match config {
+                Some(c) => imupose_daemon::config::Config::load(&c)
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .archive
+                    .store(),
+                None => Store::Sqlite,
+            };
+            reindex(&dir, &store)?
+        }
     }
     Ok(())
 }
 
-fn reindex(dir: &Path) -> Result<()> {
+fn reindex(dir: &Path, store: &Store) -> Result<()> {
     if !dir.is_dir() {
         bail!("{}: no such directory", dir.display());
     }
-    let (a, r) = Archive::reindex(dir)?;
+    let (a, r) = Archive::reindex_with(dir, store)?;
     if let Some(p) = &r.moved_aside {
         println!("the index was damaged: moved aside to {}", p.display());
     }
@@ -308,7 +339,7 @@ fn reindex(dir: &Path) -> Result<()> {
         imupose_archive::SOFTWARE,
         r.live,
         r.dropped,
-        Archive::index_path(a.dir()).display()
+        a.place()
     );
     Ok(())
 }

@@ -1,12 +1,14 @@
 //! The archive's routes (docs/stream.md, "HTTP API"; docs/archive.md): the patients, a
 //! patient's sessions, one session with its repetitions, its time-normalised repetition
 //! curves and its report's files, each one call into `imupose_archive` on the index
-//! beside the daemon's recordings (`[record] dir`), run off the network thread.
+//! beside the daemon's recordings (`[record] dir`) or on the clinic's server
+//! (`[archive] url`, every station's sessions), run off the network thread.
 //!
 //! Behind the same middleware as every route (token, `Host`, `Origin`). Ids in a path are
 //! checked first: 1 to 64 of `A-Z a-z 0-9 . _ -`, not `.` or `..` (400 otherwise); an
 //! unknown one is a 404. A report file is named by its plain file name and found by
-//! listing the session's report directory ([`imupose_archive::Archive::report_file`]):
+//! listing the session's report directory ([`imupose_archive::Archive::report_file`]),
+//! or on the archive server by that name ([`imupose_archive::Archive::report_bytes`]):
 //! no path is ever built from the request. Nothing here logs a patient id.
 
 use std::path::Path as FsPath;
@@ -69,7 +71,8 @@ async fn with_archive(
         return error(StatusCode::NOT_FOUND, "no archive on this server");
     };
     let r = tokio::task::spawn_blocking(move || {
-        if !Archive::index_path(&dir).is_file() {
+        // SQLite: no index file yet, nothing recorded; a server: always there
+        if !Archive::exists(&dir) {
             return f(None);
         }
         let a = Archive::open(&dir)?;
@@ -228,14 +231,9 @@ async fn report(server: &Server, id: String, file: String) -> Response {
         if a.session(&id)?.is_none() {
             return unknown("session");
         }
-        match a.report_file(&id, &file)? {
-            Some(p) => match std::fs::read(&p) {
-                Ok(body) => Ok(Answer::File(content_type(&p), body)),
-                Err(e) => Ok(Answer::Error(
-                    StatusCode::NOT_FOUND,
-                    format!("report file cannot be read: {e}"),
-                )),
-            },
+        // from the report directory (SQLite) or the server (any station's report)
+        match a.report_bytes(&id, &file)? {
+            Some(body) => Ok(Answer::File(content_type(FsPath::new(&file)), body)),
             None => unknown("report file"),
         }
     })

@@ -413,7 +413,14 @@ async fn abusive(mut t: Transport, why: &str, peer: SocketAddr) {
                 code: CloseCode::Size,
                 reason: "".into(),
             };
-            let _ = tokio::time::timeout(Duration::from_millis(200), ws.close(Some(close))).await;
+            // tungstenite's own close (with the frame), named: with futures-sink's `alloc`
+            // feature on (the archive's PostgreSQL client), `Box<WsStream>` is a `Sink` too
+            // and `ws.close(…)` would pick `SinkExt::close`
+            let _ = tokio::time::timeout(
+                Duration::from_millis(200),
+                WsStream::close(&mut ws, Some(close)),
+            )
+            .await;
             drain(ws.get_mut()).await;
         }
     }
@@ -581,7 +588,9 @@ pub(crate) async fn run(
                 code: CloseCode::Away,
                 reason: "".into(),
             };
-            let _ = tokio::time::timeout(Duration::from_millis(200), ws.close(Some(close))).await;
+            let _ =
+                tokio::time::timeout(Duration::from_millis(200), WsStream::close(ws, Some(close)))
+                    .await;
         }
     }
     Ok(Ended::Shutdown)
