@@ -116,7 +116,8 @@ pub const CURVE_POINTS: usize = imupose_offline::report::CURVE_POINTS;
 pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
 
 /// Largest file a server archive stores per row, bytes (PostgreSQL's `bytea` holds up to
-/// 1 GiB; a recording is read whole to be sent): 512 MiB, over 1 h of 200-Hz samples.
+/// 1 GiB; a recording is read whole to be sent): 512 MiB, about 3 h of three sensors at
+/// 200 Hz.
 pub const MAX_FILE_BYTES: u64 = 512 << 20;
 
 /// Where the archive is kept.

@@ -347,7 +347,7 @@ pub fn schema_version(c: &mut postgres::Client) -> Result<i64> {
 /// transaction under an advisory lock (two stations opening a new database at once).
 pub fn migrate(c: &mut postgres::Client) -> Result<()> {
     // the lock's key: any constant of this program ("imupose" in ASCII, as a number)
-    const LOCK: i64 = 0x696d_7570_6f73_65;
+    const LOCK: i64 = 0x0069_6d75_706f_7365;
     let target = PG_MIGRATIONS.len() as i64;
     if schema_version(c)? == target {
         return Ok(());
