@@ -101,7 +101,8 @@ pub fn is_local(cfg: &postgres::Config) -> bool {
             name.eq_ignore_ascii_case("localhost")
                 || name
                     .trim_matches(['[', ']'])
-                    .parse::<std::net::IpAddr>()
+                    // (an address value, core's: nothing here opens a socket)
+                    .parse::<core::net::IpAddr>()
                     .is_ok_and(|ip| ip.is_loopback())
         }
     });

@@ -59,6 +59,7 @@ fn the_archive_on_postgresql() {
     };
     let t = std::time::Instant::now();
     an_archive_at_schema_1_is_migrated(&server);
+    tls_to_the_server_is_used_and_checked(&server);
     two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(&server);
     eprintln!("PostgreSQL tests: {:.1} s", t.elapsed().as_secs_f64());
 }
@@ -128,6 +129,38 @@ fn an_archive_at_schema_1_is_migrated(server: &PgServer) {
         "{msg}"
     );
     assert!(redacted("postgres://imu:s3cret@h/x").contains("***"));
+}
+
+/// Over TCP the server takes TLS only (`hostssl`): the archive connects with rustls, the
+/// server's certificate checked against the CA it is given, and refused without it.
+fn tls_to_the_server_is_used_and_checked(server: &PgServer) {
+    server.create_db("tls");
+    let url = server.tcp_url("tls");
+    let dir = imupose_testkit::temp_dir("pg-tls");
+    let tls = |ca: Option<PathBuf>, url: &str| {
+        Archive::open_with(
+            &dir,
+            &Store::Postgres(PgSettings {
+                url: url.into(),
+                station: "st".into(),
+                password_file: None,
+                ca_file: ca,
+            }),
+        )
+    };
+    let a = tls(Some(server.ca_file()), &url).expect("TLS with the test CA");
+    assert_eq!(a.schema_version().unwrap(), PG_MIGRATIONS.len() as i64);
+    assert!(a.sessions(&PatientFilter::All).unwrap().is_empty());
+    // the same server without its CA: the certificate is not trusted
+    let e = format!("{:#}", tls(None, &url).err().unwrap());
+    assert!(
+        e.contains("cannot connect") && e.to_lowercase().contains("certificate"),
+        "{e}"
+    );
+    // and without TLS the server refuses TCP: the connection above was TLS
+    let plain = url.replace("sslmode=require", "sslmode=disable");
+    let e = format!("{:#}", tls(Some(server.ca_file()), &plain).err().unwrap());
+    assert!(e.contains("no encryption") || e.contains("pg_hba"), "{e}");
 }
 
 fn two_stations_at_once_lose_nothing_and_a_delete_leaves_nothing(server: &PgServer) {

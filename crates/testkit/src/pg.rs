@@ -7,6 +7,11 @@
 //! [`PgServer::start`] returns `None`, after printing how to install the package, when
 //! it is not installed, except under `CI=true`, where a test that cannot run fails.
 //!
+//! It also listens on 127.0.0.1 at a free port ([`PgServer::tcp_url`]), TLS only there
+//! (`hostssl` in `pg_hba.conf`, a plain TCP connection is refused), with a certificate for
+//! `localhost` and `127.0.0.1` signed by a test CA ([`PgServer::ca_file`]) that `openssl`
+//! (a dependency of the package, through `ssl-cert`) makes at start.
+//!
 //! The server is made for tests of erasure: `wal_recycle = off` (old WAL segments are
 //! removed, not renamed and kept), `fsync = off` (speed; its data is thrown away).
 
@@ -19,6 +24,8 @@ pub struct PgServer {
     bin: PathBuf,
     /// Run the server's tools as `postgres` (the test runs as root).
     as_postgres: bool,
+    /// Its TCP port on 127.0.0.1 (and its socket's name, `.s.PGSQL.<port>`).
+    port: u16,
 }
 
 /// The newest `/usr/lib/postgresql/<version>/bin` holding `initdb`.
@@ -74,10 +81,16 @@ impl PgServer {
         let as_postgres = is_root();
         let dir = crate::temp_dir("pg");
         std::fs::create_dir_all(dir.join("sock")).unwrap();
+        // a free port: bound, read, released (the server binds it a moment later)
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
         let s = PgServer {
             dir,
             bin,
             as_postgres,
+            port,
         };
         if as_postgres {
             // the package's user owns the cluster
@@ -104,9 +117,19 @@ impl PgServer {
             .output()
             .expect("initdb");
         ok(out, "initdb");
+        s.make_certificates();
+        // the socket without a password; TCP with TLS only
+        std::fs::write(
+            s.data_dir().join("pg_hba.conf"),
+            "local all all trust\nhostssl all all 127.0.0.1/32 trust\n",
+        )
+        .unwrap();
+        let tls = s.dir.join("tls");
         let conf = format!(
-            "\nlisten_addresses = ''\nunix_socket_directories = '{}'\nfsync = off\nsynchronous_commit = off\nfull_page_writes = off\nwal_recycle = off\nwal_level = minimal\nmax_wal_senders = 0\nmax_connections = 50\n",
-            s.socket_dir().display()
+            "\nlisten_addresses = '127.0.0.1'\nport = {port}\nunix_socket_directories = '{}'\nssl = on\nssl_cert_file = '{}'\nssl_key_file = '{}'\nfsync = off\nsynchronous_commit = off\nfull_page_writes = off\nwal_recycle = off\nwal_level = minimal\nmax_wal_senders = 0\nmax_connections = 50\n",
+            s.socket_dir().display(),
+            tls.join("server.pem").display(),
+            tls.join("server.key").display(),
         );
         let pc = s.data_dir().join("postgresql.conf");
         let mut text = std::fs::read_to_string(&pc).unwrap();
@@ -130,6 +153,106 @@ impl PgServer {
             );
         }
         Some(s)
+    }
+
+    /// A test CA and the server's certificate (EC P-256) for `localhost` and `127.0.0.1`,
+    /// in `tls/`, the key readable by the server only.
+    fn make_certificates(&self) {
+        let tls = self.dir.join("tls");
+        std::fs::create_dir_all(&tls).unwrap();
+        let openssl = |args: &[&str]| {
+            let out = Command::new("openssl")
+                .current_dir(&tls)
+                .args(args)
+                .output()
+                .expect("openssl (installed with postgresql, through ssl-cert)");
+            ok(out, &format!("openssl {}", args.join(" ")));
+        };
+        let ec = [
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+        ];
+        let mut ca = vec!["req", "-x509"];
+        ca.extend(ec);
+        ca.extend([
+            "-keyout",
+            "ca.key",
+            "-out",
+            "ca.pem",
+            "-days",
+            "2",
+            "-subj",
+            "/CN=imupose test CA",
+            "-addext",
+            "basicConstraints=critical,CA:TRUE",
+            "-addext",
+            "keyUsage=critical,keyCertSign,cRLSign",
+        ]);
+        openssl(&ca);
+        let mut req = vec!["req"];
+        req.extend(ec);
+        req.extend([
+            "-keyout",
+            "server.key",
+            "-out",
+            "server.csr",
+            "-subj",
+            "/CN=localhost",
+        ]);
+        openssl(&req);
+        std::fs::write(
+            tls.join("server.ext"),
+            "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\nkeyUsage=critical,digitalSignature\nextendedKeyUsage=serverAuth\n",
+        )
+        .unwrap();
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            "server.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            "server.pem",
+            "-days",
+            "2",
+            "-extfile",
+            "server.ext",
+        ]);
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(
+            tls.join("server.key"),
+            std::fs::Permissions::from_mode(0o600),
+        )
+        .unwrap();
+        if self.as_postgres {
+            let out = Command::new("chown")
+                .args(["-R", "postgres:postgres"])
+                .arg(&tls)
+                .output()
+                .expect("chown");
+            ok(out, "chown the certificates to postgres");
+        }
+    }
+
+    /// The test CA's certificate (PEM), which signs the server's.
+    pub fn ca_file(&self) -> PathBuf {
+        self.dir.join("tls/ca.pem")
+    }
+
+    /// The URL of database `db` over TCP to `localhost` at the server's port, TLS
+    /// required (`sslmode=require`).
+    pub fn tcp_url(&self, db: &str) -> String {
+        format!(
+            "postgres://postgres@localhost:{}/{db}?sslmode=require",
+            self.port
+        )
     }
 
     /// One of the server's programs, run as `postgres` when the test is root.
@@ -169,7 +292,7 @@ impl PgServer {
                 b => format!("%{b:02X}"),
             })
             .collect();
-        format!("postgres://postgres@{host}/{db}")
+        format!("postgres://postgres@{host}:{}/{db}", self.port)
     }
 
     /// Creates database `db`; returns its URL.
@@ -184,6 +307,7 @@ impl PgServer {
         let out = Command::new(self.bin.join("psql"))
             .arg("-h")
             .arg(self.socket_dir())
+            .args(["-p", &self.port.to_string()])
             .args(["-U", "postgres", "-d", db, "-X", "-q", "-A", "-t"])
             .args(["-v", "ON_ERROR_STOP=1", "-c", sql])
             .output()

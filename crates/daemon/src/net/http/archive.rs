@@ -232,9 +232,16 @@ async fn report(server: &Server, id: String, file: String) -> Response {
             return unknown("session");
         }
         // from the report directory (SQLite) or the server (any station's report)
-        match a.report_bytes(&id, &file)? {
-            Some(body) => Ok(Answer::File(content_type(FsPath::new(&file)), body)),
-            None => unknown("report file"),
+        match a.report_bytes(&id, &file) {
+            Ok(Some(body)) => Ok(Answer::File(content_type(FsPath::new(&file)), body)),
+            Ok(None) => unknown("report file"),
+            // a file listed but gone or unreadable beside the recordings: not found, with
+            // the reason; a server's failure is the server's (500)
+            Err(e) if a.station().is_none() => Ok(Answer::Error(
+                StatusCode::NOT_FOUND,
+                format!("report file cannot be read: {e:#}"),
+            )),
+            Err(e) => Err(e),
         }
     })
     .await
