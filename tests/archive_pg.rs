@@ -1,6 +1,7 @@
 //! The archive on PostgreSQL end to end (docs/archive.md, "Several stations"): two
 //! daemons (`imupose run` replaying the demo, `[archive] url` naming one server, two
-//! station names) record five sessions at the same time; the History routes of one
+//! station names) record six sessions at the same time, five of one patient; the History
+//! routes of one
 //! (`GET /api/patients`, `/api/patients/{id}/sessions`, `/api/sessions/{id}`, its report)
 //! show the other's sessions too; `imupose archive list/delete --config` on the server;
 //! after the delete no byte of the patient is in any file of the server's data directory.
@@ -93,13 +94,14 @@ fn two_stations_share_one_postgresql_archive() {
     let root = temp_dir("archive-pg");
     let a = station(&root, "station-a", &url, "P-0042");
     let b = station(&root, "station-b", &url, "P-0042");
-    // both daemons record at once: A three sessions, B two
+    // both daemons record at once, three sessions each: P-0042's five, P-0099's one
     let (da, db) = (WebDaemon::spawn(&a.cfg), WebDaemon::spawn(&b.cfg));
     std::thread::sleep(Duration::from_secs(4));
     let a2 = start_session(&da, "P-0042", 1.71);
-    let b2 = start_session(&db, "P-0099", 1.80);
+    let b2 = start_session(&db, "P-0042", 1.71);
     std::thread::sleep(Duration::from_secs(5));
     let a3 = start_session(&da, "P-0042", 1.72);
+    let b3 = start_session(&db, "P-0099", 1.80);
     std::thread::sleep(Duration::from_secs(5));
     stop(db);
 
@@ -111,8 +113,8 @@ fn two_stations_share_one_postgresql_archive() {
         let j = r.json();
         let s = j["sessions"].as_array().unwrap().clone();
         let ended = s.iter().filter(|x| x["state"] == "ended").count();
-        // A's S1 and S2 ended, its S3 live; B's S1 ended
-        if s.len() == 4 && ended == 3 {
+        // A's S1 and S2 ended, its S3 live; B's S1 and S2 ended
+        if s.len() == 5 && ended == 4 {
             break s;
         }
         assert!(t.elapsed() < Duration::from_secs(30), "{j}");
@@ -122,7 +124,14 @@ fn two_stations_share_one_postgresql_archive() {
         .iter()
         .map(|s| s["station"].as_str().unwrap())
         .collect();
-    assert_eq!(stations.iter().filter(|s| **s == "station-b").count(), 1);
+    assert_eq!(stations.iter().filter(|s| **s == "station-b").count(), 2);
+    // oldest first across the stations: each station's sessions in their order
+    let b_ids: Vec<&str> = sessions
+        .iter()
+        .filter(|s| s["station"] == "station-b")
+        .map(|s| s["id"].as_str().unwrap())
+        .collect();
+    assert_eq!(b_ids[1], format!("station-b.{b2}"), "{b_ids:?}");
     let b1 = sessions
         .iter()
         .find(|s| s["station"] == "station-b")
@@ -145,9 +154,9 @@ fn two_stations_share_one_postgresql_archive() {
     let stem = b1_id.strip_prefix("station-b.").unwrap();
     let local = std::fs::read(b.recs.join(format!("{stem}-report/report.html"))).unwrap();
     assert_eq!(rep.body, local);
-    // B's second session, by the archive's id (the daemon's session id names A's own
+    // B's third session, by the archive's id (the daemon's session id names A's own
     // first: A's daemon may have given the same one)
-    let d = get(da.http, &format!("/api/sessions/station-b.{b2}")).json();
+    let d = get(da.http, &format!("/api/sessions/station-b.{b3}")).json();
     assert_eq!(d["patient"], "P-0099");
     assert_eq!(d["station"], "station-b");
     assert!(!d["repetitions"].as_array().unwrap().is_empty(), "{d}");
@@ -160,17 +169,18 @@ fn two_stations_share_one_postgresql_archive() {
     let t = Instant::now();
     let list = loop {
         let l = archive(&["list"], &a.cfg);
-        if l.lines().skip(1).filter(|l| l.contains(" ended ")).count() == 5 {
+        if l.lines().skip(1).filter(|l| l.contains(" ended ")).count() == 6 {
             break l;
         }
         assert!(t.elapsed() < Duration::from_secs(30), "{l}");
         std::thread::sleep(Duration::from_millis(300));
     };
-    assert_eq!(list.lines().count(), 6, "{list}");
+    assert_eq!(list.lines().count(), 7, "{list}");
     for id in [
         format!("station-a.{a2}"),
         format!("station-a.{a3}"),
         format!("station-b.{b2}"),
+        format!("station-b.{b3}"),
     ] {
         assert!(list.contains(&id), "{id}: {list}");
     }
@@ -181,7 +191,7 @@ fn two_stations_share_one_postgresql_archive() {
     server.psql("clinic", "CHECKPOINT");
     assert!(!server.files_holding(b"P-0042").is_empty());
     let out = archive(&["delete", "--patient", "P-0042"], &a.cfg);
-    assert!(out.starts_with("deleted 4 session(s)"), "{out}");
+    assert!(out.starts_with("deleted 5 session(s)"), "{out}");
     assert!(out.contains("other stations too: station-b"), "{out}");
     server.psql("clinic", "CHECKPOINT");
     assert_eq!(server.files_holding(b"P-0042"), Vec::<PathBuf>::new());
@@ -214,10 +224,10 @@ fn two_stations_share_one_postgresql_archive() {
             .output()
             .unwrap(),
     );
-    // header, B1 (P-0042) back, B2 (P-0099)
-    assert_eq!(archive(&["list"], &a.cfg).lines().count(), 3);
+    // header, B1 and B2 (P-0042) back, B3 (P-0099)
+    assert_eq!(archive(&["list"], &a.cfg).lines().count(), 4);
     let out = archive(&["delete", "--patient", "P-0042"], &b.cfg);
-    assert!(out.starts_with("deleted 1 session(s)"), "{out}");
+    assert!(out.starts_with("deleted 2 session(s)"), "{out}");
     assert_eq!(holding(&b.recs), 0);
     server.psql("clinic", "CHECKPOINT");
     assert_eq!(server.files_holding(b"P-0042"), Vec::<PathBuf>::new());
