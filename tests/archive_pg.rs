@@ -4,7 +4,8 @@
 //! routes of one
 //! (`GET /api/patients`, `/api/patients/{id}/sessions`, `/api/sessions/{id}`, its report)
 //! show the other's sessions too; `imupose archive list/delete --config` on the server;
-//! after the delete no byte of the patient is in any file of the server's data directory.
+//! after the delete no byte of the patient is in any file of the server's data directory;
+//! a daemon whose server cannot be reached records anyway and uploads with `reindex`.
 //!
 //! One server (`imupose_testkit::pg`) for the binary; skipped with a message when
 //! PostgreSQL is not installed, failed under `CI=true`.
@@ -59,8 +60,9 @@ fn start_session(d: &WebDaemon, patient: &str, height: f64) -> String {
     r.json()["id"].as_str().unwrap().to_string()
 }
 
-/// Stops a daemon as systemd does (its last session ends and is indexed).
-fn stop(mut d: WebDaemon) {
+/// Stops a daemon as systemd does (its last session ends and is indexed); returns its
+/// log.
+fn stop(mut d: WebDaemon) -> Vec<String> {
     d.proc.signal("TERM");
     let t = Instant::now();
     while d.proc.child.try_wait().unwrap().is_none() {
@@ -70,6 +72,11 @@ fn stop(mut d: WebDaemon) {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
+    let mut log = Vec::new();
+    while let Ok(l) = d.proc.log.recv_timeout(Duration::from_secs(2)) {
+        log.push(l);
+    }
+    log
 }
 
 fn archive(args: &[&str], cfg: &Path) -> String {
@@ -94,6 +101,14 @@ fn two_stations_share_one_postgresql_archive() {
     let root = temp_dir("archive-pg");
     let a = station(&root, "station-a", &url, "P-0042");
     let b = station(&root, "station-b", &url, "P-0042");
+    // a third station whose server cannot be reached (a password in its URL)
+    let sc = station(
+        &root,
+        "station-c",
+        "postgres://postgres:s3cret@%2Fnonexistent%2Fsock/clinic",
+        "P-0077",
+    );
+    let dc = WebDaemon::spawn(&sc.cfg);
     // both daemons record at once, three sessions each: P-0042's five, P-0099's one
     let (da, db) = (WebDaemon::spawn(&a.cfg), WebDaemon::spawn(&b.cfg));
     std::thread::sleep(Duration::from_secs(4));
@@ -104,6 +119,18 @@ fn two_stations_share_one_postgresql_archive() {
     let b3 = start_session(&db, "P-0099", 1.80);
     std::thread::sleep(Duration::from_secs(5));
     stop(db);
+    // C recorded all along, warning that its sessions are not in the archive, never
+    // printing the password
+    let c_log = stop(dc).join("\n");
+    assert!(c_log.contains("cannot connect"), "{c_log}");
+    assert!(!c_log.contains("s3cret"), "{c_log}");
+    assert!(
+        std::fs::read_dir(&sc.recs)
+            .unwrap()
+            .flatten()
+            .any(|e| e.file_name().to_string_lossy().ends_with(".csv")),
+        "C's recording"
+    );
 
     // A's History routes show B's sessions (B's recordings are on B only)
     let t = Instant::now();
@@ -231,6 +258,25 @@ fn two_stations_share_one_postgresql_archive() {
     assert_eq!(holding(&b.recs), 0);
     server.psql("clinic", "CHECKPOINT");
     assert_eq!(server.files_holding(b"P-0042"), Vec::<PathBuf>::new());
+    // C's server back: `reindex --config` uploads what it recorded meanwhile
+    let good = std::fs::read_to_string(&sc.cfg).unwrap().replace(
+        "postgres://postgres:s3cret@%2Fnonexistent%2Fsock/clinic",
+        &url,
+    );
+    let fixed = sc.cfg.with_file_name("fixed.toml");
+    std::fs::write(&fixed, good).unwrap();
+    ok_stdout(
+        &bin()
+            .args(["archive", "reindex"])
+            .arg(&sc.recs)
+            .arg("--config")
+            .arg(&fixed)
+            .output()
+            .unwrap(),
+    );
+    let list = archive(&["list", "--patient", "P-0077"], &a.cfg);
+    assert_eq!(list.lines().count(), 2, "{list}");
+    assert!(list.contains("station-c."), "{list}");
     eprintln!(
         "two stations on PostgreSQL: {:.1} s",
         t0.elapsed().as_secs_f64()
