@@ -77,9 +77,12 @@ pub fn redacted(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
         return "(not a postgres:// URL)".into();
     };
-    let (auth, tail) = match rest.find('@') {
-        Some(at) if rest[..at].find('/').is_none() => (&rest[..at], &rest[at..]),
-        _ => return url.split('?').next().unwrap_or(url).to_string(),
+    // the authority ends at the path or the query; its credentials end at its last `@`
+    // (an unencoded `@` in a password stays hidden)
+    let end = rest.find(['/', '?']).unwrap_or(rest.len());
+    let (auth, tail) = match rest[..end].rfind('@') {
+        Some(at) => (&rest[..at], &rest[at..]),
+        None => return url.split('?').next().unwrap_or(url).to_string(),
     };
     let user = auth.split(':').next().unwrap_or("");
     let shown = if auth.contains(':') {
@@ -401,6 +404,14 @@ mod tests {
             "postgres://imu@db/imupose"
         );
         assert_eq!(redacted("mysql:x"), "(not a postgres:// URL)");
+        assert_eq!(
+            redacted("postgres://imu:p@ss@db/imupose"),
+            "postgres://imu:***@db/imupose"
+        );
+        assert_eq!(
+            redacted("postgres://db/imupose?user=imu&password=s3cret"),
+            "postgres://db/imupose"
+        );
         let s = settings("postgres://imu:s3cret@db.clinic/imupose");
         assert!(!format!("{s:?}").contains("s3cret"));
         let e = config(&settings("postgres://imu:s3cret@db.clinic/")).unwrap_err();
