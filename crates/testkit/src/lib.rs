@@ -3,7 +3,8 @@
 //! CLI's error contract ([`bin`], [`stdout_of`], [`cli`]), the daemon launcher
 //! ([`daemon`]), clients of the daemon's TCP stream ([`stream`]) and of its HTTP server:
 //! plain requests, SSE and WebSocket ([`http`]), TLS clients ([`tls`]), network
-//! namespaces for tests off loopback ([`netns`]), process and filesystem fixtures
+//! namespaces for tests off loopback ([`netns`]), a PostgreSQL server in a temp dir
+//! ([`pg`]), process and filesystem fixtures
 //! ([`proc`]) and a counting allocator ([`alloc`]).
 //!
 //! Test outputs meant to be looked at afterwards (screenshots) go under the test's own
@@ -20,6 +21,7 @@ pub mod cli;
 pub mod daemon;
 pub mod http;
 pub mod netns;
+pub mod pg;
 pub mod proc;
 pub mod stream;
 pub mod tls;
