@@ -73,7 +73,8 @@ pub struct Stats {
     pub accel_bias_bound_bits: AtomicU64,
     /// The largest mean squared innovation seen in the model, `f64` bits (NaN: not yet).
     pub innovation_peak_bits: AtomicU64,
-    /// Sensor moves the mount check found this session ([`Stats::mount_moved`]).
+    /// Sensor moves the mount check found this patient session
+    /// (`imupose_pipeline::estimator::MountMoves`; each also sent as a `warning`).
     pub mount_moves: AtomicU64,
     /// Frames serialised and fanned out to clients.
     pub frames_sent: AtomicU64,

@@ -715,7 +715,13 @@ pub fn render(sc: &SessionScores) -> String {
         cell(f.hip_rms()),
         cell(f.chain_knee_rms())
     );
-    if !sc.mount_events.is_empty() {
+    if sc.mount_events.is_empty() {
+        let _ = writeln!(
+            s,
+            "\nno slips or re-straps; moves the mount check found: {}",
+            sc.mount_false
+        );
+    } else {
         let _ = writeln!(
             s,
             "\nslips and re-straps (flagged: the first frame with a joint inconsistent within {FLAG_WINDOW_S:.0} s; found: the mount check's move within {FOUND_WINDOW_S:.0} s); moves found with none before them: {}",
