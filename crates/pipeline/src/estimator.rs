@@ -117,10 +117,10 @@ pub const TURN_KEEP_DEG: f64 = 2.0;
 /// A sensor on the tibia or the thigh moved on its segment (slipped, re-strapped) when the
 /// rotation between the two sensors' own orientations, outside the knee's flexion, differs
 /// by more than this between two standings of the same stretch in the model, degrees
-/// ([`Pipeline::mount_moves`]). Chosen on the whole-session family (docs/estimator.md,
-/// "Slips and re-straps"): drift between standings reaches 1.5–3°, the simulated slips
-/// and re-straps 2.4–7.9°.
-pub const MOUNT_MOVE_DEG: f64 = 3.0;
+/// ([`Pipeline::mount_moves`]). Chosen by ablation on held-out whole sessions
+/// (docs/estimator.md, "Slips and re-straps": at 4° 8 of 12 moves found, every one from
+/// 5.4° on but one, and 3 false finds in 80 minutes without slips; 5 at 3°, 9 at 2.5°).
+pub const MOUNT_MOVE_DEG: f64 = 4.0;
 /// A standing is compared for [`MOUNT_MOVE_DEG`] once both stance gates have been open
 /// this long, s (the mean over that second is the standing's).
 pub const MOUNT_CHECK_S: f64 = 1.0;
