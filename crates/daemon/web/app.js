@@ -33,7 +33,7 @@ const GROUPS = [
 const state = {
   names: ANGLES.slice(), leg: "right", t: [], a: ANGLES.map(() => []), f: ANGLES.map(() => []), last: null,
   samples: 0, settled: false, sensors: {}, lastMsgAt: 0, reps: [], rep: null, session: null,
-  warning: null, connected: false,
+  warning: null, mountMoves: 0, connected: false,
   // the whole session as received (times, seven angles or nulls): the repetitions' input
   hist: { t: [], a: [] }, histDone: 0, repsAt: 0, subject: null, notCounted: 0,
 };
@@ -506,6 +506,9 @@ function onMessage(m) {
     }
     case "status":
       state.sensors = m.sensors || {};
+      // (the mount check's finds this session: a page opened after the `warning` still
+      // asks for the new standing)
+      state.mountMoves = (m.estimator && m.estimator.mount_moves) || 0;
       renderSensors();
       break;
     case "warning":
@@ -541,6 +544,7 @@ function renderBanner() {
   if (state.stale && state.stale.length) parts.push(`Sensor stale: ${state.stale.join(", ")}: angles downstream are predicted only.`);
   if (state.outOfModel) parts.push("Out of the model (the foot left the floor: walking, turning): angles are not valid until the patient stands still for a moment.");
   if (state.warning) parts.push(`Warning: ${state.warning}`);
+  else if (state.mountMoves > 0) parts.push(`A sensor on the tibia or thigh moved on the leg this session (${state.mountMoves}×): check its strap, then start a new session from a quiet standing.`);
   b.textContent = parts.join("  ·  ");
   b.classList.toggle("hidden", parts.length === 0);
   requestAnimationFrame(resizePlots);
