@@ -643,8 +643,10 @@ fn dashboard_reads_at_1920_1366_and_1024() {
                  const over = p.el.querySelector('.u-over').getBoundingClientRect();
                  const ax = p.u.axes[1];
                  const [lo, hi] = [p.u.scales.y.min, p.u.scales.y.max];
-                 const labelled = (ax._splits || []).filter((v, i) => v >= lo && v <= hi && ax._values && ax._values[i] != null && String(ax._values[i]).trim() !== '');
-                 return {id: p.el.id, area: over.height, height: p.u.height, width: over.width, ticks: labelled.length, labels: ax._values};
+                 const idx = (ax._splits || []).map((v, i) => i).filter((i) => { const v = ax._splits[i]; return v >= lo && v <= hi && ax._values && ax._values[i] != null && String(ax._values[i]).trim() !== ''; });
+                 // each label the tick's own value, not a rounding of it ("0.3" at 0.25)
+                 const inexact = idx.filter((i) => Math.abs(parseFloat(ax._values[i]) - ax._splits[i]) > 1e-6).map((i) => `${ax._values[i]} at ${ax._splits[i]}`);
+                 return {id: p.el.id, area: over.height, height: p.u.height, width: over.width, ticks: idx.length, labels: ax._values, inexact};
                })"#,
         );
         eprintln!("{w}×{h}: {plots}");
@@ -661,6 +663,12 @@ fn dashboard_reads_at_1920_1366_and_1024() {
                 p["id"],
                 p["ticks"],
                 p["labels"]
+            );
+            assert_eq!(
+                p["inexact"],
+                json!([]),
+                "{w}×{h}: {}'s y labels are not their ticks' values",
+                p["id"]
             );
         }
         let overflow = b.js(

@@ -5,6 +5,14 @@
 "use strict";
 
 const TOKEN = new URLSearchParams(location.search).get("token");
+// The y axes' labels, degrees: as many decimals as the tick step has (at least one, zeros
+// trimmed): with one decimal, ticks 0.05° apart read "2.1" twice and 0.25° apart "0.3".
+const stepDecimals = (incr) => {
+  for (let d = 1; d < 4; d++) if (Math.abs(incr * 10 ** d - Math.round(incr * 10 ** d)) < 1e-6) return d;
+  return 4;
+};
+const yLabels = (u, splits, axis, space, incr) =>
+  splits.map((v) => (Math.abs(v) < 1e-9 ? "0" : String(+v.toFixed(stepDecimals(incr)))));
 const withToken = (u) => (TOKEN ? u + (u.includes("?") ? "&" : "?") + "token=" + encodeURIComponent(TOKEN) : u);
 const api = (path, body) => fetch(withToken(path), body === undefined ? {} : {
   method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
@@ -67,7 +75,7 @@ const plots = GROUPS.map((g) => {
       { size: 24, font, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 4 } },
       // at least one labelled tick every 40 px: three or more on any plot the layout gives
       { size: 40, font, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 4 }, space: 24,
-        values: (u, splits) => splits.map((v) => (Math.abs(v) < 1e-9 ? "0" : String(+v.toFixed(1)))) },
+        values: yLabels },
     ],
     cursor: { show: false },
   };
@@ -769,7 +777,7 @@ const CURVES = [
 ];
 const HFONT = "11px system-ui, sans-serif";
 const yAxis = () => ({ size: 40, font: HFONT, stroke: "#5d6878", grid: { stroke: "#eef1f4" }, ticks: { size: 4 }, space: 22,
-  values: (u, splits) => splits.map((v) => (Math.abs(v) < 1e-9 ? "0" : String(+v.toFixed(1)))) });
+  values: yLabels });
 const plotSize = (el) => ({ width: Math.max(80, el.clientWidth), height: Math.max(60, el.clientHeight) });
 
 // A y-range holding [lo, hi] with 5 % margins, at least `span` tall (centred; from 0 for
