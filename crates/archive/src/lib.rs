@@ -500,6 +500,19 @@ fn read_for_upload(p: &Path) -> Result<Vec<u8>> {
     std::fs::read(p).with_context(|| format!("{}: cannot read", p.display()))
 }
 
+/// Replaces session `id`'s stored files (a server archive's `files` table) by `files`
+/// ([`session_files`]), inside the caller's transaction.
+fn replace_files(tx: &Db, id: &str, files: Vec<(&'static str, String, Vec<u8>)>) -> Result<()> {
+    tx.exec("DELETE FROM files WHERE session = ?1", vals![id])?;
+    for (kind, name, bytes) in files {
+        tx.exec(
+            "INSERT INTO files (session, kind, name, bytes) VALUES (?1, ?2, ?3, ?4)",
+            vals![id, kind, name, bytes],
+        )?;
+    }
+    Ok(())
+}
+
 /// The files of a session a server archive keeps: (kind, name, bytes) of the recording,
 /// the report directory's plain regular files, and the calibration recording.
 fn session_files(
@@ -868,13 +881,7 @@ impl Archive {
                 }
             }
             if tx.is_pg() {
-                tx.exec("DELETE FROM files WHERE session = ?1", vals![&id])?;
-                for (kind, name, bytes) in files {
-                    tx.exec(
-                        "INSERT INTO files (session, kind, name, bytes) VALUES (?1, ?2, ?3, ?4)",
-                        vals![&id, kind, name, bytes],
-                    )?;
-                }
+                replace_files(tx, &id, files)?;
             }
             Ok(())
         })?;
@@ -892,16 +899,7 @@ impl Archive {
         }
         if self.db.is_pg() {
             let files = session_files(recording, None, None)?;
-            self.db.transaction(|tx| {
-                tx.exec("DELETE FROM files WHERE session = ?1", vals![&id])?;
-                for (kind, name, bytes) in files {
-                    tx.exec(
-                        "INSERT INTO files (session, kind, name, bytes) VALUES (?1, ?2, ?3, ?4)",
-                        vals![&id, kind, name, bytes],
-                    )?;
-                }
-                Ok(())
-            })?;
+            self.db.transaction(|tx| replace_files(tx, &id, files))?;
         }
         Ok(())
     }

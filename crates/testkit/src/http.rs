@@ -167,14 +167,15 @@ fn dechunk(mut b: &[u8]) -> Vec<u8> {
     out
 }
 
-/// A request with the usual headers (`Host` = addr) plus `extra` header lines.
-pub fn request(
+/// The bytes of a request with the usual headers (`Host` = addr, `Connection: close`),
+/// `extra` header lines and `body` with its `Content-Length`.
+fn request_text(
     addr: SocketAddr,
     method: &str,
     path: &str,
     extra: &[&str],
     body: Option<&str>,
-) -> Response {
+) -> String {
     let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
     for h in extra {
         r.push_str(h);
@@ -187,7 +188,21 @@ pub fn request(
     if let Some(b) = body {
         r.push_str(b);
     }
-    raw(addr, r.as_bytes())
+    r
+}
+
+/// A request with the usual headers (`Host` = addr) plus `extra` header lines.
+pub fn request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    extra: &[&str],
+    body: Option<&str>,
+) -> Response {
+    raw(
+        addr,
+        request_text(addr, method, path, extra, body).as_bytes(),
+    )
 }
 
 /// [`request`] over HTTPS, trusting only the certificates in `ca` (PEM); `Err` with the
@@ -201,19 +216,10 @@ pub fn https_request(
     body: Option<&str>,
 ) -> Result<Response, String> {
     let s = crate::tls::connect(addr, ca, &[b"http/1.1"])?;
-    let mut r = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    for h in extra {
-        r.push_str(h);
-        r.push_str("\r\n");
-    }
-    if let Some(b) = body {
-        r.push_str(&format!("Content-Length: {}\r\n", b.len()));
-    }
-    r.push_str("\r\n");
-    if let Some(b) = body {
-        r.push_str(b);
-    }
-    Ok(raw_over(s, r.as_bytes()))
+    Ok(raw_over(
+        s,
+        request_text(addr, method, path, extra, body).as_bytes(),
+    ))
 }
 
 /// `GET path`.
