@@ -891,6 +891,10 @@ impl Pipeline {
             self.mount_run = (0, Vector3::zeros());
             return;
         }
+        if self.mount_run.0 >= steps(MOUNT_CHECK_S) {
+            // (this standing was compared; nothing more to do until the next one)
+            return;
+        }
         let q = self.orientation[1].rotation().transpose() * self.orientation[0].rotation();
         let Some(r) = self.mount_ref else {
             self.mount_ref = Some(q);
