@@ -671,8 +671,93 @@ fn dashboard_reads_at_1920_1366_and_1024() {
                 p["id"]
             );
         }
-        let overflow = b.js(
-            r#"const bad = [];
+        let overflow = b.js(OVERFLOW_JS);
+        assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
+        // The side column's height may not depend on what its rows show: every angle a
+        // number, every angle a dash with the longest reason, every sensor each badge (the
+        // live page switches between them; a 4 px growth once overflowed 1024×768).
+        let heights = b.js(
+            r#"const aside = document.querySelector('aside');
+               const cells = [...document.querySelectorAll('#angles td.val')];
+               const states = [...document.querySelectorAll('#sensors td.state')];
+               const saved = cells.map((c) => [c.textContent, c.dataset.reason, c.className]);
+               const savedS = states.map((c) => c.innerHTML);
+               const out = {};
+               const kids = [...aside.children];
+               const measure = (name) => { out[name] = [kids[kids.length - 1].getBoundingClientRect().bottom - kids[0].getBoundingClientRect().top, aside.clientHeight]; };
+               measure('as shown');
+               cells.forEach((c) => { c.textContent = '-123.4'; delete c.dataset.reason; });
+               measure('numbers');
+               cells.forEach((c) => { c.textContent = '–'; c.dataset.reason = 'out of the model'; });
+               measure('reasons');
+               for (const st of ['streaming', 'stale', 'absent']) {
+                 states.forEach((c) => { c.innerHTML = `<span class="badge ${st}">${st}</span>`; });
+                 measure(st);
+               }
+               cells.forEach((c, i) => { c.textContent = saved[i][0]; if (saved[i][1] == null) delete c.dataset.reason; else c.dataset.reason = saved[i][1]; c.className = saved[i][2]; });
+               states.forEach((c, i) => { c.innerHTML = savedS[i]; });
+               return out;"#,
+        );
+        eprintln!("{w}×{h}: side column [content, box] px: {heights}");
+        let heights = heights.as_object().unwrap();
+        let first = &heights["as shown"];
+        for (state, hc) in heights {
+            assert_eq!(
+                hc, first,
+                "{w}×{h}: the side column is {hc} px with {state}, {first} as shown"
+            );
+            assert!(
+                hc[0].as_f64().unwrap() <= hc[1].as_f64().unwrap() + 1.0,
+                "{w}×{h}: the side column clips its content with {state}: {hc}"
+            );
+        }
+        b.screenshot(&shots.join(format!("dashboard-{w}x{h}.png")));
+        // The worst banner the page can show (a stale sensor, out of the model and the
+        // mount check's warning at once) takes rows from the page: everything must still
+        // fit. Its renderer is held off meanwhile, so that a status message does not
+        // replace it before the check.
+        b.js(&format!(
+            r#"window.renderBannerLive = renderBanner; renderBanner = () => {{}};
+               const el = document.getElementById('banner');
+               el.textContent = {};
+               el.classList.remove('hidden');
+               resizePlots();
+               return true;"#,
+            json!(worst_banner())
+        ));
+        std::thread::sleep(Duration::from_millis(400));
+        let overflow = b.js(OVERFLOW_JS);
+        let banner_h =
+            b.js("return document.getElementById('banner').getBoundingClientRect().height");
+        eprintln!("{w}×{h}: the worst banner is {banner_h} px high");
+        assert_eq!(
+            overflow,
+            json!([]),
+            "{w}×{h}: overflow under the worst banner"
+        );
+        b.screenshot(&shots.join(format!("dashboard-{w}x{h}-banner.png")));
+        b.js("renderBanner = window.renderBannerLive; renderBanner(); return true;");
+    }
+}
+
+/// The page's longest banner: every part of `renderBanner` at once, the mount check's
+/// warning as the daemon words it.
+fn worst_banner() -> String {
+    let warning = imupose_daemon::mount_move_warning(&imupose_pipeline::estimator::MountMoves {
+        count: 3,
+        last_deg: 12.3,
+        last_time_s: 1234.5,
+    });
+    format!(
+        "Sensor stale: tibia (no data for 12.3 s), thigh (no data for 12.3 s): angles downstream are predicted only.  ·  \
+         Out of the model (the foot left the floor: walking, turning): angles are not valid until the patient stands still for a moment.  ·  \
+         Warning: {warning}"
+    )
+}
+
+/// Everything in the header and the live view that is outside the window or clips its
+/// content (the repetitions' table and modals may scroll).
+const OVERFLOW_JS: &str = r#"const bad = [];
                const de = document.documentElement;
                if (de.scrollHeight > innerHeight || de.scrollWidth > innerWidth) bad.push(`page ${de.scrollWidth}×${de.scrollHeight}`);
                for (const el of document.querySelectorAll('header, header *, main, main *')) {
@@ -685,12 +770,7 @@ fn dashboard_reads_at_1920_1366_and_1024() {
                  if (el.scrollWidth > el.clientWidth + 1 && cs.overflowX !== 'visible' && el.clientWidth > 0) bad.push(`${name} clips its content's width (${el.scrollWidth} > ${el.clientWidth})`);
                  if (el.matches('.card, aside, .plot') && el.scrollHeight > el.clientHeight + 1) bad.push(`${name} clips its content's height (${el.scrollHeight} > ${el.clientHeight})`);
                }
-               return bad;"#,
-        );
-        assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
-        b.screenshot(&shots.join(format!("dashboard-{w}x{h}.png")));
-    }
-}
+               return bad;"#;
 
 /// The History view's patient.
 const PATIENT: &str = "P-0042";

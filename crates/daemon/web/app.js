@@ -445,7 +445,12 @@ function resetReps() {
   renderReps();
 }
 
-function fmt(v) { return v == null || !isFinite(v) ? "–" : v.toFixed(1); }
+// A value to 0.1 ("0.0", not "-0.0", for one that rounds to zero from below), "–" if none.
+function fmt(v) {
+  if (v == null || !isFinite(v)) return "–";
+  const s = v.toFixed(1);
+  return s === "-0.0" ? "0.0" : s;
+}
 
 function renderReps() {
   const th = thresholds();
@@ -576,6 +581,9 @@ function connect() {
 // ---------------------------------------------------------------------------------------
 // Render loop (≈ 15 frames per second; samples arrive at 50 Hz).
 
+// An angle to 0.1°, as `fmt`.
+function deg1(v) { return fmt(v) + "°"; }
+
 // The stream's `null_reason` per joint, as the angle table says it.
 const REASON_TEXT = {
   stale: "no data",
@@ -612,7 +620,7 @@ function frame(now) {
     const fv = v == null && free ? free[i] : null;
     const joint = i < 3 ? 0 : i === 3 ? 1 : 2;
     const cell = angleRows[i].cells[1];
-    cell.textContent = v != null ? v.toFixed(1) + "°" : fv != null ? fv.toFixed(1) + "°" : "–";
+    cell.textContent = v != null ? deg1(v) : fv != null ? deg1(fv) : "–";
     // Why a joint shows nothing (stream `null_reason`), as a label beside the dash; a free
     // estimate is marked as such.
     const why = fv != null ? REASON_TEXT.free
