@@ -254,7 +254,7 @@ pub fn tilt_alignment_coupling(
             let mp = tilt_alignment(model, &plus, mount_sd, posture_sd);
             let mm = tilt_alignment(model, &minus, mount_sd, posture_sd);
             for i in j..3 {
-                let turn = Rotation3::from_matrix(&(mp[i] * mm[i].transpose())).scaled_axis();
+                let turn = crate::orientation::rotation_vector(&(mp[i] * mm[i].transpose()));
                 d[i][j].set_column(c, &(turn / (2.0 * EPS)));
             }
         }

@@ -193,6 +193,16 @@ impl OrientationFilter {
     }
 }
 
+/// The rotation vector (unit axis × angle, rad, the angle in [0, π]) of a rotation matrix,
+/// finite for every rotation. nalgebra's `Rotation3::scaled_axis` takes the angle as the
+/// arccosine of (trace − 1)/2, which is NaN when rounding lifts the trace of a rotation
+/// near the identity above 3 (nalgebra issue #793, open); this goes through the
+/// quaternion, whose angle is an arctangent.
+pub fn rotation_vector(r: &Matrix3<f64>) -> Vector3<f64> {
+    UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r))
+        .scaled_axis()
+}
+
 /// The angle between two directions (unit vectors or not), rad, in [0, π].
 pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     // atan2 of |a × b| and a·b: accurate at small angles, unlike acos.
@@ -203,6 +213,31 @@ pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
+
+    #[test]
+    fn rotation_vectors_are_finite_where_the_trace_rounds_above_three() {
+        // a 1e-8 rad turn about z whose diagonal rounded up: trace 3 + 2⁻⁵², where
+        // `Rotation3::scaled_axis` is NaN (nalgebra #793)
+        let r = Matrix3::new(
+            1.0 + f64::EPSILON,
+            -1e-8,
+            0.0,
+            1e-8,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        );
+        let v = rotation_vector(&r);
+        assert!(v.iter().all(|x| x.is_finite()), "{v}");
+        assert!((v - Vector3::new(0.0, 0.0, 1e-8)).norm() < 1e-12, "{v}");
+        // and exact elsewhere: 170° about an oblique axis, the identity
+        let axis = Vector3::new(1.0, -2.0, 0.5).normalize();
+        let big = Rotation3::from_scaled_axis(axis * 170f64.to_radians()).into_inner();
+        assert!((rotation_vector(&big) - axis * 170f64.to_radians()).norm() < 1e-12);
+        assert_eq!(rotation_vector(&Matrix3::identity()), Vector3::zeros());
+    }
 
     #[test]
     fn takes_its_tilt_from_gravity_and_tracks_a_rotation() {

@@ -900,7 +900,7 @@ impl Pipeline {
             self.mount_ref = Some(q);
             return;
         };
-        let v = nalgebra::Rotation3::from_matrix_unchecked(q * r.transpose()).scaled_axis();
+        let v = imupose_model::orientation::rotation_vector(&(q * r.transpose()));
         self.mount_run.0 += 1;
         self.mount_run.1 += self.turn_mounts[1] * v;
         if self.mount_run.0 != steps(MOUNT_CHECK_S) {

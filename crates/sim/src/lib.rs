@@ -1070,7 +1070,7 @@ impl SimSession {
         let mut out = Vec::new();
         for k in 0..3 {
             let r_final = finals[k].0;
-            let total = Rotation3::from_matrix_unchecked(table.transpose() * r_final).scaled_axis();
+            let total = imupose_model::orientation::rotation_vector(&(table.transpose() * r_final));
             let exc_axis =
                 Vector3::new(normal(rng, 1.0), normal(rng, 1.0), normal(rng, 1.0)).normalize();
             let exc = exc_axis * rng.random_range(0.3..1.0);

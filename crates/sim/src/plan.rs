@@ -16,6 +16,7 @@ use super::{
     joint_state, normal, sample_times, smoothstep7, truth_angles,
 };
 use imupose_model::kinematics::{GRAVITY, LegModel, N_JOINTS, chain};
+use imupose_model::orientation::rotation_vector;
 use imupose_types::{ImuSample, SensorId};
 
 /// One activity of a plan. Every activity starts and ends in quiet standing (the posture
@@ -1023,10 +1024,6 @@ impl RSeg {
     }
 }
 
-fn log_rot(r: &Matrix3<f64>) -> Vector3<f64> {
-    Rotation3::from_matrix_unchecked(*r).scaled_axis()
-}
-
 fn exp_rot(v: Vector3<f64>) -> Matrix3<f64> {
     Rotation3::from_scaled_axis(v).into_inner()
 }
@@ -1088,7 +1085,7 @@ impl PlanMotion {
                 let s = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
                 let (e, _, _) = smoothstep7(s);
                 let b = 64.0 * (s * (1.0 - s)).powi(3);
-                let rel = log_rot(&(to.r * from.r.transpose()));
+                let rel = rotation_vector(&(to.r * from.r.transpose()));
                 Pose {
                     r: exp_rot(rel * e) * from.r,
                     p: from.p + (to.p - from.p) * e + Vector3::z() * lift * b,
@@ -1143,7 +1140,7 @@ impl PlanMotion {
                 let (f, _, _) = glide(s);
                 let (e, _, _) = smoothstep7(s);
                 let dp = to.p - p0 - v0 * (0.5 * tt);
-                let drot = log_rot(&(to.r * r0.transpose())) - w0 * (0.5 * tt);
+                let drot = rotation_vector(&(to.r * r0.transpose())) - w0 * (0.5 * tt);
                 Pose {
                     r: exp_rot(w0 * (tt * f) + drot * e) * r0,
                     // velocity v0·(1 − smoothstep7): no jerk at the touch-down
@@ -1985,7 +1982,7 @@ impl Builder {
         let target = Builder::flat(&at, self.root.p.z);
         if let RSeg::Free { dp, drot, .. } = &mut seg {
             *dp = target.p - at.p;
-            *drot = log_rot(&(target.r * at.r.transpose()));
+            *drot = rotation_vector(&(target.r * at.r.transpose()));
         }
         *self.m.roots.last_mut().unwrap() = seg;
         let (pose, v, w) = self.root_state(t1);
@@ -2124,7 +2121,7 @@ impl Builder {
                 let target = Builder::flat(&at, floor);
                 if let RSeg::Free { dp, drot, .. } = &mut seg {
                     *dp = target.p - at.p;
-                    *drot = log_rot(&(target.r * at.r.transpose()));
+                    *drot = rotation_vector(&(target.r * at.r.transpose()));
                 }
                 *self.m.roots.last_mut().unwrap() = seg;
                 // the sole touches down with the foot frame above the floor by what the heel

@@ -386,7 +386,7 @@ impl Realizer {
                 ),
                 MountChangeKind::Restrap => {
                     let to = Rotation3::from_scaled_axis(v).into_inner();
-                    let step = Rotation3::from_matrix_unchecked(to * acc.transpose()).scaled_axis();
+                    let step = imupose_model::orientation::rotation_vector(&(to * acc.transpose()));
                     (
                         Rotation3::from_scaled_axis(step * e).into_inner() * acc,
                         z + (v.z - z) * e,

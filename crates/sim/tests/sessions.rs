@@ -428,3 +428,64 @@ fn a_session_plan_covers_every_kind() {
     }
     assert!((150.0..230.0).contains(&s.duration()), "{}", s.duration());
 }
+
+/// Every sample a session streams is finite: walking away and back (a settle after each
+/// touch-down whose foot was already flat took the rotation vector of a rotation that
+/// rounds to a trace above 3, NaN through nalgebra's `Rotation3::scaled_axis`: 50 samples
+/// of this plan, 102 and 31 of these two 3-minute sessions', 0–102 in each of seeds
+/// 7000–7007) and whole sessions, both legs.
+#[test]
+fn every_sample_of_a_session_is_finite() {
+    use Activity::*;
+    let set = Squat {
+        reps: 5,
+        period_s: 3.5,
+        knee_deg: 70.0,
+        single_leg: true,
+    };
+    let walk = vec![
+        Standing { seconds: 10.0 },
+        set.clone(),
+        Standing { seconds: 5.0 },
+        Walk {
+            cycles: 4,
+            cycle_s: 1.1,
+        },
+        TurnOnSpot {
+            deg: 180.0,
+            steps: 5,
+        },
+        Walk {
+            cycles: 4,
+            cycle_s: 1.1,
+        },
+        Standing { seconds: 5.0 },
+        set,
+        Standing { seconds: 5.0 },
+    ];
+    let mut runs = vec![(7010, Side::Right, walk)];
+    for seed in [7000u64, 7001] {
+        let side = if seed % 2 == 0 {
+            Side::Right
+        } else {
+            Side::Left
+        };
+        runs.push((seed, side, Plans::session(seed, 3.0)));
+    }
+    for (seed, side, plan) in runs {
+        let s = SimSession::generate_plan(&SimConfig::family(seed, side), &plan);
+        let bad: Vec<f64> = s
+            .recording
+            .iter()
+            .filter(|r| !r.gyro.iter().chain(r.accel.iter()).all(|x| x.is_finite()))
+            .map(|r| r.time_s)
+            .collect();
+        assert!(
+            bad.is_empty(),
+            "seed {seed}: {} samples not finite, the first at {:.3} s",
+            bad.len(),
+            bad[0]
+        );
+        assert!(!s.recording.is_empty());
+    }
+}
