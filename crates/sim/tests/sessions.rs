@@ -445,7 +445,7 @@ fn every_sample_of_a_session_is_finite() {
     };
     let walk = vec![
         Standing { seconds: 10.0 },
-        set.clone(),
+        set,
         Standing { seconds: 5.0 },
         Walk {
             cycles: 4,
