@@ -275,6 +275,11 @@ pub struct Args {
     /// the first standing's; docs/estimator.md, "The compass").
     #[arg(long)]
     pub compass: bool,
+    /// With --whole-sessions: bursts of lost samples, windows per minute (a wireless
+    /// link's drop-outs, 0.1–0.8 s each, all three sensors at once: one radio;
+    /// docs/simulator.md, "Drop-outs"); 0: none.
+    #[arg(long, default_value_t = 0.0)]
+    pub dropouts_per_min: f64,
 }
 
 /// What a run on plan sessions (`--activities`, `--whole-sessions`) was: seeds, bodies,
@@ -380,7 +385,19 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         }
         d => d.map(f64::to_radians),
     };
+    if !(args.dropouts_per_min.is_finite() && (0.0..=60.0).contains(&args.dropouts_per_min)) {
+        bail!(
+            "--dropouts-per-min {}: expected 0 to 60",
+            args.dropouts_per_min
+        );
+    }
     let options = sessions::SessionOptions {
+        dropouts: imupose_sim::Dropouts {
+            per_min: args.dropouts_per_min,
+            min_s: 0.1,
+            max_s: 0.8,
+            shared: true,
+        },
         minutes: args.minutes,
         realistic: args.realistic,
         mode: placement_mode(&args.placement)?,
@@ -399,7 +416,7 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         &recipe_options(args, tuning)?,
     );
     println!(
-        "whole sessions of {} min{}, {}, gyro bias walk {} °/s/√s",
+        "whole sessions of {} min{}, {}, gyro bias walk {} °/s/√s{}",
         args.minutes,
         if args.no_slips {
             " without slips and re-straps"
@@ -408,6 +425,14 @@ fn run_sessions(args: &Args, tuning: Tuning) -> Result<()> {
         },
         plan_run(args),
         args.gyro_bias_walk_deg.unwrap_or(0.005),
+        if args.dropouts_per_min > 0.0 {
+            format!(
+                ", {} drop-outs per minute (0.1–0.8 s, all sensors)",
+                args.dropouts_per_min
+            )
+        } else {
+            String::new()
+        },
     );
     print!("{}", sessions::render(&scores));
     if let Some(p) = &args.json {

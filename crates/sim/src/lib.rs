@@ -189,6 +189,65 @@ pub struct SimConfig {
     /// streamed). Only plan sessions (`Plan`, `Plans`) read it; its draws are its own, so
     /// turning it on changes no other signal. docs/simulator.md, "The compass".
     pub mag: MagField,
+    /// Bursts of lost samples (a wireless link's drop-outs: [`Dropouts::NONE`] everywhere
+    /// but where asked for). Only plan sessions read it; its draws are its own, so turning
+    /// it on removes samples and changes no other signal. docs/simulator.md, "Drop-outs".
+    pub dropouts: Dropouts,
+}
+
+/// Bursts of lost samples: windows in which a sensor's samples never arrive, as a wireless
+/// link drops out (the 3-Space dongle shares one radio between its sensors and reports lost
+/// reception, docs/threespace-protocol.md; issue 26's stand-in unplugged a port for 2 s).
+/// Window starts are a Poisson process of `per_min` per minute over the session, each
+/// `min_s`–`max_s` long (uniform); with `shared` every sensor loses the same windows (one
+/// radio), otherwise each sensor has its own.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dropouts {
+    /// Windows per minute (0: none).
+    pub per_min: f64,
+    /// Shortest window, s.
+    pub min_s: f64,
+    /// Longest window, s.
+    pub max_s: f64,
+    /// All sensors lose the same windows.
+    pub shared: bool,
+}
+
+impl Dropouts {
+    /// No drop-outs.
+    pub const NONE: Dropouts = Dropouts {
+        per_min: 0.0,
+        min_s: 0.0,
+        max_s: 0.0,
+        shared: true,
+    };
+
+    /// The windows of one sensor over `duration` s (`k`: tibia, thigh, back), `(start, end)`
+    /// in s, drawn from `seed` alone.
+    pub fn windows(&self, seed: u64, k: usize, duration: f64) -> Vec<(f64, f64)> {
+        if self.per_min <= 0.0 || !(self.max_s >= self.min_s) || self.min_s < 0.0 {
+            return Vec::new();
+        }
+        let stream = if self.shared { 0 } else { k as u64 + 1 };
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x6472_6f70_6f75_7473 ^ (stream << 56));
+        let rate = self.per_min / 60.0;
+        let mut out = Vec::new();
+        let mut t = 0.0;
+        loop {
+            // exponential gaps between window starts
+            t += -(1.0 - rng.random::<f64>()).ln() / rate;
+            if t >= duration {
+                return out;
+            }
+            let len = if self.max_s > self.min_s {
+                rng.random_range(self.min_s..self.max_s)
+            } else {
+                self.min_s
+            };
+            out.push((t, t + len));
+            t += len;
+        }
+    }
 }
 
 /// The knee's secondary rotations as functions of (contract) knee flexion θ, Grood–Suntay:
@@ -296,6 +355,7 @@ impl Default for SimConfig {
             pelvis_turn: 0.0,
             realism: Realism::NONE,
             mag: MagField::OFF,
+            dropouts: Dropouts::NONE,
         }
     }
 }

@@ -1557,6 +1557,7 @@ impl SimSession {
         let mut compasses = crate::magnetic::Compasses::new(&cfg.mag, cfg.seed);
         for (k, err) in errors.iter_mut().enumerate() {
             let times = sample_times(&mut rng, cfg, duration);
+            let lost = cfg.dropouts.windows(cfg.seed, k, duration);
             let mut last = 0.0;
             for &t in &times {
                 let pose = |t: f64| {
@@ -1571,6 +1572,10 @@ impl SimSession {
                 } else {
                     None
                 };
+                // (drawn and corrupted as if sent, so that every other draw is the same)
+                if lost.iter().any(|&(a, b)| (a..b).contains(&t)) {
+                    continue;
+                }
                 recording.push(ImuSample {
                     sensor: SensorId::ALL[k],
                     time_s: t,

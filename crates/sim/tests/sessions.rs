@@ -489,3 +489,53 @@ fn every_sample_of_a_session_is_finite() {
         assert!(!s.recording.is_empty());
     }
 }
+
+/// Drop-outs remove the samples of their windows, shared by the three sensors, and change
+/// no other sample (their draws are their own).
+#[test]
+fn dropouts_remove_their_windows_and_nothing_else() {
+    use Activity::*;
+    let plan = [
+        Standing { seconds: 10.0 },
+        Squat {
+            reps: 3,
+            period_s: 3.0,
+            knee_deg: 60.0,
+            single_leg: true,
+        },
+        Standing { seconds: 10.0 },
+    ];
+    let base = SimConfig::family(7100, Side::Right);
+    let drops = imupose_sim::Dropouts {
+        per_min: 12.0,
+        min_s: 0.1,
+        max_s: 0.8,
+        shared: true,
+    };
+    let with = SimSession::generate_plan(
+        &SimConfig {
+            dropouts: drops,
+            ..base
+        },
+        &plan,
+    );
+    let without = SimSession::generate_plan(&base, &plan);
+    let duration = without.recording.last().unwrap().time_s;
+    let windows = drops.windows(base.seed, 0, duration + 1.0);
+    assert!(windows.len() >= 2, "{windows:?}");
+    for k in 1..3 {
+        assert_eq!(drops.windows(base.seed, k, duration + 1.0), windows);
+    }
+    let lost = |t: f64| windows.iter().any(|&(a, b)| (a..b).contains(&t));
+    let kept: Vec<_> = without
+        .recording
+        .iter()
+        .filter(|s| !lost(s.time_s))
+        .collect();
+    assert!(kept.len() < without.recording.len());
+    assert_eq!(kept.len(), with.recording.len());
+    for (a, b) in kept.iter().zip(&with.recording) {
+        assert_eq!(**a, *b);
+    }
+    assert_eq!(with.truth, without.truth);
+}

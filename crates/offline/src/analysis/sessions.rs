@@ -30,6 +30,9 @@ pub struct SessionOptions {
     /// The sensors stream their compass in a room of this kind (`None`: no compass; the
     /// field's draws are its own, every other signal the same).
     pub room: Option<imupose_sim::magnetic::Room>,
+    /// Bursts of lost samples ([`imupose_sim::Dropouts::NONE`]: none; its draws are its
+    /// own, every other signal the same).
+    pub dropouts: imupose_sim::Dropouts,
 }
 
 /// Frames pooled: the share valid and the errors of the valid ones, per angle.
@@ -322,6 +325,7 @@ pub fn session_of(seed: u64, options: &SessionOptions) -> SimSession {
     if let Some(room) = options.room {
         cfg.mag = imupose_sim::MagField::draw(room, seed);
     }
+    cfg.dropouts = options.dropouts;
     let mut plan = Plans::session(seed, options.minutes);
     if options.no_mount_changes {
         plan = without_mount_changes(&plan);
