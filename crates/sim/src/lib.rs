@@ -225,7 +225,13 @@ impl Dropouts {
     /// The windows of one sensor over `duration` s (`k`: tibia, thigh, back), `(start, end)`
     /// in s, drawn from `seed` alone.
     pub fn windows(&self, seed: u64, k: usize, duration: f64) -> Vec<(f64, f64)> {
-        if self.per_min <= 0.0 || !(self.max_s >= self.min_s) || self.min_s < 0.0 {
+        let valid = self.per_min > 0.0
+            && self.min_s >= 0.0
+            && self
+                .max_s
+                .partial_cmp(&self.min_s)
+                .is_some_and(|o| o.is_ge());
+        if !valid {
             return Vec::new();
         }
         let stream = if self.shared { 0 } else { k as u64 + 1 };
