@@ -10,11 +10,12 @@
 //! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them). Without
 //! them the test says so loudly and passes, except under CI=true, where it fails.
 
-use std::net::{SocketAddr, TcpListener};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use imupose_e2e::browser::{Driver, browser_tools};
 use imupose_testkit::daemon::{demo_files, write_replay_config_of};
+use imupose_testkit::pg::PgServer;
 use imupose_testkit::temp_dir;
 
 /// The daemon's stream and dashboard on ephemeral loopback ports.
@@ -25,201 +26,7 @@ use serde_json::{Value, json};
 /// Where the screenshots go: this test's own `CARGO_TARGET_TMPDIR` (under the target
 /// directory cargo uses, wherever `CARGO_TARGET_DIR` points), kept for a look afterwards.
 fn screenshot_dir() -> std::path::PathBuf {
-    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard_browser");
-    std::fs::create_dir_all(&d).expect("create the screenshot directory");
-    d
-}
-
-const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
-
-fn find_on_path(names: &[&str]) -> Option<String> {
-    let path = std::env::var_os("PATH")?;
-    for dir in std::env::split_paths(&path) {
-        for n in names {
-            let p = dir.join(n);
-            if p.is_file() {
-                return Some(p.display().to_string());
-            }
-        }
-    }
-    None
-}
-
-struct Driver {
-    child: Child,
-    addr: SocketAddr,
-    session: String,
-}
-
-impl Driver {
-    fn start(chromedriver: &str, chromium: &str) -> Driver {
-        let port = TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let child = Command::new(chromedriver)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("spawn chromedriver");
-        let addr: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
-        let t = Instant::now();
-        loop {
-            if std::net::TcpStream::connect(addr).is_ok()
-                && get(addr, "/status").json()["value"]["ready"] == true
-            {
-                break;
-            }
-            assert!(
-                t.elapsed() < Duration::from_secs(20),
-                "chromedriver not ready"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let mut d = Driver {
-            child,
-            addr,
-            session: String::new(),
-        };
-        let caps = json!({"capabilities": {"alwaysMatch": {"goog:chromeOptions": {
-            "binary": chromium,
-            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                     "--window-size=1366,768", "--hide-scrollbars"]}}}});
-        let v = d.call("POST", "/session", Some(caps));
-        d.session = v["sessionId"].as_str().expect("session id").to_string();
-        d
-    }
-
-    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
-        let b = body.map(|b| b.to_string());
-        let r = request(
-            self.addr,
-            method,
-            path,
-            &["Content-Type: application/json"],
-            b.as_deref(),
-        );
-        let v = r.json();
-        assert!(
-            r.status == 200,
-            "WebDriver {method} {path}: {} {}",
-            r.status,
-            v
-        );
-        v["value"].clone()
-    }
-
-    fn s(&self, path: &str) -> String {
-        format!("/session/{}{path}", self.session)
-    }
-
-    fn js(&self, script: &str) -> Value {
-        self.call(
-            "POST",
-            &self.s("/execute/sync"),
-            Some(json!({"script": script, "args": []})),
-        )
-    }
-
-    fn element(&self, css: &str) -> String {
-        let v = self.call(
-            "POST",
-            &self.s("/element"),
-            Some(json!({"using": "css selector", "value": css})),
-        );
-        v[ELEMENT].as_str().expect("element id").to_string()
-    }
-
-    fn click(&self, css: &str) {
-        let e = self.element(css);
-        self.call(
-            "POST",
-            &self.s(&format!("/element/{e}/click")),
-            Some(json!({})),
-        );
-    }
-
-    fn type_into(&self, css: &str, text: &str) {
-        let e = self.element(css);
-        self.call(
-            "POST",
-            &self.s(&format!("/element/{e}/clear")),
-            Some(json!({})),
-        );
-        self.call(
-            "POST",
-            &self.s(&format!("/element/{e}/value")),
-            Some(json!({"text": text})),
-        );
-    }
-
-    /// Polls `script` (returns true when done) for up to `limit`.
-    fn wait_for(&self, what: &str, script: &str, limit: Duration) {
-        let t = Instant::now();
-        loop {
-            if self.js(script) == Value::Bool(true) {
-                return;
-            }
-            assert!(
-                t.elapsed() < limit,
-                "{what}: not within {limit:?}; page state: {}",
-                self.js("return document.body.innerText.slice(0, 1500)")
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-
-    fn screenshot(&self, path: &std::path::Path) {
-        let v = self.call("GET", &self.s("/screenshot"), None);
-        let b64 = v.as_str().unwrap();
-        std::fs::write(path, base64_decode(b64)).unwrap();
-    }
-}
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        if !self.session.is_empty() {
-            let _ = request(
-                self.addr,
-                "DELETE",
-                &format!("/session/{}", self.session),
-                &[],
-                None,
-            );
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn base64_decode(s: &str) -> Vec<u8> {
-    let val = |c: u8| match c {
-        b'A'..=b'Z' => c - b'A',
-        b'a'..=b'z' => c - b'a' + 26,
-        b'0'..=b'9' => c - b'0' + 52,
-        b'+' => 62,
-        _ => 63,
-    };
-    let bytes: Vec<u8> = s
-        .bytes()
-        .filter(|c| *c != b'=' && !c.is_ascii_whitespace())
-        .collect();
-    let mut out = Vec::with_capacity(bytes.len() * 3 / 4);
-    for c in bytes.chunks(4) {
-        let n = c.iter().enumerate().fold(0u32, |acc, (i, b)| {
-            acc | (u32::from(val(*b)) << (18 - 6 * i))
-        });
-        out.push((n >> 16) as u8);
-        if c.len() > 2 {
-            out.push((n >> 8) as u8);
-        }
-        if c.len() > 3 {
-            out.push(n as u8);
-        }
-    }
-    out
+    imupose_e2e::browser::screenshot_dir(env!("CARGO_TARGET_TMPDIR"), "dashboard_browser")
 }
 
 /// The demo recording without thigh samples for 6 s ≤ t < 10 s.
@@ -241,48 +48,13 @@ fn recording_with_a_silent_thigh(dir: &std::path::Path) -> std::path::PathBuf {
     p
 }
 
-/// chromedriver and chromium, or `None` (said loudly; a failure under CI=true).
-fn browser_tools(test: &str) -> Option<(String, String)> {
-    let (Some(chromedriver), Some(chromium)) = (
-        find_on_path(&["chromedriver"]),
-        find_on_path(&["chromium", "chromium-browser", "google-chrome"]),
-    ) else {
-        let msg = format!(
-            "\n\n==================== BROWSER TEST NOT RUN ====================\n\
-             {test} needs `chromium` and `chromedriver` on PATH.\n\
-             Install them with:  apt-get update && apt-get install -y chromium chromium-driver\n\
-             (.ci/run does this.)\n\
-             ==============================================================\n"
-        );
-        eprintln!("{msg}");
-        assert!(
-            std::env::var("CI").as_deref() != Ok("true"),
-            "no browser under CI=true: {msg}"
-        );
-        return None;
-    };
-    Some((chromedriver, chromium))
-}
-
 /// The dashboard of `d` in `b` at a `w`×`h` viewport.
 fn open_dashboard(b: &Driver, d: &WebDaemon, w: i64, h: i64) {
-    set_viewport(b, w, h);
+    b.set_viewport(w, h);
     b.call(
         "POST",
         &b.s("/url"),
         Some(json!({"url": format!("http://{}/", d.http)})),
-    );
-}
-
-/// Sets the page's viewport (the window less the browser's own frame) to `w`×`h`.
-fn set_viewport(b: &Driver, w: i64, h: i64) {
-    let chrome = b.js(
-        "return [window.outerWidth - window.innerWidth, window.outerHeight - window.innerHeight]",
-    );
-    b.call(
-        "POST",
-        &b.s("/window/rect"),
-        Some(json!({"width": w + chrome[0].as_i64().unwrap(), "height": h + chrome[1].as_i64().unwrap()})),
     );
 }
 
@@ -776,14 +548,18 @@ const OVERFLOW_JS: &str = r#"const bad = [];
 const PATIENT: &str = "P-0042";
 
 /// `imupose run` on `imupose emulate` (a dongle with the three sensors, replaying two of
-/// the demo's squats, looping), recording into `recs`: the config's session and four started
-/// through the API, all of [`PATIENT`] (heights 1.60 to 1.64 m, male), then a sixth of
-/// `P-0099` that ends the fifth (and stays live). Returns the daemon, its emulator and the
-/// five session ids, once all five are indexed with their metrics.
-fn five_emulated_sessions(
+/// the demo's squats, looping), recording into `recs`, with `archive` appended to its
+/// config (empty: the SQLite index beside the recordings; an `[archive]` table: a
+/// server). Makes the sessions of `plan` (patient, height in m; all male, right leg): the
+/// first is the config's session, started with the daemon, each next one started through
+/// the API at the start of the next loop (its standing), ending the one before; the last
+/// stays live. Returns the daemon and its emulator once the last is started.
+fn emulated_sessions(
     dir: &std::path::Path,
     recs: &std::path::Path,
-) -> (WebDaemon, imupose_e2e::pty::EmulatorProcess, Vec<String>) {
+    archive: &str,
+    plan: &[(&str, f64)],
+) -> (WebDaemon, imupose_e2e::pty::EmulatorProcess) {
     // The demo from 1.0 s to 9.95 s: 2 s of quiet standing, two squats (3.3 s each),
     // back at standing, re-timed from 0; the emulator loops it (period: the last time plus
     // a step), and each session starts at a loop's beginning (a session recorded from a
@@ -823,11 +599,13 @@ fn five_emulated_sessions(
         ],
     )
     .expect("spawn the emulator");
+    let (first, rest) = plan.split_first().expect("at least one session");
     let session = dir.join("session.toml");
     std::fs::write(
         &session,
         format!(
-            "[subject]\nheight = 1.60\nsex = \"male\"\nleg = \"right\"\npatient = \"{PATIENT}\"\n"
+            "[subject]\nheight = {:.2}\nsex = \"male\"\nleg = \"right\"\npatient = \"{}\"\n",
+            first.1, first.0
         ),
     )
     .unwrap();
@@ -835,7 +613,7 @@ fn five_emulated_sessions(
     std::fs::write(
         &cfg,
         format!(
-            "session = {:?}\n{SERVE}\n[record]\nenabled = true\ndir = {:?}\n[sensors]\nstream_interval_us = 10000\n[[dongle]]\nport = {:?}\nsensors = {{ tibia = 0, thigh = 1, back = 2 }}\n",
+            "session = {:?}\n{SERVE}\n[record]\nenabled = true\ndir = {:?}\n[sensors]\nstream_interval_us = 10000\n[[dongle]]\nport = {:?}\nsensors = {{ tibia = 0, thigh = 1, back = 2 }}\n{archive}",
             session.display().to_string(),
             recs.display().to_string(),
             link.display().to_string()
@@ -850,16 +628,7 @@ fn five_emulated_sessions(
         up < Duration::from_secs_f64(1.6),
         "the daemon took {up:?} to start: its first session would miss the standing"
     );
-    for (k, (patient, height)) in [
-        (PATIENT, 1.61),
-        (PATIENT, 1.62),
-        (PATIENT, 1.63),
-        (PATIENT, 1.64),
-        ("P-0099", 1.80),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (k, (patient, height)) in rest.iter().enumerate() {
         // at the start of loop k + 1 (its standing), the emulator's track time
         let at = Duration::from_secs_f64((k + 1) as f64 * loop_s + 0.3);
         std::thread::sleep(at.saturating_sub(t_emu.elapsed()));
@@ -869,27 +638,29 @@ fn five_emulated_sessions(
         let r = imupose_testkit::http::post_json(d.http, "/api/session", &body);
         assert_eq!(r.status, 200, "{}", r.text());
     }
-    // The ended sessions' reports and metrics are made on a worker: wait for all five.
+    (d, emu)
+}
+
+/// [`PATIENT`]'s sessions as `d`'s archive lists them (`GET
+/// /api/patients/{id}/sessions`, oldest first), once there are `n`, all ended with their
+/// metrics (the ended sessions' reports and metrics are made on a worker; ≤ 40 s).
+fn indexed_sessions(d: &WebDaemon, n: usize) -> Vec<Value> {
     let t = Instant::now();
     let path = format!("/api/patients/{PATIENT}/sessions");
     loop {
         let r = get(d.http, &path);
         if r.status == 200 {
             let s = r.json()["sessions"].as_array().unwrap().clone();
-            if s.len() == 5
+            if s.len() == n
                 && s.iter()
                     .all(|s| s["state"] == "ended" && s["software"].is_string())
             {
-                let ids = s
-                    .iter()
-                    .map(|s| s["id"].as_str().unwrap().to_string())
-                    .collect();
-                return (d, emu, ids);
+                return s;
             }
         }
         assert!(
             t.elapsed() < Duration::from_secs(40),
-            "five indexed sessions: {} {}",
+            "{n} indexed sessions: {} {}",
             r.status,
             r.text()
         );
@@ -897,13 +668,215 @@ fn five_emulated_sessions(
     }
 }
 
+/// The sessions' archive ids.
+fn ids_of(sessions: &[Value]) -> Vec<String> {
+    sessions
+        .iter()
+        .map(|s| s["id"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// The History view of `d` in `b`, on [`PATIENT`], whose `sessions` (as the API lists
+/// them; each with repetitions) are shown: at 1920×1080, 1366×768 and 1024×768 the table
+/// (a row per session with its repetitions, peak knee flexion as mean ± SD, quality,
+/// report link, and its station when the sessions come from more than one, the column
+/// hidden otherwise), the four progress plots with a value per session, the oldest and
+/// the newest sessions' curves overlaid, nothing outside the window or clipping its
+/// content, a screenshot each (`{tag}-WxH.png`); then the second and the fourth session
+/// overlaid instead. Leaves the History open at 1024×768.
+fn history_at_three_sizes(b: &Driver, d: &WebDaemon, sessions: &[Value], tag: &str) {
+    let ids = ids_of(sessions);
+    let n = ids.len();
+    assert!(n >= 5, "{ids:?}");
+    for s in sessions {
+        eprintln!(
+            "{} ({}): {} reps, knee {}, quality {}",
+            s["id"], s["station"], s["reps"], s["peak_knee_flexion_deg"], s["quality"]
+        );
+        assert!(s["reps"].as_u64().unwrap() >= 1, "{s}");
+        assert!(s["quality"].is_string(), "{s}");
+        assert!(
+            s["peak_knee_flexion_deg"]["mean"].as_f64().unwrap() > 30.0,
+            "{s}"
+        );
+    }
+    let stations: Vec<Option<&str>> = sessions.iter().map(|s| s["station"].as_str()).collect();
+    let mut distinct = stations.clone();
+    distinct.sort();
+    distinct.dedup();
+    let station_shown = distinct.len() > 1;
+    let shots = screenshot_dir();
+    // Opened at 1920×1080, then the window resized (the page follows its resize events).
+    open_dashboard(b, d, 1920, 1080);
+    b.wait_for(
+        "the page",
+        "return !!(window.imupose && window.imupose.history)",
+        Duration::from_secs(10),
+    );
+    b.click("#open-history");
+    // (it opens on the current session's patient, P-0099's: choose P-0042)
+    b.wait_for(
+        "the patients",
+        "return document.querySelectorAll('#hist-patient option').length === 2",
+        Duration::from_secs(10),
+    );
+    b.js(&format!("const s = document.getElementById('hist-patient'); s.value = {PATIENT:?}; s.dispatchEvent(new Event('change')); return true"));
+    b.wait_for(
+        "the History of the patient's sessions",
+        &format!("const h = window.imupose.history; return h.ready && h.patient === {PATIENT:?} && document.querySelectorAll('#hist-sessions tbody tr').length === {n}"),
+        Duration::from_secs(10),
+    );
+    for (w, h) in [(1920, 1080), (1366, 768), (1024, 768)] {
+        b.set_viewport(w, h);
+        // a redraw at this size
+        std::thread::sleep(Duration::from_millis(300));
+        assert_eq!(
+            b.js("return [window.innerWidth, window.innerHeight]"),
+            json!([w, h])
+        );
+        let v = b.js(
+            r#"const h = window.imupose.history;
+               const area = (p) => p.el.querySelector('.u-over').getBoundingClientRect().height;
+               const txt = (r, c) => r.querySelector('td.' + c).textContent;
+               const th = document.querySelector('#hist-sessions th.station');
+               return {
+                 rows: [...document.querySelectorAll('#hist-sessions tbody tr')].map(r => [txt(r, 'reps'), txt(r, 'knee'), txt(r, 'q'), r.querySelector('td.report a') ? r.querySelector('td.report a').getAttribute('href') : null]),
+                 stations: [...document.querySelectorAll('#hist-sessions tbody td.station')].map(c => ({text: c.textContent, shown: getComputedStyle(c).display !== 'none' && c.getBoundingClientRect().width > 0, whole: c.scrollWidth <= c.clientWidth})),
+                 station_header: th ? {text: th.textContent, shown: getComputedStyle(th).display !== 'none' && th.getBoundingClientRect().width > 0} : null,
+                 progress: h.plots.progress.map(p => ({id: p.el.id, n: p.u.data[1].filter(v => v != null).length, area: area(p), drawn: p.el.querySelector('canvas').toDataURL().length})),
+                 curves: h.plots.curves.map(p => ({id: p.el.id, a: p.u.data[1].filter(v => v != null).length, b: p.u.data[4].filter(v => v != null).length, area: area(p)})),
+                 shown: h.shown, ids: h.sessions.map(s => s.id),
+               };"#,
+        );
+        eprintln!("{w}×{h}: {v}");
+        assert_eq!(
+            v["ids"],
+            json!(ids),
+            "{w}×{h}: the API's sessions in its order"
+        );
+        let rows = v["rows"].as_array().unwrap();
+        assert_eq!(rows.len(), n, "{w}×{h}: {v}");
+        for (i, r) in rows.iter().enumerate() {
+            assert!(r[0].as_str().unwrap().parse::<u64>().unwrap() >= 1, "{r}");
+            // mean ± SD of the session's peak knee flexion, as the API's
+            let s = &sessions[i]["peak_knee_flexion_deg"];
+            let mean = format!("{:.1}", s["mean"].as_f64().unwrap());
+            let shown = match s["sd"].as_f64() {
+                Some(sd) => format!("{mean} ± {sd:.1}"),
+                None => mean,
+            };
+            assert_eq!(r[1], json!(shown), "{r}");
+            let q = r[2].as_str().unwrap();
+            assert!(q == "ok" || q == "check", "quality shown: {r}");
+            assert_eq!(
+                r[3],
+                json!(format!("/api/sessions/{}/report", ids[i])),
+                "{r}"
+            );
+        }
+        // the station: a column when the sessions come from several, else none
+        let header = &v["station_header"];
+        assert_eq!(header["shown"], json!(station_shown), "{w}×{h}: {header}");
+        let cells = v["stations"].as_array().unwrap();
+        assert_eq!(cells.len(), n, "{w}×{h}: {v}");
+        for (c, st) in cells.iter().zip(&stations) {
+            assert_eq!(c["shown"], json!(station_shown), "{w}×{h}: {c}");
+            if station_shown {
+                assert_eq!(c["text"], json!(st.unwrap()), "{w}×{h}: {c}");
+                assert_eq!(c["whole"], json!(true), "{w}×{h}: the station cut: {c}");
+            }
+        }
+        for p in v["progress"].as_array().unwrap() {
+            assert_eq!(p["n"], n, "a value per session: {p}");
+            assert!(p["drawn"].as_u64().unwrap() > 2000, "{p}");
+            assert!(p["area"].as_f64().unwrap() >= 100.0, "{w}×{h}: {p}");
+        }
+        for c in v["curves"].as_array().unwrap() {
+            assert_eq!(c["a"], 101, "{c}");
+            assert_eq!(c["b"], 101, "{c}");
+            assert!(c["area"].as_f64().unwrap() >= 120.0, "{w}×{h}: {c}");
+        }
+        assert_eq!(
+            v["shown"],
+            json!([ids[0], ids[n - 1]]),
+            "oldest and newest overlaid"
+        );
+        let overflow = b.js(
+            r#"const bad = [];
+               const de = document.documentElement;
+               if (de.scrollHeight > innerHeight || de.scrollWidth > innerWidth) bad.push(`page ${de.scrollWidth}×${de.scrollHeight}`);
+               for (const el of document.querySelectorAll('header, header *, #history, #history *')) {
+                 if (el.closest('.hist-table-wrap table')) continue;
+                 const r = el.getBoundingClientRect();
+                 if (r.width === 0 && r.height === 0) continue;
+                 const name = el.tagName.toLowerCase() + (el.id ? '#' + el.id : '') + (el.className && typeof el.className === 'string' ? '.' + el.className.split(' ').join('.') : '');
+                 if (r.right > innerWidth + 0.5 || r.bottom > innerHeight + 0.5 || r.left < -0.5 || r.top < -0.5) bad.push(`${name} outside the window`);
+                 const cs = getComputedStyle(el);
+                 if (el.scrollWidth > el.clientWidth + 1 && cs.overflowX !== 'visible' && el.clientWidth > 0) bad.push(`${name} clips its content's width (${el.scrollWidth} > ${el.clientWidth})`);
+                 if (el.matches('.card, .plot, .hist-table-wrap') && el.scrollHeight > el.clientHeight + 1) bad.push(`${name} clips its content's height (${el.scrollHeight} > ${el.clientHeight})`);
+               }
+               return bad;"#,
+        );
+        assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
+        b.screenshot(&shots.join(format!("{tag}-{w}x{h}.png")));
+    }
+
+    // Another pair overlaid: the second and the fourth session.
+    b.js(&format!(
+        "document.getElementById('curve-a').value = {:?}; document.getElementById('curve-a').dispatchEvent(new Event('change')); document.getElementById('curve-b').value = {:?}; document.getElementById('curve-b').dispatchEvent(new Event('change')); return true",
+        ids[1], ids[3]
+    ));
+    b.wait_for(
+        "sessions 2 and 4 overlaid",
+        &format!(
+            "const h = window.imupose.history; return JSON.stringify(h.shown) === JSON.stringify([{:?}, {:?}]) && document.querySelector('#hist-sessions tbody tr:nth-child(2)').classList.contains('a')",
+            ids[1], ids[3]
+        ),
+        Duration::from_secs(5),
+    );
+}
+
+/// From the History table (open and loaded), the report of `session` (the API's; its
+/// row `row`, from 0) one click away: the report page of that session, a screenshot at
+/// `shot`.
+fn report_from_the_history(b: &Driver, session: &Value, row: usize, shot: &std::path::Path) {
+    let sel = format!("#hist-sessions tbody tr:nth-child({}) td.report a", row + 1);
+    assert_eq!(
+        b.js(&format!(
+            "return document.querySelector('#hist-sessions tbody tr:nth-child({})').dataset.id",
+            row + 1
+        )),
+        session["id"],
+        "row {row}"
+    );
+    b.js(&format!(
+        "document.querySelector({sel:?}).removeAttribute('target'); return true"
+    ));
+    b.click(&sel);
+    b.wait_for(
+        "the report page",
+        "return document.title.startsWith('Single-leg squat report') && document.querySelectorAll('svg').length > 0",
+        Duration::from_secs(10),
+    );
+    // (the report names the session's height, which differs between the test's sessions)
+    let height = format!("{:.2} m", session["height_m"].as_f64().unwrap());
+    let path = format!("/api/sessions/{}/report", session["id"].as_str().unwrap());
+    assert_eq!(b.js("return location.pathname"), json!(path));
+    let meta = b.js("return [...document.querySelectorAll('dl.meta dd')].map(d => d.textContent)");
+    assert!(
+        meta.as_array().unwrap().contains(&json!(height)),
+        "the report of {}: {meta}",
+        session["id"]
+    );
+    b.screenshot(shot);
+}
+
 /// Issue 25's History: five sessions made by `imupose run` on the emulator, read back
 /// through the archive's routes (JSON as `imupose archive show --json` prints it, curves,
 /// report files; 400 for malformed ids, 404 for unknown ones, the Origin rule), then the
-/// History view in Chromium at 1920×1080, 1366×768 and 1024×768 (the table of the five
-/// sessions with their quality and report links, the four progress plots with a value per
-/// session, two sessions' curves overlaid, nothing clipped; a screenshot each), a report
-/// opened from it, and the session form filling in the patient's last height, sex and leg.
+/// History view in Chromium at 1920×1080, 1366×768 and 1024×768
+/// ([`history_at_three_sizes`]: one station, no station column), the session form filling
+/// in the patient's last height, sex and leg, and a report opened from the table.
 #[test]
 fn history_of_five_emulated_sessions() {
     let t0 = Instant::now();
@@ -912,11 +885,26 @@ fn history_of_five_emulated_sessions() {
         .map(|(chromedriver, chromium)| Driver::start(&chromedriver, &chromium));
     let dir = temp_dir("dashboard-history");
     let recs = dir.join("recs");
-    let (d, _emu, ids) = five_emulated_sessions(&dir, &recs);
+    let (d, _emu) = emulated_sessions(
+        &dir,
+        &recs,
+        "",
+        &[
+            (PATIENT, 1.60),
+            (PATIENT, 1.61),
+            (PATIENT, 1.62),
+            (PATIENT, 1.63),
+            (PATIENT, 1.64),
+            ("P-0099", 1.80),
+        ],
+    );
+    let sessions = indexed_sessions(&d, 5);
+    let ids = ids_of(&sessions);
     eprintln!(
         "five sessions in {:.1} s: {ids:?}",
         t0.elapsed().as_secs_f64()
     );
+    assert!(sessions.iter().all(|s| s["station"].is_null()), "SQLite");
 
     // The routes.
     let pats = get(d.http, "/api/patients").json();
@@ -928,20 +916,6 @@ fn history_of_five_emulated_sessions() {
     assert_eq!(p[0]["last_sex"], "male");
     assert_eq!(p[0]["last_leg"], "right");
     assert_eq!(p[1]["patient"], "P-0099");
-    let list = get(d.http, &format!("/api/patients/{PATIENT}/sessions")).json();
-    let sessions = list["sessions"].as_array().unwrap();
-    for s in sessions {
-        eprintln!(
-            "{}: {} reps, knee {}, quality {}",
-            s["id"], s["reps"], s["peak_knee_flexion_deg"], s["quality"]
-        );
-        assert!(s["reps"].as_u64().unwrap() >= 1, "{s}");
-        assert!(s["quality"].is_string(), "{s}");
-        assert!(
-            s["peak_knee_flexion_deg"]["mean"].as_f64().unwrap() > 30.0,
-            "{s}"
-        );
-    }
     for id in [&ids[0], &ids[4]] {
         let r = get(d.http, &format!("/api/sessions/{id}"));
         assert_eq!(r.status, 200);
@@ -1026,113 +1000,8 @@ fn history_of_five_emulated_sessions() {
     let Some(b) = browser else {
         return;
     };
+    history_at_three_sizes(&b, &d, &sessions, "history");
     let shots = screenshot_dir();
-    // Opened at 1920×1080, then the window resized (the page follows its resize events).
-    open_dashboard(&b, &d, 1920, 1080);
-    b.wait_for(
-        "the page",
-        "return !!(window.imupose && window.imupose.history)",
-        Duration::from_secs(10),
-    );
-    b.click("#open-history");
-    // (it opens on the current session's patient, P-0099's: choose P-0042)
-    b.wait_for(
-        "the patients",
-        "return document.querySelectorAll('#hist-patient option').length === 2",
-        Duration::from_secs(10),
-    );
-    b.js("const s = document.getElementById('hist-patient'); s.value = 'P-0042'; s.dispatchEvent(new Event('change')); return true");
-    b.wait_for(
-        "the History of five sessions",
-        "const h = window.imupose.history; return h.ready && h.patient === 'P-0042' && document.querySelectorAll('#hist-sessions tbody tr').length === 5",
-        Duration::from_secs(10),
-    );
-    for (w, h) in [(1920, 1080), (1366, 768), (1024, 768)] {
-        set_viewport(&b, w, h);
-        // a redraw at this size
-        std::thread::sleep(Duration::from_millis(300));
-        assert_eq!(
-            b.js("return [window.innerWidth, window.innerHeight]"),
-            json!([w, h])
-        );
-        let v = b.js(
-            r#"const h = window.imupose.history;
-               const area = (p) => p.el.querySelector('.u-over').getBoundingClientRect().height;
-               return {
-                 rows: [...document.querySelectorAll('#hist-sessions tbody tr')].map(r => [r.cells[3].textContent, r.cells[4].textContent, r.cells[7].textContent, r.querySelector('a') ? r.querySelector('a').getAttribute('href') : null]),
-                 progress: h.plots.progress.map(p => ({id: p.el.id, n: p.u.data[1].filter(v => v != null).length, area: area(p), drawn: p.el.querySelector('canvas').toDataURL().length})),
-                 curves: h.plots.curves.map(p => ({id: p.el.id, a: p.u.data[1].filter(v => v != null).length, b: p.u.data[4].filter(v => v != null).length, area: area(p)})),
-                 shown: h.shown, ids: h.sessions.map(s => s.id),
-               };"#,
-        );
-        eprintln!("{w}×{h}: {v}");
-        let rows = v["rows"].as_array().unwrap();
-        for (i, r) in rows.iter().enumerate() {
-            assert!(r[0].as_str().unwrap().parse::<u64>().unwrap() >= 1, "{r}");
-            // mean ± SD of the session's peak knee flexion, as the API's
-            let s = &sessions[i]["peak_knee_flexion_deg"];
-            let mean = format!("{:.1}", s["mean"].as_f64().unwrap());
-            let shown = match s["sd"].as_f64() {
-                Some(sd) => format!("{mean} ± {sd:.1}"),
-                None => mean,
-            };
-            assert_eq!(r[1], json!(shown), "{r}");
-            let q = r[2].as_str().unwrap();
-            assert!(q == "ok" || q == "check", "quality shown: {r}");
-            assert_eq!(
-                r[3],
-                json!(format!("/api/sessions/{}/report", ids[i])),
-                "{r}"
-            );
-        }
-        for p in v["progress"].as_array().unwrap() {
-            assert_eq!(p["n"], 5, "a value per session: {p}");
-            assert!(p["drawn"].as_u64().unwrap() > 2000, "{p}");
-            assert!(p["area"].as_f64().unwrap() >= 100.0, "{w}×{h}: {p}");
-        }
-        for c in v["curves"].as_array().unwrap() {
-            assert_eq!(c["a"], 101, "{c}");
-            assert_eq!(c["b"], 101, "{c}");
-            assert!(c["area"].as_f64().unwrap() >= 120.0, "{w}×{h}: {c}");
-        }
-        assert_eq!(
-            v["shown"],
-            json!([ids[0], ids[4]]),
-            "oldest and newest overlaid"
-        );
-        let overflow = b.js(
-            r#"const bad = [];
-               const de = document.documentElement;
-               if (de.scrollHeight > innerHeight || de.scrollWidth > innerWidth) bad.push(`page ${de.scrollWidth}×${de.scrollHeight}`);
-               for (const el of document.querySelectorAll('header, header *, #history, #history *')) {
-                 if (el.closest('.hist-table-wrap table')) continue;
-                 const r = el.getBoundingClientRect();
-                 if (r.width === 0 && r.height === 0) continue;
-                 const name = el.tagName.toLowerCase() + (el.id ? '#' + el.id : '') + (el.className && typeof el.className === 'string' ? '.' + el.className.split(' ').join('.') : '');
-                 if (r.right > innerWidth + 0.5 || r.bottom > innerHeight + 0.5 || r.left < -0.5 || r.top < -0.5) bad.push(`${name} outside the window`);
-                 const cs = getComputedStyle(el);
-                 if (el.scrollWidth > el.clientWidth + 1 && cs.overflowX !== 'visible' && el.clientWidth > 0) bad.push(`${name} clips its content's width (${el.scrollWidth} > ${el.clientWidth})`);
-                 if (el.matches('.card, .plot, .hist-table-wrap') && el.scrollHeight > el.clientHeight + 1) bad.push(`${name} clips its content's height (${el.scrollHeight} > ${el.clientHeight})`);
-               }
-               return bad;"#,
-        );
-        assert_eq!(overflow, json!([]), "{w}×{h}: overflow");
-        b.screenshot(&shots.join(format!("history-{w}x{h}.png")));
-    }
-
-    // Another pair overlaid: the second and the fourth session.
-    b.js(&format!(
-        "document.getElementById('curve-a').value = {:?}; document.getElementById('curve-a').dispatchEvent(new Event('change')); document.getElementById('curve-b').value = {:?}; document.getElementById('curve-b').dispatchEvent(new Event('change')); return true",
-        ids[1], ids[3]
-    ));
-    b.wait_for(
-        "sessions 2 and 4 overlaid",
-        &format!(
-            "const h = window.imupose.history; return JSON.stringify(h.shown) === JSON.stringify([{:?}, {:?}]) && document.querySelector('#hist-sessions tbody tr:nth-child(2)').classList.contains('a')",
-            ids[1], ids[3]
-        ),
-        Duration::from_secs(5),
-    );
 
     // The session form: the patient's last height, sex and leg filled in.
     b.click("#hist-back");
@@ -1164,14 +1033,94 @@ fn history_of_five_emulated_sessions() {
         "return window.imupose.history.ready && document.querySelectorAll('#hist-sessions tbody tr a').length === 5",
         Duration::from_secs(10),
     );
-    b.js("document.querySelector('#hist-sessions tbody tr a').removeAttribute('target'); return true");
-    b.click("#hist-sessions tbody tr a");
-    b.wait_for(
-        "the report page",
-        "return document.title.startsWith('Single-leg squat report') && document.querySelectorAll('svg').length > 0",
-        Duration::from_secs(10),
+    report_from_the_history(&b, &sessions[0], 0, &shots.join("history-report.png"));
+    eprintln!("the whole test: {:.1} s", t0.elapsed().as_secs_f64());
+}
+
+/// Issue 25's History on PostgreSQL: two stations (`imupose run` on an emulator each,
+/// `[archive] url` naming one test server, `station-a` and `station-b`) record at the
+/// same time, A three sessions of [`PATIENT`] and B two, each then one of `P-0099`; both
+/// daemons list the same five; Chromium opens station B's History view
+/// ([`history_at_three_sizes`]: the five rows with their stations, progress, curves, the
+/// layout at three sizes) and a report of station A's from its row (served by B from the
+/// server). Skipped without PostgreSQL (saying how to install it), failed under `CI=true`.
+#[test]
+fn history_of_two_stations_on_postgresql() {
+    let t0 = Instant::now();
+    let Some(server) = PgServer::start() else {
+        return;
+    };
+    let browser = browser_tools("history_of_two_stations_on_postgresql")
+        .map(|(chromedriver, chromium)| Driver::start(&chromedriver, &chromium));
+    let url = server.create_db("clinic");
+    let root = temp_dir("dashboard-history-pg");
+    let station = |name: &str, plan: &[(&str, f64)]| {
+        let dir = root.join(name);
+        std::fs::create_dir_all(&dir).unwrap();
+        let archive = format!("[archive]\nurl = {url:?}\nstation = {name:?}\n");
+        emulated_sessions(&dir, &dir.join("recs"), &archive, plan)
+    };
+    // both at once (B two seconds after A: the two daemons do not start together)
+    let ((da, _emu_a), (db, _emu_b)) = std::thread::scope(|s| {
+        let a = s.spawn(|| {
+            station(
+                "station-a",
+                &[
+                    (PATIENT, 1.60),
+                    (PATIENT, 1.62),
+                    (PATIENT, 1.64),
+                    ("P-0099", 1.80),
+                ],
+            )
+        });
+        std::thread::sleep(Duration::from_secs(2));
+        let b = s.spawn(|| {
+            station(
+                "station-b",
+                &[(PATIENT, 1.61), (PATIENT, 1.63), ("P-0099", 1.81)],
+            )
+        });
+        (a.join().unwrap(), b.join().unwrap())
+    });
+    let sessions = indexed_sessions(&db, 5);
+    let ids = ids_of(&sessions);
+    eprintln!(
+        "five sessions on two stations in {:.1} s: {ids:?}",
+        t0.elapsed().as_secs_f64()
     );
-    b.screenshot(&shots.join("history-report.png"));
+    let on = |st: &str| {
+        sessions
+            .iter()
+            .filter(|s| s["station"] == st)
+            .map(|s| s["id"].as_str().unwrap())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(on("station-a").len(), 3, "{ids:?}");
+    assert_eq!(on("station-b").len(), 2, "{ids:?}");
+    for st in ["station-a", "station-b"] {
+        assert!(
+            on(st).iter().all(|id| id.starts_with(&format!("{st}."))),
+            "{ids:?}"
+        );
+    }
+    // A's daemon lists the same sessions
+    assert_eq!(ids_of(&indexed_sessions(&da, 5)), ids);
+
+    let Some(b) = browser else {
+        return;
+    };
+    history_at_three_sizes(&b, &db, &sessions, "history-pg");
+    // a report of station A's, from its row in B's History
+    let row = sessions
+        .iter()
+        .position(|s| s["station"] == "station-a")
+        .unwrap();
+    report_from_the_history(
+        &b,
+        &sessions[row],
+        row,
+        &screenshot_dir().join("history-pg-report.png"),
+    );
     eprintln!("the whole test: {:.1} s", t0.elapsed().as_secs_f64());
 }
 

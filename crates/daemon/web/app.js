@@ -919,9 +919,16 @@ $("curve-b").addEventListener("change", () => renderCurves());
 
 const meanSd = (m) => (m && m.mean != null ? `${m.mean.toFixed(1)}${m.sd != null ? " ± " + m.sd.toFixed(1) : ""}` : "–");
 
+// The station column (a server archive's station, `[archive] station`) only when the
+// sessions come from more than one: a one-station clinic (SQLite: none) sees no column.
+function severalStations(list) {
+  return new Set(list.map((s) => s.station ?? "")).size > 1;
+}
+
 function renderSessions(list) {
   const tb = $("hist-sessions").tBodies[0];
   const a = $("curve-a").value, b = $("curve-b").value;
+  $("hist-sessions").classList.toggle("stations", severalStations(list));
   tb.innerHTML = list.map((s, i) => {
     const q = s.quality == null ? ["none", "not computed"] : s.quality === "ok" ? ["ok", "ok"] : ["check", s.quality];
     const cls = [s.id === a && s.id === b ? "ab" : s.id === a ? "a" : s.id === b ? "b" : ""].join(" ");
@@ -929,10 +936,11 @@ function renderSessions(list) {
     const started = shortUtc(s.started_utc).replace(/^(\d{4}-)/, '<span class="year">$1</span>');
     return `<tr class="${cls}" data-id="${esc(s.id)}" title="session ${esc(s.id)}"><td>${i + 1}</td>` +
       `<td>${started}${s.state !== "ended" ? " <small>" + esc(s.state) + "</small>" : ""}</td>` +
-      `<td>${esc(s.leg || "–")}</td><td>${s.reps == null ? "–" : s.reps}</td>` +
-      `<td>${meanSd(s.peak_knee_flexion_deg)}</td><td>${meanSd(s.peak_fppa_deg)}</td><td>${meanSd(s.peak_hip_adduction_deg)}</td>` +
-      `<td class="q"><span class="quality ${q[0]}" title="${esc(q[1])}">${esc(q[0] === "check" ? "check" : q[1])}</span></td><td>${report}</td></tr>`;
-  }).join("") || `<tr><td colspan="9" style="text-align:left;color:#5d6878">No session.</td></tr>`;
+      `<td class="station" title="${esc(s.station ? "recorded on station " + s.station : "")}">${esc(s.station || "–")}</td>` +
+      `<td>${esc(s.leg || "–")}</td><td class="reps">${s.reps == null ? "–" : s.reps}</td>` +
+      `<td class="knee">${meanSd(s.peak_knee_flexion_deg)}</td><td class="fppa">${meanSd(s.peak_fppa_deg)}</td><td class="hipadd">${meanSd(s.peak_hip_adduction_deg)}</td>` +
+      `<td class="q"><span class="quality ${q[0]}" title="${esc(q[1])}">${esc(q[0] === "check" ? "check" : q[1])}</span></td><td class="report">${report}</td></tr>`;
+  }).join("") || `<tr><td colspan="10" style="text-align:left;color:#5d6878">No session.</td></tr>`;
 }
 
 function renderProgress(list) {
