@@ -12,6 +12,7 @@ use std::net::{SocketAddr, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use imupose_e2e::browser::{Driver, browser_tools, spki_sha256_base64};
 use imupose_testkit::daemon::write_replay_config;
 use imupose_testkit::http::{Sse, WebDaemon, Ws, get, get_ok, https_request, raw, request};
 use imupose_testkit::netns::{self, isolated};
@@ -42,6 +43,23 @@ fn token_is_required_on_every_route() {
     let auth = format!("Authorization: Bearer {TOKEN}");
     assert_eq!(request(d.http, "GET", "/", &[&auth], None).status, 200);
     assert_eq!(get(d.http, &format!("/?token={TOKEN}")).status, 200);
+    // Opened with ?token= (as a browser does), the page links its own files with it: a
+    // browser sends no header, and each of them needs the token too.
+    let page = get(d.http, &format!("/?token={TOKEN}")).text();
+    for f in ["app.js", "style.css", "uPlot.iife.min.js", "uPlot.min.css"] {
+        let linked = format!("=\"{f}?token={TOKEN}\"");
+        assert!(page.contains(&linked), "{linked} in {page}");
+        assert_eq!(
+            get(d.http, &format!("/{f}?token={TOKEN}")).status,
+            200,
+            "{f}"
+        );
+    }
+    let page = request(d.http, "GET", "/index.html", &[&auth], None).text();
+    assert!(
+        page.contains("src=\"app.js\"") && !page.contains(TOKEN),
+        "{page}"
+    );
     let mut e = Sse::open(d.http, "/events", &[&auth]);
     assert_eq!(e.status, 200);
     assert_eq!(e.event().unwrap()["type"], "hello");
@@ -438,6 +456,134 @@ fn get_ok_tls(h: SocketAddr, ca: &Path, path: &str) -> serde_json::Value {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// What a browser shows: its address, the HTTP status of the page (0 for a page the
+/// browser made itself, e.g. a certificate warning), its text, and whether the dashboard's
+/// script runs.
+fn page_shown(b: &Driver) -> serde_json::Value {
+    b.js(
+        "const n = performance.getEntriesByType('navigation')[0];
+         return {url: location.href, status: n ? n.responseStatus : null, title: document.title,
+                 text: document.body ? document.body.innerText.slice(0, 400) : '', app: !!window.imupose};",
+    )
+}
+
+/// Issue 26 in a browser: Chromium (and chromedriver) inside the namespace with the
+/// daemon, on 10.213.7.2 with TLS and named tokens. Trusting the certificate from `imupose
+/// init --tls` (`--ignore-certificate-errors-spki-list` with its key's SHA-256: that key
+/// only), with the token in the address as the dashboard takes it (`?token=`, app.js
+/// `withToken`), the live page streams over HTTPS: samples arrive and the three plots
+/// draw. Without the token, or with a wrong one, the daemon's 401 is all the page shows;
+/// `http://` on the port gets the 400 saying to use `https://`, no page; a Chromium
+/// trusting another certificate's key gets its certificate warning, no page.
+#[test]
+fn a_browser_reaches_the_dashboard_off_loopback_only_over_tls_with_the_token() {
+    isolated(
+        "a_browser_reaches_the_dashboard_off_loopback_only_over_tls_with_the_token",
+        || {
+            let Some((chromedriver, chromium)) = browser_tools(
+                "a_browser_reaches_the_dashboard_off_loopback_only_over_tls_with_the_token",
+            ) else {
+                return;
+            };
+            let t0 = Instant::now();
+            let l = lan("lan-browser");
+            let h = l.d.http;
+            assert_eq!(h.ip().to_string(), netns::ADDR);
+            let trust = |cert: &Path| {
+                vec![format!(
+                    "--ignore-certificate-errors-spki-list={}",
+                    spki_sha256_base64(cert)
+                )]
+            };
+            let b = Driver::start_with(&chromedriver, &chromium, &trust(&l.cert));
+            // With the token: the live page, streaming.
+            b.goto(&format!("https://{h}/?token={ALICE}")).unwrap();
+            b.wait_for(
+                "live samples over HTTPS",
+                "return !!window.imupose && window.imupose.samples > 100 && document.getElementById('conn').textContent === 'live'",
+                Duration::from_secs(20),
+            );
+            let p = page_shown(&b);
+            assert_eq!(p["status"], 200, "{p}");
+            assert!(
+                p["url"]
+                    .as_str()
+                    .unwrap()
+                    .starts_with(&format!("https://{h}/")),
+                "{p}"
+            );
+            let grab = "return ['plot-ankle','plot-knee','plot-hip'].map(id => document.querySelector('#' + id + ' canvas').toDataURL())";
+            let before = b.js(grab);
+            let t = Instant::now();
+            let after = loop {
+                std::thread::sleep(Duration::from_millis(250));
+                let now = b.js(grab);
+                if (0..3).all(|i| now[i] != before[i]) || t.elapsed() > Duration::from_secs(30) {
+                    break now;
+                }
+            };
+            for i in 0..3 {
+                assert_ne!(before[i], after[i], "plot {i} did not change over 30 s");
+                assert!(after[i].as_str().unwrap().len() > 2000, "plot {i} is drawn");
+            }
+            let line = log_line(&l.d.proc.log, Duration::from_secs(10), |l| {
+                l.contains("event stream opened by")
+            })
+            .expect("the page's event stream in the log");
+            assert!(line.contains("token `alice`"), "{line}");
+            b.screenshot(
+                &imupose_e2e::browser::screenshot_dir(env!("CARGO_TARGET_TMPDIR"), "http_security")
+                    .join("dashboard-over-tls.png"),
+            );
+            // Without the token, with a wrong one: the daemon's refusal, no dashboard.
+            for (url, error) in [
+                (format!("https://{h}/"), "token required"),
+                (format!("https://{h}/?token={BOB}"), "wrong token"),
+            ] {
+                b.goto(&url).unwrap();
+                let p = page_shown(&b);
+                assert_eq!(p["status"], 401, "{url}: {p}");
+                assert!(p["text"].as_str().unwrap().contains(error), "{url}: {p}");
+                assert_eq!(p["app"], false, "{url}: {p}");
+            }
+            // Plain HTTP on the port, with the token: a 400 saying to use https://.
+            let url = format!("http://{h}/?token={ALICE}");
+            b.goto(&url).unwrap();
+            let p = page_shown(&b);
+            assert_eq!(p["status"], 400, "{url}: {p}");
+            assert!(
+                p["text"].as_str().unwrap().contains("https://"),
+                "{url}: {p}"
+            );
+            assert_eq!(p["app"], false, "{url}: {p}");
+            drop(b);
+            // A browser trusting another certificate's key: the certificate warning.
+            let other = temp_dir("lan-browser-other");
+            let b = Driver::start_with(&chromedriver, &chromium, &trust(&init_tls(&other, false)));
+            let url = format!("https://{h}/?token={ALICE}");
+            // (chromedriver may report the failed load or the warning page it shows)
+            let nav = b.goto(&url);
+            let p = page_shown(&b);
+            assert!(
+                p["url"].as_str().unwrap().starts_with("chrome-error://"),
+                "{url}: {nav:?} {p}"
+            );
+            assert!(
+                p["text"]
+                    .as_str()
+                    .unwrap()
+                    .contains("NET::ERR_CERT_AUTHORITY_INVALID"),
+                "{url}: {p}"
+            );
+            assert_eq!(p["app"], false, "{url}: {p}");
+            eprintln!(
+                "the browser off loopback: {:.1} s",
+                t0.elapsed().as_secs_f64()
+            );
+        },
+    );
 }
 
 #[test]

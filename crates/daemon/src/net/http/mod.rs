@@ -472,7 +472,10 @@ fn router(server: Arc<Server>) -> Router {
         );
     r = archive::routes(r);
     for p in ASSETS {
-        r = r.route(p, get(move || async move { asset_response(p) }));
+        r = match p {
+            "/" | "/index.html" => r.route(p, get(page)),
+            _ => r.route(p, get(move || async move { asset_response(p) })),
+        };
     }
     r.fallback(not_found)
         .method_not_allowed_fallback(not_allowed)
@@ -685,6 +688,35 @@ fn asset_response(path: &str) -> Response {
         }
         None => error(StatusCode::NOT_FOUND, &format!("no such page: {path}")),
     }
+}
+
+/// The dashboard's page. Opened with `?token=T` (the way a browser gives the token: it
+/// cannot send a header), the page's own files are linked with the same `?token=T`, or
+/// the browser could not load them (with tokens every route needs one). The token,
+/// percent-encoded, is no more exposed than in the page's address (responses carry
+/// `Cache-Control: no-store`).
+async fn page(State(server): State<Arc<Server>>, req: Request) -> Response {
+    let path = req.uri().path();
+    let token = match server.shared.access.tokens {
+        Some(_) => query_param(&req, "token"),
+        None => None,
+    };
+    let (Some(token), Some((ctype, body))) = (token, asset(path)) else {
+        return asset_response(path);
+    };
+    let q: String = form_urlencoded::byte_serialize(token.as_bytes()).collect();
+    let mut html = String::from_utf8_lossy(body).into_owned();
+    for a in ASSETS.iter().filter_map(|a| a.strip_prefix('/')) {
+        if !a.is_empty() && a != "index.html" {
+            html = html.replace(&format!("=\"{a}\""), &format!("=\"{a}?token={q}\""));
+        }
+    }
+    let mut r = respond(StatusCode::OK, ctype, html);
+    r.headers_mut().insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(CSP),
+    );
+    r
 }
 
 async fn status(State(server): State<Arc<Server>>) -> Response {
