@@ -5,7 +5,10 @@
 //! lighting up past a clinician's threshold, and the session form starting a session.
 //! And the History view (`history_of_five_emulated_sessions`): five sessions of one
 //! patient made by `imupose run` on `imupose emulate`, read back through the archive's
-//! routes and shown at three screen sizes.
+//! routes and shown at three screen sizes; and the same History on PostgreSQL
+//! (`history_of_two_stations_on_postgresql`): two stations' sessions of one patient in
+//! one station's History, with their station column. The WebDriver client is
+//! `imupose_e2e::browser` (tests/support/browser.rs).
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them). Without
 //! them the test says so loudly and passes, except under CI=true, where it fails.
@@ -211,15 +214,25 @@ fn dashboard_marks_walking_out_of_the_model() {
     // ankle's three show no number and say why (the stream's null_reason, beside the
     // dash); knee and hip show the free angles (stream `mode` "free", `free_angles`),
     // marked as such.
-    b.wait_for(
-        "the free angles while walking",
-        "return [...document.querySelectorAll('#angles tr')].filter(r => r.cells[1].dataset.reason === 'free (segments)').length === 4",
-        Duration::from_secs(10),
-    );
+    // (the rows as one snapshot, taken in the same script that sees the four free ones:
+    // read a moment later on a loaded machine, the walk was over and the rows back)
+    let t = Instant::now();
+    let rows = loop {
+        let rows = b.js(
+            "const rows = [...document.querySelectorAll('#angles tr')].map(r => [r.classList.contains('stale'), r.cells[1].textContent, r.cells[1].dataset.reason || '']);
+             return rows.filter(r => r[2] === 'free (segments)').length === 4 ? rows : null;",
+        );
+        if !rows.is_null() {
+            break rows;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "the free angles while walking: not within 10 s; page state: {}",
+            b.js("return document.body.innerText.slice(0, 1500)")
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
     b.screenshot(&shots.join("dashboard-free-mode.png"));
-    let rows = b.js(
-        "return [...document.querySelectorAll('#angles tr')].map(r => [r.classList.contains('stale'), r.cells[1].textContent, r.cells[1].dataset.reason || ''])",
-    );
     let rows = rows.as_array().unwrap();
     assert_eq!(rows.len(), 7, "{rows:?}");
     for (i, r) in rows.iter().enumerate() {
