@@ -128,6 +128,17 @@ fn five_sessions_a_kill_9_a_lost_index_and_a_deleted_patient() {
     let r = rows(&list);
     assert_eq!(r.len(), 5, "{list}");
     assert_eq!(r[0][1], "P-0001");
+    // the config's session is filed under its id, as the API's are
+    assert!(r[0][0].starts_with("S1-"), "{list}");
+    let first = recs.join(format!("{}.csv", r[0][0]));
+    let head = std::fs::read_to_string(&first).unwrap();
+    assert!(
+        head.lines()
+            .take(12)
+            .any(|l| l.starts_with(&format!("# session id: {} ", r[0][0]))),
+        "{}",
+        first.display()
+    );
     for (row, id) in r[1..].iter().zip(&ids) {
         assert_eq!(&row[0], id);
     }

@@ -178,24 +178,36 @@ impl Daemon {
         let mut recorder = None;
         let mut sample_tx = None;
         if config.record.enabled {
+            // With the HTTP API the config's session has an id like the API's (`S1-…`):
+            // its recording is named by it and says it, as theirs do, so that the archive
+            // and the report know the session.
+            let first_id = sessions.as_ref().and_then(|s| s.current_id());
+            let mut comments = Vec::new();
+            if let Some(id) = &first_id {
+                comments.push(format!("session id: {id} (the config's session)"));
+            }
             let ropts = RecorderOptions {
                 flush_interval_s: config.record.flush_interval_s,
                 sync_interval_s: config.record.sync_interval_s,
                 queue_samples: config.record.queue_samples,
-                comments: vec![
-                    format!(
+                comments: [
+                    comments,
+                    vec![format!(
                         "config: {}",
                         std::fs::canonicalize(&config.path)
                             .unwrap_or(config.path.clone())
                             .display()
-                    ),
-                    format!("session: {}", config.session.display()),
-                    format!("source: {}", parts.source.describe()),
-                    "clock: time_s is the session clock (host monotonic seconds for live sensors)"
-                        .into(),
-                ],
+                    )],
+                    vec![
+                        format!("session: {}", config.session.display()),
+                        format!("source: {}", parts.source.describe()),
+                        "clock: time_s is the session clock (host monotonic seconds for live sensors)"
+                            .into(),
+                    ],
+                ]
+                .concat(),
                 session_text: parts.session_text.clone(),
-                file_stem: None,
+                file_stem: first_id,
             };
             let w = warner.clone();
             let warn = Box::new(move |m: &str| {

@@ -112,6 +112,11 @@ impl Sessions {
         (Arc::new(s), rx)
     }
 
+    /// The current session's id (`S<n>-<UTC>`), `None` if its lock is poisoned.
+    pub fn current_id(&self) -> Option<String> {
+        self.current.lock().ok().map(|c| c.id.clone())
+    }
+
     /// Takes over the first session's recorder (started by the daemon).
     pub fn adopt_recorder(&self, r: Recorder) {
         if let Ok(mut c) = self.current.lock() {
