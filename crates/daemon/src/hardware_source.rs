@@ -93,6 +93,7 @@ impl SampleSink for RingSink {
                 lid,
                 firmware,
                 device_type,
+                guard,
                 ..
             } => {
                 let k = role.index();
@@ -102,8 +103,10 @@ impl SampleSink for RingSink {
                 self.connected_once[k] = true;
                 let lid = lid.map(|l| format!(", logical id {l}")).unwrap_or_default();
                 tracing::info!(
-                    "{role}: connected on {} ({device_type} {serial:08X}{lid}, firmware {firmware})",
-                    self.port
+                    "{role}: connected on {} ({device_type} {serial:08X}{lid}, firmware {firmware}; \
+                     frames guarded by {})",
+                    self.port,
+                    guard.as_str()
                 );
                 return;
             }
@@ -154,6 +157,9 @@ impl SampleSink for RingSink {
                 return;
             }
             DriverEvent::ClockReset { role, reason } => format!("{role}: clock reset ({reason})"),
+            DriverEvent::GuardFallback { role, reason } => {
+                format!("{role}: frames guarded by the neighbour test ({reason})")
+            }
         };
         tracing::warn!("{msg}");
         self.ctx.warner.warn(&msg);

@@ -291,8 +291,10 @@ impl Stats {
             v["link"] = serde_json::json!({
                 "received": k.received,
                 "accepted": k.frames,
+                "guard": k.guard.map(|g| g.as_str()),
                 "rejected": {
                     "checksum": k.port_checksum_errors,
+                    "copies": k.copies_rejects,
                     "framing": k.port_framing_errors,
                     "jump": k.jump_rejects,
                     "range": k.value_rejects,
@@ -307,6 +309,7 @@ impl Stats {
                     "behind": k.ts_behind,
                     "unconfirmed": k.ts_unconfirmed,
                 },
+                "compass_refused": k.mag_rejects,
                 "late_accepted": k.late_accepted,
                 "gaps": k.gaps,
                 "lost_frames": k.lost_frames,
@@ -449,6 +452,8 @@ mod tests {
         l.sensor.ts_ahead.store(2, Relaxed);
         l.sensor.value_rejects.store(1, Relaxed);
         l.sensor.jump_rejects.store(3, Relaxed);
+        l.sensor.copies_rejects.store(4, Relaxed);
+        l.sensor.mag_rejects.store(6, Relaxed);
         l.port.checksum_errors.store(5, Relaxed);
         let v = st.sensor_status_json(SensorId::Thigh, st.now_ns(), 0.25, 0.0);
         let link = &v["link"];
@@ -457,6 +462,15 @@ mod tests {
         assert_eq!(link["rejected"]["timestamp"], 2);
         assert_eq!(link["rejected"]["range"], 1);
         assert_eq!(link["rejected"]["jump"], 3);
+        assert_eq!(link["rejected"]["copies"], 4);
+        assert_eq!(link["compass_refused"], 6);
+        assert!(link["guard"].is_null(), "not configured yet");
+        l.sensor.guard.store(2, Relaxed);
+        let v = st.sensor_status_json(SensorId::Thigh, st.now_ns(), 0.25, 0.0);
+        assert_eq!(v["link"]["guard"], "neighbours");
+        l.sensor.guard.store(1, Relaxed);
+        let v = st.sensor_status_json(SensorId::Thigh, st.now_ns(), 0.25, 0.0);
+        assert_eq!(v["link"]["guard"], "copies");
         assert_eq!(link["rejected"]["checksum"], 5);
         assert_eq!(link["timestamp_rejects"]["ahead"], 2);
         assert_eq!(link["driver"]["checksum_errors"], 5);

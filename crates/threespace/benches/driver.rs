@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use imupose_threespace::clock::{ClockConfig, ClockEstimator};
 use imupose_threespace::codec::{HeaderFields, ResponseHeader, encode_reply};
 use imupose_threespace::driver::{
-    DriverEvent, DriverSample, PortCounters, SampleSink, SensorCounters, SensorId, StreamProcessor,
+    DriverEvent, DriverSample, Guard, PortCounters, SampleSink, SensorCounters, SensorId, StreamProcessor,
     StreamSensor,
 };
 
@@ -27,8 +27,10 @@ impl SampleSink for Last {
 }
 
 fn frame(fields: HeaderFields, ts: u32, lid: u8) -> Vec<u8> {
+    // The driver's 3-slot frame: 0x25 (gyro, accelerometer, compass), 0x26, 0x27.
+    let (g, a, m) = ([0.01f32, -0.02, 0.03], [0.0f32, 0.02, 1.0], [0.2f32, 0.0, -0.45]);
     let mut p = Vec::new();
-    for v in [0.01f32, -0.02, 0.03, 0.0, 0.02, 1.0] {
+    for v in g.iter().chain(&a).chain(&m).chain(&g).chain(&a) {
         p.extend_from_slice(&v.to_be_bytes());
     }
     let h = ResponseHeader {
@@ -53,6 +55,7 @@ fn setup(fields: HeaderFields, lids: &[Option<u8>]) -> (StreamProcessor, Instant
             role,
             lid,
             counters: Arc::new(SensorCounters::default()),
+            guard: Guard::Copies,
         })
         .collect();
     let mut p = StreamProcessor::new(
@@ -90,7 +93,7 @@ fn run(fields: HeaderFields, lids: &[Option<u8>], bencher: divan::Bencher) {
     let mut sink = Last(None);
     let mut j = 0usize;
     bencher.bench_local(|| {
-        let mut b = [0u8; 64];
+        let mut b = [0u8; 80];
         let t = &templates[j];
         b[..t.len()].copy_from_slice(t);
         b[1..5].copy_from_slice(&(1_000 + k * 5000).to_be_bytes());
@@ -145,7 +148,7 @@ fn pty_write_read_to_sample(bencher: divan::Bencher) {
     let mut sink = Last(None);
     let mut buf = [0u8; 512];
     bencher.bench_local(|| {
-        let mut b = [0u8; 64];
+        let mut b = [0u8; 80];
         b[..template.len()].copy_from_slice(&template);
         b[1..5].copy_from_slice(&(1_000 + k * 5000).to_be_bytes());
         k += 1;

@@ -87,6 +87,15 @@ pub struct Args {
     /// Repeatable.
     #[arg(long)]
     pub mute: Vec<String>,
+    /// Make a sensor's firmware refuse a command as a streaming slot: `SENSOR:CMD` (e.g.
+    /// `tibia:0x25`): setting slots that hold it fails. Repeatable.
+    #[arg(long)]
+    pub refuse_slot: Vec<String>,
+    /// Make a sensor fill slot 0x25 from a sample 2 ms before its other slots (a firmware
+    /// that samples slots apart: the copies of gyro and accelerometer differ in motion).
+    /// Repeatable.
+    #[arg(long)]
+    pub copies_apart: Vec<String>,
 }
 
 /// Serial number of an emulated sensor, by name.
@@ -167,6 +176,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let (sensor, after, dur) = parse_mute(m, &ids)?;
         emu.set_mute(sensor, after, dur)
             .map_err(|e| anyhow::anyhow!("--mute {m}: {e}"))?;
+    }
+    for r in &args.refuse_slot {
+        let (name, c) = r
+            .split_once(':')
+            .ok_or_else(|| anyhow::anyhow!("--refuse-slot {r}: expected SENSOR:CMD"))?;
+        let c = c.trim_start_matches("0x").trim_start_matches("0X");
+        let c = u8::from_str_radix(c, 16)
+            .map_err(|e| anyhow::anyhow!("--refuse-slot {r}: command (hex): {e}"))?;
+        emu.set_refused_slot(sensor_index(name, &ids, "--refuse-slot")?, c)
+            .map_err(|e| anyhow::anyhow!("--refuse-slot {r}: {e}"))?;
+    }
+    for name in &args.copies_apart {
+        emu.set_copies_apart(sensor_index(name, &ids, "--copies-apart")?, true)
+            .map_err(|e| anyhow::anyhow!("--copies-apart {name}: {e}"))?;
     }
     if let Some(parent) = args.link.parent().filter(|p| !p.as_os_str().is_empty())
         && !parent.is_dir()
@@ -342,4 +365,13 @@ fn tracks(args: &Args, ids: &[SensorId]) -> anyhow::Result<Vec<Vec<TrackSample>>
         out.push(track);
     }
     Ok(out)
+}
+
+/// Index in the emulated sensors of `name` (for option `opt`'s message).
+fn sensor_index(name: &str, ids: &[SensorId], opt: &str) -> anyhow::Result<usize> {
+    let id = SensorId::from_name(name.trim())
+        .with_context(|| format!("{opt} {name}: unknown sensor '{name}'"))?;
+    ids.iter()
+        .position(|i| *i == id)
+        .with_context(|| format!("{opt} {name}: '{name}' is not emulated"))
 }

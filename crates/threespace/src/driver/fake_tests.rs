@@ -71,6 +71,7 @@ fn serve(
     let mut axes = 0u8;
     let mut streaming = false;
     let mut interval = 5000u32;
+    let mut slots = [cmd::EMPTY_SLOT; 8];
     let t0 = Instant::now();
     // The sensor clock: starts at an arbitrary value, ticks with the host.
     let clock0 = 3_000_000u32;
@@ -107,7 +108,8 @@ fn serve(
                 cmd::GET_WIRED_HEADER => payload.extend_from_slice(&header.to_u32().to_be_bytes()),
                 cmd::SET_AXIS_DIRECTIONS => axes = c.args()[0],
                 cmd::GET_AXIS_DIRECTIONS => payload.push(axes),
-                cmd::SET_STREAMING_SLOTS => {}
+                cmd::SET_STREAMING_SLOTS => slots.copy_from_slice(&c.args()[..8]),
+                cmd::GET_STREAMING_SLOTS => payload.extend_from_slice(&slots),
                 cmd::SET_STREAMING_TIMING => {
                     let a = c.args();
                     interval = u32::from_be_bytes([a[0], a[1], a[2], a[3]]);
@@ -137,9 +139,18 @@ fn serve(
         if streaming && now_us().wrapping_sub(next_ts) < 1 << 31 {
             let ts = next_ts;
             next_ts = next_ts.wrapping_add(interval);
+            let (g, a, m) = ([gyro_x_of(ts), 0.5, -0.5], [0.0, 0.0, 1.0f32], [0.2, 0.0, -0.45f32]);
             let mut p = Vec::new();
-            for v in [gyro_x_of(ts), 0.5, -0.5, 0.0, 0.0, 1.0f32] {
-                p.extend_from_slice(&v.to_be_bytes());
+            for c in slots.iter().take_while(|&&c| c != cmd::EMPTY_SLOT) {
+                let v: &[f32] = match *c {
+                    cmd::GET_ALL_CORRECTED => &[g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2]],
+                    cmd::GET_CORRECTED_GYRO => &g,
+                    cmd::GET_CORRECTED_ACCEL => &a,
+                    _ => &[],
+                };
+                for v in v {
+                    p.extend_from_slice(&v.to_be_bytes());
+                }
             }
             let h = ResponseHeader {
                 timestamp_us: ts,
@@ -323,6 +334,19 @@ fn streams_survives_unplug_and_replug() {
         })
         .collect();
     assert_eq!(connected.len(), 2, "{events:#?}");
+    // The fake fills 0x25 and 0x26/0x27 from the same values: the copies guard.
+    assert!(
+        connected.iter().all(|(_, e)| matches!(
+            e,
+            DriverEvent::Connected {
+                guard: Guard::Copies,
+                ..
+            }
+        )),
+        "{connected:?}"
+    );
+    assert_eq!(c.guard, Some(Guard::Copies));
+    assert_eq!(c.copies_rejects, 0);
     let (t_disc, since) = events
         .iter()
         .find_map(|(t, e)| match e {
@@ -352,6 +376,9 @@ fn streams_survives_unplug_and_replug() {
     for s in &samples {
         assert_eq!(s.sample.gyro[0] as f32, gyro_x_of(s.sensor_time_us as u32));
         assert_eq!(s.sample.accel[2], STANDARD_GRAVITY);
+        // The compass of 0x25, gauss → µT.
+        let m = s.sample.mag.expect("the compass");
+        assert!((m[0] - 20.0).abs() < 1e-4 && m[1] == 0.0 && (m[2] + 45.0).abs() < 1e-4);
     }
     // Host times are monotonic and close to the arrivals.
     assert!(
@@ -652,6 +679,7 @@ fn serve_dongle(master: &mut TTYPort, mute: (Duration, Duration), stop: &AtomicB
     let mut wired_h = HeaderFields::NONE;
     let mut wireless_h = HeaderFields::NONE;
     let mut axes = [0u8; 2];
+    let mut slots = [[cmd::EMPTY_SLOT; 8]; 2];
     let mut streaming = [false; 2];
     let t0 = Instant::now();
     let clock0 = [7_000_000u32, 9_000_123];
@@ -714,6 +742,8 @@ fn serve_dongle(master: &mut TTYPort, mute: (Duration, Duration), stop: &AtomicB
                 }
                 (Some(l), cmd::SET_AXIS_DIRECTIONS) => axes[l] = a[0],
                 (Some(l), cmd::GET_AXIS_DIRECTIONS) => payload.push(axes[l]),
+                (Some(l), cmd::SET_STREAMING_SLOTS) => slots[l].copy_from_slice(&a[..8]),
+                (Some(l), cmd::GET_STREAMING_SLOTS) => payload.extend_from_slice(&slots[l]),
                 (Some(l), cmd::STOP_STREAMING) => streaming[l] = false,
                 (Some(l), cmd::START_STREAMING) => {
                     streaming[l] = true;
@@ -751,9 +781,18 @@ fn serve_dongle(master: &mut TTYPort, mute: (Duration, Duration), stop: &AtomicB
             }
             let ts = next_ts[l];
             next_ts[l] = ts.wrapping_add(5000);
+            let (g, a) = ([gyro_x_of(ts), l as f32, 0.0], [0.0, 0.0, 1.0f32]);
             let mut p = Vec::new();
-            for v in [gyro_x_of(ts), l as f32, 0.0, 0.0, 0.0, 1.0f32] {
-                p.extend_from_slice(&v.to_be_bytes());
+            for c in slots[l].iter().take_while(|&&c| c != cmd::EMPTY_SLOT) {
+                let v: &[f32] = match *c {
+                    cmd::GET_ALL_CORRECTED => &[g[0], g[1], g[2], a[0], a[1], a[2], 0.2, 0.0, -0.45],
+                    cmd::GET_CORRECTED_GYRO => &g,
+                    cmd::GET_CORRECTED_ACCEL => &a,
+                    _ => &[],
+                };
+                for v in v {
+                    p.extend_from_slice(&v.to_be_bytes());
+                }
             }
             let h = ResponseHeader {
                 timestamp_us: ts,

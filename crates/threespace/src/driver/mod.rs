@@ -53,15 +53,17 @@
 //! must not be `DNG`), `F7 ED` serial number (checked against the config when it names
 //! one), `F7 DD 4F` wired header = status, timestamp, echo, checksum, length and `F7 DE`
 //! read back; then with header replies: `F9 74 01` axis directions (read back with `F9 8F`),
-//! `F9 50` slots = corrected gyro 0x26 + corrected accelerometer 0x27, `F9 52` timing
-//! (interval, forever, no delay), `F9 55` start.
+//! `F9 50` slots = all corrected 0x25 + corrected gyro 0x26 + corrected accelerometer 0x27
+//! (read back with `F9 51`; a sensor that refuses them or reads back other slots gets
+//! 0x26 + 0x27 and the neighbour test instead: [`Guard`]), `F9 52` timing (interval,
+//! forever, no delay), `F9 55` start.
 //!
 //! Dongle: `F7 56` to the dongle, the pairing table `F7 D0 lid` for lids 0..14, `F8 lid 56`
 //! to every paired lid, settle and flush; `F7 DF`, `F7 E6` (must be `DNG`), `F7 ED`;
 //! `F7 DD 5F` and `F7 DB 5F` (wired and wireless headers = 0x4F plus logical id) read back
 //! with `F7 DE`/`F7 DC`; `F9 B0 01` auto-flush; then per configured sensor (found by logical
 //! id or by serial number in the pairing table) `FA lid ED` serial, `FA lid 74 01`,
-//! `FA lid 50`, `FA lid 52`, `FA lid 55`.
+//! `FA lid 50`, `FA lid 51`, `FA lid 52`, `FA lid 55`.
 //!
 //! # Units and axes
 //!
@@ -109,12 +111,16 @@
 //! that the header timestamp moves forward and agrees with the frame's arrival under the
 //! sensor's clock estimate ([`TimestampGate`]; no streaming grid is assumed), since the 2.x
 //! checksum does not cover the header. Since the 8-bit checksum lets a pair of flipped bits
-//! through (one 0→1 and one 1→0 at the same bit position of two bytes), each frame is also
-//! held until the next one and refused when a value jumps from its neighbours the way a
-//! flipped bit makes it jump ([`JumpCheck`], module `values`; one frame of latency). Every
+//! through (one 0→1 and one 1→0 at the same bit position of two bytes), gyro and
+//! accelerometer are streamed twice (0x25 and 0x26/0x27) and a frame is taken only when
+//! both copies are bit-identical ([`Guard::Copies`]; else `copies_rejects`); each frame is
+//! also held until the next one and refused when a value jumps from its neighbours the way
+//! a flipped bit makes it jump ([`JumpCheck`], module `values`; one frame of latency): under
+//! copies only the sign and exponent flips that pass both copies are looked for, under
+//! [`Guard::Neighbours`] (a sensor without usable copies) every cancelling pair. Every
 //! frame a sensor receives is either accepted or counted under one reason: `received =
-//! frames + bad_frames + value_rejects + timestamp_rejects + jump_rejects + held` (held: at
-//! most a few frames waiting in the gate, and one in the neighbour test).
+//! frames + bad_frames + value_rejects + copies_rejects + timestamp_rejects + jump_rejects +
+//! held` (held: at most a few frames waiting in the gate, and one in the neighbour test).
 
 mod channel;
 mod gate;
@@ -134,12 +140,13 @@ pub use gate::{Accepted, GateConfig, GateCounts, GateOutcome, TimestampGate, TsR
 pub use node::{NODE_POLL, node_absent, wait_for_node};
 pub use port::{BAUD, Port, ReadOutcome};
 pub use stream::{
-    MAX_ACCEL_G, MAX_GYRO_RAD_S, STANDARD_GRAVITY, STREAM_PAYLOAD_LEN, StreamProcessor,
+    APART_BITS, APART_MAX, APART_WINDOW, COPIES_PAYLOAD_LEN, Guard, MAX_ACCEL_G, MAX_GYRO_RAD_S,
+    MAX_MAG_GAUSS, MICROTESLA_PER_GAUSS, STANDARD_GRAVITY, STREAM_PAYLOAD_LEN, StreamProcessor,
     StreamSensor,
 };
 pub use values::{
-    FLOOR_G, FLOOR_RAD_S, FRESH_US, HOLD_MAX_US, JumpCheck, JumpCounts, JumpVerdict, VALUES,
-    flip_explains,
+    Explain, FLOOR_G, FLOOR_RAD_S, FRESH_US, HOLD_MAX_US, JumpCheck, JumpCounts, JumpVerdict,
+    VALUES, bit7_explains, flip_explains,
 };
 
 use std::path::PathBuf;
@@ -391,6 +398,17 @@ pub enum DriverEvent {
         firmware: String,
         /// Device type (`USB`, `WL`, ...) of the sensor.
         device_type: String,
+        /// How its frames are guarded (the slots it accepted).
+        guard: Guard,
+    },
+    /// A sensor streams without the copies ([`Guard::Neighbours`]): it refused the 3-slot
+    /// set, read back other slots, or its copies came from different samples. Said once
+    /// per session.
+    GuardFallback {
+        /// Segment.
+        role: SensorId,
+        /// Why.
+        reason: String,
     },
     /// Opening or configuring the port failed; retried after `retry_in` (zero: the port's
     /// node is absent, retried as soon as it reappears).
@@ -475,8 +493,8 @@ impl SampleSink for Box<dyn SampleSink> {
 ///
 /// Accounting: every streamed frame routed to the sensor (by logical id on a dongle) is
 /// `received`; it is then either accepted (`frames`) or refused under exactly one of
-/// `bad_frames`, `value_rejects`, `timestamp_rejects` (split into the `ts_*` reasons),
-/// `jump_rejects`, or still held by the timestamp gate (at most 4 frames) or the neighbour
+/// `bad_frames`, `value_rejects`, `copies_rejects`, `timestamp_rejects` (split into the
+/// `ts_*` reasons), `jump_rejects`, or still held by the timestamp gate (at most 4 frames) or the neighbour
 /// test (at most 1 frame, for at most 30 ms). Frames lost on the link, or whose
 /// checksum failed, never reach a sensor: see [`PortCounters`] and `lost_frames`.
 #[derive(Debug, Default)]
@@ -508,6 +526,15 @@ pub struct SensorCounters {
     /// Frames dropped because a value jumped from its neighbours in time the way a
     /// corrupted bit makes it jump (a checksum-cancelling bit pair; `driver::values`).
     pub jump_rejects: AtomicU64,
+    /// Frames dropped because the two copies of gyro and accelerometer (slots 0x25 and
+    /// 0x26/0x27) were not bit-identical ([`Guard::Copies`]).
+    pub copies_rejects: AtomicU64,
+    /// Accepted frames whose compass reading was left out (non-finite or beyond
+    /// [`MAX_MAG_GAUSS`]); the frame's gyro and accelerometer were taken.
+    pub mag_rejects: AtomicU64,
+    /// How the sensor's frames are guarded: 0 not configured yet, then
+    /// [`Guard::from_code`] (1 copies, 2 neighbours).
+    pub guard: AtomicU64,
     /// Frames dropped for a failure status or wrong payload length.
     pub bad_frames: AtomicU64,
     /// Times the gate re-anchored (clock resets plus chains of late frames).
@@ -578,6 +605,12 @@ pub struct CounterSnapshot {
     pub value_rejects: u64,
     /// See [`SensorCounters::jump_rejects`].
     pub jump_rejects: u64,
+    /// See [`SensorCounters::copies_rejects`].
+    pub copies_rejects: u64,
+    /// See [`SensorCounters::mag_rejects`].
+    pub mag_rejects: u64,
+    /// See [`SensorCounters::guard`] (None before the first connect).
+    pub guard: Option<Guard>,
     /// See [`SensorCounters::bad_frames`].
     pub bad_frames: u64,
     /// See [`SensorCounters::relocks`].
@@ -628,6 +661,9 @@ impl CounterSnapshot {
             late_accepted: l(&s.late_accepted),
             value_rejects: l(&s.value_rejects),
             jump_rejects: l(&s.jump_rejects),
+            copies_rejects: l(&s.copies_rejects),
+            mag_rejects: l(&s.mag_rejects),
+            guard: Guard::from_code(l(&s.guard)),
             bad_frames: l(&s.bad_frames),
             relocks: l(&s.relocks),
             clock_resets: l(&s.clock_resets),

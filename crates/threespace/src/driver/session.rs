@@ -8,14 +8,14 @@ use std::time::{Duration, Instant};
 
 use super::node::{node_absent, wait_for_node};
 use super::port::{Port, ReadOutcome};
-use super::stream::{StreamProcessor, StreamSensor};
+use super::stream::{Guard, StreamProcessor, StreamSensor};
 use super::{
     DongleConfig, DriverConfig, DriverEvent, PortCounters, SampleSink, SensorCounters, SensorId,
     SensorMatch, WiredSensor,
 };
 use crate::codec::{
     CommandPacket, Decoder, DecoderConfig, Expect, Framing, HeaderFields, Item, MAX_LOGICAL_IDS,
-    Payload, Reply, StreamSlots, cmd, request,
+    Payload, Reply, cmd, request,
 };
 
 /// What a reader thread serves.
@@ -51,6 +51,8 @@ struct Connected {
     device_type: String,
     /// Set when this (wireless) sensor could not be configured; the others stream.
     missing: Option<String>,
+    /// How its frames are guarded, and why not with the copies when not.
+    guard: (Guard, Option<String>),
 }
 
 pub(crate) struct Worker {
@@ -62,11 +64,6 @@ pub(crate) struct Worker {
     sensors: Vec<(SensorId, Arc<SensorCounters>)>,
     epoch: Instant,
     buf: Box<[u8; 4096]>,
-}
-
-/// The slots the driver streams: corrected gyro and corrected accelerometer.
-fn slots() -> StreamSlots {
-    StreamSlots::from_cmds(&[cmd::GET_CORRECTED_GYRO, cmd::GET_CORRECTED_ACCEL]).expect("two slots")
 }
 
 fn ascii(p: &[u8]) -> String {
@@ -247,6 +244,7 @@ impl Worker {
                     role: c.role,
                     lid: c.lid,
                     counters,
+                    guard: c.guard.0,
                 });
             }
             for c in &connected.0 {
@@ -258,6 +256,7 @@ impl Worker {
                         lid: c.lid,
                         firmware: firmware.clone(),
                         device_type: c.device_type.clone(),
+                        guard: c.guard.0,
                     },
                     Some(error) => DriverEvent::SensorMissing {
                         role: c.role,
@@ -267,6 +266,12 @@ impl Worker {
                     },
                 };
                 self.sink.event(e);
+                if let (None, (_, Some(why))) = (&c.missing, &c.guard) {
+                    self.sink.event(DriverEvent::GuardFallback {
+                        role: c.role,
+                        reason: why.clone(),
+                    });
+                }
             }
             let mut proc = StreamProcessor::new(
                 header,
@@ -359,6 +364,25 @@ impl Worker {
             } else {
                 proc.release_stale(now, &mut self.sink);
             }
+            // A sensor whose copies came apart: the 2-slot set, and say why (once).
+            while let Some((i, why)) = proc.take_fallback() {
+                let s = &proc.sensors()[i];
+                let f = s.lid.map_or(Framing::Header, Framing::WirelessHeader);
+                let pkts = [
+                    request::set_streaming_slots(f, &Guard::Neighbours.slots()),
+                    request::set_streaming_timing(f, self.cfg.interval_us, u32::MAX, 0),
+                    request::simple(f, cmd::START_STREAMING),
+                ];
+                self.sink.event(DriverEvent::GuardFallback {
+                    role: s.role,
+                    reason: why,
+                });
+                for p in pkts {
+                    if let Err(e) = port.write_all(p.as_bytes()) {
+                        return (format!("write: {e}").into(), last_any.elapsed());
+                    }
+                }
+            }
             // Newest valid frame of any sensor on the port.
             let newest = proc
                 .sensors()
@@ -395,7 +419,7 @@ impl Worker {
                             let f = Framing::WirelessHeader(lid);
                             let pkts = [
                                 request::set_axis_directions(f, axes),
-                                request::set_streaming_slots(f, &slots()),
+                                request::set_streaming_slots(f, &s.guard.slots()),
                                 request::set_streaming_timing(f, interval, u32::MAX, 0),
                                 request::simple(f, cmd::START_STREAMING),
                             ];
@@ -574,13 +598,15 @@ impl Worker {
         Ok(())
     }
 
-    /// Axis directions, slots, timing and start on one sensor (F9 or FA framing).
+    /// Axis directions, slots, timing and start on one sensor (F9 or FA framing). Returns
+    /// how its frames are guarded: [`Guard::Copies`] when it took the 3-slot set and reads
+    /// it back, else [`Guard::Neighbours`] and why.
     fn configure_stream(
         &mut self,
         port: &mut Port,
         dec: &mut Decoder,
         f: Framing,
-    ) -> ConnectResult<()> {
+    ) -> ConnectResult<(Guard, Option<String>)> {
         let axes = self.cfg.axis_directions;
         self.header_cmd(port, dec, request::set_axis_directions(f, axes))?;
         let back = self.header_cmd(port, dec, request::simple(f, cmd::GET_AXIS_DIRECTIONS))?;
@@ -590,7 +616,32 @@ impl Worker {
                 back.as_slice()
             ));
         }
-        self.header_cmd(port, dec, request::set_streaming_slots(f, &slots()))?;
+        let want = Guard::Copies.slots();
+        let r = self.transact(port, dec, request::set_streaming_slots(f, &want), None)?;
+        let why = if !r.is_success() {
+            Some("the sensor refused slots 0x25, 0x26, 0x27 (failure status)".to_string())
+        } else {
+            match self.header_cmd(port, dec, request::simple(f, cmd::GET_STREAMING_SLOTS)) {
+                Err(e) if e == "stopping" => return Err(e),
+                Err(e) => Some(format!("slots 0x25, 0x26, 0x27 not read back ({e})")),
+                Ok(back) => (back.as_slice() != want.0).then(|| {
+                    format!(
+                        "slots 0x25, 0x26, 0x27 read back as {:02x?}",
+                        back.as_slice()
+                    )
+                }),
+            }
+        };
+        let guard = if why.is_some() {
+            self.header_cmd(
+                port,
+                dec,
+                request::set_streaming_slots(f, &Guard::Neighbours.slots()),
+            )?;
+            Guard::Neighbours
+        } else {
+            Guard::Copies
+        };
         let interval = self.cfg.interval_us;
         self.header_cmd(
             port,
@@ -598,7 +649,10 @@ impl Worker {
             request::set_streaming_timing(f, interval, u32::MAX, 0),
         )?;
         self.header_cmd(port, dec, request::simple(f, cmd::START_STREAMING))?;
-        Ok(())
+        Ok((
+            guard,
+            why.map(|w| format!("{w}: slots 0x26, 0x27 and the neighbour test")),
+        ))
     }
 
     fn connect_wired(
@@ -627,12 +681,13 @@ impl Worker {
             cmd::GET_WIRED_HEADER,
             h,
         )?;
+        // Streamed frames of 24 or 60 bytes may follow the start: the length field delimits.
         dec.set_config(DecoderConfig {
             header: h,
-            stream_payload_len: Some(super::STREAM_PAYLOAD_LEN),
+            stream_payload_len: None,
             strict_replies: true,
         });
-        self.configure_stream(port, dec, Framing::Header)?;
+        let guard = self.configure_stream(port, dec, Framing::Header)?;
         Ok((
             vec![Connected {
                 role: w.role,
@@ -640,6 +695,7 @@ impl Worker {
                 lid: None,
                 device_type: dev,
                 missing: None,
+                guard,
             }],
             fw,
         ))
@@ -712,7 +768,7 @@ impl Worker {
         )?;
         dec.set_config(DecoderConfig {
             header: h,
-            stream_payload_len: Some(super::STREAM_PAYLOAD_LEN),
+            stream_payload_len: None,
             strict_replies: true,
         });
         self.header_cmd(port, dec, request::set_auto_flush(Framing::Header, true))?;
@@ -733,12 +789,13 @@ impl Worker {
                 Some(lid) => self.connect_wireless(port, dec, lid),
             };
             match result {
-                Ok((serial, device_type)) => out.push(Connected {
+                Ok((serial, device_type, guard)) => out.push(Connected {
                     role: s.role,
                     serial,
                     lid,
                     device_type,
                     missing: None,
+                    guard,
                 }),
                 Err(e) if e == "stopping" => return Err(e),
                 Err(e) => out.push(Connected {
@@ -747,6 +804,7 @@ impl Worker {
                     lid,
                     device_type: String::new(),
                     missing: Some(e),
+                    guard: (Guard::Copies, None),
                 }),
             }
         }
@@ -767,13 +825,13 @@ impl Worker {
         port: &mut Port,
         dec: &mut Decoder,
         lid: u8,
-    ) -> ConnectResult<(u32, String)> {
+    ) -> ConnectResult<(u32, String, (Guard, Option<String>))> {
         let f = Framing::WirelessHeader(lid);
         let sn = self.header_cmd(port, dec, request::simple(f, cmd::GET_SERIAL_NUMBER))?;
         let serial = u32_of(&sn).ok_or("short serial number reply")?;
         let hw = self.header_cmd(port, dec, request::simple(f, cmd::GET_HARDWARE_VERSION))?;
-        self.configure_stream(port, dec, f)?;
-        Ok((serial, device_type(&hw)))
+        let guard = self.configure_stream(port, dec, f)?;
+        Ok((serial, device_type(&hw), guard))
     }
 }
 

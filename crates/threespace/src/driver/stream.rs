@@ -6,9 +6,15 @@
 //! Per streamed frame (codec [`Decoder`] item with echo 0xFF):
 //! 1. the logical id (dongle) must belong to a configured sensor (else the port's
 //!    `unknown_frames`); the frame counts as *received* by that sensor;
-//! 2. status must be 0 and the payload must hold the two slots (24 bytes) (else
-//!    `bad_frames`), every value must be finite and within the sensors' physical range
-//!    (|gyro| ≤ [`MAX_GYRO_RAD_S`], |accel| ≤ [`MAX_ACCEL_G`]) (else `value_rejects`);
+//! 2. status must be 0 and the payload must hold the sensor's slots (else `bad_frames`):
+//!    under [`Guard::Copies`] the three slots 0x25, 0x26, 0x27 (60 bytes), whose two copies
+//!    of gyro and accelerometer must be **bit-identical** (else `copies_rejects`); under
+//!    [`Guard::Neighbours`] the two slots 0x26, 0x27 (24 bytes; a 60-byte frame still in
+//!    flight after a fallback gives its 0x26/0x27 part). Every value must be finite and
+//!    within the sensors' physical range (|gyro| ≤ [`MAX_GYRO_RAD_S`], |accel| ≤
+//!    [`MAX_ACCEL_G`]) (else `value_rejects`); a compass reading that is not (non-finite or
+//!    beyond [`MAX_MAG_GAUSS`]) is left out of the sample and counted (`mag_rejects`), the
+//!    gyro and accelerometer are kept;
 //! 3. the header timestamp must move forward and agree with the frame's arrival under the
 //!    sensor's clock estimate ([`TimestampGate`], module [`gate`](super::gate)): the 2.x
 //!    checksum covers only the payload, so a corrupted timestamp would otherwise be taken
@@ -17,7 +23,16 @@
 //! 4. the values must not jump from the frames before and after the way a flipped bit
 //!    makes them jump ([`JumpCheck`](super::values::JumpCheck), module `values`: the 8-bit
 //!    checksum lets a cancelling pair of flipped bits through); each frame waits for the
-//!    next one of its sensor for this (at most 30 ms), else `jump_rejects`.
+//!    next one of its sensor for this (at most 30 ms), else `jump_rejects`. Under
+//!    [`Guard::Copies`] the test looks only for what passes both copies and the checksum
+//!    (the same bit 7 of the same byte flipped in both copies: a sign or exponent flip,
+//!    [`Explain::CopiedBit7`]).
+//!
+//! **Fallback.** A sensor whose copies disagree by more than a few flipped bits
+//! ([`APART_BITS`]) on more than [`APART_MAX`] of [`APART_WINDOW`] frames (a firmware that
+//! fills the slots from different samples) is switched to [`Guard::Neighbours`]: the
+//! processor says so once ([`StreamProcessor::take_fallback`]), the reader thread sets the
+//! 2-slot set on the sensor.
 //!
 //! The frames of one read are decoded first, so that each frame's timestamp can be checked
 //! against the next frame of the same sensor in the same read (a burst) at no latency
@@ -30,12 +45,14 @@ use std::sync::atomic::Ordering;
 use std::time::Instant;
 
 use super::gate::{Accepted, GateConfig, GateCounts, GateOutcome, TimestampGate};
-use super::values::{HOLD_MAX_US, JumpCheck, JumpCounts};
+use super::values::{Explain, HOLD_MAX_US, JumpCheck, JumpCounts};
 use super::{
     DriverEvent, DriverSample, ImuSample, PortCounters, SampleSink, SensorCounters, SensorRole,
 };
 use crate::clock::ClockConfig;
-use crate::codec::{Decoder, DecoderConfig, DecoderStats, HeaderFields, Item, MAX_LOGICAL_IDS};
+use crate::codec::{
+    Decoder, DecoderConfig, DecoderStats, HeaderFields, Item, MAX_LOGICAL_IDS, StreamSlots, cmd,
+};
 
 /// Standard gravity, m/s² per g (the accelerometer reports g).
 pub const STANDARD_GRAVITY: f64 = 9.806_65;
@@ -46,19 +63,107 @@ pub const MAX_GYRO_RAD_S: f32 = 40.0;
 /// Largest plausible accelerometer reading, g: the widest 2.x range, ±8 g, plus 12.5 %
 /// for the calibration's gain.
 pub const MAX_ACCEL_G: f32 = 9.0;
-/// Payload bytes of the driver's streamed frame: corrected gyro (3×f32) + corrected
-/// accelerometer (3×f32).
+/// Payload bytes of the 2-slot frame ([`Guard::Neighbours`]): corrected gyro (3×f32) +
+/// corrected accelerometer (3×f32).
 pub const STREAM_PAYLOAD_LEN: u8 = 24;
+/// Payload bytes of the 3-slot frame ([`Guard::Copies`]): all corrected (gyro,
+/// accelerometer, compass: 9×f32), then corrected gyro and corrected accelerometer again.
+pub const COPIES_PAYLOAD_LEN: u8 = 60;
+/// Largest plausible compass reading, gauss: the 3-Space 2.x compass's widest range,
+/// ±8.1 G, plus 23 % for the calibration's gain (the Earth's field is about 0.5 G).
+pub const MAX_MAG_GAUSS: f32 = 10.0;
+/// Microtesla per gauss (the sample's compass unit is µT).
+pub const MICROTESLA_PER_GAUSS: f64 = 100.0;
+/// Copies that differ in more bits than this are not a few flipped bits on the link but
+/// two different samples (a firmware that fills the slots apart).
+pub const APART_BITS: u32 = 4;
+/// Frames (status and length good) per judgement of whether the copies come apart.
+pub const APART_WINDOW: u32 = 200;
+/// More copies apart than this in one window (5 %) switch the sensor to the neighbour
+/// test.
+pub const APART_MAX: u32 = 10;
+
+/// How a sensor's frames are guarded against the corruptions the 8-bit checksum lets
+/// through (`docs/sensor-timing.md` §6).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Guard {
+    /// Slots 0x25, 0x26, 0x27: gyro and accelerometer twice, taken only when both copies
+    /// are bit-identical; the compass from 0x25.
+    Copies,
+    /// Slots 0x26, 0x27 and the neighbour test (a sensor that refused the 3-slot set, or
+    /// whose copies come from different samples).
+    Neighbours,
+}
+
+impl Guard {
+    /// `copies` or `neighbours` (the status field `link.guard`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Guard::Copies => "copies",
+            Guard::Neighbours => "neighbours",
+        }
+    }
+
+    /// The streaming slots it needs.
+    pub fn slots(self) -> StreamSlots {
+        let cmds: &[u8] = match self {
+            Guard::Copies => &[
+                cmd::GET_ALL_CORRECTED,
+                cmd::GET_CORRECTED_GYRO,
+                cmd::GET_CORRECTED_ACCEL,
+            ],
+            Guard::Neighbours => &[cmd::GET_CORRECTED_GYRO, cmd::GET_CORRECTED_ACCEL],
+        };
+        StreamSlots::from_cmds(cmds).expect("at most 8 slots")
+    }
+
+    /// Payload bytes of its frames.
+    pub fn payload_len(self) -> u8 {
+        match self {
+            Guard::Copies => COPIES_PAYLOAD_LEN,
+            Guard::Neighbours => STREAM_PAYLOAD_LEN,
+        }
+    }
+
+    fn explain(self) -> Explain {
+        match self {
+            Guard::Copies => Explain::CopiedBit7,
+            Guard::Neighbours => Explain::Pairs,
+        }
+    }
+
+    /// The value of [`SensorCounters::guard`](super::SensorCounters::guard).
+    pub(crate) fn code(self) -> u64 {
+        match self {
+            Guard::Copies => 1,
+            Guard::Neighbours => 2,
+        }
+    }
+
+    /// From [`Guard::code`]; None for 0 (not configured yet).
+    pub fn from_code(c: u64) -> Option<Guard> {
+        match c {
+            1 => Some(Guard::Copies),
+            2 => Some(Guard::Neighbours),
+            _ => None,
+        }
+    }
+}
 /// Frames of one read examined together at most (more are judged without look-ahead).
 const READ_FRAMES: usize = 512;
 
-/// Gyro (rad/s) and accelerometer (g) of one frame, and when its read returned.
+/// Gyro (rad/s), accelerometer (g) and compass (gauss) of one frame, and when its read
+/// returned.
 #[derive(Clone, Copy, Debug)]
 struct Values {
     gyro: [f32; 3],
     accel: [f32; 3],
+    mag: Option<[f32; 3]>,
     arrival: Instant,
 }
+
+/// Gyro (rad/s), accelerometer (g), compass (gauss) of a frame that passed the value checks.
+type Decoded = ([f32; 3], [f32; 3], Option<[f32; 3]>);
 
 /// One frame of a read, pre-validated.
 #[derive(Clone, Copy, Debug)]
@@ -66,7 +171,14 @@ struct ReadFrame {
     sensor: u8,
     raw_us: u32,
     /// None: refused before the timestamp check (already counted).
-    values: Option<([f32; 3], [f32; 3])>,
+    values: Option<Decoded>,
+}
+
+/// Whether a sensor's copies come apart, over windows of [`APART_WINDOW`] frames.
+#[derive(Clone, Copy, Debug, Default)]
+struct ApartWindow {
+    frames: u32,
+    apart: u32,
 }
 
 /// Per-sensor state of a stream.
@@ -80,6 +192,10 @@ pub(crate) struct SensorStream {
     synced_jumps: JumpCounts,
     pub(crate) last_frame_at: Option<Instant>,
     pub(crate) silent: bool,
+    pub(crate) guard: Guard,
+    window: ApartWindow,
+    /// Set when the copies came apart; taken once by [`StreamProcessor::take_fallback`].
+    fallback: Option<String>,
 }
 
 impl SensorStream {
@@ -102,6 +218,7 @@ impl SensorStream {
                 a.fetch_add(new - old, Ordering::Relaxed);
             }
         };
+        c.guard.store(self.guard.code(), Ordering::Relaxed);
         let (j, oj) = (self.jumps.counts(), self.synced_jumps);
         add(&c.frames, j.taken, oj.taken);
         add(&c.jump_rejects, j.refused, oj.refused);
@@ -143,6 +260,8 @@ pub struct StreamSensor {
     pub lid: Option<u8>,
     /// Counters to update.
     pub counters: Arc<SensorCounters>,
+    /// How its frames are guarded (the slots it was configured with).
+    pub guard: Guard,
 }
 
 /// The sans-I/O streaming stage of one port (see the module doc).
@@ -192,23 +311,28 @@ impl StreamProcessor {
                 {
                     by_lid[l as usize] = i as u8;
                 }
+                s.counters.guard.store(s.guard.code(), Ordering::Relaxed);
                 SensorStream {
                     role: s.role,
                     lid: s.lid,
                     counters: s.counters,
                     gate: TimestampGate::new(gate_cfg),
                     synced: GateCounts::default(),
-                    jumps: JumpCheck::new(),
+                    jumps: JumpCheck::looking_for(s.guard.explain()),
                     synced_jumps: JumpCounts::default(),
                     last_frame_at: None,
                     silent: false,
+                    guard: s.guard,
+                    window: ApartWindow::default(),
+                    fallback: None,
                 }
             })
             .collect();
+        let stream_payload_len = stream_len(sensors.iter().map(|s| s.guard));
         StreamProcessor {
             decoder: Decoder::new(DecoderConfig {
                 header,
-                stream_payload_len: Some(STREAM_PAYLOAD_LEN),
+                stream_payload_len,
                 strict_replies: true,
             }),
             epoch,
@@ -268,6 +392,21 @@ impl StreamProcessor {
                 s.sync_counts();
             }
         }
+    }
+
+    /// A sensor whose copies came apart (switched to [`Guard::Neighbours`] here): its
+    /// index and why, once. The caller sets the 2-slot set on the sensor; until then its
+    /// 60-byte frames are taken by their 0x26/0x27 part under the neighbour test.
+    pub fn take_fallback(&mut self) -> Option<(usize, String)> {
+        self.sensors
+            .iter_mut()
+            .enumerate()
+            .find_map(|(i, s)| s.fallback.take().map(|why| (i, why)))
+    }
+
+    /// The guard of each sensor, in the order given to [`StreamProcessor::new`].
+    pub fn guards(&self) -> impl Iterator<Item = Guard> + '_ {
+        self.sensors.iter().map(|s| s.guard)
     }
 
     pub(crate) fn sensors(&self) -> &[SensorStream] {
@@ -336,21 +475,81 @@ impl StreamProcessor {
             self.port.unknown_frames.fetch_add(1, Ordering::Relaxed);
             return;
         };
-        let c = &self.sensors[i].counters;
+        let s = &mut self.sensors[i];
+        let c = &s.counters;
         c.received.fetch_add(1, Ordering::Relaxed);
         let raw = f.timestamp_us();
-        let values = if !f.header.is_success()
-            || f.payload.len() != STREAM_PAYLOAD_LEN as usize
-            || raw.is_none()
-        {
-            c.bad_frames.fetch_add(1, Ordering::Relaxed);
-            None
-        } else {
-            let v = decode_values(&f.payload);
-            if v.is_none() {
-                c.value_rejects.fetch_add(1, Ordering::Relaxed);
+        let p = f.payload.as_slice();
+        let (copies, pair) = (COPIES_PAYLOAD_LEN as usize, STREAM_PAYLOAD_LEN as usize);
+        // The 0x26/0x27 part of the frame and, under copies, the 0x25 part it must equal.
+        let part = match (s.guard, p.len()) {
+            _ if !f.header.is_success() || raw.is_none() => None,
+            (Guard::Copies, n) if n == copies => Some((&p[copies - pair..], Some(&p[..36]))),
+            (Guard::Neighbours, n) if n == copies => Some((&p[copies - pair..], None)),
+            (Guard::Neighbours, n) if n == pair => Some((p, None)),
+            _ => None,
+        };
+        let values = match part {
+            None => {
+                c.bad_frames.fetch_add(1, Ordering::Relaxed);
+                None
             }
-            v
+            Some((pair_part, all)) => {
+                let same = all.is_none_or(|all| {
+                    let differ: u32 = all[..pair]
+                        .iter()
+                        .zip(pair_part)
+                        .map(|(a, b)| (a ^ b).count_ones())
+                        .sum();
+                    s.window.frames += 1;
+                    if differ > APART_BITS {
+                        s.window.apart += 1;
+                    }
+                    differ == 0
+                });
+                let v = if !same {
+                    c.copies_rejects.fetch_add(1, Ordering::Relaxed);
+                    None
+                } else {
+                    let v = decode_values(pair_part);
+                    if v.is_none() {
+                        c.value_rejects.fetch_add(1, Ordering::Relaxed);
+                    }
+                    v.map(|(g, a)| {
+                        let m = all.and_then(|all| {
+                            let m = crate::codec::be::f32s_at::<3>(all, 24).ok();
+                            let ok = m.filter(|m| {
+                                m.iter().all(|x| x.is_finite() && x.abs() <= MAX_MAG_GAUSS)
+                            });
+                            if ok.is_none() {
+                                c.mag_rejects.fetch_add(1, Ordering::Relaxed);
+                            }
+                            ok
+                        });
+                        (g, a, m)
+                    })
+                };
+                if s.window.frames >= APART_WINDOW {
+                    if s.window.apart > APART_MAX && s.guard == Guard::Copies {
+                        s.fallback = Some(format!(
+                            "the copies of gyro and accelerometer (slots 0x25 and 0x26/0x27) \
+                             came from different samples in {} of {} frames: the firmware \
+                             fills the slots apart; back to slots 0x26, 0x27 and the \
+                             neighbour test",
+                            s.window.apart, s.window.frames
+                        ));
+                        s.guard = Guard::Neighbours;
+                        s.jumps.set_explain(Explain::Pairs);
+                        c.guard.store(s.guard.code(), Ordering::Relaxed);
+                        // 24- and 60-byte frames on this port from now on.
+                        let mut cfg = *self.decoder.config();
+                        cfg.stream_payload_len = None;
+                        self.decoder.set_config(cfg);
+                    }
+                    s.window = ApartWindow::default();
+                }
+                v
+            }
         };
         self.read.push(ReadFrame {
             sensor: i as u8,
@@ -365,7 +564,7 @@ impl StreamProcessor {
         let n = self.read.len();
         for j in 0..n {
             let fr = self.read[j];
-            let Some((gyro, accel)) = fr.values else {
+            let Some((gyro, accel, mag)) = fr.values else {
                 continue;
             };
             let next = self.read[j + 1..]
@@ -377,6 +576,7 @@ impl StreamProcessor {
             let item = Values {
                 gyro,
                 accel,
+                mag,
                 arrival,
             };
             let jumps = &mut s.jumps;
@@ -408,7 +608,22 @@ impl StreamProcessor {
     }
 }
 
-/// Gyro (rad/s) and accelerometer (g) from the 24-byte payload, if finite and in range.
+/// The decoder's streamed length for sensors with these guards: one length when they
+/// share it, None (any length: the header's length field delimits) when they do not.
+fn stream_len(guards: impl Iterator<Item = Guard>) -> Option<u8> {
+    let mut len = None;
+    for g in guards {
+        match len {
+            None => len = Some(g.payload_len()),
+            Some(l) if l != g.payload_len() => return None,
+            Some(_) => {}
+        }
+    }
+    len.or(Some(STREAM_PAYLOAD_LEN))
+}
+
+/// Gyro (rad/s) and accelerometer (g) from a 24-byte 0x26/0x27 payload, if finite and in
+/// range.
 fn decode_values(p: &[u8]) -> Option<([f32; 3], [f32; 3])> {
     let mut v = [0f32; 6];
     for (k, c) in p.chunks_exact(4).take(6).enumerate() {
@@ -422,7 +637,7 @@ fn decode_values(p: &[u8]) -> Option<([f32; 3], [f32; 3])> {
 }
 
 fn emit(role: SensorRole, a: Accepted<Values>, sink: &mut dyn SampleSink) {
-    let (g, acc) = (a.item.gyro, a.item.accel);
+    let (g, acc, m) = (a.item.gyro, a.item.accel, a.item.mag);
     sink.sample(DriverSample {
         sample: ImuSample {
             sensor: role,
@@ -433,7 +648,7 @@ fn emit(role: SensorRole, a: Accepted<Values>, sink: &mut dyn SampleSink) {
                 f64::from(acc[1]) * STANDARD_GRAVITY,
                 f64::from(acc[2]) * STANDARD_GRAVITY,
             ],
-            mag: None,
+            mag: m.map(|m| m.map(|x| f64::from(x) * MICROTESLA_PER_GAUSS)),
         },
         sensor_time_us: a.sensor_us,
         arrival: a.item.arrival,
@@ -493,6 +708,7 @@ mod tests {
                     role,
                     lid,
                     counters: c.clone(),
+                    guard: Guard::Neighbours,
                 })
                 .collect(),
             ClockConfig::default(),
@@ -1054,16 +1270,19 @@ mod tests {
                     role: SensorRole::Tibia,
                     lid: Some(2),
                     counters: cs[0].clone(),
+                    guard: Guard::Neighbours,
                 },
                 StreamSensor {
                     role: SensorRole::Thigh,
                     lid: Some(0),
                     counters: cs[1].clone(),
+                    guard: Guard::Neighbours,
                 },
                 StreamSensor {
                     role: SensorRole::Back,
                     lid: Some(5),
                     counters: cs[2].clone(),
+                    guard: Guard::Neighbours,
                 },
             ],
             ClockConfig::default(),

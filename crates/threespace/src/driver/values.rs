@@ -106,6 +106,20 @@ const ROUGH_N: usize = 8;
 /// Weight of a new residual in the running mean (1/32: about 0.3 s at 100 Hz).
 const NOISE_ALPHA: f32 = 1.0 / 32.0;
 
+/// Which corruptions a [`JumpCheck`] looks for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Explain {
+    /// A checksum-cancelling pair inside one 24-byte copy of the values (the 2-slot
+    /// stream): one value changed by one or two bits, or two values by one bit each.
+    #[default]
+    Pairs,
+    /// The 3-slot stream, whose copies must be bit-identical (`stream.rs`): the only
+    /// two-flip change that passes both the copies and the checksum is the same bit 7 of
+    /// the same byte in both copies (+128 twice = 256 ≡ 0), i.e. one of bits 31 (sign),
+    /// 23 (exponent's lowest), 15 or 7 of one value. Only that is looked for.
+    CopiedBit7,
+}
+
 /// What became of one frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JumpVerdict {
@@ -156,6 +170,7 @@ pub struct JumpCheck<T: Copy> {
     /// Running mean |residual| per value.
     noise: [f32; VALUES],
     counts: JumpCounts,
+    explain: Explain,
 }
 
 impl<T: Copy> Default for JumpCheck<T> {
@@ -195,6 +210,16 @@ pub fn flip_explains(v: f32, p: f32, tol: f32, least: f32) -> bool {
     false
 }
 
+/// True when flipping one of bits 31, 23, 15 or 7 of `v` (bit 7 of one of its bytes)
+/// brings it within `tol` of `p` and changes it by at least `least` (units of `v`).
+pub fn bit7_explains(v: f32, p: f32, tol: f32, least: f32) -> bool {
+    let u = v.to_bits();
+    [31u32, 23, 15, 7].iter().any(|&b| {
+        let c = f32::from_bits(u ^ (1 << b));
+        c.is_finite() && (c - p).abs() <= tol && (c - v).abs() >= least
+    })
+}
+
 /// True when one flipped bit in each of `x` and `y` (value, prediction, bound, least
 /// change), at the same bit of a byte and cancelling in the byte sum, brings both within
 /// their bounds, one of them changing by at least its least change.
@@ -232,14 +257,31 @@ fn least(i: usize) -> f32 {
 }
 
 impl<T: Copy> JumpCheck<T> {
-    /// An empty check.
+    /// An empty check looking for [`Explain::Pairs`].
     pub fn new() -> Self {
+        Self::looking_for(Explain::Pairs)
+    }
+
+    /// An empty check looking for `explain`.
+    pub fn looking_for(explain: Explain) -> Self {
         JumpCheck {
             hist: [None; ROUGH_N + 2],
             held: None,
             noise: std::array::from_fn(|i| NOISE_INIT * floor(i) / NOISE_K),
             counts: JumpCounts::default(),
+            explain,
         }
+    }
+
+    /// What the check looks for.
+    pub fn explain(&self) -> Explain {
+        self.explain
+    }
+
+    /// Changes what the check looks for from the next judged frame on (history, noise and
+    /// counts are kept).
+    pub fn set_explain(&mut self, explain: Explain) {
+        self.explain = explain;
     }
 
     /// Counts so far.
@@ -397,14 +439,23 @@ impl<T: Copy> JumpCheck<T> {
         } else {
             0
         };
-        let refused = match &off[..if beyond_noise >= 3 { 0 } else { n_off }] {
-            [(i, pred, tol)] => flip_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i),
-            [a, b] => pair_explains(
+        let refused = match (
+            self.explain,
+            &off[..if beyond_noise >= 3 { 0 } else { n_off }],
+        ) {
+            (Explain::CopiedBit7, [(i, pred, tol)]) => {
+                bit7_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i)
+            }
+            (Explain::CopiedBit7, _) => None,
+            (Explain::Pairs, [(i, pred, tol)]) => {
+                flip_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i)
+            }
+            (Explain::Pairs, [a, b]) => pair_explains(
                 (h.v[a.0], a.1, a.2, least(a.0)),
                 (h.v[b.0], b.1, b.2, least(b.0)),
             )
             .then_some(a.0),
-            _ => None,
+            (Explain::Pairs, _) => None,
         };
         if let Some(index) = refused {
             self.counts.refused += 1;

@@ -216,6 +216,30 @@ impl Emulator {
         Ok(())
     }
 
+    /// Makes sensor `sensor`'s firmware refuse `slot` as a streaming slot: a set-slots
+    /// command (0x50) holding it fails (failure status), as an older firmware that lacks a
+    /// command would.
+    pub fn set_refused_slot(&mut self, sensor: usize, slot: u8) -> Result<(), String> {
+        let s = self
+            .sensors
+            .get_mut(sensor)
+            .ok_or_else(|| format!("no sensor {sensor}"))?;
+        s.refused_slot = Some(slot);
+        Ok(())
+    }
+
+    /// Makes sensor `sensor` fill slot 0x25 (all corrected) from a sample 2 ms earlier
+    /// than its other slots ([`sensor::APART_S`]), as a firmware that samples each slot
+    /// apart would: in motion the copies of gyro and accelerometer then differ.
+    pub fn set_copies_apart(&mut self, sensor: usize, apart: bool) -> Result<(), String> {
+        let s = self
+            .sensors
+            .get_mut(sensor)
+            .ok_or_else(|| format!("no sensor {sensor}"))?;
+        s.copies_apart = apart;
+        Ok(())
+    }
+
     /// How every sensor stamps and schedules its streamed frames (default
     /// [`TimestampMode::Grid`]).
     pub fn set_timestamps(&mut self, mode: TimestampMode) {

@@ -79,7 +79,16 @@ pub(super) struct SensorState {
     exact_row: Option<usize>,
     /// The clock setting before the last `set_clock` (set at s, value µs).
     prev_clock: Option<(f64, f64)>,
+    /// A command this sensor's firmware refuses as a streaming slot (fault switch; kept
+    /// across power cycles).
+    pub(super) refused_slot: Option<u8>,
+    /// 0x25 is filled from a sample [`APART_S`] earlier than the other slots (fault switch:
+    /// a firmware that samples slots apart; kept across power cycles).
+    pub(super) copies_apart: bool,
 }
+
+/// How much earlier 0x25 is sampled than 0x26/0x27 with `copies_apart`, s.
+pub const APART_S: f64 = 0.002;
 
 impl SensorState {
     pub(super) fn new(spec: SensorSpec, wireless: bool) -> SensorState {
@@ -108,6 +117,8 @@ impl SensorState {
             mode: TimestampMode::Grid,
             exact_row: None,
             prev_clock: None,
+            refused_slot: None,
+            copies_apart: false,
         };
         s.reset(0.0, false);
         s
@@ -335,7 +346,15 @@ impl SensorState {
         let mut out = Vec::with_capacity(64);
         let slots = self.slots;
         for c in slots.active() {
-            if let Some(p) = self.data(c, t) {
+            let p = if self.copies_apart && c == crate::codec::cmd::GET_ALL_CORRECTED {
+                let row = self.exact_row.take();
+                let p = self.data(c, t - APART_S);
+                self.exact_row = row;
+                p
+            } else {
+                self.data(c, t)
+            };
+            if let Some(p) = p {
                 out.extend(p);
             }
         }
@@ -493,7 +512,8 @@ impl SensorState {
                     class
                         .lookup(c)
                         .is_some_and(|sp| sp.out_len > 0 && sp.in_len == 0)
-                }) && s.payload_len(class).is_some_and(|n| n <= 255);
+                }) && s.payload_len(class).is_some_and(|n| n <= 255)
+                    && self.refused_slot.is_none_or(|r| s.active().all(|c| c != r));
                 if !ok {
                     return Outcome::Fail;
                 }
