@@ -30,7 +30,8 @@
 //!
 //! **Fallback.** A sensor whose copies disagree by more than a few flipped bits
 //! ([`APART_BITS`]) on more than [`APART_MAX`] of [`APART_WINDOW`] frames (a firmware that
-//! fills the slots from different samples) is switched to [`Guard::Neighbours`]: the
+//! fills the slots from different samples; decided as soon as the count is passed) is
+//! switched to [`Guard::Neighbours`]: the
 //! processor says so once ([`StreamProcessor::take_fallback`]), the reader thread sets the
 //! 2-slot set on the sensor.
 //!
@@ -529,8 +530,10 @@ impl StreamProcessor {
                         (g, a, m)
                     })
                 };
-                if s.window.frames >= APART_WINDOW {
-                    if s.window.apart > APART_MAX && s.guard == Guard::Copies {
+                // As soon as more than APART_MAX of the window came apart (not waiting for
+                // its end: each of them was a frame lost).
+                if s.window.apart > APART_MAX && s.guard == Guard::Copies {
+                    {
                         s.fallback = Some(format!(
                             "the copies of gyro and accelerometer (slots 0x25 and 0x26/0x27) \
                              came from different samples in {} of {} frames: the firmware \
@@ -546,6 +549,8 @@ impl StreamProcessor {
                         cfg.stream_payload_len = None;
                         self.decoder.set_config(cfg);
                     }
+                }
+                if s.window.frames >= APART_WINDOW {
                     s.window = ApartWindow::default();
                 }
                 v
@@ -833,8 +838,200 @@ mod tests {
                 + l(&c.timestamp_rejects)
                 + l(&c.value_rejects)
                 + l(&c.bad_frames)
-                + l(&c.jump_rejects),
+                + l(&c.jump_rejects)
+                + l(&c.copies_rejects),
         )
+    }
+
+    /// A 3-slot frame: 0x25 = (`g`, `a`, `m`), then 0x26 = `g2`, 0x27 = `a2`.
+    #[allow(clippy::too_many_arguments)]
+    fn frame3(
+        fields: HeaderFields,
+        ts: u32,
+        lid: u8,
+        g: [f32; 3],
+        a: [f32; 3],
+        m: [f32; 3],
+        g2: [f32; 3],
+        a2: [f32; 3],
+    ) -> Vec<u8> {
+        let mut p = Vec::new();
+        for v in g.iter().chain(&a).chain(&m).chain(&g2).chain(&a2) {
+            p.extend_from_slice(&v.to_be_bytes());
+        }
+        let h = ResponseHeader {
+            timestamp_us: ts,
+            echo: 0xFF,
+            logical_id: lid,
+            ..Default::default()
+        };
+        let mut out = Vec::new();
+        encode_reply(fields, &h, &p, &mut out).unwrap();
+        out
+    }
+
+    fn copies_processor(
+        fields: HeaderFields,
+        lids: &[Option<u8>],
+        epoch: Instant,
+    ) -> (StreamProcessor, Vec<Arc<SensorCounters>>) {
+        let pc = Arc::new(PortCounters::default());
+        let cs: Vec<Arc<SensorCounters>> = lids.iter().map(|_| Arc::default()).collect();
+        let p = StreamProcessor::new(
+            fields,
+            5000,
+            lids.iter()
+                .zip(&cs)
+                .zip(SensorRole::ALL)
+                .map(|((&lid, c), role)| StreamSensor {
+                    role,
+                    lid,
+                    counters: c.clone(),
+                    guard: Guard::Copies,
+                })
+                .collect(),
+            ClockConfig::default(),
+            1000.0,
+            epoch,
+            pc,
+        );
+        (p, cs)
+    }
+
+    /// Copies mode: a frame is taken only when 0x25's gyro and accelerometer equal
+    /// 0x26/0x27's bit for bit; the compass goes into the sample in µT; a 24-byte frame
+    /// (not the configured slots) is not taken; a non-finite compass is left out and
+    /// counted, its gyro and accelerometer taken.
+    #[test]
+    fn copies_are_compared_bit_for_bit() {
+        let epoch = Instant::now();
+        let (mut p, cs) = copies_processor(HeaderFields::ROBUST_WIRED, &[None], epoch);
+        let c = &cs[0];
+        assert_eq!(c.guard.load(Ordering::Relaxed), Guard::Copies.code());
+        let mut sink = Collect::default();
+        let m = [0.2f32, -0.05, -0.45];
+        for k in 0..100u32 {
+            let g = [0.01 * k as f32, 0.5, -0.25];
+            let a = [0.0, 0.001 * k as f32, 1.0];
+            let b = match k {
+                // One bit of 0x26's gyro y (a pair of flips that cancel inside 0x26 would
+                // look the same to this test: the copies differ).
+                30 => {
+                    let mut g2 = g;
+                    g2[1] = f32::from_bits(g2[1].to_bits() ^ (1 << 20));
+                    frame3(HeaderFields::ROBUST_WIRED, k * 5000, 0, g, a, m, g2, a)
+                }
+                // Bit 7 of 0x25's accelerometer z, first byte (the sign).
+                40 => {
+                    let mut a1 = a;
+                    a1[2] = -a1[2];
+                    frame3(HeaderFields::ROBUST_WIRED, k * 5000, 0, g, a1, m, g, a)
+                }
+                50 => frame(HeaderFields::ROBUST_WIRED, k * 5000, 0, g, a),
+                60 => frame3(
+                    HeaderFields::ROBUST_WIRED,
+                    k * 5000,
+                    0,
+                    g,
+                    a,
+                    [f32::NAN, 0.0, 0.0],
+                    g,
+                    a,
+                ),
+                _ => frame3(HeaderFields::ROBUST_WIRED, k * 5000, 0, g, a, m, g, a),
+            };
+            p.feed(
+                &b,
+                epoch + Duration::from_micros(u64::from(k) * 5000 + 300),
+                &mut sink,
+            );
+        }
+        p.flush_held(&mut sink);
+        assert_eq!(sink.samples.len(), 97);
+        assert_eq!(c.copies_rejects.load(Ordering::Relaxed), 2);
+        // The 24-byte frame does not have the configured length: the decoder skips it as
+        // misaligned (a framing error of the port), it never reaches the sensor.
+        assert_eq!(c.received.load(Ordering::Relaxed), 99);
+        assert_eq!(c.bad_frames.load(Ordering::Relaxed), 0);
+        assert_eq!(c.mag_rejects.load(Ordering::Relaxed), 1);
+        assert_eq!(c.jump_rejects.load(Ordering::Relaxed), 0);
+        for s in &sink.samples {
+            let k = s.sensor_time_us / 5000;
+            assert!(![30, 40, 50].contains(&k), "{s:?}");
+            assert_eq!(s.sample.gyro[0] as f32, 0.01 * k as f32);
+            match s.sample.mag {
+                None => assert_eq!(k, 60),
+                Some(mm) => {
+                    for i in 0..3 {
+                        assert!((mm[i] - f64::from(m[i]) * 100.0).abs() < 1e-4, "{mm:?}");
+                    }
+                }
+            }
+        }
+        let (rx, acc) = accounted(c);
+        assert_eq!(rx, acc);
+        assert!(p.take_fallback().is_none(), "two bad frames are no firmware fault");
+    }
+
+    /// A sensor whose 0x25 comes from another sample than 0x26/0x27 (copies apart in many
+    /// bits): after more than 10 such frames it is switched to the neighbour test, once;
+    /// from then on its 60-byte frames (in flight) and the 24-byte frames of the 2-slot
+    /// set are taken; the others on the port stay in copies mode.
+    #[test]
+    fn copies_that_come_apart_fall_back_to_the_neighbour_test() {
+        let epoch = Instant::now();
+        let lids = [Some(0), Some(1)];
+        let (mut p, cs) = copies_processor(HeaderFields::ROBUST_WIRELESS, &lids, epoch);
+        let mut sink = Collect::default();
+        let m = [0.2f32, 0.0, -0.45];
+        let mut fallbacks = Vec::new();
+        for k in 0..300u32 {
+            let t = k as f32 * 0.005;
+            let g = [(3.0 * t).sin(), 0.5 + 0.1 * t, -0.25];
+            let a = [0.1 * (2.0 * t).cos(), 0.01, 1.0];
+            // 2 ms earlier: every value differs.
+            let te = t - 0.002;
+            let ge = [(3.0 * te).sin(), 0.5 + 0.1 * te, -0.25];
+            let ae = [0.1 * (2.0 * te).cos(), 0.01, 1.0];
+            let mut bytes = frame3(HeaderFields::ROBUST_WIRELESS, k * 5000, 0, g, a, m, g, a);
+            // lid 1: apart, 3 slots until the fallback reached it, then 2.
+            bytes.extend(if fallbacks.is_empty() || k % 2 == 0 {
+                frame3(HeaderFields::ROBUST_WIRELESS, k * 5000 + 7, 1, ge, ae, m, g, a)
+            } else {
+                frame(HeaderFields::ROBUST_WIRELESS, k * 5000 + 7, 1, g, a)
+            });
+            p.feed(
+                &bytes,
+                epoch + Duration::from_micros(u64::from(k) * 5000 + 300),
+                &mut sink,
+            );
+            if let Some(f) = p.take_fallback() {
+                fallbacks.push((k, f));
+            }
+        }
+        p.flush_held(&mut sink);
+        assert_eq!(fallbacks.len(), 1, "{fallbacks:?}");
+        let (at, (i, why)) = &fallbacks[0];
+        assert_eq!((*at, *i), (10, 1), "{why}");
+        assert!(why.contains("different samples"), "{why}");
+        assert_eq!(p.guards().collect::<Vec<_>>(), [Guard::Copies, Guard::Neighbours]);
+        assert_eq!(cs[1].guard.load(Ordering::Relaxed), Guard::Neighbours.code());
+        assert_eq!(cs[1].copies_rejects.load(Ordering::Relaxed), 11);
+        let of = |role| sink.samples.iter().filter(|s| s.sample.sensor == role).count();
+        assert_eq!(of(SensorRole::ALL[0]), 300);
+        assert_eq!(of(SensorRole::ALL[1]), 289);
+        assert!(
+            sink.samples
+                .iter()
+                .filter(|s| s.sample.sensor == SensorRole::ALL[1])
+                .all(|s| s.sample.mag.is_none()),
+            "no compass without the copies"
+        );
+        for c in &cs {
+            let (rx, acc) = accounted(c);
+            assert_eq!(rx, acc);
+            assert_eq!(c.jump_rejects.load(Ordering::Relaxed), 0);
+        }
     }
 
     #[test]

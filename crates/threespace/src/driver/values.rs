@@ -496,7 +496,11 @@ mod tests {
     /// Runs `s` through a check; returns the refused frames' indices and the count of
     /// unjudged ones.
     fn run(s: &Stream) -> (Vec<usize>, JumpCounts) {
-        let mut c = JumpCheck::<usize>::new();
+        run_looking_for(s, Explain::Pairs)
+    }
+
+    fn run_looking_for(s: &Stream, explain: Explain) -> (Vec<usize>, JumpCounts) {
+        let mut c = JumpCheck::<usize>::looking_for(explain);
         let mut taken = Vec::new();
         for (k, (t, v)) in s.iter().enumerate() {
             c.push(*v, *t, k, &mut |k| taken.push(k));
@@ -840,5 +844,180 @@ mod tests {
                 "{name}: {worst_g} rad/s {worst_a} g"
             );
         }
+    }
+
+    #[test]
+    fn copies_mode_loses_no_genuine_frame() {
+        let mut frames = 0;
+        for (name, s) in repository_recordings() {
+            let (refused, counts) = run_looking_for(&s, Explain::CopiedBit7);
+            assert!(refused.is_empty(), "{name}: refused {refused:?}");
+            assert_eq!(counts.taken as usize, s.len(), "{name}");
+            frames += s.len();
+        }
+        let mut bad = Vec::new();
+        for seed in 1..=40u64 {
+            for steps in [(9.0, 13.0), (5.0, 5.0), (4.0, 6.0)] {
+                let s = impacts(seed * 7919, 3000, steps, true);
+                let (refused, _) = run_looking_for(&s, Explain::CopiedBit7);
+                if !refused.is_empty() {
+                    bad.push((seed, steps, refused));
+                }
+                frames += s.len();
+            }
+        }
+        eprintln!("copies mode: {frames} frames of recordings and impacts, refused: {bad:?}");
+        assert!(bad.is_empty(), "genuine frames refused: {bad:?}");
+    }
+
+    /// The 3-slot payload the driver streams: 0x25 (gyro, accelerometer, compass), then
+    /// 0x26 (gyro) and 0x27 (accelerometer) again, big-endian f32.
+    fn copies_payload(v: &[f32; VALUES], mag: [f32; 3]) -> [u8; 60] {
+        let mut b = [0u8; 60];
+        let all = v.iter().chain(&mag).chain(v.iter());
+        for (k, x) in all.enumerate() {
+            b[4 * k..4 * k + 4].copy_from_slice(&x.to_be_bytes());
+        }
+        b
+    }
+
+    /// Every pair of flipped bits that leaves the 8-bit checksum of a 3-slot frame
+    /// unchanged, in sampled frames of the repository's recordings, a leg swinging fast and
+    /// the same with impacts: which pass the copies (`stream.rs`: 0x25's gyro and
+    /// accelerometer bit-identical to 0x26/0x27's) and the range check, what the neighbour
+    /// test ([`Explain::CopiedBit7`]) refuses of them, and what is taken beyond the targets.
+    #[test]
+    fn copies_refuse_every_pair_but_the_same_bit_7_in_both() {
+        let mut total_beyond = 0u64;
+        for (name, streams) in [
+            (
+                "recordings",
+                repository_recordings()
+                    .into_iter()
+                    .map(|x| x.1)
+                    .collect::<Vec<_>>(),
+            ),
+            (
+                "walking",
+                (1..=4u64)
+                    .map(|s| impacts(s * 31, 3000, (9.0, 13.0), false))
+                    .collect(),
+            ),
+            (
+                "impacts",
+                (1..=4u64)
+                    .map(|s| impacts(s * 31, 3000, (9.0, 13.0), true))
+                    .collect(),
+            ),
+        ] {
+            // Pairs that pass the checksum; of them passing the copies; of those in the
+            // compass only (gyro and accelerometer intact); taken by the neighbour test
+            // after the range check; taken beyond the targets (without and with the
+            // neighbour test).
+            let (mut pairs, mut through, mut mag_only, mut checked) = (0u64, 0u64, 0u64, 0u64);
+            let (mut taken, mut beyond_without, mut beyond) = (0u64, 0u64, 0u64);
+            let mut sampled = 0u64;
+            let (mut worst_g, mut worst_a) = (0f32, 0f32);
+            for s in &streams {
+                let mut c = JumpCheck::<usize>::looking_for(Explain::CopiedBit7);
+                for k in 0..s.len().saturating_sub(1) {
+                    if k > 20 && k % 37 == 0 {
+                        sampled += 1;
+                        let mag = [0.21, -0.03, -0.44];
+                        let bytes = copies_payload(&s[k].1, mag);
+                        for i in 0..480 {
+                            for j in i + 1..480 {
+                                let (bi, bj) = ((i / 8, i % 8), (j / 8, j % 8));
+                                if bi.1 != bj.1 {
+                                    continue;
+                                }
+                                let mut x = bytes;
+                                x[bi.0] ^= 1 << bi.1;
+                                x[bj.0] ^= 1 << bj.1;
+                                if crate::codec::checksum(&x) != crate::codec::checksum(&bytes) {
+                                    continue;
+                                }
+                                pairs += 1;
+                                if x[..24] != x[36..] {
+                                    continue; // the copies differ: refused
+                                }
+                                through += 1;
+                                if x[36..] == bytes[36..] {
+                                    mag_only += 1;
+                                    continue;
+                                }
+                                let v: [f32; 6] = std::array::from_fn(|q| {
+                                    f32::from_be_bytes(
+                                        x[36 + 4 * q..40 + 4 * q].try_into().unwrap(),
+                                    )
+                                });
+                                let in_range = v[..3]
+                                    .iter()
+                                    .all(|g| g.is_finite() && g.abs() <= 40.0)
+                                    && v[3..].iter().all(|a| a.is_finite() && a.abs() <= 9.0);
+                                let eg = (0..3)
+                                    .map(|q| (v[q] - s[k].1[q]).abs())
+                                    .fold(0f32, f32::max);
+                                let ea = (3..6)
+                                    .map(|q| (v[q] - s[k].1[q]).abs())
+                                    .fold(0f32, f32::max);
+                                let big = eg > 0.05 || ea > 0.02;
+                                if !in_range {
+                                    continue;
+                                }
+                                checked += 1;
+                                if big {
+                                    beyond_without += 1;
+                                }
+                                let mut cc = c.clone();
+                                let mut got = false;
+                                cc.push(v, s[k].0, 1, &mut |_| {});
+                                cc.push(s[k + 1].1, s[k + 1].0, 2, &mut |i| got |= i == 1);
+                                if got {
+                                    taken += 1;
+                                    worst_g = worst_g.max(eg);
+                                    worst_a = worst_a.max(ea);
+                                    if big {
+                                        beyond += 1;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    c.push(s[k].1, s[k].0, k, &mut |_| {});
+                }
+            }
+            eprintln!(
+                "{name}: {sampled} frames, {pairs} checksum-passing pairs ({:.0} per frame), \
+                 {through} pass the copies ({:.1} per frame; {mag_only} change only the \
+                 compass), {checked} in range; taken by the neighbour test {taken}; beyond \
+                 0.05 rad/s / 0.02 g: {beyond_without} without the neighbour test, {beyond} \
+                 with it; largest taken error {worst_g} rad/s, {worst_a} g",
+                pairs as f64 / sampled as f64,
+                through as f64 / sampled as f64
+            );
+            // Only the same bit 7 of the same byte in both copies passes them (24 places
+            // per frame) and, without a copy, two flips inside the compass.
+            assert!(pairs > 100_000, "{name}: {pairs}");
+            assert!(
+                through - mag_only <= 24 * sampled,
+                "{name}: {through} passed the copies"
+            );
+            // Without a neighbour test a third of them would be taken beyond the targets
+            // (sign and exponent flips); with it, none on the recordings, and in fast
+            // motion only small values' flips (within the line's own misses) and never
+            // more than 0.15; in impacts: reported (docs/sensor-timing.md §6).
+            assert!(beyond_without * 5 > checked, "{name}: {beyond_without} of {checked}");
+            match name {
+                "recordings" => assert_eq!(beyond, 0, "{name}: taken beyond the targets"),
+                "walking" => assert!(
+                    beyond * 100 <= checked && worst_g <= 0.15 && worst_a <= 0.15,
+                    "{name}: {beyond} of {checked}; {worst_g} rad/s {worst_a} g"
+                ),
+                _ => {}
+            }
+            total_beyond += beyond;
+        }
+        eprintln!("taken beyond the targets in all: {total_beyond}");
     }
 }

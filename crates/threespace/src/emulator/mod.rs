@@ -82,9 +82,10 @@ pub struct SentFrame {
     pub timestamp_us: u32,
     /// The payload read as big-endian f32 values, slot order.
     pub values: Vec<f32>,
-    /// The corrected gyro (rad/s) sent, when a slot holds 0x26 or 0x25.
+    /// The corrected gyro (rad/s) sent, when a slot holds 0x26 or 0x25 (0x26 when both).
     pub gyro_rad_s: Option<[f32; 3]>,
-    /// The corrected accelerometer (g) sent, when a slot holds 0x27 or 0x25.
+    /// The corrected accelerometer (g) sent, when a slot holds 0x27 or 0x25 (0x27 when
+    /// both).
     pub accel_g: Option<[f32; 3]>,
     /// The bytes as they go onto the wire (header + payload).
     pub bytes: Vec<u8>,

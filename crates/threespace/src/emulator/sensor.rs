@@ -291,8 +291,8 @@ impl SensorState {
         self.run = None;
     }
 
-    /// Gyro (0x26, or 0x25's first three) and accel (0x27, or 0x25's second three) in a
-    /// streamed payload built from the current slots.
+    /// Gyro (0x26, else 0x25's first three) and accel (0x27, else 0x25's second three) in
+    /// a streamed payload built from the current slots.
     pub(super) fn gyro_accel_of(&self, payload: &[u8]) -> (Option<[f32; 3]>, Option<[f32; 3]>) {
         let class = if self.wireless {
             DeviceClass::Wl
@@ -303,19 +303,21 @@ impl SensorState {
             return (None, None);
         };
         let v3 = |p: &[u8], at: usize| crate::codec::be::f32s_at::<3>(p, at).ok();
-        let (mut g, mut a) = (None, None);
+        // 0x26/0x27 first: with both (the driver's 3-slot set), the values the driver
+        // takes; 0x25's are the same unless the copies are apart.
+        let (mut g, mut a, mut g25, mut a25) = (None, None, None, None);
         for (c, p) in parts {
             match c {
                 0x26 => g = g.or(v3(p, 0)),
                 0x27 => a = a.or(v3(p, 0)),
                 0x25 => {
-                    g = g.or(v3(p, 0));
-                    a = a.or(v3(p, 12));
+                    g25 = g25.or(v3(p, 0));
+                    a25 = a25.or(v3(p, 12));
                 }
                 _ => {}
             }
         }
-        (g, a)
+        (g.or(g25), a.or(a25))
     }
 
     /// Skips the schedule forward so that no frame is due before `now_s - 1 s`.

@@ -1043,3 +1043,88 @@ fn a_muted_wireless_sensor_falls_silent_and_comes_back_on_its_grid() {
         [0, 1, 0]
     );
 }
+
+/// The driver's 3-slot set (0x25, 0x26, 0x27): the copies of gyro and accelerometer are
+/// bit-identical (one sample fills every slot); `set_copies_apart` fills 0x25 from a sample
+/// 2 ms earlier (in motion the copies differ); `set_refused_slot` makes the set fail.
+#[test]
+fn three_slots_copies_apart_and_a_refused_slot() {
+    let three = StreamSlots::from_cmds(&[
+        cmd::GET_ALL_CORRECTED,
+        cmd::GET_CORRECTED_GYRO,
+        cmd::GET_CORRECTED_ACCEL,
+    ])
+    .unwrap();
+    let squat = |name: &str, serial| SensorSpec {
+        track: Arc::new(builtin_track("thigh", 10.0)),
+        ..spec(name, serial, 0.0)
+    };
+    for (apart, refused) in [(false, false), (true, false), (false, true)] {
+        let mut e = Emulator::new(DeviceKind::Wired, vec![squat("thigh", 7)]).unwrap();
+        if apart {
+            e.set_copies_apart(0, true).unwrap();
+        }
+        if refused {
+            e.set_refused_slot(0, cmd::GET_ALL_CORRECTED).unwrap();
+        }
+        assert!(e.set_refused_slot(3, 0x25).is_err() && e.set_copies_apart(3, true).is_err());
+        ask(
+            &mut e,
+            request::set_wired_header(Framing::Plain, HeaderFields::ROBUST_WIRED),
+            0.0,
+        );
+        let r = ask(
+            &mut e,
+            request::set_streaming_slots(Framing::Header, &three),
+            0.0,
+        );
+        assert_eq!(r[0], u8::from(refused), "status of set slots");
+        let back = ask(
+            &mut e,
+            request::simple(Framing::Header, cmd::GET_STREAMING_SLOTS),
+            0.0,
+        );
+        let want = if refused {
+            StreamSlots::default().0
+        } else {
+            three.0
+        };
+        assert_eq!(&back[8..], &want, "slots read back");
+        if refused {
+            // The 2-slot set still works.
+            let two = StreamSlots::from_cmds(&[cmd::GET_CORRECTED_GYRO, cmd::GET_CORRECTED_ACCEL])
+                .unwrap();
+            let r = ask(&mut e, request::set_streaming_slots(Framing::Header, &two), 0.0);
+            assert_eq!(r[0], 0);
+            continue;
+        }
+        ask(
+            &mut e,
+            request::set_streaming_timing(Framing::Plain, 5000, u32::MAX, 0),
+            0.0,
+        );
+        ask(&mut e, request::simple(Framing::Header, cmd::START_STREAMING), 0.5);
+        let frames = e.poll_stream(3.0);
+        assert!(frames.len() > 400);
+        let mut differ = 0;
+        for f in &frames {
+            assert_eq!(f.values.len(), 15);
+            assert_eq!(f.bytes.len(), 8 + 60);
+            let (all, pair) = (&f.values[..6], &f.values[9..]);
+            let same = all.iter().zip(pair).all(|(a, b)| a.to_bits() == b.to_bits());
+            differ += usize::from(!same);
+            // The sent-log's gyro and accelerometer are 0x26/0x27's.
+            assert_eq!(f.gyro_rad_s.unwrap().to_vec(), pair[..3].to_vec());
+            assert_eq!(f.accel_g.unwrap().to_vec(), pair[3..].to_vec());
+            // A compass of about 0.49 gauss.
+            let m = &f.values[6..9];
+            let n = m.iter().map(|x| x * x).sum::<f32>().sqrt();
+            assert!((n - 0.492).abs() < 0.01, "{m:?}");
+        }
+        if apart {
+            assert!(differ * 10 > frames.len() * 9, "{differ} of {}", frames.len());
+        } else {
+            assert_eq!(differ, 0);
+        }
+    }
+}
