@@ -8,8 +8,8 @@ use imupose_e2e::pty::{EmulatorProcess, Recorder, SentFrame, read_sent_log};
 use imupose_testkit::proc::wait_until;
 use imupose_testkit::temp_dir;
 use imupose_threespace::driver::{
-    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, SensorId, SensorMatch,
-    WiredSensor,
+    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, Guard, STANDARD_GRAVITY,
+    SensorId, SensorMatch, WiredSensor,
 };
 
 /// Unplug at ~1.2 s, replug at ~2.2 s (the emulator repeats the cycle: unplugged again at
@@ -712,3 +712,118 @@ fn a_replugged_dongle_is_read_again_at_once() {
         "a replugged port read again only after {worst:?}: {to_frame:?}"
     );
 }
+
+/// The fallbacks of the copies guard (bad input → degraded but alive): behind one dongle,
+/// the thigh's firmware refuses 0x25 as a slot (`--refuse-slot`) and the back's fills 0x25
+/// from another sample than 0x26/0x27 (`--copies-apart`). Both stream with the 2-slot set
+/// and the neighbour test, each says why once, the tibia keeps the copies, and every sample
+/// of the three is a frame that was sent (0x26/0x27's values).
+#[test]
+fn sensors_without_usable_copies_fall_back_to_the_neighbour_test() {
+    let dir = temp_dir("fallback");
+    let link = dir.join("dongle");
+    let log = dir.join("sent.csv");
+    let emu = EmulatorProcess::spawn(
+        &link,
+        &[
+            "--dongle",
+            "--sensors",
+            "tibia,thigh,back",
+            "--refuse-slot",
+            "thigh:0x25",
+            "--copies-apart",
+            "back",
+            "--sent-log",
+            log.to_str().unwrap(),
+            "--duration",
+            "30",
+        ],
+    )
+    .expect("emulator");
+    let rec = Recorder::default();
+    let h = Driver::start(
+        DriverConfig {
+            dongles: vec![DongleConfig {
+                port: link.clone(),
+                sensors: SensorId::ALL
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &role)| DongleSensor {
+                        role,
+                        matcher: SensorMatch::LogicalId(i as u8),
+                    })
+                    .collect(),
+            }],
+            ..imupose_e2e::pty::driver_defaults()
+        },
+        rec.clone(),
+    )
+    .expect("driver");
+    rec.wait_for(
+        "every sensor to deliver 600 samples",
+        Duration::from_secs(40),
+        |r| SensorId::ALL.iter().all(|&role| r.count(role) >= 600),
+    );
+    let counters: HashMap<SensorId, _> = h.all_counters().into_iter().collect();
+    h.stop();
+    emu.terminate().expect("emulator exits");
+    let rec = rec.snapshot();
+    let sent = read_sent_log(&log).expect("sent-log");
+    let fallbacks: Vec<(SensorId, &String)> = rec
+        .events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            DriverEvent::GuardFallback { role, reason } => Some((*role, reason)),
+            _ => None,
+        })
+        .collect();
+    eprintln!("fallbacks: {fallbacks:?}");
+    for (role, c) in &counters {
+        eprintln!("fallback {role}: {c:?}");
+        assert_eq!(c.reconnects, 0, "{role}: alive, no reconnect");
+    }
+    let tibia = &counters[&SensorId::Tibia];
+    assert_eq!(tibia.guard, Some(Guard::Copies));
+    assert_eq!(tibia.copies_rejects, 0);
+    let thigh = &counters[&SensorId::Thigh];
+    assert_eq!(thigh.guard, Some(Guard::Neighbours));
+    assert_eq!(thigh.copies_rejects, 0, "never streamed 0x25");
+    let back = &counters[&SensorId::Back];
+    assert_eq!(back.guard, Some(Guard::Neighbours));
+    // Decided as soon as more than 10 frames came apart.
+    assert!(
+        (11..=20).contains(&back.copies_rejects),
+        "{}",
+        back.copies_rejects
+    );
+    assert_eq!(fallbacks.len(), 2, "once each: {fallbacks:?}");
+    assert!(fallbacks
+        .iter()
+        .any(|(r, why)| *r == SensorId::Thigh && why.contains("refused")));
+    assert!(fallbacks
+        .iter()
+        .any(|(r, why)| *r == SensorId::Back && why.contains("different samples")));
+    // Every sample is 0x26/0x27 of a frame sent with its timestamp; the compass only where
+    // the copies guard it.
+    for s in &rec.samples {
+        let role = s.sample.sensor;
+        let f = sent
+            .iter()
+            .find(|f| f.sensor == role.as_str() && f.timestamp_us == s.sensor_time_us as u32)
+            .unwrap_or_else(|| panic!("{role}: no frame sent for {s:?}"));
+        let (g, a) = (f.gyro.unwrap(), f.accel_g.unwrap());
+        for i in 0..3 {
+            assert_eq!(s.sample.gyro[i] as f32, g[i], "{role}: {s:?}");
+            assert_eq!(
+                (s.sample.accel[i] / STANDARD_GRAVITY) as f32,
+                a[i],
+                "{role}: {s:?}"
+            );
+        }
+        assert_eq!(s.sample.mag.is_some(), role == SensorId::Tibia, "{s:?}");
+    }
+    for role in SensorId::ALL {
+        assert_eq!(counters[&role].jump_rejects, 0, "{role}: no genuine frame refused");
+    }
+}
+

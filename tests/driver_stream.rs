@@ -9,8 +9,8 @@ use std::time::Duration;
 use imupose_e2e::pty::{EmulatorProcess, Recorded, Recorder, SentFrame, read_sent_log};
 use imupose_testkit::temp_dir;
 use imupose_threespace::driver::{
-    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, DriverSample, STANDARD_GRAVITY,
-    SensorId, SensorMatch, WiredSensor,
+    DongleConfig, DongleSensor, Driver, DriverConfig, DriverEvent, DriverSample, Guard,
+    STANDARD_GRAVITY, SensorId, SensorMatch, WiredSensor,
 };
 
 /// Samples per sensor a run waits for (3 s at 200 Hz minus the connect sequence; 5.5 s at
@@ -219,6 +219,29 @@ fn dongle_streams_three_sensors_cleanly() {
         assert_eq!(c.reconnects, 0, "{role}: {c:?}");
         assert_eq!(c.port_checksum_errors, 0, "{role}: {c:?}");
         assert_eq!(c.jump_rejects + c.value_rejects, 0, "{role}: {c:?}");
+        assert_clean_copies(role, &c, &rec);
+    }
+}
+
+/// A clean stream with the 3-slot set: guarded by the copies, none refused, every sample
+/// with a compass of about the emulator's 0.49 gauss (49 µT).
+fn assert_clean_copies(
+    role: SensorId,
+    c: &imupose_threespace::driver::CounterSnapshot,
+    rec: &Recorded,
+) {
+    assert_eq!(c.guard, Some(Guard::Copies), "{role}: {c:?}");
+    assert_eq!(c.copies_rejects + c.mag_rejects, 0, "{role}: {c:?}");
+    let mine: Vec<_> = rec
+        .samples
+        .iter()
+        .filter(|s| s.sample.sensor == role)
+        .collect();
+    assert!(!mine.is_empty());
+    for s in mine {
+        let m = s.sample.mag.expect("a compass reading");
+        let n = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+        assert!((n - 49.2).abs() < 1.0, "{role}: {m:?} µT");
     }
 }
 
@@ -288,6 +311,7 @@ fn three_wired_ports_stream_cleanly() {
         assert_eq!(c.reconnects, 0, "{role}: {c:?}");
         assert_eq!(c.gaps, 0, "{role}: {c:?}");
         assert_eq!(c.jump_rejects + c.value_rejects, 0, "{role}: {c:?}");
+        assert_clean_copies(role, &c, &rec);
     }
 }
 
@@ -456,17 +480,14 @@ fn lost_wireless_frames_are_counted_exactly() {
     }
 }
 
-/// Issue 26: every bit of the link flipped independently (2e-3 per bit, about 1.6 % per
-/// byte: two flips in one frame are common, and one 0→1 with one 1→0 at the same bit of
-/// two payload bytes passes the 8-bit checksum). Issue 26's target is no sample off by more
-/// than 0.05 rad/s (gyro) or 0.02 g (accelerometer); in the squat's motion the neighbour
-/// test does not reach it (docs/sensor-timing.md §6: changes up to 0.125 pass where the
-/// line between neighbours misses by more than the noise; runs saw one such sample, up to
-/// 0.93 g), so this fails when more than three samples of a run exceed the target, and
-/// prints every altered sample.
-#[test]
-fn independent_bit_flips_rarely_yield_an_error_beyond_the_target() {
-    let dir = temp_dir("dongle-bitflip");
+/// Issue 26: every bit of the link flipped independently at `bit_rate` per bit (two
+/// flips in one frame happen, and one 0→1 with one 1→0 at the same bit of two payload
+/// bytes passes the 8-bit checksum), through a dongle, the built-in squat, until every
+/// sensor delivered `samples`; every sample is compared with the sent-log. Returns (samples,
+/// corrupted frames sent, samples altered, of them beyond 0.05 rad/s / 0.02 g, frames
+/// refused for their copies).
+fn bit_flip_run(tag: &str, bit_rate: &str, samples: usize) -> (usize, usize, usize, usize, u64) {
+    let dir = temp_dir(tag);
     let link = dir.join("dongle");
     let log = dir.join("sent.csv");
     let emu = EmulatorProcess::spawn(
@@ -476,22 +497,24 @@ fn independent_bit_flips_rarely_yield_an_error_beyond_the_target() {
             "--sensors",
             "tibia,thigh,back",
             "--bit-flip-rate",
-            "0.002",
+            bit_rate,
             "--seed",
             &std::process::id().to_string(),
             "--sent-log",
             log.to_str().unwrap(),
             "--duration",
-            "60",
+            "100",
         ],
     )
     .expect("emulator");
     let rec = Recorder::default();
     let h = Driver::start(dongle_config(&link), rec.clone()).expect("driver starts");
+    // (At 2e-3 per bit two thirds of the 69-byte frames fail their checksum: 2000 samples
+    // per sensor take about 30 s.)
     rec.wait_for(
-        "every sensor to deliver 2500 samples",
-        Duration::from_secs(55),
-        |r| SensorId::ALL.iter().all(|&role| r.count(role) >= 2500),
+        "every sensor to deliver its samples",
+        Duration::from_secs(90),
+        |r| SensorId::ALL.iter().all(|&role| r.count(role) >= samples),
     );
     let counters = h.all_counters();
     h.stop();
@@ -499,7 +522,6 @@ fn independent_bit_flips_rarely_yield_an_error_beyond_the_target() {
     let rec = rec.snapshot();
     let sent = read_sent_log(&log).expect("sent-log");
     let corrupted = sent.iter().filter(|f| f.corrupted).count();
-    assert!(corrupted >= 1000, "only {corrupted} corrupted frames");
     let idx = index(&sent);
     let (mut altered, mut unmatched, mut beyond_target) = (0usize, 0usize, 0usize);
     let (mut worst_g, mut worst_a) = (0f32, 0f32);
@@ -511,18 +533,22 @@ fn independent_bit_flips_rarely_yield_an_error_beyond_the_target() {
         let got = wire_values(s);
         let cands: Vec<[f32; 6]> = match idx.get(&key) {
             Some(c) => c.iter().filter_map(|f| sent_values(f)).collect(),
-            // A timestamp changed by less than the link's timing noise: the frame sent
-            // nearest in time.
+            // A timestamp changed by less than the link's timing noise (the header is not
+            // under the checksum; docs/sensor-timing.md §3): the frames sent within 20 ms
+            // (its values are one of them when only the timestamp was hit).
             None => {
                 unmatched += 1;
-                let near = sent
-                    .iter()
-                    .filter(|f| f.sensor == s.sample.sensor.as_str())
-                    .min_by_key(|f| {
-                        i64::from(f.timestamp_us.wrapping_sub(s.sensor_time_us as u32) as i32).abs()
+                sent.iter()
+                    .filter(|f| {
+                        f.sensor == s.sample.sensor.as_str()
+                            && i64::from(
+                                f.timestamp_us.wrapping_sub(s.sensor_time_us as u32) as i32,
+                            )
+                            .abs()
+                                < 20_000
                     })
-                    .and_then(sent_values);
-                near.into_iter().collect()
+                    .filter_map(sent_values)
+                    .collect()
             }
         };
         if cands.contains(&got) {
@@ -542,27 +568,52 @@ fn independent_bit_flips_rarely_yield_an_error_beyond_the_target() {
         altered += 1;
         worst_g = worst_g.max(err.0);
         worst_a = worst_a.max(err.1);
-        eprintln!("bitflip: altered sample {s:?}: error {err:?} (rad/s, g)");
+        eprintln!("{tag}: altered sample {s:?}: error {err:?} (rad/s, g)");
         if err.0 > 0.05 || err.1 > 0.02 {
             beyond_target += 1;
-            eprintln!("bitflip: beyond the target: {s:?}, off by {err:?} (rad/s, g)");
+            eprintln!("{tag}: beyond the target: {s:?}, off by {err:?} (rad/s, g)");
         }
     }
-    let mut jumps = 0;
-    let mut range = 0;
+    let (mut jumps, mut range, mut copies) = (0, 0, 0);
     for (role, c) in &counters {
-        eprintln!("bitflip {role}: {c:?}");
+        eprintln!("{tag} {role}: {c:?}");
+        assert_eq!(c.guard, Some(Guard::Copies), "{role}: no fallback for corruption");
         jumps += c.jump_rejects;
         range += c.value_rejects;
+        copies += c.copies_rejects;
     }
     eprintln!(
-        "bitflip: {} samples, {corrupted} corrupted frames sent, {altered} samples altered \
+        "{tag}: {} samples, {corrupted} corrupted frames sent, {altered} samples altered \
          ({beyond_target} beyond 0.05 rad/s / 0.02 g; worst {worst_g} rad/s, {worst_a} g), \
-         {unmatched} with a changed timestamp, refused: {range} range, {jumps} jump",
+         {unmatched} with a changed timestamp, refused: {copies} copies, {range} range, \
+         {jumps} jump",
         rec.samples.len()
     );
-    assert!(
-        beyond_target <= 3,
-        "{beyond_target} corrupted frames taken for measurements beyond 0.05 rad/s / 0.02 g"
-    );
+    (rec.samples.len(), corrupted, altered, beyond_target, copies)
+}
+
+/// Issue 26 at its own rate, 1e-3 per byte (1.25e-4 per bit): no sample beyond the target
+/// and none altered at all (a pair that passes both the copies and the checksum, the same
+/// bit 7 in both copies, comes about once in 10⁷ frames at this rate).
+#[test]
+fn independent_bit_flips_at_the_issues_rate_alter_no_sample() {
+    let (n, corrupted, altered, beyond, _) = bit_flip_run("dongle-bitflip-1e-3", "0.000125", 2500);
+    assert!(n >= 7500, "{n} samples");
+    assert!(corrupted >= 500, "only {corrupted} corrupted frames");
+    assert_eq!(beyond, 0, "samples beyond 0.05 rad/s / 0.02 g");
+    assert_eq!(altered, 0, "samples altered");
+}
+
+/// The stress rate, 2e-3 per bit (about 1.6 % per byte; two flips in one frame are common):
+/// with the copies, no sample beyond 0.05 rad/s / 0.02 g (the neighbour test catches the
+/// sign and exponent flips that pass both copies), few altered by less
+/// (docs/sensor-timing.md §6), and the copies refuse what the checksum let through.
+#[test]
+fn independent_bit_flips_at_the_stress_rate_yield_no_error_beyond_the_target() {
+    let (n, corrupted, altered, beyond, copies) = bit_flip_run("dongle-bitflip-2e-3", "0.002", 2000);
+    assert!(n >= 6000, "{n} samples");
+    assert!(corrupted >= 1000, "only {corrupted} corrupted frames");
+    assert!(copies > 0, "no pair of flips got past the checksum: the test proves nothing");
+    assert_eq!(beyond, 0, "samples beyond 0.05 rad/s / 0.02 g");
+    assert!(altered <= 3, "{altered} samples altered");
 }
