@@ -797,12 +797,16 @@ fn sensors_without_usable_copies_fall_back_to_the_neighbour_test() {
         back.copies_rejects
     );
     assert_eq!(fallbacks.len(), 2, "once each: {fallbacks:?}");
-    assert!(fallbacks
-        .iter()
-        .any(|(r, why)| *r == SensorId::Thigh && why.contains("refused")));
-    assert!(fallbacks
-        .iter()
-        .any(|(r, why)| *r == SensorId::Back && why.contains("different samples")));
+    assert!(
+        fallbacks
+            .iter()
+            .any(|(r, why)| *r == SensorId::Thigh && why.contains("refused"))
+    );
+    assert!(
+        fallbacks
+            .iter()
+            .any(|(r, why)| *r == SensorId::Back && why.contains("different samples"))
+    );
     // Every sample is 0x26/0x27 of a frame sent with its timestamp; the compass only where
     // the copies guard it.
     for s in &rec.samples {
@@ -823,7 +827,9 @@ fn sensors_without_usable_copies_fall_back_to_the_neighbour_test() {
         assert_eq!(s.sample.mag.is_some(), role == SensorId::Tibia, "{s:?}");
     }
     for role in SensorId::ALL {
-        assert_eq!(counters[&role].jump_rejects, 0, "{role}: no genuine frame refused");
+        assert_eq!(
+            counters[&role].jump_rejects, 0,
+            "{role}: no genuine frame refused"
+        );
     }
 }
-

@@ -577,7 +577,11 @@ fn bit_flip_run(tag: &str, bit_rate: &str, samples: usize) -> (usize, usize, usi
     let (mut jumps, mut range, mut copies) = (0, 0, 0);
     for (role, c) in &counters {
         eprintln!("{tag} {role}: {c:?}");
-        assert_eq!(c.guard, Some(Guard::Copies), "{role}: no fallback for corruption");
+        assert_eq!(
+            c.guard,
+            Some(Guard::Copies),
+            "{role}: no fallback for corruption"
+        );
         jumps += c.jump_rejects;
         range += c.value_rejects;
         copies += c.copies_rejects;
@@ -610,10 +614,14 @@ fn independent_bit_flips_at_the_issues_rate_alter_no_sample() {
 /// (docs/sensor-timing.md §6), and the copies refuse what the checksum let through.
 #[test]
 fn independent_bit_flips_at_the_stress_rate_yield_no_error_beyond_the_target() {
-    let (n, corrupted, altered, beyond, copies) = bit_flip_run("dongle-bitflip-2e-3", "0.002", 2000);
+    let (n, corrupted, altered, beyond, copies) =
+        bit_flip_run("dongle-bitflip-2e-3", "0.002", 2000);
     assert!(n >= 6000, "{n} samples");
     assert!(corrupted >= 1000, "only {corrupted} corrupted frames");
-    assert!(copies > 0, "no pair of flips got past the checksum: the test proves nothing");
+    assert!(
+        copies > 0,
+        "no pair of flips got past the checksum: the test proves nothing"
+    );
     assert_eq!(beyond, 0, "samples beyond 0.05 rad/s / 0.02 g");
     assert!(altered <= 3, "{altered} samples altered");
 }

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use imupose_threespace::clock::{ClockConfig, ClockEstimator};
 use imupose_threespace::codec::{HeaderFields, ResponseHeader, encode_reply};
 use imupose_threespace::driver::{
-    DriverEvent, DriverSample, Guard, PortCounters, SampleSink, SensorCounters, SensorId, StreamProcessor,
-    StreamSensor,
+    DriverEvent, DriverSample, Guard, PortCounters, SampleSink, SensorCounters, SensorId,
+    StreamProcessor, StreamSensor,
 };
 
 fn main() {
@@ -28,7 +28,11 @@ impl SampleSink for Last {
 
 fn frame(fields: HeaderFields, ts: u32, lid: u8) -> Vec<u8> {
     // The driver's 3-slot frame: 0x25 (gyro, accelerometer, compass), 0x26, 0x27.
-    let (g, a, m) = ([0.01f32, -0.02, 0.03], [0.0f32, 0.02, 1.0], [0.2f32, 0.0, -0.45]);
+    let (g, a, m) = (
+        [0.01f32, -0.02, 0.03],
+        [0.0f32, 0.02, 1.0],
+        [0.2f32, 0.0, -0.45],
+    );
     let mut p = Vec::new();
     for v in g.iter().chain(&a).chain(&m).chain(&g).chain(&a) {
         p.extend_from_slice(&v.to_be_bytes());

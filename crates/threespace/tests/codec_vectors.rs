@@ -379,3 +379,94 @@ fn f8_failure_reply_is_two_bytes() {
     assert!(!r.is_success());
     assert_eq!(d.pending(), 0);
 }
+
+/// The driver's 3-slot frame (0x25 all corrected, 0x26 corrected gyro, 0x27 corrected
+/// accelerometer: 60 bytes), wired with header 0x4F and wireless with 0x5F (logical id 2).
+/// The bytes were written out independently of the codec (Python's `struct.pack('>15f')`,
+/// the checksum as the byte sum mod 256 = 0x4E): gyro (0.125, −0.25, 1.5) rad/s,
+/// accelerometer (0, 0.5, −1) g, compass (0.25, 0, −0.4375) G, timestamp 0x01020304 µs.
+#[test]
+fn the_drivers_three_slot_frame_decodes_wired_and_wireless() {
+    const WIRED: &str = "0001020304ff4e3c3e000000be8000003fc00000000000003f000000bf8000003e80000000000000bee000003e000000be8000003fc00000000000003f000000bf800000";
+    const WIRELESS: &str = "0001020304ff4e023c3e000000be8000003fc00000000000003f000000bf8000003e80000000000000bee000003e000000be8000003fc00000000000003f000000bf800000";
+    let slots = StreamSlots::from_cmds(&[
+        cmd::GET_ALL_CORRECTED,
+        cmd::GET_CORRECTED_GYRO,
+        cmd::GET_CORRECTED_ACCEL,
+    ])
+    .unwrap();
+    let (g, a, m) = (
+        [0.125f32, -0.25, 1.5],
+        [0.0f32, 0.5, -1.0],
+        [0.25f32, 0.0, -0.4375],
+    );
+    for (fields, text, class, lid) in [
+        (HeaderFields::ROBUST_WIRED, WIRED, DeviceClass::Usb, None),
+        (
+            HeaderFields::ROBUST_WIRELESS,
+            WIRELESS,
+            DeviceClass::Wl,
+            Some(2u8),
+        ),
+    ] {
+        let bytes = unhex(text);
+        assert_eq!(slots.payload_len(class), Some(60));
+        // The encoder writes the same bytes.
+        let mut payload = Vec::new();
+        imupose_threespace::codec::be::put_f32s(&mut payload, &[g, a, m, g, a].concat());
+        let h = ResponseHeader {
+            timestamp_us: 0x0102_0304,
+            echo: 0xFF,
+            logical_id: lid.unwrap_or(0),
+            ..Default::default()
+        };
+        let mut out = Vec::new();
+        encode_reply(fields, &h, &payload, &mut out).unwrap();
+        assert_eq!(hex(&out), text, "{fields:?}");
+        // Decoded with the length known (60) and unknown (the header's length field).
+        for len in [Some(60), None] {
+            let items = decode_all(
+                DecoderConfig {
+                    header: fields,
+                    stream_payload_len: len,
+                    strict_replies: true,
+                },
+                &[],
+                &bytes,
+            );
+            assert_eq!(items.len(), 1, "{fields:?} {len:?}: {items:?}");
+            let Item::Frame(f) = &items[0] else {
+                panic!("{items:?}")
+            };
+            assert_eq!(f.timestamp_us(), Some(0x0102_0304));
+            assert_eq!(f.logical_id(), lid);
+            assert!(f.header.is_success());
+            let parts = slots.split(class, f.payload.as_slice()).unwrap();
+            assert_eq!(
+                parts.iter().map(|p| (p.0, p.1.len())).collect::<Vec<_>>(),
+                [(0x25, 36), (0x26, 12), (0x27, 12)]
+            );
+            let f32s = |b: &[u8]| -> Vec<f32> {
+                b.chunks_exact(4)
+                    .map(|c| f32::from_be_bytes(c.try_into().unwrap()))
+                    .collect()
+            };
+            assert_eq!(f32s(parts[0].1), [g, a, m].concat());
+            assert_eq!(f32s(parts[1].1), g);
+            assert_eq!(f32s(parts[2].1), a);
+        }
+        // A decoder expecting the 2-slot frame (24 bytes) does not take it: it skips the
+        // bytes as misaligned.
+        let mut d = Decoder::new(DecoderConfig {
+            header: fields,
+            stream_payload_len: Some(24),
+            strict_replies: true,
+        });
+        let mut frames = 0;
+        d.feed(&bytes, |i| {
+            frames += usize::from(matches!(i, Item::Frame(_)))
+        });
+        assert_eq!(frames, 0);
+        assert!(d.stats().skipped_bytes > 0);
+    }
+}

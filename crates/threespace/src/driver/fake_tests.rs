@@ -139,11 +139,17 @@ fn serve(
         if streaming && now_us().wrapping_sub(next_ts) < 1 << 31 {
             let ts = next_ts;
             next_ts = next_ts.wrapping_add(interval);
-            let (g, a, m) = ([gyro_x_of(ts), 0.5, -0.5], [0.0, 0.0, 1.0f32], [0.2, 0.0, -0.45f32]);
+            let (g, a, m) = (
+                [gyro_x_of(ts), 0.5, -0.5],
+                [0.0, 0.0, 1.0f32],
+                [0.2, 0.0, -0.45f32],
+            );
             let mut p = Vec::new();
             for c in slots.iter().take_while(|&&c| c != cmd::EMPTY_SLOT) {
                 let v: &[f32] = match *c {
-                    cmd::GET_ALL_CORRECTED => &[g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2]],
+                    cmd::GET_ALL_CORRECTED => {
+                        &[g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2]]
+                    }
                     cmd::GET_CORRECTED_GYRO => &g,
                     cmd::GET_CORRECTED_ACCEL => &a,
                     _ => &[],
@@ -785,7 +791,9 @@ fn serve_dongle(master: &mut TTYPort, mute: (Duration, Duration), stop: &AtomicB
             let mut p = Vec::new();
             for c in slots[l].iter().take_while(|&&c| c != cmd::EMPTY_SLOT) {
                 let v: &[f32] = match *c {
-                    cmd::GET_ALL_CORRECTED => &[g[0], g[1], g[2], a[0], a[1], a[2], 0.2, 0.0, -0.45],
+                    cmd::GET_ALL_CORRECTED => {
+                        &[g[0], g[1], g[2], a[0], a[1], a[2], 0.2, 0.0, -0.45]
+                    }
                     cmd::GET_CORRECTED_GYRO => &g,
                     cmd::GET_CORRECTED_ACCEL => &a,
                     _ => &[],

@@ -141,7 +141,8 @@ impl Guard {
         }
     }
 
-    /// From [`Guard::code`]; None for 0 (not configured yet).
+    /// From the value of [`SensorCounters::guard`](super::SensorCounters::guard): 1
+    /// copies, 2 neighbours; None for 0 (not configured yet).
     pub fn from_code(c: u64) -> Option<Guard> {
         match c {
             1 => Some(Guard::Copies),
@@ -970,7 +971,10 @@ mod tests {
         }
         let (rx, acc) = accounted(c);
         assert_eq!(rx, acc);
-        assert!(p.take_fallback().is_none(), "two bad frames are no firmware fault");
+        assert!(
+            p.take_fallback().is_none(),
+            "two bad frames are no firmware fault"
+        );
     }
 
     /// A sensor whose 0x25 comes from another sample than 0x26/0x27 (copies apart in many
@@ -996,7 +1000,16 @@ mod tests {
             let mut bytes = frame3(HeaderFields::ROBUST_WIRELESS, k * 5000, 0, g, a, m, g, a);
             // lid 1: apart, 3 slots until the fallback reached it, then 2.
             bytes.extend(if fallbacks.is_empty() || k % 2 == 0 {
-                frame3(HeaderFields::ROBUST_WIRELESS, k * 5000 + 7, 1, ge, ae, m, g, a)
+                frame3(
+                    HeaderFields::ROBUST_WIRELESS,
+                    k * 5000 + 7,
+                    1,
+                    ge,
+                    ae,
+                    m,
+                    g,
+                    a,
+                )
             } else {
                 frame(HeaderFields::ROBUST_WIRELESS, k * 5000 + 7, 1, g, a)
             });
@@ -1014,10 +1027,21 @@ mod tests {
         let (at, (i, why)) = &fallbacks[0];
         assert_eq!((*at, *i), (10, 1), "{why}");
         assert!(why.contains("different samples"), "{why}");
-        assert_eq!(p.guards().collect::<Vec<_>>(), [Guard::Copies, Guard::Neighbours]);
-        assert_eq!(cs[1].guard.load(Ordering::Relaxed), Guard::Neighbours.code());
+        assert_eq!(
+            p.guards().collect::<Vec<_>>(),
+            [Guard::Copies, Guard::Neighbours]
+        );
+        assert_eq!(
+            cs[1].guard.load(Ordering::Relaxed),
+            Guard::Neighbours.code()
+        );
         assert_eq!(cs[1].copies_rejects.load(Ordering::Relaxed), 11);
-        let of = |role| sink.samples.iter().filter(|s| s.sample.sensor == role).count();
+        let of = |role| {
+            sink.samples
+                .iter()
+                .filter(|s| s.sample.sensor == role)
+                .count()
+        };
         assert_eq!(of(SensorRole::ALL[0]), 300);
         assert_eq!(of(SensorRole::ALL[1]), 289);
         assert!(

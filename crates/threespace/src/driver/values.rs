@@ -951,10 +951,9 @@ mod tests {
                                         x[36 + 4 * q..40 + 4 * q].try_into().unwrap(),
                                     )
                                 });
-                                let in_range = v[..3]
-                                    .iter()
-                                    .all(|g| g.is_finite() && g.abs() <= 40.0)
-                                    && v[3..].iter().all(|a| a.is_finite() && a.abs() <= 9.0);
+                                let in_range =
+                                    v[..3].iter().all(|g| g.is_finite() && g.abs() <= 40.0)
+                                        && v[3..].iter().all(|a| a.is_finite() && a.abs() <= 9.0);
                                 let eg = (0..3)
                                     .map(|q| (v[q] - s[k].1[q]).abs())
                                     .fold(0f32, f32::max);
@@ -1007,7 +1006,10 @@ mod tests {
             // (sign and exponent flips); with it, none on the recordings, and in fast
             // motion only small values' flips (within the line's own misses) and never
             // more than 0.15; in impacts: reported (docs/sensor-timing.md §6).
-            assert!(beyond_without * 5 > checked, "{name}: {beyond_without} of {checked}");
+            assert!(
+                beyond_without * 5 > checked,
+                "{name}: {beyond_without} of {checked}"
+            );
             match name {
                 "recordings" => assert_eq!(beyond, 0, "{name}: taken beyond the targets"),
                 "walking" => assert!(

@@ -230,7 +230,7 @@ impl Emulator {
     }
 
     /// Makes sensor `sensor` fill slot 0x25 (all corrected) from a sample 2 ms earlier
-    /// than its other slots ([`sensor::APART_S`]), as a firmware that samples each slot
+    /// than its other slots, as a firmware that samples each slot
     /// apart would: in motion the copies of gyro and accelerometer then differ.
     pub fn set_copies_apart(&mut self, sensor: usize, apart: bool) -> Result<(), String> {
         let s = self

@@ -1094,7 +1094,11 @@ fn three_slots_copies_apart_and_a_refused_slot() {
             // The 2-slot set still works.
             let two = StreamSlots::from_cmds(&[cmd::GET_CORRECTED_GYRO, cmd::GET_CORRECTED_ACCEL])
                 .unwrap();
-            let r = ask(&mut e, request::set_streaming_slots(Framing::Header, &two), 0.0);
+            let r = ask(
+                &mut e,
+                request::set_streaming_slots(Framing::Header, &two),
+                0.0,
+            );
             assert_eq!(r[0], 0);
             continue;
         }
@@ -1103,7 +1107,11 @@ fn three_slots_copies_apart_and_a_refused_slot() {
             request::set_streaming_timing(Framing::Plain, 5000, u32::MAX, 0),
             0.0,
         );
-        ask(&mut e, request::simple(Framing::Header, cmd::START_STREAMING), 0.5);
+        ask(
+            &mut e,
+            request::simple(Framing::Header, cmd::START_STREAMING),
+            0.5,
+        );
         let frames = e.poll_stream(3.0);
         assert!(frames.len() > 400);
         let mut differ = 0;
@@ -1111,7 +1119,10 @@ fn three_slots_copies_apart_and_a_refused_slot() {
             assert_eq!(f.values.len(), 15);
             assert_eq!(f.bytes.len(), 8 + 60);
             let (all, pair) = (&f.values[..6], &f.values[9..]);
-            let same = all.iter().zip(pair).all(|(a, b)| a.to_bits() == b.to_bits());
+            let same = all
+                .iter()
+                .zip(pair)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
             differ += usize::from(!same);
             // The sent-log's gyro and accelerometer are 0x26/0x27's.
             assert_eq!(f.gyro_rad_s.unwrap().to_vec(), pair[..3].to_vec());
@@ -1122,7 +1133,11 @@ fn three_slots_copies_apart_and_a_refused_slot() {
             assert!((n - 0.492).abs() < 0.01, "{m:?}");
         }
         if apart {
-            assert!(differ * 10 > frames.len() * 9, "{differ} of {}", frames.len());
+            assert!(
+                differ * 10 > frames.len() * 9,
+                "{differ} of {}",
+                frames.len()
+            );
         } else {
             assert_eq!(differ, 0);
         }
