@@ -529,8 +529,9 @@ pub struct SensorCounters {
     /// Frames dropped because the two copies of gyro and accelerometer (slots 0x25 and
     /// 0x26/0x27) were not bit-identical ([`Guard::Copies`]).
     pub copies_rejects: AtomicU64,
-    /// Accepted frames whose compass reading was left out (non-finite or beyond
-    /// [`MAX_MAG_GAUSS`]); the frame's gyro and accelerometer were taken.
+    /// Frames whose compass reading was left out (non-finite or beyond [`MAX_MAG_GAUSS`])
+    /// while their gyro and accelerometer passed the copies and the range check (and went
+    /// on to the timestamp check).
     pub mag_rejects: AtomicU64,
     /// How the sensor's frames are guarded: 0 not configured yet, then
     /// [`Guard::from_code`] (1 copies, 2 neighbours).

@@ -534,22 +534,20 @@ impl StreamProcessor {
                 // As soon as more than APART_MAX of the window came apart (not waiting for
                 // its end: each of them was a frame lost).
                 if s.window.apart > APART_MAX && s.guard == Guard::Copies {
-                    {
-                        s.fallback = Some(format!(
-                            "the copies of gyro and accelerometer (slots 0x25 and 0x26/0x27) \
-                             came from different samples in {} of {} frames: the firmware \
-                             fills the slots apart; back to slots 0x26, 0x27 and the \
-                             neighbour test",
-                            s.window.apart, s.window.frames
-                        ));
-                        s.guard = Guard::Neighbours;
-                        s.jumps.set_explain(Explain::Pairs);
-                        c.guard.store(s.guard.code(), Ordering::Relaxed);
-                        // 24- and 60-byte frames on this port from now on.
-                        let mut cfg = *self.decoder.config();
-                        cfg.stream_payload_len = None;
-                        self.decoder.set_config(cfg);
-                    }
+                    s.fallback = Some(format!(
+                        "the copies of gyro and accelerometer (slots 0x25 and 0x26/0x27) \
+                         came from different samples in {} of {} frames: the firmware \
+                         fills the slots apart; back to slots 0x26, 0x27 and the \
+                         neighbour test",
+                        s.window.apart, s.window.frames
+                    ));
+                    s.guard = Guard::Neighbours;
+                    s.jumps.set_explain(Explain::Pairs);
+                    c.guard.store(s.guard.code(), Ordering::Relaxed);
+                    // 24- and 60-byte frames on this port from now on.
+                    let mut cfg = *self.decoder.config();
+                    cfg.stream_payload_len = None;
+                    self.decoder.set_config(cfg);
                 }
                 if s.window.frames >= APART_WINDOW {
                     s.window = ApartWindow::default();

@@ -41,7 +41,10 @@
 //!   (one 0→1 and one 1→0, or both at bit 7), brings both within their bounds. Three or
 //!   more values off is an event of the body (an impact moves all axes), not a pair of
 //!   flipped bits, and is taken; so is a departure that no flip explains. These conditions
-//!   make the test specific to bit errors.
+//!   make the test specific to bit errors. Under the copies guard (`stream.rs`: gyro and
+//!   accelerometer streamed twice and compared bit for bit) only what passes both copies
+//!   and the checksum is looked for: one value off, explained by a flip of bit 31, 23, 15
+//!   or 7 (the same bit 7 of a byte flipped in both copies; [`Explain::CopiedBit7`]).
 //!
 //! A frame without a fresh previous frame (the first of a session, or after more than
 //! [`FRESH_US`] without one) has nothing to be compared with and is taken; it starts the
