@@ -435,9 +435,9 @@ fn estimator_loop(
         let now = stats.now_ns();
         // The estimator gets the values the recording stores (6 and 5 decimals), so that a
         // replay of the recording reproduces this stream exactly. The daemon's recordings
-        // carry no compass columns yet (the driver does not stream the compass), so the
-        // compass of a replayed recording is left out here too (`imupose replay` uses it;
-        // docs/estimator.md, "The compass").
+        // carry no compass columns yet (the driver streams the compass of slot 0x25, but the
+        // recorder writes the eight contract columns), so the compass is left out here, live
+        // and replayed alike (`imupose replay` uses it; docs/estimator.md, "The compass").
         for s in batch.iter_mut() {
             *s = imupose_formats::recording::as_recorded(s);
             s.mag = None;
