@@ -41,7 +41,10 @@
 //!   (one 0→1 and one 1→0, or both at bit 7), brings both within their bounds. Three or
 //!   more values off is an event of the body (an impact moves all axes), not a pair of
 //!   flipped bits, and is taken; so is a departure that no flip explains. These conditions
-//!   make the test specific to bit errors.
+//!   make the test specific to bit errors. Under the copies guard (`stream.rs`: gyro and
+//!   accelerometer streamed twice and compared bit for bit) only what passes both copies
+//!   and the checksum is looked for: one value off, explained by a flip of bit 31, 23, 15
+//!   or 7 (the same bit 7 of a byte flipped in both copies; [`Explain::CopiedBit7`]).
 //!
 //! A frame without a fresh previous frame (the first of a session, or after more than
 //! [`FRESH_US`] without one) has nothing to be compared with and is taken; it starts the
@@ -106,6 +109,20 @@ const ROUGH_N: usize = 8;
 /// Weight of a new residual in the running mean (1/32: about 0.3 s at 100 Hz).
 const NOISE_ALPHA: f32 = 1.0 / 32.0;
 
+/// Which corruptions a [`JumpCheck`] looks for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Explain {
+    /// A checksum-cancelling pair inside one 24-byte copy of the values (the 2-slot
+    /// stream): one value changed by one or two bits, or two values by one bit each.
+    #[default]
+    Pairs,
+    /// The 3-slot stream, whose copies must be bit-identical (`stream.rs`): the only
+    /// two-flip change that passes both the copies and the checksum is the same bit 7 of
+    /// the same byte in both copies (+128 twice = 256 ≡ 0), i.e. one of bits 31 (sign),
+    /// 23 (exponent's lowest), 15 or 7 of one value. Only that is looked for.
+    CopiedBit7,
+}
+
 /// What became of one frame.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum JumpVerdict {
@@ -156,6 +173,7 @@ pub struct JumpCheck<T: Copy> {
     /// Running mean |residual| per value.
     noise: [f32; VALUES],
     counts: JumpCounts,
+    explain: Explain,
 }
 
 impl<T: Copy> Default for JumpCheck<T> {
@@ -195,6 +213,16 @@ pub fn flip_explains(v: f32, p: f32, tol: f32, least: f32) -> bool {
     false
 }
 
+/// True when flipping one of bits 31, 23, 15 or 7 of `v` (bit 7 of one of its bytes)
+/// brings it within `tol` of `p` and changes it by at least `least` (units of `v`).
+pub fn bit7_explains(v: f32, p: f32, tol: f32, least: f32) -> bool {
+    let u = v.to_bits();
+    [31u32, 23, 15, 7].iter().any(|&b| {
+        let c = f32::from_bits(u ^ (1 << b));
+        c.is_finite() && (c - p).abs() <= tol && (c - v).abs() >= least
+    })
+}
+
 /// True when one flipped bit in each of `x` and `y` (value, prediction, bound, least
 /// change), at the same bit of a byte and cancelling in the byte sum, brings both within
 /// their bounds, one of them changing by at least its least change.
@@ -232,14 +260,31 @@ fn least(i: usize) -> f32 {
 }
 
 impl<T: Copy> JumpCheck<T> {
-    /// An empty check.
+    /// An empty check looking for [`Explain::Pairs`].
     pub fn new() -> Self {
+        Self::looking_for(Explain::Pairs)
+    }
+
+    /// An empty check looking for `explain`.
+    pub fn looking_for(explain: Explain) -> Self {
         JumpCheck {
             hist: [None; ROUGH_N + 2],
             held: None,
             noise: std::array::from_fn(|i| NOISE_INIT * floor(i) / NOISE_K),
             counts: JumpCounts::default(),
+            explain,
         }
+    }
+
+    /// What the check looks for.
+    pub fn explain(&self) -> Explain {
+        self.explain
+    }
+
+    /// Changes what the check looks for from the next judged frame on (history, noise and
+    /// counts are kept).
+    pub fn set_explain(&mut self, explain: Explain) {
+        self.explain = explain;
     }
 
     /// Counts so far.
@@ -397,14 +442,23 @@ impl<T: Copy> JumpCheck<T> {
         } else {
             0
         };
-        let refused = match &off[..if beyond_noise >= 3 { 0 } else { n_off }] {
-            [(i, pred, tol)] => flip_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i),
-            [a, b] => pair_explains(
+        let refused = match (
+            self.explain,
+            &off[..if beyond_noise >= 3 { 0 } else { n_off }],
+        ) {
+            (Explain::CopiedBit7, [(i, pred, tol)]) => {
+                bit7_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i)
+            }
+            (Explain::CopiedBit7, _) => None,
+            (Explain::Pairs, [(i, pred, tol)]) => {
+                flip_explains(h.v[*i], *pred, *tol, least(*i)).then_some(*i)
+            }
+            (Explain::Pairs, [a, b]) => pair_explains(
                 (h.v[a.0], a.1, a.2, least(a.0)),
                 (h.v[b.0], b.1, b.2, least(b.0)),
             )
             .then_some(a.0),
-            _ => None,
+            (Explain::Pairs, _) => None,
         };
         if let Some(index) = refused {
             self.counts.refused += 1;
@@ -445,7 +499,11 @@ mod tests {
     /// Runs `s` through a check; returns the refused frames' indices and the count of
     /// unjudged ones.
     fn run(s: &Stream) -> (Vec<usize>, JumpCounts) {
-        let mut c = JumpCheck::<usize>::new();
+        run_looking_for(s, Explain::Pairs)
+    }
+
+    fn run_looking_for(s: &Stream, explain: Explain) -> (Vec<usize>, JumpCounts) {
+        let mut c = JumpCheck::<usize>::looking_for(explain);
         let mut taken = Vec::new();
         for (k, (t, v)) in s.iter().enumerate() {
             c.push(*v, *t, k, &mut |k| taken.push(k));
@@ -789,5 +847,182 @@ mod tests {
                 "{name}: {worst_g} rad/s {worst_a} g"
             );
         }
+    }
+
+    #[test]
+    fn copies_mode_loses_no_genuine_frame() {
+        let mut frames = 0;
+        for (name, s) in repository_recordings() {
+            let (refused, counts) = run_looking_for(&s, Explain::CopiedBit7);
+            assert!(refused.is_empty(), "{name}: refused {refused:?}");
+            assert_eq!(counts.taken as usize, s.len(), "{name}");
+            frames += s.len();
+        }
+        let mut bad = Vec::new();
+        for seed in 1..=40u64 {
+            for steps in [(9.0, 13.0), (5.0, 5.0), (4.0, 6.0)] {
+                let s = impacts(seed * 7919, 3000, steps, true);
+                let (refused, _) = run_looking_for(&s, Explain::CopiedBit7);
+                if !refused.is_empty() {
+                    bad.push((seed, steps, refused));
+                }
+                frames += s.len();
+            }
+        }
+        eprintln!("copies mode: {frames} frames of recordings and impacts, refused: {bad:?}");
+        assert!(bad.is_empty(), "genuine frames refused: {bad:?}");
+    }
+
+    /// The 3-slot payload the driver streams: 0x25 (gyro, accelerometer, compass), then
+    /// 0x26 (gyro) and 0x27 (accelerometer) again, big-endian f32.
+    fn copies_payload(v: &[f32; VALUES], mag: [f32; 3]) -> [u8; 60] {
+        let mut b = [0u8; 60];
+        let all = v.iter().chain(&mag).chain(v.iter());
+        for (k, x) in all.enumerate() {
+            b[4 * k..4 * k + 4].copy_from_slice(&x.to_be_bytes());
+        }
+        b
+    }
+
+    /// Every pair of flipped bits that leaves the 8-bit checksum of a 3-slot frame
+    /// unchanged, in sampled frames of the repository's recordings, a leg swinging fast and
+    /// the same with impacts: which pass the copies (`stream.rs`: 0x25's gyro and
+    /// accelerometer bit-identical to 0x26/0x27's) and the range check, what the neighbour
+    /// test ([`Explain::CopiedBit7`]) refuses of them, and what is taken beyond the targets.
+    #[test]
+    fn copies_refuse_every_pair_but_the_same_bit_7_in_both() {
+        let mut total_beyond = 0u64;
+        for (name, streams) in [
+            (
+                "recordings",
+                repository_recordings()
+                    .into_iter()
+                    .map(|x| x.1)
+                    .collect::<Vec<_>>(),
+            ),
+            (
+                "walking",
+                (1..=4u64)
+                    .map(|s| impacts(s * 31, 3000, (9.0, 13.0), false))
+                    .collect(),
+            ),
+            (
+                "impacts",
+                (1..=4u64)
+                    .map(|s| impacts(s * 31, 3000, (9.0, 13.0), true))
+                    .collect(),
+            ),
+        ] {
+            // Pairs that pass the checksum; of them passing the copies; of those in the
+            // compass only (gyro and accelerometer intact); taken by the neighbour test
+            // after the range check; taken beyond the targets (without and with the
+            // neighbour test).
+            let (mut pairs, mut through, mut mag_only, mut checked) = (0u64, 0u64, 0u64, 0u64);
+            let (mut taken, mut beyond_without, mut beyond) = (0u64, 0u64, 0u64);
+            let mut sampled = 0u64;
+            let (mut worst_g, mut worst_a) = (0f32, 0f32);
+            for s in &streams {
+                let mut c = JumpCheck::<usize>::looking_for(Explain::CopiedBit7);
+                for k in 0..s.len().saturating_sub(1) {
+                    if k > 20 && k % 37 == 0 {
+                        sampled += 1;
+                        let mag = [0.21, -0.03, -0.44];
+                        let bytes = copies_payload(&s[k].1, mag);
+                        for i in 0..480 {
+                            for j in i + 1..480 {
+                                let (bi, bj) = ((i / 8, i % 8), (j / 8, j % 8));
+                                if bi.1 != bj.1 {
+                                    continue;
+                                }
+                                let mut x = bytes;
+                                x[bi.0] ^= 1 << bi.1;
+                                x[bj.0] ^= 1 << bj.1;
+                                if crate::codec::checksum(&x) != crate::codec::checksum(&bytes) {
+                                    continue;
+                                }
+                                pairs += 1;
+                                if x[..24] != x[36..] {
+                                    continue; // the copies differ: refused
+                                }
+                                through += 1;
+                                if x[36..] == bytes[36..] {
+                                    mag_only += 1;
+                                    continue;
+                                }
+                                let v: [f32; 6] = std::array::from_fn(|q| {
+                                    f32::from_be_bytes(
+                                        x[36 + 4 * q..40 + 4 * q].try_into().unwrap(),
+                                    )
+                                });
+                                let in_range =
+                                    v[..3].iter().all(|g| g.is_finite() && g.abs() <= 40.0)
+                                        && v[3..].iter().all(|a| a.is_finite() && a.abs() <= 9.0);
+                                let eg = (0..3)
+                                    .map(|q| (v[q] - s[k].1[q]).abs())
+                                    .fold(0f32, f32::max);
+                                let ea = (3..6)
+                                    .map(|q| (v[q] - s[k].1[q]).abs())
+                                    .fold(0f32, f32::max);
+                                let big = eg > 0.05 || ea > 0.02;
+                                if !in_range {
+                                    continue;
+                                }
+                                checked += 1;
+                                if big {
+                                    beyond_without += 1;
+                                }
+                                let mut cc = c.clone();
+                                let mut got = false;
+                                cc.push(v, s[k].0, 1, &mut |_| {});
+                                cc.push(s[k + 1].1, s[k + 1].0, 2, &mut |i| got |= i == 1);
+                                if got {
+                                    taken += 1;
+                                    worst_g = worst_g.max(eg);
+                                    worst_a = worst_a.max(ea);
+                                    if big {
+                                        beyond += 1;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    c.push(s[k].1, s[k].0, k, &mut |_| {});
+                }
+            }
+            eprintln!(
+                "{name}: {sampled} frames, {pairs} checksum-passing pairs ({:.0} per frame), \
+                 {through} pass the copies ({:.1} per frame; {mag_only} change only the \
+                 compass), {checked} in range; taken by the neighbour test {taken}; beyond \
+                 0.05 rad/s / 0.02 g: {beyond_without} without the neighbour test, {beyond} \
+                 with it; largest taken error {worst_g} rad/s, {worst_a} g",
+                pairs as f64 / sampled as f64,
+                through as f64 / sampled as f64
+            );
+            // Only the same bit 7 of the same byte in both copies passes them (24 places
+            // per frame) and, without a copy, two flips inside the compass.
+            assert!(pairs > 100_000, "{name}: {pairs}");
+            assert!(
+                through - mag_only <= 24 * sampled,
+                "{name}: {through} passed the copies"
+            );
+            // Without a neighbour test a third of them would be taken beyond the targets
+            // (sign and exponent flips); with it, none on the recordings, and in fast
+            // motion only small values' flips (within the line's own misses) and never
+            // more than 0.15; in impacts: reported (docs/sensor-timing.md §6).
+            assert!(
+                beyond_without * 5 > checked,
+                "{name}: {beyond_without} of {checked}"
+            );
+            match name {
+                "recordings" => assert_eq!(beyond, 0, "{name}: taken beyond the targets"),
+                "walking" => assert!(
+                    beyond * 100 <= checked && worst_g <= 0.15 && worst_a <= 0.15,
+                    "{name}: {beyond} of {checked}; {worst_g} rad/s {worst_a} g"
+                ),
+                _ => {}
+            }
+            total_beyond += beyond;
+        }
+        eprintln!("taken beyond the targets in all: {total_beyond}");
     }
 }

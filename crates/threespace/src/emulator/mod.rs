@@ -82,9 +82,10 @@ pub struct SentFrame {
     pub timestamp_us: u32,
     /// The payload read as big-endian f32 values, slot order.
     pub values: Vec<f32>,
-    /// The corrected gyro (rad/s) sent, when a slot holds 0x26 or 0x25.
+    /// The corrected gyro (rad/s) sent, when a slot holds 0x26 or 0x25 (0x26 when both).
     pub gyro_rad_s: Option<[f32; 3]>,
-    /// The corrected accelerometer (g) sent, when a slot holds 0x27 or 0x25.
+    /// The corrected accelerometer (g) sent, when a slot holds 0x27 or 0x25 (0x27 when
+    /// both).
     pub accel_g: Option<[f32; 3]>,
     /// The bytes as they go onto the wire (header + payload).
     pub bytes: Vec<u8>,
@@ -213,6 +214,30 @@ impl Emulator {
             return Err("mute times must be finite, start >= 0, duration > 0".into());
         }
         self.mutes[sensor] = Some((after_s, for_s.map(|f| after_s + f)));
+        Ok(())
+    }
+
+    /// Makes sensor `sensor`'s firmware refuse `slot` as a streaming slot: a set-slots
+    /// command (0x50) holding it fails (failure status), as an older firmware that lacks a
+    /// command would.
+    pub fn set_refused_slot(&mut self, sensor: usize, slot: u8) -> Result<(), String> {
+        let s = self
+            .sensors
+            .get_mut(sensor)
+            .ok_or_else(|| format!("no sensor {sensor}"))?;
+        s.refused_slot = Some(slot);
+        Ok(())
+    }
+
+    /// Makes sensor `sensor` fill slot 0x25 (all corrected) from a sample 2 ms earlier
+    /// than its other slots, as a firmware that samples each slot
+    /// apart would: in motion the copies of gyro and accelerometer then differ.
+    pub fn set_copies_apart(&mut self, sensor: usize, apart: bool) -> Result<(), String> {
+        let s = self
+            .sensors
+            .get_mut(sensor)
+            .ok_or_else(|| format!("no sensor {sensor}"))?;
+        s.copies_apart = apart;
         Ok(())
     }
 

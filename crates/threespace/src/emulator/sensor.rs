@@ -79,7 +79,16 @@ pub(super) struct SensorState {
     exact_row: Option<usize>,
     /// The clock setting before the last `set_clock` (set at s, value µs).
     prev_clock: Option<(f64, f64)>,
+    /// A command this sensor's firmware refuses as a streaming slot (fault switch; kept
+    /// across power cycles).
+    pub(super) refused_slot: Option<u8>,
+    /// 0x25 is filled from a sample [`APART_S`] earlier than the other slots (fault switch:
+    /// a firmware that samples slots apart; kept across power cycles).
+    pub(super) copies_apart: bool,
 }
+
+/// How much earlier 0x25 is sampled than 0x26/0x27 with `copies_apart`, s.
+pub const APART_S: f64 = 0.002;
 
 impl SensorState {
     pub(super) fn new(spec: SensorSpec, wireless: bool) -> SensorState {
@@ -108,6 +117,8 @@ impl SensorState {
             mode: TimestampMode::Grid,
             exact_row: None,
             prev_clock: None,
+            refused_slot: None,
+            copies_apart: false,
         };
         s.reset(0.0, false);
         s
@@ -280,8 +291,8 @@ impl SensorState {
         self.run = None;
     }
 
-    /// Gyro (0x26, or 0x25's first three) and accel (0x27, or 0x25's second three) in a
-    /// streamed payload built from the current slots.
+    /// Gyro (0x26, else 0x25's first three) and accel (0x27, else 0x25's second three) in
+    /// a streamed payload built from the current slots.
     pub(super) fn gyro_accel_of(&self, payload: &[u8]) -> (Option<[f32; 3]>, Option<[f32; 3]>) {
         let class = if self.wireless {
             DeviceClass::Wl
@@ -292,19 +303,21 @@ impl SensorState {
             return (None, None);
         };
         let v3 = |p: &[u8], at: usize| crate::codec::be::f32s_at::<3>(p, at).ok();
-        let (mut g, mut a) = (None, None);
+        // 0x26/0x27 first: with both (the driver's 3-slot set), the values the driver
+        // takes; 0x25's are the same unless the copies are apart.
+        let (mut g, mut a, mut g25, mut a25) = (None, None, None, None);
         for (c, p) in parts {
             match c {
                 0x26 => g = g.or(v3(p, 0)),
                 0x27 => a = a.or(v3(p, 0)),
                 0x25 => {
-                    g = g.or(v3(p, 0));
-                    a = a.or(v3(p, 12));
+                    g25 = g25.or(v3(p, 0));
+                    a25 = a25.or(v3(p, 12));
                 }
                 _ => {}
             }
         }
-        (g, a)
+        (g.or(g25), a.or(a25))
     }
 
     /// Skips the schedule forward so that no frame is due before `now_s - 1 s`.
@@ -335,7 +348,15 @@ impl SensorState {
         let mut out = Vec::with_capacity(64);
         let slots = self.slots;
         for c in slots.active() {
-            if let Some(p) = self.data(c, t) {
+            let p = if self.copies_apart && c == crate::codec::cmd::GET_ALL_CORRECTED {
+                let row = self.exact_row.take();
+                let p = self.data(c, t - APART_S);
+                self.exact_row = row;
+                p
+            } else {
+                self.data(c, t)
+            };
+            if let Some(p) = p {
                 out.extend(p);
             }
         }
@@ -493,7 +514,8 @@ impl SensorState {
                     class
                         .lookup(c)
                         .is_some_and(|sp| sp.out_len > 0 && sp.in_len == 0)
-                }) && s.payload_len(class).is_some_and(|n| n <= 255);
+                }) && s.payload_len(class).is_some_and(|n| n <= 255)
+                    && self.refused_slot.is_none_or(|r| s.active().all(|c| c != r));
                 if !ok {
                     return Outcome::Fail;
                 }
