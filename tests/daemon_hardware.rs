@@ -83,12 +83,25 @@ fn compare_with_replay(
     // Frames near the end of the recording are left out: the last samples the daemon saw
     // may not have reached the file before SIGTERM, and a model refinement (the online knee
     // axis) that one side reached there and the other not would make them differ.
-    let last_recorded = imupose_formats::recording::Recording::read_csv(recording)
-        .unwrap()
+    let rec = imupose_formats::recording::Recording::read_csv(recording).unwrap();
+    let last_recorded = rec.samples.last().unwrap().time_s;
+    // The sensors stream their compass (slot 0x25) and the recording keeps it: the Earth's
+    // field of the emulator, tens of µT.
+    let with_mag = rec
         .samples
-        .last()
-        .unwrap()
-        .time_s;
+        .iter()
+        .filter(|s| {
+            s.mag.is_some_and(|m| {
+                (5.0..200.0).contains(&m.iter().map(|v| v * v).sum::<f64>().sqrt())
+            })
+        })
+        .count();
+    assert!(
+        with_mag * 10 >= rec.samples.len() * 9,
+        "{}: {with_mag} of {} samples carry a compass reading",
+        recording.display(),
+        rec.samples.len()
+    );
     // The first 2 s after every sensor is fresh are left out too: the live start (sensors
     // connecting one after the other, the timestamp gates anchoring) is not what a replay of
     // the file sees, and the filters take a moment to forget it.

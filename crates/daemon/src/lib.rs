@@ -208,6 +208,8 @@ impl Daemon {
                 .concat(),
                 session_text: parts.session_text.clone(),
                 file_stem: first_id,
+                // (real sensors stream their compass: recorded for offline use)
+                compass: config.source.is_hardware(),
             };
             let w = warner.clone();
             let warn = Box::new(move |m: &str| {
@@ -445,14 +447,13 @@ fn estimator_loop(
             ended = true;
         }
         let now = stats.now_ns();
-        // The estimator gets the values the recording stores (6 and 5 decimals), so that a
-        // replay of the recording reproduces this stream exactly. The daemon's recordings
-        // carry no compass columns yet (the driver streams the compass of slot 0x25, but the
-        // recorder writes the eight contract columns), so the compass is left out here, live
-        // and replayed alike (`imupose replay` uses it; docs/estimator.md, "The compass").
+        // The estimator gets the values the recording stores (6, 5 and 3 decimals), so
+        // that a replay of the recording reproduces this stream exactly. Real sensors'
+        // recordings carry the compass (slot 0x25) in the optional mag columns; the daemon's
+        // estimator does not use it (`PipelineConfig::compass` off: docs/estimator.md, "The
+        // compass"); `imupose evaluate --real --compass` can.
         for s in batch.iter_mut() {
             *s = imupose_formats::recording::as_recorded(s);
-            s.mag = None;
         }
         for s in &batch {
             stats.sample_in(s.sensor, now);

@@ -82,6 +82,9 @@ pub struct RecorderOptions {
     pub session_text: Option<String>,
     /// File name without `.csv` (a patient session's id); `None` = the UTC start time.
     pub file_stem: Option<String>,
+    /// Also write the compass: the optional `mag_x`, `mag_y`, `mag_z` columns (µT, empty
+    /// cells for a sample without a reading; docs/formats.md), as real sensors stream it.
+    pub compass: bool,
 }
 
 impl Default for RecorderOptions {
@@ -93,6 +96,7 @@ impl Default for RecorderOptions {
             comments: vec![],
             session_text: None,
             file_stem: None,
+            compass: false,
         }
     }
 }
@@ -157,6 +161,14 @@ fn header(opts: &RecorderOptions, started_utc: &str) -> String {
         &opts.comments,
         opts.session_text.as_deref(),
     );
+    if opts.compass && h.ends_with('\n') {
+        h.pop();
+        for c in imupose_formats::recording::MAG_COLUMNS {
+            h.push(',');
+            h.push_str(c);
+        }
+        h.push('\n');
+    }
     h
 }
 
@@ -398,7 +410,11 @@ impl Writer {
             self.check_file();
             self.ensure_open();
             while let Ok(s) = self.rx.pop() {
-                write_row(&mut self.chunk, &s);
+                if self.opts.compass {
+                    imupose_formats::recording::push_raw_row_mag(&mut self.chunk, &s);
+                } else {
+                    write_row(&mut self.chunk, &s);
+                }
                 self.chunk_rows += 1;
                 if self.chunk.len() >= 60 * 1024 {
                     self.write_chunk();
@@ -644,6 +660,53 @@ mod tests {
         assert_eq!(utc_string(0, ':'), "1970-01-01T00:00:00Z");
         assert_eq!(utc_string(951_782_400, '-'), "2000-02-29T00-00-00Z");
         assert_eq!(utc_string(1_797_218_502, ':'), "2026-12-14T03:21:42Z");
+    }
+
+    #[test]
+    fn a_compass_header_names_the_mag_columns_and_reads_back() {
+        let opts = RecorderOptions {
+            compass: true,
+            ..Default::default()
+        };
+        let mut text = header(&opts, "x");
+        assert!(
+            text.ends_with(&format!("{CSV_HEADER},mag_x,mag_y,mag_z\n")),
+            "{text}"
+        );
+        let mut buf = Vec::new();
+        let with = ImuSample {
+            sensor: SensorId::Tibia,
+            time_s: 0.01,
+            gyro: [0.1, 0.0, 0.0],
+            accel: [0.0, 0.0, 9.8],
+            mag: Some([20.5, -3.25, 41.0]),
+        };
+        imupose_formats::recording::push_raw_row_mag(&mut buf, &with);
+        imupose_formats::recording::push_raw_row_mag(
+            &mut buf,
+            &ImuSample {
+                time_s: 0.02,
+                mag: None,
+                ..with
+            },
+        );
+        for sensor in [SensorId::Thigh, SensorId::Back] {
+            imupose_formats::recording::push_raw_row_mag(&mut buf, &ImuSample { sensor, ..with });
+        }
+        text.push_str(std::str::from_utf8(&buf).unwrap());
+        let dir = imupose_testkit::temp_dir("recorder-compass");
+        let p = dir.path().join("r.csv");
+        std::fs::write(&p, text).unwrap();
+        let rec = imupose_formats::recording::Recording::read_csv(&p).unwrap();
+        let tibia = |t: f64| {
+            rec.samples
+                .iter()
+                .find(|s| s.sensor == SensorId::Tibia && (s.time_s - t).abs() < 1e-9)
+                .unwrap()
+                .mag
+        };
+        assert_eq!(tibia(0.01), Some([20.5, -3.25, 41.0]));
+        assert_eq!(tibia(0.02), None);
     }
 
     #[test]

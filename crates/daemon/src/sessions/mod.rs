@@ -157,6 +157,7 @@ impl Sessions {
             comments,
             session_text: Some(text.to_string()),
             file_stem: Some(stem),
+            compass: self.config.source.is_hardware(),
         }
     }
 
