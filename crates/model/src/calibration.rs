@@ -254,7 +254,9 @@ pub fn tilt_alignment_coupling(
             let mp = tilt_alignment(model, &plus, mount_sd, posture_sd);
             let mm = tilt_alignment(model, &minus, mount_sd, posture_sd);
             for i in j..3 {
-                let turn = crate::orientation::rotation_vector(&(mp[i] * mm[i].transpose()));
+                let turn = crate::orientation::rotation_vector(
+                    Rotation3::from_matrix(&(mp[i] * mm[i].transpose())).matrix(),
+                );
                 d[i][j].set_column(c, &(turn / (2.0 * EPS)));
             }
         }

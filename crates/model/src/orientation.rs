@@ -196,11 +196,18 @@ impl OrientationFilter {
 /// The rotation vector (unit axis × angle, rad, the angle in [0, π]) of a rotation matrix,
 /// finite for every rotation. nalgebra's `Rotation3::scaled_axis` takes the angle as the
 /// arccosine of (trace − 1)/2, which is NaN when rounding lifts the trace of a rotation
-/// near the identity above 3 (nalgebra issue #793, open); this goes through the
-/// quaternion, whose angle is an arctangent.
+/// near the identity above 3 (nalgebra issue #793, open); there this goes through the
+/// quaternion, whose angle is an arctangent. Where nalgebra's is finite it is returned
+/// as is, so that the simulator's sessions stay bit for bit those the published figures
+/// were measured on (`crates/sim/tests/unchanged.rs`).
 pub fn rotation_vector(r: &Matrix3<f64>) -> Vector3<f64> {
-    UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r))
-        .scaled_axis()
+    let m = nalgebra::Rotation3::from_matrix_unchecked(*r);
+    let v = m.scaled_axis();
+    if v.iter().all(|x| x.is_finite()) {
+        v
+    } else {
+        UnitQuaternion::from_rotation_matrix(&m).scaled_axis()
+    }
 }
 
 /// The angle between two directions (unit vectors or not), rad, in [0, π].
@@ -216,18 +223,13 @@ mod tests {
 
     #[test]
     fn rotation_vectors_are_finite_where_the_trace_rounds_above_three() {
-        // a 1e-8 rad turn about z whose diagonal rounded up: trace 3 + 2⁻⁵², where
+        // a 1e-8 rad turn about z whose diagonal rounded up: (trace − 1)/2 = 1 + 2⁻⁵², where
         // `Rotation3::scaled_axis` is NaN (nalgebra #793)
-        let r = Matrix3::new(
-            1.0 + f64::EPSILON,
-            -1e-8,
-            0.0,
-            1e-8,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
+        let e = 1.0 + f64::EPSILON;
+        let r = Matrix3::new(e, -1e-8, 0.0, 1e-8, e, 0.0, 0.0, 0.0, e);
+        assert!(
+            Rotation3::from_matrix_unchecked(r).scaled_axis()[2].is_nan(),
+            "nalgebra #793 fixed? then rotation_vector may call it alone"
         );
         let v = rotation_vector(&r);
         assert!(v.iter().all(|x| x.is_finite()), "{v}");

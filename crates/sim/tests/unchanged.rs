@@ -107,12 +107,15 @@ fn cases() -> Vec<(&'static str, SimConfig)> {
 
 /// Plan sessions of the activities that existed before the whole-session activities
 /// (turns, weight shifts, slips, ...; issue 23) stay bit for bit those of 89977fb: new
-/// activities draw from the plan's stream only when a plan has them.
+/// activities draw from the plan's stream only when a plan has them. (The realistic one's
+/// since a7f23c7: 17 of its samples were NaN where `Rotation3::scaled_axis` was NaN;
+/// 0xaae4_9aed_092a_05e6 before. `rotation_vector` changes only such values, so every
+/// other bit is the same.)
 #[test]
 fn plan_sessions_of_the_existing_activities_are_unchanged() {
     let want = [
         ("family 5000 R", 0x8a05_4af0_8d9a_bdab_u64),
-        ("realistic 5001 L", 0xaae4_9aed_092a_05e6),
+        ("realistic 5001 L", 0xce00_527c_7075_e209),
     ];
     let cfgs = [
         SimConfig::family(5000, Side::Right),
