@@ -172,20 +172,7 @@ fn unplugged_dongle_comes_back_with_all_sensors() {
     replug_case(
         "replug-dongle",
         &["--dongle", "--sensors", "tibia,thigh,back"],
-        DriverConfig {
-            dongles: vec![DongleConfig {
-                port: "set-by-replug_case".into(),
-                sensors: SensorId::ALL
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &role)| DongleSensor {
-                        role,
-                        matcher: SensorMatch::LogicalId(i as u8),
-                    })
-                    .collect(),
-            }],
-            ..imupose_e2e::pty::driver_defaults()
-        },
+        imupose_e2e::pty::dongle_of_three(std::path::Path::new("set-by-replug_case")),
         &SensorId::ALL,
     );
 }
@@ -330,24 +317,7 @@ fn drifting_clocks_align_within_1ms() {
     )
     .expect("emulator");
     let rec = Recorder::default();
-    let h = Driver::start(
-        DriverConfig {
-            dongles: vec![DongleConfig {
-                port: link.clone(),
-                sensors: SensorId::ALL
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &role)| DongleSensor {
-                        role,
-                        matcher: SensorMatch::LogicalId(i as u8),
-                    })
-                    .collect(),
-            }],
-            ..imupose_e2e::pty::driver_defaults()
-        },
-        rec.clone(),
-    )
-    .expect("driver");
+    let h = Driver::start(imupose_e2e::pty::dongle_of_three(&link), rec.clone()).expect("driver");
     wait_for_settled_drift(&rec, &h);
     let counters = h.all_counters();
     h.stop();
@@ -646,20 +616,7 @@ fn a_replugged_dongle_is_read_again_at_once() {
             }
         })
     };
-    let cfg = DriverConfig {
-        dongles: vec![DongleConfig {
-            port: link.clone(),
-            sensors: SensorId::ALL
-                .iter()
-                .enumerate()
-                .map(|(i, &role)| DongleSensor {
-                    role,
-                    matcher: SensorMatch::LogicalId(i as u8),
-                })
-                .collect(),
-        }],
-        ..imupose_e2e::pty::driver_defaults()
-    };
+    let cfg = imupose_e2e::pty::dongle_of_three(&link);
     let rec = Recorder::default();
     let h = Driver::start(cfg, rec.clone()).expect("driver");
     let replugs = 10;
@@ -741,24 +698,7 @@ fn sensors_without_usable_copies_fall_back_to_the_neighbour_test() {
     )
     .expect("emulator");
     let rec = Recorder::default();
-    let h = Driver::start(
-        DriverConfig {
-            dongles: vec![DongleConfig {
-                port: link.clone(),
-                sensors: SensorId::ALL
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &role)| DongleSensor {
-                        role,
-                        matcher: SensorMatch::LogicalId(i as u8),
-                    })
-                    .collect(),
-            }],
-            ..imupose_e2e::pty::driver_defaults()
-        },
-        rec.clone(),
-    )
-    .expect("driver");
+    let h = Driver::start(imupose_e2e::pty::dongle_of_three(&link), rec.clone()).expect("driver");
     rec.wait_for(
         "every sensor to deliver 600 samples",
         Duration::from_secs(40),

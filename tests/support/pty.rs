@@ -131,6 +131,26 @@ pub fn driver_defaults() -> imupose_threespace::driver::DriverConfig {
     }
 }
 
+/// [`driver_defaults`] with one dongle on `link` carrying the three sensors at logical ids
+/// 0, 1, 2 (tibia, thigh, back), as `imupose emulate --dongle` pairs them.
+pub fn dongle_of_three(link: &std::path::Path) -> imupose_threespace::driver::DriverConfig {
+    use imupose_threespace::driver::{DongleConfig, DongleSensor, SensorMatch};
+    imupose_threespace::driver::DriverConfig {
+        dongles: vec![DongleConfig {
+            port: link.to_path_buf(),
+            sensors: imupose_threespace::driver::SensorId::ALL
+                .iter()
+                .enumerate()
+                .map(|(i, &role)| DongleSensor {
+                    role,
+                    matcher: SensorMatch::LogicalId(i as u8),
+                })
+                .collect(),
+        }],
+        ..driver_defaults()
+    }
+}
+
 /// One line of the emulator's `--sent-log`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SentFrame {
