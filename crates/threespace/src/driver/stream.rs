@@ -680,8 +680,13 @@ mod tests {
     }
 
     fn frame(fields: HeaderFields, ts: u32, lid: u8, g: [f32; 3], a: [f32; 3]) -> Vec<u8> {
+        streamed(fields, ts, lid, &[g, a])
+    }
+
+    /// A streamed frame whose payload is `vectors` (big-endian f32, in order).
+    fn streamed(fields: HeaderFields, ts: u32, lid: u8, vectors: &[[f32; 3]]) -> Vec<u8> {
         let mut p = Vec::new();
-        for v in g.iter().chain(a.iter()) {
+        for v in vectors.iter().flatten() {
             p.extend_from_slice(&v.to_be_bytes());
         }
         let h = ResponseHeader {
@@ -854,19 +859,7 @@ mod tests {
         g2: [f32; 3],
         a2: [f32; 3],
     ) -> Vec<u8> {
-        let mut p = Vec::new();
-        for v in g.iter().chain(&a).chain(&m).chain(&g2).chain(&a2) {
-            p.extend_from_slice(&v.to_be_bytes());
-        }
-        let h = ResponseHeader {
-            timestamp_us: ts,
-            echo: 0xFF,
-            logical_id: lid,
-            ..Default::default()
-        };
-        let mut out = Vec::new();
-        encode_reply(fields, &h, &p, &mut out).unwrap();
-        out
+        streamed(fields, ts, lid, &[g, a, m, g2, a2])
     }
 
     fn copies_processor(
