@@ -233,3 +233,88 @@ fn without_slips_the_session_is_the_same_but_for_the_mounts() {
         with.mount_events
     );
 }
+
+/// After a step the chain restarts at the next standing with the hip's rotation the
+/// sensors measured through the step, added to the chain's before it, not the rotation
+/// between the two sensors' own orientations since their last alignment: those drift
+/// (their gyro biases, with no heading aid) through the minutes of squats in between, and
+/// the restart took all of that drift into hip IR (issue 23: 2.9° at a 1.2-s step on seed
+/// 7012; here the error moved from 1.99° before the step to 0.50° after it, and moves by
+/// 0.04° now).
+#[test]
+fn a_step_after_minutes_of_squats_keeps_the_hips_rotation() {
+    use Activity::*;
+    let set = Squat {
+        reps: 8,
+        period_s: 3.0,
+        knee_deg: 70.0,
+        single_leg: true,
+    };
+    let mut plan = vec![Standing { seconds: 8.0 }];
+    for _ in 0..6 {
+        plan.extend([set, Standing { seconds: 4.0 }]);
+    }
+    plan.extend([
+        Step {
+            forward_m: 0.04,
+            medial_m: 0.0,
+            turn_out_deg: 0.0,
+            seconds: 0.9,
+        },
+        Standing { seconds: 6.0 },
+    ]);
+    let mut cfg = SimConfig::family(7012, Side::Right);
+    // a gyro bias that wanders (0.02 °/s/√s, four times the family's): the own
+    // orientations' headings drift apart by degrees over the 2.5 minutes in the model
+    cfg.errors.gyro_bias_walk = 0.02_f64.to_radians();
+    let sim = SimSession::generate_plan(&cfg, &plan);
+    let ann = &sim.annotations;
+    let stands: Vec<_> = ann
+        .phases
+        .iter()
+        .filter(|p| p.kind == PhaseKind::Standing)
+        .collect();
+    let (before, after) = (stands[stands.len() - 2], stands[stands.len() - 1]);
+    assert!(
+        before.t1 < after.t0,
+        "the step lies between the two standings"
+    );
+    let t_first = sim.truth.first().unwrap().0;
+    // (sum of estimate − truth of hip IR, frames) over the last 2 s of each standing
+    let mut acc = [(0.0, 0usize); 2];
+    let mut recoveries = 0;
+    imupose_offline::analysis::activities::run(
+        &sim,
+        Mode::Known,
+        &RecipeOptions::default(),
+        |p, f| {
+            recoveries = p.stats.model_recoveries;
+            let t = f.time_s;
+            let Some(slot) = [before, after]
+                .iter()
+                .position(|ph| t >= ph.t1 - 2.0 && t < ph.t1)
+            else {
+                return;
+            };
+            if !(f.settled && f.joint_valid == [true; 3]) {
+                return;
+            }
+            let i = ((t - t_first) * 200.0).round() as usize;
+            let truth = sim.truth[i.min(sim.truth.len() - 1)].1[6].to_degrees();
+            acc[slot].0 += f.angles_deg[6] - truth;
+            acc[slot].1 += 1;
+        },
+    );
+    assert!(
+        recoveries >= 1,
+        "the step was out of the model and the chain restarted"
+    );
+    assert!(acc.iter().all(|a| a.1 > 300), "frames scored: {acc:?}");
+    let err = acc.map(|(s, n)| s / n as f64);
+    assert!(
+        (err[1] - err[0]).abs() < 0.5,
+        "hip IR error before the step {:.2}°, after it {:.2}°",
+        err[0],
+        err[1]
+    );
+}

@@ -64,6 +64,30 @@ pub const MODEL_NIS_MAX: f64 = 0.12;
 pub const MODEL_NIS_CAP: f64 = 1.0;
 /// Time constant of the innovation mean, s.
 pub const MODEL_NIS_TAU_S: f64 = 0.25;
+/// The chain's error in the pelvis's heading relative to the thigh's at a moment in the
+/// model, deg (1σ): what the hip's rotation re-acquired from a copy of the chain before an
+/// episode inherits (the family's hip IR settles back over seconds after a squat: 0.6°
+/// above the first standing's 1.5 s after one, `tests/out_of_model.rs`).
+pub const HIP_HEADING_COPY_SD_DEG: f64 = 0.7;
+/// How fast the sensors' own orientations' relative heading drifts from the chain's in the
+/// model, deg/s: their gyros are integrated without a heading aid (the family's residual
+/// bias after the still windows: 2.9° over 147 s of squats and rests, seed 7012).
+pub const OWN_HEADING_DRIFT_DEG_PER_S: f64 = 0.02;
+/// The chain's error in the pelvis's heading relative to the thigh's after a sensor's
+/// gap in the model since the latest alignment, deg (1σ): its own orientation restarted
+/// from gravity, turn keeping was off for a while, and a trunk turn held then (the
+/// family's: 5–25°) was pulled back. Chosen on drop-out sessions (5°: whole-session hip IR
+/// 5.13, 10°: 5.02; docs/estimator.md).
+pub const CHAIN_HEADING_AFTER_GAP_SD_DEG: f64 = 10.0;
+/// The gyros' scale and cross-axis error in the pelvis's heading relative to the thigh's,
+/// per degree the pelvis turned (1σ): √2 × the 1 % of algorithm.md §9.3 (the family's
+/// walks away and back, 360° of turning, moved it by 3–7°).
+pub const OWN_HEADING_SCALE_SD: f64 = 0.014;
+/// How far a patient who stands again stands with another hip rotation than before, deg
+/// (1σ). An assumption: nothing here measures it (the simulator's bodies stand again
+/// exactly as before); a self-chosen stance is not reproduced between sessions (Daffin et
+/// al. 2019, feet opening angle), and toe-out is partly the hip's.
+pub const STANDING_HIP_ROTATION_SD_DEG: f64 = 3.0;
 /// While the model holds the chain is copied this often, s; an episode's end restores the
 /// sensor biases from the older copy (taken 0.5–1 s before the episode was detected).
 pub const MODEL_SNAPSHOT_S: f64 = 0.5;
@@ -500,6 +524,26 @@ pub struct Pipeline {
     snapshots: Box<[FilterChain; 2]>,
     /// Steps since the latest snapshot.
     snapshot_age: u32,
+    /// Per snapshot: the pelvis's heading relative to the thigh's, rad, from the sensors'
+    /// own orientations when it was taken ([`Pipeline::own_hip_heading`]), and
+    /// `own_gaps` then. A recovery adds the change since the older copy to that copy's hip
+    /// rotation.
+    snapshot_own: [(f64, [u32; 3]); 2],
+    /// Per sensor: gaps in its own orientation (runs of grid frames without its fresh
+    /// samples: the rotation in them is missed, and after 0.1 s in the model it restarts
+    /// from gravity).
+    own_gaps: [u32; 3],
+    /// `own_gaps` at the latest alignment with the chain.
+    align_gaps: [u32; 3],
+    /// Grid steps since that alignment.
+    since_alignment: u32,
+    /// The pelvis's turning about the vertical, rad (the sum of |yaw rate|·dt of the back
+    /// sensor's own orientation), since each chain copy and since the latest alignment:
+    /// what the gyros' scale and cross-axis errors turn into heading error.
+    own_yaw: [f64; 3],
+    /// The pelvis's heading relative to the thigh's at the session's first standing (the
+    /// chain's start), rad.
+    first_hip_heading: f64,
     /// End time (s) of the latest set of still blocks a recovery was tried on.
     recovery_tried: f64,
     /// What the chain did with the latest grid frame.
@@ -582,6 +626,14 @@ pub struct Pipeline {
     pub stats: PipelineStats,
 }
 
+/// The pelvis's heading relative to the thigh's in `chain`'s joint state, rad.
+fn hip_heading_of(chain: &FilterChain) -> f64 {
+    use imupose_model::kinematics::{chain as forward, pelvis_heading};
+    let c = forward(chain.model(), &chain.state());
+    let r = &c.thigh.rotation;
+    wrap_angle(pelvis_heading(&c.pelvis) - r[(1, 0)].atan2(r[(0, 0)]))
+}
+
 /// `a` (rad) wrapped into [−π, π).
 fn wrap_angle(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
@@ -637,6 +689,12 @@ impl Pipeline {
             calm_steps: 0,
             snapshots: Box::new([chain0.clone(), chain0]),
             snapshot_age: 0,
+            snapshot_own: [(0.0, [0; 3]); 2],
+            own_gaps: [0; 3],
+            align_gaps: [0; 3],
+            own_yaw: [0.0; 3],
+            first_hip_heading: 0.0,
+            since_alignment: 0,
             recovery_tried: f64::NEG_INFINITY,
             last_report: StepReport::default(),
             foot_vec: [0.0; 3],
@@ -828,6 +886,16 @@ impl Pipeline {
         ]
     }
 
+    /// The pelvis's heading relative to the thigh's, rad, from the sensors' own
+    /// orientations through `mounts`.
+    fn own_hip_heading(&self, mounts: &[imupose_model::kinematics::Mount; 3]) -> f64 {
+        let heading = |k: usize| {
+            let r = self.orientation[k].rotation() * mounts[k].rotation.transpose();
+            r[(1, 0)].atan2(r[(0, 0)])
+        };
+        wrap_angle(heading(2) - heading(1))
+    }
+
     /// Aligns the sensors' own orientations with the chain's (after a restart).
     fn align_orientations(&mut self) {
         let r = self.chain_sensor_rotations(&self.chain.state());
@@ -851,6 +919,9 @@ impl Pipeline {
         }
         self.inconsistent = [false; 3];
         self.aligned = [true; 3];
+        self.align_gaps = self.own_gaps;
+        self.own_yaw[2] = 0.0;
+        self.since_alignment = 0;
         self.turn_mounts = self.chain.mounts_in_use().map(|m| m.rotation);
         self.turn_base = [0, 2].map(|k| self.segment_heading(k));
         self.thigh_base = self.segment_heading(1);
@@ -858,6 +929,11 @@ impl Pipeline {
         self.turned = [false; 2];
         self.turn_lost = [0; 2];
         self.chain.set_heading_offsets([0.0; 2]);
+        // The copies' own headings as if the orientations had been aligned when each was
+        // taken (a recovery then adds the change since this alignment).
+        for (own, c) in self.snapshot_own.iter_mut().zip(self.snapshots.iter()) {
+            *own = (hip_heading_of(c), self.own_gaps);
+        }
         // (the orientations now share the chain's pose: a new stretch of standings)
         self.mount_ref = None;
         self.mount_run = (0, Vector3::zeros());
@@ -1258,6 +1334,7 @@ impl Pipeline {
         self.snapshots[0].clone_from(&chain);
         self.snapshots[1].clone_from(&chain);
         self.snapshot_age = 0;
+        self.first_hip_heading = hip_heading_of(&chain);
         self.chain = chain;
         self.align_orientations();
     }
@@ -1367,6 +1444,12 @@ impl Pipeline {
             let [older, newer] = &mut *self.snapshots;
             older.clone_from(newer);
             newer.clone_from(&self.chain);
+            self.snapshot_own[0] = self.snapshot_own[1];
+            self.own_yaw = [self.own_yaw[1], 0.0, self.own_yaw[2]];
+            self.snapshot_own[1] = (
+                self.own_hip_heading(&self.chain.mounts_in_use()),
+                self.own_gaps,
+            );
             self.snapshot_age = 0;
             self.nis_peak = self.nis_peak.max(self.nis_pending[1]);
             self.nis_pending = [0.0, self.nis_pending[0]];
@@ -1390,6 +1473,9 @@ impl Pipeline {
         let out_of_model = self.out_of_model.is_some();
         for (k, f) in self.orientation.iter_mut().enumerate() {
             if !sensor_fresh[k] {
+                if self.sensor_gap[k] == 0 {
+                    self.own_gaps[k] = self.own_gaps[k].wrapping_add(1);
+                }
                 self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
                 continue;
             }
@@ -1408,6 +1494,12 @@ impl Pipeline {
             self.sensor_gap[k] = 0;
             self.check_hold[k] = self.check_hold[k].saturating_sub(1);
             f.step(&m.gyro[k], &m.accel[k], crate::resample::GRID_DT);
+            if k == 2 {
+                let yaw = (f.rotation() * m.gyro[k]).z.abs() * crate::resample::GRID_DT;
+                for y in &mut self.own_yaw {
+                    *y += yaw;
+                }
+            }
             if self.config.compass && g.mag_fresh[k] && f.ready() {
                 let b = Vector3::from(g.mag[k]);
                 match (self.mag_ref[k], self.mag_session[k]) {
@@ -1558,18 +1650,72 @@ impl Pipeline {
     }
 
     /// The hip's internal rotation (rad) at the static pose `q` (its other coordinates
-    /// kept) that gives the pelvis, relative to the thigh, the heading the two sensors' own
-    /// orientations ([`OrientationFilter`], aligned with the chain before the episode and
-    /// gyro-integrated through it) say it has; `None` if it cannot be solved or lies
-    /// beyond the hip's rotation limits. Ankle rotation has no such witness (no foot
-    /// sensor) and restarts at 0.
+    /// kept) that gives the pelvis, relative to the thigh, the heading it has now: the
+    /// chain's before the episode turned by what the two sensors' own orientations
+    /// ([`OrientationFilter`], gyro-integrated through it) measured since, weighed with
+    /// their reading since their alignment and the session's first standing (docs/
+    /// estimator.md, "The hip's rotation at a re-acquisition"); `None` if it cannot be
+    /// solved or lies beyond the hip's rotation limits. Ankle rotation has no such witness
+    /// (no foot sensor) and restarts at 0.
     fn hip_rotation_from_sensors(&self, chain: &FilterChain, q: &[f64; N_JOINTS]) -> Option<f64> {
         use imupose_model::kinematics::{JointState, chain as forward, pelvis_heading};
-        let mounts = chain.mounts_in_use();
         let heading = |r: &Matrix3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
         let wrap = wrap_angle;
-        let seg = |k: usize| self.orientation[k].rotation() * mounts[k].rotation.transpose();
-        let measured = wrap(heading(&seg(2)) - heading(&seg(1)));
+        // The pelvis's heading relative to the thigh's now, from three readings weighed by
+        // their uncertainties (deg, 1σ):
+        // - the chain's in the copy taken before the episode, turned by what the sensors'
+        //   own orientations measured since: off by the chain's error then
+        //   (HIP_HEADING_COPY_SD_DEG) and by the gyros' scale errors over the pelvis's
+        //   turning since (OWN_HEADING_SCALE_SD: a walk away and back turns it by 360°);
+        // - the own orientations' alone, as aligned with the chain at the latest restart:
+        //   off by their gyro drift since (OWN_HEADING_DRIFT_DEG_PER_S, growing with the
+        //   time in the model; minutes of squats carry degrees) and the scale errors;
+        // - the session's first standing's: a patient who stands again stands with the
+        //   hip's rotation of before within STANDING_HIP_ROTATION_SD_DEG.
+        // An orientation with a gap since missed the rotation in it (a drop-out through a
+        // walk's turn misses tens of degrees), and restarted from gravity after one in the
+        // model: its readings are not taken, and after such a gap since the alignment the
+        // chain's own heading is suspect (CHAIN_HEADING_AFTER_GAP_SD_DEG).
+        let now = self.own_hip_heading(&chain.mounts_in_use());
+        let copy = hip_heading_of(&self.snapshots[0]);
+        let (own0, gaps0) = self.snapshot_own[0];
+        let unbroken = |gaps: &[u32; 3]| gaps[1..] == self.own_gaps[1..];
+        let scale = |yaw: f64| OWN_HEADING_SCALE_SD * yaw.to_degrees();
+        // (after a gap since the alignment, turn keeping was off for a while and a turn
+        // held then was pulled back: the chain's heading is suspect)
+        let sd_copy = if unbroken(&self.align_gaps) {
+            HIP_HEADING_COPY_SD_DEG
+        } else {
+            CHAIN_HEADING_AFTER_GAP_SD_DEG
+        };
+        // (offset from the copy, variance)
+        let mut readings = [(0.0, 0.0); 3];
+        readings[0] = (
+            wrap(self.first_hip_heading - copy).to_degrees(),
+            STANDING_HIP_ROTATION_SD_DEG.powi(2),
+        );
+        let mut n = 1;
+        if unbroken(&gaps0) {
+            readings[n] = (
+                wrap(now - own0).to_degrees(),
+                sd_copy.powi(2) + scale(self.own_yaw[0]).powi(2),
+            );
+            n += 1;
+        }
+        if unbroken(&self.align_gaps) {
+            let drift = OWN_HEADING_DRIFT_DEG_PER_S
+                * f64::from(self.since_alignment)
+                * crate::resample::GRID_DT;
+            readings[n] = (
+                wrap(now - copy).to_degrees(),
+                drift.powi(2) + scale(self.own_yaw[2]).powi(2),
+            );
+            n += 1;
+        }
+        let (sw, swx) = readings[..n].iter().fold((0.0, 0.0), |(sw, swx), &(x, v)| {
+            (sw + 1.0 / v.max(1e-12), swx + x / v.max(1e-12))
+        });
+        let measured = wrap(copy + (swx / sw).to_radians());
         let model = chain.model();
         let rel = |q6: f64| {
             let mut js = JointState {
@@ -1595,6 +1741,7 @@ impl Pipeline {
     }
 
     fn process(&mut self, g: &GridFrame) {
+        self.since_alignment = self.since_alignment.saturating_add(1);
         self.apply_pending(g.time_s);
         self.recover_at_standing(g.time_s);
         // A joint's inputs: its sensor and every sensor upstream of it.
