@@ -240,7 +240,7 @@ fn without_slips_the_session_is_the_same_but_for_the_mounts() {
 /// drift (their gyro biases, with no heading aid) through the minutes of squats in
 /// between, and the restart, which took that rotation alone, took all of that drift into
 /// hip IR (issue 23: 2.9° at a 1.2-s step on seed 7012; here the error moved from 1.99°
-/// before the step to 0.50° after it, and moves by 0.01° now).
+/// before the step to 0.50° after it, and moves by 0.03° now).
 #[test]
 fn a_step_after_minutes_of_squats_keeps_the_hips_rotation() {
     use Activity::*;

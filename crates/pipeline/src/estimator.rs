@@ -79,10 +79,6 @@ pub const OWN_HEADING_DRIFT_DEG_PER_S: f64 = 0.02;
 /// family's: 5–25°) was pulled back. Chosen on drop-out sessions (5°: whole-session hip IR
 /// 5.13, 10°: 5.02; docs/estimator.md).
 pub const CHAIN_HEADING_AFTER_GAP_SD_DEG: f64 = 10.0;
-/// The gyros' scale and cross-axis error in the pelvis's heading relative to the thigh's,
-/// per degree the pelvis turned (1σ): √2 × the 1 % of algorithm.md §9.3 (the family's
-/// walks away and back, 360° of turning, moved it by 3–7°).
-pub const OWN_HEADING_SCALE_SD: f64 = 0.014;
 /// How far a patient who stands again stands with another hip rotation than before, deg
 /// (1σ). An assumption: nothing here measures it (the simulator's bodies stand again
 /// exactly as before); a self-chosen stance is not reproduced between sessions (Daffin et
@@ -537,10 +533,6 @@ pub struct Pipeline {
     align_gaps: [u32; 3],
     /// Grid steps since that alignment.
     since_alignment: u32,
-    /// The pelvis's turning about the vertical, rad (the sum of |yaw rate|·dt of the back
-    /// sensor's own orientation), since each chain copy and since the latest alignment:
-    /// what the gyros' scale and cross-axis errors turn into heading error.
-    own_yaw: [f64; 3],
     /// The pelvis's heading relative to the thigh's at the session's first standing (the
     /// chain's start), rad.
     first_hip_heading: f64,
@@ -692,7 +684,6 @@ impl Pipeline {
             snapshot_own: [(0.0, [0; 3]); 2],
             own_gaps: [0; 3],
             align_gaps: [0; 3],
-            own_yaw: [0.0; 3],
             first_hip_heading: 0.0,
             since_alignment: 0,
             recovery_tried: f64::NEG_INFINITY,
@@ -920,7 +911,6 @@ impl Pipeline {
         self.inconsistent = [false; 3];
         self.aligned = [true; 3];
         self.align_gaps = self.own_gaps;
-        self.own_yaw[2] = 0.0;
         self.since_alignment = 0;
         self.turn_mounts = self.chain.mounts_in_use().map(|m| m.rotation);
         self.turn_base = [0, 2].map(|k| self.segment_heading(k));
@@ -1445,7 +1435,6 @@ impl Pipeline {
             older.clone_from(newer);
             newer.clone_from(&self.chain);
             self.snapshot_own[0] = self.snapshot_own[1];
-            self.own_yaw = [self.own_yaw[1], 0.0, self.own_yaw[2]];
             self.snapshot_own[1] = (
                 self.own_hip_heading(&self.chain.mounts_in_use()),
                 self.own_gaps,
@@ -1494,12 +1483,6 @@ impl Pipeline {
             self.sensor_gap[k] = 0;
             self.check_hold[k] = self.check_hold[k].saturating_sub(1);
             f.step(&m.gyro[k], &m.accel[k], crate::resample::GRID_DT);
-            if k == 2 {
-                let yaw = (f.rotation() * m.gyro[k]).z.abs() * crate::resample::GRID_DT;
-                for y in &mut self.own_yaw {
-                    *y += yaw;
-                }
-            }
             if self.config.compass && g.mag_fresh[k] && f.ready() {
                 let b = Vector3::from(g.mag[k]);
                 match (self.mag_ref[k], self.mag_session[k]) {
@@ -1665,11 +1648,10 @@ impl Pipeline {
         // their uncertainties (deg, 1σ):
         // - the chain's in the copy taken before the episode, turned by what the sensors'
         //   own orientations measured since: off by the chain's error then
-        //   (HIP_HEADING_COPY_SD_DEG) and by the gyros' scale errors over the pelvis's
-        //   turning since (OWN_HEADING_SCALE_SD: a walk away and back turns it by 360°);
+        //   (HIP_HEADING_COPY_SD_DEG);
         // - the own orientations' alone, as aligned with the chain at the latest restart:
         //   off by their gyro drift since (OWN_HEADING_DRIFT_DEG_PER_S, growing with the
-        //   time in the model; minutes of squats carry degrees) and the scale errors;
+        //   time in the model; minutes of squats carry degrees);
         // - the session's first standing's: a patient who stands again stands with the
         //   hip's rotation of before within STANDING_HIP_ROTATION_SD_DEG.
         // An orientation with a gap since missed the rotation in it (a drop-out through a
@@ -1680,7 +1662,6 @@ impl Pipeline {
         let copy = hip_heading_of(&self.snapshots[0]);
         let (own0, gaps0) = self.snapshot_own[0];
         let unbroken = |gaps: &[u32; 3]| gaps[1..] == self.own_gaps[1..];
-        let scale = |yaw: f64| OWN_HEADING_SCALE_SD * yaw.to_degrees();
         // (after a gap since the alignment, turn keeping was off for a while and a turn
         // held then was pulled back: the chain's heading is suspect)
         let sd_copy = if unbroken(&self.align_gaps) {
@@ -1696,20 +1677,14 @@ impl Pipeline {
         );
         let mut n = 1;
         if unbroken(&gaps0) {
-            readings[n] = (
-                wrap(now - own0).to_degrees(),
-                sd_copy.powi(2) + scale(self.own_yaw[0]).powi(2),
-            );
+            readings[n] = (wrap(now - own0).to_degrees(), sd_copy.powi(2));
             n += 1;
         }
         if unbroken(&self.align_gaps) {
             let drift = OWN_HEADING_DRIFT_DEG_PER_S
                 * f64::from(self.since_alignment)
                 * crate::resample::GRID_DT;
-            readings[n] = (
-                wrap(now - copy).to_degrees(),
-                drift.powi(2) + scale(self.own_yaw[2]).powi(2),
-            );
+            readings[n] = (wrap(now - copy).to_degrees(), drift.powi(2));
             n += 1;
         }
         let (sw, swx) = readings[..n].iter().fold((0.0, 0.0), |(sw, swx), &(x, v)| {
