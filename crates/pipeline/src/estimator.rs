@@ -76,13 +76,13 @@ pub const OWN_HEADING_DRIFT_DEG_PER_S: f64 = 0.02;
 /// The chain's error in the pelvis's heading relative to the thigh's after a sensor's
 /// gap in the model since the latest alignment, deg (1σ): its own orientation restarted
 /// from gravity, turn keeping was off for a while, and a trunk turn held then (the
-/// family's: 5–25°) was pulled back. Chosen on drop-out sessions (5°: whole-session hip IR
-/// 5.13, 10°: 5.02; docs/estimator.md).
+/// family's: 5–25°) was pulled back. Chosen on drop-out sessions, with a gyro scale term since
+/// left out (5°: whole-session hip IR 5.13, 10°: 5.02; docs/estimator.md).
 pub const CHAIN_HEADING_AFTER_GAP_SD_DEG: f64 = 10.0;
 /// How far a patient who stands again stands with another hip rotation than before, deg
 /// (1σ). An assumption: nothing here measures it (the simulator's bodies stand again
 /// exactly as before); a self-chosen stance is not reproduced between sessions (Daffin et
-/// al. 2019, feet opening angle), and toe-out is partly the hip's.
+/// al., Murdoch University: the feet opening angle), and toe-out is partly the hip's.
 pub const STANDING_HIP_ROTATION_SD_DEG: f64 = 3.0;
 /// While the model holds the chain is copied this often, s; an episode's end restores the
 /// sensor biases from the older copy (taken 0.5–1 s before the episode was detected).
