@@ -620,8 +620,13 @@ pub struct Pipeline {
 
 /// The pelvis's heading relative to the thigh's in `chain`'s joint state, rad.
 fn hip_heading_of(chain: &FilterChain) -> f64 {
+    hip_heading_at(chain.model(), &chain.state())
+}
+
+/// The pelvis's heading relative to the thigh's at joint state `s` of `model`, rad.
+fn hip_heading_at(model: &LegModel, s: &imupose_model::kinematics::JointState) -> f64 {
     use imupose_model::kinematics::{chain as forward, pelvis_heading};
-    let c = forward(chain.model(), &chain.state());
+    let c = forward(model, s);
     let r = &c.thigh.rotation;
     wrap_angle(pelvis_heading(&c.pelvis) - r[(1, 0)].atan2(r[(0, 0)]))
 }
@@ -1641,8 +1646,7 @@ impl Pipeline {
     /// solved or lies beyond the hip's rotation limits. Ankle rotation has no such witness
     /// (no foot sensor) and restarts at 0.
     fn hip_rotation_from_sensors(&self, chain: &FilterChain, q: &[f64; N_JOINTS]) -> Option<f64> {
-        use imupose_model::kinematics::{JointState, chain as forward, pelvis_heading};
-        let heading = |r: &Matrix3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
+        use imupose_model::kinematics::JointState;
         let wrap = wrap_angle;
         // The pelvis's heading relative to the thigh's now, from three readings weighed by
         // their uncertainties (deg, 1σ):
@@ -1698,8 +1702,7 @@ impl Pipeline {
                 ..JointState::default()
             };
             js.q[6] = q6;
-            let c = forward(model, &js);
-            wrap(pelvis_heading(&c.pelvis) - heading(&c.thigh.rotation))
+            hip_heading_at(model, &js)
         };
         let mut q6 = 0.0;
         for _ in 0..6 {
