@@ -23,6 +23,16 @@ use crate::kinematics::GRAVITY;
 /// tenths of a hertz) move the tilt by about a degree, not by `a/g` (6° per m/s²).
 pub const TILT_TAU_S: f64 = 2.0;
 
+/// Time constant of the gravity correction just after a
+/// [`restart`](OrientationFilter::restart_keeping_heading), s, for [`RESTART_FAST_S`]
+/// (a complementary filter's high initial gain, as Madgwick's filters start with). Chosen
+/// on whole sessions with drop-outs (docs/estimator.md, "Drop-outs"): 0.5, 1 and 2 s of
+/// it read free knee flexion 4.44, 4.50 and 4.50° RMS, against 4.82° without it.
+pub const RESTART_TILT_TAU_S: f64 = 0.25;
+
+/// How long the quicker correction lasts after a restart, s.
+pub const RESTART_FAST_S: f64 = 1.0;
+
 /// Accelerometer readings whose norm is further than this from gravity (m/s²) do not
 /// correct the tilt at all; closer ones correct it with a weight falling linearly from 1
 /// at gravity to 0 here (a free fall, an impact or a swing says nothing of the vertical).
@@ -83,6 +93,11 @@ impl MagReference {
 pub struct OrientationFilter {
     q: UnitQuaternion<f64>,
     ready: bool,
+    /// Set by [`restart_keeping_heading`](Self::restart_keeping_heading): the orientation
+    /// whose heading the next first step keeps.
+    keep_heading_of: Option<UnitQuaternion<f64>>,
+    /// Time left at the restart's quicker gravity correction ([`RESTART_TILT_TAU_S`]), s.
+    fast_left_s: f64,
 }
 
 impl Default for OrientationFilter {
@@ -97,7 +112,23 @@ impl OrientationFilter {
         OrientationFilter {
             q: UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(1.0, 0.0, 0.0, 0.0)),
             ready: false,
+            keep_heading_of: None,
+            fast_left_s: 0.0,
         }
+    }
+
+    /// Starts again from the next accelerometer reading's tilt, as a new filter does,
+    /// but keeps the heading about the world's vertical that the orientation has now:
+    /// after a gap in the data the tilt is taken afresh (the body moved meanwhile), while
+    /// the heading, which gravity cannot give back, stays what the gyros had integrated
+    /// (off by what the gap missed). For [`RESTART_FAST_S`] after it the gravity
+    /// correction is quicker ([`RESTART_TILT_TAU_S`]): one reading's tilt carries the
+    /// body's acceleration at that instant (a swing, a heel strike). A filter without an
+    /// orientation yet restarts as new.
+    pub fn restart_keeping_heading(&mut self) {
+        self.keep_heading_of = self.ready.then_some(self.q);
+        self.ready = false;
+        self.fast_left_s = RESTART_FAST_S;
     }
 
     /// Whether the filter has an orientation (after its first step or a [`reset`](Self::reset)).
@@ -110,6 +141,7 @@ impl OrientationFilter {
     pub fn reset(&mut self, r: &Matrix3<f64>) {
         self.q = UnitQuaternion::from_matrix(r);
         self.ready = true;
+        self.keep_heading_of = None;
     }
 
     /// One step of `dt` seconds with the bias-corrected gyro (rad/s) and the specific
@@ -130,6 +162,13 @@ impl OrientationFilter {
             self.q = UnitQuaternion::rotation_between(&up, &Vector3::z()).unwrap_or_else(|| {
                 UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
             });
+            if let Some(old) = self.keep_heading_of.take() {
+                // The turn about world z nearest to old · q⁻¹ (its twist about z): where
+                // the two tilts agree it is that rotation exactly.
+                let d = old * self.q.inverse();
+                let psi = 2.0 * d.k.atan2(d.w);
+                self.q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), psi) * self.q;
+            }
             self.ready = true;
             return;
         }
@@ -140,7 +179,13 @@ impl OrientationFilter {
         if weight > 0.0 && n > 1e-6 {
             // ω_c = k (â × v̂): turns the estimated up v̂ towards the measured â.
             let v = self.q.inverse_transform_vector(&Vector3::z());
-            let wc = (weight / TILT_TAU_S) * (accel / n).cross(&v);
+            let tau = if self.fast_left_s > 0.0 {
+                self.fast_left_s -= dt;
+                RESTART_TILT_TAU_S
+            } else {
+                TILT_TAU_S
+            };
+            let wc = (weight / tau) * (accel / n).cross(&v);
             self.q *= UnitQuaternion::from_scaled_axis(wc * dt);
         }
         // (renormalised: the product of unit quaternions drifts off the unit sphere)
@@ -220,6 +265,33 @@ pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
 mod tests {
     use super::*;
     use nalgebra::Rotation3;
+
+    #[test]
+    fn a_restart_keeping_heading_takes_the_new_tilt_and_the_old_heading() {
+        let rz = |deg: f64| Rotation3::from_axis_angle(&Vector3::z_axis(), deg.to_radians());
+        let ry = |deg: f64| Rotation3::from_axis_angle(&Vector3::y_axis(), deg.to_radians());
+        let mut f = OrientationFilter::new();
+        f.reset(&(rz(40.0) * ry(20.0)).into_inner());
+        f.restart_keeping_heading();
+        assert!(!f.ready());
+        // the body moved during the gap: now pitched 25°, same heading
+        let now = rz(40.0) * ry(25.0);
+        let accel = now.inverse() * Vector3::new(0.0, 0.0, GRAVITY);
+        f.step(&Vector3::zeros(), &accel, 0.005);
+        assert!(f.ready());
+        let err = (f.rotation() - now.into_inner()).norm();
+        assert!(err < 1e-9, "{err}");
+        // a new filter's heading is whatever the shortest tilt gives: 0 here, not 40°
+        let mut g = OrientationFilter::new();
+        g.step(&Vector3::zeros(), &accel, 0.005);
+        let r = g.rotation();
+        assert!(r[(1, 0)].atan2(r[(0, 0)]).abs() < 1e-9);
+        // without an orientation to keep, the restart is a new filter's
+        let mut h = OrientationFilter::new();
+        h.restart_keeping_heading();
+        h.step(&Vector3::zeros(), &accel, 0.005);
+        assert_eq!(h.rotation(), g.rotation());
+    }
 
     #[test]
     fn rotation_vectors_are_finite_where_the_trace_rounds_above_three() {

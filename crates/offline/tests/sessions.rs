@@ -318,3 +318,102 @@ fn a_step_after_minutes_of_squats_keeps_the_hips_rotation() {
         err[1]
     );
 }
+
+/// A wireless link drops all three sensors for half a second in the standing before a
+/// walk, and again in the walk (issue 23 with drop-outs: the standing's drop-out restarted
+/// the sensors' own orientations from gravity with their headings lost, so the walk after
+/// it published no free angles at all, 15 % of the frames out of the model over held-out
+/// sessions with 2 drop-outs a minute, and the mount check read the lost headings as moved
+/// mounts, 71 false finds in 80 minutes). A restart after a gap keeps the heading: the walk
+/// carries free angles except while a sensor is silent, and no mount is found moved.
+#[test]
+fn a_drop_out_before_a_walk_keeps_its_free_angles() {
+    use Activity::*;
+    let set = Squat {
+        reps: 3,
+        period_s: 3.0,
+        knee_deg: 70.0,
+        single_leg: true,
+    };
+    let plan = [
+        Standing { seconds: 8.0 },
+        set,
+        Standing { seconds: 6.0 },
+        set,
+        Standing { seconds: 6.0 },
+        Walk {
+            cycles: 4,
+            cycle_s: 1.1,
+        },
+        TurnOnSpot {
+            deg: 180.0,
+            steps: 4,
+        },
+        Walk {
+            cycles: 4,
+            cycle_s: 1.1,
+        },
+        Standing { seconds: 6.0 },
+    ];
+    let mut sim = SimSession::generate_plan(&SimConfig::family(7031, Side::Right), &plan);
+    let ann = &sim.annotations;
+    let stand = ann
+        .phases
+        .iter()
+        .filter(|p| p.kind == PhaseKind::Standing)
+        .nth(2)
+        .unwrap()
+        .clone();
+    let walk = ann
+        .phases
+        .iter()
+        .find(|p| p.kind == PhaseKind::Walking)
+        .unwrap()
+        .clone();
+    // in the standing, between its two mount checks; in the first walk's second cycle
+    let gaps = [
+        (stand.t0 + 2.5, stand.t0 + 3.0),
+        (walk.t0 + 1.5, walk.t0 + 1.9),
+    ];
+    sim.recording
+        .retain(|s| !gaps.iter().any(|&(a, b)| (a..b).contains(&s.time_s)));
+    let t_first = sim.truth.first().unwrap().0;
+    let (mut out, mut with_free, mut stale_free) = (0usize, 0usize, 0usize);
+    let mut err2 = (0.0, 0usize);
+    let mut moves = 0;
+    imupose_offline::analysis::activities::run(
+        &sim,
+        Mode::Known,
+        &RecipeOptions::default(),
+        |p, f| {
+            moves = p.mount_moves().count;
+            if !f.settled || f.in_model {
+                return;
+            }
+            out += 1;
+            let knee = f.free_angles_deg[3];
+            if !knee.is_finite() {
+                return;
+            }
+            with_free += 1;
+            if !(f.sensor_fresh[0] && f.sensor_fresh[1]) {
+                stale_free += 1;
+            }
+            let i = ((f.time_s - t_first) * 200.0).round() as usize;
+            let truth = sim.truth[i.min(sim.truth.len() - 1)].1[3].to_degrees();
+            err2.0 += (knee - truth).powi(2);
+            err2.1 += 1;
+        },
+    );
+    assert!(out > 1000, "frames out of the model: {out}");
+    let share = with_free as f64 / out as f64;
+    let rms = (err2.0 / err2.1.max(1) as f64).sqrt();
+    eprintln!(
+        "free angles on {:.1} % of {out} frames out of the model, free knee flexion RMS {rms:.2}°",
+        100.0 * share
+    );
+    assert!(share > 0.85, "free angles on {:.1} %", 100.0 * share);
+    assert_eq!(stale_free, 0, "free angles from a silent sensor");
+    assert!(rms < 6.0, "free knee flexion RMS {rms:.2}°");
+    assert_eq!(moves, 0, "mount moves found");
+}

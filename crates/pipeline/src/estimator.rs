@@ -567,8 +567,13 @@ pub struct Pipeline {
     /// Per sensor: steps left before its consistency is checked again after a gap.
     check_hold: [u32; 3],
     /// Per sensor: its own orientation shares the chain's heading (aligned at the last
-    /// (re)start; false after it restarted from gravity alone).
+    /// (re)start; false after a gap, whose restart keeps the heading only up to what the
+    /// gap missed).
     aligned: [bool; 3],
+    /// Per sensor: its own orientation shares the chain's heading up to what the gaps
+    /// since the last alignment missed (a restart after a gap keeps the heading; the free
+    /// angles read these).
+    heading_kept: [bool; 3],
     /// Turn keeping, tibia then pelvis: the segment heading (from the sensor's own
     /// orientation, rad) that corresponds to the chain's standing reference.
     turn_base: [f64; 2],
@@ -705,6 +710,7 @@ impl Pipeline {
             sensor_gap: [0; 3],
             check_hold: [0; 3],
             aligned: [false; 3],
+            heading_kept: [false; 3],
             turn_base: [0.0; 2],
             turn_delta: [0.0; 2],
             thigh_base: 0.0,
@@ -915,6 +921,7 @@ impl Pipeline {
         }
         self.inconsistent = [false; 3];
         self.aligned = [true; 3];
+        self.heading_kept = [true; 3];
         self.align_gaps = self.own_gaps;
         self.since_alignment = 0;
         self.turn_mounts = self.chain.mounts_in_use().map(|m| m.rotation);
@@ -1077,16 +1084,17 @@ impl Pipeline {
 
     /// The free angles (deg): [`imupose_model::kinematics::segment_angles`] of the
     /// sensors' own segment orientations; `NaN` for a joint whose sensors' orientations
-    /// do not share the chain's heading (one restarted from gravity since the last
-    /// (re)start).
-    fn free_angles(&self) -> [f64; 7] {
+    /// do not share the chain's heading (not aligned with it since the session began) or
+    /// one of whose sensors is not fresh (its orientation held since its last sample).
+    fn free_angles(&self, fresh: &[bool; 3]) -> [f64; 7] {
         let segs = [0, 1, 2].map(|k| self.segment_rotation(k));
         let mut a = imupose_model::kinematics::segment_angles(self.chain.model().side, &segs)
             .map(f64::to_degrees);
-        if !(self.aligned[0] && self.aligned[1]) {
+        let usable = |k: usize| self.heading_kept[k] && fresh[k];
+        if !(usable(0) && usable(1)) {
             a[3] = f64::NAN;
         }
-        if !(self.aligned[1] && self.aligned[2]) {
+        if !(usable(1) && usable(2)) {
             a[4..7].fill(f64::NAN);
         }
         a
@@ -1473,11 +1481,12 @@ impl Pipeline {
                 self.sensor_gap[k] = self.sensor_gap[k].saturating_add(1);
                 continue;
             }
-            if self.sensor_gap[k] >= steps(REACQUIRE_AFTER_S) && self.out_of_model.is_none() {
-                // Back after a gap: the body moved meanwhile; start again from gravity.
-                // (Out of the model the filter goes on instead: its tilt re-converges, and
-                // the free angles keep the heading it shares with the others.)
-                *f = OrientationFilter::new();
+            if self.sensor_gap[k] >= steps(REACQUIRE_AFTER_S) {
+                // Back after a gap: the body moved meanwhile; the tilt starts again from
+                // gravity, the heading is kept, off by what the gap missed: the free angles
+                // and the mount check go on with it, the turn keeping and the hip's
+                // rotation at a re-acquisition do not trust it.
+                f.restart_keeping_heading();
                 self.check_hold[k] = steps(CONSISTENCY_REACQUIRE_S);
                 self.aligned[k] = false;
                 self.mag_snap[k] = self.mag_ref[k].is_some();
@@ -1516,6 +1525,7 @@ impl Pipeline {
                             if self.mag_snap[k] {
                                 self.mag_snap[k] = false;
                                 self.aligned[k] = true;
+                                self.heading_kept[k] = true;
                             }
                         } else {
                             self.stats.compass_refused[k] += 1;
@@ -1791,7 +1801,7 @@ impl Pipeline {
         }
         // (only where they are published: out of the model)
         let free_angles_deg = if settled && self.out_of_model.is_some() {
-            self.free_angles()
+            self.free_angles(&g.fresh)
         } else {
             [f64::NAN; 7]
         };
