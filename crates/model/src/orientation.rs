@@ -120,13 +120,19 @@ impl OrientationFilter {
     /// Starts again from the next accelerometer reading's tilt, as a new filter does,
     /// but keeps the heading about the world's vertical that the orientation has now:
     /// after a gap in the data the tilt is taken afresh (the body moved meanwhile), while
-    /// the heading, which gravity cannot give back, stays what the gyros had integrated
-    /// (off by what the gap missed). For [`RESTART_FAST_S`] after it the gravity
+    /// the heading, which gravity cannot give back, stays what the gyros had integrated,
+    /// turned by `missed` (rad, a rotation vector in the sensor frame: the caller's
+    /// estimate of the rotation in the gap; zero or non-finite for none). For [`RESTART_FAST_S`] after it the gravity
     /// correction is quicker ([`RESTART_TILT_TAU_S`]): one reading's tilt carries the
     /// body's acceleration at that instant (a swing, a heel strike). A filter without an
     /// orientation yet restarts as new.
-    pub fn restart_keeping_heading(&mut self) {
-        self.keep_heading_of = self.ready.then_some(self.q);
+    pub fn restart_keeping_heading(&mut self, missed: &Vector3<f64>) {
+        let turn = if missed.iter().all(|x| x.is_finite()) {
+            UnitQuaternion::from_scaled_axis(*missed)
+        } else {
+            UnitQuaternion::identity()
+        };
+        self.keep_heading_of = self.ready.then_some(self.q * turn);
         self.ready = false;
         self.fast_left_s = RESTART_FAST_S;
     }
@@ -272,7 +278,7 @@ mod tests {
         let ry = |deg: f64| Rotation3::from_axis_angle(&Vector3::y_axis(), deg.to_radians());
         let mut f = OrientationFilter::new();
         f.reset(&(rz(40.0) * ry(20.0)).into_inner());
-        f.restart_keeping_heading();
+        f.restart_keeping_heading(&Vector3::zeros());
         assert!(!f.ready());
         // the body moved during the gap: now pitched 25°, same heading
         let now = rz(40.0) * ry(25.0);
@@ -286,9 +292,29 @@ mod tests {
         g.step(&Vector3::zeros(), &accel, 0.005);
         let r = g.rotation();
         assert!(r[(1, 0)].atan2(r[(0, 0)]).abs() < 1e-9);
+        // the rotation the gap missed turns the kept heading: 30° about the sensor's z,
+        // here the world's vertical turned by the 25° pitch, of which the heading keeps
+        // the twist about world z
+        let mut m = OrientationFilter::new();
+        m.reset(&(rz(40.0) * ry(25.0)).into_inner());
+        let missed = Vector3::z() * 30f64.to_radians();
+        m.restart_keeping_heading(&missed);
+        m.step(&Vector3::zeros(), &accel, 0.005);
+        let turned = (rz(40.0) * ry(25.0) * Rotation3::from_scaled_axis(missed)).into_inner();
+        let heading = |r: &Matrix3<f64>| {
+            // (the twist about world z of r against the 25° pitch)
+            let d = UnitQuaternion::from_matrix(r) * UnitQuaternion::from(ry(25.0)).inverse();
+            (2.0 * d.k.atan2(d.w)).to_degrees()
+        };
+        let (got, want) = (heading(&m.rotation()), heading(&turned));
+        assert!(
+            (got - want).abs() < 1e-6 && (want - 40.0).abs() > 20.0,
+            "{got} {want}"
+        );
+        assert!((m.up_in_sensor() - now.inverse() * Vector3::z()).norm() < 1e-9);
         // without an orientation to keep, the restart is a new filter's
         let mut h = OrientationFilter::new();
-        h.restart_keeping_heading();
+        h.restart_keeping_heading(&Vector3::zeros());
         h.step(&Vector3::zeros(), &accel, 0.005);
         assert_eq!(h.rotation(), g.rotation());
     }

@@ -147,10 +147,6 @@ pub const MOUNT_CHECK_S: f64 = 1.0;
 /// A kept turn is over when the sensors say the body is back within this of the standing
 /// reference at an open stance gate, degrees.
 pub const TURN_RETURN_DEG: f64 = 1.0;
-/// A sensor's own orientation restarted from gravity after a gap measures no turn for
-/// this long (1.5 × its tilt time constant [`imupose_model::orientation::TILT_TAU_S`]:
-/// while its tilt converges, its segment's heading moves with it), s.
-pub const TURN_LOST_S: f64 = 3.0;
 
 /// The compass reference of a sensor is its world-frame field averaged over this long
 /// after its orientation was first aligned with the chain at a standing, s (0.3 µT of
@@ -590,10 +586,9 @@ pub struct Pipeline {
     turned: [bool; 2],
     /// The stance gate (ankle's, hip's) was open at the previous step.
     turn_gate: [bool; 2],
-    /// Steps during which the turn is not measured: the sensor's orientation restarted
-    /// from gravity (its heading lost, its tilt converging); the measure starts again
-    /// from the chain's standing reference afterwards ([`TURN_LOST_S`]).
-    turn_lost: [u32; 2],
+    /// Per sensor: the bias-corrected gyro of its last fresh grid frame, rad/s (a gap's
+    /// missed rotation is taken as the mean of it and the first one after the gap).
+    last_gyro: [Vector3<f64>; 3],
     /// The mount check ([`MOUNT_MOVE_DEG`]): the tibia sensor's orientation in the thigh
     /// sensor's (their own filters) at the first standing since the last alignment.
     mount_ref: Option<Matrix3<f64>>,
@@ -718,7 +713,7 @@ impl Pipeline {
             turn_held: [0.0; 2],
             turned: [false; 2],
             turn_gate: [false; 2],
-            turn_lost: [0; 2],
+            last_gyro: [Vector3::zeros(); 3],
             mount_ref: None,
             mount_run: (0, Vector3::zeros()),
             mount_prev: Vector3::repeat(f64::NAN),
@@ -929,7 +924,6 @@ impl Pipeline {
         self.thigh_base = self.segment_heading(1);
         self.turn_delta = [0.0; 2];
         self.turned = [false; 2];
-        self.turn_lost = [0; 2];
         self.chain.set_heading_offsets([0.0; 2]);
         // The copies' own headings as if the orientations had been aligned when each was
         // taken (a recovery then adds the change since this alignment).
@@ -1017,19 +1011,6 @@ impl Pipeline {
         let mut offsets = [0.0; 2];
         for (i, k) in [(0usize, 0usize), (1, 2)] {
             let h = self.segment_heading(k);
-            if self.turn_lost[i] > 0 {
-                // (its orientation restarted from gravity: no turn is measured, and none
-                // kept, until its tilt has converged; the aids hold the standing's)
-                self.turn_lost[i] -= 1;
-                self.turned[i] = false;
-                self.turn_base[i] = h;
-                self.turn_delta[i] = 0.0;
-                self.turn_gate[i] = gates[i];
-                if i == 0 {
-                    self.thigh_base = thigh;
-                }
-                continue;
-            }
             let mut delta = wrap_angle(h - self.turn_base[i]);
             let open = gates[i];
             if open {
@@ -1483,20 +1464,22 @@ impl Pipeline {
             }
             if self.sensor_gap[k] >= steps(REACQUIRE_AFTER_S) {
                 // Back after a gap: the body moved meanwhile; the tilt starts again from
-                // gravity, the heading is kept, off by what the gap missed: the free angles
-                // and the mount check go on with it, the turn keeping and the hip's
-                // rotation at a re-acquisition do not trust it.
-                f.restart_keeping_heading();
+                // gravity, the heading is kept, turned by the rotation the gap missed as the
+                // rates at its two ends say: the free angles, the mount check and the turn
+                // keeping go on with it (a turn held through a drop-out stays kept), the
+                // hip's rotation at a re-acquisition leaves a reading across a gap out.
+                // (the rotation missed: the mean of the rates before and after it)
+                let missed = (self.last_gyro[k] + m.gyro[k])
+                    * (0.5 * f64::from(self.sensor_gap[k]) * crate::resample::GRID_DT);
+                f.restart_keeping_heading(&missed);
                 self.check_hold[k] = steps(CONSISTENCY_REACQUIRE_S);
                 self.aligned[k] = false;
                 self.mag_snap[k] = self.mag_ref[k].is_some();
-                if k != 1 {
-                    self.turn_lost[k / 2] = steps(TURN_LOST_S);
-                }
             }
             self.sensor_gap[k] = 0;
             self.check_hold[k] = self.check_hold[k].saturating_sub(1);
             f.step(&m.gyro[k], &m.accel[k], crate::resample::GRID_DT);
+            self.last_gyro[k] = m.gyro[k];
             if self.config.compass && g.mag_fresh[k] && f.ready() {
                 let b = Vector3::from(g.mag[k]);
                 match (self.mag_ref[k], self.mag_session[k]) {

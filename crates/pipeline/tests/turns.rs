@@ -194,3 +194,32 @@ fn a_held_trunk_turn_is_kept_and_the_next_squat_is_as_good() {
         }
     }
 }
+
+/// A drop-out of all three sensors while the trunk is turned (a wireless link's), or
+/// while it turns: the sensors' own orientations restart their tilt after the gap and keep
+/// their headings, turned by the rotation the gap missed as the rates at its ends say, so
+/// the kept turn goes on. Before (2026-12-25), a restarted orientation measured no turn
+/// for 3 s and then took the turned pose as facing: the aids pulled the pelvis back, and
+/// hip IR while turned was off by most of the turn.
+#[test]
+fn a_turn_survives_a_drop_out() {
+    let script = turn_script(15.0);
+    let (s, model) = samples(&script, Side::Right);
+    for (a, b) in [(12.0, 12.5), (8.7, 9.0)] {
+        let gapped: Vec<ImuSample> = s
+            .iter()
+            .filter(|x| !(a..b).contains(&x.time_s))
+            .copied()
+            .collect();
+        let frames = run(&gapped, model, true);
+        assert!(
+            frames
+                .iter()
+                .any(|f| f.time_s > a && f.time_s < b && !f.sensor_fresh[2]),
+            "the gap is seen"
+        );
+        let (hip, worst) = rms(&frames, &script, 6, 13.0, 18.0);
+        println!("gap {a}-{b} s: hip IR while turned {hip:.2} (max {worst:.2})");
+        assert!(hip < 2.0, "gap {a}-{b} s: hip IR while turned {hip:.2}°");
+    }
+}
