@@ -751,3 +751,59 @@ fn status_reports_the_estimator_and_its_accelerometer_biases() {
         }
     }
 }
+
+/// `[estimator] compass = true` (docs/estimator.md, "The compass"): the daemon's estimator
+/// uses the compass of a recording that carries one, and `status.estimator.compass` counts
+/// the readings used and refused per sensor; without the key (the default) it is `null`.
+#[test]
+fn the_estimator_key_turns_the_compass_on() {
+    let d = temp_dir("run-compass");
+    let (demo, session) = imupose_testkit::daemon::demo_files();
+    let mut rec = imupose_formats::recording::Recording::read_csv(&demo).unwrap();
+    // A field fixed in each sensor's frame (µT): the world sees it constant while the
+    // sensor is still (the standings), turned while it moves (refused there).
+    for s in &mut rec.samples {
+        s.mag = Some([20.0, -5.0, -40.0]);
+    }
+    let with_mag = d.join("with-mag.csv");
+    rec.write_csv(&with_mag).unwrap();
+    let status = |extra: &str| {
+        let dd = d.join(if extra.is_empty() { "off" } else { "on" });
+        std::fs::create_dir_all(&dd).unwrap();
+        let cfg = imupose_testkit::daemon::write_replay_config_of(
+            &dd,
+            &with_mag,
+            &session,
+            true,
+            true,
+            &format!("[serve]\ntcp = \"127.0.0.1:0\"\nstatus_interval_s = 0.2\n{extra}"),
+        );
+        let daemon = DaemonProc::spawn(&cfg, &[]);
+        let mut c = Client::connect(daemon.addr, None);
+        // the first standing (1.5 s), the compass reference (0.5 s), then readings
+        next_matching(
+            &mut c,
+            Duration::from_secs(20),
+            |_| {},
+            |m| {
+                m["type"] == "status"
+                    && (m["estimator"]["compass"]["used"]["tibia"].as_u64() > Some(50)
+                        || (m["estimator"]["compass"].is_null()
+                            && m["uptime_s"].as_f64().is_some_and(|t| t > 4.0)))
+            },
+        )
+        .expect("a status")
+    };
+    let on = status("[estimator]\ncompass = true\n");
+    let compass = &on["estimator"]["compass"];
+    for k in ["tibia", "thigh", "back"] {
+        assert!(compass["used"][k].as_u64().unwrap() > 0, "{compass}");
+        assert!(compass["refused"][k].is_u64(), "{compass}");
+    }
+    let off = status("");
+    assert!(
+        off["estimator"]["compass"].is_null(),
+        "{}",
+        off["estimator"]
+    );
+}

@@ -61,7 +61,7 @@ fn estimator_thread_does_not_allocate_per_frame() {
     std::fs::write(&cfg_path, &text).unwrap();
     let config = Config::load(&cfg_path).unwrap();
     let session = imupose_formats::session::Session::load(&session_path).unwrap();
-    let pipeline = imupose_offline::replay::build_pipeline(&session, None, None).unwrap();
+    let pipeline = imupose_offline::replay::build_pipeline(&session, None, None, false).unwrap();
     let rec = imupose_formats::recording::Recording::read_csv(&rec_path).unwrap();
     let out = Arc::new(Mutex::new(Vec::new()));
     let probe = Probe {

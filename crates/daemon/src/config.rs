@@ -34,6 +34,10 @@
 //! priority = 10                   # SCHED_FIFO priority of the reader and estimator threads
 //!                                 # (1..=99; 0 = normal scheduling); nice -10 if refused
 //!
+//! # [estimator]
+//! # compass = false               # true: the sensors' compass holds their own headings
+//!                                 # (off by default; docs/estimator.md, "The compass")
+//!
 //! # [archive]                     # default: SQLite beside the recordings (docs/archive.md)
 //! # url = "postgres://imupose@db.clinic/imupose"   # a clinic's server (TLS off loopback)
 //! # station = "room-2"            # this station's name (default: the host name)
@@ -103,6 +107,7 @@ toml_table! {
         sensors: SensorsConfig = table((!sensor.is_empty(),)), "a [sensors] table";
         realtime: RealtimeConfig = table(()), "a [realtime] table";
         archive: ArchiveConfig = table(()), "an [archive] table";
+        estimator: EstimatorConfig = table(()), "an [estimator] table";
     }
 }
 
@@ -223,6 +228,20 @@ toml_table! {
 }
 
 toml_table! {
+    /// `[estimator]`: options of the live estimator.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct EstimatorConfig / RawEstimator () {
+        /// Hold each sensor's own orientation (the turn keeping's, the free angles', the
+        /// hip's rotation at a re-acquisition) at the heading its compass gives, where the
+        /// field agrees with the session's first standing (`PipelineConfig::compass`;
+        /// docs/estimator.md, "The compass"). Off by default: on the simulated sessions
+        /// held out it was worse than none. Needs sensors that stream the compass (the
+        /// 3-Space driver does; a `[replay]` recording needs the mag columns).
+        pub compass: bool = flag().or(false), "true or false: use the sensors' compass for their own headings (off by default)";
+    }
+}
+
+toml_table! {
     /// `[realtime]`: scheduling of the driver's reader threads and the estimator thread.
     #[derive(Debug, Clone, PartialEq)]
     pub struct RealtimeConfig / RawRealtime () {
@@ -339,6 +358,8 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// Where the session archive is.
     pub archive: ArchiveConfig,
+    /// Options of the live estimator.
+    pub estimator: EstimatorConfig,
     /// Where samples come from.
     pub source: Source,
     /// What is not wrong but will not work yet: serial ports that do not exist (a sensor
@@ -613,6 +634,7 @@ impl Config {
             sensors: file.sensors,
             realtime: file.realtime,
             archive: file.archive,
+            estimator: file.estimator,
             source,
         })
     }
@@ -906,6 +928,7 @@ mod tests {
             tokens_file = \"token\"\ntls_cert = \"token\"\ntls_key = \"token\"\nplaintext_lan = true\n\
             [record]\nenabled = false\ndir = \"recs\"\nflush_interval_s = 2.0\nsync_interval_s = 4.0\nqueue_samples = 128\n\
             [sensors]\nstream_interval_us = 2500\nstale_after_s = 0.5\n[realtime]\npriority = 0\n\
+            [estimator]\ncompass = true\n\
             [archive]\nurl = \"postgres://imu@db.clinic/imupose\"\nstation = \"room-2\"\npassword_file = \"token\"\nca_file = \"token\"\n";
         let files = [
             format!("{common}[replay]\nrecording = \"rec.csv\"\nrealtime = false\nloop = false\n"),
@@ -927,6 +950,7 @@ mod tests {
             assert_eq!(c.realtime.priority, 0);
             assert_eq!(c.serve.send_buffer_bytes, Some(65536));
             assert!(!c.record.enabled);
+            assert!(c.estimator.compass);
             set_keys(&toml::Value::Table(f.parse().unwrap()), "", &mut set);
         }
         let mut keys = Vec::new();
@@ -966,6 +990,10 @@ mod tests {
                 "key `serve.tcp`: expected an address IP:PORT in double quotes (e.g. \"127.0.0.1:7600\"), found the text \"localhost\"",
             ),
             (
+                "[estimator]\ncompass = 1\n",
+                "key `estimator.compass`: expected true or false: use the sensors' compass for their own headings (off by default), found",
+            ),
+            (
                 "[record]\ndir = \"\"\n",
                 "key `record.dir`: expected a directory path in double quotes (e.g. \"/var/lib/imupose\"), found an empty text",
             ),
@@ -975,6 +1003,8 @@ mod tests {
             assert!(e.contains(words), "{body:?} -> {e}");
             assert!(e.contains("imupose.toml:5:"), "{body:?} -> {e}");
         }
+        // (the compass is off unless asked for)
+        assert!(!parse(REPLAY).unwrap().estimator.compass);
         let e = parse("[replay]\nrecording = \"rec.csv\"\n").unwrap_err();
         assert_eq!(e.key.as_deref(), Some("session"));
         assert!(

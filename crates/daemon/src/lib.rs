@@ -450,8 +450,8 @@ fn estimator_loop(
         // The estimator gets the values the recording stores (6, 5 and 3 decimals), so
         // that a replay of the recording reproduces this stream exactly. Real sensors'
         // recordings carry the compass (slot 0x25) in the optional mag columns; the daemon's
-        // estimator does not use it (`PipelineConfig::compass` off: docs/estimator.md, "The
-        // compass"); `imupose evaluate --real --compass` can.
+        // estimator uses it only with `[estimator] compass = true` (off by default:
+        // docs/estimator.md, "The compass"); `imupose evaluate --real --compass` can too.
         for s in batch.iter_mut() {
             *s = imupose_formats::recording::as_recorded(s);
         }
@@ -495,6 +495,14 @@ fn estimator_loop(
             }
             if let Some((b, bound)) = est.accel_bias() {
                 stats.set_accel_bias(&b, bound);
+            }
+            let compass = est.compass_counts();
+            stats.compass_on.store(compass.is_some(), Relaxed);
+            if let Some((used, refused)) = compass {
+                for k in 0..3 {
+                    stats.compass_used[k].store(used[k], Relaxed);
+                    stats.compass_refused[k].store(refused[k], Relaxed);
+                }
             }
             if let Some(m) = est.mount_moves() {
                 let before = stats.mount_moves.swap(m.count, Relaxed);

@@ -76,6 +76,13 @@ pub struct Stats {
     /// Sensor moves the mount check found this patient session
     /// (`imupose_pipeline::estimator::MountMoves`; each also sent as a `warning`).
     pub mount_moves: AtomicU64,
+    /// The estimator's compass readings used and refused per sensor (tibia, thigh, back),
+    /// while `compass_on` (`[estimator] compass`).
+    pub compass_used: [AtomicU64; 3],
+    /// See `compass_used`.
+    pub compass_refused: [AtomicU64; 3],
+    /// The estimator uses the compass.
+    pub compass_on: AtomicBool,
     /// Frames serialised and fanned out to clients.
     pub frames_sent: AtomicU64,
     /// [`Stats::now_ns`] when the newest frame was produced, 0 = none yet.
@@ -130,6 +137,9 @@ impl Stats {
             accel_bias_bound_bits: AtomicU64::new(f64::NAN.to_bits()),
             innovation_peak_bits: AtomicU64::new(f64::NAN.to_bits()),
             mount_moves: AtomicU64::new(0),
+            compass_used: Default::default(),
+            compass_refused: Default::default(),
+            compass_on: AtomicBool::new(false),
             frames_sent: AtomicU64::new(0),
             last_frame_ns: AtomicU64::new(0),
             clients: AtomicUsize::new(0),
@@ -201,6 +211,21 @@ impl Stats {
                 .map(|v| (v * 1e4).round() / 1e4),
             "innovation_limit": imupose_pipeline::estimator::MODEL_NIS_MAX,
             "mount_moves": self.mount_moves.load(Relaxed),
+            "compass": if self.compass_on.load(Relaxed) {
+                let per = |c: &[AtomicU64; 3]| {
+                    let mut m = serde_json::Map::new();
+                    for (id, v) in SensorId::ALL.iter().zip(c) {
+                        m.insert(id.name().into(), v.load(Relaxed).into());
+                    }
+                    serde_json::Value::Object(m)
+                };
+                serde_json::json!({
+                    "used": per(&self.compass_used),
+                    "refused": per(&self.compass_refused),
+                })
+            } else {
+                serde_json::Value::Null
+            },
         })
     }
 

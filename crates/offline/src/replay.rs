@@ -65,11 +65,13 @@ pub fn pipeline_config(
 
 /// The daemon's recipe (`imupose run`): runs the calibration protocol on `calibration` if
 /// given, reads the tuning file if given; the knee axis is identified online
-/// ([`RecipeOptions::live`]).
+/// ([`RecipeOptions::live`]); `compass`: the daemon config's `[estimator] compass`
+/// ([`RecipeOptions::compass`]).
 pub fn live_recipe(
     session: &Session,
     calibration: Option<&Recording>,
     tuning: Option<&Path>,
+    compass: bool,
 ) -> Result<Recipe> {
     let tuning = match tuning {
         Some(p) => load_tuning(p)?,
@@ -83,7 +85,11 @@ pub fn live_recipe(
         )?),
         None => None,
     };
-    Ok(recipe(session, cal.as_ref(), &RecipeOptions::live(tuning)))
+    let options = RecipeOptions {
+        compass,
+        ..RecipeOptions::live(tuning)
+    };
+    Ok(recipe(session, cal.as_ref(), &options))
 }
 
 /// The daemon's estimator: the runner of [`live_recipe`].
@@ -91,8 +97,9 @@ pub fn build_pipeline(
     session: &Session,
     calibration: Option<&Recording>,
     tuning: Option<&Path>,
+    compass: bool,
 ) -> Result<Runner> {
-    let r = live_recipe(session, calibration, tuning)?;
+    let r = live_recipe(session, calibration, tuning, compass)?;
     Ok(Runner::live(&r)?)
 }
 

@@ -990,6 +990,14 @@ impl Pipeline {
         self.mount_prev = mean;
     }
 
+    /// Compass readings used and refused so far, per sensor (tibia, thigh, back), when
+    /// the compass is on ([`PipelineConfig::compass`]); `None` when it is off.
+    pub fn compass_counts(&self) -> Option<([u64; 3], [u64; 3])> {
+        self.config
+            .compass
+            .then_some((self.stats.compass_used, self.stats.compass_refused))
+    }
+
     /// Moves of the tibia or thigh sensor on its segment found so far
     /// ([`MOUNT_MOVE_DEG`]).
     pub fn mount_moves(&self) -> MountMoves {

@@ -42,6 +42,11 @@ pub trait Estimator {
     fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
         None
     }
+    /// Compass readings used and refused so far per sensor (tibia, thigh, back), if this
+    /// estimator uses the compass ([`crate::estimator::PipelineConfig::compass`]).
+    fn compass_counts(&self) -> Option<([u64; 3], [u64; 3])> {
+        None
+    }
 }
 
 /// [`Estimator::accel_bias`] of a pipeline.
@@ -70,6 +75,9 @@ impl Estimator for Pipeline {
     fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
         Some(Pipeline::mount_moves(self))
     }
+    fn compass_counts(&self) -> Option<([u64; 3], [u64; 3])> {
+        Pipeline::compass_counts(self)
+    }
 }
 
 impl<E: Estimator + ?Sized> Estimator for Box<E> {
@@ -90,6 +98,9 @@ impl<E: Estimator + ?Sized> Estimator for Box<E> {
     }
     fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
         (**self).mount_moves()
+    }
+    fn compass_counts(&self) -> Option<([u64; 3], [u64; 3])> {
+        (**self).compass_counts()
     }
 }
 
@@ -340,6 +351,9 @@ impl Estimator for Runner {
     }
     fn mount_moves(&self) -> Option<crate::estimator::MountMoves> {
         Some(self.pipeline.mount_moves())
+    }
+    fn compass_counts(&self) -> Option<([u64; 3], [u64; 3])> {
+        self.pipeline.compass_counts()
     }
 }
 

@@ -110,6 +110,7 @@ impl Sessions {
             Some(p) => Some(self.resolve(p)),
         };
         let tuning = self.config.tuning.clone();
+        let compass = self.config.estimator.compass;
         let cp = calib_path.clone();
         let sess = session.clone();
         let built = tokio::task::spawn_blocking(move || {
@@ -119,7 +120,7 @@ impl Sessions {
                 ),
                 None => None,
             };
-            imupose_offline::replay::build_pipeline(&sess, cal.as_ref(), tuning.as_deref())
+            imupose_offline::replay::build_pipeline(&sess, cal.as_ref(), tuning.as_deref(), compass)
                 .map_err(|e| format!("cannot build the estimator: {e:#}"))
         })
         .await

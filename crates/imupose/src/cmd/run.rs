@@ -38,6 +38,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &session,
         calibration.as_ref(),
         config.tuning.as_deref(),
+        config.estimator.compass,
     )
     .with_context(|| format!("{}: cannot build the estimator", config.path.display()))?;
     let source: Box<dyn SampleSource> = match &config.source {
