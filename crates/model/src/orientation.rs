@@ -25,9 +25,10 @@ pub const TILT_TAU_S: f64 = 2.0;
 
 /// Time constant of the gravity correction just after a
 /// [`restart`](OrientationFilter::restart_keeping_heading), s, for [`RESTART_FAST_S`]
-/// (a complementary filter's high initial gain, as Madgwick's filters start with). Chosen
-/// on whole sessions with drop-outs (docs/estimator.md, "Drop-outs"): 0.5, 1 and 2 s of
-/// it read free knee flexion 4.44, 4.50 and 4.50° RMS, against 4.82° without it.
+/// (a complementary filter's high initial gain: x-io Technologies' Fusion AHRS starts at
+/// 10 × its gain and ramps it down over 3 s). Chosen on whole sessions with drop-outs
+/// (docs/estimator.md, "A gap keeps the heading"): 0.5, 1 and 2 s of it read free knee
+/// flexion 4.44, 4.50 and 4.50° RMS, against 4.82° without it.
 pub const RESTART_TILT_TAU_S: f64 = 0.25;
 
 /// How long the quicker correction lasts after a restart, s.
@@ -122,10 +123,11 @@ impl OrientationFilter {
     /// after a gap in the data the tilt is taken afresh (the body moved meanwhile), while
     /// the heading, which gravity cannot give back, stays what the gyros had integrated,
     /// turned by `missed` (rad, a rotation vector in the sensor frame: the caller's
-    /// estimate of the rotation in the gap; zero or non-finite for none). For [`RESTART_FAST_S`] after it the gravity
-    /// correction is quicker ([`RESTART_TILT_TAU_S`]): one reading's tilt carries the
-    /// body's acceleration at that instant (a swing, a heel strike). A filter without an
-    /// orientation yet restarts as new.
+    /// estimate of the rotation in the gap; zero or non-finite for none). For
+    /// [`RESTART_FAST_S`] after it the gravity correction is quicker
+    /// ([`RESTART_TILT_TAU_S`]): one reading's tilt carries the body's acceleration at
+    /// that instant (a swing, a heel strike). A filter without an orientation yet
+    /// restarts as new.
     pub fn restart_keeping_heading(&mut self, missed: &Vector3<f64>) {
         let turn = if missed.iter().all(|x| x.is_finite()) {
             UnitQuaternion::from_scaled_axis(*missed)
