@@ -1208,3 +1208,52 @@ mod floor_tests {
         }
     }
 }
+
+#[cfg(test)]
+mod session_arg_tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    /// `--whole-sessions`' ranges refuse a bad value with one line naming it, before any
+    /// session is simulated.
+    #[test]
+    fn whole_session_arguments_out_of_range_are_refused() {
+        for (flag, value, words) in [
+            (
+                "--dropouts-per-min",
+                "-1",
+                "--dropouts-per-min -1: expected 0 to 60",
+            ),
+            (
+                "--dropouts-per-min",
+                "NaN",
+                "--dropouts-per-min NaN: expected 0 to 60",
+            ),
+            (
+                "--dropouts-per-min",
+                "61",
+                "--dropouts-per-min 61: expected 0 to 60",
+            ),
+            ("--minutes", "2", "--minutes 2: expected 3 to 30"),
+            (
+                "--gyro-bias-walk-deg",
+                "inf",
+                "--gyro-bias-walk-deg inf: expected 0 to 1",
+            ),
+        ] {
+            let cli =
+                Cli::try_parse_from(["evaluate", "--whole-sessions", &format!("{flag}={value}")])
+                    .unwrap_or_else(|e| panic!("{flag} {value}: {e}"));
+            let e = run_sessions(&cli.args, Tuning::default())
+                .unwrap_err()
+                .to_string();
+            assert_eq!(e, words, "{flag} {value}");
+        }
+    }
+}
