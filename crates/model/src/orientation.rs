@@ -314,6 +314,12 @@ mod tests {
             "{got} {want}"
         );
         assert!((m.up_in_sensor() - now.inverse() * Vector3::z()).norm() < 1e-9);
+        // a non-finite estimate of the missed rotation is taken as none
+        let mut nan = OrientationFilter::new();
+        nan.reset(&(rz(40.0) * ry(20.0)).into_inner());
+        nan.restart_keeping_heading(&Vector3::new(f64::NAN, 0.0, 1.0));
+        nan.step(&Vector3::zeros(), &accel, 0.005);
+        assert!((nan.rotation() - now.into_inner()).norm() < 1e-9);
         // without an orientation to keep, the restart is a new filter's
         let mut h = OrientationFilter::new();
         h.restart_keeping_heading(&Vector3::zeros());

@@ -74,10 +74,12 @@ pub const HIP_HEADING_COPY_SD_DEG: f64 = 0.7;
 /// bias after the still windows: 2.9° over 147 s of squats and rests, seed 7012).
 pub const OWN_HEADING_DRIFT_DEG_PER_S: f64 = 0.02;
 /// The chain's error in the pelvis's heading relative to the thigh's after a sensor's
-/// gap in the model since the latest alignment, deg (1σ): its own orientation restarted
-/// from gravity, turn keeping was off for a while, and a trunk turn held then (the
-/// family's: 5–25°) was pulled back. Chosen on drop-out sessions, with a gyro scale term since
-/// left out (5°: whole-session hip IR 5.13, 10°: 5.02; docs/estimator.md).
+/// gap in the model since the latest alignment, deg (1σ): the gap missed part of the
+/// rotation the turn keeping measures. Chosen on drop-out sessions while a gap still
+/// switched the turn keeping off for 3 s and a trunk turn held then (the family's: 5–25°)
+/// was pulled back, with a gyro scale term since left out (5°: whole-session hip IR 5.13,
+/// 10°: 5.02; docs/estimator.md); not chosen again since the turn keeping measures on
+/// through a gap.
 pub const CHAIN_HEADING_AFTER_GAP_SD_DEG: f64 = 10.0;
 /// How far a patient who stands again stands with another hip rotation than before, deg
 /// (1σ). An assumption: nothing here measures it (the simulator's bodies stand again
@@ -241,7 +243,7 @@ pub struct PipelineConfig {
     /// Where the sensors stream their compass: hold each sensor's own orientation at the
     /// heading its field gives, while the field's norm and dip agree with the session's
     /// first standing ([`OrientationFilter::correct_heading`]); and give a sensor that
-    /// restarted from gravity its heading back from the field. Without compass readings
+    /// restarted after a gap its heading back from the field. Without compass readings
     /// this changes nothing. docs/estimator.md, "The compass".
     pub compass: bool,
     /// The mount check ([`Pipeline::mount_moves`]): a sensor on the tibia or thigh moved on
@@ -522,8 +524,8 @@ pub struct Pipeline {
     /// rotation.
     snapshot_own: [(f64, [u32; 3]); 2],
     /// Per sensor: gaps in its own orientation (runs of grid frames without its fresh
-    /// samples: the rotation in them is missed, and after 0.1 s in the model it restarts
-    /// from gravity).
+    /// samples: the rotation in them is missed; after 0.1 s its tilt restarts from gravity,
+    /// its heading kept).
     own_gaps: [u32; 3],
     /// `own_gaps` at the latest alignment with the chain.
     align_gaps: [u32; 3],
@@ -566,10 +568,6 @@ pub struct Pipeline {
     /// (re)start; false after a gap, whose restart keeps the heading only up to what the
     /// gap missed).
     aligned: [bool; 3],
-    /// Per sensor: its own orientation shares the chain's heading up to what the gaps
-    /// since the last alignment missed (a restart after a gap keeps the heading; the free
-    /// angles read these).
-    heading_kept: [bool; 3],
     /// Turn keeping, tibia then pelvis: the segment heading (from the sensor's own
     /// orientation, rad) that corresponds to the chain's standing reference.
     turn_base: [f64; 2],
@@ -611,8 +609,8 @@ pub struct Pipeline {
     mag_session: [Option<MagReference>; 3],
     /// Per sensor: world-frame field sum (µT) and count while the reference is taken.
     mag_acc: [(Vector3<f64>, u32); 3],
-    /// Per sensor: its orientation restarted from gravity and waits for a trusted compass
-    /// reading to get its heading back.
+    /// Per sensor: its orientation restarted after a gap (its heading kept only up to
+    /// what the gap missed) and waits for a trusted compass reading to get it back.
     mag_snap: [bool; 3],
     /// Counters.
     pub stats: PipelineStats,
@@ -705,7 +703,6 @@ impl Pipeline {
             sensor_gap: [0; 3],
             check_hold: [0; 3],
             aligned: [false; 3],
-            heading_kept: [false; 3],
             turn_base: [0.0; 2],
             turn_delta: [0.0; 2],
             thigh_base: 0.0,
@@ -905,7 +902,7 @@ impl Pipeline {
                     m.heading = wrap_angle(m.heading + d[(1, 0)].atan2(d[(0, 0)]));
                 }
                 _ => {
-                    // (none yet, or its heading unknown since a restart from gravity: the
+                    // (none yet, or its heading uncertain since a restart after a gap: the
                     // reference is taken again from here)
                     self.mag_ref[k] = None;
                     self.mag_acc[k] = (Vector3::zeros(), 0);
@@ -916,7 +913,6 @@ impl Pipeline {
         }
         self.inconsistent = [false; 3];
         self.aligned = [true; 3];
-        self.heading_kept = [true; 3];
         self.align_gaps = self.own_gaps;
         self.since_alignment = 0;
         self.turn_mounts = self.chain.mounts_in_use().map(|m| m.rotation);
@@ -1072,18 +1068,18 @@ impl Pipeline {
     }
 
     /// The free angles (deg): [`imupose_model::kinematics::segment_angles`] of the
-    /// sensors' own segment orientations; `NaN` for a joint whose sensors' orientations
-    /// do not share the chain's heading (not aligned with it since the session began) or
-    /// one of whose sensors is not fresh (its orientation held since its last sample).
+    /// sensors' own segment orientations (aligned with the chain at the first standing,
+    /// before which nothing asks for them, and at every restart; a gap keeps their
+    /// headings); `NaN` for a joint one of whose sensors is not fresh (its orientation
+    /// held since its last sample).
     fn free_angles(&self, fresh: &[bool; 3]) -> [f64; 7] {
         let segs = [0, 1, 2].map(|k| self.segment_rotation(k));
         let mut a = imupose_model::kinematics::segment_angles(self.chain.model().side, &segs)
             .map(f64::to_degrees);
-        let usable = |k: usize| self.heading_kept[k] && fresh[k];
-        if !(usable(0) && usable(1)) {
+        if !(fresh[0] && fresh[1]) {
             a[3] = f64::NAN;
         }
-        if !(usable(1) && usable(2)) {
+        if !(fresh[1] && fresh[2]) {
             a[4..7].fill(f64::NAN);
         }
         a
@@ -1476,7 +1472,6 @@ impl Pipeline {
                 // rates at its two ends say: the free angles, the mount check and the turn
                 // keeping go on with it (a turn held through a drop-out stays kept), the
                 // hip's rotation at a re-acquisition leaves a reading across a gap out.
-                // (the rotation missed: the mean of the rates before and after it)
                 let missed = (self.last_gyro[k] + m.gyro[k])
                     * (0.5 * f64::from(self.sensor_gap[k]) * crate::resample::GRID_DT);
                 f.restart_keeping_heading(&missed);
@@ -1492,7 +1487,7 @@ impl Pipeline {
                 let b = Vector3::from(g.mag[k]);
                 match (self.mag_ref[k], self.mag_session[k]) {
                     (Some(r), Some(sref)) => {
-                        // A sensor that restarted from gravity gets its heading back at
+                        // A sensor that restarted after a gap gets its heading back at
                         // once (the correction over one time constant), the others are
                         // held at theirs. In the model only a quiet sensor's reading
                         // corrects (its tilt is right then; through a squat a tilt error
@@ -1516,7 +1511,6 @@ impl Pipeline {
                             if self.mag_snap[k] {
                                 self.mag_snap[k] = false;
                                 self.aligned[k] = true;
-                                self.heading_kept[k] = true;
                             }
                         } else {
                             self.stats.compass_refused[k] += 1;
@@ -1660,15 +1654,15 @@ impl Pipeline {
         // - the session's first standing's: a patient who stands again stands with the
         //   hip's rotation of before within STANDING_HIP_ROTATION_SD_DEG.
         // An orientation with a gap since missed the rotation in it (a drop-out through a
-        // walk's turn misses tens of degrees), and restarted from gravity after one in the
-        // model: its readings are not taken, and after such a gap since the alignment the
+        // walk's turn misses tens of degrees; its restart keeps only an estimate of it):
+        // its readings are not taken, and after such a gap since the alignment the
         // chain's own heading is suspect (CHAIN_HEADING_AFTER_GAP_SD_DEG).
         let now = self.own_hip_heading(&chain.mounts_in_use());
         let copy = hip_heading_of(&self.snapshots[0]);
         let (own0, gaps0) = self.snapshot_own[0];
         let unbroken = |gaps: &[u32; 3]| gaps[1..] == self.own_gaps[1..];
-        // (after a gap since the alignment, turn keeping was off for a while and a turn
-        // held then was pulled back: the chain's heading is suspect)
+        // (after a gap since the alignment the turn keeping took the gap's missed rotation
+        // from the rates at its ends: the chain's heading is less sure)
         let sd_copy = if unbroken(&self.align_gaps) {
             HIP_HEADING_COPY_SD_DEG
         } else {
