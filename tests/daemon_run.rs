@@ -730,6 +730,11 @@ fn status_reports_the_estimator_and_its_accelerometer_biases() {
     let e = &status["estimator"];
     assert_eq!(e["in_model"], true, "{e}");
     assert_eq!(e["episodes_out_of_model"], 0, "{e}");
+    // the demo's sensors stay put: no move found, none refitted
+    assert_eq!(e["mount_moves"], 0, "{e}");
+    for k in ["tibia", "thigh", "declined"] {
+        assert_eq!(e["mount_refits"][k], 0, "{k}: {e}");
+    }
     // How close the squats came to an episode: well below the limit.
     let (peak, limit) = (
         e["innovation_peak"].as_f64().expect("innovation_peak"),

@@ -532,6 +532,7 @@ fn worst_banner() -> String {
         count: 3,
         last_deg: 12.3,
         last_time_s: 1234.5,
+        ..Default::default()
     });
     format!(
         "Sensor stale: tibia (no data for 12.3 s), thigh (no data for 12.3 s): angles downstream are predicted only.  ·  \

@@ -407,7 +407,8 @@ pub fn mount_move_warning(m: &imupose_pipeline::estimator::MountMoves) -> String
     format!(
         "the tibia or thigh sensor moved on the leg ({:.1}° since the last standing, at {:.1} s): \
          check its strap, then start a new session from a quiet standing so that the mounts are \
-         measured again; until then the angles use the old mount",
+         measured again; until then the estimator refits the mount that moved from the next \
+         squats, where it can tell which one it was",
         m.last_deg, m.last_time_s
     )
 }
@@ -505,6 +506,12 @@ fn estimator_loop(
                 }
             }
             if let Some(m) = est.mount_moves() {
+                for (k, n) in [m.refits[0], m.refits[1], m.refits_declined]
+                    .into_iter()
+                    .enumerate()
+                {
+                    stats.mount_refits[k].store(n, Relaxed);
+                }
                 let before = stats.mount_moves.swap(m.count, Relaxed);
                 if m.count > before {
                     // (a new session's estimator starts again from 0)

@@ -76,6 +76,9 @@ pub struct Stats {
     /// Sensor moves the mount check found this patient session
     /// (`imupose_pipeline::estimator::MountMoves`; each also sent as a `warning`).
     pub mount_moves: AtomicU64,
+    /// Of those, the ones refitted (tibia, thigh sensor's mount turned back) and declined
+    /// (the knee over the next squats named neither; `PipelineConfig::refit_mounts`).
+    pub mount_refits: [AtomicU64; 3],
     /// The estimator's compass readings used and refused per sensor (tibia, thigh, back),
     /// while `compass_on` (`[estimator] compass`).
     pub compass_used: [AtomicU64; 3],
@@ -137,6 +140,7 @@ impl Stats {
             accel_bias_bound_bits: AtomicU64::new(f64::NAN.to_bits()),
             innovation_peak_bits: AtomicU64::new(f64::NAN.to_bits()),
             mount_moves: AtomicU64::new(0),
+            mount_refits: Default::default(),
             compass_used: Default::default(),
             compass_refused: Default::default(),
             compass_on: AtomicBool::new(false),
@@ -211,6 +215,11 @@ impl Stats {
                 .map(|v| (v * 1e4).round() / 1e4),
             "innovation_limit": imupose_pipeline::estimator::MODEL_NIS_MAX,
             "mount_moves": self.mount_moves.load(Relaxed),
+            "mount_refits": {
+                "tibia": self.mount_refits[0].load(Relaxed),
+                "thigh": self.mount_refits[1].load(Relaxed),
+                "declined": self.mount_refits[2].load(Relaxed),
+            },
             "compass": if self.compass_on.load(Relaxed) {
                 let per = |c: &[AtomicU64; 3]| {
                     let mut m = serde_json::Map::new();

@@ -233,6 +233,10 @@ pub struct Args {
     /// re-straps")
     #[arg(long, default_value_t = imupose_pipeline::estimator::MOUNT_MOVE_DEG)]
     pub mount_move_deg: f64,
+    /// Ablation: leave a mount the check found moved as it was (no refit from the knee's
+    /// axis over the next squats; docs/estimator.md, "Slips and re-straps").
+    #[arg(long)]
+    pub no_refit_mounts: bool,
     /// Score the out-of-model detector on simulated plan sessions instead (squats slow to
     /// fast, sit-to-stands, sitting, lunges, step-downs, walking, stepping, jumps, hops, a
     /// stumble), per activity: share in the model and valid, RMS of the valid frames,
@@ -337,6 +341,7 @@ fn recipe_options(args: &Args, tuning: Tuning) -> Result<imupose_pipeline::Recip
         keep_turns: !args.no_keep_turns,
         compass: args.compass,
         mount_move_deg: args.mount_move_deg,
+        refit_mounts: !args.no_refit_mounts,
         remove_bias: !args.no_bias,
         bias_over_run: !args.bias_window_only,
         ..imupose_pipeline::RecipeOptions::default()

@@ -417,3 +417,76 @@ fn a_drop_out_before_a_walk_keeps_its_free_angles() {
     assert!(rms < 6.0, "free knee flexion RMS {rms:.2}°");
     assert_eq!(moves, 0, "mount moves found");
 }
+
+/// A plan in which `sensor` is re-strapped (turned 10° about the long axis, tilted 3°)
+/// after two sets; two sets follow.
+fn restrap_plan(sensor: SensorId) -> Vec<Activity> {
+    use Activity::*;
+    let set = Squat {
+        reps: 3,
+        period_s: 3.0,
+        knee_deg: 70.0,
+        single_leg: true,
+    };
+    vec![
+        Standing { seconds: 8.0 },
+        set,
+        Standing { seconds: 4.0 },
+        set,
+        Standing { seconds: 3.0 },
+        Restrap {
+            sensor,
+            heading_deg: 10.0,
+            tilt_deg: [3.0, 0.0],
+            seconds: 6.0,
+        },
+        Standing { seconds: 3.0 },
+        set,
+        Standing { seconds: 4.0 },
+        set,
+        Standing { seconds: 4.0 },
+    ]
+}
+
+/// A mount the check found moved is refitted: the knee over the next squats, seen through
+/// the two sensors' own orientations, keeps the shape it had before the move only through
+/// the moved sensor's mount turned back, which names the sensor; the chain takes the new
+/// mount at the standing after (issue 23; here the last set's worst angle RMS 2.31° for
+/// the thigh and 2.89° for the tibia against 4.50° and 5.96° with the old mount, the
+/// first set's 1.98° and 3.29°).
+#[test]
+fn a_restrapped_sensor_is_named_and_refitted() {
+    for (seed, sensor, k) in [(7041, SensorId::Thigh, 1usize), (7042, SensorId::Tibia, 0)] {
+        let sim =
+            SimSession::generate_plan(&SimConfig::family(seed, Side::Right), &restrap_plan(sensor));
+        let with = score(seed, &sim, Mode::Known, &RecipeOptions::default());
+        let without = score(
+            seed,
+            &sim,
+            Mode::Known,
+            &RecipeOptions {
+                refit_mounts: false,
+                ..RecipeOptions::default()
+            },
+        );
+        let e = &with.mount_events[0];
+        assert!(e.found_after_s.is_some(), "{e:?}");
+        let name = ["tibia", "thigh"][k];
+        assert_eq!(e.refit.as_deref(), Some(name), "{e:?}");
+        assert_eq!(without.mount_events[0].refit, None);
+        let last = |s: &imupose_offline::analysis::sessions::SessionScores| {
+            s.sets.last().unwrap().pool.worst_rms().unwrap()
+        };
+        let (a, b) = (last(&with), last(&without));
+        eprintln!(
+            "{name}: last set's worst angle RMS {a:.2}° refitted, {b:.2}° not (first set \
+             {:.2}°); per angle refitted {:?}, not {:?}",
+            with.sets[0].pool.worst_rms().unwrap(),
+            with.sets.last().unwrap().pool.rms(),
+            without.sets.last().unwrap().pool.rms()
+        );
+        assert!(a < 0.7 * b, "{name}: {a:.2} against {b:.2}");
+        // the sets before the move are the same either way
+        assert_eq!(with.sets[0].pool.rms(), without.sets[0].pool.rms());
+    }
+}

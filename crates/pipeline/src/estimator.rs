@@ -146,6 +146,21 @@ pub const MOUNT_MOVE_DEG: f64 = 4.0;
 /// A standing is compared for [`MOUNT_MOVE_DEG`] once both stance gates have been open
 /// this long, s (the mean over that second is the standing's).
 pub const MOUNT_CHECK_S: f64 = 1.0;
+/// After a found mount move ([`PipelineConfig::refit_mounts`]): grid steps in the model
+/// with the knee flexed by more than [`REFIT_FLEXION_DEG`] (about two squats' worth) over
+/// which the knee's rotation `R_thigh←tibia`, seen through the two sensors' own
+/// orientations, is compared under three readings of the move (the tibia sensor's, the
+/// thigh sensor's, neither's) with the knee of before the move at the same flexion (its
+/// rotation outside the flexion, fitted against the flexion over the stretches between
+/// standings that agreed: the body's oblique axis and coupled rotation). At a standing
+/// the two sensors' readings give the same knee; flexed, a move left in the wrong
+/// sensor's mount turns the knee's axis by about 2·sin(θ/2) times the move at flexion θ
+/// (9° for an 8° move at 70°), so the reading that gives the knee of before names the
+/// sensor. Also the fewest steps of that reference.
+pub const REFIT_STEPS: u32 = 400;
+/// See [`REFIT_STEPS`], degrees.
+pub const REFIT_FLEXION_DEG: f64 = 30.0;
+
 /// A kept turn is over when the sensors say the body is back within this of the standing
 /// reference at an open stance gate, degrees.
 pub const TURN_RETURN_DEG: f64 = 1.0;
@@ -251,6 +266,12 @@ pub struct PipelineConfig {
     /// changed by more than this between two standings, degrees ([`MOUNT_MOVE_DEG`] by
     /// default; infinite: never).
     pub mount_move_deg: f64,
+    /// Refit a mount the check found moved ([`REFIT_STEPS`]): the knee over the next
+    /// squats, against the knee of before the move, tells which of the two sensors moved
+    /// (or that neither did), and that sensor's mount is turned by the move the check
+    /// measured (outside the knee's flexion axis) at the next quiet standing. Off: the
+    /// chain goes on with the old mounts until a new session.
+    pub refit_mounts: bool,
 }
 
 #[derive(Clone, Copy, Default)]
@@ -432,6 +453,91 @@ pub struct MountMoves {
     pub last_deg: f64,
     /// Grid time of the standing that found it, s (0 if none).
     pub last_time_s: f64,
+    /// Mounts refitted after a found move ([`PipelineConfig::refit_mounts`]), tibia and
+    /// thigh sensor.
+    pub refits: [u64; 2],
+    /// Found moves the knee's axis gave to neither sensor (left as they were).
+    pub refits_declined: u64,
+}
+
+/// A found mount move waiting for the knee motion that tells which sensor moved
+/// ([`REFIT_STEPS`]).
+struct MountRefit {
+    /// The move the check measured (thigh segment frame, rad; flexion part left out) and
+    /// the knee's rotation `R_thigh←tibia` at the standing that found it; `None`: nothing
+    /// waits.
+    pending: Option<(Vector3<f64>, Matrix3<f64>)>,
+    /// Per reading (neither, tibia, thigh, the own orientations' drift): the sum over the
+    /// flexed steps since of the
+    /// squared difference between the knee's rotation outside its flexion, through the
+    /// sensors' own orientations and that reading's mounts, and the reference's at that
+    /// flexion (rad²); and the number of those steps.
+    score: [f64; 4],
+    steps: u32,
+    /// The knee's rotation outside its flexion against the flexion, over the flexed steps
+    /// since the last standing compared (`run`) and over the stretches between standings
+    /// that agreed (`reference`: the body's knee, its oblique axis and coupled rotation,
+    /// seen through mounts that had not moved).
+    run: KneeFit,
+    reference: KneeFit,
+    /// The model with the refitted mount, to restart from at the next quiet standing (as
+    /// a re-acquisition after an episode out of the model does), and the grid time it was
+    /// decided, s.
+    ready: Option<(LegModel, f64)>,
+}
+
+/// A straight-line fit of the knee's rotation outside its flexion (rotation vector, rad)
+/// against the flexion (rad), from sums.
+#[derive(Clone, Copy, Default)]
+struct KneeFit {
+    n: f64,
+    st: f64,
+    stt: f64,
+    se: Vector3<f64>,
+    ste: Vector3<f64>,
+}
+
+impl KneeFit {
+    fn add(&mut self, theta: f64, e: &Vector3<f64>) {
+        self.n += 1.0;
+        self.st += theta;
+        self.stt += theta * theta;
+        self.se += e;
+        self.ste += e * theta;
+    }
+
+    fn merge(&mut self, o: &KneeFit) {
+        self.n += o.n;
+        self.st += o.st;
+        self.stt += o.stt;
+        self.se += o.se;
+        self.ste += o.ste;
+    }
+
+    /// The fit's rotation at flexion `theta` (rad); `None` with fewer than
+    /// [`REFIT_STEPS`] steps or too narrow a range of flexion.
+    fn at(&self, theta: f64) -> Option<Vector3<f64>> {
+        let det = self.n * self.stt - self.st * self.st;
+        // (a spread of flexion of at least 5° about its mean)
+        if self.n < f64::from(REFIT_STEPS) || det < self.n * self.n * 5f64.to_radians().powi(2) {
+            return None;
+        }
+        let b = (self.ste * self.n - self.se * self.st) / det;
+        let a = (self.se - b * self.st) / self.n;
+        Some(a + b * theta)
+    }
+}
+
+/// The knee's flexion (rad, about the segments' y axis) and its rotation outside it
+/// (rotation vector, rad) of `R_thigh←tibia`.
+fn knee_residual(k: &Matrix3<f64>) -> (f64, Vector3<f64>) {
+    let theta = k[(0, 2)].atan2(k[(2, 2)]);
+    let (sn, cs) = theta.sin_cos();
+    let ry = Matrix3::new(cs, 0.0, sn, 0.0, 1.0, 0.0, -sn, 0.0, cs);
+    (
+        theta,
+        imupose_model::orientation::rotation_vector(&(ry.transpose() * k)),
+    )
 }
 
 /// Online identification of the knee axis (see [`Pipeline::enable_online_knee`]).
@@ -597,6 +703,8 @@ pub struct Pipeline {
     mount_prev: Vector3<f64>,
     /// Moves found: count, the last one's size (degrees) and grid time (s).
     mount_moves: MountMoves,
+    /// A found move waiting to be refitted.
+    refit: MountRefit,
     /// The mounts (`R_seg←S`) in use at the last alignment: turns are measured through
     /// them, not through mounts that the chain's accelerometer-bias coupling keeps turning.
     turn_mounts: [Matrix3<f64>; 3],
@@ -715,6 +823,14 @@ impl Pipeline {
             mount_run: (0, Vector3::zeros()),
             mount_prev: Vector3::repeat(f64::NAN),
             mount_moves: MountMoves::default(),
+            refit: MountRefit {
+                pending: None,
+                score: [0.0; 4],
+                steps: 0,
+                run: KneeFit::default(),
+                reference: KneeFit::default(),
+                ready: None,
+            },
             turn_mounts: [Matrix3::identity(); 3],
             mag_ref: [None; 3],
             mag_session: [None; 3],
@@ -930,6 +1046,7 @@ impl Pipeline {
         self.mount_ref = None;
         self.mount_run = (0, Vector3::zeros());
         self.mount_prev = Vector3::repeat(f64::NAN);
+        self.refit.run = KneeFit::default();
     }
 
     /// Sensor `k`'s segment orientation `R_W←seg` from the sensor's own filter and the
@@ -978,12 +1095,95 @@ impl Pipeline {
         let d = mean - self.mount_prev;
         // (x: the segment's anterior axis, z its long axis; y, the flexion axis, left out)
         let moved = d.x.hypot(d.z).to_degrees();
-        if moved > self.config.mount_move_deg {
+        let found = moved > self.config.mount_move_deg;
+        // (the knee since the last standing compared is the body's if its mounts did not
+        // move: the refit's reference)
+        if !found {
+            let run = self.refit.run;
+            self.refit.reference.merge(&run);
+        }
+        self.refit.run = KneeFit::default();
+        if found {
             self.mount_moves.count += 1;
             self.mount_moves.last_deg = moved;
             self.mount_moves.last_time_s = t;
+            if self.config.refit_mounts {
+                // (a move found while another waits adds to it; the weighing starts again)
+                let before = self.refit.pending.map_or(Vector3::zeros(), |p| p.0);
+                let knee = self.segment_rotation(1).transpose() * self.segment_rotation(0);
+                self.refit.pending = Some((before + Vector3::new(d.x, 0.0, d.z), knee));
+                self.refit.score = [0.0; 4];
+                self.refit.steps = 0;
+            }
         }
         self.mount_prev = mean;
+    }
+
+    /// Adds the flexed knee to the refit's run while no move waits; while one does, weighs
+    /// its readings ([`REFIT_STEPS`]) and, once the knee has been flexed long enough,
+    /// gives the move to the sensor whose reading gives the knee of before (the refitted
+    /// model is applied at the next quiet standing, `recover_at_standing`).
+    fn weigh_refit(&mut self, fresh: &[bool; 3], t: f64) {
+        if !(fresh[0] && fresh[1]) {
+            return;
+        }
+        let turn = |v: Vector3<f64>| nalgebra::Rotation3::new(v).into_inner();
+        let m = self.chain.mounts_in_use().map(|m| m.rotation);
+        // The knee R_thigh←tibia from the own orientations (R_S1←S0) through the mounts.
+        let q = self.orientation[1].rotation().transpose() * self.orientation[0].rotation();
+        let k_as_is = m[1] * q * m[0].transpose();
+        let (theta, e) = knee_residual(&k_as_is);
+        if theta.abs() < REFIT_FLEXION_DEG.to_radians() {
+            return;
+        }
+        let Some((d, knee)) = self.refit.pending else {
+            self.refit.run.add(theta, &e);
+            return;
+        };
+        if self.refit.reference.at(theta).is_none() {
+            // (no knee of before to compare with: the move is left as it is)
+            self.refit.pending = None;
+            self.mount_moves.refits_declined += 1;
+            return;
+        }
+        // Each reading's knee: the mounts as they are, the tibia's turned by
+        // R_tibia←thigh·d, the thigh's by −d.
+        let d_tibia = knee.transpose() * d;
+        // ... and, for a find that was no move, the two own orientations drifted apart in
+        // heading (about the world's vertical, which at the standing is the segments' long
+        // axis: the same find there, not when flexed).
+        let k = [
+            k_as_is,
+            k_as_is * turn(d_tibia).transpose(),
+            turn(-d) * k_as_is,
+            m[1] * self.orientation[1].rotation().transpose()
+                * turn(Vector3::z() * -d.z)
+                * self.orientation[0].rotation()
+                * m[0].transpose(),
+        ];
+        for (sum, k) in self.refit.score.iter_mut().zip(&k) {
+            let (theta, e) = knee_residual(k);
+            if let Some(r) = self.refit.reference.at(theta) {
+                *sum += (e - r).norm_squared();
+            }
+        }
+        self.refit.steps += 1;
+        if self.refit.steps < REFIT_STEPS {
+            return;
+        }
+        self.refit.pending = None;
+        let e = self.refit.score;
+        let best = (0..4).min_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(0);
+        if best == 0 || best == 3 {
+            self.mount_moves.refits_declined += 1;
+            return;
+        }
+        let k = best - 1;
+        let r = if k == 0 { turn(d_tibia) } else { turn(-d) };
+        let mut model = self.refit.ready.map_or(*self.chain.model(), |r| r.0);
+        model.mounts[k].rotation = r * model.mounts[k].rotation;
+        self.refit.ready = Some((model, t));
+        self.mount_moves.refits[k] += 1;
     }
 
     /// Compass readings used and refused so far, per sensor (tibia, thigh, back), when
@@ -1324,6 +1524,10 @@ impl Pipeline {
         self.snapshot_age = 0;
         self.first_hip_heading = hip_heading_of(&chain);
         self.chain = chain;
+        // (the mounts are measured afresh: so is the knee the refit compares with)
+        self.refit.reference = KneeFit::default();
+        self.refit.pending = None;
+        self.refit.ready = None;
         self.align_orientations();
     }
 
@@ -1564,9 +1768,13 @@ impl Pipeline {
     /// ([`RECOVERY_POSE_MAX_DEG`]; a still seated pose is not one). The chain is
     /// taken from the copy before the episode (its biases, the knee coupling fit, the
     /// model in use kept) and restarted from the static pose of those blocks' gravity, with
-    /// that standing as the new reference ([`FilterChain::restart_all`]).
+    /// that standing as the new reference ([`FilterChain::restart_all`]). A refitted
+    /// mount ([`PipelineConfig::refit_mounts`]) is applied at the same standing: a tibia
+    /// sensor's by that restart, a thigh sensor's by giving the chain the model with it.
     fn recover_at_standing(&mut self, t: f64) {
-        let Some(since) = self.out_of_model else {
+        // (a refitted mount restarts the chain the same way, from the standing after it)
+        let refit = self.refit.ready;
+        let Some(since) = self.out_of_model.or(refit.map(|r| r.1)) else {
             return;
         };
         let mut end = f64::NEG_INFINITY;
@@ -1590,9 +1798,27 @@ impl Pipeline {
         }
         // Each set of blocks is tried once.
         self.recovery_tried = end;
+        if let Some((model, _)) = refit
+            && self.out_of_model.is_none()
+            && model.mounts[0] == self.chain.model().mounts[0]
+        {
+            // A refit of the thigh sensor in the model: the chain goes on, its joint state
+            // kept, with the refitted mount (and the turns are measured through it). The
+            // thigh's heading in the chain follows the tibia's through the knee's hinge,
+            // so the sensor's move had not turned it; a tibia sensor's move turned the
+            // whole leg's, and its refit restarts from this standing's pose.
+            let old = self.chain.model().mounts.map(|m| m.rotation);
+            self.chain.set_model(model);
+            for (k, (t, o)) in self.turn_mounts.iter_mut().zip(old).enumerate() {
+                *t = model.mounts[k].rotation * o.transpose() * *t;
+            }
+            self.refit.ready = None;
+            return;
+        }
         let mut chain = self.snapshots[0].clone();
-        if chain.model() != self.chain.model() {
-            chain.set_model(*self.chain.model());
+        let model = refit.map_or(*self.chain.model(), |r| r.0);
+        if chain.model() != &model {
+            chain.set_model(model);
         }
         let q = chain.static_pose(&accel);
         // Still, but not standing (sitting, a held squat): not the reference to restart
@@ -1602,8 +1828,10 @@ impl Pipeline {
             return;
         }
         let mut q = q;
+        // (after a refit the copy's own heading was taken through the old mounts)
+        let copy_own = refit.is_none();
         if self.config.consistency
-            && let Some(mut ir) = self.hip_rotation_from_sensors(&chain, &q)
+            && let Some(mut ir) = self.hip_rotation_from_sensors(&chain, &q, copy_own)
         {
             // The hip's rotation the gyros measured through the episode, not 0: a patient
             // who walked and stands again need not stand as at first. Hip flexion and
@@ -1611,7 +1839,7 @@ impl Pipeline {
             // depends on it), and the rotation solved again at that pose.
             for _ in 0..2 {
                 let q2 = chain.static_pose_with_rotations(&accel, 0.0, ir);
-                match self.hip_rotation_from_sensors(&chain, &q2) {
+                match self.hip_rotation_from_sensors(&chain, &q2, copy_own) {
                     Some(i2) => {
                         q = q2;
                         ir = i2;
@@ -1627,9 +1855,12 @@ impl Pipeline {
         self.settle_steps = steps(SETTLE_AFTER_RESTART_S);
         self.nis_mean = [0.0; 3];
         self.foot_vec = [0.0; 3];
-        self.out_of_model = None;
+        if self.out_of_model.take().is_some() {
+            self.stats.model_recoveries += 1;
+        }
+        self.refit.ready = None;
+        self.refit.pending = None;
         self.snapshot_age = 0;
-        self.stats.model_recoveries += 1;
     }
 
     /// The hip's internal rotation (rad) at the static pose `q` (its other coordinates
@@ -1639,8 +1870,15 @@ impl Pipeline {
     /// their reading since their alignment and the session's first standing (docs/
     /// estimator.md, "The hip's rotation at a re-acquisition"); `None` if it cannot be
     /// solved or lies beyond the hip's rotation limits. Ankle rotation has no such witness
-    /// (no foot sensor) and restarts at 0.
-    fn hip_rotation_from_sensors(&self, chain: &FilterChain, q: &[f64; N_JOINTS]) -> Option<f64> {
+    /// (no foot sensor) and restarts at 0. Without `copy_own` the reading through the
+    /// copy's own headings is left out (after a refit they were taken through the old
+    /// mounts).
+    fn hip_rotation_from_sensors(
+        &self,
+        chain: &FilterChain,
+        q: &[f64; N_JOINTS],
+        copy_own: bool,
+    ) -> Option<f64> {
         use imupose_model::kinematics::JointState;
         let wrap = wrap_angle;
         // The pelvis's heading relative to the thigh's now, from three readings weighed by
@@ -1675,7 +1913,7 @@ impl Pipeline {
             STANDING_HIP_ROTATION_SD_DEG.powi(2),
         );
         let mut n = 1;
-        if unbroken(&gaps0) {
+        if copy_own && unbroken(&gaps0) {
             readings[n] = (wrap(now - own0).to_degrees(), sd_copy.powi(2));
             n += 1;
         }
@@ -1783,6 +2021,7 @@ impl Pipeline {
         }
         if settled && self.out_of_model.is_none() {
             self.check_mounts(g.time_s);
+            self.weigh_refit(&g.fresh, g.time_s);
         }
         // (only where they are published: out of the model)
         let free_angles_deg = if settled && self.out_of_model.is_some() {
@@ -2134,5 +2373,78 @@ mod bias_run_tests {
         eprintln!("worst bias error after 10 s: run {with_run:.5}, window {with_window:.5} rad/s");
         assert!(with_run < 1.5e-3, "run {with_run} rad/s");
         assert!(with_window > 2e-3, "window {with_window} rad/s");
+    }
+}
+
+#[cfg(test)]
+mod refit_tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    fn rot(v: Vector3<f64>) -> Matrix3<f64> {
+        Rotation3::new(v).into_inner()
+    }
+
+    /// A knee that flexes about y with a coupled rotation about the tibia's long axis: the
+    /// residual gives the flexion back and the coupling as the rotation outside it.
+    #[test]
+    fn the_knee_residual_splits_flexion_from_the_rest() {
+        for deg in [-80.0_f64, -35.0, 0.0, 40.0, 75.0] {
+            let theta = deg.to_radians();
+            let psi = 0.1 * theta;
+            let k = rot(Vector3::y() * theta) * rot(Vector3::z() * psi);
+            let (t, e) = knee_residual(&k);
+            assert!((t - theta).abs() < 1e-9, "{t} against {theta}");
+            assert!((e - Vector3::z() * psi).norm() < 1e-9, "{e:?} at {deg}°");
+        }
+    }
+
+    /// The straight-line fit gives the line back, and nothing until it has enough steps
+    /// over a wide enough range of flexion.
+    #[test]
+    fn the_knee_fit_is_a_line_over_enough_flexion() {
+        let line = |t: f64| Vector3::new(0.01 + 0.05 * t, 0.0, -0.02 + 0.1 * t);
+        let mut f = KneeFit::default();
+        for i in 0..REFIT_STEPS - 1 {
+            let t = 0.6 + 0.6 * f64::from(i) / f64::from(REFIT_STEPS);
+            f.add(t, &line(t));
+        }
+        assert!(f.at(1.0).is_none(), "too few steps");
+        let mut g = KneeFit::default();
+        g.add(1.2, &line(1.2));
+        f.merge(&g);
+        let at = f.at(0.9).expect("enough steps");
+        assert!((at - line(0.9)).norm() < 1e-9, "{at:?}");
+        let mut narrow = KneeFit::default();
+        for _ in 0..2 * REFIT_STEPS {
+            narrow.add(1.0, &line(1.0));
+        }
+        assert!(narrow.at(1.0).is_none(), "one flexion only");
+    }
+
+    /// The two readings of a move at a standing give the same knee, and flexed they part:
+    /// the thigh sensor turned by δ about the thigh's long axis, read as the tibia's, turns
+    /// the knee's axis by about 2·sin(θ/2)·δ.
+    #[test]
+    fn a_move_in_the_wrong_mount_turns_the_flexed_knee() {
+        let delta = Vector3::new(0.0, 0.0, 8f64.to_radians());
+        // the knee through the thigh sensor's old mount: R_thigh←tibia seen = Rot(−δ)·K
+        let seen = |theta: f64| rot(-delta) * rot(Vector3::y() * theta);
+        // the check's d (thigh segment frame) is −δ; the two readings' knees
+        let d = -delta;
+        let thigh = |k: Matrix3<f64>| rot(-d) * k;
+        let tibia = |k: Matrix3<f64>| k * rot(d).transpose();
+        let upright = seen(0.0);
+        assert!((thigh(upright) - tibia(upright)).norm() < 1e-12);
+        let theta = 70f64.to_radians();
+        let (_, right) = knee_residual(&thigh(seen(theta)));
+        let (_, wrong) = knee_residual(&tibia(seen(theta)));
+        assert!(right.norm() < 1e-9, "{right:?}");
+        let expect = 2.0 * (theta / 2.0).sin() * delta.norm();
+        assert!(
+            (wrong.norm() - expect).abs() < 0.05 * expect,
+            "{} against {expect}",
+            wrong.norm()
+        );
     }
 }

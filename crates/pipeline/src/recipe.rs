@@ -79,6 +79,9 @@ pub struct RecipeOptions {
     /// The mount check's threshold, degrees ([`PipelineConfig::mount_move_deg`];
     /// `evaluate --mount-move-deg`).
     pub mount_move_deg: f64,
+    /// Refit a mount the check found moved ([`PipelineConfig::refit_mounts`];
+    /// `evaluate --no-refit-mounts` turns it off).
+    pub refit_mounts: bool,
 }
 
 impl Default for RecipeOptions {
@@ -99,6 +102,7 @@ impl Default for RecipeOptions {
             keep_turns: true,
             compass: false,
             mount_move_deg: crate::estimator::MOUNT_MOVE_DEG,
+            refit_mounts: true,
         }
     }
 }
@@ -183,6 +187,8 @@ pub struct Recipe {
     pub compass: bool,
     /// The mount check's threshold, degrees (see [`PipelineConfig::mount_move_deg`]).
     pub mount_move_deg: f64,
+    /// A moved mount refitted (see [`PipelineConfig::refit_mounts`]).
+    pub refit_mounts: bool,
 }
 
 impl Recipe {
@@ -233,6 +239,7 @@ impl Recipe {
             keep_turns: options.keep_turns,
             compass: options.compass,
             mount_move_deg: options.mount_move_deg,
+            refit_mounts: options.refit_mounts,
         }
     }
 
@@ -255,6 +262,7 @@ impl Recipe {
             keep_turns: config.keep_turns,
             compass: config.compass,
             mount_move_deg: config.mount_move_deg,
+            refit_mounts: config.refit_mounts,
         }
     }
 
@@ -274,6 +282,7 @@ impl Recipe {
             keep_turns: self.keep_turns,
             compass: self.compass,
             mount_move_deg: self.mount_move_deg,
+            refit_mounts: self.refit_mounts,
         }
     }
 }

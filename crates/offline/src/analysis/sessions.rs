@@ -204,6 +204,10 @@ pub struct MountEvent {
     /// ([`imupose_pipeline::estimator::MOUNT_MOVE_DEG`]) found a move, s (`None`: not in
     /// the [`FOUND_WINDOW_S`] after it).
     pub found_after_s: Option<f64>,
+    /// What the refit ([`imupose_pipeline::PipelineConfig::refit_mounts`]) made of the
+    /// find: `tibia` or `thigh` (the mount it turned), `declined`, or `None` (not found,
+    /// or found with no refit before the next find or the session's end).
+    pub refit: Option<String>,
 }
 
 /// Window after a slip or re-strap in which the mount check's find counts, s (a slip in
@@ -233,6 +237,8 @@ pub struct SessionScores {
     /// Moves the mount check found with no slip or re-strap in the [`FOUND_WINDOW_S`]
     /// before them (false alarms; a second find of one already found is not counted).
     pub mount_false: usize,
+    /// Of those, the ones the refit gave to a sensor (a mount turned that had not moved).
+    pub mount_false_refitted: usize,
     /// Every frame of the sessions (after the first quiet standing).
     pub whole: Pool,
     /// The frames in chain mode.
@@ -310,6 +316,7 @@ impl SessionScores {
         self.free.merge(&o.free);
         self.mount_events.extend(o.mount_events);
         self.mount_false += o.mount_false;
+        self.mount_false_refitted += o.mount_false_refitted;
         self.whole.merge(&o.whole);
         self.chain_mode.merge(&o.chain_mode);
     }
@@ -436,6 +443,7 @@ pub fn score(seed: u64, sim: &SimSession, mode: Mode, recipe: &RecipeOptions) ->
                 flagged_after_s: None,
                 flagged_share: 0.0,
                 found_after_s: None,
+                refit: None,
             }
         })
         .collect();
@@ -444,11 +452,28 @@ pub fn score(seed: u64, sim: &SimSession, mode: Mode, recipe: &RecipeOptions) ->
     let mut cursor = 0usize;
     let mut moves_seen = 0;
     let mut moves: Vec<f64> = Vec::new();
+    // (per find, in order: what its refit did)
+    let mut refits: Vec<Option<&'static str>> = Vec::new();
+    let mut refits_seen = ([0u64; 2], 0u64);
     run(sim, mode, recipe, |p, f| {
         let m = p.mount_moves();
         if m.count > moves_seen {
             moves_seen = m.count;
             moves.push(m.last_time_s);
+            refits.push(None);
+        }
+        if (m.refits, m.refits_declined) != refits_seen {
+            let what = if m.refits[0] > refits_seen.0[0] {
+                "tibia"
+            } else if m.refits[1] > refits_seen.0[1] {
+                "thigh"
+            } else {
+                "declined"
+            };
+            refits_seen = (m.refits, m.refits_declined);
+            if let Some(last) = refits.last_mut() {
+                *last = Some(what);
+            }
         }
         if !f.settled {
             return;
@@ -512,17 +537,25 @@ pub fn score(seed: u64, sim: &SimSession, mode: Mode, recipe: &RecipeOptions) ->
             0.0
         };
     }
-    for t in moves {
+    for (t, refit) in moves.into_iter().zip(refits) {
         let within = |e: &MountEvent| t >= e.t0 && t < e.t0 + FOUND_WINDOW_S;
         let near = events.iter().any(within);
         match events
             .iter_mut()
             .find(|e| e.found_after_s.is_none() && within(e))
         {
-            Some(e) => e.found_after_s = Some(t - e.t0),
+            Some(e) => {
+                e.found_after_s = Some(t - e.t0);
+                e.refit = refit.map(str::to_string);
+            }
             // (a second find of a change already found, e.g. a re-strap in two moves)
             None if near => {}
-            None => out.mount_false += 1,
+            None => {
+                out.mount_false += 1;
+                if matches!(refit, Some("tibia" | "thigh")) {
+                    out.mount_false_refitted += 1;
+                }
+            }
         }
     }
     out.mount_events = events;
@@ -722,18 +755,18 @@ pub fn render(sc: &SessionScores) -> String {
     if sc.mount_events.is_empty() {
         let _ = writeln!(
             s,
-            "\nno slips or re-straps; moves the mount check found: {}",
-            sc.mount_false
+            "\nno slips or re-straps; moves the mount check found: {} (refitted: {})",
+            sc.mount_false, sc.mount_false_refitted
         );
     } else {
         let _ = writeln!(
             s,
-            "\nslips and re-straps (flagged: the first frame with a joint inconsistent within {FLAG_WINDOW_S:.0} s; found: the mount check's move within {FOUND_WINDOW_S:.0} s); moves found with none before them: {}",
-            sc.mount_false
+            "\nslips and re-straps (flagged: the first frame with a joint inconsistent within {FLAG_WINDOW_S:.0} s; found: the mount check's move within {FOUND_WINDOW_S:.0} s); moves found with none before them: {} (refitted: {})",
+            sc.mount_false, sc.mount_false_refitted
         );
         let _ = writeln!(
             s,
-            "{:>6} {:<8} {:<6} {:>8} {:>8} {:>6} {:>14} {:>8} {:>10}",
+            "{:>6} {:<8} {:<6} {:>8} {:>8} {:>6} {:>14} {:>8} {:>10} {:>8}",
             "seed",
             "kind",
             "sensor",
@@ -742,12 +775,13 @@ pub fn render(sc: &SessionScores) -> String {
             "tilt",
             "flagged after",
             "share",
-            "found after"
+            "found after",
+            "refit"
         );
         for e in &sc.mount_events {
             let _ = writeln!(
                 s,
-                "{:>6} {:<8} {:<6} {:>8.1} {:>8.1} {:>6.1} {:>14} {:>8} {:>10}",
+                "{:>6} {:<8} {:<6} {:>8.1} {:>8.1} {:>6.1} {:>14} {:>8} {:>10} {:>8}",
                 e.seed,
                 e.kind,
                 e.sensor,
@@ -758,7 +792,8 @@ pub fn render(sc: &SessionScores) -> String {
                     .map_or_else(|| "not flagged".into(), |d| format!("{d:.2} s")),
                 pct(Some(e.flagged_share)),
                 e.found_after_s
-                    .map_or_else(|| "no".into(), |d| format!("{d:.1} s"))
+                    .map_or_else(|| "no".into(), |d| format!("{d:.1} s")),
+                e.refit.as_deref().unwrap_or("-")
             );
         }
     }
@@ -847,7 +882,9 @@ pub fn to_json(sc: &SessionScores) -> serde_json::Value {
             "flagged_after_s": e.flagged_after_s,
             "flagged_share": e.flagged_share,
             "found_after_s": e.found_after_s,
+            "refit": e.refit,
         })).collect::<Vec<_>>(),
         "mount_false": sc.mount_false,
+        "mount_false_refitted": sc.mount_false_refitted,
     })
 }
