@@ -10,14 +10,19 @@ use imupose_pipeline::RecipeOptions;
 use imupose_pipeline::types::SensorId;
 use imupose_sim::{Activity, PhaseKind, SimConfig, SimSession};
 
-fn plan() -> Vec<Activity> {
-    use Activity::*;
-    let set = Squat {
+/// The plans' squat set: three single-leg squats to 70° of knee flexion, 3 s each.
+fn three_squats() -> Activity {
+    Activity::Squat {
         reps: 3,
         period_s: 3.0,
         knee_deg: 70.0,
         single_leg: true,
-    };
+    }
+}
+
+fn plan() -> Vec<Activity> {
+    use Activity::*;
+    let set = three_squats();
     vec![
         Standing { seconds: 8.0 },
         set,
@@ -422,12 +427,7 @@ fn a_drop_out_before_a_walk_keeps_its_free_angles() {
 /// after two sets; two sets follow.
 fn restrap_plan(sensor: SensorId) -> Vec<Activity> {
     use Activity::*;
-    let set = Squat {
-        reps: 3,
-        period_s: 3.0,
-        knee_deg: 70.0,
-        single_leg: true,
-    };
+    let set = three_squats();
     vec![
         Standing { seconds: 8.0 },
         set,

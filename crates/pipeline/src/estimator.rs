@@ -160,6 +160,10 @@ pub const MOUNT_CHECK_S: f64 = 1.0;
 pub const REFIT_STEPS: u32 = 400;
 /// See [`REFIT_STEPS`], degrees.
 pub const REFIT_FLEXION_DEG: f64 = 30.0;
+/// Steps whose knee flexion in the chain is more than this below [`REFIT_FLEXION_DEG`]
+/// are not looked at for the refit, degrees (the own orientations' knee, which decides,
+/// is within a few degrees of the chain's).
+const REFIT_PREGATE_DEG: f64 = 5.0;
 
 /// A kept turn is over when the sensors say the body is back within this of the standing
 /// reference at an open stance gate, degrees.
@@ -1123,8 +1127,12 @@ impl Pipeline {
     /// its readings ([`REFIT_STEPS`]) and, once the knee has been flexed long enough,
     /// gives the move to the sensor whose reading gives the knee of before (the refitted
     /// model is applied at the next quiet standing, `recover_at_standing`).
-    fn weigh_refit(&mut self, fresh: &[bool; 3], t: f64) {
-        if !(fresh[0] && fresh[1]) {
+    fn weigh_refit(&mut self, fresh: &[bool; 3], knee_rad: f64, t: f64) {
+        // (the chain's knee first, which costs nothing: most steps are not flexed, and
+        // the own orientations' knee is within a few degrees of it)
+        if !(fresh[0] && fresh[1])
+            || knee_rad.abs() < (REFIT_FLEXION_DEG - REFIT_PREGATE_DEG).to_radians()
+        {
             return;
         }
         let turn = |v: Vector3<f64>| nalgebra::Rotation3::new(v).into_inner();
@@ -2021,7 +2029,7 @@ impl Pipeline {
         }
         if settled && self.out_of_model.is_none() {
             self.check_mounts(g.time_s);
-            self.weigh_refit(&g.fresh, g.time_s);
+            self.weigh_refit(&g.fresh, s.q[3], g.time_s);
         }
         // (only where they are published: out of the model)
         let free_angles_deg = if settled && self.out_of_model.is_some() {
