@@ -160,6 +160,11 @@ pub const MOUNT_CHECK_S: f64 = 1.0;
 pub const REFIT_STEPS: u32 = 400;
 /// See [`REFIT_STEPS`], degrees.
 pub const REFIT_FLEXION_DEG: f64 = 30.0;
+/// A mount's reading names the sensor only if its RMS difference from the knee of before
+/// is below this fraction of the better of the two readings without a move ([`REFIT_STEPS`];
+/// held out with drop-outs the three false finds a mount's reading won scored 0.65–0.91,
+/// the real moves 0.22–0.43).
+pub const REFIT_MARGIN: f64 = 0.6;
 /// Steps whose knee flexion in the chain is more than this below [`REFIT_FLEXION_DEG`]
 /// are not looked at for the refit, degrees (the own orientations' knee, which decides,
 /// is within a few degrees of the chain's).
@@ -1182,7 +1187,10 @@ impl Pipeline {
         self.refit.pending = None;
         let e = self.refit.score;
         let best = (0..4).min_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(0);
-        if best == 0 || best == 3 {
+        // (a mount's reading must explain the knee clearly better than both readings
+        // without a move: a drift the gaps' restarts left is near the tibia's reading)
+        let unmoved = e[0].min(e[3]);
+        if best == 0 || best == 3 || e[best] > REFIT_MARGIN.powi(2) * unmoved {
             self.mount_moves.refits_declined += 1;
             return;
         }
