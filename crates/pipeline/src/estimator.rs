@@ -1189,8 +1189,9 @@ impl Pipeline {
         let best = (0..4).min_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(0);
         // (a mount's reading must explain the knee clearly better than both readings
         // without a move: a drift the gaps' restarts left is near the tibia's reading)
-        let unmoved = e[0].min(e[3]);
-        if best == 0 || best == 3 || e[best] > REFIT_MARGIN.powi(2) * unmoved {
+        // (and a non-finite score names nobody)
+        let clear = e[best] <= REFIT_MARGIN.powi(2) * e[0].min(e[3]);
+        if best == 0 || best == 3 || !clear {
             self.mount_moves.refits_declined += 1;
             return;
         }
