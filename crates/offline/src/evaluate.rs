@@ -233,8 +233,8 @@ pub struct Args {
     /// re-straps")
     #[arg(long, default_value_t = imupose_pipeline::estimator::MOUNT_MOVE_DEG)]
     pub mount_move_deg: f64,
-    /// Ablation: leave a mount the check found moved as it was (no refit from the knee's
-    /// axis over the next squats; docs/estimator.md, "Slips and re-straps").
+    /// Ablation: leave a mount the check found moved as it was (no refit from the knee
+    /// over the next squats; docs/estimator.md, "The refit").
     #[arg(long)]
     pub no_refit_mounts: bool,
     /// Score the out-of-model detector on simulated plan sessions instead (squats slow to

@@ -490,3 +490,27 @@ fn a_restrapped_sensor_is_named_and_refitted() {
         assert_eq!(with.sets[0].pool.rms(), without.sets[0].pool.rms());
     }
 }
+
+/// A re-strap before any squat is found, but there is no knee of before to weigh the
+/// readings against: the refit is declined and the mounts are left as they were.
+#[test]
+fn a_move_before_any_squat_is_declined() {
+    use Activity::*;
+    let plan = vec![
+        Standing { seconds: 8.0 },
+        Restrap {
+            sensor: SensorId::Thigh,
+            heading_deg: 10.0,
+            tilt_deg: [3.0, 0.0],
+            seconds: 6.0,
+        },
+        Standing { seconds: 3.0 },
+        three_squats(),
+        Standing { seconds: 4.0 },
+    ];
+    let sim = SimSession::generate_plan(&SimConfig::family(7043, Side::Right), &plan);
+    let sc = score(7043, &sim, Mode::Known, &RecipeOptions::default());
+    let e = &sc.mount_events[0];
+    assert!(e.found_after_s.is_some(), "{e:?}");
+    assert_eq!(e.refit.as_deref(), Some("declined"), "{e:?}");
+}

@@ -149,8 +149,9 @@ pub const MOUNT_CHECK_S: f64 = 1.0;
 /// After a found mount move ([`PipelineConfig::refit_mounts`]): grid steps in the model
 /// with the knee flexed by more than [`REFIT_FLEXION_DEG`] (about two squats' worth) over
 /// which the knee's rotation `R_thigh←tibia`, seen through the two sensors' own
-/// orientations, is compared under three readings of the move (the tibia sensor's, the
-/// thigh sensor's, neither's) with the knee of before the move at the same flexion (its
+/// orientations, is compared under four readings of the move (the tibia sensor's, the
+/// thigh sensor's, neither's, the own orientations' heading drift) with the knee of
+/// before the move at the same flexion (its
 /// rotation outside the flexion, fitted against the flexion over the stretches between
 /// standings that agreed: the body's oblique axis and coupled rotation). At a standing
 /// the two sensors' readings give the same knee; flexed, a move left in the wrong
@@ -465,7 +466,8 @@ pub struct MountMoves {
     /// Mounts refitted after a found move ([`PipelineConfig::refit_mounts`]), tibia and
     /// thigh sensor.
     pub refits: [u64; 2],
-    /// Found moves the knee's axis gave to neither sensor (left as they were).
+    /// Found moves the knee over the next squats gave to neither sensor, or that could not
+    /// be weighed (no knee of before yet); their mounts are left as they were.
     pub refits_declined: u64,
 }
 
@@ -477,10 +479,9 @@ struct MountRefit {
     /// waits.
     pending: Option<(Vector3<f64>, Matrix3<f64>)>,
     /// Per reading (neither, tibia, thigh, the own orientations' drift): the sum over the
-    /// flexed steps since of the
-    /// squared difference between the knee's rotation outside its flexion, through the
-    /// sensors' own orientations and that reading's mounts, and the reference's at that
-    /// flexion (rad²); and the number of those steps.
+    /// flexed steps since of the squared difference between the knee's rotation outside
+    /// its flexion, through the sensors' own orientations and that reading's mounts, and
+    /// the reference's at that flexion (rad²); and the number of those steps.
     score: [f64; 4],
     steps: u32,
     /// The knee's rotation outside its flexion against the flexion, over the flexed steps
@@ -523,17 +524,16 @@ impl KneeFit {
         self.ste += o.ste;
     }
 
-    /// The fit's rotation at flexion `theta` (rad); `None` with fewer than
-    /// [`REFIT_STEPS`] steps or too narrow a range of flexion.
-    fn at(&self, theta: f64) -> Option<Vector3<f64>> {
+    /// The fit's line `(a, b)`: the rotation at flexion θ (rad) is `a + b·θ`; `None` with
+    /// fewer than [`REFIT_STEPS`] steps or too narrow a range of flexion.
+    fn line(&self) -> Option<(Vector3<f64>, Vector3<f64>)> {
         let det = self.n * self.stt - self.st * self.st;
         // (a spread of flexion of at least 5° about its mean)
         if self.n < f64::from(REFIT_STEPS) || det < self.n * self.n * 5f64.to_radians().powi(2) {
             return None;
         }
         let b = (self.ste * self.n - self.se * self.st) / det;
-        let a = (self.se - b * self.st) / self.n;
-        Some(a + b * theta)
+        Some(((self.se - b * self.st) / self.n, b))
     }
 }
 
@@ -541,11 +541,10 @@ impl KneeFit {
 /// (rotation vector, rad) of `R_thigh←tibia`.
 fn knee_residual(k: &Matrix3<f64>) -> (f64, Vector3<f64>) {
     let theta = k[(0, 2)].atan2(k[(2, 2)]);
-    let (sn, cs) = theta.sin_cos();
-    let ry = Matrix3::new(cs, 0.0, sn, 0.0, 1.0, 0.0, -sn, 0.0, cs);
+    let ry = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), theta);
     (
         theta,
-        imupose_model::orientation::rotation_vector(&(ry.transpose() * k)),
+        imupose_model::orientation::rotation_vector(&(ry.matrix().transpose() * k)),
     )
 }
 
@@ -1153,12 +1152,12 @@ impl Pipeline {
             self.refit.run.add(theta, &e);
             return;
         };
-        if self.refit.reference.at(theta).is_none() {
+        let Some((a, b)) = self.refit.reference.line() else {
             // (no knee of before to compare with: the move is left as it is)
             self.refit.pending = None;
             self.mount_moves.refits_declined += 1;
             return;
-        }
+        };
         // Each reading's knee: the mounts as they are, the tibia's turned by
         // R_tibia←thigh·d, the thigh's by −d.
         let d_tibia = knee.transpose() * d;
@@ -1176,9 +1175,7 @@ impl Pipeline {
         ];
         for (sum, k) in self.refit.score.iter_mut().zip(&k) {
             let (theta, e) = knee_residual(k);
-            if let Some(r) = self.refit.reference.at(theta) {
-                *sum += (e - r).norm_squared();
-            }
+            *sum += (e - (a + b * theta)).norm_squared();
         }
         self.refit.steps += 1;
         if self.refit.steps < REFIT_STEPS {
@@ -2426,17 +2423,18 @@ mod refit_tests {
             let t = 0.6 + 0.6 * f64::from(i) / f64::from(REFIT_STEPS);
             f.add(t, &line(t));
         }
-        assert!(f.at(1.0).is_none(), "too few steps");
+        assert!(f.line().is_none(), "too few steps");
         let mut g = KneeFit::default();
         g.add(1.2, &line(1.2));
         f.merge(&g);
-        let at = f.at(0.9).expect("enough steps");
+        let (a, b) = f.line().expect("enough steps");
+        let at = a + b * 0.9;
         assert!((at - line(0.9)).norm() < 1e-9, "{at:?}");
         let mut narrow = KneeFit::default();
         for _ in 0..2 * REFIT_STEPS {
             narrow.add(1.0, &line(1.0));
         }
-        assert!(narrow.at(1.0).is_none(), "one flexion only");
+        assert!(narrow.line().is_none(), "one flexion only");
     }
 
     /// The two readings of a move at a standing give the same knee, and flexed they part:
